@@ -1,0 +1,39 @@
+# hricell: `make demo` runs the demo cell, `make test` the test suite.
+# Both set up everything first (system packages, .venv, Python packages).
+
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.hricell-installed
+DEMO_DURATION ?= 20
+
+.PHONY: setup demo test lint typecheck unit bench soak clean
+
+$(STAMP): pyproject.toml constraints.txt scripts/setup.sh scripts/apt-packages.txt
+	bash scripts/setup.sh
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: setup
+	$(BIN)/hricell demo --config configs/demo.toml --duration $(DEMO_DURATION) --out out/demo
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+typecheck: setup
+	$(BIN)/mypy
+
+unit: setup
+	$(BIN)/pytest -m "not soak"
+
+test: lint typecheck unit
+
+bench: setup
+	$(BIN)/hricell bench all --json out/bench.json
+
+soak: setup
+	$(BIN)/pytest -m soak
+
+clean:
+	rm -rf out recordings .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,134 @@
+"""What every bus implementation shares: typed publish, decoding subscriptions."""
+
+from __future__ import annotations
+
+import abc
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol, TypeVar
+
+import msgspec
+
+from bus.codec import Codec, encoding_for, schema_of_encoding
+from bus.keys import stream_key
+from bus.messages import Message
+from bus.rejects import RejectCounter
+
+__all__ = ["BaseBus", "MessageCallback", "RawCallback", "RawSample", "Subscription"]
+
+M = TypeVar("M", bound=Message)
+
+
+@dataclass(frozen=True, slots=True)
+class RawSample:
+    """A payload as it crossed the bus.
+
+    Attributes:
+        key: The concrete key it was published on.
+        payload: The bytes.
+        encoding: zenoh encoding string, e.g. ``application/json;hricell.Heartbeat``.
+        received_ns: Receiver's wall clock when it arrived (nanoseconds).
+    """
+
+    key: str
+    payload: bytes
+    encoding: str
+    received_ns: int
+
+
+class Subscription(Protocol):
+    """A live subscription; ``close()`` stops delivery."""
+
+    def close(self) -> None: ...
+
+
+MessageCallback = Callable[[str, M], None]
+RawCallback = Callable[[RawSample], None]
+
+
+class BaseBus(abc.ABC):
+    """Typed messaging on top of a raw put/subscribe transport.
+
+    Callbacks run on the transport's delivery thread and must be quick; the
+    service runtime hands messages to the service through bounded queues.
+
+    Args:
+        cell: The cell id (first chunk after ``hricell/`` in every key).
+        logger: Logger for rejected payloads and failing callbacks.
+    """
+
+    def __init__(self, cell: str, logger: logging.Logger | None = None) -> None:
+        self.cell = cell
+        self.logger = logger or logging.getLogger("hricell.bus")
+        self.codec = Codec()
+        self.rejects = RejectCounter(self.logger)
+        self._callback_errors = 0
+        self._lock = threading.Lock()
+
+    # --- transport, supplied by subclasses -------------------------------------------
+    @abc.abstractmethod
+    def publish_raw(self, key: str, payload: bytes, encoding: str) -> None:
+        """Publish bytes as they are (replay, bridges, fuzzing)."""
+
+    @abc.abstractmethod
+    def subscribe_raw(self, key_expr: str, callback: RawCallback) -> Subscription:
+        """Deliver every payload on keys matching ``key_expr``, undecoded."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Undeclare everything and close the session."""
+
+    # --- typed layer -----------------------------------------------------------------
+    def key(self, stream: str) -> str:
+        """The full key of ``stream`` in this bus's cell."""
+        return stream_key(self.cell, stream)
+
+    def publish(self, key: str, msg: Message) -> None:
+        """Encode and publish ``msg`` on ``key``."""
+        self.publish_raw(key, self.codec.encode(msg), encoding_for(type(msg)))
+
+    def subscribe(
+        self, key_expr: str, msg_type: type[M], callback: MessageCallback[M]
+    ) -> Subscription:
+        """Deliver decoded ``msg_type`` messages on keys matching ``key_expr``.
+
+        A payload that does not decode or validate is dropped, counted per key
+        in :attr:`rejects` and logged at most once per key per second; the
+        callback never sees it. An exception raised by the callback is logged
+        and counted, and delivery goes on.
+        """
+        expected = msg_type.SCHEMA
+        decode = self.codec.decode
+
+        def on_raw(sample: RawSample) -> None:
+            schema = schema_of_encoding(sample.encoding)
+            if schema and schema != expected:
+                self.rejects.reject(sample.key, f"schema {schema!r}, expected {expected!r}")
+                return
+            try:
+                msg = decode(sample.payload, msg_type)
+            except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                self.rejects.reject(sample.key, f"{expected}: {exc}")
+                return
+            try:
+                callback(sample.key, msg)
+            except Exception:
+                with self._lock:
+                    self._callback_errors += 1
+                self.logger.exception("callback for %s failed", sample.key)
+
+        return self.subscribe_raw(key_expr, on_raw)
+
+    @property
+    def callback_errors(self) -> int:
+        """How many times a subscriber callback raised."""
+        with self._lock:
+            return self._callback_errors
+
+    def __enter__(self) -> BaseBus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

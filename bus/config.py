@@ -1,0 +1,98 @@
+"""Bus configuration: how a process joins the cell's zenoh network."""
+
+from __future__ import annotations
+
+import json
+import re
+from typing import Annotated, Literal
+
+import msgspec
+
+__all__ = ["DEFAULT_ROUTER_ENDPOINT", "BusConfig", "validate_endpoint"]
+
+#: Where a single-host cell's router listens unless the config says otherwise.
+DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+
+_ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream)/[^\s]+$")
+
+
+def validate_endpoint(endpoint: str) -> None:
+    """Check the shape of a zenoh endpoint locator such as ``tcp/127.0.0.1:7447``.
+
+    Raises:
+        ValueError: The locator has no known protocol prefix.
+    """
+    if not _ENDPOINT_RE.match(endpoint):
+        raise ValueError(
+            f"endpoint {endpoint!r} is not a zenoh locator; "
+            "expected PROTO/ADDRESS with PROTO one of tcp, udp, tls, quic, unixsock-stream"
+        )
+
+
+class TlsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Paths of the PEM files a TLS link uses (mutual authentication)."""
+
+    root_ca_certificate: str
+    listen_certificate: str = ""
+    listen_private_key: str = ""
+    connect_certificate: str = ""
+    connect_private_key: str = ""
+    enable_mtls: bool = True
+
+
+class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How one process opens its zenoh session.
+
+    Attributes:
+        mode: ``peer`` (default; talks directly to other peers it learns of),
+            ``client`` (all traffic through a router) or ``router``.
+        connect: Endpoints to connect to, e.g. the host's router.
+        listen: Endpoints to listen on. Peers listen on an ephemeral loopback
+            port so that other peers on this machine can reach them directly.
+        multicast_scouting: Off by default: multicast discovery would send
+            traffic beyond loopback; cells name their endpoints instead.
+        gossip_scouting: Let peers learn of each other through routers.
+        queue_depth: Messages kept per subscribed key before the oldest is
+            dropped (services want fresh data, not a backlog).
+        tls: TLS material for ``tls/`` endpoints.
+    """
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    connect: tuple[str, ...] = (DEFAULT_ROUTER_ENDPOINT,)
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    multicast_scouting: bool = False
+    gossip_scouting: bool = True
+    queue_depth: Annotated[int, msgspec.Meta(ge=1, le=10_000)] = 4
+    tls: TlsConfig | None = None
+
+    def __post_init__(self) -> None:
+        for endpoint in (*self.connect, *self.listen):
+            validate_endpoint(endpoint)
+
+    def zenoh_json5(self) -> dict[str, str]:
+        """The zenoh config entries (path -> JSON5 value) this config sets."""
+        entries = {
+            "mode": json.dumps(self.mode),
+            "connect/endpoints": json.dumps(list(self.connect)),
+            "listen/endpoints": json.dumps(list(self.listen)),
+            "scouting/multicast/enabled": json.dumps(self.multicast_scouting),
+            "scouting/gossip/enabled": json.dumps(self.gossip_scouting),
+            # Keep the admin space and plugins off: nothing listens but the endpoints.
+            "adminspace/enabled": "false",
+        }
+        if self.tls is not None:
+            tls = {
+                "root_ca_certificate": self.tls.root_ca_certificate,
+                "enable_mtls": self.tls.enable_mtls,
+            }
+            for name in (
+                "listen_certificate",
+                "listen_private_key",
+                "connect_certificate",
+                "connect_private_key",
+            ):
+                value = getattr(self.tls, name)
+                if value:
+                    tls[name] = value
+            entries["transport/link/tls"] = json.dumps(tls)
+        return entries

@@ -1,0 +1,113 @@
+"""The key-expression scheme: ``hricell/<cell>/<stream>``.
+
+Every stream a service publishes is listed in :data:`STREAMS` with its message
+type, so schemas, recordings and documentation come from one table.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Literal
+
+from bus.messages import (
+    BenchPing,
+    CameraInfo,
+    CompressedImage,
+    HealthSummary,
+    Heartbeat,
+    JointState,
+    Message,
+    RawImage,
+    Skeletons,
+    SpeedOverride,
+)
+
+__all__ = [
+    "PREFIX",
+    "STREAMS",
+    "Priority",
+    "StreamSpec",
+    "cell_prefix",
+    "stream_key",
+    "stream_of",
+    "validate_name",
+]
+
+PREFIX = "hricell"
+
+#: Delivery priority, highest first. Safety traffic never queues behind images.
+Priority = Literal["real_time", "interactive", "data", "background"]
+
+_NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_\-]*$")
+
+
+def validate_name(kind: str, name: str) -> None:
+    """Check that a cell/camera/service name is one key chunk (``[a-z0-9_-]``).
+
+    Raises:
+        ValueError: The name contains characters a key expression cannot hold.
+    """
+    if not _NAME_RE.match(name):
+        raise ValueError(
+            f"{kind} {name!r} must be lower-case letters, digits, '_' or '-', "
+            "starting with a letter or digit"
+        )
+
+
+@dataclass(frozen=True)
+class StreamSpec:
+    """One stream of the scheme.
+
+    Attributes:
+        pattern: The stream part of the key, ``{name}`` marking a variable chunk.
+        msg_type: The message type published there.
+        priority: zenoh delivery priority.
+        description: What it carries.
+    """
+
+    pattern: str
+    msg_type: type[Message]
+    priority: Priority
+    description: str
+
+    def regex(self) -> re.Pattern[str]:
+        """A regex matching the stream part of a concrete key."""
+        return re.compile("^" + re.sub(r"\{[a-z_]+\}", r"[^/]+", self.pattern) + "$")
+
+
+STREAMS: tuple[StreamSpec, ...] = (
+    StreamSpec("camera/{camera}/depth", RawImage, "data", "depth image, 16UC1, mm, 0 = no data"),
+    StreamSpec("camera/{camera}/rgb", RawImage, "data", "colour image, rgb8"),
+    StreamSpec("camera/{camera}/rgb_jpeg", CompressedImage, "data", "colour image, JPEG"),
+    StreamSpec("camera/{camera}/camera_info", CameraInfo, "data", "intrinsics of a camera"),
+    StreamSpec("robot/joint_state", JointState, "interactive", "measured joint angles"),
+    StreamSpec("human/skeletons", Skeletons, "interactive", "tracked people"),
+    StreamSpec("safety/speed_override", SpeedOverride, "real_time", "allowed speed scale"),
+    StreamSpec("health/{service}", Heartbeat, "data", "a service's heartbeat"),
+    StreamSpec("monitor/health", HealthSummary, "data", "the cell's health summary"),
+    StreamSpec("bench/{name}", BenchPing, "real_time", "benchmark pings (hricell bench bus)"),
+)
+
+_COMPILED = tuple((spec, spec.regex()) for spec in STREAMS)
+
+
+def cell_prefix(cell: str) -> str:
+    """``hricell/<cell>``."""
+    return f"{PREFIX}/{cell}"
+
+
+def stream_key(cell: str, stream: str) -> str:
+    """The full key of ``stream`` in ``cell``, e.g. ``hricell/c1/robot/joint_state``."""
+    return f"{PREFIX}/{cell}/{stream}"
+
+
+def stream_of(key: str) -> StreamSpec | None:
+    """The :class:`StreamSpec` a concrete key belongs to, or ``None`` if unknown."""
+    parts = key.split("/", 2)
+    if len(parts) < 3 or parts[0] != PREFIX:
+        return None
+    for spec, rx in _COMPILED:
+        if rx.match(parts[2]):
+            return spec
+    return None

@@ -1,0 +1,140 @@
+"""MCAP writing: raw bus samples -> an MCAP file, one channel per key.
+
+Messages are stored as the exact JSON bytes that crossed the bus (message
+encoding ``json``), each channel with the JSON schema generated from its
+message type. Chunks are closed at least every ``flush_period_s`` so a killed
+writer loses at most that much.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import IO
+
+from mcap.writer import CompressionType, Writer
+
+from bus.base_bus import RawSample
+from bus.codec import all_json_schemas, schema_of_encoding
+from bus.errors import RecordingError
+
+__all__ = ["COMPRESSIONS", "PROFILE", "McapRecorder", "describe_metadata"]
+
+#: MCAP profile string of hricell recordings.
+PROFILE = "hricell"
+
+#: Chunk compressions by name.
+COMPRESSIONS = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
+
+
+class McapRecorder:
+    """Writes raw samples to an MCAP file.
+
+    Args:
+        path: Output file; its folder is created if needed.
+        flush_period_s: Longest time between chunk flushes, seconds.
+        metadata: Stored as the ``hricell`` metadata record.
+        compression: ``zstd``, ``lz4`` or ``none``.
+
+    Raises:
+        RecordingError: The file cannot be created.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        flush_period_s: float = 0.5,
+        metadata: dict[str, str] | None = None,
+        compression: str = "zstd",
+    ) -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise RecordingError(str(self.path), f"cannot create: {exc.strerror}") from None
+        self._writer = Writer(self._file, compression=COMPRESSIONS[compression])
+        self._writer.start(profile=PROFILE, library="hricell")
+        if metadata:
+            self._writer.add_metadata("hricell", metadata)
+        self._known_schemas = all_json_schemas()
+        self._schema_ids: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._sequence: dict[int, int] = {}
+        self._flush_period_ns = int(flush_period_s * 1e9)
+        self._last_flush_ns: int | None = None
+        self.messages_written = 0
+        self._closed = False
+
+    def _schema_id(self, schema: str) -> int:
+        if not schema:
+            return 0  # schemaless JSON
+        sid = self._schema_ids.get(schema)
+        if sid is None:
+            data = self._known_schemas.get(schema, b"")
+            sid = self._writer.register_schema(
+                name=schema, encoding="jsonschema" if data else "", data=data
+            )
+            self._schema_ids[schema] = sid
+        return sid
+
+    def _channel_id(self, key: str, encoding: str) -> int:
+        cid = self._channels.get((key, encoding))
+        if cid is None:
+            cid = self._writer.register_channel(
+                topic=key,
+                message_encoding="json",
+                schema_id=self._schema_id(schema_of_encoding(encoding)),
+                metadata={"zenoh_encoding": encoding},
+            )
+            self._channels[(key, encoding)] = cid
+            self._sequence[cid] = 0
+        return cid
+
+    def write(self, sample: RawSample) -> None:
+        """Append one sample; ``log_time`` is its receive time."""
+        cid = self._channel_id(sample.key, sample.encoding)
+        seq = self._sequence[cid]
+        self._sequence[cid] = seq + 1
+        self._writer.add_message(
+            channel_id=cid,
+            log_time=sample.received_ns,
+            publish_time=sample.received_ns,
+            data=sample.payload,
+            sequence=seq,
+        )
+        self.messages_written += 1
+
+    def maybe_flush(self, now_ns: int) -> bool:
+        """Close the current chunk if ``flush_period_s`` has passed; True if it flushed."""
+        if self._last_flush_ns is None:
+            self._last_flush_ns = now_ns
+        if now_ns - self._last_flush_ns < self._flush_period_ns:
+            return False
+        self._writer.flush()
+        self._last_flush_ns = now_ns
+        return True
+
+    def channels(self) -> dict[str, int]:
+        """Channel id per recorded key."""
+        return {key: cid for (key, _), cid in self._channels.items()}
+
+    def close(self) -> None:
+        """Write the summary section and close the file."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+
+def describe_metadata(values: dict[str, object]) -> dict[str, str]:
+    """MCAP metadata must be strings: JSON-encode anything that is not."""
+    return {k: v if isinstance(v, str) else json.dumps(v) for k, v in values.items()}

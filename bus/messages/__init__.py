@@ -1,0 +1,57 @@
+"""Typed, immutable bus messages (msgspec structs) and their schema registry."""
+
+from __future__ import annotations
+
+from bus.messages.base import FoxgloveTime, Message, Vec3, check_finite, check_len
+from bus.messages.bench import BenchPing
+from bus.messages.camera import IMAGE_ENCODINGS, CameraInfo, CompressedImage, RawImage
+from bus.messages.health import HealthSummary, Heartbeat, ServiceHealth
+from bus.messages.human import JOINT_NAMES, JointName, Person, SkeletonJoint, Skeletons
+from bus.messages.robot import JointState
+from bus.messages.safety import SpeedOverride
+
+__all__ = [
+    "ALL_MESSAGES",
+    "IMAGE_ENCODINGS",
+    "JOINT_NAMES",
+    "BenchPing",
+    "CameraInfo",
+    "CompressedImage",
+    "FoxgloveTime",
+    "HealthSummary",
+    "Heartbeat",
+    "JointName",
+    "JointState",
+    "Message",
+    "Person",
+    "RawImage",
+    "ServiceHealth",
+    "SkeletonJoint",
+    "Skeletons",
+    "SpeedOverride",
+    "Vec3",
+    "check_finite",
+    "check_len",
+    "message_type",
+]
+
+#: Every message type, by schema name.
+ALL_MESSAGES: dict[str, type[Message]] = {
+    t.SCHEMA: t
+    for t in (
+        Heartbeat,
+        HealthSummary,
+        JointState,
+        SpeedOverride,
+        RawImage,
+        CompressedImage,
+        CameraInfo,
+        Skeletons,
+        BenchPing,
+    )
+}
+
+
+def message_type(schema: str) -> type[Message] | None:
+    """The message type registered under ``schema`` (e.g. ``hricell.Heartbeat``)."""
+    return ALL_MESSAGES.get(schema)

@@ -1,0 +1,75 @@
+"""The base of every bus message: a stamped, framed, versioned, frozen struct."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Annotated, ClassVar, Literal
+
+import msgspec
+
+__all__ = [
+    "FoxgloveTime",
+    "Message",
+    "NonNegInt",
+    "Unit",
+    "Vec3",
+    "check_finite",
+    "check_len",
+]
+
+#: An integer that is never negative (stamps, counters, sizes).
+NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
+#: A float in [0, 1] (scales, confidences).
+Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+#: A 3-vector in metres (or m/s); exactly three numbers.
+Vec3 = tuple[float, float, float]
+
+
+def check_finite(field: str, values: Iterable[float]) -> None:
+    """Raise ``ValueError`` naming ``field`` if any value is NaN or infinite."""
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise ValueError(f"{field}[{i}] = {v!r} is not finite")
+
+
+def check_len(field: str, values: tuple[object, ...], expected: int, what: str) -> None:
+    """Raise ``ValueError`` if ``values`` does not have ``expected`` entries."""
+    if len(values) != expected:
+        raise ValueError(f"{field} has {len(values)} entries, expected {expected} ({what})")
+
+
+class Message(msgspec.Struct, frozen=True, kw_only=True):
+    """Fields every message carries.
+
+    Attributes:
+        stamp_ns: Sensor (or event) time in nanoseconds since the Unix epoch,
+            in the producer's clock. Cores take time from here, never from the
+            wall clock.
+        frame_id: Coordinate frame of any geometry in the message ("" if none).
+        schema_version: Version of this message's layout; a receiver rejects
+            versions it does not know.
+    """
+
+    #: Schema name used on the wire (zenoh encoding) and in recordings.
+    SCHEMA: ClassVar[str] = "hricell.Message"
+
+    stamp_ns: NonNegInt
+    frame_id: str = ""
+    schema_version: Literal[1] = 1
+
+
+class FoxgloveTime(msgspec.Struct, frozen=True):
+    """Foxglove's ``{sec, nsec}`` time, kept beside ``stamp_ns`` so Foxglove reads images."""
+
+    sec: NonNegInt
+    nsec: Annotated[int, msgspec.Meta(ge=0, lt=1_000_000_000)]
+
+    @classmethod
+    def from_ns(cls, stamp_ns: int) -> FoxgloveTime:
+        """Split a nanosecond stamp into seconds and nanoseconds."""
+        return cls(sec=stamp_ns // 1_000_000_000, nsec=stamp_ns % 1_000_000_000)
+
+    def to_ns(self) -> int:
+        """The stamp in nanoseconds."""
+        return self.sec * 1_000_000_000 + self.nsec

@@ -1,0 +1,142 @@
+"""The bus on a real eclipse-zenoh 1.x session."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import zenoh
+
+from bus.base_bus import BaseBus, RawCallback, RawSample, Subscription
+from bus.config import BusConfig
+from bus.errors import BusError
+from bus.keys import Priority, stream_of
+
+__all__ = ["ZenohBus", "zenoh_config"]
+
+_PRIORITY: dict[Priority, zenoh.Priority] = {
+    "real_time": zenoh.Priority.REAL_TIME,
+    "interactive": zenoh.Priority.INTERACTIVE_HIGH,
+    "data": zenoh.Priority.DATA,
+    "background": zenoh.Priority.BACKGROUND,
+}
+
+
+def zenoh_config(config: BusConfig) -> zenoh.Config:
+    """Translate a :class:`BusConfig` into a ``zenoh.Config``."""
+    zc = zenoh.Config()
+    for path, value in config.zenoh_json5().items():
+        zc.insert_json5(path, value)
+    return zc
+
+
+class _ZenohSubscription:
+    def __init__(self, sub: Any) -> None:
+        self._sub = sub
+
+    def close(self) -> None:
+        if self._sub is not None:
+            try:
+                self._sub.undeclare()
+            except zenoh.ZError:
+                pass  # the session is already closed
+            self._sub = None
+
+
+class ZenohBus(BaseBus):
+    """A :class:`BaseBus` over one zenoh session.
+
+    Publishers are declared once per key (cheaper than ``session.put``), with
+    the priority of the key's stream: safety traffic is ``REAL_TIME`` and
+    ``express`` (sent at once, not batched), images are ``DATA`` and dropped
+    rather than queued under congestion.
+
+    Args:
+        config: How to join the network.
+        cell: The cell id.
+        logger: Logger for bus events.
+
+    Raises:
+        BusError: The session could not be opened (bad endpoint, port in use).
+    """
+
+    def __init__(self, config: BusConfig, cell: str, logger: logging.Logger | None = None) -> None:
+        super().__init__(cell, logger)
+        self.config = config
+        try:
+            self.session = zenoh.open(zenoh_config(config))
+        except zenoh.ZError as exc:
+            raise BusError(f"cannot open zenoh session ({config.mode}): {exc}") from None
+        self._publishers: dict[str, tuple[Any, str]] = {}
+        self._subs: list[_ZenohSubscription] = []
+        self._pub_lock = threading.Lock()
+        self._closed = False
+
+    def _publisher(self, key: str, encoding: str) -> tuple[Any, str]:
+        entry = self._publishers.get(key)
+        if entry is None:
+            with self._pub_lock:
+                entry = self._publishers.get(key)
+                if entry is None:
+                    spec = stream_of(key)
+                    priority: Priority = spec.priority if spec else "data"
+                    pub = self.session.declare_publisher(
+                        key,
+                        encoding=zenoh.Encoding(encoding),
+                        priority=_PRIORITY[priority],
+                        express=priority == "real_time",
+                        congestion_control=zenoh.CongestionControl.DROP,
+                    )
+                    entry = self._publishers[key] = (pub, encoding)
+        return entry
+
+    def publish_raw(self, key: str, payload: bytes, encoding: str) -> None:
+        """Publish ``payload`` on ``key`` with ``encoding``."""
+        if self._closed:
+            raise BusError(f"publish on {key} after the bus was closed")
+        pub, declared = self._publisher(key, encoding)
+        if declared == encoding:
+            pub.put(payload)
+        else:  # replay or a bridge publishing several schemas on one key
+            pub.put(payload, encoding=zenoh.Encoding(encoding))
+
+    def subscribe_raw(self, key_expr: str, callback: RawCallback) -> Subscription:
+        """Deliver every payload on keys matching ``key_expr``."""
+        if self._closed:
+            raise BusError(f"subscribe to {key_expr} after the bus was closed")
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(
+                RawSample(
+                    key=str(sample.key_expr),
+                    payload=sample.payload.to_bytes(),
+                    encoding=str(sample.encoding),
+                    received_ns=time.time_ns(),
+                )
+            )
+
+        sub = _ZenohSubscription(self.session.declare_subscriber(key_expr, on_sample))
+        self._subs.append(sub)
+        return sub
+
+    def peers(self) -> tuple[int, int]:
+        """How many (routers, peers) this session is connected to."""
+        info = self.session.info
+        return len(list(info.routers_zid())), len(list(info.peers_zid()))
+
+    def close(self) -> None:
+        """Undeclare subscribers and publishers, then close the session."""
+        if self._closed:
+            return
+        self._closed = True
+        for sub in self._subs:
+            sub.close()
+        for pub, _ in self._publishers.values():
+            try:
+                pub.undeclare()
+            except zenoh.ZError:
+                pass
+        self._publishers.clear()
+        self.session.close()

@@ -1,0 +1,46 @@
+"""Rigid transforms as 4x4 homogeneous matrices (``A_T_B`` maps B coordinates to A)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["apply_transform", "invert_transform", "make_transform", "rpy_to_matrix"]
+
+Array = NDArray[np.float64]
+
+
+def rpy_to_matrix(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Array:
+    """Rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (fixed-axis X-Y-Z, the ROS/URDF convention)."""
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
+    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def make_transform(rotation: Array, translation_m: Array) -> Array:
+    """A 4x4 transform from a 3x3 rotation and a translation in metres."""
+    t = np.eye(4)
+    t[:3, :3] = rotation
+    t[:3, 3] = translation_m
+    return t
+
+
+def invert_transform(a_t_b: Array) -> Array:
+    """``B_T_A`` from ``A_T_B`` (uses the rotation's transpose, no general inverse)."""
+    r = a_t_b[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = r.T
+    out[:3, 3] = -r.T @ a_t_b[:3, 3]
+    return out
+
+
+def apply_transform(a_t_b: Array, points_b: Array) -> Array:
+    """Map points (..., 3) from frame B into frame A."""
+    return points_b @ a_t_b[:3, :3].T + a_t_b[:3, 3]

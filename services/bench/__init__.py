@@ -1,0 +1,30 @@
+"""Benchmarks (``hricell bench``): each part measures figures beside a baseline in one run."""
+
+from __future__ import annotations
+
+import importlib
+
+from services.bench.framework import BenchReport, Goal, Metric, PartFn, machine_info, percentile
+
+__all__ = [
+    "PARTS",
+    "BenchReport",
+    "Goal",
+    "Metric",
+    "PartFn",
+    "load_part",
+    "machine_info",
+    "percentile",
+]
+
+#: Benchmark parts by name -> ``module:function``; later issues add theirs.
+PARTS: dict[str, str] = {
+    "bus": "services.bench.bus_bench:run",
+}
+
+
+def load_part(name: str) -> PartFn:
+    """The run function of benchmark part ``name``."""
+    module, _, fn = PARTS[name].partition(":")
+    part: PartFn = getattr(importlib.import_module(module), fn)
+    return part

@@ -1,0 +1,299 @@
+"""The cell configuration (``configs/cell.toml``): hosts, services, bus, launcher.
+
+Loaded once in ``main()`` and passed down. Every service table is validated
+against its kind's config type at load time, so a typo anywhere stops the
+launch before anything starts, with ``file:field: problem``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+from bus import BusConfig, ConfigError, convert_config, read_toml, validate_name
+from bus.config import validate_endpoint
+from services.registry import config_type_for, known_kinds
+
+__all__ = [
+    "CellConfig",
+    "CellSection",
+    "HostConfig",
+    "LauncherConfig",
+    "RestartPolicy",
+    "RouterConfig",
+    "ServiceInstance",
+    "cell_config_from_data",
+    "load_cell_config",
+    "router_instance_name",
+]
+
+PositiveFloat = Annotated[float, msgspec.Meta(gt=0.0)]
+
+
+class _Strict(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    pass
+
+
+class CellSection(_Strict, frozen=True, kw_only=True):
+    """``[cell]``: the cell's identity."""
+
+    id: str
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        validate_name("cell id", self.id)
+
+
+class RouterConfig(_Strict, frozen=True, kw_only=True):
+    """``[hosts.router]``: the zenoh router a host runs for its services.
+
+    Attributes:
+        listen: Endpoints the router listens on (its services connect here).
+        connect: Other hosts' routers to link with.
+    """
+
+    listen: tuple[str, ...]
+    connect: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.listen:
+            raise ValueError("router.listen is empty; a router needs at least one endpoint")
+        for endpoint in (*self.listen, *self.connect):
+            validate_endpoint(endpoint)
+
+
+class HostConfig(_Strict, frozen=True, kw_only=True):
+    """``[[hosts]]``: one machine of the cell and the services it runs.
+
+    Attributes:
+        name: Host name used with ``hricell launch --host``.
+        services: Service instance names (keys of ``[services.*]``) it runs.
+        router: The router it runs, if any.
+        bus: How its services join the bus; by default they are peers that
+            connect to the host's router (or to the cell's ``[bus]``).
+    """
+
+    name: str
+    services: tuple[str, ...] = ()
+    router: RouterConfig | None = None
+    bus: BusConfig | None = None
+
+    def __post_init__(self) -> None:
+        validate_name("host name", self.name)
+
+
+class RestartPolicy(_Strict, frozen=True, kw_only=True):
+    """When and how fast the launcher restarts a service that exited.
+
+    Attributes:
+        policy: ``on-failure`` (non-zero exit or signal), ``always`` or ``never``.
+        backoff_initial_s: Delay before the first restart.
+        backoff_factor: Each further restart waits this much longer.
+        backoff_max_s: Longest wait between restarts.
+        reset_after_s: A process that ran this long resets the backoff.
+    """
+
+    policy: Literal["on-failure", "always", "never"] = "on-failure"
+    backoff_initial_s: PositiveFloat = 0.5
+    backoff_factor: Annotated[float, msgspec.Meta(ge=1.0)] = 2.0
+    backoff_max_s: PositiveFloat = 10.0
+    reset_after_s: PositiveFloat = 30.0
+
+
+class LauncherConfig(_Strict, frozen=True, kw_only=True):
+    """``[launcher]``: defaults for every service the launcher starts.
+
+    Attributes:
+        restart: Default restart policy.
+        heartbeat_period_s: How often services publish ``health/<name>``.
+        stop_timeout_s: Grace time after SIGTERM before SIGKILL.
+    """
+
+    restart: RestartPolicy = RestartPolicy()
+    heartbeat_period_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5
+    stop_timeout_s: PositiveFloat = 5.0
+
+
+class ServiceInstance(msgspec.Struct, frozen=True, kw_only=True):
+    """One ``[services.<name>]`` table after validation.
+
+    Attributes:
+        name: Instance name (the table's key); names its health key.
+        kind: Which service implementation runs (defaults to ``name``).
+        restart: Its restart policy (the launcher's default if not given).
+        safety_critical: The launcher logs why whenever it restarts such a
+            service; the robot side stays stopped until it is back.
+        settings: The kind's own validated config object.
+    """
+
+    name: str
+    kind: str
+    restart: RestartPolicy
+    safety_critical: bool
+    settings: Any
+
+
+class CellConfig(msgspec.Struct, frozen=True, kw_only=True):
+    """The whole cell. Build with :func:`load_cell_config`.
+
+    Attributes:
+        path: The file it came from.
+        cell: Identity.
+        bus: Default bus settings.
+        hosts: The hosts, in file order.
+        services: Every service instance, by name.
+        launcher: Launcher defaults.
+    """
+
+    path: str
+    cell: CellSection
+    bus: BusConfig
+    hosts: tuple[HostConfig, ...]
+    services: dict[str, ServiceInstance]
+    launcher: LauncherConfig
+
+    def host(self, name: str) -> HostConfig:
+        """The host called ``name``.
+
+        Raises:
+            ConfigError: No such host.
+        """
+        for h in self.hosts:
+            if h.name == name:
+                return h
+        allowed = ", ".join(h.name for h in self.hosts)
+        raise ConfigError(self.path, "hosts", f"no host named {name!r}; hosts are: {allowed}")
+
+    def host_of(self, service: str) -> HostConfig:
+        """The host that runs ``service`` (the first one listing it)."""
+        for h in self.hosts:
+            if service in h.services:
+                return h
+        raise ConfigError(self.path, "hosts", f"no host runs service {service!r}")
+
+    def service(self, name: str) -> ServiceInstance:
+        """The service instance called ``name``.
+
+        Raises:
+            ConfigError: No such instance.
+        """
+        try:
+            return self.services[name]
+        except KeyError:
+            allowed = ", ".join(sorted(self.services))
+            raise ConfigError(
+                self.path, "services", f"no service named {name!r}; services are: {allowed}"
+            ) from None
+
+    def host_services(self, host: HostConfig) -> tuple[str, ...]:
+        """Instances the launcher starts on ``host``: its router first, then its services."""
+        router = (router_instance_name(host.name),) if host.router is not None else ()
+        return router + tuple(s for s in host.services if s not in router)
+
+    def bus_for(self, host: HostConfig) -> BusConfig:
+        """How services on ``host`` join the bus."""
+        if host.bus is not None:
+            return host.bus
+        if host.router is not None:
+            return msgspec.structs.replace(self.bus, connect=host.router.listen)
+        return self.bus
+
+
+class _FileLayout(_Strict, frozen=True, kw_only=True):
+    cell: CellSection
+    bus: BusConfig = BusConfig()
+    hosts: tuple[HostConfig, ...]
+    services: dict[str, dict[str, Any]] = {}
+    launcher: LauncherConfig = LauncherConfig()
+
+
+_GENERIC_KEYS = ("kind", "restart", "safety_critical")
+
+
+def router_instance_name(host: str) -> str:
+    """The implicit service instance of ``host``'s router (``router_<host>``)."""
+    return f"router_{host}"
+
+
+def _service_instance(
+    name: str, table: dict[str, Any], launcher: LauncherConfig, file: str
+) -> ServiceInstance:
+    field = f"services.{name}"
+    try:
+        validate_name("service name", name)
+    except ValueError as exc:
+        raise ConfigError(file, field, str(exc)) from None
+    settings_table = {k: v for k, v in table.items() if k not in _GENERIC_KEYS}
+    kind = table.get("kind", name)
+    if not isinstance(kind, str) or kind not in known_kinds():
+        raise ConfigError(
+            file,
+            f"{field}.kind",
+            f"unknown service kind {kind!r}; known kinds: {', '.join(known_kinds())}",
+        )
+    restart = launcher.restart
+    if "restart" in table:
+        restart = convert_config(
+            table["restart"], RestartPolicy, file=file, prefix=f"{field}.restart"
+        )
+    safety_critical = table.get("safety_critical", kind == "safety_supervisor")
+    if not isinstance(safety_critical, bool):
+        raise ConfigError(file, f"{field}.safety_critical", "expected true or false")
+    settings = convert_config(settings_table, config_type_for(kind), file=file, prefix=field)
+    return ServiceInstance(
+        name=name, kind=kind, restart=restart, safety_critical=safety_critical, settings=settings
+    )
+
+
+def cell_config_from_data(data: dict[str, Any], file: str) -> CellConfig:
+    """Validate parsed TOML into a :class:`CellConfig` (see :func:`load_cell_config`)."""
+    layout = convert_config(data, _FileLayout, file=file)
+    services = {
+        name: _service_instance(name, table, layout.launcher, file)
+        for name, table in layout.services.items()
+    }
+    if not layout.hosts:
+        raise ConfigError(file, "hosts", "no hosts; a cell needs at least one [[hosts]] table")
+    seen_hosts: set[str] = set()
+    for i, host in enumerate(layout.hosts):
+        if host.name in seen_hosts:
+            raise ConfigError(file, f"hosts[{i}].name", f"host {host.name!r} is listed twice")
+        seen_hosts.add(host.name)
+        for j, svc in enumerate(host.services):
+            if svc not in services:
+                allowed = ", ".join(sorted(services)) or "(none defined)"
+                raise ConfigError(
+                    file,
+                    f"hosts[{i}].services[{j}]",
+                    f"no [services.{svc}] table; defined services: {allowed}",
+                )
+    for host in layout.hosts:
+        name = router_instance_name(host.name)
+        if host.router is not None and name not in services:
+            services[name] = ServiceInstance(
+                name=name,
+                kind="router",
+                restart=RestartPolicy(policy="always"),
+                safety_critical=False,
+                settings=config_type_for("router")(),
+            )
+    return CellConfig(
+        path=file,
+        cell=layout.cell,
+        bus=layout.bus,
+        hosts=layout.hosts,
+        services=services,
+        launcher=layout.launcher,
+    )
+
+
+def load_cell_config(path: str | Path) -> CellConfig:
+    """Load and validate a cell config file.
+
+    Raises:
+        ConfigError: Anything is missing, unknown or invalid; the message is
+            ``file:field: problem``.
+    """
+    return cell_config_from_data(read_toml(path), str(path))

@@ -1,0 +1,255 @@
+"""The ``hricell`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from bus import DEFAULT_ROUTER_ENDPOINT, BusConfig, HricellError, ZenohBus, all_json_schemas
+from bus.mcap_reader import RecordingReader
+
+__all__ = ["build_parser", "main", "run_module_main"]
+
+log = logging.getLogger("hricell.cli")
+
+
+def _add_bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="cell config; the bus and cell id come from it")
+    p.add_argument("--host", help="host of the config whose bus to join (default: the first)")
+    p.add_argument("--cell", default="cell1", help="cell id when no --config is given")
+    p.add_argument(
+        "--connect",
+        nargs="*",
+        default=[DEFAULT_ROUTER_ENDPOINT],
+        help="endpoints to connect to when no --config is given",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="hricell",
+        description="Human-robot collaborative work cell services on a zenoh bus.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("launch", help="start a host's services and keep them running")
+    p.add_argument("--config", required=True, help="cell config (TOML)")
+    p.add_argument("--host", required=True, help="host name from the config, or 'all'")
+    p.add_argument("--duration", type=float, help="stop everything after this many seconds")
+    p.add_argument("--log-dir", type=Path, help="write each service's log to DIR/NAME.log")
+
+    p = sub.add_parser("run", help="run one service in this process")
+    p.add_argument("service", help="service instance name from the config")
+    p.add_argument("--config", required=True, help="cell config (TOML)")
+    p.add_argument("--host", help="host it runs on (default: the host listing it)")
+
+    p = sub.add_parser("record", help="record bus traffic to an MCAP file")
+    p.add_argument("--out", required=True, type=Path, help="MCAP file to write")
+    p.add_argument("--keys", nargs="*", default=[], help="key expressions (default: the cell)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    _add_bus_args(p)
+
+    p = sub.add_parser("replay", help="republish an MCAP recording with its timing")
+    p.add_argument("file", type=Path)
+    p.add_argument("--rate", type=float, default=1.0, help="1 = recorded timing, 0 = flat out")
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--keys", nargs="*", default=[], help="key expressions to replay")
+    p.add_argument(
+        "--include-health",
+        action="store_true",
+        help="also replay recorded heartbeats and health summaries",
+    )
+    _add_bus_args(p)
+
+    p = sub.add_parser("info", help="summarise an MCAP recording (and report damage)")
+    p.add_argument("file", type=Path)
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+    p = sub.add_parser("schemas", help="write the JSON schema of every message")
+    p.add_argument("--out", type=Path, required=True, help="directory")
+
+    p = sub.add_parser("bench", help="run benchmarks (parts: bus, ... or 'all')")
+    p.add_argument("parts", nargs="*", default=["all"])
+    p.add_argument("--quick", action="store_true", help="short runs for a smoke test")
+    p.add_argument("--json", type=Path, help="write the metrics here")
+
+    p = sub.add_parser("demo", help="run the demo cell and summarise its recording")
+    p.add_argument("--config", default="configs/demo.toml")
+    p.add_argument("--duration", type=float, default=20.0, help="seconds of cell time")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    return parser
+
+
+def _bus_from_args(args: argparse.Namespace) -> tuple[BusConfig, str, str]:
+    """(bus config, cell id, host name) for record/replay."""
+    if args.config:
+        from services.cellconfig import load_cell_config
+
+        cell = load_cell_config(args.config)
+        host = cell.host(args.host) if args.host else cell.hosts[0]
+        return cell.bus_for(host), cell.cell.id, host.name
+    return BusConfig(connect=tuple(args.connect)), args.cell, "local"
+
+
+def _run_standalone(
+    kind: str, settings: Any, args: argparse.Namespace, duration: float | None
+) -> int:
+    """Run a node of ``kind`` outside a launcher (``hricell record`` / ``replay``)."""
+    from services.registry import node_class_for
+    from services.runtime import ServiceContext, install_stop_handlers, setup_logging
+
+    bus_config, cell_id, host = _bus_from_args(args)
+    logger = setup_logging(kind, host)
+    bus = ZenohBus(bus_config, cell_id, logger=logger)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    if duration is not None:
+        threading.Timer(duration, stop.set).start()
+    try:
+        ctx = ServiceContext(
+            cell_id=cell_id, instance=kind, kind=kind, host=host, settings=settings, logger=logger
+        )
+        node_class_for(kind)(ctx, bus).run(stop)
+    finally:
+        stop.set()
+        bus.close()
+    return 0
+
+
+def _cmd_launch(args: argparse.Namespace) -> int:
+    from services.cellconfig import load_cell_config
+    from services.launcher import Launcher
+    from services.runtime import install_stop_handlers, setup_logging
+
+    logger = setup_logging("launcher", args.host)
+    cell = load_cell_config(args.config)
+    hosts = list(cell.hosts) if args.host == "all" else [cell.host(args.host)]
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    return Launcher(cell, hosts, logger, log_dir=args.log_dir).run(stop, args.duration)
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from services.recorder import RecorderSettings
+
+    if args.out.exists() and not args.force:
+        print(f"hricell record: {args.out} exists; use --force to overwrite", file=sys.stderr)
+        return 2
+    settings = RecorderSettings(out=str(args.out.resolve()), keys=tuple(args.keys), overwrite=True)
+    return _run_standalone("recorder", settings, args, args.duration)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from services.replay import DEFAULT_EXCLUDE, ReplaySettings
+
+    settings = ReplaySettings(
+        file=str(args.file.resolve()),
+        rate=args.rate,
+        loop=args.loop,
+        keys=tuple(args.keys),
+        exclude=() if args.include_health else DEFAULT_EXCLUDE,
+    )
+    return _run_standalone("replay", settings, args, None)
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    s = RecordingReader(args.file).summarize()
+    if args.json:
+        print(json.dumps(s.__dict__ | {"duration_s": s.duration_s}, indent=2))
+    else:
+        print(f"{s.path}: {s.messages} messages over {s.duration_s:.2f} s, indexed={s.indexed}")
+        for key in sorted(s.per_key):
+            print(f"  {key:<50} {s.per_key[key]:>8}  {s.schemas[key]}")
+        if s.damage:
+            print(f"  DAMAGED: {s.damage}")
+    return 1 if s.damage else 0
+
+
+def _cmd_schemas(args: argparse.Namespace) -> int:
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, data in all_json_schemas().items():
+        (args.out / f"{name}.json").write_bytes(data)
+    print(f"wrote {len(all_json_schemas())} schemas to {args.out}")
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from services.bench import PARTS, BenchReport, load_part
+
+    parts = list(PARTS) if args.parts == ["all"] else args.parts
+    unknown = [p for p in parts if p not in PARTS]
+    if unknown:
+        print(
+            f"hricell bench: unknown part(s) {', '.join(unknown)}; parts: {', '.join(PARTS)}",
+            file=sys.stderr,
+        )
+        return 2
+    report = BenchReport()
+    for part in parts:
+        print(f"running bench part {part} ...", file=sys.stderr, flush=True)
+        load_part(part)(report, args.quick)
+    print(report.table())
+    if args.json:
+        report.write_json(args.json)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from services.demo import run_demo
+
+    return run_demo(Path(args.config), args.duration, args.out)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from services.runtime import run_service
+
+    return run_service(args.config, args.service, args.host)
+
+
+_COMMANDS = {
+    "launch": _cmd_launch,
+    "run": _cmd_run,
+    "record": _cmd_record,
+    "replay": _cmd_replay,
+    "info": _cmd_info,
+    "schemas": _cmd_schemas,
+    "bench": _cmd_bench,
+    "demo": _cmd_demo,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``hricell`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return _COMMANDS[args.command](args)
+    except HricellError as exc:
+        print(f"hricell {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+def run_module_main(kind: str, argv: Sequence[str] | None = None) -> int:
+    """``python -m services.<kind> --config FILE [--name INSTANCE] [--host HOST]``."""
+    from services.runtime import run_service
+
+    parser = argparse.ArgumentParser(prog=f"python -m services.{kind}")
+    parser.add_argument("--config", required=True)
+    parser.add_argument("--name", default=kind, help="service instance name")
+    parser.add_argument("--host")
+    args = parser.parse_args(argv)
+    return run_service(args.config, args.name, args.host)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,52 @@
+"""Recorder settings; the writing itself is :class:`bus.mcap_writer.McapRecorder`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import msgspec
+
+from bus.mcap_writer import COMPRESSIONS
+
+__all__ = ["RecorderSettings", "free_path"]
+
+
+class RecorderSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """``[services.<recorder>]``.
+
+    Attributes:
+        out: Output file (relative to the config file's folder).
+        keys: Key expressions to record; empty means all of the cell.
+        flush_period_s: Longest time between two chunk flushes.
+        queue_depth: Samples buffered per key before the oldest is dropped.
+        compression: Chunk compression.
+        overwrite: Replace an existing file. Off by default: a restarted
+            recorder writes ``NAME.1.mcap`` (and so on) beside the old file,
+            so a crash never loses the recording made before it.
+    """
+
+    out: str
+    keys: tuple[str, ...] = ()
+    flush_period_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.5
+    queue_depth: Annotated[int, msgspec.Meta(ge=1)] = 512
+    compression: str = "zstd"
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        if self.compression not in COMPRESSIONS:
+            raise ValueError(
+                f"compression = {self.compression!r}; allowed: {', '.join(COMPRESSIONS)}"
+            )
+
+
+def free_path(path: Path, overwrite: bool) -> Path:
+    """``path``, or ``stem.N.suffix`` with the smallest free N if it exists and must be kept."""
+    if overwrite or not path.exists():
+        return path
+    n = 1
+    while True:
+        candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
+        if not candidate.exists():
+            return candidate
+        n += 1

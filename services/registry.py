@@ -1,0 +1,97 @@
+"""Which service kinds exist, where their config type and node live.
+
+Modules are named as strings and imported only when needed, so loading a cell
+config does not import every service's dependencies.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["KINDS", "Kind", "config_type_for", "kind", "known_kinds", "node_class_for"]
+
+
+@dataclass(frozen=True)
+class Kind:
+    """A service implementation.
+
+    Attributes:
+        name: The kind's name (``kind = ...`` in a service table).
+        config: ``module:Type`` of its settings struct.
+        node: ``module:Class`` of its node.
+        description: One line for ``hricell run --help``.
+        router: The process's session is the host's zenoh router.
+    """
+
+    name: str
+    config: str
+    node: str
+    description: str
+    router: bool = False
+
+
+KINDS: dict[str, Kind] = {
+    k.name: k
+    for k in (
+        Kind(
+            "router",
+            "services.router.node:RouterSettings",
+            "services.router.node:RouterNode",
+            "the host's zenoh router (started first by the launcher)",
+            router=True,
+        ),
+        Kind(
+            "health_monitor",
+            "services.health_monitor.core:HealthMonitorSettings",
+            "services.health_monitor.node:HealthMonitorNode",
+            "aggregates heartbeats into monitor/health",
+        ),
+        Kind(
+            "recorder",
+            "services.recorder.core:RecorderSettings",
+            "services.recorder.node:RecorderNode",
+            "records bus traffic to MCAP",
+        ),
+        Kind(
+            "replay",
+            "services.replay.core:ReplaySettings",
+            "services.replay.node:ReplayNode",
+            "republishes an MCAP recording with its original timing",
+        ),
+        Kind(
+            "skeleton_player",
+            "services.skeleton_player.core:SkeletonPlayerSettings",
+            "services.skeleton_player.node:SkeletonPlayerNode",
+            "publishes a recorded Kinect skeleton stream as human/skeletons",
+        ),
+    )
+}
+
+
+def known_kinds() -> tuple[str, ...]:
+    """Names of every service kind, sorted."""
+    return tuple(sorted(KINDS))
+
+
+def kind(name: str) -> Kind:
+    """The :class:`Kind` called ``name`` (``KeyError`` if unknown)."""
+    return KINDS[name]
+
+
+def _load(ref: str) -> Any:
+    module, _, attr = ref.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def config_type_for(name: str) -> type[Any]:
+    """The settings struct of kind ``name``."""
+    t: type[Any] = _load(KINDS[name].config)
+    return t
+
+
+def node_class_for(name: str) -> type[Any]:
+    """The node class of kind ``name``."""
+    t: type[Any] = _load(KINDS[name].node)
+    return t

@@ -1,0 +1,5 @@
+"""The per-host zenoh router service."""
+
+from services.router.node import RouterNode, RouterSettings
+
+__all__ = ["RouterNode", "RouterSettings"]

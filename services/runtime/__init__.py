@@ -1,0 +1,21 @@
+"""The service runtime: nodes, their loop, logging and process entry."""
+
+from __future__ import annotations
+
+from services.runtime.inbox import Inbox
+from services.runtime.logs import JsonFormatter, setup_logging
+from services.runtime.node import HeartbeatSource, Node, Outputs, Pacer, ServiceContext
+from services.runtime.process import install_stop_handlers, run_service
+
+__all__ = [
+    "HeartbeatSource",
+    "Inbox",
+    "JsonFormatter",
+    "Node",
+    "Outputs",
+    "Pacer",
+    "ServiceContext",
+    "install_stop_handlers",
+    "run_service",
+    "setup_logging",
+]

@@ -1,0 +1,109 @@
+"""Running one service as its own OS process: ``hricell run SERVICE``."""
+
+from __future__ import annotations
+
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+
+import msgspec
+
+from bus import BusConfig, HricellError, ZenohBus
+from services.cellconfig import CellConfig, HostConfig, load_cell_config
+from services.registry import KINDS, node_class_for
+from services.runtime.logs import setup_logging
+from services.runtime.node import Node, ServiceContext
+
+__all__ = ["install_stop_handlers", "resolve_host", "run_service"]
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """Set ``stop`` on SIGINT and SIGTERM (a second signal exits at once)."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if stop.is_set():
+            sys.exit(128 + signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def resolve_host(cell: CellConfig, instance: str, host: str | None) -> HostConfig:
+    """The host a service runs on: the one named, else the one listing it."""
+    if host is not None:
+        return cell.host(host)
+    return cell.host_of(instance)
+
+
+def bus_config_for(cell: CellConfig, kind: str, host: HostConfig) -> BusConfig:
+    """The session a service of ``kind`` opens on ``host``."""
+    if KINDS[kind].router:
+        if host.router is None:
+            raise HricellError(
+                f"{cell.path}:hosts.{host.name}.router: host runs a router service "
+                "but has no [hosts.router] table"
+            )
+        return msgspec.structs.replace(
+            cell.bus, mode="router", listen=host.router.listen, connect=host.router.connect
+        )
+    return cell.bus_for(host)
+
+
+def build_node(cell: CellConfig, instance: str, host: HostConfig, bus: ZenohBus) -> Node:
+    """Construct the node of ``instance`` on ``bus``."""
+    svc = cell.service(instance)
+    logger = logging.getLogger(f"hricell.{instance}")
+    ctx = ServiceContext(
+        cell_id=cell.cell.id,
+        instance=instance,
+        kind=svc.kind,
+        host=host.name,
+        settings=svc.settings,
+        heartbeat_period_s=cell.launcher.heartbeat_period_s,
+        queue_depth=cell.bus.queue_depth,
+        config_dir=Path(cell.path).resolve().parent,
+        logger=logger,
+    )
+    node: Node = node_class_for(svc.kind)(ctx, bus)
+    return node
+
+
+def run_service(config_path: str, instance: str, host_name: str | None = None) -> int:
+    """Run ``instance`` from the cell config until SIGINT/SIGTERM.
+
+    Returns:
+        The process exit code: 0 on a clean stop, 2 on a config error, 1 if
+        the service failed.
+    """
+    setup_logging(instance, host_name or "-")
+    log = logging.getLogger(f"hricell.{instance}")
+    try:
+        cell = load_cell_config(config_path)
+        host = resolve_host(cell, instance, host_name)
+        setup_logging(instance, host.name)
+        svc = cell.service(instance)
+        bus = ZenohBus(bus_config_for(cell, svc.kind, host), cell.cell.id, logger=log)
+    except HricellError as exc:
+        log.error("%s", exc)
+        print(f"hricell run: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    try:
+        node = build_node(cell, instance, host, bus)
+        log.info("started", extra={"kind": svc.kind})
+        node.run(stop)
+    except HricellError as exc:
+        log.error("%s", exc)
+        return 1
+    except Exception:
+        log.exception("service failed")
+        return 1
+    finally:
+        bus.close()
+    log.info("stopped")
+    return 0

@@ -1,0 +1,53 @@
+"""Skeleton player node: publishes the recording on ``human/skeletons`` in real time."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from bus import BaseBus
+from services.runtime.node import HeartbeatSource, Node, Pacer, ServiceContext
+from services.skeleton_player.core import SkeletonPlayerCore, SkeletonPlayerSettings
+from sim.kinect_recordings import load_skeleton_recording
+
+__all__ = ["SkeletonPlayerNode"]
+
+
+class SkeletonPlayerNode(Node):
+    """Plays a recorded person as if a skeleton tracker saw them now.
+
+    Each frame is stamped with the wall clock at the start of playback plus its
+    recorded offset (divided by ``rate``), so consumers see live sensor stamps
+    with the recording's jitter.
+    """
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        self.settings: SkeletonPlayerSettings = ctx.settings
+        self.core = SkeletonPlayerCore(
+            load_skeleton_recording(ctx.resolve(self.settings.file)), self.settings
+        )
+        self.key = bus.key("human/skeletons")
+        self.published = 0
+
+    def run(self, stop: threading.Event) -> None:
+        heart = HeartbeatSource(self.ctx, self.bus, None)
+        pacer = Pacer(self.settings.rate, idle=heart.maybe_beat)
+        try:
+            while not stop.is_set():
+                pacer.restart()
+                start_ns = time.time_ns()
+                for i in range(len(self.core)):
+                    offset = self.core.offset_ns(i)
+                    if not pacer.wait(offset, stop):
+                        break
+                    stamp_ns = start_ns + (
+                        int(offset / self.settings.rate) if self.settings.rate else offset
+                    )
+                    self.bus.publish(self.key, self.core.message(i, stamp_ns))
+                    self.published += 1
+                if not self.settings.loop:
+                    break
+            self.log.info("playback finished", extra={"published": self.published})
+        finally:
+            heart.beat("stopping", "")

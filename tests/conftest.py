@@ -1,0 +1,138 @@
+"""Shared fixtures: paths, the real data folder, free ports, cell configs, bus clients."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from bus import BusConfig, ZenohBus
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
+
+
+@pytest.fixture
+def repo_root() -> Path:
+    return REPO_ROOT
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    """../shared/data beside the repository; tests that need it skip without it."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"real data folder {SHARED_DATA} is absent (it sits beside the repository)")
+    return SHARED_DATA
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@pytest.fixture
+def port() -> int:
+    return free_port()
+
+
+@pytest.fixture
+def write_config(tmp_path: Path) -> Callable[[str, str], Path]:
+    """Write a TOML config (dedented) into the test's folder; returns its path."""
+
+    def write(text: str, name: str = "cell.toml") -> Path:
+        p = tmp_path / name
+        p.write_text(textwrap.dedent(text))
+        return p
+
+    return write
+
+
+@pytest.fixture
+def client_bus() -> Iterator[Callable[..., ZenohBus]]:
+    """Open ZenohBus sessions connected to an endpoint; closed after the test."""
+    opened: list[ZenohBus] = []
+
+    def open_bus(cell: str, endpoint: str, mode: str = "peer") -> ZenohBus:
+        b = ZenohBus(BusConfig(mode=mode, connect=(endpoint,), listen=()), cell)  # type: ignore[arg-type]
+        opened.append(b)
+        return b
+
+    yield open_bus
+    for b in opened:
+        b.close()
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    """Poll ``predicate`` until true; fail the test naming ``what`` otherwise."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def hricell(*args: str, **kw: object) -> subprocess.Popen[bytes]:
+    """Start ``hricell ARGS`` as a separate process (the console script's module)."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "services.cli", *args],
+        cwd=REPO_ROOT,
+        **kw,  # type: ignore[call-overload]
+    )
+
+
+def write_kinect_v1(path: Path, frames: int = 300, dt_us: int = 33_333) -> Path:
+    """A synthetic MSRC-12-layout skeleton file: a person at 2.5 m raising an arm.
+
+    The first 5 frames have no skeleton (all zeros), as in the real recordings.
+    """
+    import math
+
+    from sim import KINECT_V1_JOINTS
+
+    base = {
+        "spine_base": (0.0, 0.0),
+        "spine_mid": (0.0, 0.1),
+        "spine_shoulder": (0.0, 0.45),
+        "head": (0.0, 0.62),
+        "shoulder_left": (-0.18, 0.4),
+        "elbow_left": (-0.22, 0.15),
+        "wrist_left": (-0.24, -0.05),
+        "hand_left": (-0.25, -0.12),
+        "shoulder_right": (0.18, 0.4),
+        "elbow_right": (0.22, 0.15),
+        "wrist_right": (0.24, -0.05),
+        "hand_right": (0.25, -0.12),
+        "hip_left": (-0.1, -0.05),
+        "knee_left": (-0.1, -0.5),
+        "ankle_left": (-0.1, -0.9),
+        "foot_left": (-0.1, -0.95),
+        "hip_right": (0.1, -0.05),
+        "knee_right": (0.1, -0.5),
+        "ankle_right": (0.1, -0.9),
+        "foot_right": (0.1, -0.95),
+    }
+    lines = []
+    for i in range(frames):
+        t = 600_000_000 + i * dt_us
+        if i < 5:
+            lines.append(" ".join([str(t)] + ["0"] * 80))
+            continue
+        lift = 0.5 * (1 - math.cos(2 * math.pi * i / 90))
+        vals = [str(t)]
+        for name in KINECT_V1_JOINTS:
+            x, y = base[name]
+            if name in ("wrist_right", "hand_right", "elbow_right"):
+                y += lift * (0.9 if name != "elbow_right" else 0.4)
+            vals += [f"{x:.6f}", f"{y:.6f}", f"{2.5:.6f}", "1.000000"]
+        lines.append(" ".join(vals))
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,114 @@
+"""Cell config: the shipped configs load; every mistake is reported as file:field: problem."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from bus import ConfigError
+from services.cellconfig import load_cell_config, router_instance_name
+
+GOOD = """
+[cell]
+id = "c1"
+
+[[hosts]]
+name = "a"
+services = ["mon"]
+
+[hosts.router]
+listen = ["tcp/127.0.0.1:17000"]
+
+[services.mon]
+kind = "health_monitor"
+expect = ["x"]
+"""
+
+
+def test_shipped_configs_load(repo_root: Path) -> None:
+    for name in ("cell.toml", "demo.toml"):
+        cell = load_cell_config(repo_root / "configs" / name)
+        for host in cell.hosts:
+            for svc in cell.host_services(host):
+                assert cell.service(svc).kind
+
+
+def test_router_is_implicit_and_first(write_config: Callable[..., Path]) -> None:
+    cell = load_cell_config(write_config(GOOD))
+    host = cell.host("a")
+    assert cell.host_services(host) == (router_instance_name("a"), "mon")
+    assert cell.bus_for(host).connect == ("tcp/127.0.0.1:17000",)
+    assert cell.service("mon").settings.expect == ("x",)
+
+
+@pytest.mark.parametrize(
+    ("edit", "field", "words"),
+    [
+        (lambda t: t.replace('id = "c1"', "id = 5"), "cell.id", "Expected `str`"),
+        (lambda t: t.replace('id = "c1"', 'id = "C 1"'), "cell", "lower-case"),
+        (lambda t: t.replace('[cell]\nid = "c1"', "[cell]"), "cell", "missing required field `id`"),
+        (
+            lambda t: t + "\n[launcher]\nheartbeat_period_s = -1\n",
+            "launcher.heartbeat_period_s",
+            "> 0",
+        ),
+        (
+            lambda t: t.replace('kind = "health_monitor"', 'kind = "teleporter"'),
+            "services.mon.kind",
+            "known kinds: health_monitor",
+        ),
+        (
+            lambda t: t.replace('expect = ["x"]', "expect = 3"),
+            "services.mon.expect",
+            "Expected `array`",
+        ),
+        (
+            lambda t: t.replace('expect = ["x"]', "expct = []"),
+            "services.mon",
+            "unknown field `expct`",
+        ),
+        (
+            lambda t: t.replace('services = ["mon"]', 'services = ["nope"]'),
+            "hosts[0].services[0]",
+            "defined services: mon",
+        ),
+        (
+            lambda t: t.replace("tcp/127.0.0.1:17000", "127.0.0.1:17000"),
+            "hosts[0].router",
+            "not a zenoh locator",
+        ),
+        (lambda t: t + '\n[[hosts]]\nname = "a"\n', "hosts[1].name", "listed twice"),
+        (lambda t: t + '\n[bus]\nmode = "hub"\n', "bus.mode", "Invalid enum value 'hub'"),
+        (
+            lambda t: t + '\n[services.mon.restart]\npolicy = "sometimes"\n',
+            "services.mon.restart.policy",
+            "Invalid enum value",
+        ),
+    ],
+)
+def test_mistakes_name_file_field_and_problem(
+    write_config: Callable[..., Path], edit: Callable[[str], str], field: str, words: str
+) -> None:
+    path = write_config(edit(GOOD))
+    with pytest.raises(ConfigError) as info:
+        load_cell_config(path)
+    err = info.value
+    assert err.file == str(path)
+    assert err.field == field, str(err)
+    assert words in err.problem, str(err)
+    assert str(err).startswith(f"{path}:{field}: ")
+
+
+def test_missing_and_unparsable_files(tmp_path: Path, write_config: Callable[..., Path]) -> None:
+    with pytest.raises(ConfigError, match="file not found"):
+        load_cell_config(tmp_path / "absent.toml")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_cell_config(write_config("[cell\nid=1"))
+
+
+def test_unknown_host_lists_the_hosts(write_config: Callable[..., Path]) -> None:
+    cell = load_cell_config(write_config(GOOD))
+    with pytest.raises(ConfigError, match="hosts are: a"):
+        cell.host("b")

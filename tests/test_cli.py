@@ -1,0 +1,148 @@
+"""The command line: help, record and replay as separate processes, damaged recordings."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from bus import ZenohBus
+from bus.mcap_reader import RecordingReader
+from bus.mcap_writer import McapRecorder
+from bus.messages import JointState
+
+from .conftest import REPO_ROOT, hricell, wait_until
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", *args],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
+def test_help_lists_the_commands() -> None:
+    out = _run("--help").stdout
+    for command in ("launch", "run", "record", "replay", "bench", "info"):
+        assert command in out
+
+
+def test_config_error_is_one_clear_line(tmp_path: Path) -> None:
+    bad = tmp_path / "c.toml"
+    bad.write_text('[cell]\nid = "x"\n[[hosts]]\nname = "a"\nservices = ["ghost"]\n')
+    r = _run("launch", "--config", str(bad), "--host", "a")
+    assert r.returncode == 2
+    assert f"{bad}:hosts[0].services[0]: no [services.ghost] table" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_record_and_replay_processes_round_trip(
+    tmp_path: Path,
+    write_config: Callable[..., Path],
+    port: int,
+    client_bus: Callable[..., ZenohBus],
+) -> None:
+    endpoint = f"tcp/127.0.0.1:{port}"
+    cfg = write_config(f"""
+        [cell]
+        id = "rr"
+        [[hosts]]
+        name = "a"
+        [hosts.router]
+        listen = ["{endpoint}"]
+    """)
+    launcher = hricell("launch", "--config", str(cfg), "--host", "a", stderr=subprocess.DEVNULL)
+    out = tmp_path / "r.mcap"
+    try:
+        bus = client_bus("rr", endpoint)
+        recorder = hricell(
+            "record",
+            "--out",
+            str(out),
+            "--config",
+            str(cfg),
+            "--keys",
+            "hricell/rr/robot/**",
+            stderr=subprocess.DEVNULL,
+        )
+        # The recorder announces itself with heartbeats on the bus.
+        from bus.messages import Heartbeat
+
+        beats: list[Heartbeat] = []
+        bus.subscribe(bus.key("health/recorder"), Heartbeat, lambda _k, m: beats.append(m))
+        wait_until(lambda: bool(beats), 20, "the recorder's heartbeat")
+        sent = []
+        for i in range(40):
+            msg = JointState(stamp_ns=1_000_000 + i, names=("j1",), position_rad=(i / 10,))
+            bus.publish(bus.key("robot/joint_state"), msg)
+            sent.append(msg)
+            time.sleep(0.01)
+        time.sleep(1.0)
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(timeout=20) == 0
+        summary = RecordingReader(out).summarize()
+        assert summary.indexed and summary.per_key == {bus.key("robot/joint_state"): 40}
+
+        got: list[JointState] = []
+        bus.subscribe(bus.key("robot/joint_state"), JointState, lambda _k, m: got.append(m))
+        t0 = time.monotonic()
+        r = _run("replay", str(out), "--config", str(cfg), "--rate", "1")
+        took = time.monotonic() - t0
+        assert r.returncode == 0, r.stderr
+        wait_until(lambda: len(got) == 40, 10, "all 40 replayed messages")
+        assert got == sent  # payloads, stamps and order untouched
+        assert took >= summary.duration_s  # original timing: never faster than recorded
+    finally:
+        launcher.send_signal(signal.SIGINT)
+        launcher.wait(timeout=30)
+
+
+def test_info_reports_damage_and_keeps_what_came_before(tmp_path: Path) -> None:
+    from bus import RawSample
+
+    path = tmp_path / "d.mcap"
+    rec = McapRecorder(path, flush_period_s=0.1)
+    for i in range(300):
+        rec.write(
+            RawSample(
+                key="hricell/x/robot/joint_state",
+                payload=b'{"stamp_ns":%d}' % i,
+                encoding="application/json;hricell.JointState",
+                received_ns=i + 1,
+            )
+        )
+        rec.maybe_flush(i * 10_000_000)
+    rec.close()
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    r = _run("info", str(cut), "--json")
+    assert r.returncode == 1
+    info = json.loads(r.stdout)
+    assert info["damage"] and 0 < info["messages"] < 300
+    ok = _run("info", str(path))
+    assert ok.returncode == 0 and "300 messages" in ok.stdout
+
+
+def test_bench_bus_quick_writes_the_documented_shape(tmp_path: Path) -> None:
+    out = tmp_path / "b.json"
+    r = _run("bench", "bus", "--quick", "--json", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    for name in (
+        "bus.rtt_p50_us",
+        "bus.rtt_p99_us",
+        "bus.raw_rtt_p50_us",
+        "bus.raw_rtt_p99_us",
+        "bus.overhead_ratio",
+    ):
+        assert doc["metrics"][name]["value"] > 0 and doc["metrics"][name]["unit"]
+    assert doc["machine"]["cpus"]
+    assert "bus.overhead_ratio" in r.stdout

@@ -1,0 +1,198 @@
+"""Messages: round trips, generated schemas, and rejection of every kind of bad payload."""
+
+from __future__ import annotations
+
+import json
+
+import msgspec
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from bus import Codec, all_json_schemas, encoding_for, json_schema, schema_of_encoding
+from bus.messages import (
+    ALL_MESSAGES,
+    BenchPing,
+    CameraInfo,
+    CompressedImage,
+    FoxgloveTime,
+    HealthSummary,
+    Heartbeat,
+    JointState,
+    Person,
+    RawImage,
+    ServiceHealth,
+    SkeletonJoint,
+    Skeletons,
+    SpeedOverride,
+)
+
+codec = Codec()
+
+
+def _examples() -> list[msgspec.Struct]:
+    stamp = 1_700_000_000_123_456_789
+    t = FoxgloveTime.from_ns(stamp)
+    return [
+        Heartbeat(
+            stamp_ns=stamp,
+            service="s",
+            kind="k",
+            host="h",
+            pid=1,
+            seq=2,
+            uptime_s=1.0,
+            period_s=0.5,
+            rejected={"a": 1},
+        ),
+        HealthSummary(
+            stamp_ns=stamp,
+            services=(ServiceHealth(service="s", healthy=True, status="ok", age_s=0.1),),
+            all_healthy=True,
+        ),
+        JointState(stamp_ns=stamp, names=("j1", "j2"), position_rad=(0.1, -0.2)),
+        SpeedOverride(stamp_ns=stamp, scale=0.5, stop=False, seq=3, separation_m=1.2),
+        RawImage(
+            stamp_ns=stamp,
+            timestamp=t,
+            width=2,
+            height=2,
+            encoding="16UC1",
+            step=4,
+            data=bytes(8),
+        ),
+        CompressedImage(stamp_ns=stamp, timestamp=t, format="jpeg", data=b"\xff\xd8"),
+        CameraInfo(
+            stamp_ns=stamp,
+            timestamp=t,
+            width=640,
+            height=480,
+            K=(525.0, 0, 319.5, 0, 525.0, 239.5, 0, 0, 1),
+        ),
+        Skeletons(
+            stamp_ns=stamp,
+            frame_id="base",
+            people=(
+                Person(track_id=1, joints=(SkeletonJoint(name="head", position_m=(1, 2, 3)),)),
+            ),
+        ),
+        BenchPing(stamp_ns=stamp, seq=1, payload=b"\x00\x01"),
+    ]
+
+
+@pytest.mark.parametrize("msg", _examples(), ids=lambda m: type(m).__name__)
+def test_round_trip(msg: msgspec.Struct) -> None:
+    data = codec.encode(msg)  # type: ignore[arg-type]
+    assert codec.decode(data, type(msg)) == msg  # type: ignore[arg-type]
+    assert schema_of_encoding(encoding_for(type(msg))) == type(msg).SCHEMA  # type: ignore[attr-defined]
+
+
+def test_every_message_has_an_example_and_a_schema() -> None:
+    assert {type(m).SCHEMA for m in _examples()} == set(ALL_MESSAGES)  # type: ignore[attr-defined]
+    schemas = all_json_schemas()
+    assert set(schemas) == set(ALL_MESSAGES)
+    for name, raw in schemas.items():
+        doc = json.loads(raw)
+        assert doc["title"] == name
+        assert "$defs" in doc
+
+
+def test_images_use_foxglove_schema_names_and_fields() -> None:
+    assert RawImage.SCHEMA == "foxglove.RawImage"
+    props = json_schema(RawImage)["$defs"]["RawImage"]["properties"]
+    for field in ("timestamp", "frame_id", "width", "height", "encoding", "step", "data"):
+        assert field in props
+
+
+def _heartbeat_json(**override: object) -> bytes:
+    base: dict[str, object] = {
+        "stamp_ns": 5,
+        "service": "s",
+        "kind": "k",
+        "host": "h",
+        "pid": 1,
+        "seq": 0,
+        "uptime_s": 0.0,
+        "period_s": 0.5,
+    }
+    base.update(override)
+    return json.dumps(base).encode()
+
+
+BAD_PAYLOADS = {
+    "not json": (b"\xff\x00garbage", Heartbeat, "malformed"),
+    "truncated": (_heartbeat_json()[:-5], Heartbeat, "truncated"),
+    "wrong type": (_heartbeat_json(pid="one"), Heartbeat, "$.pid"),
+    "negative stamp": (_heartbeat_json(stamp_ns=-1), Heartbeat, "$.stamp_ns"),
+    "unknown version": (_heartbeat_json(schema_version=2), Heartbeat, "$.schema_version"),
+    "missing field": (b'{"stamp_ns": 1}', Heartbeat, "required field"),
+    "NaN (encoded as null)": (
+        b'{"stamp_ns":1,"names":["a"],"position_rad":[null]}',
+        JointState,
+        "$.position_rad[0]",
+    ),
+    "infinite": (
+        b'{"stamp_ns":1,"names":["a"],"position_rad":[1e999]}',
+        JointState,
+        "$.position_rad[0]",
+    ),
+    "wrong array length": (
+        b'{"stamp_ns":1,"names":["a","b"],"position_rad":[0.1]}',
+        JointState,
+        "one per name",
+    ),
+    "vector of 2": (
+        b'{"stamp_ns":1,"people":[{"track_id":1,"joints":[{"name":"head","position_m":[1,2]}]}]}',
+        Skeletons,
+        "length 3",
+    ),
+    "unknown joint": (
+        b'{"stamp_ns":1,"people":[{"track_id":1,"joints":[{"name":"tail","position_m":[1,2,3]}]}]}',
+        Skeletons,
+        "$.people[0].joints[0].name",
+    ),
+    "scale out of range": (
+        b'{"stamp_ns":1,"scale":1.5,"stop":false,"seq":1}',
+        SpeedOverride,
+        "$.scale",
+    ),
+    "stop with speed": (b'{"stamp_ns":1,"scale":0.5,"stop":true,"seq":1}', SpeedOverride, "stop"),
+    "image size": (
+        b'{"stamp_ns":0,"timestamp":{"sec":0,"nsec":0},"width":2,"height":2,'
+        b'"encoding":"16UC1","step":4,"data":"AAAA"}',
+        RawImage,
+        "expected step * height",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_PAYLOADS))
+def test_bad_payload_is_rejected_with_a_reason(case: str) -> None:
+    payload, msg_type, expect = BAD_PAYLOADS[case]
+    with pytest.raises((msgspec.DecodeError, msgspec.ValidationError)) as info:
+        codec.decode(payload, msg_type)
+    assert expect.lower() in str(info.value).lower()
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@given(
+    positions=st.lists(finite, min_size=0, max_size=12),
+    stamp=st.integers(min_value=0, max_value=2**63 - 1),
+)
+def test_joint_state_round_trips_exactly(positions: list[float], stamp: int) -> None:
+    names = tuple(f"j{i}" for i in range(len(positions)))
+    msg = JointState(stamp_ns=stamp, names=names, position_rad=tuple(positions))
+    assert codec.decode(codec.encode(msg), JointState) == msg
+
+
+@given(st.integers(min_value=0, max_value=2**63 - 1))
+def test_foxglove_time_splits_exactly(stamp: int) -> None:
+    t = FoxgloveTime.from_ns(stamp)
+    assert t.to_ns() == stamp and 0 <= t.nsec < 1_000_000_000
+
+
+def test_constructing_a_bad_message_fails_at_the_source() -> None:
+    with pytest.raises(ValueError, match="not finite"):
+        JointState(stamp_ns=1, names=("a",), position_rad=(float("nan"),))

@@ -1,0 +1,78 @@
+"""Pure cores of the runtime: restart backoff, the drop-oldest inbox, reject counting."""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from bus import RejectCounter
+from services.cellconfig import RestartPolicy
+from services.launcher import RestartTracker
+from services.runtime import Inbox
+
+
+def test_backoff_grows_caps_and_resets() -> None:
+    t = RestartTracker(
+        RestartPolicy(backoff_initial_s=0.5, backoff_factor=2, backoff_max_s=3, reset_after_s=10)
+    )
+    delays = [t.on_exit(-9, ran_for_s=1.0).delay_s for _ in range(5)]
+    assert delays == [0.5, 1.0, 2.0, 3.0, 3.0]
+    assert t.on_exit(1, ran_for_s=20.0).delay_s == 0.5  # ran long enough: reset
+    assert t.restarts == 6
+
+
+def test_policies() -> None:
+    assert not RestartTracker(RestartPolicy(policy="never")).on_exit(-9, 1).restart
+    on_failure = RestartTracker(RestartPolicy(policy="on-failure"))
+    assert not on_failure.on_exit(0, 1).restart
+    assert not on_failure.on_exit(2, 1).restart  # a config error is not fixed by restarting
+    assert on_failure.on_exit(-9, 1).restart
+    assert RestartTracker(RestartPolicy(policy="always")).on_exit(0, 1).restart
+
+
+def test_inbox_drops_oldest_per_key_and_keeps_arrival_order() -> None:
+    box = Inbox(depth=2)
+    for i in range(5):
+        box.put("flood", i)
+    box.put("quiet", "q")
+    assert box.dropped() == {"flood": 3}
+    assert [box.get(0) for _ in range(3)] == [("flood", 3), ("flood", 4), ("quiet", "q")]
+    assert box.get(0.01) is None
+
+
+def test_inbox_wakes_a_waiting_reader() -> None:
+    box = Inbox(depth=1)
+    threading.Timer(0.05, box.put, ("k", 1)).start()
+    assert box.get(5.0) == ("k", 1)
+
+
+@given(
+    st.lists(st.tuples(st.sampled_from("abc"), st.integers()), max_size=60),
+    st.integers(min_value=1, max_value=5),
+)
+def test_inbox_bounded_and_counts_every_drop(items: list[tuple[str, int]], depth: int) -> None:
+    box = Inbox(depth)
+    for k, v in items:
+        box.put(k, v)
+    assert len(box) <= 3 * depth
+    assert len(box) + sum(box.dropped().values()) == len(items)
+
+
+def test_reject_counter_logs_once_per_interval(caplog: pytest.LogCaptureFixture) -> None:
+    now = [0.0]
+    counter = RejectCounter(logging.getLogger("t"), log_interval_s=1.0, clock=lambda: now[0])
+    with caplog.at_level(logging.WARNING):
+        for _ in range(100):
+            counter.reject("k1", "bad")
+        counter.reject("k2", "worse")
+        now[0] = 1.5
+        counter.reject("k1", "bad again")
+    assert counter.counts() == {"k1": 101, "k2": 1}
+    assert counter.last_reason("k1") == "bad again"
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) == 3
+    assert "+99 more" in lines[2]
