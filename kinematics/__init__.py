@@ -1,8 +1,131 @@
-"""Kinematics of the cell's arm, and the rigid-transform helpers every layer uses.
+"""Kinematics of the cell's arm: a Pinocchio model from a DH table, FK, Jacobians,
+closed-form and numerical IK, pose from three markers, collision capsules, URDF export,
+and the rigid-transform helpers every layer uses.
 
-The Pinocchio DH model, IK and collision capsules arrive with the kinematics issue.
+Names load lazily (PEP 562): ``from kinematics import rpy_to_matrix`` does not
+import Pinocchio or numba, so light users (players, configs) start fast.
 """
 
-from kinematics.transforms import apply_transform, invert_transform, make_transform, rpy_to_matrix
+from __future__ import annotations
 
-__all__ = ["apply_transform", "invert_transform", "make_transform", "rpy_to_matrix"]
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the real imports, for type checkers
+    from kinematics.capsules import (
+        ArmCapsules,
+        CapsuleSet,
+        ClosestPair,
+        closest_pair,
+        segment_distances,
+    )
+    from kinematics.dh import dh_matrix, static_part
+    from kinematics.errors import (
+        ClosedFormNotApplicableError,
+        DegeneratePointsError,
+        JointLimitError,
+        KinematicsError,
+        SingularityError,
+        UnreachableError,
+    )
+    from kinematics.ik_closed_form import ClosedFormIK, IKSolution
+    from kinematics.ik_numeric import NumericIK, NumericIKResult
+    from kinematics.model import ArmModel
+    from kinematics.robot_config import (
+        CapsuleSpec,
+        DHJoint,
+        MarkerSpec,
+        Placement,
+        RobotConfig,
+        load_robot_config,
+    )
+    from kinematics.three_points import ThreePointPose, frame_from_points
+    from kinematics.transforms import (
+        apply_transform,
+        invert_transform,
+        make_transform,
+        rpy_to_matrix,
+    )
+    from kinematics.urdf import to_urdf
+
+_WHERE = {
+    "ArmCapsules": "kinematics.capsules",
+    "ArmModel": "kinematics.model",
+    "CapsuleSet": "kinematics.capsules",
+    "CapsuleSpec": "kinematics.robot_config",
+    "ClosedFormIK": "kinematics.ik_closed_form",
+    "ClosedFormNotApplicableError": "kinematics.errors",
+    "ClosestPair": "kinematics.capsules",
+    "DHJoint": "kinematics.robot_config",
+    "DegeneratePointsError": "kinematics.errors",
+    "IKSolution": "kinematics.ik_closed_form",
+    "JointLimitError": "kinematics.errors",
+    "KinematicsError": "kinematics.errors",
+    "MarkerSpec": "kinematics.robot_config",
+    "NumericIK": "kinematics.ik_numeric",
+    "NumericIKResult": "kinematics.ik_numeric",
+    "Placement": "kinematics.robot_config",
+    "RobotConfig": "kinematics.robot_config",
+    "SingularityError": "kinematics.errors",
+    "ThreePointPose": "kinematics.three_points",
+    "UnreachableError": "kinematics.errors",
+    "apply_transform": "kinematics.transforms",
+    "closest_pair": "kinematics.capsules",
+    "dh_matrix": "kinematics.dh",
+    "frame_from_points": "kinematics.three_points",
+    "invert_transform": "kinematics.transforms",
+    "load_robot_config": "kinematics.robot_config",
+    "make_transform": "kinematics.transforms",
+    "rpy_to_matrix": "kinematics.transforms",
+    "segment_distances": "kinematics.capsules",
+    "static_part": "kinematics.dh",
+    "to_urdf": "kinematics.urdf",
+}
+
+__all__ = [
+    "ArmCapsules",
+    "ArmModel",
+    "CapsuleSet",
+    "CapsuleSpec",
+    "ClosedFormIK",
+    "ClosedFormNotApplicableError",
+    "ClosestPair",
+    "DHJoint",
+    "DegeneratePointsError",
+    "IKSolution",
+    "JointLimitError",
+    "KinematicsError",
+    "MarkerSpec",
+    "NumericIK",
+    "NumericIKResult",
+    "Placement",
+    "RobotConfig",
+    "SingularityError",
+    "ThreePointPose",
+    "UnreachableError",
+    "apply_transform",
+    "closest_pair",
+    "dh_matrix",
+    "frame_from_points",
+    "invert_transform",
+    "load_robot_config",
+    "make_transform",
+    "rpy_to_matrix",
+    "segment_distances",
+    "static_part",
+    "to_urdf",
+]
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module = _WHERE[name]
+    except KeyError:
+        raise AttributeError(f"module 'kinematics' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -76,7 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("schemas", help="write the JSON schema of every message")
     p.add_argument("--out", type=Path, required=True, help="directory")
 
-    p = sub.add_parser("bench", help="run benchmarks (parts: bus, ... or 'all')")
+    p = sub.add_parser("urdf", help="write the URDF of a robot config (Pinocchio, meshcat, ROS)")
+    p.add_argument("--robot", required=True, type=Path, help="configs/robots/NAME.toml")
+    p.add_argument("--out", required=True, type=Path)
+
+    p = sub.add_parser("bench", help="run benchmarks (parts: bus, kinematics, ... or 'all')")
     p.add_argument("parts", nargs="*", default=["all"])
     p.add_argument("--quick", action="store_true", help="short runs for a smoke test")
     p.add_argument("--json", type=Path, help="write the metrics here")
@@ -181,6 +185,16 @@ def _cmd_schemas(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_urdf(args: argparse.Namespace) -> int:
+    from kinematics import ArmModel, load_robot_config, to_urdf
+
+    arm = ArmModel.from_config(load_robot_config(args.robot))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(to_urdf(arm))
+    print(f"wrote {args.out} ({arm.config.name}, {arm.dof} joints)")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from services.bench import PARTS, BenchReport, load_part
 
@@ -222,6 +236,7 @@ _COMMANDS = {
     "replay": _cmd_replay,
     "info": _cmd_info,
     "schemas": _cmd_schemas,
+    "urdf": _cmd_urdf,
     "bench": _cmd_bench,
     "demo": _cmd_demo,
 }

@@ -34,6 +34,17 @@ def test_help_lists_the_commands() -> None:
         assert command in out
 
 
+def test_urdf_command_writes_a_loadable_file(tmp_path: Path) -> None:
+    import pinocchio as pin
+
+    out = tmp_path / "arm.urdf"
+    r = _run(
+        "urdf", "--robot", str(REPO_ROOT / "configs/robots/lrmate200ib_opw.toml"), "--out", str(out)
+    )
+    assert r.returncode == 0, r.stderr
+    assert pin.buildModelFromUrdf(str(out)).nq == 6
+
+
 def test_config_error_is_one_clear_line(tmp_path: Path) -> None:
     bad = tmp_path / "c.toml"
     bad.write_text('[cell]\nid = "x"\n[[hosts]]\nname = "a"\nservices = ["ghost"]\n')

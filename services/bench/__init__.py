@@ -20,6 +20,7 @@ __all__ = [
 #: Benchmark parts by name -> ``module:function``; later issues add theirs.
 PARTS: dict[str, str] = {
     "bus": "services.bench.bus_bench:run",
+    "kinematics": "services.bench.kinematics_bench:run",
 }
 
 
