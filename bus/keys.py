@@ -19,8 +19,10 @@ from bus.messages import (
     JointState,
     Message,
     RawImage,
+    RobotStatus,
     Skeletons,
     SpeedOverride,
+    TruthPoints,
 )
 
 __all__ = [
@@ -86,6 +88,10 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("safety/speed_override", SpeedOverride, "real_time", "allowed speed scale"),
     StreamSpec("health/{service}", Heartbeat, "data", "a service's heartbeat"),
     StreamSpec("monitor/health", HealthSummary, "data", "the cell's health summary"),
+    StreamSpec("robot/status", RobotStatus, "interactive", "controller speed scale, task"),
+    StreamSpec("sim/truth/joint_state", JointState, "data", "true link angles (simulator)"),
+    StreamSpec("sim/truth/markers", TruthPoints, "data", "true marker positions (simulator)"),
+    StreamSpec("sim/truth/skeletons", Skeletons, "data", "true skeleton joints (simulator)"),
     StreamSpec("bench/{name}", BenchPing, "real_time", "benchmark pings (hricell bench bus)"),
 )
 

@@ -23,7 +23,8 @@ from kinematics.transforms import apply_transform
 __all__ = ["ArmCapsules", "CapsuleSet", "ClosestPair", "closest_pair", "segment_distances"]
 
 Array = NDArray[np.float64]
-_EPS = 1e-12
+#: Squared length below which a segment is a point (1e-10 m: far below any tolerance).
+_EPS = 1e-20
 
 
 @dataclass(frozen=True)

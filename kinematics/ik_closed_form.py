@@ -251,11 +251,21 @@ class ClosedFormIK:
         k = math.hypot(a3, -d4 * s3)
         self._geom = np.array(
             [
-                j[0].d_m, j[0].a_m, math.sin(j[0].alpha_rad), j[1].a_m, s3, d4,
-                math.sin(j[3].alpha_rad), math.sin(j[4].alpha_rad), j[5].d_m, j[5].alpha_rad,
-                k, math.atan2(-d4 * s3, a3), *(x.theta_offset_rad for x in j),
+                j[0].d_m,
+                j[0].a_m,
+                math.sin(j[0].alpha_rad),
+                j[1].a_m,
+                s3,
+                d4,
+                math.sin(j[3].alpha_rad),
+                math.sin(j[4].alpha_rad),
+                j[5].d_m,
+                j[5].alpha_rad,
+                k,
+                math.atan2(-d4 * s3, a3),
+                *(x.theta_offset_rad for x in j),
             ]
-        )  # fmt: skip
+        )
         self.lower = np.array([x.lower_rad for x in j])
         self.upper = np.array([x.upper_rad for x in j])
         self.tool_T_dh6 = invert_transform(config.flange.matrix() @ config.tool.matrix())
@@ -268,8 +278,11 @@ class ClosedFormIK:
     def _run(self, base_T_tool: Array, q_ref: Array) -> int:
         t06 = np.ascontiguousarray(base_T_tool @ self.tool_T_dh6)
         q = np.ascontiguousarray(q_ref, dtype=np.float64)
-        n = int(_solve_kernel(self._geom, t06, q, self.lower, self.upper,
-                              self._q, self._info, self._dist))  # fmt: skip
+        n = int(
+            _solve_kernel(
+                self._geom, t06, q, self.lower, self.upper, self._q, self._info, self._dist
+            )
+        )
         if n < 0:
             wc = t06[:3, 3] - self._geom[8] * t06[:3, 2]
             raise UnreachableError(
@@ -293,8 +306,9 @@ class ClosedFormIK:
             )
         if flags & _WRIST:
             notes.append(f"wrist: |sin(q5)| < {WRIST_SINGULAR:g}; q4 kept at current")
-        return IKSolution(self._q[i].copy(), (shoulder, elbow, wrist), "; ".join(notes),
-                          float(self._dist[i]))  # fmt: skip
+        return IKSolution(
+            self._q[i].copy(), (shoulder, elbow, wrist), "; ".join(notes), float(self._dist[i])
+        )
 
     def solve(self, base_T_tool: Array, q_ref: Array) -> list[IKSolution]:
         """Every branch reaching ``base_T_tool`` within the joint limits, nearest first.

@@ -61,6 +61,12 @@ KINDS: dict[str, Kind] = {
             "republishes an MCAP recording with its original timing",
         ),
         Kind(
+            "sim",
+            "sim.scene:SimSettings",
+            "services.sim.node:SimNode",
+            "the cell simulator: cameras, robot controller, people, ground truth",
+        ),
+        Kind(
             "skeleton_player",
             "services.skeleton_player.core:SkeletonPlayerSettings",
             "services.skeleton_player.node:SkeletonPlayerNode",

@@ -21,10 +21,12 @@ from bus.messages import (
     JointState,
     Person,
     RawImage,
+    RobotStatus,
     ServiceHealth,
     SkeletonJoint,
     Skeletons,
     SpeedOverride,
+    TruthPoints,
 )
 
 codec = Codec()
@@ -77,6 +79,10 @@ def _examples() -> list[msgspec.Struct]:
             ),
         ),
         BenchPing(stamp_ns=stamp, seq=1, payload=b"\x00\x01"),
+        TruthPoints(stamp_ns=stamp, frame_id="base", names=("m1",), positions_m=((0.1, 0.2, 0.3),)),
+        RobotStatus(
+            stamp_ns=stamp, speed_scale=0.5, moving=True, protective_stop=False, task="pick"
+        ),
     ]
 
 

@@ -9,6 +9,7 @@ from bus.messages.health import HealthSummary, Heartbeat, ServiceHealth
 from bus.messages.human import JOINT_NAMES, JointName, Person, SkeletonJoint, Skeletons
 from bus.messages.robot import JointState
 from bus.messages.safety import SpeedOverride
+from bus.messages.sim import RobotStatus, TruthPoints
 
 __all__ = [
     "ALL_MESSAGES",
@@ -25,10 +26,12 @@ __all__ = [
     "Message",
     "Person",
     "RawImage",
+    "RobotStatus",
     "ServiceHealth",
     "SkeletonJoint",
     "Skeletons",
     "SpeedOverride",
+    "TruthPoints",
     "Vec3",
     "check_finite",
     "check_len",
@@ -48,6 +51,8 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         CameraInfo,
         Skeletons,
         BenchPing,
+        TruthPoints,
+        RobotStatus,
     )
 }
 

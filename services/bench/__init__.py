@@ -21,6 +21,7 @@ __all__ = [
 PARTS: dict[str, str] = {
     "bus": "services.bench.bus_bench:run",
     "kinematics": "services.bench.kinematics_bench:run",
+    "sim": "services.bench.sim_bench:run",
 }
 
 

@@ -1,0 +1,44 @@
+"""Simulator messages: ground truth and the controller's status."""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+from bus.messages.base import Message, Unit, Vec3, check_finite
+
+__all__ = ["RobotStatus", "TruthPoints"]
+
+
+class TruthPoints(Message, frozen=True, kw_only=True):
+    """Named 3D points as they truly are (markers, parts), in ``frame_id``, metres."""
+
+    SCHEMA: ClassVar[str] = "hricell.TruthPoints"
+
+    names: tuple[str, ...]
+    positions_m: tuple[Vec3, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.names) != len(self.positions_m):
+            raise ValueError(
+                f"{len(self.names)} names but {len(self.positions_m)} positions; one per name"
+            )
+        for p in self.positions_m:
+            check_finite("positions_m", p)
+
+
+class RobotStatus(Message, frozen=True, kw_only=True):
+    """The robot controller's status.
+
+    Attributes:
+        speed_scale: Applied speed scale (after ramps and braking), [0, 1].
+        moving: A move is in progress and the scale is above zero.
+        protective_stop: A protective stop is requested.
+        task: What the current move is for (e.g. ``pick part_1``).
+    """
+
+    SCHEMA: ClassVar[str] = "hricell.RobotStatus"
+
+    speed_scale: Unit
+    moving: bool
+    protective_stop: bool
+    task: str = ""

@@ -1,0 +1,81 @@
+"""``hricell bench sim``: render time of a 640x480 depth frame with the arm and two people,
+against casting every pixel against every solid (the naive baseline) in the same run."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from services.bench.framework import BenchReport, Goal, Metric
+from sim.controller import ControllerSettings
+from sim.engine import CellSim
+from sim.scene import CameraSpec, PersonSpec, SimSettings
+
+__all__ = ["run"]
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def run(report: BenchReport, quick: bool) -> None:
+    """Add the simulator metrics to ``report``."""
+    settings = SimSettings(
+        controller=ControllerSettings(require_override=False),
+        cameras=(CameraSpec(name="cam", effects="realistic", render_rgb=False),),
+        # Two people close to the robot, where they cover the most pixels.
+        people=(
+            PersonSpec(start_xy_m=(2.5, 0.3), end_xy_m=(0.7, 0.3), speed_m_s=1.2, pause_s=1.0),
+            PersonSpec(start_xy_m=(2.0, -0.6), end_xy_m=(0.9, -0.5), speed_m_s=0.8, track_id=2),
+        ),
+    )
+    sim = CellSim(settings, CONFIGS)
+    cam = sim.cameras[0]
+    frames = 60 if quick else 300
+    sim.advance(sim.start_ns + int(1.5e9))  # people walk in; kernels compile
+    culled = full = effects = 0.0
+    t_s = 1.5
+    from sim.depth_effects import apply_depth_effects
+
+    for i in range(frames):
+        t_s += 1 / 30
+        solids, _ = sim._dynamic_solids(t_s)
+        t0 = time.perf_counter()
+        buf = cam.depth_rc.render(
+            solids, cam.depth_T_base, onto=cam.static_depth.copy_into(cam.scratch_depth)
+        )
+        t1 = time.perf_counter()
+        apply_depth_effects(buf, cam.spec.depth_effects(), sim.rng)
+        t2 = time.perf_counter()
+        culled += t1 - t0
+        effects += t2 - t1
+        if i % 10 == 0:  # the baseline is slow: sample it
+            t0 = time.perf_counter()
+            cam.depth_rc.render(
+                solids,
+                cam.depth_T_base,
+                onto=cam.static_depth.copy_into(cam.scratch_depth),
+                cull=False,
+            )
+            full += (time.perf_counter() - t0) * 10
+    ms = culled / frames * 1e3
+    base_ms = full / frames * 1e3
+    report.add(
+        Metric(
+            "sim.render_ms_per_frame",
+            ms,
+            "ms",
+            goal=Goal(5.0),
+            note=f"arm + 2 people + markers + parts, {len(solids)} solids, {frames} frames",
+        )
+    )
+    report.add(
+        Metric("sim.render_naive_ms_per_frame", base_ms, "ms", note="every pixel x every solid")
+    )
+    report.add(Metric("sim.render_speedup", base_ms / ms, "ratio"))
+    report.add(
+        Metric(
+            "sim.depth_effects_ms_per_frame",
+            effects / frames * 1e3,
+            "ms",
+            note="realistic depth model, one pass",
+        )
+    )

@@ -1,0 +1,3 @@
+"""The cell simulator service (``hricell run sim``)."""
+
+__all__: list[str] = []

@@ -1,0 +1,68 @@
+"""Simulator node: runs the cell simulator in real time and publishes every stream.
+
+Inputs: ``safety/speed_override`` (fed to the simulated controller). Outputs:
+camera streams, joint states, robot status and the ground-truth twins
+(``sim/truth/*``), each stamped with its sensor's clock and published when the
+simulated sensor would deliver it.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from bus import BaseBus
+from bus.messages import SpeedOverride
+from services.runtime.node import HeartbeatSource, Node, ServiceContext
+from sim.engine import CellSim
+from sim.scene import SimSettings
+
+__all__ = ["SimNode"]
+
+#: Granularity of the real-time loop.
+STEP_S = 0.002
+#: Frames later than this are skipped, not rendered late.
+MAX_FRAME_LAG_NS = 50_000_000
+
+
+class SimNode(Node):
+    """Steps :class:`sim.engine.CellSim` against the wall clock."""
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        self.settings: SimSettings = ctx.settings
+        self.sim = CellSim(self.settings, ctx.config_dir, start_ns=time.time_ns())
+        self.published = 0
+        self.behind_s = 0.0
+
+    def run(self, stop: threading.Event) -> None:
+        heart = HeartbeatSource(self.ctx, self.bus, None)
+        sub = self.bus.subscribe(
+            self.bus.key("safety/speed_override"),
+            SpeedOverride,
+            lambda _k, m: self.sim.set_override(m.scale, m.stop, m.stamp_ns),
+        )
+        keys: dict[str, str] = {}
+        try:
+            while not stop.is_set():
+                now = time.time_ns()
+                for out in self.sim.advance(now, max_frame_lag_ns=MAX_FRAME_LAG_NS):
+                    key = keys.get(out.stream)
+                    if key is None:
+                        key = keys[out.stream] = self.bus.key(out.stream)
+                    self.bus.publish(key, out.msg)
+                    self.published += 1
+                self.behind_s = max(0.0, (time.time_ns() - now) / 1e9 - STEP_S)
+                status, detail = ("ok", "")
+                if self.behind_s > 0.1:
+                    status, detail = (
+                        "degraded",
+                        f"simulation {self.behind_s:.2f} s behind real time",
+                    )
+                elif self.sim.frames_skipped:
+                    detail = f"{self.sim.frames_skipped} camera frames skipped to keep real time"
+                heart.maybe_beat(status, detail)
+                stop.wait(STEP_S)
+        finally:
+            sub.close()
+            heart.beat("stopping", "")

@@ -1,0 +1,342 @@
+"""Simulated robot controller: point-to-point joint motion under a speed override,
+protective stops with a braking model, and switchable servo/mechanics effects.
+
+Motion is a synchronised trapezoidal profile in a path parameter, followed in
+*trajectory time* ``tau`` whose rate is the applied speed scale ``s`` (time
+scaling, as industrial scaled-trajectory controllers do): the path never
+changes, only how fast it is travelled. ``s`` follows the commanded override at
+a bounded rate, so accelerations stay bounded. A protective stop keeps the
+current speed for the reaction time, then brings ``s`` to zero at the rate that
+decelerates the fastest joint at its braking limit: the stopping distance is
+``v t_r + v^2 / (2 a_brake)`` per joint, growing with speed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Annotated
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["ControllerSettings", "ControllerState", "Move", "RobotController", "RobotEffects"]
+
+Array = NDArray[np.float64]
+
+
+class ControllerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Controller behaviour.
+
+    Attributes:
+        override_rate_per_s: Fastest change of the applied speed scale (1/s).
+        reaction_s: Time from a protective stop request to braking.
+        brake_decel_factor: Braking deceleration as a multiple of each joint's
+            acceleration limit.
+        require_override: Without a fresh override the robot does not move
+            (fail closed). Off only for standalone simulations without a supervisor.
+        override_timeout_s: An override older than this counts as missing.
+    """
+
+    override_rate_per_s: Annotated[float, msgspec.Meta(gt=0.0)] = 4.0
+    reaction_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.05
+    brake_decel_factor: Annotated[float, msgspec.Meta(gt=0.0)] = 1.5
+    require_override: bool = True
+    override_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.1
+
+
+class RobotEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Mechanical and servo effects between the trajectory and what the encoders and the
+    world see. All off = ideal.
+
+    Attributes:
+        servo_lag_s: First-order tracking lag of the motors (0 = none).
+        gravity_compliance_rad_per_nm: Link deflection per N·m of gravity torque,
+            joints 2 and 3 (the encoders on the motors do not see it).
+        backlash_rad: Dead band on direction reversal, per joint (link side).
+        encoder_resolution_rad: Quantisation of the measured angles (0 = none).
+    """
+
+    servo_lag_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    gravity_compliance_rad_per_nm: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    backlash_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    encoder_resolution_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+
+
+@dataclass(frozen=True)
+class Move:
+    """A point-to-point joint move.
+
+    Attributes:
+        goal_rad: Target joints.
+        speed_fraction: Fraction of the joint velocity limits to use (0, 1].
+        tag: Free text carried to the state (e.g. ``pick part 2``).
+    """
+
+    goal_rad: Array
+    speed_fraction: float = 1.0
+    tag: str = ""
+
+
+@dataclass
+class ControllerState:
+    """What the controller reports each step (true and measured)."""
+
+    stamp_ns: int
+    q_cmd: Array
+    qd_cmd: Array
+    q_motor: Array
+    q_link: Array
+    q_measured: Array
+    speed_scale: float
+    stopped: bool
+    protective_stop: bool
+    moving: bool
+    tag: str
+
+
+@dataclass
+class _Profile:
+    start: Array
+    delta: Array
+    t_acc: float
+    t_total: float
+    v_peak: float  # path units per second of trajectory time
+    a: float
+    tag: str
+
+    def at(self, tau: float) -> tuple[float, float]:
+        """Path position and velocity (per trajectory second) at trajectory time tau."""
+        tau = min(max(tau, 0.0), self.t_total)
+        if tau < self.t_acc:
+            return 0.5 * self.a * tau * tau, self.a * tau
+        t_dec = self.t_total - self.t_acc
+        if tau <= t_dec:
+            return 0.5 * self.a * self.t_acc**2 + self.v_peak * (tau - self.t_acc), self.v_peak
+        rem = self.t_total - tau
+        return 1.0 - 0.5 * self.a * rem * rem, self.a * rem
+
+
+def _profile(
+    start: Array, goal: Array, vmax: Array, amax: Array, fraction: float, tag: str
+) -> _Profile:
+    delta = goal - start
+    mag = np.abs(delta)
+    if float(mag.max()) < 1e-12:
+        return _Profile(start, delta, 0.0, 0.0, 0.0, 1.0, tag)
+    with np.errstate(divide="ignore"):
+        v = float(np.min(np.where(mag > 0, vmax * fraction / mag, np.inf)))
+        a = float(np.min(np.where(mag > 0, amax / mag, np.inf)))
+    t_acc = v / a
+    if a * t_acc * t_acc >= 1.0:  # triangle profile: never reaches v
+        t_acc = math.sqrt(1.0 / a)
+        v = a * t_acc
+        return _Profile(start, delta, t_acc, 2 * t_acc, v, a, tag)
+    t_total = 1.0 / v + t_acc
+    return _Profile(start, delta, t_acc, t_total, v, a, tag)
+
+
+@dataclass
+class RobotController:
+    """The controller core. Time comes from the caller (``step(now_ns)``).
+
+    Args:
+        q0: Initial joints, rad.
+        vmax: Joint velocity limits, rad/s.
+        amax: Joint acceleration limits, rad/s².
+        settings: Behaviour.
+        effects: Mechanical effects.
+        gravity_torque: Callable q -> gravity torque (N·m) per joint, for sag.
+    """
+
+    q0: Array
+    vmax: Array
+    amax: Array
+    settings: ControllerSettings = field(default_factory=ControllerSettings)
+    effects: RobotEffects = field(default_factory=RobotEffects)
+    gravity_torque: object = None
+
+    def __post_init__(self) -> None:
+        self.q_cmd = np.array(self.q0, dtype=float)
+        self.qd_cmd = np.zeros_like(self.q_cmd)
+        self.q_motor = self.q_cmd.copy()
+        self._link_backlash = np.zeros_like(self.q_cmd)
+        self._last_dir = np.zeros_like(self.q_cmd)
+        self.queue: deque[Move] = deque()
+        self.profile: _Profile | None = None
+        self.tau = 0.0
+        self.s = 0.0
+        self.override = 1.0
+        self.override_stamp_ns: int | None = None
+        self.stop_requested = False
+        self._stop_since_ns: int | None = None
+        self._brake_rate = 0.0
+        self.last_ns: int | None = None
+        self.brake_decel = self.amax * self.settings.brake_decel_factor
+
+    # --- inputs -----------------------------------------------------------------------
+    def command(self, move: Move) -> None:
+        """Queue a point-to-point move."""
+        if not 0.0 < move.speed_fraction <= 1.0:
+            raise ValueError(f"speed_fraction = {move.speed_fraction}, must be in (0, 1]")
+        self.queue.append(move)
+
+    def set_override(self, scale: float, stop: bool, stamp_ns: int) -> None:
+        """The latest speed override (from the safety supervisor)."""
+        self.override = min(max(scale, 0.0), 1.0)
+        self.override_stamp_ns = stamp_ns
+        if stop and not self.stop_requested:
+            self.stop_requested = True
+            self._stop_since_ns = stamp_ns
+        elif not stop:
+            self.stop_requested = False
+            self._stop_since_ns = None
+
+    def protective_stop(self, stamp_ns: int) -> None:
+        """Stop now (reaction delay, then braking); ``set_override(.., stop=False)`` clears it."""
+        self.stop_requested = True
+        self._stop_since_ns = stamp_ns
+
+    # --- dynamics ---------------------------------------------------------------------
+    def _target_scale(self, now_ns: int) -> float:
+        if self.settings.require_override:
+            fresh = (
+                self.override_stamp_ns is not None
+                and (now_ns - self.override_stamp_ns) / 1e9 <= self.settings.override_timeout_s
+            )
+            if not fresh:
+                return 0.0
+        return self.override
+
+    def braking_distance(self, qd: Array) -> Array:
+        """The braking model's stopping distance per joint from joint speeds ``qd``, rad."""
+        v = np.abs(qd)
+        return v * self.settings.reaction_s + v * v / (2 * self.brake_decel)
+
+    def step(self, now_ns: int) -> ControllerState:
+        """Advance to ``now_ns`` and report the state."""
+        dt = 0.0 if self.last_ns is None else max(0.0, (now_ns - self.last_ns) / 1e9)
+        self.last_ns = now_ns
+        if self.profile is None and self.queue:
+            mv = self.queue.popleft()
+            self.profile = _profile(
+                self.q_cmd.copy(),
+                np.asarray(mv.goal_rad, dtype=float),
+                self.vmax,
+                self.amax,
+                mv.speed_fraction,
+                mv.tag,
+            )
+            self.tau = 0.0
+        stopping = self.stop_requested
+        if stopping and self._stop_since_ns is not None:
+            if (now_ns - self._stop_since_ns) / 1e9 >= self.settings.reaction_s:
+                if self._brake_rate == 0.0:
+                    self._brake_rate = self._braking_rate()
+                self.s = max(0.0, self.s - self._brake_rate * dt)
+            # within the reaction time the scale is held
+        else:
+            self._brake_rate = 0.0
+            target = self._target_scale(now_ns)
+            up, down = self._scale_rates()
+            self.s += min(max(target - self.s, -down * dt), up * dt)
+        prev = self.q_cmd.copy()
+        if self.profile is not None:
+            self.tau += self.s * dt
+            sigma, dsigma = self.profile.at(self.tau)
+            self.q_cmd = self.profile.start + sigma * self.profile.delta
+            self.qd_cmd = self.profile.delta * dsigma * self.s
+            tag = self.profile.tag
+            if self.tau >= self.profile.t_total:
+                self.q_cmd = self.profile.start + self.profile.delta
+                self.qd_cmd = np.zeros_like(self.q_cmd)
+                self.profile = None
+        else:
+            self.qd_cmd = np.zeros_like(self.q_cmd)
+            tag = ""
+        self._apply_effects(dt, self.q_cmd - prev)
+        return self._state(now_ns, tag)
+
+    def _scale_rates(self) -> tuple[float, float]:
+        """Fastest rise and fall of ``s`` (1/s) that keep joint accelerations within the
+        acceleration limits (rise) and the braking limits (fall): the joint acceleration
+        is ``delta (sigma'' s^2 + sigma' s')``."""
+        rate = self.settings.override_rate_per_s
+        p = self.profile
+        if p is None:
+            return rate, rate
+        _, dsigma = p.at(self.tau)
+        if dsigma <= 1e-9:
+            return rate, rate
+        mag = np.abs(p.delta)
+        with np.errstate(divide="ignore"):
+            a_path = float(np.min(np.where(mag > 0, self.amax / mag, np.inf)))
+            b_path = float(np.min(np.where(mag > 0, self.brake_decel / mag, np.inf)))
+        nominal = p.a if self.tau < p.t_acc or self.tau > p.t_total - p.t_acc else 0.0
+        used = nominal * self.s * self.s
+        up = max(0.0, a_path - used) / dsigma
+        down = max(0.0, b_path - used) / dsigma
+        return min(rate, up), min(rate, max(down, 1e-3))
+
+    def _braking_rate(self) -> float:
+        """ds/dt that decelerates the fastest joint (relative to its limit) at its limit."""
+        if self.profile is None or self.s <= 0.0:
+            return 1e9
+        _, dsigma = self.profile.at(self.tau)
+        joint_rate = np.abs(self.profile.delta) * dsigma  # rad/s per unit scale
+        with np.errstate(divide="ignore", invalid="ignore"):
+            need = np.where(joint_rate > 0, joint_rate / self.brake_decel, 0.0)
+        worst = float(need.max())
+        return 1e9 if worst <= 0 else 1.0 / worst
+
+    def _apply_effects(self, dt: float, dq_cmd: Array) -> None:
+        e = self.effects
+        if e.servo_lag_s > 0.0 and dt > 0.0:
+            alpha = 1.0 - math.exp(-dt / e.servo_lag_s)
+            self.q_motor = self.q_motor + alpha * (self.q_cmd - self.q_motor)
+        else:
+            self.q_motor = self.q_cmd.copy()
+        if e.backlash_rad > 0.0:
+            d = np.sign(dq_cmd)
+            moving = d != 0
+            # On reversal the link waits until the motor has crossed the dead band.
+            self._last_dir = np.where(moving, d, self._last_dir)
+            self._link_backlash = -0.5 * e.backlash_rad * self._last_dir
+
+    def link_angles(self) -> Array:
+        """True link angles: motor angles plus backlash and gravity deflection."""
+        q: Array = self.q_motor + self._link_backlash
+        if self.effects.gravity_compliance_rad_per_nm > 0.0 and callable(self.gravity_torque):
+            tau = np.asarray(self.gravity_torque(q), dtype=float)
+            sag = np.zeros_like(q)
+            sag[1:3] = -self.effects.gravity_compliance_rad_per_nm * tau[1:3]
+            q = q + sag
+        return q
+
+    def measured(self) -> Array:
+        """What the encoders report (motor side, quantised)."""
+        res = self.effects.encoder_resolution_rad
+        return np.round(self.q_motor / res) * res if res > 0 else self.q_motor.copy()
+
+    def _state(self, now_ns: int, tag: str) -> ControllerState:
+        moving = self.profile is not None and self.s > 0.0
+        return ControllerState(
+            stamp_ns=now_ns,
+            q_cmd=self.q_cmd.copy(),
+            qd_cmd=self.qd_cmd.copy(),
+            q_motor=self.q_motor.copy(),
+            q_link=self.link_angles(),
+            q_measured=self.measured(),
+            speed_scale=self.s,
+            stopped=not moving,
+            protective_stop=self.stop_requested,
+            moving=moving,
+            tag=tag,
+        )
+
+    @property
+    def idle(self) -> bool:
+        """No move in progress or queued."""
+        return self.profile is None and not self.queue

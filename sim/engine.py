@@ -1,0 +1,524 @@
+"""The cell simulator engine: robot controller, people, cameras, ground truth.
+
+``CellSim.advance(until_ns)`` steps the physics at the joint-state rate, renders
+camera frames when they are due, and returns every message whose publication
+time has come (sensor latency and jitter delay them; drops remove them). Time
+is given by the caller, so the same engine runs in real time on the bus and
+faster than real time in tests (:func:`run`). One seed makes a run repeatable.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from bus.messages import (
+    CameraInfo,
+    FoxgloveTime,
+    JointState,
+    Message,
+    Person,
+    RawImage,
+    RobotStatus,
+    SkeletonJoint,
+    Skeletons,
+    TruthPoints,
+)
+from kinematics import ArmCapsules, ArmModel, ClosedFormIK, load_robot_config
+from kinematics.transforms import apply_transform, invert_transform
+from sim.controller import Move, RobotController
+from sim.depth_effects import apply_depth_effects, to_depth_mm
+from sim.kinect_recordings import load_skeleton_recording
+from sim.people import PersonPlayer, Walk, body_capsules
+from sim.pinhole import Intrinsics, pixel_rays
+from sim.raycast import Buffers, Raycaster, shade_rgb
+from sim.scene import (
+    ARM_ID_BASE,
+    MARKER_ID_BASE,
+    MATERIALS,
+    PART_ID_BASE,
+    PERSON_ID_BASE,
+    CameraSpec,
+    SimSettings,
+    box_solid,
+    capsule_solid,
+    sphere_solid,
+    static_solids,
+)
+
+__all__ = ["CellSim", "SimOutput", "run"]
+
+Array = NDArray[np.float64]
+MARKER_RADIUS_M = 0.015
+_COLOURS = np.zeros((max(MATERIALS) + 2, 3), dtype=np.float64)
+for _mid, (_name, _rgb) in MATERIALS.items():
+    _COLOURS[_mid] = _rgb
+
+
+@dataclass(order=True)
+class SimOutput:
+    """A message due for publication.
+
+    Attributes:
+        publish_ns: When it leaves the sensor (the bus time to publish it at).
+        seq: Tie-breaker keeping order among equal times.
+        stream: Stream name (``camera/kinect_a/depth``, ...).
+        msg: The message (its ``stamp_ns`` is the sensor's clock).
+    """
+
+    publish_ns: int
+    seq: int
+    stream: str = field(compare=False)
+    msg: Message = field(compare=False)
+
+
+@dataclass
+class _Camera:
+    spec: CameraSpec
+    depth_rc: Raycaster
+    rgb_rc: Raycaster
+    depth_T_base: Array
+    rgb_T_base: Array
+    static_depth: Buffers
+    static_rgb: Buffers
+    scratch_depth: Buffers
+    scratch_rgb: Buffers
+    next_frame_ns: int
+    frame: int = 0
+
+
+def _camera_info(k: Intrinsics, stamp_ns: int, frame_id: str) -> CameraInfo:
+    return CameraInfo(
+        stamp_ns=stamp_ns,
+        timestamp=FoxgloveTime.from_ns(stamp_ns),
+        frame_id=frame_id,
+        width=k.width,
+        height=k.height,
+        distortion_model="plumb_bob",
+        D=k.dist,
+        K=tuple(k.matrix().ravel().tolist()),
+        P=(k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0),
+    )
+
+
+class CellSim:
+    """The simulated cell.
+
+    Args:
+        settings: The cell's description.
+        config_dir: Folder relative paths (robot file, recordings) resolve against.
+        start_ns: Simulation start time (the controller's clock), ns.
+    """
+
+    def __init__(self, settings: SimSettings, config_dir: Path, start_ns: int = 0) -> None:
+        self.settings = settings
+        self.rng = np.random.default_rng(settings.seed)
+        self.arm = ArmModel.from_config(load_robot_config(config_dir / settings.robot))
+        self.ik = ClosedFormIK(self.arm.config)
+        self.capsules = ArmCapsules(self.arm)
+        self.joint_names = tuple(j.name for j in self.arm.config.joints)
+        q0 = np.asarray(settings.q_home_rad, dtype=float)
+        if len(q0) != self.arm.dof:
+            raise ValueError(
+                f"q_home_rad has {len(q0)} values, the robot has {self.arm.dof} joints"
+            )
+        model, data = self.arm.model, self.arm.model.createData()
+        self.controller = RobotController(
+            q0=q0,
+            vmax=self.arm.config.velocity_limits(),
+            amax=np.array([j.acceleration_rad_s2 for j in self.arm.config.joints]),
+            settings=settings.controller,
+            effects=settings.robot_effects,
+            gravity_torque=lambda q: pin.computeGeneralizedGravity(model, data, q),
+        )
+        self.static = static_solids(settings)
+        self.parts = {p.name: np.asarray(p.center_m, dtype=float) for p in settings.parts}
+        self.part_specs = {p.name: p for p in settings.parts}
+        self.held: str | None = None
+        self.placed = 0
+        self.people = [
+            (
+                spec,
+                PersonPlayer(
+                    Walk(
+                        spec.start_xy_m, spec.end_xy_m, spec.speed_m_s, spec.pause_s, spec.start_s
+                    ),
+                    load_skeleton_recording(config_dir / spec.recording)
+                    if spec.recording
+                    else None,
+                ),
+            )
+            for spec in settings.people
+        ]
+        self.cameras = [self._make_camera(c, start_ns) for c in settings.cameras]
+        self.now_ns = start_ns
+        self.start_ns = start_ns
+        self._js_period_ns = int(1e9 / settings.joint_state_rate_hz)
+        self._next_js_ns = start_ns
+        self._pending: list[SimOutput] = []
+        self._seq = itertools.count()
+        self.render_s = 0.0
+        self.frames_rendered = 0
+        self.frames_skipped = 0
+        self.cycle_moves: list[Move] = self._pick_and_place_moves() if settings.cycle else []
+        self._cycle_index = 0
+        self._last_tag = ""
+
+    # --- setup -----------------------------------------------------------------------
+    def _make_camera(self, spec: CameraSpec, start_ns: int) -> _Camera:
+        base_T_depth = spec.base_T_depth()
+        depth_T_base = invert_transform(base_T_depth)
+        rgb_T_base = spec.rgb_from_depth().matrix() @ depth_T_base
+        d, c = spec.depth, spec.rgb
+        depth_rc = Raycaster(
+            pixel_rays(d), d.fx, d.fy, d.cx, d.cy, margin_px=8.0 if d.distorted else 2.0
+        )
+        rgb_rc = Raycaster(
+            pixel_rays(c), c.fx, c.fy, c.cx, c.cy, margin_px=8.0 if c.distorted else 2.0
+        )
+        return _Camera(
+            spec=spec,
+            depth_rc=depth_rc,
+            rgb_rc=rgb_rc,
+            depth_T_base=depth_T_base,
+            rgb_T_base=rgb_T_base,
+            static_depth=depth_rc.render(self.static, depth_T_base),
+            static_rgb=rgb_rc.render(self.static, rgb_T_base)
+            if spec.render_rgb
+            else rgb_rc.empty(),
+            scratch_depth=depth_rc.empty(),
+            scratch_rgb=rgb_rc.empty(),
+            next_frame_ns=start_ns,
+        )
+
+    def _tool_down(self, xyz: Array) -> Array:
+        t = np.eye(4)
+        t[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool z pointing down
+        t[:3, 3] = xyz
+        return t
+
+    def _pick_and_place_moves(self) -> list[Move]:
+        """Joint moves of one cycle: each part picked from the table, stacked on the fixture."""
+        moves: list[Move] = []
+        q = np.asarray(self.settings.q_home_rad, dtype=float)
+        fixture = np.asarray(self.settings.fixture.center_m)
+        stack = fixture[2] + self.settings.fixture.size_m[2] / 2
+        for name, spec in self.part_specs.items():
+            centre = np.asarray(spec.center_m)
+            top = centre[2] + spec.size_m[2] / 2
+            place = fixture.copy()
+            for tag, xyz, speed in (
+                (f"approach {name}", centre + np.array([0, 0, spec.size_m[2] / 2 + 0.12]), 0.6),
+                (f"grasp {name}", np.array([centre[0], centre[1], top - 0.01]), 0.2),
+                (f"lift {name}", centre + np.array([0, 0, 0.15]), 0.3),
+                (f"carry {name}", place + np.array([0, 0, 0.15 + stack]), 0.6),
+                (
+                    f"release {name}",
+                    np.array([place[0], place[1], stack + spec.size_m[2] - 0.01]),
+                    0.2,
+                ),
+                (f"retreat {name}", place + np.array([0, 0, 0.2 + stack]), 0.4),
+            ):
+                q = self.ik.nearest(self._tool_down(np.asarray(xyz, dtype=float)), q).q
+                moves.append(Move(goal_rad=q.copy(), speed_fraction=speed, tag=tag))
+            stack += spec.size_m[2]
+        moves.append(
+            Move(
+                goal_rad=np.asarray(self.settings.q_home_rad, dtype=float),
+                speed_fraction=0.6,
+                tag="home",
+            )
+        )
+        return moves
+
+    # --- inputs -----------------------------------------------------------------------
+    def set_override(self, scale: float, stop: bool, stamp_ns: int) -> None:
+        """Feed the safety supervisor's override to the controller."""
+        self.controller.set_override(scale, stop, stamp_ns)
+
+    # --- stepping ---------------------------------------------------------------------
+    def _emit(self, publish_ns: int, stream: str, msg: Message) -> None:
+        heapq.heappush(self._pending, SimOutput(publish_ns, next(self._seq), stream, msg))
+
+    def _step_robot(self, t_ns: int) -> None:
+        c = self.controller
+        if c.idle and self.cycle_moves:
+            c.command(self.cycle_moves[self._cycle_index % len(self.cycle_moves)])
+            self._cycle_index += 1
+            if self._cycle_index % len(self.cycle_moves) == 0:
+                self._reset_parts()
+        state = c.step(t_ns)
+        if state.tag != self._last_tag:
+            self._on_task_change(self._last_tag)
+            self._last_tag = state.tag
+        qd = state.qd_cmd
+        self._emit(
+            t_ns,
+            "robot/joint_state",
+            JointState(
+                stamp_ns=t_ns,
+                frame_id="base",
+                names=self.joint_names,
+                position_rad=tuple(state.q_measured.tolist()),
+                velocity_rad_s=tuple(qd.tolist()),
+            ),
+        )
+        self._emit(
+            t_ns,
+            "sim/truth/joint_state",
+            JointState(
+                stamp_ns=t_ns,
+                frame_id="base",
+                names=self.joint_names,
+                position_rad=tuple(state.q_link.tolist()),
+            ),
+        )
+        self._emit(
+            t_ns,
+            "robot/status",
+            RobotStatus(
+                stamp_ns=t_ns,
+                speed_scale=float(min(max(state.speed_scale, 0.0), 1.0)),
+                moving=state.moving,
+                protective_stop=state.protective_stop,
+                task=state.tag,
+            ),
+        )
+
+    def _on_task_change(self, finished: str) -> None:
+        # A finished grasp picks the part up; a finished release puts it down.
+        verb, _, name = finished.partition(" ")
+        if verb == "grasp" and name in self.parts:
+            self.held = name
+        elif verb == "release" and self.held == name:
+            self.held = None
+            self.placed += 1
+
+    def _reset_parts(self) -> None:
+        self.parts = {p.name: np.asarray(p.center_m, dtype=float) for p in self.settings.parts}
+
+    def _tool_pose(self) -> Array:
+        return self.arm.fk(self.controller.link_angles())
+
+    def _dynamic_solids(self, t_s: float) -> tuple[Array, dict[int, tuple[Array, Array]]]:
+        q = self.controller.link_angles()
+        caps = self.capsules.at(q)
+        rows = [
+            capsule_solid(ARM_ID_BASE + i, 3, caps.p0[i], caps.p1[i], float(caps.radius[i]))
+            for i in range(len(caps))
+        ]
+        tool = self.arm.fk(q)
+        if self.held is not None:
+            spec = self.part_specs[self.held]
+            self.parts[self.held] = tool[:3, 3] - tool[:3, 2] * (spec.size_m[2] / 2 - 0.01)
+        markers = self.marker_positions(tool)
+        for i, p in enumerate(markers):
+            rows.append(sphere_solid(MARKER_ID_BASE + i, 6 + i, p, MARKER_RADIUS_M))
+        for i, (name, centre) in enumerate(self.parts.items()):
+            spec = self.part_specs[name]
+            rows.append(
+                box_solid(
+                    type(spec)(
+                        name=name,
+                        center_m=tuple(centre.tolist()),  # type: ignore[arg-type]
+                        size_m=spec.size_m,
+                        material=spec.material,
+                    ),
+                    PART_ID_BASE + i,
+                )
+            )
+        skeletons: dict[int, tuple[Array, Array]] = {}
+        for k, (person, player) in enumerate(self.people):
+            joints = player.joints(t_s)
+            for j, (_, a, b, r) in enumerate(body_capsules(joints)):
+                rows.append(capsule_solid(PERSON_ID_BASE + 100 * k + j, 4, a, b, r))
+            skeletons[person.track_id] = (
+                np.array(list(joints.keys())),
+                np.array(list(joints.values())),
+            )
+        return np.stack(rows), skeletons
+
+    def marker_positions(self, base_T_tool: Array) -> Array:
+        """The three markers' true positions in the base frame, (3, 3)."""
+        m = self.arm.config.markers
+        if m is None:
+            return np.zeros((0, 3))
+        return apply_transform(base_T_tool, np.array([m.p1_m, m.p2_m, m.p3_m]))
+
+    def _render_frame(self, cam: _Camera, t_ns: int) -> None:
+        spec = cam.spec
+        timing = spec.timing
+        t_s = (t_ns - self.start_ns) / 1e9
+        solids, skeletons = self._dynamic_solids(t_s)
+        t0 = time.perf_counter()
+        buf = cam.depth_rc.render(
+            solids, cam.depth_T_base, onto=cam.static_depth.copy_into(cam.scratch_depth)
+        )
+        self.render_s += time.perf_counter() - t0
+        self.frames_rendered += 1
+        depth = to_depth_mm(apply_depth_effects(buf, spec.depth_effects(), self.rng))
+        stamp = int(
+            t_ns
+            + timing.clock_offset_s * 1e9
+            + (t_ns - self.start_ns) * timing.clock_drift_ppm * 1e-6
+        )
+        stamp = max(stamp, 0)
+        delay = (
+            timing.latency_s + abs(self.rng.normal(0.0, timing.jitter_s))
+            if timing.jitter_s
+            else timing.latency_s
+        )
+        publish = t_ns + int(delay * 1e9)
+        dropped = timing.drop_prob > 0 and self.rng.random() < timing.drop_prob
+        frame_id = f"{spec.name}_depth"
+        if not dropped:
+            k = spec.depth
+            self._emit(
+                publish,
+                f"camera/{spec.name}/depth",
+                RawImage(
+                    stamp_ns=stamp,
+                    timestamp=FoxgloveTime.from_ns(stamp),
+                    frame_id=frame_id,
+                    width=k.width,
+                    height=k.height,
+                    encoding="16UC1",
+                    step=2 * k.width,
+                    data=depth.tobytes(),
+                ),
+            )
+            self._emit(publish, f"camera/{spec.name}/camera_info", _camera_info(k, stamp, frame_id))
+            if spec.render_rgb:
+                rgb = self._render_rgb(cam, solids)
+                c = spec.rgb
+                rgb_id = f"{spec.name}_rgb"
+                self._emit(
+                    publish,
+                    f"camera/{spec.name}/rgb",
+                    RawImage(
+                        stamp_ns=stamp,
+                        timestamp=FoxgloveTime.from_ns(stamp),
+                        frame_id=rgb_id,
+                        width=c.width,
+                        height=c.height,
+                        encoding="rgb8",
+                        step=3 * c.width,
+                        data=rgb.tobytes(),
+                    ),
+                )
+                self._emit(
+                    publish, f"camera/{spec.name}/rgb_camera_info", _camera_info(c, stamp, rgb_id)
+                )
+        # Ground truth at the true exposure time, once per frame of the first camera.
+        if cam is self.cameras[0]:
+            tool = self.arm.fk(self.controller.link_angles())
+            m = self.marker_positions(tool)
+            self._emit(
+                t_ns,
+                "sim/truth/markers",
+                TruthPoints(
+                    stamp_ns=t_ns,
+                    frame_id="base",
+                    names=("m1", "m2", "m3")[: len(m)],
+                    positions_m=tuple(tuple(p) for p in m.tolist()),
+                ),
+            )  # type: ignore[arg-type]
+            people = tuple(
+                Person(
+                    track_id=tid,
+                    joints=tuple(
+                        SkeletonJoint(name=str(n), position_m=tuple(p.tolist()))  # type: ignore[arg-type]
+                        for n, p in zip(names, pos, strict=True)
+                    ),
+                )
+                for tid, (names, pos) in skeletons.items()
+            )
+            self._emit(
+                t_ns,
+                "sim/truth/skeletons",
+                Skeletons(stamp_ns=t_ns, frame_id="base", people=people, source="sim"),
+            )
+
+    def _render_rgb(self, cam: _Camera, solids: Array) -> NDArray[np.uint8]:
+        buf = cam.rgb_rc.render(
+            solids, cam.rgb_T_base, onto=cam.static_rgb.copy_into(cam.scratch_rgb)
+        )
+        return shade_rgb(buf, _COLOURS)
+
+    def advance(self, until_ns: int, max_frame_lag_ns: int | None = None) -> list[SimOutput]:
+        """Simulate up to ``until_ns``; return the messages due by then, in publication order.
+
+        Args:
+            until_ns: Cell time to reach.
+            max_frame_lag_ns: In real time, camera frames due more than this long ago
+                are skipped (counted in ``frames_skipped``) rather than rendered late:
+                a real camera does not queue its past.
+        """
+        if max_frame_lag_ns is not None:
+            for cam in self.cameras:
+                while cam.next_frame_ns < until_ns - max_frame_lag_ns:
+                    cam.frame += 1
+                    cam.next_frame_ns = self.start_ns + int(cam.frame * 1e9 / cam.spec.fps)
+                    self.frames_skipped += 1
+        while True:
+            next_frame = min((c.next_frame_ns for c in self.cameras), default=None)
+            t = self._next_js_ns if next_frame is None else min(self._next_js_ns, next_frame)
+            if t > until_ns:
+                break
+            if t == self._next_js_ns:
+                self._step_robot(t)
+                self._next_js_ns += self._js_period_ns
+            for cam in self.cameras:
+                if cam.next_frame_ns == t:
+                    self._render_frame(cam, t)
+                    cam.frame += 1
+                    cam.next_frame_ns = self.start_ns + int(cam.frame * 1e9 / cam.spec.fps)
+            self.now_ns = t
+        out = []
+        while self._pending and self._pending[0].publish_ns <= until_ns:
+            out.append(heapq.heappop(self._pending))
+        return out
+
+
+def run(
+    sim: CellSim,
+    duration_s: float,
+    sink: Callable[[SimOutput], None] | None = None,
+    realtime: bool = False,
+    step_s: float = 0.01,
+) -> Iterator[SimOutput] | None:
+    """Run ``sim`` for ``duration_s`` of cell time.
+
+    Args:
+        sim: The simulator.
+        duration_s: Cell time to simulate.
+        sink: Called with every output; if None, the outputs are yielded instead.
+        realtime: Pace the run to the wall clock (else as fast as possible).
+        step_s: Granularity of :meth:`CellSim.advance` calls.
+    """
+
+    def gen() -> Iterator[SimOutput]:
+        t0_wall = time.monotonic()
+        end = sim.start_ns + int(duration_s * 1e9)
+        t = sim.start_ns
+        while t < end:
+            t = min(end, t + int(step_s * 1e9))
+            if realtime:
+                lag = (t - sim.start_ns) / 1e9 - (time.monotonic() - t0_wall)
+                if lag > 0:
+                    time.sleep(lag)
+            yield from sim.advance(t)
+
+    if sink is None:
+        return gen()
+    for out in gen():
+        sink(out)
+    return None

@@ -1,0 +1,166 @@
+"""People in the simulated cell: a capsule body built from skeleton joints, posed from
+recorded Kinect streams (or a built-in standing pose) and moved along scripted walks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from kinematics.transforms import apply_transform, make_transform, rpy_to_matrix
+from sim.kinect_recordings import SkeletonRecording
+
+__all__ = ["BONES", "SENSOR_TO_CELL", "PersonPlayer", "Walk", "body_capsules", "standing_pose"]
+
+Array = NDArray[np.float64]
+
+#: Body capsules: (name, joint a, joint b, radius m). 15 capsules, sized for an adult.
+BONES: tuple[tuple[str, str, str, float], ...] = (
+    ("head", "spine_shoulder", "head", 0.10),
+    ("torso", "spine_base", "spine_shoulder", 0.15),
+    ("shoulder_left", "spine_shoulder", "shoulder_left", 0.06),
+    ("shoulder_right", "spine_shoulder", "shoulder_right", 0.06),
+    ("upper_arm_left", "shoulder_left", "elbow_left", 0.05),
+    ("upper_arm_right", "shoulder_right", "elbow_right", 0.05),
+    ("forearm_left", "elbow_left", "wrist_left", 0.04),
+    ("forearm_right", "elbow_right", "wrist_right", 0.04),
+    ("hand_left", "wrist_left", "hand_left", 0.045),
+    ("hand_right", "wrist_right", "hand_right", 0.045),
+    ("thigh_left", "hip_left", "knee_left", 0.075),
+    ("thigh_right", "hip_right", "knee_right", 0.075),
+    ("shin_left", "knee_left", "ankle_left", 0.055),
+    ("shin_right", "knee_right", "ankle_right", 0.055),
+    ("pelvis", "hip_left", "hip_right", 0.09),
+)
+
+#: Kinect skeleton space (x sensor-left, y up, z away) -> a cell frame with z up,
+#: x away from the sensor, y to the sensor's left.
+SENSOR_TO_CELL = make_transform(rpy_to_matrix(np.pi / 2, 0.0, np.pi / 2), np.zeros(3))
+
+
+def body_capsules(joints: dict[str, Array]) -> list[tuple[str, Array, Array, float]]:
+    """The capsules of the bones whose two joints are present."""
+    return [
+        (name, joints[a], joints[b], r) for name, a, b, r in BONES if a in joints and b in joints
+    ]
+
+
+def standing_pose() -> dict[str, Array]:
+    """A built-in standing adult (1.75 m), feet at z = 0, facing +x, in metres."""
+    y_z = {
+        "spine_base": (0.0, 0.95),
+        "spine_mid": (0.0, 1.15),
+        "spine_shoulder": (0.0, 1.42),
+        "neck": (0.0, 1.50),
+        "head": (0.0, 1.64),
+        "shoulder_left": (0.19, 1.40),
+        "elbow_left": (0.22, 1.12),
+        "wrist_left": (0.24, 0.88),
+        "hand_left": (0.25, 0.80),
+        "shoulder_right": (-0.19, 1.40),
+        "elbow_right": (-0.22, 1.12),
+        "wrist_right": (-0.24, 0.88),
+        "hand_right": (-0.25, 0.80),
+        "hip_left": (0.10, 0.92),
+        "knee_left": (0.10, 0.50),
+        "ankle_left": (0.10, 0.08),
+        "foot_left": (0.10, 0.03),
+        "hip_right": (-0.10, 0.92),
+        "knee_right": (-0.10, 0.50),
+        "ankle_right": (-0.10, 0.08),
+        "foot_right": (-0.10, 0.03),
+    }
+    return {k: np.array([0.0, y, z]) for k, (y, z) in y_z.items()}
+
+
+@dataclass(frozen=True)
+class Walk:
+    """A scripted walk: out along a straight line and back, with pauses.
+
+    Attributes:
+        start_xy_m: Where the walk starts (cell frame).
+        end_xy_m: The turning point.
+        speed_m_s: Walking speed.
+        pause_s: Standing time at the turning point and before walking back out.
+        start_s: Time the walk starts (before it, the person waits at the start).
+    """
+
+    start_xy_m: tuple[float, float]
+    end_xy_m: tuple[float, float]
+    speed_m_s: float = 1.0
+    pause_s: float = 3.0
+    start_s: float = 0.0
+
+    def position(self, t_s: float) -> tuple[Array, float]:
+        """Floor position (x, y) and heading (rad) at time ``t_s``."""
+        a, b = np.asarray(self.start_xy_m), np.asarray(self.end_xy_m)
+        length = float(np.linalg.norm(b - a))
+        leg = length / self.speed_m_s
+        heading = float(np.arctan2(*(b - a)[::-1]))
+        t = t_s - self.start_s
+        period = 2 * leg + 2 * self.pause_s
+        t = t % period if t > 0 else 0.0
+        if t < leg:
+            return a + (b - a) * (t / leg), heading
+        if t < leg + self.pause_s:
+            return b.copy(), heading
+        if t < 2 * leg + self.pause_s:
+            f = (t - leg - self.pause_s) / leg
+            return b + (a - b) * f, heading + np.pi
+        return a.copy(), heading + np.pi
+
+
+class PersonPlayer:
+    """One person: a pose source (recording or standing) placed by a walk.
+
+    The recorded pose is taken relative to the person's own spine base each frame,
+    lifted so the feet touch the floor, turned to the walk's heading and moved to
+    its position, so any recording can walk any path.
+
+    Args:
+        walk: Where the person goes.
+        recording: A recorded skeleton stream to borrow the body motion from
+            (looped), or None for the built-in standing pose.
+        height_scale: Scales the body (1 = as recorded).
+    """
+
+    def __init__(
+        self, walk: Walk, recording: SkeletonRecording | None = None, height_scale: float = 1.0
+    ) -> None:
+        self.walk = walk
+        self.recording = recording
+        self.scale = height_scale
+        self._standing = standing_pose()
+        if recording is not None:
+            present = recording.person_present()
+            self._frames = np.nonzero(present)[0]
+            cell = apply_transform(SENSOR_TO_CELL, recording.positions_m)
+            names = recording.joint_names
+            self._cell = cell
+            self._names = names
+            feet = [names.index(n) for n in ("foot_left", "foot_right") if n in names]
+            self._floor = float(np.median(cell[self._frames][:, feet, 2]))
+
+    def joints(self, t_s: float) -> dict[str, Array]:
+        """Joint positions in the cell frame at time ``t_s``."""
+        pos, heading = self.walk.position(t_s)
+        rot = rpy_to_matrix(0.0, 0.0, heading)
+        if self.recording is None:
+            local = self._standing
+        else:
+            rec = self.recording
+            span = rec.t_ns[self._frames[-1]] - rec.t_ns[self._frames[0]]
+            t_ns = rec.t_ns[self._frames[0]] + int(t_s * 1e9) % max(int(span), 1)
+            i = self._frames[np.searchsorted(rec.t_ns[self._frames], t_ns, side="right") - 1]
+            frame = self._cell[i]
+            base = frame[self._names.index("spine_base")]
+            local = {}
+            for j, name in enumerate(self._names):
+                if rec.confidence[i, j] > 0:
+                    p = frame[j] - np.array([base[0], base[1], self._floor])
+                    # The recorded person faces the sensor (-x in the cell frame): turn to +x.
+                    local[name] = np.array([-p[0], -p[1], p[2]])
+        return {
+            n: rot @ (p * self.scale) + np.array([pos[0], pos[1], 0.0]) for n, p in local.items()
+        }

@@ -1,0 +1,275 @@
+"""The simulated cell's description (``[services.sim]`` settings) and its solids."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+from numpy.typing import NDArray
+
+from kinematics.robot_config import Placement
+from sim.controller import ControllerSettings, RobotEffects
+from sim.depth_effects import IDEAL_DEPTH, REALISTIC_DEPTH, DepthEffects
+from sim.pinhole import Intrinsics
+from sim.raycast import BOX, CAPSULE, SPHERE, pack
+
+__all__ = [
+    "KINECT_V1_DEPTH",
+    "KINECT_V1_RGB",
+    "MATERIALS",
+    "SEED_RGB_T_DEPTH_MATRIX",
+    "BoxSpec",
+    "CameraSpec",
+    "CameraTiming",
+    "Material",
+    "PersonSpec",
+    "SimSettings",
+    "static_solids",
+]
+
+Array = NDArray[np.float64]
+
+#: Materials: id -> (name, rgb colour). Dark ones absorb the Kinect's IR.
+MATERIALS: dict[int, tuple[str, tuple[int, int, int]]] = {
+    0: ("floor", (120, 120, 120)),
+    1: ("wall", (200, 200, 190)),
+    2: ("table", (150, 110, 70)),
+    3: ("robot", (240, 200, 0)),
+    4: ("person", (60, 90, 160)),
+    5: ("part", (40, 160, 60)),
+    6: ("marker_red", (230, 30, 30)),
+    7: ("marker_green", (30, 220, 30)),
+    8: ("marker_blue", (30, 30, 230)),
+    9: ("dark", (25, 25, 25)),
+    10: ("skin", (220, 180, 150)),
+}
+Material = int
+
+#: Kinect v1 (PrimeSense) depth/IR intrinsics, the usual published values.
+KINECT_V1_DEPTH = Intrinsics(width=640, height=480, fx=580.0, fy=580.0, cx=319.5, cy=239.5)
+#: Kinect v1 RGB intrinsics (Burrus' calibration, rounded).
+KINECT_V1_RGB = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
+
+#: Seed 002 eq. 5: the measured RGB -> depth transform (R nearly identity, t = 3 cm, -1 cm).
+SEED_RGB_T_DEPTH_MATRIX = np.array(
+    [
+        [0.99984, 0.00126, -0.01748, 0.03],
+        [-0.00147, 0.99992, -0.01225, -0.01],
+        [0.01747, 0.01227, 0.99977, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+
+
+def _placement_of(matrix: Array) -> Placement:
+    import pinocchio as pin
+
+    # The seed's matrix is not exactly orthonormal; project it onto SO(3) first.
+    u, _, vt = np.linalg.svd(matrix[:3, :3])
+    rot = u @ vt
+    rpy = pin.rpy.matrixToRpy(rot)
+    return Placement(xyz_m=tuple(matrix[:3, 3].tolist()), rpy_rad=tuple(rpy.tolist()))  # type: ignore[arg-type]
+
+
+class _Strict(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    pass
+
+
+class BoxSpec(_Strict, frozen=True, kw_only=True):
+    """A box: centre, size (full lengths), yaw, material."""
+
+    name: str
+    center_m: tuple[float, float, float]
+    size_m: tuple[float, float, float]
+    yaw_rad: float = 0.0
+    material: Material = 2
+
+
+class CameraTiming(_Strict, frozen=True, kw_only=True):
+    """Timing effects of a camera stream (all 0 = ideal).
+
+    Attributes:
+        latency_s: Time from exposure to publication.
+        jitter_s: Standard deviation of extra random publication delay.
+        drop_prob: Probability a frame is lost.
+        clock_offset_s: Camera clock minus controller clock.
+        clock_drift_ppm: Camera clock runs fast by this many parts per million.
+    """
+
+    latency_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    jitter_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    drop_prob: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
+    clock_offset_s: float = 0.0
+    clock_drift_ppm: float = 0.0
+
+
+class CameraSpec(_Strict, frozen=True, kw_only=True):
+    """One RGB-D camera.
+
+    Attributes:
+        name: Camera name (``camera/<name>/...`` keys).
+        look_from_m: Depth camera position in the robot base frame.
+        look_at_m: The point it looks at (the optical frame has z forward, x right,
+            y down, with the image's up towards +z of the base).
+        pose: Instead of look_from/look_at: ``base_T_depth`` spelled out.
+        depth: Depth camera intrinsics.
+        rgb: RGB camera intrinsics.
+        rgb_T_depth: Depth camera pose in the RGB camera frame.
+        fps: Frame rate.
+        effects: ``ideal`` or ``realistic``, or the effects spelled out.
+        timing: Stream timing effects.
+        render_rgb: Also render the colour image.
+    """
+
+    name: str
+    look_from_m: tuple[float, float, float] = (-0.8, 1.0, 1.8)
+    look_at_m: tuple[float, float, float] = (1.5, 0.0, 0.7)
+    pose: Placement | None = None
+    depth: Intrinsics = KINECT_V1_DEPTH
+    rgb: Intrinsics = KINECT_V1_RGB
+    rgb_T_depth: Placement | None = None
+    fps: Annotated[float, msgspec.Meta(gt=0.0, le=120.0)] = 30.0
+    effects: Literal["ideal", "realistic"] | DepthEffects = "ideal"
+    timing: CameraTiming = CameraTiming()
+    render_rgb: bool = True
+
+    def base_T_depth(self) -> Array:
+        """The depth camera's pose in the robot base frame."""
+        if self.pose is not None:
+            return self.pose.matrix()
+        eye, at = np.asarray(self.look_from_m), np.asarray(self.look_at_m)
+        f = at - eye
+        f /= np.linalg.norm(f)
+        x = np.cross(f, [0.0, 0.0, 1.0])
+        if np.linalg.norm(x) < 1e-6:
+            raise ValueError(f"camera {self.name} looks straight up or down; give a pose instead")
+        x /= np.linalg.norm(x)
+        y = np.cross(f, x)
+        t = np.eye(4)
+        t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, f, eye
+        return t
+
+    def depth_effects(self) -> DepthEffects:
+        """The effects as an object."""
+        if isinstance(self.effects, DepthEffects):
+            return self.effects
+        return REALISTIC_DEPTH if self.effects == "realistic" else IDEAL_DEPTH
+
+    def rgb_from_depth(self) -> Placement:
+        """``rgb_T_depth``, defaulting to seed 002 eq. 5 (projected onto a rotation)."""
+        return self.rgb_T_depth or _placement_of(SEED_RGB_T_DEPTH_MATRIX)
+
+
+class PersonSpec(_Strict, frozen=True, kw_only=True):
+    """A simulated person.
+
+    Attributes:
+        recording: Kinect skeleton file to borrow the body motion from ("" = standing).
+        start_xy_m: Walk start (cell frame).
+        end_xy_m: Walk turning point.
+        speed_m_s: Walking speed.
+        pause_s: Pause at the ends.
+        start_s: When the walk starts.
+        track_id: Id in the ground-truth skeleton stream.
+    """
+
+    recording: str = ""
+    start_xy_m: tuple[float, float] = (4.0, 0.0)
+    end_xy_m: tuple[float, float] = (0.5, 0.0)
+    speed_m_s: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0
+    pause_s: Annotated[float, msgspec.Meta(ge=0.0)] = 3.0
+    start_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    track_id: Annotated[int, msgspec.Meta(ge=0)] = 1
+
+
+def _default_cameras() -> tuple[CameraSpec, ...]:
+    # Two Kinects on stands 1.8 m high behind the robot, left and right, looking over
+    # it at the shared workspace and the approach from +x (seed 002 uses two).
+    return (
+        CameraSpec(name="kinect_a", look_from_m=(-0.8, 1.0, 1.8), look_at_m=(1.5, 0.0, 0.6)),
+        CameraSpec(name="kinect_b", look_from_m=(-0.8, -1.0, 1.8), look_at_m=(1.5, 0.0, 0.6)),
+    )
+
+
+class SimSettings(_Strict, frozen=True, kw_only=True):
+    """``[services.sim]``: the whole simulated cell.
+
+    Attributes:
+        robot: Robot description file (relative to the cell config).
+        seed: Random seed; the same seed repeats a run bit for bit.
+        joint_state_rate_hz: Encoder publication rate.
+        q_home_rad: Joint angles at start.
+        controller: Controller behaviour.
+        robot_effects: Servo and mechanical effects.
+        cameras: The RGB-D cameras.
+        people: The people.
+        table: The work table.
+        parts: Real parts on the table (picked by the cycle).
+        fixture: Where the cycle places the parts.
+        room_half_size_m: Half size of the square room around the robot.
+        cycle: Run the pick-and-place cycle.
+    """
+
+    robot: str = "robots/lrmate200ib_opw.toml"
+    seed: int = 0
+    joint_state_rate_hz: Annotated[float, msgspec.Meta(ge=10.0, le=1000.0)] = 125.0
+    q_home_rad: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, -1.5707963267948966, 0.0)
+    controller: ControllerSettings = ControllerSettings()
+    robot_effects: RobotEffects = RobotEffects()
+    cameras: tuple[CameraSpec, ...] = msgspec.field(default_factory=_default_cameras)
+    people: tuple[PersonSpec, ...] = ()
+    table: BoxSpec = BoxSpec(name="table", center_m=(0.45, 0.0, 0.05), size_m=(0.5, 0.9, 0.1))
+    parts: tuple[BoxSpec, ...] = (
+        BoxSpec(name="part_1", center_m=(0.40, 0.25, 0.125), size_m=(0.05, 0.05, 0.05), material=5),
+        BoxSpec(name="part_2", center_m=(0.50, 0.30, 0.125), size_m=(0.05, 0.05, 0.05), material=5),
+    )
+    fixture: BoxSpec = BoxSpec(
+        name="fixture", center_m=(0.45, -0.25, 0.11), size_m=(0.12, 0.12, 0.02), material=9
+    )
+    room_half_size_m: Annotated[float, msgspec.Meta(gt=1.0)] = 5.0
+    cycle: bool = True
+
+
+#: Object ids in the rendered buffers.
+FLOOR_ID, WALLS_ID, TABLE_ID, FIXTURE_ID = 1, 2, 3, 4
+ARM_ID_BASE, PART_ID_BASE, MARKER_ID_BASE, PERSON_ID_BASE = 100, 200, 300, 1000
+
+
+def box_solid(box: BoxSpec, object_id: int) -> Array:
+    """A :class:`BoxSpec` as a raycast solid."""
+    c, s = np.cos(box.yaw_rad), np.sin(box.yaw_rad)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return pack(
+        BOX,
+        object_id,
+        box.material,
+        np.asarray(box.center_m),
+        np.asarray(box.size_m) / 2,
+        rotation=rot,
+    )
+
+
+def static_solids(settings: SimSettings) -> Array:
+    """Floor, walls, table and fixture: what never moves."""
+    h = settings.room_half_size_m
+    rows = [
+        pack(BOX, FLOOR_ID, 0, np.array([0.0, 0.0, -0.05]), np.array([h, h, 0.05])),
+        pack(BOX, WALLS_ID, 1, np.array([h + 0.05, 0.0, 1.5]), np.array([0.05, h, 1.5])),
+        pack(BOX, WALLS_ID, 1, np.array([-h - 0.05, 0.0, 1.5]), np.array([0.05, h, 1.5])),
+        pack(BOX, WALLS_ID, 1, np.array([0.0, h + 0.05, 1.5]), np.array([h, 0.05, 1.5])),
+        pack(BOX, WALLS_ID, 1, np.array([0.0, -h - 0.05, 1.5]), np.array([h, 0.05, 1.5])),
+        box_solid(settings.table, TABLE_ID),
+        box_solid(settings.fixture, FIXTURE_ID),
+    ]
+    return np.stack(rows)
+
+
+def capsule_solid(object_id: int, material: int, a: Array, b: Array, radius: float) -> Array:
+    """A capsule solid."""
+    return pack(CAPSULE, object_id, material, a, b, radius)
+
+
+def sphere_solid(object_id: int, material: int, centre: Array, radius: float) -> Array:
+    """A sphere solid."""
+    return pack(SPHERE, object_id, material, centre, radius=radius)

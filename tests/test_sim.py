@@ -1,0 +1,329 @@
+"""The cell simulator: analytic depth, the noise model, the controller's limits and
+braking, determinism, culling, ground truth."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from bus import Codec
+from sim.controller import ControllerSettings, Move, RobotController
+from sim.depth_effects import IDEAL_DEPTH, DepthEffects, apply_depth_effects, to_depth_mm
+from sim.engine import CellSim, run
+from sim.pinhole import Intrinsics, pixel_rays
+from sim.raycast import BOX, CAPSULE, SPHERE, Raycaster, pack
+from sim.scene import CameraSpec, PersonSpec, SimSettings
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+K = Intrinsics(width=640, height=480, fx=580.0, fy=580.0, cx=319.5, cy=239.5)
+
+
+@pytest.fixture(scope="module")
+def caster() -> Raycaster:
+    return Raycaster(pixel_rays(K), K.fx, K.fy, K.cx, K.cy)
+
+
+def _measured_mm(
+    caster: Raycaster, solids: np.ndarray, effects: DepthEffects = IDEAL_DEPTH, seed: int = 0
+) -> np.ndarray:
+    buf = caster.render(np.stack(solids), np.eye(4))
+    return to_depth_mm(apply_depth_effects(buf, effects, np.random.default_rng(seed))).astype(float)
+
+
+def test_plane_depth_matches_the_analytic_plane(caster: Raycaster) -> None:
+    # A wall 2 m away, turned 30 degrees about the vertical (camera y) axis.
+    yaw = math.radians(30)
+    rot = np.array(
+        [[math.cos(yaw), 0, math.sin(yaw)], [0, 1, 0], [-math.sin(yaw), 0, math.cos(yaw)]]
+    )
+    centre = np.array([0.0, 0.0, 2.0])
+    wall = pack(BOX, 1, 1, centre + rot @ [0, 0, 0.05], np.array([3.0, 3.0, 0.05]), rotation=rot)
+    depth = _measured_mm(caster, [wall])
+    n = rot @ np.array([0.0, 0.0, -1.0])  # the face towards the camera
+    rays = caster.rays
+    t = (n @ centre) / (rays @ n)
+    expected_mm = t * rays[..., 2] * 1000
+    hit = depth > 0
+    assert hit.mean() > 0.9
+    assert np.abs(depth[hit] - expected_mm[hit]).max() <= 1.0
+
+
+def test_sphere_depth_matches_the_analytic_sphere(caster: Raycaster) -> None:
+    c, r = np.array([0.15, -0.1, 1.7]), 0.25
+    depth = _measured_mm(caster, [pack(SPHERE, 2, 5, c, radius=r)])
+    d = caster.rays
+    b = d @ c
+    h = b * b - (c @ c - r * r)
+    inside = h > 0
+    t = np.where(inside, b - np.sqrt(np.where(inside, h, 0)), 0)
+    expected_mm = t * d[..., 2] * 1000
+    hit = depth > 0
+    # Same silhouette (up to pixels grazing the rim) and depth within 1 mm.
+    assert abs(int(hit.sum()) - int(inside.sum())) <= 0.002 * inside.sum()
+    both = hit & inside
+    assert np.abs(depth[both] - expected_mm[both]).max() <= 1.0
+
+
+@pytest.mark.parametrize("z_m", [1.0, 2.0, 3.0])
+def test_noise_std_matches_the_model(caster: Raycaster, z_m: float) -> None:
+    wall = pack(BOX, 1, 1, np.array([0, 0, z_m + 0.05]), np.array([5.0, 5.0, 0.05]))
+    buf = caster.render(np.stack([wall]), np.eye(4))
+    effects = DepthEffects(noise=True)
+    z = apply_depth_effects(buf, effects, np.random.default_rng(1))
+    centre = z[100:380, 120:520]  # near the axis, where depth is z_m exactly
+    expected = effects.noise_coeff_per_m * z_m**2
+    assert np.std(centre - z_m) == pytest.approx(expected, rel=0.10)
+
+
+def test_realistic_effects_drop_out_of_range_and_grazing(caster: Raycaster) -> None:
+    far = pack(BOX, 1, 1, np.array([0, 0, 5.05]), np.array([9.0, 9.0, 0.05]))
+    near = pack(SPHERE, 2, 5, np.array([0.0, 0.0, 1.5]), radius=0.3)
+    effects = DepthEffects(range_limits=True, grazing_dropout=True, max_incidence_deg=75.0)
+    buf = caster.render(np.stack([far, near]), np.eye(4))
+    z = apply_depth_effects(buf, effects, np.random.default_rng(0))
+    sphere = buf.object_id == 2
+    assert np.all(z[~sphere] == 0)  # the wall is beyond 4.5 m
+    rim = sphere & (buf.cos_incidence < math.cos(math.radians(75)))
+    assert rim.any() and np.all(z[rim] == 0)
+    assert np.all(z[sphere & ~rim] > 0)
+
+
+def test_culling_gives_the_same_image_as_casting_every_pixel(caster: Raycaster) -> None:
+    rng = np.random.default_rng(3)
+    solids = [pack(BOX, 1, 1, np.array([0, 0, 4.0]), np.array([5.0, 5.0, 0.05]))]
+    for i in range(30):
+        a = rng.uniform([-1.0, -0.8, 0.6], [1.0, 0.8, 3.0])
+        b = a + rng.normal(0, 0.4, 3)
+        kind = (SPHERE, CAPSULE, BOX)[i % 3]
+        if kind == BOX:
+            solids.append(pack(BOX, 10 + i, 2, a, np.abs(rng.normal(0.1, 0.05, 3)) + 0.02))
+        else:
+            solids.append(pack(kind, 10 + i, 2, a, b, radius=float(rng.uniform(0.02, 0.15))))
+    s = np.stack(solids)
+    culled = caster.render(s, np.eye(4))
+    full = caster.render(s, np.eye(4), cull=False)
+    assert np.array_equal(culled.object_id, full.object_id)
+    assert np.array_equal(culled.depth_m, full.depth_m)
+
+
+def _controller() -> RobotController:
+    return RobotController(
+        q0=np.zeros(6),
+        vmax=np.array([4.7, 4.7, 4.7, 7.8, 7.8, 12.5]),
+        amax=np.array([18.0, 18.0, 18.0, 30.0, 30.0, 50.0]),
+        settings=ControllerSettings(require_override=False),
+    )
+
+
+def test_trajectory_is_followed_within_the_limits() -> None:
+    c = _controller()
+    goals = [np.array([1.0, 0.5, -0.8, 2.0, -1.0, 3.0]), np.array([-0.5, 0.2, 0.4, -1.0, 0.5, 0.0])]
+    for g in goals:
+        c.command(Move(goal_rad=g, speed_fraction=0.7))
+    dt = 0.001
+    qs = []
+    t = 0
+    while not c.idle or len(qs) < 2:
+        qs.append(c.step(t).q_cmd)
+        t += int(dt * 1e9)
+        assert t < 20e9, "the moves never finished"
+    qs = np.array(qs)
+    v = np.diff(qs, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    assert np.all(np.abs(v) <= 0.7 * c.vmax * (1 + 1e-6))
+    # Accelerations within the limits up to the 1 ms discretisation of the scale ramp.
+    assert np.all(np.abs(a) <= c.amax * 1.01)
+    np.testing.assert_allclose(qs[-1], goals[-1], atol=1e-12)
+
+
+@pytest.mark.parametrize("fraction", [0.3, 0.6, 1.0])
+def test_protective_stop_within_the_braking_distance(fraction: float) -> None:
+    c = _controller()
+    c.command(Move(goal_rad=np.array([2.5, 0, 0, 0, 0, 0]), speed_fraction=fraction))
+    t, dt = 0, 1_000_000
+    for _ in range(400):
+        st = c.step(t)
+        t += dt
+    v0, q0 = st.qd_cmd.copy(), st.q_cmd.copy()
+    assert abs(v0[0]) > 0.25 * fraction * c.vmax[0]  # it is moving
+    c.protective_stop(t)
+    while c.step(t).moving:
+        t += dt
+    travelled = abs(c.q_cmd[0] - q0[0])
+    predicted = float(c.braking_distance(v0)[0])
+    assert travelled <= predicted + abs(v0[0]) * 2e-3  # within the model (+ one tick each way)
+    assert travelled >= 0.8 * predicted  # and it does not stop implausibly early
+
+
+def test_no_fresh_override_means_no_motion() -> None:
+    c = RobotController(q0=np.zeros(6), vmax=np.full(6, 2.0), amax=np.full(6, 8.0))
+    c.command(Move(goal_rad=np.ones(6)))
+    t = 0
+    for _ in range(500):
+        c.step(t)
+        t += 2_000_000
+    assert np.all(c.q_cmd == 0)
+    c.set_override(1.0, False, t)
+    for _ in range(20):
+        c.step(t)
+        t += 2_000_000
+    assert np.any(c.q_cmd != 0)  # fresh override: it moves
+    for _ in range(200):
+        c.step(t)
+        t += 2_000_000  # the override goes stale: it slows to a halt
+    assert c.s == 0.0
+
+
+def _small_sim(seed: int, people: bool = True) -> CellSim:
+    cam = CameraSpec(
+        name="cam",
+        look_from_m=(-0.8, 1.0, 1.8),
+        look_at_m=(1.0, 0.0, 0.5),
+        effects="realistic",
+        render_rgb=True,
+    )
+    settings = SimSettings(
+        seed=seed,
+        controller=ControllerSettings(require_override=False),
+        cameras=(cam,),
+        people=(PersonSpec(start_xy_m=(2.5, 0.0), end_xy_m=(0.8, 0.0), pause_s=0.5),)
+        if people
+        else (),
+    )
+    return CellSim(settings, CONFIGS)
+
+
+def test_a_seed_repeats_a_run_bit_for_bit() -> None:
+    codec = Codec()
+    runs = []
+    for seed in (7, 7, 8):
+        outs = run(_small_sim(seed), 1.0)
+        assert outs is not None
+        runs.append([(o.stream, codec.encode(o.msg)) for o in outs])
+    assert runs[0] == runs[1]
+    depth = [[p for s, p in r if s.endswith("/depth")] for r in runs]
+    assert depth[0] != depth[2]  # another seed, other noise
+
+
+def test_ground_truth_twins_are_consistent() -> None:
+    sim = _small_sim(1)
+    outs = list(run(sim, 2.0) or [])
+    streams = {o.stream for o in outs}
+    for s in (
+        "robot/joint_state",
+        "sim/truth/joint_state",
+        "sim/truth/markers",
+        "sim/truth/skeletons",
+        "camera/cam/depth",
+        "camera/cam/rgb",
+        "camera/cam/camera_info",
+    ):
+        assert s in streams
+    truth_js = [o.msg for o in outs if o.stream == "sim/truth/joint_state"]
+    markers = [o.msg for o in outs if o.stream == "sim/truth/markers"]
+    by_stamp = {m.stamp_ns: m for m in truth_js}
+    checked = 0
+    for m in markers:
+        js = by_stamp.get(m.stamp_ns)
+        if js is None:
+            continue
+        tool = sim.arm.fk(np.array(js.position_rad))
+        np.testing.assert_allclose(np.array(m.positions_m), sim.marker_positions(tool), atol=1e-9)
+        checked += 1
+    assert checked > 10
+    skel = [o.msg for o in outs if o.stream == "sim/truth/skeletons"][-1]
+    assert skel.people and skel.people[0].joint("head") is not None
+    # The robot moved along its cycle.
+    q = np.array([o.msg.position_rad for o in outs if o.stream == "robot/joint_state"])
+    assert np.ptp(q, axis=0).max() > 0.05
+
+
+def test_sim_settings_errors_name_the_field(write_config) -> None:  # type: ignore[no-untyped-def]
+    from bus import ConfigError
+    from services.cellconfig import load_cell_config
+
+    cfg = write_config("""
+        [cell]
+        id = "s"
+        [[hosts]]
+        name = "a"
+        services = ["sim"]
+        [services.sim]
+        joint_state_rate_hz = 5000
+    """)
+    with pytest.raises(
+        ConfigError, match=r"services.sim.joint_state_rate_hz: Expected `float` <= 1000"
+    ):
+        load_cell_config(cfg)
+    _ = msgspec
+
+
+def test_sim_service_runs_on_the_bus_and_records(tmp_path: Path, write_config, port: int) -> None:  # type: ignore[no-untyped-def]
+    """``hricell run sim`` through the launcher, recorded by ``hricell record``."""
+    import signal
+    import subprocess
+    import time
+
+    from bus.mcap_reader import RecordingReader
+    from services.launcher import wait_for_endpoint
+
+    from .conftest import hricell
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    robot = CONFIGS / "robots" / "lrmate200ib_opw.toml"
+    cfg = write_config(f"""
+        [cell]
+        id = "simt"
+        [[hosts]]
+        name = "a"
+        services = ["sim"]
+        [hosts.router]
+        listen = ["{endpoint}"]
+        [services.sim]
+        robot = "{robot}"
+        [services.sim.controller]
+        require_override = false
+        [[services.sim.people]]
+        start_xy_m = [3.0, 0.0]
+        end_xy_m = [0.8, 0.0]
+        [[services.sim.cameras]]
+        name = "cam"
+        effects = "realistic"
+        render_rgb = false
+    """)
+    launcher = hricell("launch", "--config", str(cfg), "--host", "a", stderr=subprocess.DEVNULL)
+    out = tmp_path / "sim.mcap"
+    try:
+        assert wait_for_endpoint(endpoint, 30)
+        rec = hricell(
+            "record",
+            "--out",
+            str(out),
+            "--config",
+            str(cfg),
+            "--duration",
+            "6",
+            stderr=subprocess.DEVNULL,
+        )
+        assert rec.wait(timeout=60) == 0
+    finally:
+        launcher.send_signal(signal.SIGINT)
+        launcher.wait(timeout=30)
+    summary = RecordingReader(out).summarize()
+    assert summary.damage is None
+    per = summary.per_key
+    for stream in (
+        "camera/cam/depth",
+        "camera/cam/camera_info",
+        "robot/joint_state",
+        "sim/truth/joint_state",
+        "sim/truth/markers",
+        "sim/truth/skeletons",
+    ):
+        assert per.get(f"hricell/simt/{stream}", 0) > 0, f"{stream} missing from {sorted(per)}"
+    assert summary.schemas["hricell/simt/camera/cam/depth"] == "foxglove.RawImage"
+    _ = time
