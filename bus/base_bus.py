@@ -80,6 +80,13 @@ class BaseBus(abc.ABC):
     def close(self) -> None:
         """Undeclare everything and close the session."""
 
+    def wait_connected(self, timeout_s: float) -> bool:
+        """Wait until the bus reaches at least one other session; True if it did.
+
+        The in-memory bus is always connected.
+        """
+        return True
+
     # --- typed layer -----------------------------------------------------------------
     def key(self, stream: str) -> str:
         """The full key of ``stream`` in this bus's cell."""

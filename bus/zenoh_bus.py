@@ -121,6 +121,22 @@ class ZenohBus(BaseBus):
         self._subs.append(sub)
         return sub
 
+    def wait_connected(self, timeout_s: float, settle_s: float = 0.3) -> bool:
+        """Wait until the session is linked to a router or peer, then ``settle_s`` more so
+        the others' subscriptions reach it (a publication before that is not routed).
+
+        Returns:
+            True if a link came up within ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            routers, peers = self.peers()
+            if routers or peers:
+                time.sleep(settle_s)
+                return True
+            time.sleep(0.02)
+        return False
+
     def peers(self) -> tuple[int, int]:
         """How many (routers, peers) this session is connected to."""
         info = self.session.info

@@ -162,8 +162,7 @@ class RobotController:
         self.q_cmd = np.array(self.q0, dtype=float)
         self.qd_cmd = np.zeros_like(self.q_cmd)
         self.q_motor = self.q_cmd.copy()
-        self._link_backlash = np.zeros_like(self.q_cmd)
-        self._last_dir = np.zeros_like(self.q_cmd)
+        self._link = self.q_cmd.copy()  # link angles before gravity sag
         self.queue: deque[Move] = deque()
         self.profile: _Profile | None = None
         self.tau = 0.0
@@ -242,7 +241,6 @@ class RobotController:
             target = self._target_scale(now_ns)
             up, down = self._scale_rates()
             self.s += min(max(target - self.s, -down * dt), up * dt)
-        prev = self.q_cmd.copy()
         if self.profile is not None:
             self.tau += self.s * dt
             sigma, dsigma = self.profile.at(self.tau)
@@ -256,7 +254,7 @@ class RobotController:
         else:
             self.qd_cmd = np.zeros_like(self.q_cmd)
             tag = ""
-        self._apply_effects(dt, self.q_cmd - prev)
+        self._apply_effects(dt)
         return self._state(now_ns, tag)
 
     def _scale_rates(self) -> tuple[float, float]:
@@ -291,7 +289,7 @@ class RobotController:
         worst = float(need.max())
         return 1e9 if worst <= 0 else 1.0 / worst
 
-    def _apply_effects(self, dt: float, dq_cmd: Array) -> None:
+    def _apply_effects(self, dt: float) -> None:
         e = self.effects
         if e.servo_lag_s > 0.0 and dt > 0.0:
             alpha = 1.0 - math.exp(-dt / e.servo_lag_s)
@@ -299,15 +297,17 @@ class RobotController:
         else:
             self.q_motor = self.q_cmd.copy()
         if e.backlash_rad > 0.0:
-            d = np.sign(dq_cmd)
-            moving = d != 0
-            # On reversal the link waits until the motor has crossed the dead band.
-            self._last_dir = np.where(moving, d, self._last_dir)
-            self._link_backlash = -0.5 * e.backlash_rad * self._last_dir
+            # Play: the link stays put until the motor, crossing the dead band on a
+            # reversal, pushes it from the other side.
+            half = 0.5 * e.backlash_rad
+            link = np.clip(self._link, self.q_motor - half, self.q_motor + half)
+        else:
+            link = self.q_motor.copy()
+        self._link = link
 
     def link_angles(self) -> Array:
-        """True link angles: motor angles plus backlash and gravity deflection."""
-        q: Array = self.q_motor + self._link_backlash
+        """True link angles: motor angles through the backlash play, plus gravity sag."""
+        q: Array = self._link.copy()
         if self.effects.gravity_compliance_rad_per_nm > 0.0 and callable(self.gravity_torque):
             tau = np.asarray(self.gravity_torque(q), dtype=float)
             sag = np.zeros_like(q)

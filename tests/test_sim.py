@@ -327,3 +327,78 @@ def test_sim_service_runs_on_the_bus_and_records(tmp_path: Path, write_config, p
         assert per.get(f"hricell/simt/{stream}", 0) > 0, f"{stream} missing from {sorted(per)}"
     assert summary.schemas["hricell/simt/camera/cam/depth"] == "foxglove.RawImage"
     _ = time
+
+
+def _effects_controller(**effects: float) -> RobotController:
+    from sim.controller import RobotEffects
+
+    return RobotController(
+        q0=np.zeros(6),
+        vmax=np.full(6, 2.0),
+        amax=np.full(6, 8.0),
+        settings=ControllerSettings(require_override=False),
+        effects=RobotEffects(**effects),
+        gravity_torque=lambda q: np.array([0, 20 * np.cos(q[1]), 5.0, 0, 0, 0]),
+    )
+
+
+def _drive(c: RobotController, goal: np.ndarray, t: int) -> int:
+    c.command(Move(goal_rad=goal))
+    while not c.idle:
+        c.step(t)
+        t += 2_000_000
+    for _ in range(200):  # settle
+        c.step(t)
+        t += 2_000_000
+    return t
+
+
+def test_servo_lag_trails_the_command_by_the_time_constant() -> None:
+    c = _effects_controller(servo_lag_s=0.05)
+    c.command(Move(goal_rad=np.array([2.0, 0, 0, 0, 0, 0]), speed_fraction=0.5))
+    t = 0
+    for _ in range(500):  # into the cruise phase (1 rad/s)
+        st = c.step(t)
+        t += 1_000_000
+    lag = st.q_cmd[0] - st.q_motor[0]
+    assert lag == pytest.approx(st.qd_cmd[0] * 0.05, rel=0.05)  # first order: v * tau
+    assert np.allclose(st.q_measured, st.q_motor)  # the encoders see the motor
+
+
+def test_backlash_is_a_dead_band_on_reversal() -> None:
+    c = _effects_controller(backlash_rad=0.01)
+    t = _drive(c, np.array([0.5, 0, 0, 0, 0, 0]), 0)
+    assert c.link_angles()[0] == pytest.approx(0.5 - 0.005)  # trailing by half the band
+    t = _drive(c, np.array([0.2, 0, 0, 0, 0, 0]), t)
+    assert c.link_angles()[0] == pytest.approx(0.2 + 0.005)  # now trailing the other way
+    t = _drive(c, np.array([0.206, 0, 0, 0, 0, 0]), t)
+    assert c.link_angles()[0] == pytest.approx(0.205)  # inside the band: the link did not move
+
+
+def test_gravity_sag_and_encoder_quantisation() -> None:
+    c = _effects_controller(gravity_compliance_rad_per_nm=1e-4, encoder_resolution_rad=1e-3)
+    _drive(c, np.array([0.0, 0.3004, 0, 0, 0, 0]), 0)
+    link = c.link_angles()
+    assert link[1] == pytest.approx(0.3004 - 1e-4 * 20 * np.cos(0.3004), abs=1e-6)
+    assert link[2] == pytest.approx(-1e-4 * 5.0)
+    assert c.measured()[1] == pytest.approx(0.300)  # quantised to 1 mrad, sag unseen
+
+
+def test_camera_timing_latency_offset_drift_and_drops() -> None:
+    from sim.scene import CameraTiming
+
+    timing = CameraTiming(latency_s=0.04, clock_offset_s=0.5, clock_drift_ppm=100.0, drop_prob=0.3)
+    cam = CameraSpec(name="cam", effects="ideal", render_rgb=False, timing=timing)
+    sim = CellSim(
+        SimSettings(controller=ControllerSettings(require_override=False), cameras=(cam,)), CONFIGS
+    )
+    outs = list(run(sim, 3.0) or [])
+    depth = [o for o in outs if o.stream == "camera/cam/depth"]
+    exposures = 3.0 * 30
+    assert 0.55 * exposures < len(depth) < 0.85 * exposures  # ~30 % dropped
+    for o in depth:
+        exposure = o.publish_ns - int(0.04e9)
+        k = round((exposure - sim.start_ns) * 30 / 1e9)
+        assert abs(exposure - sim.start_ns - int(k * 1e9 / 30)) <= 1  # exposed on the frame grid
+        expected = exposure + int(0.5e9) + (exposure - sim.start_ns) * 100e-6
+        assert abs(o.msg.stamp_ns - expected) <= 2

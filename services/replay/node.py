@@ -38,6 +38,9 @@ class ReplayNode(Node):
 
     def run(self, stop: threading.Event) -> None:
         heart = HeartbeatSource(self.ctx, self.bus, None)
+        # Publishing before the bus has learnt of the subscribers would lose the start.
+        if not self.bus.wait_connected(timeout_s=5.0):
+            self.log.warning("no other session reachable after 5 s; replaying anyway")
         pacer = Pacer(self.settings.rate, idle=heart.maybe_beat)
         cache: dict[str, bool] = {}
         try:

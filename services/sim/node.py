@@ -37,6 +37,7 @@ class SimNode(Node):
 
     def run(self, stop: threading.Event) -> None:
         heart = HeartbeatSource(self.ctx, self.bus, None)
+        self.bus.wait_connected(timeout_s=5.0)  # so the first messages are routed
         sub = self.bus.subscribe(
             self.bus.key("safety/speed_override"),
             SpeedOverride,

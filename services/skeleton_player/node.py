@@ -32,6 +32,7 @@ class SkeletonPlayerNode(Node):
 
     def run(self, stop: threading.Event) -> None:
         heart = HeartbeatSource(self.ctx, self.bus, None)
+        self.bus.wait_connected(timeout_s=5.0)  # so the first messages are routed
         pacer = Pacer(self.settings.rate, idle=heart.maybe_beat)
         try:
             while not stop.is_set():
