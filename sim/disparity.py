@@ -6,9 +6,11 @@ Two published models, both for the 11-bit raw value ``d`` (2047 = no data):
 - the inverse-linear form (Burrus' fit): ``z = 1 / (c1 * d + c0)`` m with
   ``c1 = -0.0030711016``, ``c0 = 3.3309495161``.
 
-They agree to ~1 cm over 0.5-4 m. The depth step between neighbouring raw
-values is ``dz = z^2 * |c1|`` (about 12 mm at 2 m), which is the disparity
-quantisation a real Kinect shows.
+They are fits to different devices and differ by 2-9 cm over 0.5-4 m (the tan
+form reads ~5 cm longer at 1.5-2 m and 9 cm shorter at 4 m), so a cell should
+fit its own constants. The depth step between neighbouring raw values is
+``dz = z^2 * |c1|`` (about 12 mm at 2 m), the disparity quantisation a real
+Kinect shows.
 """
 
 from __future__ import annotations

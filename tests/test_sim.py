@@ -402,3 +402,57 @@ def test_camera_timing_latency_offset_drift_and_drops() -> None:
         assert abs(exposure - sim.start_ns - int(k * 1e9 / 30)) <= 1  # exposed on the frame grid
         expected = exposure + int(0.5e9) + (exposure - sim.start_ns) * 100e-6
         assert abs(o.msg.stamp_ns - expected) <= 2
+
+
+def test_lens_distortion_moves_pixels_where_the_model_says() -> None:
+    from sim.pinhole import project
+
+    k = Intrinsics(
+        width=640,
+        height=480,
+        fx=580.0,
+        fy=580.0,
+        cx=319.5,
+        cy=239.5,
+        dist=(-0.25, 0.08, 0.001, -0.0005, 0.0),
+    )
+    rc = Raycaster(pixel_rays(k), k.fx, k.fy, k.cx, k.cy, margin_px=12.0)
+    centre = np.array([0.55, 0.35, 1.6])  # well off-axis, where distortion is large
+    buf = rc.render(np.stack([pack(SPHERE, 5, 5, centre, radius=0.05)]), np.eye(4))
+    v, u = np.nonzero(buf.object_id == 5)
+    u_pred, v_pred = project(k, centre)
+    u_ideal = 580 * centre[0] / centre[2] + 319.5
+    assert abs(u.mean() - u_pred) < 1.0 and abs(v.mean() - v_pred) < 1.0
+    assert abs(u_pred - u_ideal) > 5  # the lens really moved it
+
+
+def test_disparity_models_agree_and_quantise() -> None:
+    from sim.disparity import (
+        NO_DATA,
+        depth_from_disparity_linear,
+        depth_from_disparity_tan,
+        disparity_from_depth_linear,
+        quantize_depth,
+    )
+
+    z = np.linspace(0.5, 4.0, 200)
+    d = disparity_from_depth_linear(z)
+    np.testing.assert_allclose(depth_from_disparity_linear(d), z, rtol=1e-12)
+    # Seed 002 eq. 8 and the inverse-linear form are fits to different devices: they
+    # differ by up to ~5 % over 0.5-4 m (2-9 cm), which is why each cell calibrates its own.
+    np.testing.assert_allclose(depth_from_disparity_tan(d), z, rtol=0.06)
+    assert np.isnan(depth_from_disparity_linear(np.array([NO_DATA]))).all()
+    q = quantize_depth(np.array([2.0, 2.004, 2.008]))
+    step = 2.0**2 * 0.0030711016
+    assert np.abs(q - np.array([2.0, 2.004, 2.008])).max() <= step / 2 + 1e-9
+
+
+def test_dark_surfaces_lose_their_depth(caster: Raycaster) -> None:
+    dark = pack(BOX, 1, 9, np.array([-0.5, 0, 2.05]), np.array([0.4, 0.4, 0.05]))
+    light = pack(BOX, 2, 1, np.array([0.5, 0, 2.05]), np.array([0.4, 0.4, 0.05]))
+    buf = caster.render(np.stack([dark, light]), np.eye(4))
+    effects = DepthEffects(dark_dropout=True, dark_materials=(9,), dark_dropout_prob=0.9)
+    z = apply_depth_effects(buf, effects, np.random.default_rng(2))
+    lost_dark = float((z[buf.object_id == 1] == 0).mean())
+    assert lost_dark == pytest.approx(0.9, abs=0.02)
+    assert np.all(z[buf.object_id == 2] > 0)
