@@ -85,6 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="short runs for a smoke test")
     p.add_argument("--json", type=Path, help="write the metrics here")
 
+    from services.calibration.commands import add_parser as add_calibrate
+
+    add_calibrate(sub)
+
     p = sub.add_parser("demo", help="run the demo cell and summarise its recording")
     p.add_argument("--config", default="configs/demo.toml")
     p.add_argument("--duration", type=float, default=20.0, help="seconds of cell time")
@@ -223,6 +227,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(Path(args.config), args.duration, args.out)
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from services.calibration.commands import run
+
+    return run(args)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from services.runtime import run_service
 
@@ -239,6 +249,7 @@ _COMMANDS = {
     "urdf": _cmd_urdf,
     "bench": _cmd_bench,
     "demo": _cmd_demo,
+    "calibrate": _cmd_calibrate,
 }
 
 

@@ -1,0 +1,170 @@
+"""``hricell calibrate ...``: offline calibration procedures that write calibration files."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from services.calibration.board import BoardSpec, detect
+from services.calibration.calibration_file import write_calibration
+from services.calibration.errors import CalibrationError
+from services.calibration.handeye import handeye, load_pose_pairs
+from services.calibration.intrinsics import calibrate_intrinsics
+from services.calibration.rigid import affine_fit, ransac_rigid_fit
+
+__all__ = ["add_parser", "run"]
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``calibrate`` and its procedures to the CLI."""
+    p = sub.add_parser("calibrate", help="calibrate cameras and the camera-robot transform")
+    procs = p.add_subparsers(dest="procedure", required=True, metavar="PROCEDURE")
+
+    q = procs.add_parser("intrinsics", help="camera intrinsics from ChArUco images")
+    q.add_argument("--images", required=True, type=Path, help="folder of board images")
+    q.add_argument(
+        "--board",
+        required=True,
+        help="squares_x=7,squares_y=5,square_m=0.030,marker_m=0.022,dict=DICT_4X4_50",
+    )
+    q.add_argument("--json", type=Path, help="write the result here")
+    q.add_argument("--out", type=Path, help="write a versioned calibration file here")
+
+    q = procs.add_parser("handeye", help="camera on the flange from (robot pose, board pose) pairs")
+    q.add_argument(
+        "--poses",
+        required=True,
+        type=Path,
+        help="folder of pose_NNN.txt (4x4 base->flange) and boardpose_NNN.npz (rvec, tvec)",
+    )
+    q.add_argument("--robot-units", default="mm", choices=("mm", "m"))
+    q.add_argument("--method", default="park")
+    q.add_argument("--json", type=Path)
+    q.add_argument("--out", type=Path)
+
+    q = procs.add_parser(
+        "camera-robot", help="camera -> robot base from points seen in both frames"
+    )
+    q.add_argument(
+        "--points",
+        required=True,
+        type=Path,
+        help="CSV: cam_x_m,cam_y_m,cam_z_m,base_x_m,base_y_m,base_z_m",
+    )
+    q.add_argument("--threshold-m", type=float, default=0.01, help="RANSAC inlier threshold")
+    q.add_argument("--json", type=Path)
+    q.add_argument("--out", type=Path)
+
+
+def _intrinsics(args: argparse.Namespace) -> dict[str, object]:
+    spec = BoardSpec.parse(args.board)
+    if not args.images.is_dir():
+        raise CalibrationError(f"{args.images}: not a folder of images")
+    files = sorted(f for f in args.images.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise CalibrationError(f"{args.images}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+    views, rejected = [], {}
+    for f in files:
+        image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            rejected[f.name] = "not a readable image"
+            continue
+        try:
+            views.append(detect(spec, image, f.name))
+        except CalibrationError as exc:
+            rejected[f.name] = exc.problem
+    result = calibrate_intrinsics(views, rejected)
+    print(
+        f"intrinsics from {result.views_used}/{len(files)} views: fx {result.fx:.2f} fy "
+        f"{result.fy:.2f} cx {result.cx:.2f} cy {result.cy:.2f} px, RMS {result.rms_px:.3f} px"
+    )
+    for name, why in result.rejected.items():
+        print(f"  rejected {name}: {why}")
+    return result.to_json()
+
+
+def _handeye(args: argparse.Namespace) -> dict[str, object]:
+    a, b, names = load_pose_pairs(args.poses, args.robot_units)
+    result = handeye(a, b, args.method)
+    t = result.flange_T_camera[:3, 3] * 1000
+    s = result.spread_std_m * 1000
+    print(
+        f"hand-eye ({result.method}) from {len(names)} pairs: camera at ({t[0]:.1f}, {t[1]:.1f}, "
+        f"{t[2]:.1f}) mm on the flange"
+    )
+    print(f"board in the base frame: spread (std) x {s[0]:.2f} y {s[1]:.2f} z {s[2]:.2f} mm")
+    return result.to_json()
+
+
+def _read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    cols = ("cam_x_m", "cam_y_m", "cam_z_m", "base_x_m", "base_y_m", "base_z_m")
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            missing = [c for c in cols if c not in (reader.fieldnames or [])]
+            if missing:
+                raise CalibrationError(f"{path}:1: missing columns {', '.join(missing)}")
+            rows = []
+            for line, row in enumerate(reader, start=2):
+                try:
+                    rows.append([float(row[c]) for c in cols])
+                except (TypeError, ValueError):
+                    raise CalibrationError(f"{path}:{line}: a value is not a number") from None
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: no such file") from None
+    a = np.array(rows).reshape(-1, 6)
+    return a[:, :3], a[:, 3:]
+
+
+def _camera_robot(args: argparse.Namespace) -> dict[str, object]:
+    cam, base = _read_points(args.points)
+    rigid = ransac_rigid_fit(cam, base, threshold_m=args.threshold_m)
+    out: dict[str, object] = {
+        "base_T_camera": rigid.matrix.tolist(),
+        "rigid_rms_m": rigid.rms_m,
+        "inliers": int(rigid.inliers.sum()),
+        "points": len(cam),
+        "rigid_residuals_m": rigid.residuals_m.tolist(),
+    }
+    print(
+        f"rigid (RANSAC): {int(rigid.inliers.sum())}/{len(cam)} inliers, "
+        f"RMS {rigid.rms_m * 1000:.2f} mm"
+    )
+    try:
+        aff = affine_fit(cam, base)
+        out |= {
+            "affine_M": aff.matrix.tolist(),
+            "affine_rms_m": float(np.sqrt(np.mean(aff.residuals_m**2))),
+            "affine_orthonormality_error": aff.orthonormality_error,
+        }
+        print(
+            f"affine (seed eqs. 9-12): RMS {np.sqrt(np.mean(aff.residuals_m**2)) * 1000:.2f} mm, "
+            f"|M^T M - I| = {aff.orthonormality_error:.4f} (0 for a rotation)"
+        )
+        if aff.orthonormality_error > 0.01:
+            print("  warning: the affine fit is far from a rotation; use the rigid fit")
+    except CalibrationError as exc:
+        print(f"affine (seed eqs. 9-12): not computed: {exc.problem}")
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the chosen procedure; 0 on success, 2 with a clear message on bad input."""
+    procedure = {"intrinsics": _intrinsics, "handeye": _handeye, "camera-robot": _camera_robot}
+    result = procedure[args.procedure](args)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    if args.out:
+        source = {k: str(v) for k, v in vars(args).items() if k not in ("json", "out")}
+        write_calibration(args.out, args.procedure, result, source)
+        print(f"wrote {args.out}")
+    return 0
