@@ -231,3 +231,73 @@ def test_plane_fit_on_real_kinect_depth_matches_the_error_model(shared_data: Pat
         model = np.sqrt(np.mean(along**2 * ((1.425e-3 * z**2) ** 2 + (2.9e-3 * z**2) ** 2 / 12)))
         ratios.append(np.std(r[keep]) / model)
     assert 0.7 < float(np.median(ratios)) < 1.6, ratios
+
+
+@pytest.fixture(scope="module")
+def board_images():  # type: ignore[no-untyped-def]
+    spec = BoardSpec.parse(BOARD)
+    return spec, spec.board().generateImage((7 * 120, 5 * 120), marginSize=0), (0.21, 0.15)
+
+
+def test_intrinsics_recovered_from_rendered_board_views(board_images) -> None:  # type: ignore[no-untyped-def]
+    from services.calibration import calibrate_intrinsics, detect
+    from sim.board_views import BoardViewRenderer, random_board_poses
+
+    spec, image, size = board_images
+    k = Intrinsics(
+        width=640,
+        height=480,
+        fx=525.0,
+        fy=527.0,
+        cx=322.0,
+        cy=236.5,
+        dist=(0.06, -0.12, 0.0, 0.0, 0.0),
+    )
+    renderer = BoardViewRenderer(k)
+    poses = random_board_poses(np.random.default_rng(5), 18, size, (0.35, 0.7))
+    views = [detect(spec, renderer.render(t, image, size), f"v{i}") for i, t in enumerate(poses)]
+    res = calibrate_intrinsics(views)
+    assert res.fx == pytest.approx(k.fx, rel=0.005) and res.fy == pytest.approx(k.fy, rel=0.005)
+    assert abs(res.cx - k.cx) < 1.0 and abs(res.cy - k.cy) < 1.0
+    assert res.rms_px < 0.5
+
+
+def test_rgb_depth_extrinsic_and_registration_gap(board_images) -> None:  # type: ignore[no-untyped-def]
+    from services.calibration import detect
+    from services.calibration.registration import depth_to_rgb_pixels, estimate_rgb_T_depth
+    from sim.board_views import BoardViewRenderer, random_board_poses
+    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB, SEED_RGB_T_DEPTH_MATRIX, _placement_of
+
+    spec, image, size = board_images
+    rgb_T_depth = _placement_of(SEED_RGB_T_DEPTH_MATRIX).matrix()  # seed eq. 5, as a rotation
+    r_rgb, r_ir = BoardViewRenderer(KINECT_V1_RGB), BoardViewRenderer(KINECT_V1_DEPTH)
+    rgb_views, ir_views = [], []
+    for i, depth_T_board in enumerate(
+        random_board_poses(np.random.default_rng(8), 12, size, (0.5, 0.9))
+    ):
+        rgb_views.append(
+            detect(spec, r_rgb.render(rgb_T_depth @ depth_T_board, image, size), f"{i}")
+        )
+        ir_views.append(detect(spec, r_ir.render(depth_T_board, image, size), f"{i}"))
+    res = estimate_rgb_T_depth(rgb_views, ir_views, KINECT_V1_RGB, KINECT_V1_DEPTH)
+    dt, dr = _pose_error(res.rgb_T_depth, rgb_T_depth)
+    assert dt < 0.002 and dr < 0.2, (dt, dr)
+    # Pixel gap between where a board corner is in the RGB image and where its depth
+    # pixel maps: before (same pixel coordinates) and after registration.
+    depth_T_board = random_board_poses(np.random.default_rng(99), 1, size, (0.8, 0.8))[0]
+    corners_b = rgb_views[0].object_points.reshape(-1, 3).astype(float)
+    p_depth = corners_b @ depth_T_board[:3, :3].T + depth_T_board[:3, 3]
+    u_d = KINECT_V1_DEPTH.fx * p_depth[:, 0] / p_depth[:, 2] + KINECT_V1_DEPTH.cx
+    v_d = KINECT_V1_DEPTH.fy * p_depth[:, 1] / p_depth[:, 2] + KINECT_V1_DEPTH.cy
+    p_rgb = p_depth @ rgb_T_depth[:3, :3].T + rgb_T_depth[:3, 3]
+    u_r = KINECT_V1_RGB.fx * p_rgb[:, 0] / p_rgb[:, 2] + KINECT_V1_RGB.cx
+    v_r = KINECT_V1_RGB.fy * p_rgb[:, 1] / p_rgb[:, 2] + KINECT_V1_RGB.cy
+    depth = np.zeros((480, 640))
+    iu, iv = np.round(u_d).astype(int), np.round(v_d).astype(int)
+    depth[iv, iu] = p_depth[:, 2]
+    mu, mv = depth_to_rgb_pixels(depth, KINECT_V1_DEPTH, KINECT_V1_RGB, res.rgb_T_depth)
+    after = np.hypot(
+        mu[iv, iu] - (u_r + (iu - u_d) * 525 / 580), mv[iv, iu] - (v_r + (iv - v_d) * 525 / 580)
+    )
+    before = np.hypot(u_d - u_r, v_d - v_r)
+    assert np.mean(after) < 1.0 < np.mean(before), (np.mean(before), np.mean(after))
