@@ -69,6 +69,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_bus_args(p)
 
+    p = sub.add_parser("camera", help="publish a camera: RealSense, Kinect v1 or a recording")
+    p.add_argument("--source", required=True, choices=("replay", "realsense", "freenect"))
+    p.add_argument("--name", default="camera", help="camera name in the keys")
+    p.add_argument("--file", default="", help="MCAP recording (replay) or .bag file (realsense)")
+    p.add_argument("--from-camera", default="", help="replay: camera name in the recording")
+    p.add_argument("--rate", type=float, default=1.0)
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--serial", default="", help="RealSense serial number")
+    _add_bus_args(p)
+
     p = sub.add_parser("info", help="summarise an MCAP recording (and report damage)")
     p.add_argument("file", type=Path)
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -168,6 +178,22 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return _run_standalone("replay", settings, args, None)
 
 
+def _cmd_camera(args: argparse.Namespace) -> int:
+    from services.camera import CameraSettings
+
+    file = str(Path(args.file).resolve()) if args.file else ""
+    settings = CameraSettings(
+        source=args.source,
+        name=args.name,
+        file=file,
+        from_camera=args.from_camera,
+        rate=args.rate,
+        loop=args.loop,
+        serial=args.serial,
+    )
+    return _run_standalone("camera", settings, args, None)
+
+
 def _cmd_info(args: argparse.Namespace) -> int:
     s = RecordingReader(args.file).summarize()
     if args.json:
@@ -244,6 +270,7 @@ _COMMANDS = {
     "run": _cmd_run,
     "record": _cmd_record,
     "replay": _cmd_replay,
+    "camera": _cmd_camera,
     "info": _cmd_info,
     "schemas": _cmd_schemas,
     "urdf": _cmd_urdf,

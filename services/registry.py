@@ -61,6 +61,12 @@ KINDS: dict[str, Kind] = {
             "republishes an MCAP recording with its original timing",
         ),
         Kind(
+            "camera",
+            "services.camera.core:CameraSettings",
+            "services.camera.node:CameraNode",
+            "a camera: RealSense, Kinect v1 (freenect) or a recording",
+        ),
+        Kind(
             "sim",
             "sim.scene:SimSettings",
             "services.sim.node:SimNode",

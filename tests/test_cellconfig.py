@@ -57,7 +57,7 @@ def test_router_is_implicit_and_first(write_config: Callable[..., Path]) -> None
         (
             lambda t: t.replace('kind = "health_monitor"', 'kind = "teleporter"'),
             "services.mon.kind",
-            "known kinds: health_monitor",
+            "known kinds: camera, health_monitor, recorder",
         ),
         (
             lambda t: t.replace('expect = ["x"]', "expect = 3"),

@@ -95,6 +95,17 @@ def run_service(config_path: str, instance: str, host_name: str | None = None) -
     install_stop_handlers(stop)
     try:
         node = build_node(cell, instance, host, bus)
+    except HricellError as exc:
+        # It cannot start (missing file, library or device): restarting will not help.
+        log.error("cannot start: %s", exc)
+        print(f"hricell run {instance}: {exc}", file=sys.stderr)
+        bus.close()
+        return 2
+    except Exception:
+        log.exception("service failed to start")
+        bus.close()
+        return 1
+    try:
         log.info("started", extra={"kind": svc.kind})
         node.run(stop)
     except HricellError as exc:

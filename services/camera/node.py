@@ -1,0 +1,84 @@
+"""Camera node: publishes rgb, depth and camera_info from a device or a recording."""
+
+from __future__ import annotations
+
+import threading
+
+import zenoh
+
+from bus import BaseBus
+from bus.mcap_reader import RecordingReader
+from services.camera.core import CameraSettings, frame_messages
+from services.camera.devices import freenect_frames, probe, realsense_frames
+from services.runtime.node import HeartbeatSource, Node, Pacer, ServiceContext
+
+__all__ = ["CameraNode"]
+
+
+class CameraNode(Node):
+    """One camera on the bus (``camera/<name>/...``)."""
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        self.settings: CameraSettings = ctx.settings
+        self.published = 0
+        s = self.settings
+        if s.source == "replay":
+            RecordingReader(ctx.resolve(s.file))  # fail now if the file is missing
+        else:
+            probe(s.source, s.serial, str(ctx.resolve(s.file)) if s.file else "")
+
+    def _replay(self, stop: threading.Event, heart: HeartbeatSource) -> None:
+        s = self.settings
+        src = s.from_camera or s.name
+        path = self.ctx.resolve(s.file)
+        prefix = f"/camera/{src}/"
+        pattern = zenoh.KeyExpr(f"hricell/*/camera/{src}/**")
+        pacer = Pacer(s.rate, idle=heart.maybe_beat)
+        while not stop.is_set():
+            reader = RecordingReader(path)
+            first: int | None = None
+            pacer.restart()
+            for m in reader.messages():
+                if not pattern.intersects(zenoh.KeyExpr(m.key)):
+                    continue
+                first = m.log_time_ns if first is None else first
+                if not pacer.wait(m.log_time_ns - first, stop):
+                    return
+                stream = m.key.split(prefix, 1)[1]
+                self.bus.publish_raw(self.bus.key(f"camera/{s.name}/{stream}"), m.data, m.encoding)
+                self.published += 1
+            if reader.damage:
+                self.log.warning("recording damaged: %s", reader.damage)
+            if not s.loop:
+                return
+
+    def run(self, stop: threading.Event) -> None:
+        heart = HeartbeatSource(self.ctx, self.bus, None)
+        self.bus.wait_connected(timeout_s=5.0)
+        s = self.settings
+        try:
+            if s.source == "replay":
+                self._replay(stop, heart)
+                return
+            frames = (
+                realsense_frames(
+                    s.serial,
+                    str(self.ctx.resolve(s.file)) if s.file else "",
+                    s.width,
+                    s.height,
+                    s.fps,
+                    s.loop,
+                )
+                if s.source == "realsense"
+                else freenect_frames()
+            )
+            for stamp, depth, k_depth, rgb, k_rgb in frames:
+                for stream, msg in frame_messages(s.name, stamp, depth, k_depth, rgb, k_rgb):
+                    self.bus.publish(self.bus.key(stream), msg)
+                    self.published += 1
+                heart.maybe_beat()
+                if stop.is_set():
+                    break
+        finally:
+            heart.beat("stopping", "")
