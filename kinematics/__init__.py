@@ -30,6 +30,7 @@ if TYPE_CHECKING:  # the real imports, for type checkers
     )
     from kinematics.ik_closed_form import ClosedFormIK, IKSolution
     from kinematics.ik_numeric import NumericIK, NumericIKResult
+    from kinematics.kalman_bank import CHI2_99, KalmanBank
     from kinematics.model import ArmModel
     from kinematics.robot_config import (
         CapsuleSpec,
@@ -61,6 +62,8 @@ _WHERE = {
     "IKSolution": "kinematics.ik_closed_form",
     "JointLimitError": "kinematics.errors",
     "KinematicsError": "kinematics.errors",
+    "KalmanBank": "kinematics.kalman_bank",
+    "CHI2_99": "kinematics.kalman_bank",
     "MarkerSpec": "kinematics.robot_config",
     "NumericIK": "kinematics.ik_numeric",
     "NumericIKResult": "kinematics.ik_numeric",
@@ -83,6 +86,7 @@ _WHERE = {
 }
 
 __all__ = [
+    "CHI2_99",
     "ArmCapsules",
     "ArmModel",
     "CapsuleSet",
@@ -94,6 +98,7 @@ __all__ = [
     "DegeneratePointsError",
     "IKSolution",
     "JointLimitError",
+    "KalmanBank",
     "KinematicsError",
     "MarkerSpec",
     "NumericIK",

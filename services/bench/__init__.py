@@ -22,6 +22,7 @@ PARTS: dict[str, str] = {
     "bus": "services.bench.bus_bench:run",
     "kinematics": "services.bench.kinematics_bench:run",
     "sim": "services.bench.sim_bench:run",
+    "filters": "services.bench.filters_bench:run",
 }
 
 

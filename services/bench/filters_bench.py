@@ -1,0 +1,135 @@
+"""``hricell bench filters``: filterpy's per-point loop against the compiled filter bank,
+for 3, 100 and 10,000 points, plus the whole arm-tracker step."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from kinematics import KalmanBank
+from services.bench.framework import BenchReport, Goal, Metric
+
+__all__ = ["run"]
+
+DT = 1 / 30
+
+
+def _filterpy_us_per_point(n: int, steps: int, z: np.ndarray, r: np.ndarray) -> float:
+    from filterpy.kalman import KalmanFilter
+
+    f = np.eye(6)
+    f[:3, 3:] = np.eye(3) * DT
+    q = np.zeros((6, 6))
+    q[:3, :3] = np.eye(3) * 4 * DT**4 / 4
+    q[:3, 3:] = q[3:, :3] = np.eye(3) * 4 * DT**3 / 2
+    q[3:, 3:] = np.eye(3) * 4 * DT**2
+    kfs = []
+    for i in range(n):
+        kf = KalmanFilter(dim_x=6, dim_z=3)
+        kf.x = np.r_[z[0, i], 0, 0, 0]
+        kf.P = np.eye(6) * 0.01
+        kf.F, kf.Q, kf.R = f, q, r[i]
+        kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
+        kfs.append(kf)
+    t0 = time.perf_counter()
+    for s in range(steps):
+        for i, kf in enumerate(kfs):
+            kf.predict()
+            kf.update(z[s, i])
+    return (time.perf_counter() - t0) / (steps * n) * 1e6
+
+
+def _bank_us_per_point(n: int, steps: int, z: np.ndarray, r: np.ndarray) -> float:
+    bank = KalmanBank(n, 3, sigma_accel=2.0, gate=1e12)
+    valid = np.ones(n, dtype=bool)
+    bank.update(z[0], r, valid, 0)  # initialise
+    bank.update(z[1], r, valid, int(DT * 1e9))  # compile predict and update before timing
+    t0 = time.perf_counter()
+    for s in range(steps):
+        bank.update(z[s], r, valid, int((s + 2) * DT * 1e9))
+    return (time.perf_counter() - t0) / (steps * n) * 1e6
+
+
+def run(report: BenchReport, quick: bool) -> None:
+    """Add the filter metrics to ``report``."""
+    rng = np.random.default_rng(0)
+    for n in (3, 100, 10_000):
+        steps = (
+            max(3, (300 if quick else 3000) // max(1, n // 30))
+            if n > 3
+            else (300 if quick else 3000)
+        )
+        fp_steps = max(2, steps // 10) if n == 10_000 else steps
+        z = rng.normal(size=(max(steps, fp_steps) + 1, n, 3))
+        r = np.array([np.diag(rng.uniform(1e-6, 1e-4, 3)) for _ in range(n)])
+        fp = _filterpy_us_per_point(n, fp_steps, z, r)
+        bank = _bank_us_per_point(n, steps, z, r)
+        goal = Goal(50.0, higher_is_better=True) if n == 10_000 else None
+        report.add(Metric(f"filters.filterpy_us_per_point_{n}", fp, "us"))
+        report.add(Metric(f"filters.bank_us_per_point_{n}", bank, "us"))
+        report.add(
+            Metric(
+                f"filters.speedup_{n}",
+                fp / bank,
+                "ratio",
+                goal=goal,
+                note="filterpy / bank, same equations",
+            )
+        )
+    report.add(
+        Metric(
+            "filters.tracker_step_ms",
+            _tracker_step_ms(quick),
+            "ms",
+            goal=Goal(1.0),
+            note="markers + 3 filters + pose + IK, one 640x480 frame",
+        )
+    )
+
+
+def _tracker_step_ms(quick: bool) -> float:
+    """The whole arm-tracker step (markers, 3 filters, pose, IK) on simulated frames."""
+    from pathlib import Path
+
+    from bus.messages import RawImage
+    from services.arm_tracker import ArmTrackerCore
+    from sim.controller import ControllerSettings
+    from sim.engine import CellSim
+    from sim.engine import run as run_sim
+    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB, CameraSpec, SimSettings
+
+    cam = CameraSpec(
+        name="cam", look_from_m=(1.2, -0.6, 1.3), look_at_m=(0.45, 0.0, 0.2), effects="realistic"
+    )
+    sim = CellSim(
+        SimSettings(controller=ControllerSettings(require_override=False), cameras=(cam,)),
+        Path(__file__).resolve().parents[2] / "configs",
+    )
+    frames: dict[int, dict[str, np.ndarray]] = {}
+    for o in run_sim(sim, 1.0 if quick else 3.0) or []:
+        if o.stream in ("camera/cam/depth", "camera/cam/rgb") and isinstance(o.msg, RawImage):
+            data = np.frombuffer(o.msg.data, "<u2" if o.stream.endswith("depth") else np.uint8)
+            frames.setdefault(o.msg.stamp_ns, {})[o.stream] = data
+    core = ArmTrackerCore(
+        sim.arm,
+        KINECT_V1_DEPTH,
+        KINECT_V1_RGB,
+        cam.rgb_from_depth().matrix(),
+        cam.base_T_depth(),
+        np.asarray(sim.settings.q_home_rad),
+    )
+    pairs = [(k, v) for k, v in sorted(frames.items()) if len(v) == 2]
+    decoded = [
+        (
+            k,
+            v["camera/cam/rgb"].reshape(480, 640, 3),
+            v["camera/cam/depth"].reshape(480, 640) / 1000.0,
+        )
+        for k, v in pairs
+    ]
+    core.step(*decoded[0])  # compile
+    t0 = time.perf_counter()
+    for stamp, rgb, depth in decoded[1:]:
+        core.step(stamp, rgb, depth)
+    return (time.perf_counter() - t0) / (len(decoded) - 1) * 1e3

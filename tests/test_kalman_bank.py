@@ -1,0 +1,122 @@
+"""The filter bank: same numbers as filterpy, gating of wrong depths (seed 002 Fig. 8),
+lost points, reacquisition, and a positive semi-definite covariance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from kinematics import KalmanBank
+
+#: 31.25 ms: a whole number of nanoseconds, so the stamps carry exactly the dt of the reference.
+DT = 1 / 32
+
+
+def _filterpy_reference(
+    z: np.ndarray, r: np.ndarray, q_acc: float
+) -> tuple[np.ndarray, np.ndarray]:
+    from filterpy.kalman import KalmanFilter
+
+    n, d = z.shape[1], z.shape[2]
+    f = np.eye(2 * d)
+    f[:d, d:] = np.eye(d) * DT
+    q = np.zeros((2 * d, 2 * d))
+    q[:d, :d] = np.eye(d) * q_acc * DT**4 / 4
+    q[:d, d:] = q[d:, :d] = np.eye(d) * q_acc * DT**3 / 2
+    q[d:, d:] = np.eye(d) * q_acc * DT**2
+    xs, ps = [], []
+    for i in range(n):
+        kf = KalmanFilter(dim_x=2 * d, dim_z=d)
+        kf.x = np.r_[z[0, i], np.zeros(d)]
+        kf.P = np.zeros((2 * d, 2 * d))
+        kf.P[:d, :d] = r[i]
+        kf.P[d:, d:] = np.eye(d)
+        kf.F, kf.Q, kf.R = f, q, r[i]
+        kf.H = np.hstack([np.eye(d), np.zeros((d, d))])
+        for s in range(1, len(z)):
+            kf.predict()
+            kf.update(z[s, i])
+        xs.append(kf.x.ravel())
+        ps.append(kf.P)
+    return np.array(xs), np.array(ps)
+
+
+@pytest.mark.parametrize("dim", [1, 3])
+def test_bank_agrees_with_filterpy(dim: int) -> None:
+    pytest.importorskip("filterpy")
+    rng = np.random.default_rng(dim)
+    n, steps = 40, 60
+    truth = (
+        rng.normal(size=(n, dim)) + np.outer(np.arange(steps), rng.normal(size=dim))[:, None] * DT
+    )
+    z = truth + rng.normal(size=(steps, n, dim)) * 0.01
+    a = rng.normal(size=(n, dim, dim)) * 0.01
+    r = a @ np.transpose(a, (0, 2, 1)) + np.eye(dim) * 1e-5  # full, positive definite
+    bank = KalmanBank(n, dim, sigma_accel=2.0, gate=1e12)
+    for s in range(steps):
+        bank.update(z[s], r, np.ones(n, dtype=bool), round(s * DT * 1e9))
+    x_ref, p_ref = _filterpy_reference(z, r, 4.0)
+    np.testing.assert_allclose(bank.x, x_ref, atol=1e-9)
+    np.testing.assert_allclose(bank.p, p_ref, atol=1e-9)
+
+
+def test_wrong_depths_for_a_few_frames_are_rejected() -> None:
+    """Seed 002 Fig. 8: the depth goes wrong for a few frames when the IR is not reflected."""
+    rng = np.random.default_rng(0)
+    bank = KalmanBank(1, 1, sigma_accel=1.0)
+    r = np.array([[[0.004**2]]])
+    estimates = []
+    for k in range(200):
+        z = 1.2 + 0.1 * np.sin(k * DT) + rng.normal(0, 0.004)
+        if 100 <= k < 104:
+            z = 0.55 + rng.uniform(0, 0.3)  # wrong values
+        if 104 <= k < 107:
+            z = 0.0  # no data: not a measurement
+        valid = np.array([z > 0])
+        bank.update(np.array([[z]]), r, valid, int(k * DT * 1e9))
+        estimates.append(bank.positions[0, 0])
+        if k == 99:
+            before = int(bank.rejected[0])
+        if k == 110:
+            after = int(bank.rejected[0])
+    assert after - before == 4  # exactly the four wrong values (the 99 % gate also drops ~1 %)
+    truth = 1.2 + 0.1 * np.sin(np.arange(200) * DT)
+    assert np.abs(np.array(estimates) - truth)[95:115].max() < 0.02
+
+
+def test_points_get_lost_and_come_back() -> None:
+    bank = KalmanBank(2, 3, lost_after_s=0.3)
+    r = np.tile(np.eye(3) * 1e-6, (2, 1, 1))
+    z = np.array([[0.1, 0.2, 1.0], [0.3, 0.1, 1.2]])
+    bank.update(z, r, np.array([True, True]), 0)
+    for k in range(1, 20):  # the second point stops being seen
+        bank.update(z, r, np.array([True, False]), int(k * DT * 1e9))
+    assert bank.lost().tolist() == [False, True]
+    moved = z + np.array([[0, 0, 0], [0.5, 0, 0]])
+    bank.update(moved, r, np.array([True, True]), int(20 * DT * 1e9))
+    assert not bank.lost().any()
+    np.testing.assert_allclose(bank.positions[1], moved[1])  # restarted where it is seen
+
+
+def test_a_diverged_filter_is_reacquired() -> None:
+    bank = KalmanBank(1, 3, sigma_accel=0.1, reacquire_after=5)
+    r = np.eye(3)[None] * 1e-6
+    bank.update(np.zeros((1, 3)), r, np.array([True]), 0)
+    for k in range(1, 12):  # the target jumped 30 cm and stays there
+        bank.update(np.array([[0.3, 0.0, 0.0]]), r, np.array([True]), int(k * DT * 1e9))
+    assert bank.reacquired[0] == 1
+    assert bank.positions[0, 0] == pytest.approx(0.3, abs=1e-3)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-1, 1), min_size=30, max_size=30), st.floats(1e-6, 1e-2))
+def test_covariance_stays_positive_semidefinite(zs: list[float], var: float) -> None:
+    bank = KalmanBank(1, 3, sigma_accel=5.0, gate=1e12)
+    r = np.eye(3)[None] * var
+    for k in range(10):
+        bank.update(np.array([zs[3 * k : 3 * k + 3]]), r, np.array([True]), int(k * DT * 1e9))
+        p = bank.p[0]
+        assert np.allclose(p, p.T, atol=1e-12)
+        assert np.linalg.eigvalsh(p).min() >= -1e-12
