@@ -21,7 +21,6 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from bus.messages import (
-    CameraInfo,
     FoxgloveTime,
     JointState,
     Message,
@@ -38,7 +37,7 @@ from sim.controller import Move, RobotController
 from sim.depth_effects import apply_depth_effects, to_depth_mm
 from sim.kinect_recordings import load_skeleton_recording
 from sim.people import PersonPlayer, Walk, body_capsules
-from sim.pinhole import Intrinsics, pixel_rays
+from sim.pinhole import camera_info_message, pixel_rays
 from sim.raycast import Buffers, Raycaster, shade_rgb
 from sim.scene import (
     ARM_ID_BASE,
@@ -93,20 +92,6 @@ class _Camera:
     scratch_rgb: Buffers
     next_frame_ns: int
     frame: int = 0
-
-
-def _camera_info(k: Intrinsics, stamp_ns: int, frame_id: str) -> CameraInfo:
-    return CameraInfo(
-        stamp_ns=stamp_ns,
-        timestamp=FoxgloveTime.from_ns(stamp_ns),
-        frame_id=frame_id,
-        width=k.width,
-        height=k.height,
-        distortion_model="plumb_bob",
-        D=k.dist,
-        K=tuple(k.matrix().ravel().tolist()),
-        P=(k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0),
-    )
 
 
 class CellSim:
@@ -395,7 +380,9 @@ class CellSim:
                     data=depth.tobytes(),
                 ),
             )
-            self._emit(publish, f"camera/{spec.name}/camera_info", _camera_info(k, stamp, frame_id))
+            self._emit(
+                publish, f"camera/{spec.name}/camera_info", camera_info_message(k, stamp, frame_id)
+            )
             if spec.render_rgb:
                 rgb = self._render_rgb(cam, solids)
                 c = spec.rgb
@@ -415,7 +402,9 @@ class CellSim:
                     ),
                 )
                 self._emit(
-                    publish, f"camera/{spec.name}/rgb_camera_info", _camera_info(c, stamp, rgb_id)
+                    publish,
+                    f"camera/{spec.name}/rgb_camera_info",
+                    camera_info_message(c, stamp, rgb_id),
                 )
         # Ground truth at the true exposure time, once per frame of the first camera.
         if cam is self.cameras[0]:

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus.errors import HricellError
+from bus.messages import JOINT_NAMES
 
 __all__ = [
     "KINECT_V1_JOINTS",
@@ -50,34 +51,8 @@ KINECT_V1_JOINTS: tuple[str, ...] = (
     "foot_right",
 )
 
-#: Kinect SDK v2 JointType order.
-KINECT_V2_JOINTS: tuple[str, ...] = (
-    "spine_base",
-    "spine_mid",
-    "neck",
-    "head",
-    "shoulder_left",
-    "elbow_left",
-    "wrist_left",
-    "hand_left",
-    "shoulder_right",
-    "elbow_right",
-    "wrist_right",
-    "hand_right",
-    "hip_left",
-    "knee_left",
-    "ankle_left",
-    "foot_left",
-    "hip_right",
-    "knee_right",
-    "ankle_right",
-    "foot_right",
-    "spine_shoulder",
-    "hand_tip_left",
-    "thumb_left",
-    "hand_tip_right",
-    "thumb_right",
-)
+#: Kinect SDK v2 JointType order: the order hricell's joint names are defined in.
+KINECT_V2_JOINTS: tuple[str, ...] = JOINT_NAMES
 
 Layout = Literal["kinect_v1_msrc12", "kinect_v2_reader"]
 

@@ -1,5 +1,5 @@
 """Camera drivers: replay, RealSense, Kinect v1 (freenect)."""
 
-from services.camera.core import CameraSettings, camera_info, frame_messages
+from services.camera.core import CameraSettings, frame_messages
 
-__all__ = ["CameraSettings", "camera_info", "frame_messages"]
+__all__ = ["CameraSettings", "frame_messages"]

@@ -8,10 +8,10 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import CameraInfo, FoxgloveTime, Message, RawImage
-from sim.pinhole import Intrinsics
+from bus.messages import FoxgloveTime, Message, RawImage
+from sim.pinhole import Intrinsics, camera_info_message
 
-__all__ = ["CameraSettings", "camera_info", "frame_messages"]
+__all__ = ["CameraSettings", "frame_messages"]
 
 
 class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -48,21 +48,6 @@ class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
             raise ValueError("source = 'replay' needs file = the MCAP recording")
 
 
-def camera_info(k: Intrinsics, stamp_ns: int, frame_id: str) -> CameraInfo:
-    """The ``camera_info`` message of intrinsics ``k``."""
-    return CameraInfo(
-        stamp_ns=stamp_ns,
-        timestamp=FoxgloveTime.from_ns(stamp_ns),
-        frame_id=frame_id,
-        width=k.width,
-        height=k.height,
-        distortion_model="plumb_bob",
-        D=k.dist,
-        K=tuple(k.matrix().ravel().tolist()),
-        P=(k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0),
-    )
-
-
 def frame_messages(
     name: str,
     stamp_ns: int,
@@ -92,7 +77,7 @@ def frame_messages(
                 ),
             )
         )
-        out.append((f"camera/{name}/camera_info", camera_info(k_depth, stamp_ns, fid)))
+        out.append((f"camera/{name}/camera_info", camera_info_message(k_depth, stamp_ns, fid)))
     if rgb is not None and k_rgb is not None:
         c = np.ascontiguousarray(rgb, dtype=np.uint8)
         fid = f"{name}_rgb"
@@ -111,5 +96,5 @@ def frame_messages(
                 ),
             )
         )
-        out.append((f"camera/{name}/rgb_camera_info", camera_info(k_rgb, stamp_ns, fid)))
+        out.append((f"camera/{name}/rgb_camera_info", camera_info_message(k_rgb, stamp_ns, fid)))
     return out
