@@ -106,27 +106,36 @@ class BaseBus(abc.ABC):
         callback never sees it. An exception raised by the callback is logged
         and counted, and delivery goes on.
         """
+        handle = self._typed_handler(msg_type, callback)
+        return self.subscribe_raw(
+            key_expr, lambda s: handle(s.key, s.payload, schema_of_encoding(s.encoding))
+        )
+
+    def _typed_handler(
+        self, msg_type: type[M], callback: MessageCallback[M]
+    ) -> Callable[[str, bytes, str], None]:
+        """``handle(key, payload, schema)``: check the schema, decode, validate, deliver;
+        every failure is counted, nothing raises. Shared by every bus implementation."""
         expected = msg_type.SCHEMA
         decode = self.codec.decode
 
-        def on_raw(sample: RawSample) -> None:
-            schema = schema_of_encoding(sample.encoding)
+        def handle(key: str, payload: bytes, schema: str) -> None:
             if schema and schema != expected:
-                self.rejects.reject(sample.key, f"schema {schema!r}, expected {expected!r}")
+                self.rejects.reject(key, f"schema {schema!r}, expected {expected!r}")
                 return
             try:
-                msg = decode(sample.payload, msg_type)
+                msg = decode(payload, msg_type)
             except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-                self.rejects.reject(sample.key, f"{expected}: {exc}")
+                self.rejects.reject(key, f"{expected}: {exc}")
                 return
             try:
-                callback(sample.key, msg)
+                callback(key, msg)
             except Exception:
                 with self._lock:
                     self._callback_errors += 1
-                self.logger.exception("callback for %s failed", sample.key)
+                self.logger.exception("callback for %s failed", key)
 
-        return self.subscribe_raw(key_expr, on_raw)
+        return handle
 
     @property
     def callback_errors(self) -> int:

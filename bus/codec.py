@@ -7,6 +7,7 @@ MCAP recording holds exactly the bytes that crossed it. The zenoh encoding is
 
 from __future__ import annotations
 
+import functools
 import json
 from typing import Any, TypeVar
 
@@ -28,8 +29,9 @@ JSON_ENCODING = "application/json"
 M = TypeVar("M", bound=Message)
 
 
+@functools.cache
 def encoding_for(msg_type: type[Message]) -> str:
-    """The zenoh encoding string for ``msg_type``."""
+    """The zenoh encoding string for ``msg_type`` (cached: it is used per publish)."""
     return f"{JSON_ENCODING};{msg_type.SCHEMA}"
 
 

@@ -5,16 +5,20 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
+from typing import Any, TypeVar
 
 import zenoh
 
-from bus.base_bus import BaseBus, RawCallback, RawSample, Subscription
+from bus.base_bus import BaseBus, MessageCallback, RawCallback, RawSample, Subscription
+from bus.codec import encoding_for, schema_of_encoding
 from bus.config import BusConfig
 from bus.errors import BusError
 from bus.keys import Priority, stream_of
+from bus.messages import Message
 
 __all__ = ["ZenohBus", "zenoh_config"]
+
+M = TypeVar("M", bound=Message)
 
 _PRIORITY: dict[Priority, zenoh.Priority] = {
     "real_time": zenoh.Priority.REAL_TIME,
@@ -136,6 +140,25 @@ class ZenohBus(BaseBus):
                 return True
             time.sleep(0.02)
         return False
+
+    def subscribe(
+        self, key_expr: str, msg_type: type[M], callback: MessageCallback[M]
+    ) -> Subscription:
+        """As :meth:`BaseBus.subscribe`, straight from the zenoh callback: a payload that
+        carries the expected encoding skips the encoding's text (the common case)."""
+        if self._closed:
+            raise BusError(f"subscribe to {key_expr} after the bus was closed")
+        handle = self._typed_handler(msg_type, callback)
+        expected = zenoh.Encoding(encoding_for(msg_type))
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            enc = sample.encoding
+            schema = "" if enc == expected else schema_of_encoding(str(enc))
+            handle(str(sample.key_expr), sample.payload.to_bytes(), schema)
+
+        sub = _ZenohSubscription(self.session.declare_subscriber(key_expr, on_sample))
+        self._subs.append(sub)
+        return sub
 
     def peers(self) -> tuple[int, int]:
         """How many (routers, peers) this session is connected to."""
