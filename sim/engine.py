@@ -21,11 +21,9 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from bus.messages import (
-    FoxgloveTime,
     JointState,
     Message,
     Person,
-    RawImage,
     RobotStatus,
     SkeletonJoint,
     Skeletons,
@@ -33,11 +31,12 @@ from bus.messages import (
 )
 from kinematics import ArmCapsules, ArmModel, ClosedFormIK, load_robot_config
 from kinematics.transforms import apply_transform, invert_transform
+from sim.camera_frames import frame_messages
 from sim.controller import Move, RobotController
 from sim.depth_effects import apply_depth_effects, to_depth_mm
 from sim.kinect_recordings import load_skeleton_recording
 from sim.people import PersonPlayer, Walk, body_capsules
-from sim.pinhole import camera_info_message, pixel_rays
+from sim.pinhole import pixel_rays
 from sim.raycast import Buffers, Raycaster, shade_rgb
 from sim.scene import (
     ARM_ID_BASE,
@@ -363,49 +362,10 @@ class CellSim:
         )
         publish = t_ns + int(delay * 1e9)
         dropped = timing.drop_prob > 0 and self.rng.random() < timing.drop_prob
-        frame_id = f"{spec.name}_depth"
         if not dropped:
-            k = spec.depth
-            self._emit(
-                publish,
-                f"camera/{spec.name}/depth",
-                RawImage(
-                    stamp_ns=stamp,
-                    timestamp=FoxgloveTime.from_ns(stamp),
-                    frame_id=frame_id,
-                    width=k.width,
-                    height=k.height,
-                    encoding="16UC1",
-                    step=2 * k.width,
-                    data=depth.tobytes(),
-                ),
-            )
-            self._emit(
-                publish, f"camera/{spec.name}/camera_info", camera_info_message(k, stamp, frame_id)
-            )
-            if spec.render_rgb:
-                rgb = self._render_rgb(cam, solids)
-                c = spec.rgb
-                rgb_id = f"{spec.name}_rgb"
-                self._emit(
-                    publish,
-                    f"camera/{spec.name}/rgb",
-                    RawImage(
-                        stamp_ns=stamp,
-                        timestamp=FoxgloveTime.from_ns(stamp),
-                        frame_id=rgb_id,
-                        width=c.width,
-                        height=c.height,
-                        encoding="rgb8",
-                        step=3 * c.width,
-                        data=rgb.tobytes(),
-                    ),
-                )
-                self._emit(
-                    publish,
-                    f"camera/{spec.name}/rgb_camera_info",
-                    camera_info_message(c, stamp, rgb_id),
-                )
+            rgb = self._render_rgb(cam, solids) if spec.render_rgb else None
+            for stream, msg in frame_messages(spec.name, stamp, depth, spec.depth, rgb, spec.rgb):
+                self._emit(publish, stream, msg)
         # Ground truth at the true exposure time, once per frame of the first camera.
         if cam is self.cameras[0]:
             tool = self.arm.fk(self.controller.link_angles())

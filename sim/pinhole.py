@@ -12,8 +12,6 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import CameraInfo, FoxgloveTime
-
 __all__ = ["Intrinsics", "backproject_depth", "distort", "pixel_rays", "project", "undistort"]
 
 Array = NDArray[np.float64]
@@ -104,18 +102,3 @@ def backproject_depth(k: Intrinsics, depth_m: Array) -> Array:
     xd, yd = (u - k.cx) / k.fx, (v - k.cy) / k.fy
     xn, yn = undistort(xd, yd, k.dist) if k.distorted else (xd, yd)
     return np.stack([xn * depth_m, yn * depth_m, depth_m], axis=-1)
-
-
-def camera_info_message(k: Intrinsics, stamp_ns: int, frame_id: str) -> CameraInfo:
-    """The ``camera_info`` message (``foxglove.CameraCalibration``) of intrinsics ``k``."""
-    return CameraInfo(
-        stamp_ns=stamp_ns,
-        timestamp=FoxgloveTime.from_ns(stamp_ns),
-        frame_id=frame_id,
-        width=k.width,
-        height=k.height,
-        distortion_model="plumb_bob",
-        D=k.dist,
-        K=tuple(k.matrix().ravel().tolist()),
-        P=(k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0),
-    )
