@@ -91,6 +91,7 @@ class ArmTrackerCore:
         lost_after_s: Time without data before a point is lost.
         noise_coeff_per_m: Depth noise model (sigma_z = c z^2).
         offset_drift_m_s2: How fast the camera-robot offset may change.
+        offset_prior_m: Standard deviation of the offset the calibration leaves.
     """
 
     def __init__(
@@ -106,6 +107,7 @@ class ArmTrackerCore:
         lost_after_s: float = 0.5,
         noise_coeff_per_m: float = 1.425e-3,
         offset_drift_m_s2: float = 0.02,
+        offset_prior_m: float = 0.02,
     ) -> None:
         markers = arm.config.markers
         if markers is None:
@@ -120,6 +122,7 @@ class ArmTrackerCore:
             3, 3, sigma_accel=offset_drift_m_s2, lost_after_s=5.0, reacquire_after=15
         )
         self._markers_tool = np.array([markers.p1_m, markers.p2_m, markers.p3_m])
+        self.offset_prior_m = offset_prior_m
         self.q = np.asarray(q_start, dtype=float)
         self.marker_radius_m = marker_radius_m
         self.noise_coeff = noise_coeff_per_m
@@ -207,6 +210,12 @@ class ArmTrackerCore:
     ) -> tuple[Array, Array | None, Array, bool]:
         tool = self.arm.fk(np.asarray(q_encoder, dtype=float))
         predicted = self._markers_tool @ tool[:3, :3].T + tool[:3, 3]
+        for i in np.nonzero(~self.offsets.initialised)[0]:
+            # The calibration says the offset is about zero: start there, not at the first
+            # (possibly half-hidden) measurement.
+            self.offsets.initialise(
+                int(i), np.zeros(3), np.eye(3) * self.offset_prior_m**2, stamp_ns, velocity_var=1e-6
+            )
         before = self.offsets.rejected.copy()
         self.offsets.update(points_m - predicted, covs_m2, valid, stamp_ns)
         disagreement = bool((self.offsets.rejected > before).any())
