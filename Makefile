@@ -33,7 +33,8 @@ bench: setup
 	$(BIN)/hricell bench all --json out/bench.json
 
 soak: setup
-	$(BIN)/pytest -m soak
+	# Long runs (issue 12 adds them); exit code 5 means none are collected yet.
+	$(BIN)/pytest -m soak; rc=$$?; if [ $$rc -eq 5 ]; then echo "no soak tests yet"; else exit $$rc; fi
 
 clean:
 	rm -rf out recordings .pytest_cache .mypy_cache .ruff_cache
