@@ -14,7 +14,6 @@ Rotation perturbations are in the base axes: ``R' = exp([d]) R``.
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from kinematics.errors import DegeneratePointsError
@@ -57,6 +56,19 @@ def frame_from_points(p1: Array, p2: Array, p3: Array) -> Array:
     return t
 
 
+def _frames_batch(p: Array) -> Array:
+    """:func:`frame_from_points` for a batch of point triples (B, 3, 3), no checks."""
+    x = p[:, 1] - p[:, 0]
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    z = np.cross(x, p[:, 2] - p[:, 0])
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    y = np.cross(z, x)
+    t = np.zeros((len(p), 4, 4))
+    t[:, :3, 0], t[:, :3, 1], t[:, :3, 2], t[:, :3, 3] = x, y, z, p[:, 0]
+    t[:, 3, 3] = 1.0
+    return t
+
+
 class ThreePointPose:
     """Tool pose from the three markers of ``spec`` (positions in the tool frame).
 
@@ -83,16 +95,24 @@ class ThreePointPose:
             step_m: Finite-difference step.
         """
         pose = self.tool_pose(points)
-        r0t = pose[:3, :3].T
-        jac = np.zeros((6, 9))
+        # All 18 perturbed point sets at once (one batched frame construction).
+        steps = np.zeros((18, 3, 3))
         for k in range(9):
             i, axis = divmod(k, 3)
-            plus, minus = points.copy(), points.copy()
-            plus[i, axis] += step_m
-            minus[i, axis] -= step_m
-            tp, tm = self.tool_pose(plus), self.tool_pose(minus)
-            jac[:3, k] = (tp[:3, 3] - tm[:3, 3]) / (2 * step_m)
-            jac[3:, k] = (pin.log3(tp[:3, :3] @ r0t) - pin.log3(tm[:3, :3] @ r0t)) / (2 * step_m)
+            steps[2 * k, i, axis] = step_m
+            steps[2 * k + 1, i, axis] = -step_m
+        frames = _frames_batch(points[None] + steps) @ self.markers_T_tool
+        rel = frames[:, :3, :3] @ pose[:3, :3].T  # rotation relative to the estimate
+        # For the small rotations of a finite difference, log(R) = vee(R - R^T) / 2 to
+        # O(step^2), below the difference's own error.
+        rot = 0.5 * np.stack(
+            [rel[:, 2, 1] - rel[:, 1, 2], rel[:, 0, 2] - rel[:, 2, 0], rel[:, 1, 0] - rel[:, 0, 1]],
+            axis=1,
+        )
+        trans = frames[:, :3, 3]
+        jac = np.zeros((6, 9))
+        jac[:3] = ((trans[0::2] - trans[1::2]) / (2 * step_m)).T
+        jac[3:] = ((rot[0::2] - rot[1::2]) / (2 * step_m)).T
         sigma = np.zeros((9, 9))
         for i in range(3):
             sigma[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = point_covariances[i]

@@ -32,12 +32,16 @@ from kinematics import (
     KinematicsError,
     ThreePointPose,
 )
+from kinematics.transforms import apply_transform, invert_transform
 from services.arm_tracker.markers import find_marker_blobs, measure_markers
-from sim.pinhole import Intrinsics
+from sim.pinhole import Intrinsics, project
 
 __all__ = ["ArmTrackerCore", "TrackerEstimate"]
 
 Array = NDArray[np.float64]
+
+#: After this many frames without a marker its window is abandoned for the whole image.
+WHOLE_IMAGE_AFTER = 3
 
 
 @dataclass(frozen=True)
@@ -123,6 +127,8 @@ class ArmTrackerCore:
         )
         self._markers_tool = np.array([markers.p1_m, markers.p2_m, markers.p3_m])
         self.offset_prior_m = offset_prior_m
+        self._last_points: Array | None = None
+        self._misses = np.zeros(3, dtype=np.int64)
         self.q = np.asarray(q_start, dtype=float)
         self.marker_radius_m = marker_radius_m
         self.noise_coeff = noise_coeff_per_m
@@ -138,7 +144,9 @@ class ArmTrackerCore:
             depth_m: Depth image, metres.
             q_encoder: The controller's measured joints at ``stamp_ns`` (for the fusion).
         """
-        blobs = find_marker_blobs(rgb)
+        blobs = find_marker_blobs(rgb, self._predicted_pixels())
+        # A marker missing for a few frames may have drifted out of its window.
+        self._misses = np.where([b is None for b in blobs], self._misses + 1, 0)
         meas = measure_markers(
             blobs,
             depth_m,
@@ -150,6 +158,18 @@ class ArmTrackerCore:
             self.noise_coeff,
         )
         return self.step_points(stamp_ns, meas.points_m, meas.covariances_m2, meas.valid, q_encoder)
+
+    def _predicted_pixels(self) -> list[tuple[float, float] | None] | None:
+        """Where the markers should be in the RGB image, from the last estimate."""
+        last = self._last_points
+        if last is None:
+            return None
+        rgb_T_base = self.rgb_T_depth @ invert_transform(self.base_T_depth)
+        u, v = project(self.k_rgb, apply_transform(rgb_T_base, last))
+        return [
+            (float(a), float(b)) if m < WHOLE_IMAGE_AFTER else None
+            for a, b, m in zip(u, v, self._misses, strict=True)
+        ]
 
     def step_points(
         self,
@@ -184,6 +204,12 @@ class ArmTrackerCore:
             fused, fused_pose, offset, disagreement = self._fuse(
                 stamp_ns, points_m, covs_m2, valid, q_encoder
             )
+        if fused is not None:
+            self._last_points = fused.copy()
+        elif not lost.any():
+            self._last_points = self.bank.positions.copy()
+        else:
+            self._last_points = None
         return TrackerEstimate(
             stamp_ns,
             points_m.copy(),

@@ -42,31 +42,73 @@ class MarkerBlob:
     mask: NDArray[np.bool_]
 
 
-def find_marker_blobs(
-    rgb: NDArray[np.uint8], min_chroma: float = 0.7, min_sum: int = 60, min_pixels: int = 30
-) -> list[MarkerBlob | None]:
-    """The largest blob of each marker colour (None where a colour is not seen)."""
+def _largest_blob(
+    rgb: NDArray[np.uint8],
+    ch: int,
+    x0: int,
+    y0: int,
+    min_chroma: float,
+    min_sum: int,
+    min_pixels: int,
+) -> MarkerBlob | None:
+    """The largest blob of colour ``ch`` in ``rgb`` (a crop whose corner is (x0, y0))."""
     img = rgb.astype(np.int32)
     total = img.sum(axis=2)
+    mask = (
+        (img[..., ch] * 1000 > min_chroma * 1000 * np.maximum(total, 1)) & (total >= min_sum)
+    ).astype(np.uint8)
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    area = int(stats[best, cv2.CC_STAT_AREA])
+    if area < min_pixels:
+        return None
+    x, y, w, h = (int(v) for v in stats[best, :4])
+    blob_mask = labels[y : y + h, x : x + w] == best
+    return MarkerBlob(
+        float(cents[best, 0]) + x0,
+        float(cents[best, 1]) + y0,
+        area,
+        (x + x0, y + y0, w, h),
+        blob_mask,
+    )
+
+
+def find_marker_blobs(
+    rgb: NDArray[np.uint8],
+    predicted: list[tuple[float, float] | None] | None = None,
+    roi_px: int = 40,
+    min_chroma: float = 0.7,
+    min_sum: int = 60,
+    min_pixels: int = 30,
+) -> list[MarkerBlob | None]:
+    """The largest blob of each marker colour (None where a colour is not seen).
+
+    Args:
+        rgb: Colour image.
+        predicted: Where each marker is expected (pixels), e.g. from the last estimate:
+            only a window of +-``roi_px`` around it is searched (a hidden marker
+            reappears near its prediction); without one, the whole image.
+        roi_px: Half size of that window.
+        min_chroma: Channel / sum a marker pixel must exceed.
+        min_sum: Darkest pixel (sum of channels) considered.
+        min_pixels: Smallest blob taken for a whole marker.
+    """
+    h, w = rgb.shape[:2]
     out: list[MarkerBlob | None] = []
-    for ch in CHANNELS:
-        mask = (
-            (img[..., ch] * 1000 > min_chroma * 1000 * np.maximum(total, 1)) & (total >= min_sum)
-        ).astype(np.uint8)
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        if n <= 1:
-            out.append(None)
-            continue
-        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        area = int(stats[best, cv2.CC_STAT_AREA])
-        if area < min_pixels:
-            out.append(None)
-            continue
-        x, y, w, h = (int(v) for v in stats[best, :4])
-        blob_mask = labels[y : y + h, x : x + w] == best
-        out.append(
-            MarkerBlob(float(cents[best, 0]), float(cents[best, 1]), area, (x, y, w, h), blob_mask)
-        )
+    for i, ch in enumerate(CHANNELS):
+        blob = None
+        guess = predicted[i] if predicted is not None and i < len(predicted) else None
+        if guess is not None and np.isfinite(guess).all():
+            x0 = int(np.clip(guess[0] - roi_px, 0, w - 1))
+            y0 = int(np.clip(guess[1] - roi_px, 0, h - 1))
+            x1, y1 = int(np.clip(guess[0] + roi_px, 1, w)), int(np.clip(guess[1] + roi_px, 1, h))
+            if x1 > x0 and y1 > y0:
+                blob = _largest_blob(rgb[y0:y1, x0:x1], ch, x0, y0, min_chroma, min_sum, min_pixels)
+        else:  # nothing to go by: search the whole image
+            blob = _largest_blob(rgb, ch, 0, 0, min_chroma, min_sum, min_pixels)
+        out.append(blob)
     return out
 
 
