@@ -169,7 +169,7 @@ class CellConfig(msgspec.Struct, frozen=True, kw_only=True):
     def host_of(self, service: str) -> HostConfig:
         """The host that runs ``service`` (the first one listing it)."""
         for h in self.hosts:
-            if service in h.services:
+            if service in self.host_services(h):  # the implicit router_<host> included
                 return h
         raise ConfigError(self.path, "hosts", f"no host runs service {service!r}")
 

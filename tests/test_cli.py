@@ -157,3 +157,57 @@ def test_bench_bus_quick_writes_the_documented_shape(tmp_path: Path) -> None:
         assert doc["metrics"][name]["value"] > 0 and doc["metrics"][name]["unit"]
     assert doc["machine"]["cpus"]
     assert "bus.overhead_ratio" in r.stdout
+
+
+def test_schemas_command_writes_every_message_schema(tmp_path: Path) -> None:
+    from bus.messages import ALL_MESSAGES
+
+    r = _run("schemas", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    written = {p.stem for p in tmp_path.glob("*.json")}
+    assert written == set(ALL_MESSAGES)
+    assert (
+        json.loads((tmp_path / "hricell.Heartbeat.json").read_text())["title"]
+        == "hricell.Heartbeat"
+    )
+
+
+def test_python_dash_m_service_runs_and_stops_cleanly(
+    write_config: Callable[..., Path], port: int, client_bus: Callable[..., ZenohBus]
+) -> None:
+    from bus.messages import Heartbeat
+    from services.launcher import wait_for_endpoint
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    cfg = write_config(f"""
+        [cell]
+        id = "pm"
+        [[hosts]]
+        name = "a"
+        services = ["mon"]
+        [hosts.router]
+        listen = ["{endpoint}"]
+        [services.mon]
+        kind = "health_monitor"
+    """)
+    router = hricell("run", "router_a", "--config", str(cfg), stderr=subprocess.DEVNULL)
+    mon = subprocess.Popen(
+        [sys.executable, "-m", "services.health_monitor", "--config", str(cfg), "--name", "mon"],
+        cwd=REPO_ROOT,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        assert wait_for_endpoint(endpoint, 20)
+        bus = client_bus("pm", endpoint)
+        beats: list[Heartbeat] = []
+        bus.subscribe(bus.key("health/mon"), Heartbeat, lambda _k, m: beats.append(m))
+        wait_until(lambda: bool(beats), 20, "the monitor's heartbeat")
+        assert beats[-1].kind == "health_monitor" and beats[-1].pid == mon.pid
+        mon.send_signal(signal.SIGTERM)
+        assert mon.wait(timeout=20) == 0
+        wait_until(lambda: beats[-1].status == "stopping", 5, "its last heartbeat")
+    finally:
+        for p in (mon, router):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                p.wait(timeout=20)
