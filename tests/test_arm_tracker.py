@@ -10,6 +10,7 @@ import pytest
 
 from kinematics.transforms import apply_transform, invert_transform
 from services.arm_tracker import ArmTrackerCore, find_marker_blobs, measure_markers
+from services.arm_tracker.evaluate import run_tracker_on_sim
 from sim.controller import ControllerSettings
 from sim.engine import CellSim, run
 from sim.pinhole import project
@@ -107,61 +108,16 @@ def test_tracker_reports_pose_joints_and_fusion(frames) -> None:  # type: ignore
     assert poses > 10
 
 
-def _run_tracker(cam_eye, cam_at, seconds, bump_at_s=None):  # type: ignore[no-untyped-def]
-    """Tool position errors (raw, fused) of the tracker fused with the encoders, and the
-    frames it flagged as vision/encoder disagreement."""
-    cam = CameraSpec(name="cam", look_from_m=cam_eye, look_at_m=cam_at, effects="realistic")
-    sim = CellSim(
-        SimSettings(controller=ControllerSettings(require_override=False), cameras=(cam,)), CONFIGS
-    )
-    frames: dict[int, dict[str, object]] = {}
-    enc: list[tuple[int, np.ndarray]] = []
-    for o in run(sim, seconds) or []:
-        if o.stream in ("camera/cam/depth", "camera/cam/rgb", "sim/truth/markers"):
-            frames.setdefault(o.msg.stamp_ns, {})[o.stream.rsplit("/", 1)[1]] = o.msg
-        elif o.stream == "robot/joint_state":
-            enc.append((o.msg.stamp_ns, np.array(o.msg.position_rad)))  # type: ignore[attr-defined]
-    base_T_depth = cam.base_T_depth()
-    core = ArmTrackerCore(
-        sim.arm,
-        KINECT_V1_DEPTH,
-        KINECT_V1_RGB,
-        cam.rgb_from_depth().matrix(),
-        base_T_depth.copy(),
-        np.asarray(sim.settings.q_home_rad),
-    )
-    stamps = np.array([t for t, _ in enc])
-    raw, fused, flags = [], [], []
-    for stamp in sorted(frames):
-        f = frames[stamp]
-        if len(f) < 3:
-            continue
-        if bump_at_s is not None and stamp >= bump_at_s * 1e9:
-            # Someone bumps the camera: its calibration is now 3 cm off.
-            core.base_T_depth = base_T_depth.copy()
-            core.base_T_depth[:3, 3] += [0.03, 0.0, 0.0]
-        i = int(np.clip(np.searchsorted(stamps, stamp), 1, len(stamps) - 1))
-        w = (stamp - stamps[i - 1]) / (stamps[i] - stamps[i - 1])
-        q = enc[i - 1][1] * (1 - w) + enc[i][1] * w
-        d, rgb = _images(f)
-        est = core.step(stamp, rgb, d, q)
-        tool = core.pose_from_points.tool_pose(np.array(f["markers"].positions_m))[:3, 3]
-        if est.raw_tool_pose is not None and est.fused_tool_pose is not None:
-            raw.append(np.linalg.norm(est.raw_tool_pose[:3, 3] - tool))
-            fused.append(np.linalg.norm(est.fused_tool_pose[:3, 3] - tool))
-        flags.append((stamp, est.disagreement))
-    return np.array(raw), np.array(fused), flags
-
-
 def test_fusion_with_encoders_halves_the_raw_error() -> None:
-    raw, fused, _ = _run_tracker((1.3, 0.9, 1.3), (0.35, 0.0, 0.35), 6.0)
-    rms_raw, rms_fused = np.sqrt(np.mean(raw**2)), np.sqrt(np.mean(fused**2))
-    assert len(raw) > 50
-    assert rms_fused <= 0.5 * rms_raw, (rms_raw, rms_fused)
+    result = run_tracker_on_sim(CONFIGS, (1.3, 0.9, 1.3), (0.35, 0.0, 0.35), 6.0)
+    assert len(result.raw) > 50
+    assert result.rms("fused") <= 0.5 * result.rms("raw"), (result.rms("raw"), result.rms("fused"))
 
 
 def test_a_bumped_camera_is_reported_as_disagreement() -> None:
-    _, _, flags = _run_tracker((1.3, 0.9, 1.3), (0.35, 0.0, 0.35), 4.0, bump_at_s=2.0)
+    flags = run_tracker_on_sim(
+        CONFIGS, (1.3, 0.9, 1.3), (0.35, 0.0, 0.35), 4.0, bump_at_s=2.0
+    ).flags
     before = [f for t, f in flags if t < 2.0e9]
     after = [f for t, f in flags if 2.0e9 <= t < 2.5e9]
     assert sum(before) <= 0.1 * len(before)  # rare false alarms before the bump

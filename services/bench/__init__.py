@@ -23,6 +23,7 @@ PARTS: dict[str, str] = {
     "kinematics": "services.bench.kinematics_bench:run",
     "sim": "services.bench.sim_bench:run",
     "filters": "services.bench.filters_bench:run",
+    "arm_tracker": "services.bench.arm_tracker_bench:run",
 }
 
 
