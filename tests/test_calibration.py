@@ -301,3 +301,47 @@ def test_rgb_depth_extrinsic_and_registration_gap(board_images) -> None:  # type
     )
     before = np.hypot(u_d - u_r, v_d - v_r)
     assert np.mean(after) < 1.0 < np.mean(before), (np.mean(before), np.mean(after))
+
+
+def test_intrinsics_from_a_recorded_image_stream(board_images, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    """The same procedure on frames read from an MCAP recording (a camera's rgb stream)."""
+    from bus import Codec, RawSample
+    from bus.mcap_writer import McapRecorder
+    from sim.board_views import BoardViewRenderer, random_board_poses
+    from sim.camera_frames import frame_messages
+
+    _, image, size = board_images
+    k = Intrinsics(width=640, height=480, fx=530.0, fy=530.0, cx=318.0, cy=241.0)
+    renderer = BoardViewRenderer(k)
+    codec = Codec()
+    rec = McapRecorder(tmp_path / "cam.mcap")
+    for i, pose in enumerate(random_board_poses(np.random.default_rng(2), 16, size, (0.35, 0.7))):
+        grey = renderer.render(pose, image, size)
+        rgb = np.repeat(grey[..., None], 3, axis=2)
+        for stream, msg in frame_messages("front", 1000 + i, None, None, rgb, k):
+            rec.write(
+                RawSample(
+                    key=f"hricell/c/{stream}",
+                    payload=codec.encode(msg),
+                    encoding=f"application/json;{msg.SCHEMA}",
+                    received_ns=10 + i,
+                )
+            )
+    rec.close()
+    out = tmp_path / "intr.json"
+    r = _cli(
+        "calibrate",
+        "intrinsics",
+        "--mcap",
+        str(tmp_path / "cam.mcap"),
+        "--every",
+        "1",
+        "--board",
+        BOARD,
+        "--json",
+        str(out),
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert res["views_used"] == 16
+    assert res["fx"] == pytest.approx(530.0, rel=0.005) and abs(res["cx"] - 318.0) < 1.0

@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from services.calibration.board import BoardSpec, detect
 from services.calibration.calibration_file import write_calibration
@@ -28,7 +30,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     procs = p.add_subparsers(dest="procedure", required=True, metavar="PROCEDURE")
 
     q = procs.add_parser("intrinsics", help="camera intrinsics from ChArUco images")
-    q.add_argument("--images", required=True, type=Path, help="folder of board images")
+    src = q.add_mutually_exclusive_group(required=True)
+    src.add_argument("--images", type=Path, help="folder of board images")
+    src.add_argument("--mcap", type=Path, help="an MCAP recording of a camera's image stream")
+    q.add_argument(
+        "--key",
+        default="",
+        help="with --mcap: the image key (default: every RawImage key ending in /rgb or /ir)",
+    )
+    q.add_argument("--every", type=int, default=15, help="with --mcap: use every Nth frame")
     q.add_argument(
         "--board",
         required=True,
@@ -63,26 +73,79 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     q.add_argument("--out", type=Path)
 
 
+def _images_from_folder(folder: Path) -> Iterator[tuple[str, NDArray[np.uint8] | None]]:
+    if not folder.is_dir():
+        raise CalibrationError(f"{folder}: not a folder of images")
+    files = sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise CalibrationError(f"{folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+    for f in files:
+        yield f.name, cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+
+
+def _images_from_mcap(
+    path: Path, key: str, every: int
+) -> Iterator[tuple[str, NDArray[np.uint8] | None]]:
+    """Grey images from a recording's ``foxglove.RawImage`` channels (mono8, rgb8, bgr8)."""
+    from bus import Codec
+    from bus.mcap_reader import RecordingReader
+    from bus.messages import RawImage
+
+    codec = Codec()
+    reader = RecordingReader(path, [key] if key else [])
+    n = 0
+    for m in reader.messages():
+        if m.schema != RawImage.SCHEMA or not (key or m.key.endswith(("/rgb", "/ir"))):
+            continue
+        n += 1
+        if (n - 1) % max(every, 1):
+            continue
+        img = codec.decode(m.data, RawImage)
+        name = f"{m.key}@{img.stamp_ns}"
+        shape = {
+            "mono8": (img.height, img.width),
+            "rgb8": (img.height, img.width, 3),
+            "bgr8": (img.height, img.width, 3),
+        }.get(img.encoding)
+        if shape is None:
+            yield name, None
+            continue
+        pixels = np.frombuffer(img.data, np.uint8).reshape(img.height, img.step)[
+            :, : int(np.prod(shape[1:]))
+        ]
+        pixels = pixels.reshape(shape)
+        if img.encoding == "rgb8":
+            pixels = cv2.cvtColor(pixels, cv2.COLOR_RGB2GRAY)
+        elif img.encoding == "bgr8":
+            pixels = cv2.cvtColor(pixels, cv2.COLOR_BGR2GRAY)
+        yield name, np.ascontiguousarray(pixels)
+    if reader.damage:
+        print(f"  warning: recording damaged ({reader.damage}); used the frames before it")
+    if n == 0:
+        raise CalibrationError(f"{path}: no image messages{f' on {key}' if key else ''}")
+
+
 def _intrinsics(args: argparse.Namespace) -> dict[str, object]:
     spec = BoardSpec.parse(args.board)
-    if not args.images.is_dir():
-        raise CalibrationError(f"{args.images}: not a folder of images")
-    files = sorted(f for f in args.images.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
-    if not files:
-        raise CalibrationError(f"{args.images}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+    frames = (
+        _images_from_mcap(args.mcap, args.key, args.every)
+        if args.mcap
+        else _images_from_folder(args.images)
+    )
     views, rejected = [], {}
-    for f in files:
-        image = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+    total = 0
+    for name, image in frames:
+        total += 1
         if image is None:
-            rejected[f.name] = "not a readable image"
+            rejected[name] = "not a readable image (grey, rgb8 or bgr8)"
             continue
         try:
-            views.append(detect(spec, image, f.name))
+            views.append(detect(spec, image, name))
         except CalibrationError as exc:
-            rejected[f.name] = exc.problem
+            rejected[name] = exc.problem
     result = calibrate_intrinsics(views, rejected)
     print(
-        f"intrinsics from {result.views_used}/{len(files)} views: fx {result.fx:.2f} fy "
+        f"intrinsics from {result.views_used}/{total} views: fx {result.fx:.2f} fy "
         f"{result.fy:.2f} cx {result.cx:.2f} cy {result.cy:.2f} px, RMS {result.rms_px:.3f} px"
     )
     for name, why in result.rejected.items():
