@@ -289,9 +289,6 @@ class CellSim:
     def _reset_parts(self) -> None:
         self.parts = {p.name: np.asarray(p.center_m, dtype=float) for p in self.settings.parts}
 
-    def _tool_pose(self) -> Array:
-        return self.arm.fk(self.controller.link_angles())
-
     def _dynamic_solids(self, t_s: float) -> tuple[Array, dict[int, tuple[Array, Array]]]:
         q = self.controller.link_angles()
         caps = self.capsules.at(q)
@@ -308,17 +305,7 @@ class CellSim:
             rows.append(sphere_solid(MARKER_ID_BASE + i, 6 + i, p, MARKER_RADIUS_M))
         for i, (name, centre) in enumerate(self.parts.items()):
             spec = self.part_specs[name]
-            rows.append(
-                box_solid(
-                    type(spec)(
-                        name=name,
-                        center_m=tuple(centre.tolist()),  # type: ignore[arg-type]
-                        size_m=spec.size_m,
-                        material=spec.material,
-                    ),
-                    PART_ID_BASE + i,
-                )
-            )
+            rows.append(box_solid(spec, PART_ID_BASE + i, center_m=centre))
         skeletons: dict[int, tuple[Array, Array]] = {}
         for k, (person, player) in enumerate(self.people):
             joints = player.joints(t_s)

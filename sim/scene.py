@@ -236,15 +236,15 @@ FLOOR_ID, WALLS_ID, TABLE_ID, FIXTURE_ID = 1, 2, 3, 4
 ARM_ID_BASE, PART_ID_BASE, MARKER_ID_BASE, PERSON_ID_BASE = 100, 200, 300, 1000
 
 
-def box_solid(box: BoxSpec, object_id: int) -> Array:
-    """A :class:`BoxSpec` as a raycast solid."""
+def box_solid(box: BoxSpec, object_id: int, center_m: Array | None = None) -> Array:
+    """A :class:`BoxSpec` as a raycast solid, at ``center_m`` if given (a moved part)."""
     c, s = np.cos(box.yaw_rad), np.sin(box.yaw_rad)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return pack(
         BOX,
         object_id,
         box.material,
-        np.asarray(box.center_m),
+        np.asarray(box.center_m if center_m is None else center_m),
         np.asarray(box.size_m) / 2,
         rotation=rot,
     )

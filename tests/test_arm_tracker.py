@@ -9,24 +9,18 @@ import numpy as np
 import pytest
 
 from kinematics.transforms import apply_transform, invert_transform
-from services.arm_tracker import ArmTrackerCore, find_marker_blobs, measure_markers
-from services.arm_tracker.evaluate import run_tracker_on_sim
-from sim.controller import ControllerSettings
-from sim.engine import CellSim, run
+from services.arm_tracker import find_marker_blobs, measure_markers
+from services.arm_tracker.evaluate import run_tracker_on_sim, sim_with_camera, tracker_for
+from sim.engine import run
 from sim.pinhole import project
-from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB, CameraSpec, SimSettings
+from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 @pytest.fixture(scope="module")
 def frames():  # type: ignore[no-untyped-def]
-    cam = CameraSpec(
-        name="cam", look_from_m=(1.2, -0.6, 1.3), look_at_m=(0.45, 0.0, 0.2), effects="ideal"
-    )
-    sim = CellSim(
-        SimSettings(controller=ControllerSettings(require_override=False), cameras=(cam,)), CONFIGS
-    )
+    sim, cam = sim_with_camera(CONFIGS, (1.2, -0.6, 1.3), (0.45, 0.0, 0.2), effects="ideal")
     out: dict[int, dict[str, object]] = {}
     for o in run(sim, 2.0) or []:
         if o.stream in ("camera/cam/depth", "camera/cam/rgb", "sim/truth/markers"):
@@ -86,14 +80,7 @@ def test_marker_centres_measured_within_millimetres(frames) -> None:  # type: ig
 
 def test_tracker_reports_pose_joints_and_fusion(frames) -> None:  # type: ignore[no-untyped-def]
     sim, cam, fs = frames
-    core = ArmTrackerCore(
-        sim.arm,
-        KINECT_V1_DEPTH,
-        KINECT_V1_RGB,
-        cam.rgb_from_depth().matrix(),
-        cam.base_T_depth(),
-        np.asarray(sim.settings.q_home_rad),
-    )
+    core = tracker_for(sim, cam)
     poses = 0
     for f in fs:
         d, rgb = _images(f)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -12,9 +13,9 @@ from bus.messages import JointState, RawImage, TruthPoints
 from services.arm_tracker.core import ArmTrackerCore
 from sim.controller import ControllerSettings
 from sim.engine import CellSim, run
-from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB, CameraSpec, SimSettings
+from sim.scene import CameraSpec, SimSettings
 
-__all__ = ["TrackerRun", "run_tracker_on_sim"]
+__all__ = ["TrackerRun", "run_tracker_on_sim", "sim_with_camera", "tracker_for"]
 
 Array = NDArray[np.float64]
 
@@ -33,6 +34,33 @@ class TrackerRun:
         """RMS of ``raw``, ``filtered`` or ``fused``."""
         v = np.asarray(getattr(self, which))
         return float(np.sqrt(np.mean(v**2))) if len(v) else float("nan")
+
+
+def tracker_for(sim: CellSim, cam: CameraSpec) -> ArmTrackerCore:
+    """An arm tracker calibrated exactly for ``cam`` of ``sim``, starting at the home pose."""
+    return ArmTrackerCore(
+        sim.arm,
+        cam.depth,
+        cam.rgb,
+        cam.rgb_from_depth().matrix(),
+        cam.base_T_depth(),
+        np.asarray(sim.settings.q_home_rad),
+    )
+
+
+def sim_with_camera(
+    config_dir: Path,
+    cam_eye: tuple[float, float, float],
+    cam_at: tuple[float, float, float],
+    effects: Literal["ideal", "realistic"] = "realistic",
+    seed: int = 0,
+) -> tuple[CellSim, CameraSpec]:
+    """The pick-and-place cycle seen by one camera named ``cam`` (no supervisor needed)."""
+    cam = CameraSpec(name="cam", look_from_m=cam_eye, look_at_m=cam_at, effects=effects)
+    settings = SimSettings(
+        seed=seed, controller=ControllerSettings(require_override=False), cameras=(cam,)
+    )
+    return CellSim(settings, config_dir), cam
 
 
 def _interpolate(stamps: Array, qs: list[Array], t: int) -> Array:
@@ -61,13 +89,7 @@ def run_tracker_on_sim(
             (a bumped camera).
         seed: Simulator seed.
     """
-    cam = CameraSpec(name="cam", look_from_m=cam_eye, look_at_m=cam_at, effects="realistic")
-    sim = CellSim(
-        SimSettings(
-            seed=seed, controller=ControllerSettings(require_override=False), cameras=(cam,)
-        ),
-        config_dir,
-    )
+    sim, cam = sim_with_camera(config_dir, cam_eye, cam_at, seed=seed)
     frames: dict[int, dict[str, object]] = {}
     stamps_l: list[int] = []
     qs: list[Array] = []
@@ -80,14 +102,7 @@ def run_tracker_on_sim(
             stamps_l.append(o.msg.stamp_ns)
             qs.append(np.array(o.msg.position_rad))
     base_T_depth = cam.base_T_depth()
-    core = ArmTrackerCore(
-        sim.arm,
-        KINECT_V1_DEPTH,
-        KINECT_V1_RGB,
-        cam.rgb_from_depth().matrix(),
-        base_T_depth.copy(),
-        np.asarray(sim.settings.q_home_rad),
-    )
+    core = tracker_for(sim, cam)
     stamps = np.asarray(stamps_l)
     out = TrackerRun()
     for stamp in sorted(frames):

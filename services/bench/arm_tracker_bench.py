@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from services.arm_tracker.evaluate import run_tracker_on_sim
-from services.bench.framework import BenchReport, Metric
+from services.bench.framework import BenchReport, Goal, Metric
 
 __all__ = ["run"]
 
@@ -35,6 +35,7 @@ def run(report: BenchReport, quick: bool) -> None:
             "arm_tracker.fused_over_raw",
             result.rms("fused") / result.rms("raw"),
             "ratio",
-            note="goal <= 0.5 (issue 6)",
+            goal=Goal(0.5),
+            note="fused / raw tool RMS",
         )
     )

@@ -93,32 +93,17 @@ def _tracker_step_ms(quick: bool) -> float:
     from pathlib import Path
 
     from bus.messages import RawImage
-    from services.arm_tracker import ArmTrackerCore
-    from sim.controller import ControllerSettings
-    from sim.engine import CellSim
+    from services.arm_tracker.evaluate import sim_with_camera, tracker_for
     from sim.engine import run as run_sim
-    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB, CameraSpec, SimSettings
 
-    cam = CameraSpec(
-        name="cam", look_from_m=(1.2, -0.6, 1.3), look_at_m=(0.45, 0.0, 0.2), effects="realistic"
-    )
-    sim = CellSim(
-        SimSettings(controller=ControllerSettings(require_override=False), cameras=(cam,)),
-        Path(__file__).resolve().parents[2] / "configs",
-    )
+    configs = Path(__file__).resolve().parents[2] / "configs"
+    sim, cam = sim_with_camera(configs, (1.2, -0.6, 1.3), (0.45, 0.0, 0.2))
     frames: dict[int, dict[str, np.ndarray]] = {}
     for o in run_sim(sim, 1.0 if quick else 3.0) or []:
         if o.stream in ("camera/cam/depth", "camera/cam/rgb") and isinstance(o.msg, RawImage):
             data = np.frombuffer(o.msg.data, "<u2" if o.stream.endswith("depth") else np.uint8)
             frames.setdefault(o.msg.stamp_ns, {})[o.stream] = data
-    core = ArmTrackerCore(
-        sim.arm,
-        KINECT_V1_DEPTH,
-        KINECT_V1_RGB,
-        cam.rgb_from_depth().matrix(),
-        cam.base_T_depth(),
-        np.asarray(sim.settings.q_home_rad),
-    )
+    core = tracker_for(sim, cam)
     pairs = [(k, v) for k, v in sorted(frames.items()) if len(v) == 2]
     decoded = [
         (
