@@ -7,21 +7,37 @@ import csv
 import json
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
 from services.calibration.board import BoardSpec, detect
-from services.calibration.calibration_file import write_calibration
+from services.calibration.calibration_file import read_calibration, write_calibration
 from services.calibration.errors import CalibrationError
 from services.calibration.handeye import handeye, load_pose_pairs
 from services.calibration.intrinsics import calibrate_intrinsics
+from services.calibration.offline import solve_recording
+from services.calibration.procedures import (
+    CameraRobotProcedure,
+    HandEyeProcedure,
+    RegistrationProcedure,
+    Solution,
+)
 from services.calibration.rigid import affine_fit, ransac_rigid_fit
+from sim.pinhole import Intrinsics
+
+if TYPE_CHECKING:
+    from kinematics.model import ArmModel
 
 __all__ = ["add_parser", "run"]
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
+BOARD_HELP = "squares_x=7,squares_y=5,square_m=0.030,marker_m=0.022,dict=DICT_4X4_50"
+#: The simulator's robot.
+DEFAULT_ROBOT = Path("configs/robots/lrmate200ib_opw.toml")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -42,33 +58,76 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     q.add_argument(
         "--board",
         required=True,
-        help="squares_x=7,squares_y=5,square_m=0.030,marker_m=0.022,dict=DICT_4X4_50",
+        help=BOARD_HELP,
     )
     q.add_argument("--json", type=Path, help="write the result here")
     q.add_argument("--out", type=Path, help="write a versioned calibration file here")
 
-    q = procs.add_parser("handeye", help="camera on the flange from (robot pose, board pose) pairs")
+    q = procs.add_parser(
+        "registration", help="RGB <-> depth registration from board views seen by both"
+    )
+    src = q.add_mutually_exclusive_group(required=True)
+    src.add_argument("--mcap", type=Path, help="a recording of camera/NAME/ir and camera/NAME/rgb")
+    src.add_argument(
+        "--ir-images", type=Path, help="folder of IR images (pairs with --rgb-images by name)"
+    )
+    q.add_argument("--rgb-images", type=Path, help="with --ir-images: folder of colour images")
+    q.add_argument("--camera", default="", help="with --mcap: the camera's name in the keys")
+    q.add_argument("--board", required=True, help=BOARD_HELP)
     q.add_argument(
+        "--rgb-intrinsics", type=Path, help="intrinsics calibration file of the colour camera"
+    )
+    q.add_argument(
+        "--ir-intrinsics", type=Path, help="intrinsics calibration file of the IR/depth camera"
+    )
+    q.add_argument("--max-pair-gap-s", type=float, default=0.05, help="IR/RGB frame pairing")
+    q.add_argument("--every", type=int, default=1, help="with --mcap: use every Nth frame")
+    q.add_argument("--json", type=Path)
+    q.add_argument("--out", type=Path)
+
+    q = procs.add_parser("handeye", help="hand-eye (AX = XB) from robot poses and board poses")
+    src = q.add_mutually_exclusive_group(required=True)
+    src.add_argument(
         "--poses",
-        required=True,
         type=Path,
         help="folder of pose_NNN.txt (4x4 base->flange) and boardpose_NNN.npz (rvec, tvec)",
     )
-    q.add_argument("--robot-units", default="mm", choices=("mm", "m"))
+    src.add_argument("--mcap", type=Path, help="a recording of camera frames and joint states")
+    q.add_argument("--robot-units", default="mm", choices=("mm", "m"), help="with --poses")
     q.add_argument("--method", default="park")
+    q.add_argument("--camera", default="", help="with --mcap: the camera's name in the keys")
+    q.add_argument("--board", help=f"with --mcap: {BOARD_HELP}")
+    q.add_argument("--robot", type=Path, default=DEFAULT_ROBOT, help="with --mcap: robot config")
+    q.add_argument(
+        "--mount",
+        default="board-on-robot",
+        choices=("board-on-robot", "camera-on-robot"),
+        help="with --mcap: what the robot carries (--poses is camera-on-robot)",
+    )
+    q.add_argument("--image", default="rgb", choices=("rgb", "ir"), help="with --mcap")
+    q.add_argument("--intrinsics", type=Path, help="intrinsics file (else camera_info)")
+    q.add_argument("--max-joint-speed", type=float, default=0.05, help="rad/s; still frames only")
+    q.add_argument("--every", type=int, default=1, help="with --mcap: use every Nth frame")
     q.add_argument("--json", type=Path)
     q.add_argument("--out", type=Path)
 
     q = procs.add_parser(
         "camera-robot", help="camera -> robot base from points seen in both frames"
     )
-    q.add_argument(
+    src = q.add_mutually_exclusive_group(required=True)
+    src.add_argument(
         "--points",
-        required=True,
         type=Path,
         help="CSV: cam_x_m,cam_y_m,cam_z_m,base_x_m,base_y_m,base_z_m",
     )
+    src.add_argument("--mcap", type=Path, help="a recording of RGB-D frames and joint states")
     q.add_argument("--threshold-m", type=float, default=0.01, help="RANSAC inlier threshold")
+    q.add_argument("--camera", default="", help="with --mcap: the camera's name in the keys")
+    q.add_argument("--robot", type=Path, default=DEFAULT_ROBOT, help="with --mcap: robot config")
+    q.add_argument("--registration", type=Path, help="with --mcap: registration file (rgb_T_depth)")
+    q.add_argument("--marker-radius-m", type=float, default=0.015, help="with --mcap")
+    q.add_argument("--max-joint-speed", type=float, default=0.05, help="rad/s; still frames only")
+    q.add_argument("--every", type=int, default=1, help="with --mcap: use every Nth frame")
     q.add_argument("--json", type=Path)
     q.add_argument("--out", type=Path)
 
@@ -153,7 +212,96 @@ def _intrinsics(args: argparse.Namespace) -> dict[str, object]:
     return result.to_json()
 
 
+def _load_intrinsics(path: Path | None) -> Intrinsics | None:
+    """The intrinsics of an ``intrinsics`` calibration file (None without a path)."""
+    if path is None:
+        return None
+    r = read_calibration(path, "intrinsics")
+    try:
+        w, h = r["image_size"]
+        return Intrinsics(
+            width=w,
+            height=h,
+            fx=r["fx"],
+            fy=r["fy"],
+            cx=r["cx"],
+            cy=r["cy"],
+            dist=tuple((list(r["dist"]) + [0.0] * 5)[:5]),
+        )
+    except (KeyError, TypeError, ValueError, msgspec.ValidationError) as exc:
+        raise CalibrationError(f"{path}:result: not an intrinsics result ({exc})") from None
+
+
+def _load_arm(path: Path) -> ArmModel:
+    from kinematics import ArmModel, load_robot_config
+
+    if not path.is_file():
+        raise CalibrationError(f"{path}: no such robot config (see configs/robots/)")
+    return ArmModel.from_config(load_robot_config(path))
+
+
+def _need(args: argparse.Namespace, *names: str) -> None:
+    missing = [f"--{n.replace('_', '-')}" for n in names if not getattr(args, n)]
+    if missing:
+        raise CalibrationError(f"with --mcap, {' and '.join(missing)} must be given")
+
+
+def _report(solution: Solution) -> dict[str, object]:
+    for line in solution.report:
+        print(line)
+    return solution.result
+
+
+def _registration(args: argparse.Namespace) -> dict[str, object]:
+    spec = BoardSpec.parse(args.board)
+    proc = RegistrationProcedure(
+        spec,
+        args.camera or "camera",
+        k_rgb=_load_intrinsics(args.rgb_intrinsics),
+        k_ir=_load_intrinsics(args.ir_intrinsics),
+        max_pair_gap_s=args.max_pair_gap_s if args.mcap else 0.0,
+    )
+    if args.mcap:
+        _need(args, "camera")
+        return _report(solve_recording(proc, args.mcap, args.every))
+    if not args.rgb_images:
+        raise CalibrationError("with --ir-images, --rgb-images must be given")
+    if not (args.rgb_intrinsics and args.ir_intrinsics):
+        raise CalibrationError(
+            "image folders carry no intrinsics: give --rgb-intrinsics and --ir-intrinsics "
+            "(files from hricell calibrate intrinsics --out)"
+        )
+    ir = dict(_images_from_folder(args.ir_images))
+    rgb = dict(_images_from_folder(args.rgb_images))
+    common = sorted(set(ir) & set(rgb))
+    if not common:
+        raise CalibrationError(
+            f"{args.ir_images} and {args.rgb_images}: no image names in common (pairs by name)"
+        )
+    for i, name in enumerate(common):
+        for which, image in (("ir", ir[name]), ("rgb", rgb[name])):
+            if image is None:
+                raise CalibrationError(f"{name}: not a readable image")
+            proc.add_view(which, i, image, name)
+    unpaired = len(set(ir) ^ set(rgb))
+    if unpaired:
+        print(f"  {unpaired} images without a partner of the same name left out")
+    return _report(proc.solve())
+
+
 def _handeye(args: argparse.Namespace) -> dict[str, object]:
+    if args.mcap:
+        _need(args, "camera", "board")
+        proc = HandEyeProcedure(
+            BoardSpec.parse(args.board),
+            args.camera,
+            _load_arm(args.robot),
+            mount=args.mount,
+            image=args.image,
+            k=_load_intrinsics(args.intrinsics),
+            max_joint_speed_rad_s=args.max_joint_speed,
+        )
+        return _report(solve_recording(proc, args.mcap, args.every))
     a, b, names = load_pose_pairs(args.poses, args.robot_units)
     result = handeye(a, b, args.method)
     t = result.flange_T_camera[:3, 3] * 1000
@@ -187,6 +335,25 @@ def _read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _camera_robot(args: argparse.Namespace) -> dict[str, object]:
+    if args.mcap:
+        _need(args, "camera")
+        rgb_T_depth = None
+        if args.registration:
+            reg = read_calibration(args.registration, "registration")
+            rgb_T_depth = np.asarray(reg.get("rgb_T_depth"), dtype=float)
+            if rgb_T_depth.shape != (4, 4):
+                raise CalibrationError(f"{args.registration}:result.rgb_T_depth: not a 4x4 matrix")
+        else:
+            print("  no --registration: the depth stream is taken as aligned to the colour one")
+        proc = CameraRobotProcedure(
+            args.camera,
+            _load_arm(args.robot),
+            args.marker_radius_m,
+            rgb_T_depth=rgb_T_depth,
+            threshold_m=args.threshold_m,
+            max_joint_speed_rad_s=args.max_joint_speed,
+        )
+        return _report(solve_recording(proc, args.mcap, args.every))
     cam, base = _read_points(args.points)
     rigid = ransac_rigid_fit(cam, base, threshold_m=args.threshold_m)
     out: dict[str, object] = {
@@ -220,7 +387,12 @@ def _camera_robot(args: argparse.Namespace) -> dict[str, object]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the chosen procedure; 0 on success, 2 with a clear message on bad input."""
-    procedure = {"intrinsics": _intrinsics, "handeye": _handeye, "camera-robot": _camera_robot}
+    procedure = {
+        "intrinsics": _intrinsics,
+        "registration": _registration,
+        "handeye": _handeye,
+        "camera-robot": _camera_robot,
+    }
     result = procedure[args.procedure](args)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -11,10 +11,16 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.transforms import make_transform
+from kinematics.transforms import invert_transform, make_transform
 from services.calibration.errors import CalibrationError
 
-__all__ = ["HandEyeResult", "handeye", "load_pose_pairs"]
+__all__ = [
+    "BoardOnRobotResult",
+    "HandEyeResult",
+    "handeye",
+    "handeye_board_on_robot",
+    "load_pose_pairs",
+]
 
 Array = NDArray[np.float64]
 
@@ -156,3 +162,51 @@ def handeye(
     mean = boards[0].copy()
     mean[:3, 3] = positions.mean(axis=0)
     return HandEyeResult(flange_T_camera, mean, positions, positions.std(axis=0), method)
+
+
+@dataclass(frozen=True)
+class BoardOnRobotResult:
+    """A static camera and a board carried by the robot (eye-to-hand).
+
+    Attributes:
+        base_T_camera: The camera in the robot base frame, 4x4, metres.
+        flange_T_board: The board on the flange, 4x4 (mean over poses).
+        board_positions_m: The board's position in the flange frame from each pair, (N, 3).
+        spread_std_m: Their standard deviation per axis: how consistently the poses agree.
+        method: The AX = XB solver used.
+    """
+
+    base_T_camera: Array
+    flange_T_board: Array
+    board_positions_m: Array
+    spread_std_m: Array
+    method: str
+
+    def to_json(self) -> dict[str, object]:
+        """JSON-ready fields."""
+        return {
+            "base_T_camera": self.base_T_camera.tolist(),
+            "flange_T_board": self.flange_T_board.tolist(),
+            "board_spread_std_m": self.spread_std_m.tolist(),
+            "pairs": len(self.board_positions_m),
+            "method": self.method,
+        }
+
+
+def handeye_board_on_robot(
+    base_T_flange: list[Array], camera_T_board: list[Array], method: str = "park"
+) -> BoardOnRobotResult:
+    """Solve AX = XB for a static camera watching a board on the flange.
+
+    ``flange_T_base_i base_T_camera camera_T_board_i = flange_T_board`` for every
+    pose: the eye-in-hand problem with the robot poses inverted, so the same
+    solver gives ``base_T_camera``, and the board's spread is in the flange frame.
+
+    Raises:
+        CalibrationError: Fewer than 3 pairs, or motions without enough rotation.
+    """
+    inv = [invert_transform(t) for t in base_T_flange]
+    r = handeye(inv, camera_T_board, method)
+    return BoardOnRobotResult(
+        r.flange_T_camera, r.base_T_board, r.board_positions_m, r.spread_std_m, r.method
+    )

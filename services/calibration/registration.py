@@ -22,7 +22,15 @@ from services.calibration.board import Detection
 from services.calibration.errors import CalibrationError
 from sim.pinhole import Intrinsics, backproject_depth, project
 
-__all__ = ["RegistrationResult", "board_pose", "depth_to_rgb_pixels", "estimate_rgb_T_depth"]
+__all__ = [
+    "PixelGaps",
+    "RegistrationResult",
+    "board_pose",
+    "depth_points_to_rgb",
+    "depth_to_rgb_pixels",
+    "estimate_rgb_T_depth",
+    "pixel_gaps",
+]
 
 Array = NDArray[np.float64]
 
@@ -93,3 +101,84 @@ def depth_to_rgb_pixels(
     u, v = project(k_rgb, moved)
     valid = depth_m > 0
     return np.where(valid, u, np.nan), np.where(valid, v, np.nan)
+
+
+def depth_points_to_rgb(
+    u_px: Array,
+    v_px: Array,
+    z_m: Array,
+    k_depth: Intrinsics,
+    k_rgb: Intrinsics,
+    rgb_T_depth: Array,
+) -> tuple[Array, Array]:
+    """:func:`depth_to_rgb_pixels` for scattered depth pixels (u, v) with depths ``z_m``."""
+    from sim.pinhole import undistort
+
+    xn, yn = (u_px - k_depth.cx) / k_depth.fx, (v_px - k_depth.cy) / k_depth.fy
+    if k_depth.distorted:
+        xn, yn = undistort(xn, yn, k_depth.dist)
+    pts = np.stack([xn * z_m, yn * z_m, z_m], axis=-1)
+    return project(k_rgb, pts @ rgb_T_depth[:3, :3].T + rgb_T_depth[:3, 3])
+
+
+@dataclass(frozen=True)
+class PixelGaps:
+    """How far a depth pixel lands from where the colour camera saw the same board corner.
+
+    Attributes:
+        before_px: Per view, the mean gap with no registration (the depth pixel's
+            coordinates scaled to the colour image's size, i.e. overlaying the images).
+        after_px: Per view, the mean gap after mapping with ``rgb_T_depth``.
+    """
+
+    before_px: list[float]
+    after_px: list[float]
+
+    @property
+    def mean_before_px(self) -> float:
+        """Mean over views, before."""
+        return float(np.mean(self.before_px))
+
+    @property
+    def mean_after_px(self) -> float:
+        """Mean over views, after."""
+        return float(np.mean(self.after_px))
+
+
+def pixel_gaps(
+    pairs: Sequence[tuple[Detection, Detection]],
+    k_rgb: Intrinsics,
+    k_depth: Intrinsics,
+    rgb_T_depth: Array,
+) -> PixelGaps:
+    """The gap at every board corner seen in both images of each (rgb, depth) pair.
+
+    A corner's depth is where the depth camera's board pose puts it (an IR image has
+    no depth of its own); the depth pixel is then moved with the registration.
+    """
+    before, after = [], []
+    sx, sy = k_rgb.width / k_depth.width, k_rgb.height / k_depth.height
+    for rgb_view, depth_view in pairs:
+        rgb_px = {
+            tuple(p): q
+            for p, q in zip(
+                rgb_view.object_points.reshape(-1, 3).tolist(),
+                rgb_view.image_points.reshape(-1, 2).astype(float),
+                strict=True,
+            )
+        }
+        obj = depth_view.object_points.reshape(-1, 3).astype(float)
+        img = depth_view.image_points.reshape(-1, 2).astype(float)
+        both = [i for i, p in enumerate(obj.tolist()) if tuple(p) in rgb_px]
+        if not both:
+            continue
+        target = np.array([rgb_px[tuple(obj[i].tolist())] for i in both])
+        depth_T_board = board_pose(depth_view, k_depth)
+        z = (obj[both] @ depth_T_board[:3, :3].T + depth_T_board[:3, 3])[:, 2]
+        u, v = depth_points_to_rgb(img[both, 0], img[both, 1], z, k_depth, k_rgb, rgb_T_depth)
+        after.append(float(np.mean(np.hypot(u - target[:, 0], v - target[:, 1]))))
+        naive = img[both] * np.array([sx, sy])  # the images overlaid, scaled to one size
+        before.append(float(np.mean(np.linalg.norm(naive - target, axis=1))))
+    if not after:
+        raise CalibrationError("no board corner was seen in both images of any view pair")
+    return PixelGaps(before, after)
