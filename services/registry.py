@@ -73,6 +73,18 @@ KINDS: dict[str, Kind] = {
             "the cell simulator: cameras, robot controller, people, ground truth",
         ),
         Kind(
+            "calibration",
+            "services.calibration.node:CalibrationSettings",
+            "services.calibration.node:CalibrationNode",
+            "collects camera and joint-state streams and writes a calibration file",
+        ),
+        Kind(
+            "arm_tracker",
+            "services.arm_tracker.node:ArmTrackerServiceSettings",
+            "services.arm_tracker.node:ArmTrackerNode",
+            "tracks the arm from its camera markers, fused with the encoders",
+        ),
+        Kind(
             "skeleton_player",
             "services.skeleton_player.core:SkeletonPlayerSettings",
             "services.skeleton_player.node:SkeletonPlayerNode",

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import msgspec
@@ -488,3 +489,165 @@ def test_bad_input_to_the_procedures(board_image: NDArray[np.uint8], tmp_path: P
     proc = CameraRobotProcedure("k", arm, 0.015)
     with pytest.raises(CalibrationError, match="no messages on robot/joint_state"):
         proc.solve()
+
+
+# --- online: the same procedures fed from the bus ------------------------------------------
+
+
+def _calibration_node(bus, tmp_path: Path, **settings: object):  # type: ignore[no-untyped-def]
+    from services.calibration.node import CalibrationNode, CalibrationSettings
+    from services.runtime import ServiceContext
+
+    s = msgspec.convert({"out": str(tmp_path / "cal.json")} | settings, CalibrationSettings)
+    ctx = ServiceContext(
+        cell_id="c",
+        instance="calibration",
+        kind="calibration",
+        host="h",
+        settings=s,
+        heartbeat_period_s=0.1,
+        queue_depth=16,
+        config_dir=REPO_ROOT / "configs",
+    )
+    return CalibrationNode(ctx, bus)
+
+
+def test_online_registration_through_the_node_loop(
+    board_image: NDArray[np.uint8], tmp_path: Path
+) -> None:
+    import threading
+
+    from bus import InMemoryBus
+    from bus.mcap_reader import RecordingReader
+
+    from .conftest import wait_until
+
+    truth = _record_board_pairs(tmp_path / "reg.mcap", board_image, n=8)
+    bus = InMemoryBus("c")
+    node = _calibration_node(
+        bus, tmp_path, procedure="registration", camera="k", board=BOARD, samples=6, every_s=0.1
+    )
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        for m in RecordingReader(tmp_path / "reg.mcap").messages():
+            bus.publish_raw(m.key, m.data, m.encoding)
+            if m.key.endswith("/ir"):
+                time.sleep(0.15)  # the node keeps only the freshest few images per key
+        wait_until(lambda: node.core.done, 20.0, "the registration to be written")
+        wait_until(
+            lambda: any(
+                b"done: wrote" in s.payload
+                for s in bus.published
+                if s.key == "hricell/c/health/calibration"
+            ),
+            5.0,
+            "a heartbeat saying it is done",
+        )
+    finally:
+        stop.set()
+        thread.join(5.0)
+    doc = json.loads((tmp_path / "cal.json").read_text())
+    assert doc["kind"] == "registration" and doc["source"]["online"] == "bus"
+    dt, dr = _pose_error(np.array(doc["result"]["rgb_T_depth"]), truth)
+    assert dt < 0.002 and dr < 0.2, (dt, dr)
+
+
+def test_online_camera_robot_node(marker_session, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    from bus import InMemoryBus
+    from bus.mcap_reader import RecordingReader
+
+    path, base_T_depth, rgb_T_depth, _ = marker_session
+    write_calibration(
+        tmp_path / "reg.json", "registration", {"rgb_T_depth": rgb_T_depth.tolist()}, {}
+    )
+    node = _calibration_node(
+        InMemoryBus("c"),
+        tmp_path,
+        procedure="camera-robot",
+        camera="cam",
+        registration=str(tmp_path / "reg.json"),
+        samples=120,
+        every_s=0.0,
+    )
+    codec = Codec()
+    wanted = {f"hricell/c/{s}": t for s, t in node.core.procedure.inputs().items()}
+    for m in RecordingReader(path).messages():
+        if m.key in wanted:
+            node.on_message(m.key, codec.decode(m.data, wanted[m.key]))
+        if node.core.done:
+            break
+    assert node.core.done, node.status()
+    doc = json.loads((tmp_path / "cal.json").read_text())
+    dt, dr = _pose_error(np.array(doc["result"]["base_T_camera"]), base_T_depth)
+    assert dt < 0.003 and dr < 0.15, (dt, dr)  # from the first 120 points only
+
+
+def test_online_node_reports_bad_input(tmp_path: Path) -> None:
+    from bus import InMemoryBus
+
+    node = _calibration_node(
+        InMemoryBus("c"), tmp_path, procedure="handeye", camera="k", board=BOARD, samples=3
+    )
+    node.on_message(
+        "hricell/c/robot/joint_state", JointState(stamp_ns=0, names=("a",), position_rad=(0.0,))
+    )
+    status, detail = node.status()
+    assert status == "degraded" and "lacks the robot's joints" in detail
+    with pytest.raises(CalibrationError, match="board: needed by the registration"):
+        _calibration_node(InMemoryBus("c"), tmp_path, procedure="registration", camera="k")
+
+
+def test_online_registration_over_zenoh(
+    board_image: NDArray[np.uint8], tmp_path: Path, port: int
+) -> None:
+    from bus import BusConfig, ZenohBus
+    from bus.mcap_reader import RecordingReader
+
+    from .conftest import hricell
+
+    truth = _record_board_pairs(tmp_path / "reg.mcap", board_image, n=6)
+    msgs = list(RecordingReader(tmp_path / "reg.mcap").messages())
+    endpoint = f"tcp/127.0.0.1:{port}"
+    bus = ZenohBus(BusConfig(mode="peer", listen=(endpoint,), connect=()), "c")
+    out = tmp_path / "online.json"
+    proc = hricell(
+        "calibrate",
+        "online",
+        "registration",
+        "--camera",
+        "k",
+        "--board",
+        BOARD,
+        "--samples",
+        "4",
+        "--every-s",
+        "0.1",
+        "--out",
+        str(out),
+        "--timeout",
+        "60",
+        "--cell",
+        "c",
+        "--connect",
+        endpoint,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        deadline = time.monotonic() + 90
+        while proc.poll() is None and time.monotonic() < deadline:
+            for m in msgs:  # again and again until the calibration has what it needs
+                bus.publish_raw(m.key, m.data, m.encoding)
+                time.sleep(0.02)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        bus.close()
+    assert proc.returncode == 0, stderr
+    assert b"mean pixel gap" in stdout
+    doc = json.loads(out.read_text())
+    dt, dr = _pose_error(np.array(doc["result"]["rgb_T_depth"]), truth)
+    assert dt < 0.002 and dr < 0.2, (dt, dr)

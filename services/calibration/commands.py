@@ -131,6 +131,102 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     q.add_argument("--json", type=Path)
     q.add_argument("--out", type=Path)
 
+    q = procs.add_parser(
+        "online", help="calibrate from live bus streams; writes the calibration file"
+    )
+    q.add_argument("what", choices=("registration", "handeye", "camera-robot"))
+    q.add_argument("--camera", required=True, help="the camera's name in the keys")
+    q.add_argument("--out", type=Path, required=True, help="calibration file to write")
+    q.add_argument("--board", default="", help=f"registration, handeye: {BOARD_HELP}")
+    q.add_argument("--robot", type=Path, default=DEFAULT_ROBOT, help="robot config")
+    q.add_argument("--registration", type=Path, help="camera-robot: registration file")
+    q.add_argument("--samples", type=int, default=20, help="views or marker points to collect")
+    q.add_argument("--every-s", type=float, default=0.5, help="one image per stream per interval")
+    q.add_argument(
+        "--mount", default="board-on-robot", choices=("board-on-robot", "camera-on-robot")
+    )
+    q.add_argument("--image", default="rgb", choices=("rgb", "ir"))
+    q.add_argument("--marker-radius-m", type=float, default=0.015)
+    q.add_argument("--threshold-m", type=float, default=0.01)
+    q.add_argument("--max-joint-speed", type=float, default=0.05, help="rad/s")
+    q.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
+    q.add_argument("--json", type=Path)
+    from services.cli import _add_bus_args
+
+    _add_bus_args(q)
+
+
+def _online(args: argparse.Namespace) -> int:
+    """Run the calibration node on the zenoh bus until it has written its file."""
+    import threading
+    import time
+
+    from bus import ZenohBus
+    from services.calibration.node import CalibrationNode, CalibrationSettings
+    from services.cli import _bus_from_args
+    from services.runtime import ServiceContext, install_stop_handlers, setup_logging
+
+    table = {
+        "procedure": args.what,
+        "camera": args.camera,
+        "out": str(args.out.resolve()),
+        "board": args.board,
+        "robot": str(args.robot.resolve()),
+        "registration": str(args.registration.resolve()) if args.registration else "",
+        "samples": args.samples,
+        "every_s": args.every_s,
+        "mount": args.mount,
+        "image": args.image,
+        "marker_radius_m": args.marker_radius_m,
+        "threshold_m": args.threshold_m,
+        "max_joint_speed_rad_s": args.max_joint_speed,
+    }
+    try:
+        settings = msgspec.convert(table, CalibrationSettings)
+    except msgspec.ValidationError as exc:
+        raise CalibrationError(f"settings: {exc}") from None
+    bus_config, cell_id, host = _bus_from_args(args)
+    logger = setup_logging("calibration", host)
+    ctx = ServiceContext(
+        cell_id=cell_id,
+        instance="calibration",
+        kind="calibration",
+        host=host,
+        settings=settings,
+        logger=logger,
+    )
+    bus = ZenohBus(bus_config, cell_id, logger=logger)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    try:
+        node = CalibrationNode(ctx, bus)
+        runner = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        runner.start()
+        deadline = time.monotonic() + args.timeout
+        shown = ""
+        while not (node.core.done or node.failure or stop.is_set()):
+            if time.monotonic() > deadline:
+                raise CalibrationError(
+                    f"timed out after {args.timeout:g} s on the bus: {node.core.progress()}"
+                )
+            if node.core.progress() != shown:
+                shown = node.core.progress()
+                print(f"  {shown}", flush=True)
+            time.sleep(0.2)
+    finally:
+        stop.set()
+        bus.close()
+    if node.failure:
+        raise CalibrationError(node.failure)
+    if node.core.solution is None:
+        return 130  # interrupted
+    for line in node.core.solution.report:
+        print(line)
+    print(f"wrote {node.core.out}")
+    if args.json:
+        args.json.write_text(json.dumps(node.core.solution.result, indent=2) + "\n")
+    return 0
+
 
 def _images_from_folder(folder: Path) -> Iterator[tuple[str, NDArray[np.uint8] | None]]:
     if not folder.is_dir():
@@ -387,6 +483,8 @@ def _camera_robot(args: argparse.Namespace) -> dict[str, object]:
 
 def run(args: argparse.Namespace) -> int:
     """Run the chosen procedure; 0 on success, 2 with a clear message on bad input."""
+    if args.procedure == "online":
+        return _online(args)
     procedure = {
         "intrinsics": _intrinsics,
         "registration": _registration,
