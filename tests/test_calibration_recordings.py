@@ -276,7 +276,7 @@ def test_handeye_board_on_robot_from_a_recording(
 
 
 def _record_marker_session(
-    path: Path, poses: int = 16, outlier_every: int = 7, seed: int = 3
+    path: Path, poses: int = 16, outlier_every: int = 4, seed: int = 3, hold_s: float = 0.85
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], set[int]]:
     """The simulator's robot moved to ``poses`` still poses, seen by one Kinect with the depth
     noise model; every ``outlier_every``-th colour frame gets a red patch on the wall
@@ -328,7 +328,7 @@ def _record_marker_session(
         while not sim.controller.idle:
             t += step
             flush()
-        end = t + 450_000_000
+        end = t + int(hold_s * 1e9)
         while t < end:
             t += step
             flush()
