@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from bus.messages import (
+    ArmEstimate,
     BenchPing,
     CameraInfo,
     CompressedImage,
@@ -84,6 +85,7 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("camera/{camera}/rgb_jpeg", CompressedImage, "data", "colour image, JPEG"),
     StreamSpec("camera/{camera}/camera_info", CameraInfo, "data", "intrinsics of a camera"),
     StreamSpec("robot/joint_state", JointState, "interactive", "measured joint angles"),
+    StreamSpec("tracking/arm", ArmEstimate, "interactive", "the arm as the cameras track it"),
     StreamSpec("human/skeletons", Skeletons, "interactive", "tracked people"),
     StreamSpec("safety/speed_override", SpeedOverride, "real_time", "allowed speed scale"),
     StreamSpec("health/{service}", Heartbeat, "data", "a service's heartbeat"),

@@ -43,26 +43,39 @@ def frame_from_points(p1: Array, p2: Array, p3: Array) -> Array:
             f"marker points coincide (|p2 - p1| = {nx:.2e} m, |p3 - p1| = {nv:.2e} m)"
         )
     x = x / nx
-    z = np.cross(x, v)
+    z = _cross(x, v)
     nz = float(np.linalg.norm(z))
     if nz / nv < MIN_SINE:
         raise DegeneratePointsError(
             f"marker points are collinear (sine of their angle {nz / nv:.1e} < {MIN_SINE:g})"
         )
     z = z / nz
-    y = np.cross(z, x)
+    y = _cross(z, x)
     t = np.eye(4)
     t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, z, p1
     return t
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """``a x b`` over the last axis (np.cross's axis handling costs ~10 us a call)."""
+    c: Array = np.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+    return c
 
 
 def _frames_batch(p: Array) -> Array:
     """:func:`frame_from_points` for a batch of point triples (B, 3, 3), no checks."""
     x = p[:, 1] - p[:, 0]
     x /= np.linalg.norm(x, axis=1, keepdims=True)
-    z = np.cross(x, p[:, 2] - p[:, 0])
+    z = _cross(x, p[:, 2] - p[:, 0])
     z /= np.linalg.norm(z, axis=1, keepdims=True)
-    y = np.cross(z, x)
+    y = _cross(z, x)
     t = np.zeros((len(p), 4, 4))
     t[:, :3, 0], t[:, :3, 1], t[:, :3, 2], t[:, :3, 3] = x, y, z, p[:, 0]
     t[:, 3, 3] = 1.0

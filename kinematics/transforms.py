@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["apply_transform", "invert_transform", "make_transform", "rpy_to_matrix"]
+__all__ = [
+    "apply_transform",
+    "invert_transform",
+    "make_transform",
+    "matrix_to_quaternion_xyzw",
+    "rpy_to_matrix",
+]
 
 Array = NDArray[np.float64]
 
@@ -44,3 +50,29 @@ def invert_transform(a_t_b: Array) -> Array:
 def apply_transform(a_t_b: Array, points_b: Array) -> Array:
     """Map points (..., 3) from frame B into frame A."""
     return points_b @ a_t_b[:3, :3].T + a_t_b[:3, 3]
+
+
+def matrix_to_quaternion_xyzw(rotation: Array) -> tuple[float, float, float, float]:
+    """The unit quaternion ``(x, y, z, w)`` of a rotation matrix, ``w >= 0`` (Shepperd:
+    from the largest of the four diagonal combinations, so it stays accurate near 180°)."""
+    r = np.asarray(rotation, dtype=float)
+    tr = float(np.trace(r))
+    cands = [tr, float(r[0, 0]), float(r[1, 1]), float(r[2, 2])]
+    k = int(np.argmax(cands))
+    if k == 0:
+        s = 2.0 * np.sqrt(1.0 + tr)
+        q = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4)
+    elif k == 1:
+        s = 2.0 * np.sqrt(1.0 + r[0, 0] - r[1, 1] - r[2, 2])
+        q = (s / 4, (r[0, 1] + r[1, 0]) / s, (r[0, 2] + r[2, 0]) / s, (r[2, 1] - r[1, 2]) / s)
+    elif k == 2:
+        s = 2.0 * np.sqrt(1.0 + r[1, 1] - r[0, 0] - r[2, 2])
+        q = ((r[0, 1] + r[1, 0]) / s, s / 4, (r[1, 2] + r[2, 1]) / s, (r[0, 2] - r[2, 0]) / s)
+    else:
+        s = 2.0 * np.sqrt(1.0 + r[2, 2] - r[0, 0] - r[1, 1])
+        q = ((r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, s / 4, (r[1, 0] - r[0, 1]) / s)
+    v = np.asarray(q, dtype=float)
+    v /= np.linalg.norm(v)
+    if v[3] < 0:
+        v = -v
+    return (float(v[0]), float(v[1]), float(v[2]), float(v[3]))

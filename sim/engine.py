@@ -42,6 +42,7 @@ from sim.scene import (
     ARM_ID_BASE,
     MARKER_ID_BASE,
     MATERIALS,
+    OCCLUDER_ID,
     PART_ID_BASE,
     PERSON_ID_BASE,
     CameraSpec,
@@ -232,7 +233,8 @@ class CellSim:
     def _emit(self, publish_ns: int, stream: str, msg: Message) -> None:
         heapq.heappush(self._pending, SimOutput(publish_ns, next(self._seq), stream, msg))
 
-    def _step_robot(self, t_ns: int) -> None:
+    def _step_robot(self, t_ns: int, publish: bool = True) -> None:
+        """Advance the robot to ``t_ns``; publish its joint state and status if asked."""
         c = self.controller
         if c.idle and self.cycle_moves:
             c.command(self.cycle_moves[self._cycle_index % len(self.cycle_moves)])
@@ -243,6 +245,8 @@ class CellSim:
         if state.tag != self._last_tag:
             self._on_task_change(self._last_tag)
             self._last_tag = state.tag
+        if not publish:
+            return
         qd = state.qd_cmd
         self._emit(
             t_ns,
@@ -329,6 +333,11 @@ class CellSim:
         timing = spec.timing
         t_s = (t_ns - self.start_ns) / 1e9
         solids, skeletons = self._dynamic_solids(t_s)
+        if spec.occluded_at(t_s):
+            # A hand over the lens: a sphere wider than the view, its surface 0.1 m away.
+            centre = apply_transform(invert_transform(cam.depth_T_base), np.array([0, 0, 0.3]))
+            hand = sphere_solid(OCCLUDER_ID, 4, centre, 0.2)
+            solids = np.vstack([solids, hand[None, :]])
         t0 = time.perf_counter()
         buf = cam.depth_rc.render(
             solids, cam.depth_T_base, onto=cam.static_depth.copy_into(cam.scratch_depth)
@@ -412,6 +421,9 @@ class CellSim:
             if t == self._next_js_ns:
                 self._step_robot(t)
                 self._next_js_ns += self._js_period_ns
+            if t != self.controller.last_ns:
+                # The world moves between joint-state samples: a frame sees it at its time.
+                self._step_robot(t, publish=False)
             for cam in self.cameras:
                 if cam.next_frame_ns == t:
                     self._render_frame(cam, t)

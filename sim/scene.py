@@ -120,6 +120,9 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
         effects: ``ideal`` or ``realistic``, or the effects spelled out.
         timing: Stream timing effects.
         render_rgb: Also render the colour image.
+        occluded_s: Intervals ``(start_s, end_s)`` of cell time during which a hand
+            covers the lens (0.3 m in front: too near for depth, so no data, and the
+            RGB image sees only the hand).
     """
 
     name: str
@@ -133,6 +136,11 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
     effects: Literal["ideal", "realistic"] | DepthEffects = "ideal"
     timing: CameraTiming = CameraTiming()
     render_rgb: bool = True
+    occluded_s: tuple[tuple[float, float], ...] = ()
+
+    def occluded_at(self, t_s: float) -> bool:
+        """Whether the lens is covered at cell time ``t_s``."""
+        return any(a <= t_s < b for a, b in self.occluded_s)
 
     def base_T_depth(self) -> Array:
         """The depth camera's pose in the robot base frame."""
@@ -233,6 +241,8 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
 
 #: Object ids in the rendered buffers.
 FLOOR_ID, WALLS_ID, TABLE_ID, FIXTURE_ID = 1, 2, 3, 4
+#: A hand over a camera's lens (:attr:`CameraSpec.occluded_s`).
+OCCLUDER_ID = 5
 ARM_ID_BASE, PART_ID_BASE, MARKER_ID_BASE, PERSON_ID_BASE = 100, 200, 300, 1000
 
 

@@ -1,5 +1,6 @@
-"""Arm tracker building blocks on the simulator: markers found where the truth projects,
-measured in 3D within millimetres, and the tracker's outputs wired through."""
+"""Arm tracker on the simulator: markers found where the truth projects, measured in 3D
+within millimetres, the tracker's outputs, the EKF with the encoders, a bumped camera,
+and two cameras with one covered for 5 s."""
 
 from __future__ import annotations
 
@@ -10,7 +11,12 @@ import pytest
 
 from kinematics.transforms import apply_transform, invert_transform
 from services.arm_tracker import find_marker_blobs, measure_markers
-from services.arm_tracker.evaluate import run_tracker_on_sim, sim_with_camera, tracker_for
+from services.arm_tracker.evaluate import (
+    TrackerScenario,
+    run_tracker_on_sim,
+    sim_with_cameras,
+    tracker_for,
+)
 from sim.engine import run
 from sim.pinhole import project
 from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
@@ -20,10 +26,11 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 @pytest.fixture(scope="module")
 def frames():  # type: ignore[no-untyped-def]
-    sim, cam = sim_with_camera(CONFIGS, (1.2, -0.6, 1.3), (0.45, 0.0, 0.2), effects="ideal")
+    sim, cams = sim_with_cameras(CONFIGS, (((1.2, -0.6, 1.3), (0.45, 0.0, 0.2)),), effects="ideal")
+    cam = cams[0]
     out: dict[int, dict[str, object]] = {}
     for o in run(sim, 2.0) or []:
-        if o.stream in ("camera/cam/depth", "camera/cam/rgb", "sim/truth/markers"):
+        if o.stream in ("camera/cam0/depth", "camera/cam0/rgb", "sim/truth/markers"):
             out.setdefault(o.msg.stamp_ns, {})[o.stream.rsplit("/", 1)[1]] = o.msg
     return sim, cam, [out[k] for k in sorted(out) if len(out[k]) == 3]
 
@@ -85,7 +92,8 @@ def test_tracker_reports_pose_joints_and_fusion(frames) -> None:  # type: ignore
     for f in fs:
         d, rgb = _images(f)
         truth = np.array(f["markers"].positions_m)
-        est = core.step(f["depth"].stamp_ns, rgb, d)  # type: ignore[attr-defined]
+        est = core.step("cam0", f["depth"].stamp_ns, rgb, d)  # type: ignore[attr-defined]
+        assert est is not None
         if est.tool_pose is not None:
             poses += 1
             assert est.tool_covariance is not None
@@ -95,17 +103,41 @@ def test_tracker_reports_pose_joints_and_fusion(frames) -> None:  # type: ignore
     assert poses > 10
 
 
-def test_fusion_with_encoders_halves_the_raw_error() -> None:
-    result = run_tracker_on_sim(CONFIGS, (1.3, 0.9, 1.3), (0.35, 0.0, 0.35), 6.0)
+VIEW_A = ((1.3, 0.9, 1.3), (0.35, 0.0, 0.35))
+VIEW_B = ((1.2, -0.6, 1.3), (0.45, 0.0, 0.2))
+
+
+def test_fusion_with_encoders_beats_raw_and_keeps_encoder_accuracy() -> None:
+    result = run_tracker_on_sim(CONFIGS, TrackerScenario(views=(VIEW_A,), seconds=6.0))
     assert len(result.raw) > 50
     assert result.rms("fused") <= 0.5 * result.rms("raw"), (result.rms("raw"), result.rms("fused"))
+    # Vision with 3 mm / 0.15 deg calibration errors must not spoil good encoders: the EKF
+    # puts them into the camera's residual, not into the joints.
+    assert result.rms("fused") <= 2 * result.rms("encoders") + 0.001
 
 
-def test_a_bumped_camera_is_reported_as_disagreement() -> None:
-    flags = run_tracker_on_sim(
-        CONFIGS, (1.3, 0.9, 1.3), (0.35, 0.0, 0.35), 4.0, bump_at_s=2.0
-    ).flags
+def test_a_bumped_camera_is_reported_and_relearnt() -> None:
+    scenario = TrackerScenario(views=(VIEW_A,), seconds=4.0, bump_at_s=2.0)
+    result = run_tracker_on_sim(CONFIGS, scenario)
+    flags = result.flags
     before = [f for t, f in flags if t < 2.0e9]
     after = [f for t, f in flags if 2.0e9 <= t < 2.5e9]
+    late = [f for t, f in flags if t >= 3.0e9]
     assert sum(before) <= 0.1 * len(before)  # rare false alarms before the bump
     assert any(after)  # flagged within half a second of it
+    assert result.resets >= 1  # the camera's residual was learnt anew ...
+    assert sum(late) <= 0.2 * len(late)  # ... and vision agrees with the encoders again
+    assert max(e for t, e in result.fused_all if t >= 2.0e9) < 0.005  # the arm never jumped
+
+
+def test_two_cameras_survive_one_covered_for_five_seconds() -> None:
+    scenario = TrackerScenario(views=(VIEW_A, VIEW_B), seconds=9.0, occluded=(1, 2.0, 7.0))
+    result = run_tracker_on_sim(CONFIGS, scenario)
+    assert result.rms("fused") <= 0.5 * result.rms("raw")
+    assert result.max_step_sigma() <= 3.0, result.steps
+    during = [n for t, c, n in result.accepted if c == "cam1" and 2.2e9 <= t < 7.0e9]
+    after = [n for t, c, n in result.accepted if c == "cam1" and 7.0e9 <= t < 7.5e9]
+    assert during and sum(during) == 0  # the covered camera contributes nothing ...
+    assert sum(after) > 0  # ... and is taken again once uncovered
+    outage = [e for t, e in result.fused_all if 2.0e9 <= t < 7.0e9]
+    assert len(outage) > 140 and max(outage) < 0.005  # carried on by the other camera

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from bus import Codec, all_json_schemas, encoding_for, json_schema, schema_of_encoding
 from bus.messages import (
     ALL_MESSAGES,
+    ArmEstimate,
     BenchPing,
     CameraInfo,
     CompressedImage,
@@ -82,6 +83,17 @@ def _examples() -> list[msgspec.Struct]:
         TruthPoints(stamp_ns=stamp, frame_id="base", names=("m1",), positions_m=((0.1, 0.2, 0.3),)),
         RobotStatus(
             stamp_ns=stamp, speed_scale=0.5, moving=True, protective_stop=False, task="pick"
+        ),
+        ArmEstimate(
+            stamp_ns=stamp,
+            frame_id="base",
+            camera="cam0",
+            source="fused",
+            q_rad=(0.1, 0.2),
+            q_covariance_rad2=(1e-6, 0.0, 0.0, 1e-6),
+            tool_position_m=(0.5, 0.0, 0.4),
+            tool_quaternion_xyzw=(0.0, 0.0, 0.0, 1.0),
+            markers_seen=3,
         ),
     ]
 

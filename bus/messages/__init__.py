@@ -7,7 +7,7 @@ from bus.messages.bench import BenchPing
 from bus.messages.camera import IMAGE_ENCODINGS, CameraInfo, CompressedImage, RawImage
 from bus.messages.health import HealthSummary, Heartbeat, ServiceHealth
 from bus.messages.human import JOINT_NAMES, JointName, Person, SkeletonJoint, Skeletons
-from bus.messages.robot import JointState
+from bus.messages.robot import ArmEstimate, JointState
 from bus.messages.safety import SpeedOverride
 from bus.messages.sim import RobotStatus, TruthPoints
 
@@ -15,6 +15,7 @@ __all__ = [
     "ALL_MESSAGES",
     "IMAGE_ENCODINGS",
     "JOINT_NAMES",
+    "ArmEstimate",
     "BenchPing",
     "CameraInfo",
     "CompressedImage",
@@ -53,6 +54,7 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         BenchPing,
         TruthPoints,
         RobotStatus,
+        ArmEstimate,
     )
 }
 

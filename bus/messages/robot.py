@@ -1,12 +1,12 @@
-"""Robot-side messages: measured joint states."""
+"""Robot-side messages: measured joint states, and the arm as the cameras track it."""
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, Literal
 
-from bus.messages.base import Message, check_finite, check_len
+from bus.messages.base import Message, NonNegInt, Vec3, check_finite, check_len
 
-__all__ = ["JointState"]
+__all__ = ["ArmEstimate", "JointState"]
 
 
 class JointState(Message, frozen=True, kw_only=True):
@@ -35,3 +35,61 @@ class JointState(Message, frozen=True, kw_only=True):
             if values:
                 check_len(field, values, n, "one per name, or none")
                 check_finite(field, values)
+
+
+class ArmEstimate(Message, frozen=True, kw_only=True):
+    """The arm as the tracker sees it after one camera frame (``tracking/arm``).
+
+    Attributes:
+        camera: The camera whose frame this follows.
+        source: ``fused`` (encoders corrected by the cameras), ``vision`` (cameras
+            only: no encoder data) or ``none`` (markers lost, no encoders).
+        q_rad: Joint angles (empty for ``none``).
+        q_covariance_rad2: Their covariance, n x n row-major (rad²).
+        tool_position_m: Tool centre in the base frame.
+        tool_position_covariance_m2: Its covariance, 3x3 row-major.
+        tool_quaternion_xyzw: Tool orientation in the base frame.
+        vision_q_rad: Joints from closed-form IK on the filtered markers (empty if lost).
+        vision_tool_covariance: Pose covariance of that tool pose, 6x6 row-major
+            ([x y z rx ry rz], m², rad²).
+        markers_seen: Markers measured in this frame.
+        markers_lost: Markers whose filter is lost.
+        disagreement: A marker of this frame failed the gate against the encoders'
+            prediction (a bumped camera, a slipped joint).
+        camera_offset_m: The EKF's estimate of this camera's calibration residual.
+        rejected_total: Measurements gated out so far.
+    """
+
+    SCHEMA: ClassVar[str] = "hricell.ArmEstimate"
+
+    camera: str
+    source: Literal["fused", "vision", "none"]
+    q_rad: tuple[float, ...] = ()
+    q_covariance_rad2: tuple[float, ...] = ()
+    tool_position_m: Vec3 | None = None
+    tool_position_covariance_m2: tuple[float, ...] = ()
+    tool_quaternion_xyzw: tuple[float, float, float, float] | None = None
+    vision_q_rad: tuple[float, ...] = ()
+    vision_tool_covariance: tuple[float, ...] = ()
+    markers_seen: NonNegInt = 0
+    markers_lost: NonNegInt = 0
+    disagreement: bool = False
+    camera_offset_m: Vec3 | None = None
+    rejected_total: NonNegInt = 0
+
+    def __post_init__(self) -> None:
+        n = len(self.q_rad)
+        check_finite("q_rad", self.q_rad)
+        if self.q_covariance_rad2:
+            check_len("q_covariance_rad2", self.q_covariance_rad2, n * n, "n x n or none")
+            check_finite("q_covariance_rad2", self.q_covariance_rad2)
+        if self.tool_position_m is not None:
+            check_finite("tool_position_m", self.tool_position_m)
+        if self.tool_position_covariance_m2:
+            check_len("tool_position_covariance_m2", self.tool_position_covariance_m2, 9, "3x3")
+            check_finite("tool_position_covariance_m2", self.tool_position_covariance_m2)
+        if self.vision_tool_covariance:
+            check_len("vision_tool_covariance", self.vision_tool_covariance, 36, "6x6")
+            check_finite("vision_tool_covariance", self.vision_tool_covariance)
+        if self.source != "none" and (not n or self.tool_position_m is None):
+            raise ValueError(f"source {self.source!r} needs q_rad and tool_position_m")

@@ -19,10 +19,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.transforms import apply_transform, invert_transform
+from services.arm_tracker.marker_kernels import blob_depth_points, colour_mask
 from sim.depth_error import point_covariance
-from sim.pinhole import Intrinsics, project
+from sim.pinhole import Intrinsics
 
-__all__ = ["CHANNELS", "MarkerBlob", "MarkerMeasurement", "find_marker_blobs", "measure_markers"]
+__all__ = [
+    "CHANNELS",
+    "MarkerBlob",
+    "MarkerMeasurement",
+    "combine_measurements",
+    "find_marker_blobs",
+    "measure_markers",
+]
 
 Array = NDArray[np.float64]
 
@@ -52,11 +60,7 @@ def _largest_blob(
     min_pixels: int,
 ) -> MarkerBlob | None:
     """The largest blob of colour ``ch`` in ``rgb`` (a crop whose corner is (x0, y0))."""
-    img = rgb.astype(np.int32)
-    total = img.sum(axis=2)
-    mask = (
-        (img[..., ch] * 1000 > min_chroma * 1000 * np.maximum(total, 1)) & (total >= min_sum)
-    ).astype(np.uint8)
+    mask = colour_mask(np.ascontiguousarray(rgb), ch, min_chroma, min_sum)
     n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return None
@@ -75,9 +79,21 @@ def _largest_blob(
     )
 
 
+def _window(
+    rgb: NDArray[np.uint8], u: float, v: float, half_px: int
+) -> tuple[NDArray[np.uint8], int, int] | None:
+    """The crop of ``rgb`` within +-``half_px`` of (u, v), and its corner; None if outside."""
+    h, w = rgb.shape[:2]
+    x0, y0 = int(np.clip(u - half_px, 0, w - 1)), int(np.clip(v - half_px, 0, h - 1))
+    x1, y1 = int(np.clip(u + half_px, 1, w)), int(np.clip(v + half_px, 1, h))
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return rgb[y0:y1, x0:x1], x0, y0
+
+
 def find_marker_blobs(
     rgb: NDArray[np.uint8],
-    predicted: list[tuple[float, float] | None] | None = None,
+    predicted: list[tuple[float, float, int] | None] | None = None,
     roi_px: int = 40,
     min_chroma: float = 0.7,
     min_sum: int = 60,
@@ -87,27 +103,36 @@ def find_marker_blobs(
 
     Args:
         rgb: Colour image.
-        predicted: Where each marker is expected (pixels), e.g. from the last estimate:
-            only a window of +-``roi_px`` around it is searched (a hidden marker
-            reappears near its prediction); without one, the whole image.
-        roi_px: Half size of that window.
+        predicted: Where each marker is expected: ``(u, v, half_px)`` pixels, e.g.
+            from the last estimate; only that window is searched (a hidden marker
+            reappears near its prediction); with ``half_px`` 0, ``roi_px``. Without a
+            prediction the whole image is searched at half resolution, then the
+            window around the coarse blob at full resolution. A negative ``half_px``
+            means: do not search for this marker in this frame.
+        roi_px: Default half size of the window.
         min_chroma: Channel / sum a marker pixel must exceed.
         min_sum: Darkest pixel (sum of channels) considered.
         min_pixels: Smallest blob taken for a whole marker.
     """
-    h, w = rgb.shape[:2]
     out: list[MarkerBlob | None] = []
     for i, ch in enumerate(CHANNELS):
-        blob = None
         guess = predicted[i] if predicted is not None and i < len(predicted) else None
-        if guess is not None and np.isfinite(guess).all():
-            x0 = int(np.clip(guess[0] - roi_px, 0, w - 1))
-            y0 = int(np.clip(guess[1] - roi_px, 0, h - 1))
-            x1, y1 = int(np.clip(guess[0] + roi_px, 1, w)), int(np.clip(guess[1] + roi_px, 1, h))
-            if x1 > x0 and y1 > y0:
-                blob = _largest_blob(rgb[y0:y1, x0:x1], ch, x0, y0, min_chroma, min_sum, min_pixels)
-        else:  # nothing to go by: search the whole image
-            blob = _largest_blob(rgb, ch, 0, 0, min_chroma, min_sum, min_pixels)
+        if guess is not None and guess[2] < 0:
+            out.append(None)  # told not to look this frame
+            continue
+        if guess is None or not np.isfinite(guess[:2]).all():
+            # Nothing to go by: a coarse search (a quarter of the pixels) for where to look.
+            coarse = _largest_blob(
+                rgb[::2, ::2], ch, 0, 0, min_chroma, min_sum, max(min_pixels // 4, 1)
+            )
+            if coarse is None:
+                out.append(None)
+                continue
+            guess = (2 * coarse.u, 2 * coarse.v, max(coarse.box[2], coarse.box[3]) + 8)
+        crop = _window(rgb, guess[0], guess[1], int(guess[2]) or roi_px)
+        blob = None
+        if crop is not None:
+            blob = _largest_blob(crop[0], ch, crop[1], crop[2], min_chroma, min_sum, min_pixels)
         out.append(blob)
     return out
 
@@ -130,7 +155,8 @@ def measure_markers(
     base_T_depth: Array,
     marker_radius_m: float,
     noise_coeff_per_m: float = 1.425e-3,
-    roi_px: int = 45,
+    near_m: float = 0.4,
+    far_m: float = 4.5,
 ) -> MarkerMeasurement:
     """3D marker centres (base frame) from blobs in the RGB image and the depth image.
 
@@ -143,7 +169,8 @@ def measure_markers(
         base_T_depth: Depth camera pose in the robot base frame (calibration).
         marker_radius_m: Marker sphere radius.
         noise_coeff_per_m: Depth noise model (sigma_z = c z^2).
-        roi_px: Half size of the depth-image window searched around each marker.
+        near_m: Nearest depth the sensor measures (bounds the search along the ray).
+        far_m: Farthest depth it measures.
     """
     n = len(blobs)
     pts = np.full((n, 3), np.nan)
@@ -151,35 +178,38 @@ def measure_markers(
     valid = np.zeros(n, dtype=bool)
     depth_T_rgb = invert_transform(rgb_T_depth)
     h, w = depth_m.shape
+    kd = np.array([k_depth.fx, k_depth.fy, k_depth.cx, k_depth.cy])
+    kr = np.array([k_rgb.fx, k_rgb.fy, k_rgb.cx, k_rgb.cy])
+    dist = np.zeros(5)
+    dist[: len(k_rgb.dist)] = k_rgb.dist
+    rot = base_T_depth[:3, :3]
     for i, blob in enumerate(blobs):
         if blob is None:
             continue
-        # Where the blob's ray meets the depth image at a mid-range depth: search around it.
-        ray = np.array([(blob.u - k_rgb.cx) / k_rgb.fx, (blob.v - k_rgb.cy) / k_rgb.fy, 1.0]) * 1.5
-        ud, vd = project(k_depth, apply_transform(depth_T_rgb, ray))
-        u0, u1 = max(0, int(ud) - roi_px), min(w, int(ud) + roi_px)
-        v0, v1 = max(0, int(vd) - roi_px), min(h, int(vd) + roi_px)
+        # The blob's ray from the depth sensor's range limits: its epipolar segment in the
+        # depth image, widened by the blob's size, is where its depth pixels can be.
+        ray = np.array([(blob.u - k_rgb.cx) / k_rgb.fx, (blob.v - k_rgb.cy) / k_rgb.fy, 1.0])
+        ends = apply_transform(depth_T_rgb, np.stack([ray * near_m, ray * far_m]))
+        ud, vd = ends[:, 0] / ends[:, 2] * kd[0] + kd[2], ends[:, 1] / ends[:, 2] * kd[1] + kd[3]
+        bw, bh = blob.box[2], blob.box[3]
+        margin = max(bw, bh) // 2 + 4
+        u0, u1 = max(0, int(ud.min()) - margin), min(w, int(ud.max()) + margin + 1)
+        v0, v1 = max(0, int(vd.min()) - margin), min(h, int(vd.max()) + margin + 1)
         if u0 >= u1 or v0 >= v1:
             continue
-        z = depth_m[v0:v1, u0:u1]
-        vv, uu = np.nonzero(z > 0)
-        if len(vv) == 0:
-            continue
-        z = z[vv, uu]
-        # Back-project only the window (nominal pinhole; the depth camera is undistorted).
-        cam_pts = np.stack(
-            [(uu + u0 - k_depth.cx) / k_depth.fx * z, (vv + v0 - k_depth.cy) / k_depth.fy * z, z],
-            axis=1,
+        sel = blob_depth_points(
+            depth_m,
+            np.array([u0, u1, v0, v1], dtype=np.int64),
+            kd,
+            kr,
+            dist,
+            np.ascontiguousarray(rgb_T_depth, dtype=float),
+            np.array(blob.box, dtype=np.int64),
+            np.ascontiguousarray(blob.mask),
         )
-        ur, vr = project(k_rgb, apply_transform(rgb_T_depth, cam_pts))
-        x, y, bw, bh = blob.box
-        iu, iv = np.floor(ur).astype(int) - x, np.floor(vr).astype(int) - y
-        inside = (iu >= 0) & (iu < bw) & (iv >= 0) & (iv < bh)
-        inside[inside] = blob.mask[iv[inside], iu[inside]]
-        if inside.sum() < 3:
+        if len(sel) < 3:
             continue
-        sel = cam_pts[inside]
-        zsel = z[inside]
+        zsel = sel[:, 2]
         zm = float(np.median(zsel))
         near = np.abs(zsel - zm) < max(0.03, 4 * noise_coeff_per_m * zm * zm)  # drop flying pixels
         if near.sum() < 3:
@@ -188,10 +218,12 @@ def measure_markers(
         # The median visible point of a sphere lies r / sqrt(2) in front of its centre.
         centre += centre / np.linalg.norm(centre) * marker_radius_m / np.sqrt(2)
         cov = point_covariance(
-            k_depth, np.array([ud]), np.array([vd]), np.array([centre[2]]), noise_coeff_per_m
+            k_depth,
+            np.array([centre[0] / centre[2] * kd[0] + kd[2]]),
+            np.array([centre[1] / centre[2] * kd[1] + kd[3]]),
+            np.array([centre[2]]),
+            noise_coeff_per_m,
         )[0]
-        # The median of N independent pixels: variance ~ (pi / 2) / N; capped at 9 pixels
-        # because real depth noise is correlated between neighbours.
         # The median of N independent pixels: variance ~ (pi / 2) / N, capped at 9 pixels
         # because real depth noise is correlated between neighbours; plus what averaging
         # cannot remove: the disparity quantisation (step z^2 |c1|, uniform) and the spread
@@ -199,8 +231,28 @@ def measure_markers(
         cov *= (np.pi / 2) / min(int(near.sum()), 9)
         step = centre[2] ** 2 * 0.0030711016
         cov += np.eye(3) * (step**2 / 12 + (marker_radius_m / 4) ** 2)
-        rot = base_T_depth[:3, :3]
-        pts[i] = apply_transform(base_T_depth, centre)
+        pts[i] = rot @ centre + base_T_depth[:3, 3]
         covs[i] = rot @ cov @ rot.T
+        valid[i] = True
+    return MarkerMeasurement(pts, covs, valid)
+
+
+def combine_measurements(measurements: list[MarkerMeasurement]) -> MarkerMeasurement:
+    """Several cameras' measurements of the same markers at one time, each point the
+    information-weighted mean of the cameras that saw it (no filtering: the raw baseline
+    of a multi-camera cell)."""
+    n = len(measurements[0].valid)
+    pts = np.full((n, 3), np.nan)
+    covs = np.tile(np.eye(3), (n, 1, 1))
+    valid = np.zeros(n, dtype=bool)
+    for i in range(n):
+        infos = [
+            (np.linalg.inv(m.covariances_m2[i]), m.points_m[i]) for m in measurements if m.valid[i]
+        ]
+        if not infos:
+            continue
+        info = sum(a for a, _ in infos)
+        covs[i] = np.linalg.inv(info)
+        pts[i] = covs[i] @ sum(a @ p for a, p in infos)
         valid[i] = True
     return MarkerMeasurement(pts, covs, valid)

@@ -77,44 +77,60 @@ def run(report: BenchReport, quick: bool) -> None:
                 note="filterpy / bank, same equations",
             )
         )
+    fused_ms, vision_ms = _tracker_step_ms(quick)
     report.add(
         Metric(
             "filters.tracker_step_ms",
-            _tracker_step_ms(quick),
+            fused_ms,
             "ms",
             goal=Goal(1.0),
-            note="markers + 3 filters + pose + IK, one 640x480 frame",
+            note="markers + 3 filters + pose + IK + joint EKF, one 640x480 frame",
+        )
+    )
+    report.add(
+        Metric(
+            "filters.tracker_step_vision_only_ms",
+            vision_ms,
+            "ms",
+            note="the same without encoders (hidden markers searched in the whole image)",
         )
     )
 
 
-def _tracker_step_ms(quick: bool) -> float:
-    """The whole arm-tracker step (markers, 3 filters, pose, IK) on simulated frames."""
+def _tracker_step_ms(quick: bool) -> tuple[float, float]:
+    """The whole arm-tracker step on simulated frames, ms: (with the encoders: markers,
+    3 filters, pose, IK and the EKF; vision only: the same without the EKF)."""
     from pathlib import Path
 
     from bus.messages import RawImage
-    from services.arm_tracker.evaluate import sim_with_camera, tracker_for
-    from sim.engine import run as run_sim
+    from services.arm_tracker.evaluate import collect_streams, sim_with_cameras, tracker_for
 
     configs = Path(__file__).resolve().parents[2] / "configs"
-    sim, cam = sim_with_camera(configs, (1.2, -0.6, 1.3), (0.45, 0.0, 0.2))
-    frames: dict[int, dict[str, np.ndarray]] = {}
-    for o in run_sim(sim, 1.0 if quick else 3.0) or []:
-        if o.stream in ("camera/cam/depth", "camera/cam/rgb") and isinstance(o.msg, RawImage):
-            data = np.frombuffer(o.msg.data, "<u2" if o.stream.endswith("depth") else np.uint8)
-            frames.setdefault(o.msg.stamp_ns, {})[o.stream] = data
-    core = tracker_for(sim, cam)
-    pairs = [(k, v) for k, v in sorted(frames.items()) if len(v) == 2]
-    decoded = [
-        (
-            k,
-            v["camera/cam/rgb"].reshape(480, 640, 3),
-            v["camera/cam/depth"].reshape(480, 640) / 1000.0,
-        )
-        for k, v in pairs
-    ]
-    core.step(*decoded[0])  # compile
-    t0 = time.perf_counter()
-    for stamp, rgb, depth in decoded[1:]:
-        core.step(stamp, rgb, depth)
-    return (time.perf_counter() - t0) / (len(decoded) - 1) * 1e3
+    sim, cams = sim_with_cameras(configs, (((1.2, -0.6, 1.3), (0.45, 0.0, 0.2)),))
+    frames, encoders = collect_streams(sim, 1.0 if quick else 3.0)
+    decoded = []
+    for stamp, f in sorted(frames.items()):
+        rgb, depth = f.get("camera/cam0/rgb"), f.get("camera/cam0/depth")
+        if isinstance(rgb, RawImage) and isinstance(depth, RawImage):
+            decoded.append(
+                (
+                    stamp,
+                    np.frombuffer(rgb.data, np.uint8).reshape(480, 640, 3),
+                    np.frombuffer(depth.data, "<u2").reshape(480, 640) / 1000.0,
+                )
+            )
+    out = []
+    for with_encoders in (True, False):
+        core = tracker_for(sim, cams)
+        core.step("cam0", *decoded[0])  # compile
+        k = 0
+        t_total = 0.0
+        for stamp, rgb, depth in decoded[1:]:
+            while with_encoders and k < len(encoders) and encoders[k][0] <= stamp + 8_000_000:
+                core.joint_state(*encoders[k])  # as they would have arrived by then
+                k += 1
+            t0 = time.perf_counter()
+            core.step("cam0", stamp, rgb, depth)
+            t_total += time.perf_counter() - t0
+        out.append(t_total / (len(decoded) - 1) * 1e3)
+    return out[0], out[1]
