@@ -8,7 +8,7 @@ from bus.messages.camera import IMAGE_ENCODINGS, CameraInfo, CompressedImage, Ra
 from bus.messages.health import HealthSummary, Heartbeat, ServiceHealth
 from bus.messages.human import JOINT_NAMES, JointName, Person, SkeletonJoint, Skeletons
 from bus.messages.robot import ArmEstimate, JointState
-from bus.messages.safety import SpeedOverride
+from bus.messages.safety import LimitingPair, ProtectiveTerms, SpeedOverride
 from bus.messages.sim import RobotStatus, TruthPoints
 
 __all__ = [
@@ -24,8 +24,10 @@ __all__ = [
     "Heartbeat",
     "JointName",
     "JointState",
+    "LimitingPair",
     "Message",
     "Person",
+    "ProtectiveTerms",
     "RawImage",
     "RobotStatus",
     "ServiceHealth",
