@@ -1,6 +1,57 @@
 """Safety core: speed and separation monitoring (ISO/TS 15066), pure and I/O-free.
 
-Lands with the safety issue; the supervisor service will wrap it.
+``SafetyCore`` takes skeletons, joint states and ticks and returns the speed override;
+the supervisor service (coming) wraps it. See docs/safety.md.
 """
 
-__all__: list[str] = []
+from safety.arm_geometry import ArmGeometry, PlacedArm
+from safety.braking import (
+    BrakingTable,
+    braking_points_from_sim_controller,
+    worst_point_speeds_m_per_rad,
+)
+from safety.config import (
+    BrakingPoint,
+    FreshnessConfig,
+    HysteresisConfig,
+    SafetyConfig,
+    SsmConfig,
+    ZonesConfig,
+    check_safety_config,
+    load_safety_config,
+)
+from safety.core import SafetyCore, SafetyStatus
+from safety.errors import SafetyInputError
+from safety.hysteresis import OverrideLimiter
+from safety.pairs import PairsResult, evaluate_pairs
+from safety.separation import largest_safe_override, protective_distance_m, protective_terms
+from safety.skeleton_capsules import BodyCapsules, capsules_from_skeletons
+from safety.zones import zone_override
+
+__all__ = [
+    "ArmGeometry",
+    "BodyCapsules",
+    "BrakingPoint",
+    "BrakingTable",
+    "FreshnessConfig",
+    "HysteresisConfig",
+    "OverrideLimiter",
+    "PairsResult",
+    "PlacedArm",
+    "SafetyConfig",
+    "SafetyCore",
+    "SafetyInputError",
+    "SafetyStatus",
+    "SsmConfig",
+    "ZonesConfig",
+    "braking_points_from_sim_controller",
+    "capsules_from_skeletons",
+    "check_safety_config",
+    "evaluate_pairs",
+    "largest_safe_override",
+    "load_safety_config",
+    "protective_distance_m",
+    "protective_terms",
+    "worst_point_speeds_m_per_rad",
+    "zone_override",
+]

@@ -1,0 +1,250 @@
+"""The safety supervisor's configuration (``configs/safety.toml``): frozen structs with
+units in every field name, loaded and checked with file and field in every error.
+
+The numbers are the cell's safety parameters; they live here and nowhere in code.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+
+from bus.configfile import convert_config, read_toml
+from bus.errors import ConfigError
+
+__all__ = [
+    "BrakingPoint",
+    "FreshnessConfig",
+    "HysteresisConfig",
+    "SafetyConfig",
+    "SsmConfig",
+    "ZonesConfig",
+    "check_safety_config",
+    "load_safety_config",
+]
+
+NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
+Positive = Annotated[float, msgspec.Meta(gt=0.0)]
+Fraction = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+
+
+class _Strict(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    pass
+
+
+class SsmConfig(_Strict, frozen=True, kw_only=True):
+    """Speed and separation monitoring parameters (ISO/TS 15066, 5.5.4).
+
+    Attributes:
+        reaction_time_s: ``T_r``: sensing, tracking, supervisor cycle and transport up
+            to the stop command reaching the robot controller.
+        default_human_speed_m_s: Human speed toward the robot where it is not
+            measured (ISO 13855 walking speed, 1.6 m/s).
+        human_speed_source: ``tracked`` uses the skeleton velocities (the default
+            where a joint has none); ``standard`` always uses the default.
+        min_human_speed_m_s: Floor under a tracked human speed toward the robot.
+        min_joint_confidence: Joints below this confidence count as unmeasured
+            (default speed, worst uncertainty).
+        intrusion_distance_m: ``C``: body parts that reach past what the tracker sees.
+        uncertainty_sigmas: ``k`` in ``Z_d = k sqrt(u^T Sigma u)``.
+        unknown_position_uncertainty_m: ``Z_d`` of a joint without a covariance.
+        robot_position_uncertainty_m: ``Z_r``: encoder, model and calibration error of
+            the robot's capsules.
+        max_program_speed_fraction: Fastest fraction of each joint's velocity limit a
+            program may command at override 1 (the driver enforces it).
+        unattached_joint_radius_m: Radius of a sphere around a tracked joint that no
+            body capsule covers (so every seen joint counts).
+    """
+
+    reaction_time_s: NonNeg = 0.15
+    default_human_speed_m_s: NonNeg = 1.6
+    human_speed_source: Literal["tracked", "standard"] = "tracked"
+    min_human_speed_m_s: NonNeg = 0.0
+    min_joint_confidence: Fraction = 0.5
+    intrusion_distance_m: NonNeg = 0.1
+    uncertainty_sigmas: NonNeg = 3.0
+    unknown_position_uncertainty_m: NonNeg = 0.1
+    robot_position_uncertainty_m: NonNeg = 0.02
+    max_program_speed_fraction: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0
+    unattached_joint_radius_m: NonNeg = 0.1
+
+
+class BrakingPoint(_Strict, frozen=True, kw_only=True):
+    """One measured (or specified) stop of the robot, as ISO 10218-1 Annex B reports.
+
+    Attributes:
+        speed_fraction: Robot speed when the stop was commanded, as a fraction of
+            the joint velocity limits (0.33, 0.66, 1.0 in the standard's tests).
+        stopping_time_s: ``T_s``: from the stop command reaching the controller to
+            standstill.
+        stopping_distance_m: ``S_s``: the largest distance any point of the robot
+            travelled during that stop.
+    """
+
+    speed_fraction: Fraction
+    stopping_time_s: NonNeg
+    stopping_distance_m: NonNeg
+
+
+class ZonesConfig(_Strict, frozen=True, kw_only=True):
+    """Distance zones: a protective stop distance (always active) and a slow band.
+
+    Attributes:
+        stop_distance_m: Separation at or below which the robot stops, in any mode.
+        slow_distance_m: In ``zones`` mode, the robot runs at ``slow_scale`` below this.
+        slow_scale: Override inside the slow band.
+    """
+
+    stop_distance_m: NonNeg = 0.05
+    slow_distance_m: NonNeg = 1.0
+    slow_scale: Fraction = 0.25
+
+
+class HysteresisConfig(_Strict, frozen=True, kw_only=True):
+    """How the override rises again (it falls at once).
+
+    Attributes:
+        resume_margin_m: The separation must exceed what a higher override needs by
+            this much before the override rises.
+        resume_hold_s: ... continuously for this long.
+        max_rise_per_s: Fastest rise of the override (1/s); 0.5 = stop to full in 2 s.
+    """
+
+    resume_margin_m: NonNeg = 0.05
+    resume_hold_s: NonNeg = 0.5
+    max_rise_per_s: Positive = 0.5
+
+
+class FreshnessConfig(_Strict, frozen=True, kw_only=True):
+    """Deadlines after which an input counts as missing (the robot stops).
+
+    Attributes:
+        skeletons_max_age_s: Oldest usable skeleton message (3 frames at 30 Hz).
+        joint_state_max_age_s: Oldest usable joint state.
+        max_future_s: A stamp this far ahead of the tick is invalid (clock error).
+    """
+
+    skeletons_max_age_s: Positive = 0.1
+    joint_state_max_age_s: Positive = 0.05
+    max_future_s: NonNeg = 0.01
+
+
+def _default_braking() -> tuple[BrakingPoint, ...]:
+    return (BrakingPoint(speed_fraction=1.0, stopping_time_s=0.5, stopping_distance_m=0.5),)
+
+
+class SafetyConfig(_Strict, frozen=True, kw_only=True):
+    """The whole safety configuration.
+
+    Attributes:
+        frame_id: Frame the skeletons must be in: the robot base frame.
+        mode: ``ssm`` (the ISO/TS 15066 protective distance), ``zones`` (the slow
+            band), or ``ssm+zones`` (the lower of the two).
+        ssm: Speed and separation monitoring parameters.
+        braking: The robot's stops at increasing speeds (at least one, the last at
+            ``speed_fraction = 1``).
+        zones: Stop distance and slow band.
+        hysteresis: Resume rules.
+        freshness: Input deadlines.
+    """
+
+    frame_id: str = "base"
+    mode: Literal["ssm", "zones", "ssm+zones"] = "ssm"
+    ssm: SsmConfig = SsmConfig()
+    braking: tuple[BrakingPoint, ...] = msgspec.field(default_factory=_default_braking)
+    zones: ZonesConfig = ZonesConfig()
+    hysteresis: HysteresisConfig = HysteresisConfig()
+    freshness: FreshnessConfig = FreshnessConfig()
+
+
+def check_safety_config(config: SafetyConfig, file: str = "<memory>") -> None:
+    """Check the rules between fields that the types alone cannot express.
+
+    Args:
+        config: The configuration.
+        file: File name for the error.
+
+    Raises:
+        ConfigError: The braking table is empty, not increasing in speed, does not
+            end at speed fraction 1, has a stopping time or distance that falls with
+            speed or a distance that is not convex in speed (linear interpolation is
+            then not conservative); the reaction time is shorter than the oldest
+            skeleton accepted; or the slow band is inside the stop distance.
+    """
+    pts = config.braking
+    if not pts:
+        raise ConfigError(file, "braking", "empty; give at least the stop at speed_fraction = 1")
+    if pts[-1].speed_fraction != 1.0:
+        raise ConfigError(
+            file,
+            f"braking[{len(pts) - 1}].speed_fraction",
+            f"= {pts[-1].speed_fraction}; the last stop must be at full speed (1.0)",
+        )
+    prev_v, prev_t, prev_d, prev_slope = 0.0, pts[0].stopping_time_s, 0.0, 0.0
+    for i, p in enumerate(pts):
+        if i > 0 and p.speed_fraction <= prev_v:
+            raise ConfigError(
+                file,
+                f"braking[{i}].speed_fraction",
+                f"= {p.speed_fraction}, must be above the previous {prev_v}",
+            )
+        if p.stopping_time_s < prev_t:
+            raise ConfigError(
+                file,
+                f"braking[{i}].stopping_time_s",
+                f"= {p.stopping_time_s} < {prev_t} at a lower speed; stopping time "
+                "must not fall with speed",
+            )
+        if p.speed_fraction == 0.0:
+            if p.stopping_distance_m != 0.0:
+                raise ConfigError(
+                    file,
+                    f"braking[{i}].stopping_distance_m",
+                    "must be 0 at speed_fraction 0",
+                )
+        else:
+            slope = (p.stopping_distance_m - prev_d) / (p.speed_fraction - prev_v)
+            if slope < prev_slope * (1.0 - 1e-9):
+                raise ConfigError(
+                    file,
+                    f"braking[{i}].stopping_distance_m",
+                    f"= {p.stopping_distance_m} makes the distance concave in speed "
+                    f"(slope {slope:.4g} m below the previous {prev_slope:.4g} m); "
+                    "interpolation needs distances that grow at least linearly",
+                )
+            prev_slope = slope
+        prev_v, prev_t, prev_d = p.speed_fraction, p.stopping_time_s, p.stopping_distance_m
+    if config.ssm.reaction_time_s < config.freshness.skeletons_max_age_s:
+        raise ConfigError(
+            file,
+            "ssm.reaction_time_s",
+            f"= {config.ssm.reaction_time_s} s < freshness.skeletons_max_age_s = "
+            f"{config.freshness.skeletons_max_age_s} s: a skeleton that old is accepted, so "
+            "the reaction time must cover its age",
+        )
+    z = config.zones
+    if z.slow_distance_m < z.stop_distance_m:
+        raise ConfigError(
+            file,
+            "zones.slow_distance_m",
+            f"= {z.slow_distance_m} < stop_distance_m = {z.stop_distance_m}",
+        )
+
+
+def load_safety_config(path: str | Path) -> SafetyConfig:
+    """Load and check ``configs/safety.toml``.
+
+    Args:
+        path: The TOML file.
+
+    Returns:
+        The checked configuration.
+
+    Raises:
+        ConfigError: ``file:field: problem`` for a missing file, bad TOML or any bad field.
+    """
+    config = convert_config(read_toml(path), SafetyConfig, file=str(path))
+    check_safety_config(config, str(path))
+    return config

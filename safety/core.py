@@ -1,0 +1,356 @@
+"""The safety core: skeletons, joint states and ticks in, speed overrides out.
+
+Pure: time comes from the tick (``step(now_ns)``) and the message stamps, never from
+the wall clock; no I/O. The bus node feeds it and publishes what it returns.
+
+Fail closed: the override is a protective stop, within the same ``step``, when an
+input is missing (none received yet), stale (older than its deadline at the tick),
+stamped in the future, invalid (NaN, wrong frame, wrong joints, outside the joint
+limits) or when tick time runs backwards. A message older than the one held is
+ignored, so a late message cannot refresh a stale stream. The override published is
+never above what the freshest valid inputs allow (the limiter only lowers it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bus.messages.human import Skeletons
+from bus.messages.robot import JointState
+from bus.messages.safety import LimitingPair, ProtectiveTerms, SpeedOverride
+from kinematics.robot_config import RobotConfig
+from safety.arm_geometry import ArmGeometry, PlacedArm
+from safety.braking import BrakingTable
+from safety.config import SafetyConfig, check_safety_config
+from safety.errors import SafetyInputError
+from safety.hysteresis import OverrideLimiter
+from safety.pairs import PairsResult, evaluate_pairs
+from safety.separation import protective_terms
+from safety.skeleton_capsules import BodyCapsules, capsules_from_skeletons
+from safety.zones import zone_override
+
+__all__ = ["JOINT_LIMIT_TOLERANCE_RAD", "SafetyCore", "SafetyStatus"]
+
+Array = NDArray[np.float64]
+
+#: Measured joints may sit this far outside their limits (servo overshoot, backlash)
+#: before the joint state counts as invalid.
+JOINT_LIMIT_TOLERANCE_RAD = 0.05
+
+
+@dataclass(frozen=True)
+class _Robot:
+    stamp_ns: int
+    q_rad: Array
+    qd_rad_s: Array | None
+    speed_fraction: float
+
+
+@dataclass(frozen=True)
+class SafetyStatus:
+    """What the last ``step`` saw, beyond the published override (for tools and tests).
+
+    Attributes:
+        faults: Why the inputs were unusable (empty if they were fine).
+        target: Override the inputs allowed before the limiter, in [0, 1].
+        pairs: The all-pairs result, or None (fault, or nobody tracked).
+    """
+
+    faults: tuple[str, ...]
+    target: float
+    pairs: PairsResult | None
+
+
+class SafetyCore:
+    """Speed and separation monitoring for one arm and any number of tracked people.
+
+    Args:
+        config: The safety configuration (checked again here).
+        robot: The robot description (DH table, limits, capsules).
+
+    Raises:
+        ConfigError: ``config`` breaks a rule between its fields.
+    """
+
+    def __init__(self, config: SafetyConfig, robot: RobotConfig) -> None:
+        check_safety_config(config)
+        self.config = config
+        self.arm = ArmGeometry(robot)
+        self.braking = BrakingTable.from_points(config.braking)
+        self.limiter = OverrideLimiter(config.hysteresis)
+        ssm = config.ssm
+        self._params = np.array(
+            [
+                ssm.reaction_time_s,
+                ssm.max_program_speed_fraction,
+                ssm.default_human_speed_m_s,
+                ssm.min_human_speed_m_s,
+                ssm.intrusion_distance_m,
+                ssm.uncertainty_sigmas,
+                ssm.unknown_position_uncertainty_m,
+                ssm.robot_position_uncertainty_m,
+                config.hysteresis.resume_margin_m,
+            ]
+        )
+        self._lower = robot.lower() - JOINT_LIMIT_TOLERANCE_RAD
+        self._upper = robot.upper() + JOINT_LIMIT_TOLERANCE_RAD
+        self._order: dict[tuple[str, ...], tuple[int, ...]] = {}
+        self._lower_l = self._lower.tolist()
+        self._upper_l = self._upper.tolist()
+        self._vmax_l = self.arm.velocity_limits_rad_s.tolist()
+        self._skeleton_stamp_ns: int | None = None
+        self._body: BodyCapsules | None = None
+        self._skeleton_fault = ""
+        self._robot: _Robot | None = None
+        self._robot_stamp_ns: int | None = None
+        self._robot_fault = ""
+        self._placed: tuple[int, PlacedArm] | None = None
+        self._last_tick_ns: int | None = None
+        self._seq = 0
+        self.status = SafetyStatus(faults=("not started",), target=0.0, pairs=None)
+
+    # --- inputs -------------------------------------------------------------------------
+    def on_skeletons(self, msg: Skeletons) -> None:
+        """Take a skeleton message (ignored if older than the one held).
+
+        Args:
+            msg: Tracked people; must be in ``config.frame_id``.
+        """
+        if self._skeleton_stamp_ns is not None and msg.stamp_ns < self._skeleton_stamp_ns:
+            return
+        self._skeleton_stamp_ns = msg.stamp_ns
+        try:
+            if msg.frame_id != self.config.frame_id:
+                raise SafetyInputError(
+                    "skeletons",
+                    f"frame_id {msg.frame_id!r}, expected {self.config.frame_id!r}",
+                )
+            self._body = capsules_from_skeletons(msg, self.config.ssm)
+            self._skeleton_fault = ""
+        except SafetyInputError as exc:
+            self._body = None
+            self._skeleton_fault = str(exc)
+
+    def on_joint_state(self, msg: JointState) -> None:
+        """Take a joint state (ignored if older than the one held).
+
+        Args:
+            msg: Measured joints; names must be the robot's joints (any order);
+                positions in rad, velocities in rad/s (empty = unknown: the worst
+                speed is assumed).
+        """
+        if self._robot_stamp_ns is not None and msg.stamp_ns < self._robot_stamp_ns:
+            return
+        self._robot_stamp_ns = msg.stamp_ns
+        try:
+            self._robot = self._read_joint_state(msg)
+            self._robot_fault = ""
+        except SafetyInputError as exc:
+            self._robot = None
+            self._robot_fault = str(exc)
+
+    def _read_joint_state(self, msg: JointState) -> _Robot:
+        order = self._order.get(msg.names)
+        if order is None:
+            names = self.arm.joint_names
+            if sorted(msg.names) != sorted(names) or len(set(msg.names)) != len(msg.names):
+                raise SafetyInputError(
+                    "joint_state", f"joints {list(msg.names)}, expected {list(names)}"
+                )
+            order = tuple(msg.names.index(n) for n in names)
+            self._order[msg.names] = order
+        pos = msg.position_rad
+        # Plain-Python checks: for six joints faster than numpy, and NaN fails them too.
+        if not all(
+            lo <= pos[k] <= hi
+            for k, lo, hi in zip(order, self._lower_l, self._upper_l, strict=True)
+        ):
+            raise SafetyInputError(
+                "joint_state", f"position_rad {list(pos)} non-finite or outside the joint limits"
+            )
+        q = np.array([pos[k] for k in order])
+        qd: Array | None = None
+        phi = self.config.ssm.max_program_speed_fraction
+        vel = msg.velocity_rad_s
+        if vel:
+            if len(vel) != len(order) or not all(math.isfinite(v) for v in vel):
+                raise SafetyInputError("joint_state", f"bad velocity_rad_s {list(vel)}")
+            qd = np.array([vel[k] for k in order])
+            phi = max(abs(vel[k]) / vm for k, vm in zip(order, self._vmax_l, strict=True))
+        return _Robot(msg.stamp_ns, q, qd, phi)
+
+    # --- the cycle ----------------------------------------------------------------------
+    def step(
+        self,
+        now_ns: int,
+        *,
+        skeletons: Skeletons | None = None,
+        joint_state: JointState | None = None,
+    ) -> SpeedOverride:
+        """One supervisor cycle at tick time ``now_ns``.
+
+        Args:
+            now_ns: Tick time, nanoseconds, in the same clock as the message stamps.
+            skeletons: A skeleton message that arrived since the last step, if any.
+            joint_state: A joint state that arrived since the last step, if any.
+
+        Returns:
+            The override to publish (``seq`` counts up from 1).
+        """
+        if skeletons is not None:
+            self.on_skeletons(skeletons)
+        if joint_state is not None:
+            self.on_joint_state(joint_state)
+        faults = self._faults(now_ns)
+        self._last_tick_ns = (
+            now_ns if self._last_tick_ns is None else max(now_ns, self._last_tick_ns)
+        )
+        self._seq += 1
+        if faults:
+            self.limiter.update(now_ns, 0.0, 0.0, stop=True)
+            self.status = SafetyStatus(faults=faults, target=0.0, pairs=None)
+            return SpeedOverride(
+                stamp_ns=now_ns,
+                frame_id=self.config.frame_id,
+                scale=0.0,
+                stop=True,
+                seq=self._seq,
+                reason="protective stop: " + "; ".join(faults),
+            )
+        return self._evaluate(now_ns)
+
+    def _faults(self, now_ns: int) -> tuple[str, ...]:
+        fr = self.config.freshness
+        faults: list[str] = []
+        if self._last_tick_ns is not None and now_ns < self._last_tick_ns:
+            faults.append(f"tick time {now_ns} ns went back from {self._last_tick_ns} ns")
+        for name, stamp, fault, max_age in (
+            ("skeletons", self._skeleton_stamp_ns, self._skeleton_fault, fr.skeletons_max_age_s),
+            ("joint_state", self._robot_stamp_ns, self._robot_fault, fr.joint_state_max_age_s),
+        ):
+            if stamp is None:
+                faults.append(f"no {name} yet")
+                continue
+            if fault:
+                faults.append(fault)
+            age_s = (now_ns - stamp) / 1e9
+            if age_s > max_age:
+                faults.append(f"{name} stale: {age_s:.3f} s old > {max_age} s")
+            elif -age_s > fr.max_future_s:
+                faults.append(f"{name} stamped {-age_s:.3f} s ahead of the tick")
+        return tuple(faults)
+
+    def _placed_arm(self, robot: _Robot) -> PlacedArm:
+        if self._placed is None or self._placed[0] != robot.stamp_ns:
+            self._placed = (robot.stamp_ns, self.arm.place(robot.q_rad))
+        return self._placed[1]
+
+    def _evaluate(self, now_ns: int) -> SpeedOverride:
+        robot, body = self._robot, self._body
+        assert robot is not None and body is not None  # no faults
+        cfg = self.config
+        margin = cfg.hysteresis.resume_margin_m
+        if len(body) == 0:
+            value = self.limiter.update(now_ns, 1.0, 1.0, stop=False)
+            self.status = SafetyStatus(faults=(), target=1.0, pairs=None)
+            return self._publish(now_ns, value, "nobody tracked", None, None, None)
+        arm = self._placed_arm(robot)
+        b = self.braking
+        res = evaluate_pairs(
+            arm.p0,
+            arm.p1,
+            arm.radius,
+            arm.moved_by,
+            arm.axis_origin,
+            arm.axis,
+            self.arm.velocity_limits_rad_s,
+            robot.qd_rad_s,
+            robot.speed_fraction,
+            body.p0,
+            body.p1,
+            body.radius,
+            body.joint_a,
+            body.joint_b,
+            body.velocity_m_s,
+            body.velocity_known,
+            body.covariance_m2,
+            body.covariance_known,
+            self._params,
+            b.phis,
+            b.times_s,
+            b.dists_m,
+        )
+        sep = res.min_separation_m
+        stop_reason = ""
+        if not sep > cfg.zones.stop_distance_m:
+            stop_reason = f"separation {sep:.3f} m <= stop distance {cfg.zones.stop_distance_m} m"
+        target, resume = 1.0, 1.0
+        if cfg.mode != "zones":
+            if res.override < 0.0 and not stop_reason:
+                stop_reason = "separation below S_p even at the slowest attainable speed"
+            target = max(res.override, 0.0)
+            resume = max(res.override_with_margin, 0.0)
+        if cfg.mode != "ssm":
+            target = min(target, zone_override(sep, cfg.zones))
+            resume = min(resume, zone_override(sep - margin, cfg.zones))
+        stop = bool(stop_reason)
+        if stop:
+            target = 0.0
+        value = self.limiter.update(now_ns, target, min(resume, target), stop=stop)
+        self.status = SafetyStatus(faults=(), target=target, pairs=res)
+        i, j = res.limiting
+        pair = LimitingPair(
+            track_id=body.track_ids[j],
+            human_capsule=body.names[j],
+            robot_link=self.arm.names[i],
+        )
+        terms = protective_terms(
+            value,
+            human_speed_m_s=res.human_speed_m_s,
+            human_uncertainty_m=res.human_uncertainty_m,
+            robot_reference_speed_m_s=res.robot_reference_speed_m_s,
+            robot_measured_speed_m_s=res.robot_measured_speed_m_s,
+            robot_measured_speed_bound_m_s=res.robot_measured_speed_bound_m_s,
+            measured_speed_fraction=robot.speed_fraction,
+            ssm=cfg.ssm,
+            braking=self.braking,
+        )
+        if stop:
+            reason = f"protective stop: {stop_reason}"
+        elif self.limiter.stopped:
+            reason = "stopped: waiting for the separation to clear"
+        else:
+            reason = (
+                f"track {pair.track_id} {pair.human_capsule} vs {pair.robot_link}: "
+                f"separation {res.limiting_separation_m:.3f} m, S_p {terms.total_m:.3f} m"
+            )
+        return self._publish(now_ns, value, reason, sep, pair, terms)
+
+    def _publish(
+        self,
+        now_ns: int,
+        value: float,
+        reason: str,
+        separation_m: float | None,
+        pair: LimitingPair | None,
+        terms: ProtectiveTerms | None,
+    ) -> SpeedOverride:
+        stopped = self.limiter.stopped and value == 0.0
+        return SpeedOverride(
+            stamp_ns=now_ns,
+            frame_id=self.config.frame_id,
+            scale=0.0 if stopped else min(max(value, 0.0), 1.0),
+            stop=stopped,
+            seq=self._seq,
+            reason=reason,
+            separation_m=separation_m
+            if separation_m is None or math.isfinite(separation_m)
+            else None,
+            protective_distance_m=None if terms is None else terms.total_m,
+            limiting_pair=pair,
+            terms=terms,
+        )
