@@ -131,6 +131,7 @@ class CalibrationCore:
         self.out = out
         self.every_ns = int(settings.every_s * 1e9)
         self._bucket: dict[str, int] = {}
+        self._taken: dict[str, set[int]] = {}
         self._next_try = settings.samples
         self.solution: Solution | None = None
         self.error = ""
@@ -156,11 +157,16 @@ class CalibrationCore:
         """
         if self.done:
             return None
-        if isinstance(msg, RawImage) and self.every_ns:
-            bucket = msg.stamp_ns // self.every_ns
-            if self._bucket.get(stream) == bucket:
-                return None  # one image per stream and interval
-            self._bucket[stream] = bucket
+        if isinstance(msg, RawImage):
+            taken = self._taken.setdefault(stream, set())
+            if msg.stamp_ns in taken:
+                return None  # the same frame again (a replay loop): not a new view
+            if self.every_ns:
+                bucket = msg.stamp_ns // self.every_ns
+                if self._bucket.get(stream) == bucket:
+                    return None  # one image per stream and interval
+                self._bucket[stream] = bucket
+            taken.add(msg.stamp_ns)
         self.procedure.add(stream, msg)
         if self.procedure.samples() < self._next_try:
             return None
