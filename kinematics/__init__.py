@@ -33,6 +33,7 @@ if TYPE_CHECKING:  # the real imports, for type checkers
     from kinematics.kalman_bank import CHI2_99, KalmanBank
     from kinematics.model import ArmModel
     from kinematics.robot_config import (
+        ArucoPlateSpec,
         CapsuleSpec,
         DHJoint,
         MarkerSpec,
@@ -65,6 +66,7 @@ _WHERE = {
     "KalmanBank": "kinematics.kalman_bank",
     "CHI2_99": "kinematics.kalman_bank",
     "MarkerSpec": "kinematics.robot_config",
+    "ArucoPlateSpec": "kinematics.robot_config",
     "NumericIK": "kinematics.ik_numeric",
     "NumericIKResult": "kinematics.ik_numeric",
     "Placement": "kinematics.robot_config",
@@ -89,6 +91,7 @@ __all__ = [
     "CHI2_99",
     "ArmCapsules",
     "ArmModel",
+    "ArucoPlateSpec",
     "CapsuleSet",
     "CapsuleSpec",
     "ClosedFormIK",

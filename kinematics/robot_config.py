@@ -18,7 +18,15 @@ from numpy.typing import NDArray
 from bus import load_toml
 from kinematics.transforms import make_transform, rpy_to_matrix
 
-__all__ = ["CapsuleSpec", "DHJoint", "MarkerSpec", "Placement", "RobotConfig", "load_robot_config"]
+__all__ = [
+    "ArucoPlateSpec",
+    "CapsuleSpec",
+    "DHJoint",
+    "MarkerSpec",
+    "Placement",
+    "RobotConfig",
+    "load_robot_config",
+]
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 
@@ -101,6 +109,46 @@ class MarkerSpec(_Strict, frozen=True, kw_only=True):
     p3_m: tuple[float, float, float]
 
 
+class ArucoPlateSpec(_Strict, frozen=True, kw_only=True):
+    """A flat ArUco marker on the tool (seed 001 tracks ArUco markers).
+
+    The plate frame has its origin at the marker's centre, x along the marker
+    image's columns, y along its rows and z into the plate: the printed face is
+    seen from the -z side.
+
+    Attributes:
+        dictionary: OpenCV predefined dictionary name (``DICT_4X4_50``, ...).
+        marker_id: The marker's id in it.
+        marker_m: Side of the black square, metres.
+        border_m: White margin around it, metres (the detector needs contrast).
+        tool_T_plate: The plate's placement in the tool frame.
+    """
+
+    dictionary: str = "DICT_4X4_50"
+    marker_id: Annotated[int, msgspec.Meta(ge=0)] = 7
+    marker_m: Positive = 0.08
+    border_m: Annotated[float, msgspec.Meta(ge=0.0)] = 0.012
+    tool_T_plate: Placement = Placement()
+
+    def corners_tool_m(self) -> NDArray[np.float64]:
+        """The marker's corners in the tool frame, (4, 3), in OpenCV's order (top-left,
+        top-right, bottom-right, bottom-left of the marker image)."""
+        h = self.marker_m / 2
+        plate = np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])
+        t = self.tool_T_plate.matrix()
+        corners: NDArray[np.float64] = plate @ t[:3, :3].T + t[:3, 3]
+        return corners
+
+    def as_markers(self) -> MarkerSpec:
+        """Three of the corners (top-left, top-right, bottom-left) as tracked points."""
+        c = self.corners_tool_m()
+        return MarkerSpec(
+            p1_m=tuple(c[0].tolist()),  # type: ignore[arg-type]
+            p2_m=tuple(c[1].tolist()),  # type: ignore[arg-type]
+            p3_m=tuple(c[3].tolist()),  # type: ignore[arg-type]
+        )
+
+
 class RobotConfig(_Strict, frozen=True, kw_only=True):
     """A robot arm description.
 
@@ -112,6 +160,7 @@ class RobotConfig(_Strict, frozen=True, kw_only=True):
         tool: ``flange_T_tool``, the gripper's tool centre point.
         capsules: Collision geometry.
         markers: Marker positions on the tool, if tracked.
+        aruco_plate: An ArUco plate on the tool, if tracked that way.
     """
 
     name: str
@@ -121,6 +170,7 @@ class RobotConfig(_Strict, frozen=True, kw_only=True):
     tool: Placement = Placement()
     capsules: tuple[CapsuleSpec, ...] = ()
     markers: MarkerSpec | None = None
+    aruco_plate: ArucoPlateSpec | None = None
 
     def __post_init__(self) -> None:
         if not self.joints:

@@ -31,6 +31,7 @@ from bus.messages import (
 )
 from kinematics import ArmCapsules, ArmModel, ClosedFormIK, load_robot_config
 from kinematics.transforms import apply_transform, invert_transform
+from sim.aruco_plate import PlateArtist
 from sim.camera_frames import frame_messages
 from sim.controller import Move, RobotController
 from sim.depth_effects import apply_depth_effects, to_depth_mm
@@ -45,6 +46,7 @@ from sim.scene import (
     OCCLUDER_ID,
     PART_ID_BASE,
     PERSON_ID_BASE,
+    PLATE_ID,
     CameraSpec,
     SimSettings,
     box_solid,
@@ -109,6 +111,13 @@ class CellSim:
         self.arm = ArmModel.from_config(load_robot_config(config_dir / settings.robot))
         self.ik = ClosedFormIK(self.arm.config)
         self.capsules = ArmCapsules(self.arm)
+        plate = self.arm.config.aruco_plate
+        self.plate: PlateArtist | None = None
+        if "aruco_plate" in settings.tool_targets:
+            if plate is None:
+                raise ValueError(f"tool_targets: {settings.robot} has no [aruco_plate]")
+            self.plate = PlateArtist(plate, PLATE_ID, 11)
+        self._base_T_plate: Array | None = None
         self.joint_names = tuple(j.name for j in self.arm.config.joints)
         q0 = np.asarray(settings.q_home_rad, dtype=float)
         if len(q0) != self.arm.dof:
@@ -304,9 +313,12 @@ class CellSim:
         if self.held is not None:
             spec = self.part_specs[self.held]
             self.parts[self.held] = tool[:3, 3] - tool[:3, 2] * (spec.size_m[2] / 2 - 0.01)
-        markers = self.marker_positions(tool)
-        for i, p in enumerate(markers):
-            rows.append(sphere_solid(MARKER_ID_BASE + i, 6 + i, p, MARKER_RADIUS_M))
+        if "colour_markers" in self.settings.tool_targets:
+            for i, p in enumerate(self.marker_positions(tool)):
+                rows.append(sphere_solid(MARKER_ID_BASE + i, 6 + i, p, MARKER_RADIUS_M))
+        if self.plate is not None:
+            row, self._base_T_plate = self.plate.solid(tool)
+            rows.append(row)
         for i, (name, centre) in enumerate(self.parts.items()):
             spec = self.part_specs[name]
             rows.append(box_solid(spec, PART_ID_BASE + i, center_m=centre))
@@ -396,7 +408,10 @@ class CellSim:
         buf = cam.rgb_rc.render(
             solids, cam.rgb_T_base, onto=cam.static_rgb.copy_into(cam.scratch_rgb)
         )
-        return shade_rgb(buf, _COLOURS)
+        rgb = shade_rgb(buf, _COLOURS)
+        if self.plate is not None and self._base_T_plate is not None:
+            self.plate.paint(rgb, buf, cam.rgb_rc.rays, cam.rgb_T_base @ self._base_T_plate)
+        return rgb
 
     def advance(self, until_ns: int, max_frame_lag_ns: int | None = None) -> list[SimOutput]:
         """Simulate up to ``until_ns``; return the messages due by then, in publication order.

@@ -43,6 +43,7 @@ MATERIALS: dict[int, tuple[str, tuple[int, int, int]]] = {
     8: ("marker_blue", (30, 30, 230)),
     9: ("dark", (25, 25, 25)),
     10: ("skin", (220, 180, 150)),
+    11: ("plate", (235, 235, 235)),
 }
 Material = int
 
@@ -217,6 +218,8 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
         fixture: Where the cycle places the parts.
         room_half_size_m: Half size of the square room around the robot.
         cycle: Run the pick-and-place cycle.
+        tool_targets: What the tool carries for the cameras: the robot config's
+            coloured ``colour_markers`` and/or its ``aruco_plate``.
     """
 
     robot: str = "robots/lrmate200ib_opw.toml"
@@ -237,12 +240,15 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
     )
     room_half_size_m: Annotated[float, msgspec.Meta(gt=1.0)] = 5.0
     cycle: bool = True
+    tool_targets: tuple[Literal["colour_markers", "aruco_plate"], ...] = ("colour_markers",)
 
 
 #: Object ids in the rendered buffers.
 FLOOR_ID, WALLS_ID, TABLE_ID, FIXTURE_ID = 1, 2, 3, 4
 #: A hand over a camera's lens (:attr:`CameraSpec.occluded_s`).
 OCCLUDER_ID = 5
+#: The ArUco plate on the tool.
+PLATE_ID = 6
 ARM_ID_BASE, PART_ID_BASE, MARKER_ID_BASE, PERSON_ID_BASE = 100, 200, 300, 1000
 
 

@@ -141,3 +141,11 @@ def test_two_cameras_survive_one_covered_for_five_seconds() -> None:
     assert sum(after) > 0  # ... and is taken again once uncovered
     outage = [e for t, e in result.fused_all if 2.0e9 <= t < 7.0e9]
     assert len(outage) > 140 and max(outage) < 0.005  # carried on by the other camera
+
+
+def test_the_aruco_plate_is_tracked_like_the_markers() -> None:
+    scenario = TrackerScenario(views=(VIEW_A, VIEW_B), seconds=5.0, targets="aruco_plate")
+    result = run_tracker_on_sim(CONFIGS, scenario)
+    assert len(result.raw) > 0.5 * result.frames  # the plate is seen in most frame times
+    assert result.rms("raw") < 0.015
+    assert result.rms("fused") <= 0.5 * result.rms("raw")

@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import msgspec
 import numpy as np
@@ -36,6 +37,7 @@ from kinematics import (
     ThreePointPose,
 )
 from kinematics.transforms import apply_transform, invert_transform
+from services.arm_tracker.aruco_target import ArucoPlateFinder, measure_plate
 from services.arm_tracker.joint_ekf import EkfSettings, FusedEstimate, JointSpaceEKF
 from services.arm_tracker.markers import MarkerMeasurement, find_marker_blobs, measure_markers
 from sim.pinhole import Intrinsics, project
@@ -47,7 +49,7 @@ Array = NDArray[np.float64]
 #: After this many frames without a marker its window is abandoned for the whole image.
 WHOLE_IMAGE_AFTER = 3
 #: ... and then searched for in the whole image once in this many frames.
-WHOLE_IMAGE_EVERY = 5
+WHOLE_IMAGE_EVERY = 2
 #: A prediction that means "do not search this frame".
 SKIP = (float("nan"), float("nan"), -1)
 
@@ -67,6 +69,8 @@ class ArmTrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
         max_disorder_s: A frame older than the newest one by more than this is dropped
             (counted); a smaller disorder is taken as simultaneous.
         ekf: The joint-space EKF.
+        targets: What to track: the robot config's coloured ``[markers]`` or its
+            ``[aruco_plate]`` (three of its corners are then the tracked points).
     """
 
     marker_radius_m: float = 0.015
@@ -77,6 +81,7 @@ class ArmTrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     encoder_max_gap_s: float = 0.05
     max_disorder_s: float = 0.05
     ekf: EkfSettings = EkfSettings()
+    targets: Literal["colour_markers", "aruco_plate"] = "colour_markers"
 
 
 @dataclass(frozen=True)
@@ -150,12 +155,19 @@ class ArmTrackerCore:
         q_start: Array,
         settings: ArmTrackerSettings | None = None,
     ) -> None:
-        markers = arm.config.markers
-        if markers is None:
-            raise KinematicsError(f"{arm.config.name} has no [markers] to track")
+        self.settings = s = settings or ArmTrackerSettings()
+        self.plate: ArucoPlateFinder | None = None
+        if s.targets == "aruco_plate":
+            if arm.config.aruco_plate is None:
+                raise KinematicsError(f"{arm.config.name} has no [aruco_plate] to track")
+            self.plate = ArucoPlateFinder(arm.config.aruco_plate)
+            markers = arm.config.aruco_plate.as_markers()
+        else:
+            if arm.config.markers is None:
+                raise KinematicsError(f"{arm.config.name} has no [markers] to track")
+            markers = arm.config.markers
         if not cameras:
             raise KinematicsError("the arm tracker needs at least one camera")
-        self.settings = s = settings or ArmTrackerSettings()
         self.arm = arm
         self.cameras = {c.name: c for c in cameras}
         self._index = {c.name: i for i, c in enumerate(cameras)}
@@ -173,6 +185,7 @@ class ArmTrackerCore:
         self.ekf = JointSpaceEKF(arm, self.markers_tool, origins, s.ekf)
         self._encoders: deque[tuple[int, Array]] = deque(maxlen=512)
         self._last_points: Array | None = None
+        self._last_tool = np.eye(4)
         self._misses = {c.name: np.zeros(3, dtype=np.int64) for c in cameras}
         self.q = np.asarray(q_start, dtype=float)
         self.frames_out_of_order = 0
@@ -220,8 +233,10 @@ class ArmTrackerCore:
 
     # --- per frame --------------------------------------------------------------------
     def measure(self, camera: str, rgb: NDArray[np.uint8], depth_m: Array) -> MarkerMeasurement:
-        """The markers of one camera frame, in the base frame."""
+        """The markers (or the plate's tracked corners) of one camera frame, base frame."""
         cam = self.cameras[camera]
+        if self.plate is not None:
+            return self._measure_plate(camera, rgb, depth_m)
         blobs = find_marker_blobs(rgb, self._predicted_pixels(camera))
         misses = self._misses[camera]
         # A marker missing for a few frames may have drifted out of its window.
@@ -235,6 +250,37 @@ class ArmTrackerCore:
             cam.base_T_depth,
             self.settings.marker_radius_m,
             self.settings.noise_coeff_per_m,
+        )
+
+    def _measure_plate(
+        self, camera: str, rgb: NDArray[np.uint8], depth_m: Array
+    ) -> MarkerMeasurement:
+        assert self.plate is not None and self.arm.config.aruco_plate is not None
+        cam = self.cameras[camera]
+        misses = self._misses[camera]
+        predicted = None
+        if self._last_points is not None and misses[0] < WHOLE_IMAGE_AFTER:
+            # The plate's four corners where this camera should see them.
+            tool = self._last_tool
+            corners = self.arm.config.aruco_plate.corners_tool_m() @ tool[:3, :3].T + tool[:3, 3]
+            if self._fused_recently:
+                corners = self.ekf.seen_by(self._index[camera], corners)
+            rgb_T_base = cam.rgb_T_depth @ invert_transform(cam.base_T_depth)
+            u, v = project(cam.k_rgb, apply_transform(rgb_T_base, corners))
+            predicted = np.stack([u, v], axis=1)
+        found = self.plate.find(rgb, predicted)
+        if found is None and predicted is not None and misses[0] + 1 >= WHOLE_IMAGE_AFTER:
+            found = self.plate.find(rgb)  # lost for a while: the whole image
+        misses[:] = 0 if found is not None else misses + 1
+        return measure_plate(
+            found,
+            depth_m,
+            cam.k_depth,
+            cam.k_rgb,
+            cam.rgb_T_depth,
+            cam.base_T_depth,
+            self.settings.noise_coeff_per_m,
+            spec=self.arm.config.aruco_plate,
         )
 
     def step(
@@ -327,8 +373,10 @@ class ArmTrackerCore:
                 self._index[camera], stamp_ns, q_encoder, points_m, covs_m2, valid
             )
             tool = fused.tool_pose
+            self._last_tool = tool
             self._last_points = self.markers_tool @ tool[:3, :3].T + tool[:3, 3]
-        elif not lost.any():
+        elif not lost.any() and pose is not None:
+            self._last_tool = pose
             self._last_points = self.bank.positions.copy()
         else:
             self._last_points = None

@@ -17,7 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus.messages import JointState, RawImage, TruthPoints
-from services.arm_tracker.core import ArmTrackerCore, TrackerCamera
+from kinematics import ThreePointPose
+from services.arm_tracker.core import ArmTrackerCore, ArmTrackerSettings, TrackerCamera
 from services.arm_tracker.markers import MarkerMeasurement, combine_measurements
 from sim.controller import ControllerSettings, RobotEffects
 from sim.engine import CellSim, run
@@ -60,6 +61,7 @@ class TrackerScenario:
         bump_at_s: From this time camera 0's calibration is 3 cm off in x (a bump).
         mechanics: The arm's mechanical effects.
         seed: Simulator and perturbation seed.
+        targets: What the tool carries and the tracker tracks.
     """
 
     views: tuple[View, ...]
@@ -69,6 +71,7 @@ class TrackerScenario:
     bump_at_s: float | None = None
     mechanics: RobotEffects = REALISTIC_MECHANICS
     seed: int = 0
+    targets: Literal["colour_markers", "aruco_plate"] = "colour_markers"
 
 
 @dataclass
@@ -127,6 +130,7 @@ def sim_with_cameras(
     seed: int = 0,
     occluded: tuple[int, float, float] | None = None,
     mechanics: RobotEffects | None = None,
+    targets: Literal["colour_markers", "aruco_plate"] = "colour_markers",
 ) -> tuple[CellSim, list[CameraSpec]]:
     """The pick-and-place cycle seen by cameras ``cam0``, ``cam1``, ... (no supervisor)."""
     cams = [
@@ -144,6 +148,7 @@ def sim_with_cameras(
         controller=ControllerSettings(require_override=False),
         cameras=tuple(cams),
         robot_effects=mechanics or RobotEffects(),
+        tool_targets=(targets,),
     )
     return CellSim(settings, config_dir), cams
 
@@ -189,6 +194,7 @@ def run_tracker_on_sim(config_dir: Path, scenario: TrackerScenario) -> TrackerRu
         seed=scenario.seed,
         occluded=scenario.occluded,
         mechanics=scenario.mechanics,
+        targets=scenario.targets,
     )
     rng = np.random.default_rng(scenario.seed + 1000)
     calibrated = [_perturbed(c.base_T_depth(), scenario.calibration_error, rng) for c in cams]
@@ -196,7 +202,11 @@ def run_tracker_on_sim(config_dir: Path, scenario: TrackerScenario) -> TrackerRu
         sim.arm,
         [tracker_camera(c, t) for c, t in zip(cams, calibrated, strict=True)],
         np.asarray(sim.settings.q_home_rad),
+        ArmTrackerSettings(targets=scenario.targets),
     )
+    # The truth is the coloured markers' positions (published whatever the tool carries).
+    assert sim.arm.config.markers is not None
+    truth_pose = ThreePointPose(sim.arm.config.markers)
     frames, encoders = collect_streams(sim, scenario.seconds)
     boundaries = [] if scenario.occluded is None else [s * 1e9 for s in scenario.occluded[1:]]
     out = TrackerRun()
@@ -235,7 +245,7 @@ def run_tracker_on_sim(config_dir: Path, scenario: TrackerScenario) -> TrackerRu
             continue
         out.frames += 1
         out.flags.append((stamp, flagged))
-        tool = core.pose_from_points.tool_pose(np.array(truth.positions_m))[:3, 3]
+        tool = truth_pose.tool_pose(np.array(truth.positions_m))[:3, 3]
         raw = combine_measurements(measured)
         raw_pose = core.pose_from_points.tool_pose(raw.points_m) if raw.valid.all() else None
         q_enc = core.encoders_at(stamp)

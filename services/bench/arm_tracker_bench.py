@@ -69,3 +69,17 @@ def run(report: BenchReport, quick: bool) -> None:
             f"or off, in the EKF's own sigmas ({len(result.steps)} frames)",
         )
     )
+    plate = run_tracker_on_sim(
+        CONFIGS,
+        TrackerScenario(views=VIEWS, seconds=3.0 if quick else 8.0, targets="aruco_plate"),
+    )
+    note = f"ArUco plate instead of the coloured markers, {len(plate.raw)} frame times"
+    report.add(Metric("arm_tracker.aruco_rms_raw_m", plate.rms("raw"), "m", note=note))
+    report.add(
+        Metric(
+            "arm_tracker.aruco_rms_fused_m",
+            plate.rms("fused"),
+            "m",
+            note="the same EKF on the plate's three corners",
+        )
+    )
