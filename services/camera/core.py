@@ -16,12 +16,14 @@ class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
 
     Attributes:
         source: ``replay`` (an MCAP recording), ``realsense`` (pyrealsense2: a device or
-            a ``.bag`` file) or ``freenect`` (Kinect v1 through libfreenect). Simulated
-            cameras are published by the ``sim`` service (``[[services.sim.cameras]]``).
+            a recording of one, ``.bag`` or ``.db3``) or ``freenect`` (Kinect v1 through
+            libfreenect). Simulated cameras are published by the ``sim`` service
+            (``[[services.sim.cameras]]``).
         name: Camera name in the keys (``camera/<name>/...``).
-        file: Recording (replay) or ``.bag`` file (realsense), relative to the config.
+        file: Recording (replay) or ``.bag``/``.db3`` file (realsense), relative to the
+            config.
         from_camera: Replay: the camera name in the recording (default: ``name``).
-        rate: Replay speed (1 = recorded timing, 0 = as fast as possible).
+        rate: Playback speed of a file (1 = recorded timing, 0 = as fast as possible).
         loop: Start again at the end of a file.
         serial: RealSense serial number ("" = the first device).
         width: Stream width, pixels.

@@ -73,7 +73,22 @@ class CameraNode(Node):
                 if s.source == "realsense"
                 else freenect_frames()
             )
+            # a file plays with its sensor timing scaled by ``rate``, from the start again
+            # when a stream's stamps go back (``loop``)
+            pacer = (
+                Pacer(s.rate, idle=heart.maybe_beat) if s.source == "realsense" and s.file else None
+            )
+            first = 0
+            last: dict[bool, int] = {}
             for stamp, depth, k_depth, rgb, k_rgb in frames:
+                if pacer is not None:
+                    is_depth = depth is not None
+                    if not last or stamp < last.get(is_depth, stamp):
+                        first, last = stamp, {}
+                        pacer.restart()
+                    last[is_depth] = stamp
+                    if not pacer.wait(stamp - first, stop):
+                        break
                 for stream, msg in frame_messages(s.name, stamp, depth, k_depth, rgb, k_rgb):
                     self.bus.publish(self.bus.key(stream), msg)
                     self.published += 1
