@@ -220,6 +220,8 @@ class SafetyCore:
                 stop=True,
                 seq=self._seq,
                 reason="protective stop: " + "; ".join(faults),
+                skeletons_stamp_ns=self._skeleton_stamp_ns,
+                joint_state_stamp_ns=self._robot_stamp_ns,
             )
         return self._evaluate(now_ns)
 
@@ -353,4 +355,6 @@ class SafetyCore:
             protective_distance_m=None if terms is None else terms.total_m,
             limiting_pair=pair,
             terms=terms,
+            skeletons_stamp_ns=self._skeleton_stamp_ns,
+            joint_state_stamp_ns=self._robot_stamp_ns,
         )

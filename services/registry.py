@@ -85,6 +85,12 @@ KINDS: dict[str, Kind] = {
             "tracks the arm from its camera markers, fused with the encoders",
         ),
         Kind(
+            "safety_supervisor",
+            "services.safety_supervisor.core:SupervisorSettings",
+            "services.safety_supervisor.node:SupervisorNode",
+            "speed and separation monitoring: publishes safety/speed_override",
+        ),
+        Kind(
             "skeleton_player",
             "services.skeleton_player.core:SkeletonPlayerSettings",
             "services.skeleton_player.node:SkeletonPlayerNode",

@@ -75,6 +75,9 @@ class SpeedOverride(Message, frozen=True, kw_only=True):
         limiting_pair: The person, body capsule and robot link that limit ``scale``
             (``None`` with nobody in the cell or on a fault).
         terms: The S_p terms of the limiting pair at ``scale`` (``None`` as above).
+        skeletons_stamp_ns: Stamp of the newest skeleton message this decision used
+            (input age and end-to-end latency are measured from it).
+        joint_state_stamp_ns: Stamp of the newest joint state it used.
     """
 
     SCHEMA: ClassVar[str] = "hricell.SpeedOverride"
@@ -87,6 +90,8 @@ class SpeedOverride(Message, frozen=True, kw_only=True):
     protective_distance_m: float | None = None
     limiting_pair: LimitingPair | None = None
     terms: ProtectiveTerms | None = None
+    skeletons_stamp_ns: NonNegInt | None = None
+    joint_state_stamp_ns: NonNegInt | None = None
 
     def __post_init__(self) -> None:
         if self.stop and self.scale != 0.0:

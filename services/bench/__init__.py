@@ -24,6 +24,7 @@ PARTS: dict[str, str] = {
     "sim": "services.bench.sim_bench:run",
     "filters": "services.bench.filters_bench:run",
     "arm_tracker": "services.bench.arm_tracker_bench:run",
+    "safety": "services.bench.safety_bench:run",
 }
 
 

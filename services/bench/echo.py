@@ -1,6 +1,7 @@
 """The far end of the bus benchmark: echoes pings through the project's bus and raw zenoh.
 
-Run as its own OS process: ``python -m services.bench.echo --listen tcp/127.0.0.1:PORT``.
+Run as its own OS process: ``python -m services.bench.echo --listen tcp/127.0.0.1:PORT``
+(a peer) or ``--connect ENDPOINT`` (a client of a router, as cell services are).
 """
 
 from __future__ import annotations
@@ -22,9 +23,15 @@ BENCH_CELL = "bench"
 def main(argv: list[str] | None = None) -> int:
     """Echo typed ``bench/ping`` -> ``bench/pong`` and raw ``bench/raw_ping`` -> ``raw_pong``."""
     parser = argparse.ArgumentParser(prog="python -m services.bench.echo")
-    parser.add_argument("--listen", required=True)
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--listen", help="be a peer listening here")
+    where.add_argument("--connect", help="be a client of the router here")
     args = parser.parse_args(argv)
-    bus = ZenohBus(BusConfig(mode="peer", connect=(), listen=(args.listen,)), BENCH_CELL)
+    if args.listen:
+        config = BusConfig(mode="peer", connect=(), listen=(args.listen,))
+    else:
+        config = BusConfig(mode="client", connect=(args.connect,), listen=())
+    bus = ZenohBus(config, BENCH_CELL)
     pong_key = bus.key("bench/pong")
 
     # The project's path: decode + validate, then encode + publish.

@@ -1,0 +1,84 @@
+"""Safety supervisor core: when to run :class:`safety.SafetyCore` and what to publish.
+
+Every input (skeletons, joint state) runs a cycle at once and its override is
+published, so a person stepping closer reaches the robot within the bus and one
+cycle; a fixed-rate tick runs one more, so an input that stops arriving drives
+the override to a stop within one tick past its freshness deadline. Time comes
+from the caller (the node passes the wall clock, the clock the sensors stamp
+with); nothing here reads a clock.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import msgspec
+
+from bus.messages import JointState, Skeletons, SpeedOverride
+from kinematics.robot_config import RobotConfig
+from safety import SafetyConfig, SafetyCore
+
+__all__ = ["SupervisorCore", "SupervisorSettings"]
+
+
+class SupervisorSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """``[services.<name>]`` of kind ``safety_supervisor``.
+
+    Attributes:
+        config: The safety configuration file (relative to the cell config).
+        robot: Robot description file (relative to the cell config).
+        rate_hz: Fixed publication rate (>= 100 Hz).
+        skeletons_stream: Where tracked people come from (``human/skeletons``; the
+            simulator's ``sim/truth/skeletons`` stands in for a tracker in tests).
+        joint_state_stream: Where the robot's joints come from.
+    """
+
+    config: str = "safety.toml"
+    robot: str = "robots/lrmate200ib_opw.toml"
+    rate_hz: Annotated[float, msgspec.Meta(ge=100.0, le=1000.0)] = 100.0
+    skeletons_stream: str = "human/skeletons"
+    joint_state_stream: str = "robot/joint_state"
+
+
+class SupervisorCore:
+    """Runs the safety core per input and per tick.
+
+    Args:
+        config: Safety configuration.
+        robot: Robot description.
+    """
+
+    def __init__(self, config: SafetyConfig, robot: RobotConfig) -> None:
+        self.safety = SafetyCore(config, robot)
+        self.last: SpeedOverride | None = None
+        self.cycles = 0
+        self.changes = 0
+
+    def on_skeletons(self, msg: Skeletons, now_ns: int) -> SpeedOverride:
+        """Take a skeleton message received at ``now_ns`` and decide."""
+        return self._decide(self.safety.step(now_ns, skeletons=msg))
+
+    def on_joint_state(self, msg: JointState, now_ns: int) -> SpeedOverride:
+        """Take a joint state received at ``now_ns`` and decide."""
+        return self._decide(self.safety.step(now_ns, joint_state=msg))
+
+    def tick(self, now_ns: int) -> SpeedOverride:
+        """The fixed-rate cycle: inputs age, a stale one stops the robot."""
+        return self._decide(self.safety.step(now_ns))
+
+    def _decide(self, out: SpeedOverride) -> SpeedOverride:
+        self.cycles += 1
+        last = self.last
+        if last is None or (last.scale, last.stop) != (out.scale, out.stop):
+            self.changes += 1
+        self.last = out
+        return out
+
+    def status(self) -> tuple[str, str]:
+        """``ok`` while the inputs are usable, else ``degraded`` with the faults."""
+        faults = self.safety.status.faults if self.last is not None else ("no cycle yet",)
+        if faults:
+            return "degraded", "; ".join(faults)[:200]
+        last = self.last
+        assert last is not None
+        return "ok", f"scale {last.scale:.2f}{' stop' if last.stop else ''}"

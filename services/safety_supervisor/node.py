@@ -1,0 +1,52 @@
+"""Safety supervisor node: skeletons and joint states in, ``safety/speed_override`` out.
+
+Publishes after every input and at ``rate_hz``; its heartbeat is degraded while an
+input is missing, stale or invalid (the override is then a stop). The robot side
+stops by itself when overrides stop arriving (the simulated controller's
+``require_override``; a real driver must do the same).
+"""
+
+from __future__ import annotations
+
+import time
+
+from bus import BaseBus
+from bus.messages import JointState, Message, Skeletons
+from kinematics import load_robot_config
+from safety import load_safety_config
+from services.runtime.node import Node, Outputs, ServiceContext
+from services.safety_supervisor.core import SupervisorCore, SupervisorSettings
+
+__all__ = ["SupervisorNode"]
+
+
+class SupervisorNode(Node):
+    """Runs :class:`SupervisorCore` on the bus."""
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        self.settings: SupervisorSettings = ctx.settings
+        self.core = SupervisorCore(
+            load_safety_config(ctx.resolve(self.settings.config)),
+            load_robot_config(ctx.resolve(self.settings.robot)),
+        )
+        self.tick_period_s = 1.0 / self.settings.rate_hz
+        self._out = bus.key("safety/speed_override")
+        self._skeletons = bus.key(self.settings.skeletons_stream)
+        self._joints = bus.key(self.settings.joint_state_stream)
+
+    def inputs(self) -> dict[str, type[Message]]:
+        return {self._skeletons: Skeletons, self._joints: JointState}
+
+    def on_message(self, key: str, msg: Message) -> Outputs:
+        now = time.time_ns()
+        if isinstance(msg, Skeletons):
+            return [(self._out, self.core.on_skeletons(msg, now))]
+        assert isinstance(msg, JointState)
+        return [(self._out, self.core.on_joint_state(msg, now))]
+
+    def on_tick(self, now_ns: int) -> Outputs:
+        return [(self._out, self.core.tick(now_ns))]
+
+    def status(self) -> tuple[str, str]:
+        return self.core.status()

@@ -1,0 +1,218 @@
+"""The safety supervisor service: the core's publish rules, the node's run loop on the
+in-memory bus, and a real cell (router, simulator, supervisor as OS processes over
+zenoh) where a person walking in slows and stops the robot and a killed supervisor
+stops it too."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bus import InMemoryBus, ZenohBus
+from bus.messages import (
+    Heartbeat,
+    JointState,
+    Person,
+    RobotStatus,
+    SkeletonJoint,
+    Skeletons,
+    SpeedOverride,
+)
+from kinematics import load_robot_config
+from safety import load_safety_config
+from services.runtime import ServiceContext
+from services.safety_supervisor import SupervisorCore, SupervisorSettings
+from services.safety_supervisor.node import SupervisorNode
+from sim.people import standing_pose
+
+from .conftest import hricell, wait_until
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+ROBOT = load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml")
+NAMES = tuple(j.name for j in ROBOT.joints)
+T0 = 1_800_000_000_000_000_000
+
+
+def _joints(t: int) -> JointState:
+    return JointState(stamp_ns=t, names=NAMES, position_rad=(0.0, 0.2, -0.1, 0.0, -0.5, 0.0))
+
+
+def _person_at(t: int, x_m: float) -> Skeletons:
+    joints = tuple(
+        SkeletonJoint(name=n, position_m=(float(p[0] + x_m), float(p[1]), float(p[2])))  # type: ignore[arg-type]
+        for n, p in standing_pose().items()
+    )
+    return Skeletons(stamp_ns=t, frame_id="base", people=(Person(track_id=1, joints=joints),))
+
+
+def test_every_input_is_decided_at_once_and_a_silent_input_stops_at_the_next_tick() -> None:
+    core = SupervisorCore(load_safety_config(CONFIGS / "safety.toml"), ROBOT)
+    assert core.tick(T0).stop  # nothing yet: stop
+    ms = 1_000_000
+    core.on_joint_state(_joints(T0), T0)
+    out = core.on_skeletons(_person_at(T0, 4.0), T0 + 1 * ms)
+    assert out.skeletons_stamp_ns == T0 and out.joint_state_stamp_ns == T0
+    # Joint states keep coming, the skeletons stop: stale after 0.1 s, stop at that tick.
+    t = T0
+    while t < T0 + 300 * ms:
+        t += 8 * ms
+        core.on_joint_state(_joints(t), t)
+        tick = core.tick(t + ms)
+        if (t + ms - T0) / 1e9 > 0.1 + 0.01:
+            assert tick.stop and "skeletons stale" in tick.reason
+    status, detail = core.status()
+    assert status == "degraded" and "skeletons stale" in detail
+
+
+def test_node_publishes_per_input_and_at_its_rate(tmp_path: Path) -> None:
+    bus = InMemoryBus("t")
+    ctx = ServiceContext(
+        cell_id="t",
+        instance="safety",
+        kind="safety_supervisor",
+        host="h",
+        settings=SupervisorSettings(config="safety.toml", robot="robots/lrmate200ib_opw.toml"),
+        heartbeat_period_s=0.05,
+        config_dir=CONFIGS,
+    )
+    node = SupervisorNode(ctx, bus)
+    got: list[SpeedOverride] = []
+    bus.subscribe(bus.key("safety/speed_override"), SpeedOverride, lambda _k, m: got.append(m))
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        wait_until(lambda: len(got) >= 10, 5, "ticks")
+        assert all(m.stop for m in got)  # no inputs: stopped
+        silent = threading.Event()
+
+        def sensors() -> None:
+            while not silent.is_set():
+                now = time.time_ns()
+                bus.publish(bus.key("robot/joint_state"), _joints(now))
+                bus.publish(bus.key("human/skeletons"), _person_at(now, 4.0))
+                time.sleep(0.01)
+
+        feeder = threading.Thread(target=sensors, daemon=True)
+        feeder.start()
+        # The stop is held 0.5 s after the inputs are good (hysteresis), then it rises.
+        wait_until(lambda: not got[-1].stop and got[-1].scale > 0, 5, "moving with fresh inputs")
+        silent.set()
+        feeder.join(5)
+        n = len(got)
+        time.sleep(0.3)  # inputs silent
+        assert got[-1].stop and "stale" in got[-1].reason
+        # 0.3 s at 100 Hz, give or take the machine's load.
+        assert len(got) - n >= 10
+    finally:
+        stop.set()
+        thread.join(5)
+
+
+@pytest.mark.timeout(180)
+def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervisor(
+    tmp_path: Path,
+    port: int,
+    write_config: Callable[..., Path],
+    client_bus: Callable[[str, str], ZenohBus],
+) -> None:
+    endpoint = f"tcp/127.0.0.1:{port}"
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "robots" / "arm.toml").write_text(
+        (CONFIGS / "robots/lrmate200ib_opw.toml").read_text()
+    )
+    (tmp_path / "safety.toml").write_text((CONFIGS / "safety.toml").read_text())
+    cfg = write_config(f"""
+        [cell]
+        id = "ss"
+        [launcher]
+        heartbeat_period_s = 0.1
+        [[hosts]]
+        name = "a"
+        services = ["sim", "safety"]
+        [hosts.router]
+        listen = ["{endpoint}"]
+        [services.safety]
+        kind = "safety_supervisor"
+        robot = "robots/arm.toml"
+        skeletons_stream = "sim/truth/skeletons"
+        [services.sim]
+        robot = "robots/arm.toml"
+        [[services.sim.people]]
+        start_xy_m = [3.5, 0.0]
+        end_xy_m = [0.6, 0.0]
+        speed_m_s = 1.0
+        pause_s = 2.0
+        start_s = 1.0
+        [[services.sim.cameras]]
+        name = "tiny"
+        render_rgb = false
+        fps = 30.0
+        depth = {{ width = 80, height = 60, fx = 72.5, fy = 72.5, cx = 39.5, cy = 29.5 }}
+    """)
+    launcher = hricell(
+        "launch",
+        "--config",
+        str(cfg),
+        "--host",
+        "a",
+        "--log-dir",
+        str(tmp_path / "logs"),
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        bus = client_bus("ss", endpoint)
+        pids: dict[str, int] = {}
+        status: list[tuple[float, RobotStatus]] = []
+        overrides: list[SpeedOverride] = []
+        bus.subscribe(
+            bus.key("health/*"),
+            Heartbeat,
+            lambda _k, hb: pids.__setitem__(hb.service, hb.pid),
+        )
+        bus.subscribe(
+            bus.key("robot/status"),
+            RobotStatus,
+            lambda _k, m: status.append((time.monotonic(), m)),
+        )
+        bus.subscribe(
+            bus.key("safety/speed_override"), SpeedOverride, lambda _k, m: overrides.append(m)
+        )
+        wait_until(lambda: {"sim", "safety"} <= set(pids), 60, "sim and supervisor up")
+        # The person walks in (1 m/s from 3.5 m): the robot slows, then stops.
+        wait_until(lambda: any(0 < m.scale < 0.9 for m in overrides), 30, "a slow-down")
+        wait_until(lambda: any(m.stop for m in overrides[-50:]), 30, "a protective stop")
+        wait_until(lambda: status and status[-1][1].speed_scale == 0.0, 10, "the robot stopped")
+        assert all(
+            m.separation_m is None or m.separation_m > 0 for m in overrides
+        )  # never in contact
+        # ... and the person walks back: the robot resumes.
+        wait_until(lambda: any(m.scale > 0.5 for m in overrides[-20:]), 30, "a resume")
+        wait_until(lambda: status[-1][1].speed_scale > 0.2, 10, "the robot moving again")
+        # Kill the supervisor: the controller's watchdog stops the robot on its own.
+        killed_at = time.monotonic()
+        os.kill(pids["safety"], signal.SIGKILL)
+        wait_until(
+            lambda: status[-1][0] > killed_at and status[-1][1].speed_scale == 0.0,
+            5,
+            "the robot stopped after its supervisor died",
+        )
+        stopped_at = next(t for t, m in status if t > killed_at and m.speed_scale == 0.0)
+        # Override timeout 0.1 s, then braking: well within a second.
+        assert stopped_at - killed_at < 1.0, stopped_at - killed_at
+        scales = np.array([m.speed_scale for t, m in status if t > killed_at])
+        assert np.all(np.diff(scales) <= 1e-9)  # it only slowed
+    finally:
+        launcher.send_signal(signal.SIGINT)
+        try:
+            launcher.wait(30)
+        except subprocess.TimeoutExpired:
+            launcher.kill()
