@@ -8,10 +8,18 @@ hricell.
 from __future__ import annotations
 
 from bus.base_bus import BaseBus, RawSample, Subscription
+from bus.calibration_file import read_calibration, write_calibration
 from bus.codec import Codec, all_json_schemas, encoding_for, json_schema, schema_of_encoding
 from bus.config import DEFAULT_ROUTER_ENDPOINT, BusConfig, TlsConfig
 from bus.configfile import convert_config, load_toml, read_toml
-from bus.errors import BusError, ConfigError, DecodeError, HricellError, RecordingError
+from bus.errors import (
+    BusError,
+    CalibrationError,
+    ConfigError,
+    DecodeError,
+    HricellError,
+    RecordingError,
+)
 from bus.keys import PREFIX, STREAMS, StreamSpec, cell_prefix, stream_key, stream_of, validate_name
 from bus.memory_bus import InMemoryBus
 from bus.rejects import RejectCounter
@@ -24,6 +32,7 @@ __all__ = [
     "BaseBus",
     "BusConfig",
     "BusError",
+    "CalibrationError",
     "Codec",
     "ConfigError",
     "DecodeError",
@@ -42,10 +51,12 @@ __all__ = [
     "encoding_for",
     "json_schema",
     "load_toml",
+    "read_calibration",
     "read_toml",
     "schema_of_encoding",
     "stream_key",
     "stream_of",
     "validate_name",
+    "write_calibration",
     "zenoh_config",
 ]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 __all__ = [
     "BusError",
+    "CalibrationError",
     "ConfigError",
     "DecodeError",
     "HricellError",
@@ -67,3 +68,15 @@ class RecordingError(HricellError):
         self.path = path
         self.problem = problem
         super().__init__(f"{path}: {problem}")
+
+
+class CalibrationError(HricellError):
+    """A calibration could not be computed from its input, or a calibration file is bad.
+
+    Args:
+        problem: What is wrong (too few points, degenerate, no board, ``file:field: ...``).
+    """
+
+    def __init__(self, problem: str) -> None:
+        self.problem = problem
+        super().__init__(problem)

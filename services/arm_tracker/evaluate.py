@@ -18,7 +18,8 @@ from numpy.typing import NDArray
 
 from bus.messages import JointState, RawImage, TruthPoints
 from kinematics import ThreePointPose
-from services.arm_tracker.core import ArmTrackerCore, ArmTrackerSettings, TrackerCamera
+from services.arm_tracker.cameras import tracker_camera
+from services.arm_tracker.core import ArmTrackerCore, ArmTrackerSettings
 from services.arm_tracker.markers import MarkerMeasurement, combine_measurements
 from sim.controller import ControllerSettings, RobotEffects
 from sim.engine import CellSim, run
@@ -31,7 +32,6 @@ __all__ = [
     "collect_streams",
     "run_tracker_on_sim",
     "sim_with_cameras",
-    "tracker_camera",
     "tracker_for",
 ]
 
@@ -102,17 +102,6 @@ class TrackerRun:
     def max_step_sigma(self) -> float:
         """The largest step at an occlusion boundary, in sigmas (NaN without one)."""
         return max(self.steps) if self.steps else float("nan")
-
-
-def tracker_camera(cam: CameraSpec, base_T_depth: Array | None = None) -> TrackerCamera:
-    """A tracker camera for ``cam``, calibrated exactly unless ``base_T_depth`` is given."""
-    return TrackerCamera(
-        cam.name,
-        cam.depth,
-        cam.rgb,
-        cam.rgb_from_depth().matrix(),
-        cam.base_T_depth() if base_T_depth is None else base_T_depth,
-    )
 
 
 def tracker_for(sim: CellSim, cams: list[CameraSpec] | CameraSpec) -> ArmTrackerCore:

@@ -14,19 +14,16 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from bus import BaseBus
+from bus import BaseBus, CalibrationError
 from bus.messages import ArmEstimate, JointState, Message, RawImage
 from kinematics import ArmModel, KinematicsError, load_robot_config
 from kinematics.transforms import matrix_to_quaternion_xyzw
+from services.arm_tracker.cameras import CameraCalibration, tracker_camera_from_files
 from services.arm_tracker.core import ArmTrackerCore, ArmTrackerSettings, TrackerEstimate
-from services.arm_tracker.evaluate import tracker_camera
 from services.runtime.node import Node, Outputs, ServiceContext
 from sim.scene import CameraSpec
 
 __all__ = ["ArmTrackerNode", "ArmTrackerServiceSettings"]
-
-#: Frames of one camera whose stamps differ by less than this are a pair.
-PAIR_TOLERANCE_NS = 5_000_000
 
 
 class ArmTrackerServiceSettings(
@@ -39,15 +36,22 @@ class ArmTrackerServiceSettings(
         cameras: The cameras as calibrated: the same tables as the simulator's
             cameras (name, pose or look_from/look_at, intrinsics, rgb_T_depth).
         q_start_rad: Joints to start the IK branch choice from.
+        calibration: Per camera, the files ``hricell calibrate`` wrote (they replace
+            the table's placement and intrinsics).
         tracker: Tracker and EKF settings.
         camera_timeout_s: A camera silent this long makes the service degraded.
+        pair_tolerance_s: A colour and a depth frame of one camera whose stamps differ
+            by less than this are one frame (Kinect v1 registers them; a RealSense
+            without hardware sync stamps each stream on its own).
     """
 
     cameras: tuple[CameraSpec, ...]
     robot: str = "robots/lrmate200ib_opw.toml"
     q_start_rad: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, -1.5707963267948966, 0.0)
+    calibration: tuple[CameraCalibration, ...] = ()
     tracker: ArmTrackerSettings = ArmTrackerSettings()
     camera_timeout_s: float = 1.0
+    pair_tolerance_s: float = 0.017
 
 
 def estimate_message(est: TrackerEstimate, core: ArmTrackerCore) -> ArmEstimate:
@@ -99,9 +103,16 @@ class ArmTrackerNode(Node):
         super().__init__(ctx, bus)
         self.settings: ArmTrackerServiceSettings = ctx.settings
         arm = ArmModel.from_config(load_robot_config(ctx.resolve(self.settings.robot)))
+        files = {f.camera: f for f in self.settings.calibration}
+        unknown = set(files) - {c.name for c in self.settings.cameras}
+        if unknown:
+            raise CalibrationError(f"calibration: no camera called {', '.join(sorted(unknown))}")
         self.core = ArmTrackerCore(
             arm,
-            [tracker_camera(c) for c in self.settings.cameras],
+            [
+                tracker_camera_from_files(c, files.get(c.name), ctx.resolve)
+                for c in self.settings.cameras
+            ],
             np.asarray(self.settings.q_start_rad, dtype=float),
             self.settings.tracker,
         )
@@ -113,6 +124,7 @@ class ArmTrackerNode(Node):
             self._frame_keys[bus.key(f"camera/{c.name}/depth")] = (c.name, "depth")
         self._pending: dict[str, dict[str, RawImage]] = {c.name: {} for c in self.settings.cameras}
         self._last_frame_ns: dict[str, int | None] = {c.name: None for c in self.settings.cameras}
+        self._pair_tolerance_ns = int(self.settings.pair_tolerance_s * 1e9)
         self.published = 0
         self.rejected: dict[str, int] = {}
 
@@ -148,7 +160,7 @@ class ArmTrackerNode(Node):
         pending = self._pending[camera]
         pending[which] = msg
         other = pending.get("depth" if which == "rgb" else "rgb")
-        if other is None or abs(other.stamp_ns - msg.stamp_ns) > PAIR_TOLERANCE_NS:
+        if other is None or abs(other.stamp_ns - msg.stamp_ns) > self._pair_tolerance_ns:
             return ()
         rgb_msg, depth_msg = pending.pop("rgb"), pending.pop("depth")
         self._last_frame_ns[camera] = time.monotonic_ns()

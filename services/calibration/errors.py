@@ -1,19 +1,11 @@
-"""Calibration errors: each names the problem and never hands back a matrix."""
+"""Calibration errors: each names the problem and never hands back a matrix.
+
+The type lives in :mod:`bus.errors` so libraries and other services reading
+calibration files share it.
+"""
 
 from __future__ import annotations
 
-from bus.errors import HricellError
+from bus.errors import CalibrationError
 
 __all__ = ["CalibrationError"]
-
-
-class CalibrationError(HricellError):
-    """A calibration could not be computed from its input.
-
-    Args:
-        problem: What is wrong with the input (too few points, degenerate, no board, ...).
-    """
-
-    def __init__(self, problem: str) -> None:
-        self.problem = problem
-        super().__init__(problem)
