@@ -83,6 +83,9 @@ def test_node_tracks_the_arm_through_its_run_loop(recorded) -> None:  # type: ig
         q_truth = np.array(matrix_to_quaternion_xyzw(tool[:3, :3]))
         assert abs(float(np.dot(m.tool_quaternion_xyzw, q_truth))) > 0.999
         assert len(m.q_covariance_rad2) == 36
+        if m.vision_q_rad:
+            cov = np.array(m.vision_q_covariance_rad2).reshape(6, 6)
+            assert np.linalg.eigvalsh(cov).min() > -1e-12
     assert max(errors) < 0.005
     # Every estimate survives the bus codec unchanged.
     codec = Codec()

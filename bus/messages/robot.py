@@ -52,6 +52,8 @@ class ArmEstimate(Message, frozen=True, kw_only=True):
         vision_q_rad: Joints from closed-form IK on the filtered markers (empty if lost).
         vision_tool_covariance: Pose covariance of that tool pose, 6x6 row-major
             ([x y z rx ry rz], m², rad²).
+        vision_q_covariance_rad2: The vision joints' covariance through the inverse
+            Jacobian, n x n row-major (empty near a singularity).
         markers_seen: Markers measured in this frame.
         markers_lost: Markers whose filter is lost.
         disagreement: A marker of this frame failed the gate against the encoders'
@@ -71,6 +73,7 @@ class ArmEstimate(Message, frozen=True, kw_only=True):
     tool_quaternion_xyzw: tuple[float, float, float, float] | None = None
     vision_q_rad: tuple[float, ...] = ()
     vision_tool_covariance: tuple[float, ...] = ()
+    vision_q_covariance_rad2: tuple[float, ...] = ()
     markers_seen: NonNegInt = 0
     markers_lost: NonNegInt = 0
     disagreement: bool = False
@@ -88,6 +91,10 @@ class ArmEstimate(Message, frozen=True, kw_only=True):
         if self.tool_position_covariance_m2:
             check_len("tool_position_covariance_m2", self.tool_position_covariance_m2, 9, "3x3")
             check_finite("tool_position_covariance_m2", self.tool_position_covariance_m2)
+        nv = len(self.vision_q_rad)
+        if self.vision_q_covariance_rad2:
+            check_len("vision_q_covariance_rad2", self.vision_q_covariance_rad2, nv * nv, "n x n")
+            check_finite("vision_q_covariance_rad2", self.vision_q_covariance_rad2)
         if self.vision_tool_covariance:
             check_len("vision_tool_covariance", self.vision_tool_covariance, 36, "6x6")
             check_finite("vision_tool_covariance", self.vision_tool_covariance)

@@ -54,6 +54,22 @@ class ArmTrackerServiceSettings(
     pair_tolerance_s: float = 0.017
 
 
+#: Beyond this Jacobian condition number the vision joints' covariance is not given.
+MAX_CONDITION = 1e4
+
+
+def _joint_covariance(core: ArmTrackerCore, est: TrackerEstimate) -> tuple[float, ...]:
+    """``J^-1 S J^-T``: the pose covariance carried to the joints (6-joint arms)."""
+    if est.q_rad is None or est.tool_covariance is None or core.arm.dof != 6:
+        return ()
+    jac = core.arm.jacobian(est.q_rad)
+    if np.linalg.cond(jac) > MAX_CONDITION:
+        return ()
+    j_inv = np.linalg.inv(jac)
+    cov = j_inv @ est.tool_covariance @ j_inv.T
+    return tuple((0.5 * (cov + cov.T)).ravel().tolist())
+
+
 def estimate_message(est: TrackerEstimate, core: ArmTrackerCore) -> ArmEstimate:
     """The bus message for one tracker result."""
     fused = est.fused
@@ -69,6 +85,7 @@ def estimate_message(est: TrackerEstimate, core: ArmTrackerCore) -> ArmEstimate:
         "vision_tool_covariance": ()
         if est.tool_covariance is None or est.q_rad is None
         else tuple(est.tool_covariance.ravel().tolist()),
+        "vision_q_covariance_rad2": _joint_covariance(core, est),
     }
     if fused is not None:
         tool = fused.tool_pose
