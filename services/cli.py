@@ -99,6 +99,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_calibrate(sub)
 
+    from services.safety_check.command import add_parser as add_safety_check
+
+    add_safety_check(sub)
+
     p = sub.add_parser("demo", help="run the demo cell and summarise its recording")
     p.add_argument("--config", default="configs/demo.toml")
     p.add_argument("--duration", type=float, default=20.0, help="seconds of cell time")
@@ -259,6 +263,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _cmd_safety_check(args: argparse.Namespace) -> int:
+    from services.safety_check.command import run
+
+    return run(args)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from services.runtime import run_service
 
@@ -277,6 +287,7 @@ _COMMANDS = {
     "bench": _cmd_bench,
     "demo": _cmd_demo,
     "calibrate": _cmd_calibrate,
+    "safety-check": _cmd_safety_check,
 }
 
 
