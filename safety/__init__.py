@@ -23,7 +23,7 @@ from safety.config import (
 from safety.core import SafetyCore, SafetyStatus
 from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
-from safety.pairs import PairsResult, evaluate_pairs
+from safety.pairs import PairsResult, evaluate_pairs, pair_params
 from safety.separation import largest_safe_override, protective_distance_m, protective_terms
 from safety.skeleton_capsules import BodyCapsules, capsules_from_skeletons
 from safety.zones import zone_override
@@ -50,6 +50,7 @@ __all__ = [
     "evaluate_pairs",
     "largest_safe_override",
     "load_safety_config",
+    "pair_params",
     "protective_distance_m",
     "protective_terms",
     "worst_point_speeds_m_per_rad",

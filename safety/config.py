@@ -45,6 +45,10 @@ class SsmConfig(_Strict, frozen=True, kw_only=True):
         human_speed_source: ``tracked`` uses the skeleton velocities (the default
             where a joint has none); ``standard`` always uses the default.
         min_human_speed_m_s: Floor under a tracked human speed toward the robot.
+        human_accel_m_s2: How fast a tracked body part may speed up toward the robot: a
+            tracked speed is raised by this times (the skeleton's age + ``T_r``), since
+            the speed is as old as its frame and the robot stops ``T_r`` later (a hand
+            reaching out speeds up ~5-10 m/s²; 0 trusts the tracked speed as is).
         min_joint_confidence: Joints below this confidence count as unmeasured
             (default speed, worst uncertainty).
         intrusion_distance_m: ``C``: body parts that reach past what the tracker sees.
@@ -62,6 +66,7 @@ class SsmConfig(_Strict, frozen=True, kw_only=True):
     default_human_speed_m_s: NonNeg = 1.6
     human_speed_source: Literal["tracked", "standard"] = "tracked"
     min_human_speed_m_s: NonNeg = 0.0
+    human_accel_m_s2: NonNeg = 0.0
     min_joint_confidence: Fraction = 0.5
     intrusion_distance_m: NonNeg = 0.1
     uncertainty_sigmas: NonNeg = 3.0

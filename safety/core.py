@@ -28,7 +28,7 @@ from safety.braking import BrakingTable
 from safety.config import SafetyConfig, check_safety_config
 from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
-from safety.pairs import PairsResult, evaluate_pairs
+from safety.pairs import PairsResult, evaluate_pairs, pair_params
 from safety.separation import protective_terms
 from safety.skeleton_capsules import BodyCapsules, capsules_from_skeletons
 from safety.zones import zone_override
@@ -82,20 +82,7 @@ class SafetyCore:
         self.arm = ArmGeometry(robot)
         self.braking = BrakingTable.from_points(config.braking)
         self.limiter = OverrideLimiter(config.hysteresis)
-        ssm = config.ssm
-        self._params = np.array(
-            [
-                ssm.reaction_time_s,
-                ssm.max_program_speed_fraction,
-                ssm.default_human_speed_m_s,
-                ssm.min_human_speed_m_s,
-                ssm.intrusion_distance_m,
-                ssm.uncertainty_sigmas,
-                ssm.unknown_position_uncertainty_m,
-                ssm.robot_position_uncertainty_m,
-                config.hysteresis.resume_margin_m,
-            ]
-        )
+        self._params = pair_params(config)
         self._lower = robot.lower() - JOINT_LIMIT_TOLERANCE_RAD
         self._upper = robot.upper() + JOINT_LIMIT_TOLERANCE_RAD
         self._order: dict[tuple[str, ...], tuple[int, ...]] = {}
@@ -256,6 +243,9 @@ class SafetyCore:
         assert robot is not None and body is not None  # no faults
         cfg = self.config
         margin = cfg.hysteresis.resume_margin_m
+        if self._skeleton_stamp_ns is not None:
+            age_s = max(now_ns - self._skeleton_stamp_ns, 0) / 1e9
+            self._params[9] = cfg.ssm.human_accel_m_s2 * (age_s + cfg.ssm.reaction_time_s)
         if len(body) == 0:
             value = self.limiter.update(now_ns, 1.0, 1.0, stop=False)
             self.status = SafetyStatus(faults=(), target=1.0, pairs=None)

@@ -13,7 +13,9 @@ Per pair (robot capsule closest point ``c_r``, body capsule closest point ``c_h`
   stopping distance, as joints brake on their own); both ``v_ref`` if the joint state
   has no velocities;
 - human speed toward the robot: the larger of ``-w . u`` over the capsule's two joints,
-  at least ``min_human_speed_m_s``; a joint without a measured velocity gives
+  plus ``human_accel_m_s2 (age + T_r)`` (the speed is as old as its frame, and the
+  robot stops ``T_r`` later), at least ``min_human_speed_m_s``; a joint without a
+  measured velocity gives
   ``default_human_speed_m_s``;
 - ``Z_d``: the larger over the two joints of ``k sqrt(u^T Sigma u)``, or
   ``unknown_position_uncertainty_m`` without a covariance.
@@ -32,9 +34,10 @@ from numba import njit
 from numpy.typing import NDArray
 
 from kinematics.capsules import _segments_kernel
+from safety.config import SafetyConfig
 from safety.separation import solve_override, sp_total
 
-__all__ = ["PairsResult", "evaluate_pairs"]
+__all__ = ["N_PARAMS", "PairsResult", "evaluate_pairs", "pair_params"]
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -100,7 +103,8 @@ def _pair_params(
     for end in range(2):
         jj = ja[j] if end == 0 else jb[j]
         if jvel_known[jj]:
-            v_h = max(v_h, -(jvel[jj, 0] * u0 + jvel[jj, 1] * u1 + jvel[jj, 2] * u2))
+            toward = -(jvel[jj, 0] * u0 + jvel[jj, 1] * u1 + jvel[jj, 2] * u2)
+            v_h = max(v_h, toward + params[9])
         else:
             v_h = max(v_h, v_h_default)
         if jcov_known[jj]:
@@ -169,7 +173,7 @@ def _pairs_kernel(
     for jj in range(jvel.shape[0]):
         if jvel_known[jj]:
             speed = math.sqrt(jvel[jj, 0] ** 2 + jvel[jj, 1] ** 2 + jvel[jj, 2] ** 2)
-            v_h_max = max(v_h_max, speed)
+            v_h_max = max(v_h_max, speed + params[9])
         else:
             v_h_max = max(v_h_max, params[2])
         if jcov_known[jj]:
@@ -314,6 +318,30 @@ class PairsResult:
     robot_measured_speed_bound_m_s: float
 
 
+#: Length of the kernel's parameter array (:func:`pair_params`).
+N_PARAMS = 10
+
+
+def pair_params(config: SafetyConfig) -> Array:
+    """The kernel's parameters from a safety config, the speed margin at 0 (the core sets
+    it each cycle from the skeleton's age)."""
+    ssm = config.ssm
+    return np.array(
+        [
+            ssm.reaction_time_s,
+            ssm.max_program_speed_fraction,
+            ssm.default_human_speed_m_s,
+            ssm.min_human_speed_m_s,
+            ssm.intrusion_distance_m,
+            ssm.uncertainty_sigmas,
+            ssm.unknown_position_uncertainty_m,
+            ssm.robot_position_uncertainty_m,
+            config.hysteresis.resume_margin_m,
+            0.0,
+        ]
+    )
+
+
 def evaluate_pairs(
     arm_p0: Array,
     arm_p1: Array,
@@ -360,7 +388,7 @@ def evaluate_pairs(
         joint_covariance_m2: Per joint covariance (J, 3, 3), m².
         joint_covariance_known: Per joint, the covariance is usable (J,).
         params: ``[T_r s, f, v_h default m/s, v_h min m/s, C m, k, Z_d unknown m,
-            Z_r m, resume margin m]``.
+            Z_r m, resume margin m, tracked human speed margin m/s]``.
         phis: Braking table speed fractions.
         times_s: Braking table stopping times, s.
         dists_m: Braking table stopping distances, m.
@@ -368,6 +396,11 @@ def evaluate_pairs(
     Returns:
         The minimum separation, the limiting override and its pair.
     """
+    if params.shape != (N_PARAMS,):
+        # The compiled kernel does not check bounds: a short array would be read past.
+        raise ValueError(
+            f"params has shape {params.shape}, expected ({N_PARAMS},): see pair_params"
+        )
     out_f = np.zeros(9)
     out_i = np.zeros(4, dtype=np.int64)
     known = qd_rad_s is not None

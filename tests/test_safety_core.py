@@ -236,3 +236,19 @@ def test_core_target_never_rises_when_a_person_moves_faster_toward_the_robot(
 
 def test_the_default_config_is_consistent() -> None:
     SafetyCore(SafetyConfig(), ROBOT)  # defaults pass the cross-field checks
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(1.0, 3.0), st.floats(-1.0, -0.05), st.integers(0, 90))
+def test_an_older_skeleton_never_allows_more_speed(x_m: float, vx_m_s: float, age_ms: int) -> None:
+    # The tracked speed is raised by human_accel_m_s2 x (age + T_r): the same person seen
+    # in an older frame may have sped up since, so the target can only fall with age.
+    assert CONFIG.ssm.human_accel_m_s2 > 0
+
+    def target(age: int) -> float:
+        core = SafetyCore(CONFIG, ROBOT)
+        t = T0 + age * MS
+        core.step(t, skeletons=skeletons(T0, person(x_m, vx_m_s)), joint_state=joints(t))
+        return core.status.target
+
+    assert target(age_ms + 5) <= target(age_ms) + 1e-12

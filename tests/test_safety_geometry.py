@@ -19,6 +19,7 @@ from safety import (
     capsules_from_skeletons,
     evaluate_pairs,
     largest_safe_override,
+    pair_params,
 )
 from sim.people import standing_pose
 
@@ -142,19 +143,7 @@ def test_pruned_pairs_pass_equals_brute_force(seed: int) -> None:
         Skeletons(stamp_ns=1, frame_id="base", people=people), config.ssm
     )
     ssm = config.ssm
-    params = np.array(
-        [
-            ssm.reaction_time_s,
-            ssm.max_program_speed_fraction,
-            ssm.default_human_speed_m_s,
-            ssm.min_human_speed_m_s,
-            ssm.intrusion_distance_m,
-            ssm.uncertainty_sigmas,
-            ssm.unknown_position_uncertainty_m,
-            ssm.robot_position_uncertainty_m,
-            0.05,
-        ]
-    )
+    params = pair_params(config)
     res = evaluate_pairs(
         placed.p0, placed.p1, placed.radius, placed.moved_by, placed.axis_origin, placed.axis,
         geom.velocity_limits_rad_s, qd, float(np.max(np.abs(qd) / geom.velocity_limits_rad_s)),

@@ -70,6 +70,7 @@ from safety import (
     SafetyCore,
     capsules_from_skeletons,
     evaluate_pairs,
+    pair_params,
 )
 from safety.skeleton_capsules import BodyCapsules
 from services.safety_check.streams import SkeletonStream
@@ -184,21 +185,7 @@ class Checker:
         self.config = config
         self.arm = ArmGeometry(robot)
         self.braking = BrakingTable.from_points(config.braking)
-        ssm = config.ssm
-        # The order evaluate_pairs documents (the core builds the same array).
-        self.params = np.array(
-            [
-                ssm.reaction_time_s,
-                ssm.max_program_speed_fraction,
-                ssm.default_human_speed_m_s,
-                ssm.min_human_speed_m_s,
-                ssm.intrusion_distance_m,
-                ssm.uncertainty_sigmas,
-                ssm.unknown_position_uncertainty_m,
-                ssm.robot_position_uncertainty_m,
-                config.hysteresis.resume_margin_m,
-            ]
-        )
+        self.params = pair_params(config)
 
     def pairs(
         self,
