@@ -14,12 +14,15 @@ from bus.messages import (
     ArmEstimate,
     BenchPing,
     CameraInfo,
+    CommandResult,
     CompressedImage,
+    DriverCommand,
     HealthSummary,
     Heartbeat,
     JointState,
     Message,
     RawImage,
+    RobotCommand,
     RobotStatus,
     Skeletons,
     SpeedOverride,
@@ -94,6 +97,14 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("sim/truth/joint_state", JointState, "data", "true link angles (simulator)"),
     StreamSpec("sim/truth/markers", TruthPoints, "data", "true marker positions (simulator)"),
     StreamSpec("sim/truth/skeletons", Skeletons, "data", "true skeleton joints (simulator)"),
+    StreamSpec("commands/{sender}", RobotCommand, "interactive", "an application's robot commands"),
+    StreamSpec(
+        "commands/{sender}/result", CommandResult, "interactive", "what became of its commands"
+    ),
+    StreamSpec("robot/command", RobotCommand, "interactive", "validated commands, by priority"),
+    StreamSpec("robot/result", CommandResult, "interactive", "the software robot's results"),
+    StreamSpec("robot/driver/command", DriverCommand, "interactive", "moves to the sim controller"),
+    StreamSpec("robot/driver/override", SpeedOverride, "real_time", "override the robot applies"),
     StreamSpec("bench/{name}", BenchPing, "real_time", "benchmark pings (hricell bench bus)"),
 )
 

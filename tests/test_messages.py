@@ -15,13 +15,16 @@ from bus.messages import (
     ArmEstimate,
     BenchPing,
     CameraInfo,
+    CommandResult,
     CompressedImage,
+    DriverCommand,
     FoxgloveTime,
     HealthSummary,
     Heartbeat,
     JointState,
     Person,
     RawImage,
+    RobotCommand,
     RobotStatus,
     ServiceHealth,
     SkeletonJoint,
@@ -94,6 +97,22 @@ def _examples() -> list[msgspec.Struct]:
             tool_position_m=(0.5, 0.0, 0.4),
             tool_quaternion_xyzw=(0.0, 0.0, 0.0, 1.0),
             markers_seen=3,
+        ),
+        RobotCommand(
+            stamp_ns=stamp,
+            request_id="m1",
+            sender="program",
+            kind="move_pose",
+            position_m=(0.4, 0.1, 0.3),
+            quaternion_xyzw=(1.0, 0.0, 0.0, 0.0),
+            speed_fraction=0.5,
+            tag="approach",
+        ),
+        CommandResult(
+            stamp_ns=stamp, request_id="m1", sender="program", status="rejected", reason="why"
+        ),
+        DriverCommand(
+            stamp_ns=stamp, action="move", request_id="1:m1", goal_rad=(0.1, 0.2), tag="t"
         ),
     ]
 

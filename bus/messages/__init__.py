@@ -5,6 +5,12 @@ from __future__ import annotations
 from bus.messages.base import FoxgloveTime, Message, Vec3, check_finite, check_len
 from bus.messages.bench import BenchPing
 from bus.messages.camera import IMAGE_ENCODINGS, CameraInfo, CompressedImage, RawImage
+from bus.messages.command import (
+    COMMAND_KINDS,
+    CommandResult,
+    DriverCommand,
+    RobotCommand,
+)
 from bus.messages.health import HealthSummary, Heartbeat, ServiceHealth
 from bus.messages.human import JOINT_NAMES, JointName, Person, SkeletonJoint, Skeletons
 from bus.messages.robot import ArmEstimate, JointState
@@ -13,12 +19,15 @@ from bus.messages.sim import RobotStatus, TruthPoints
 
 __all__ = [
     "ALL_MESSAGES",
+    "COMMAND_KINDS",
     "IMAGE_ENCODINGS",
     "JOINT_NAMES",
     "ArmEstimate",
     "BenchPing",
     "CameraInfo",
+    "CommandResult",
     "CompressedImage",
+    "DriverCommand",
     "FoxgloveTime",
     "HealthSummary",
     "Heartbeat",
@@ -29,6 +38,7 @@ __all__ = [
     "Person",
     "ProtectiveTerms",
     "RawImage",
+    "RobotCommand",
     "RobotStatus",
     "ServiceHealth",
     "SkeletonJoint",
@@ -57,6 +67,9 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         TruthPoints,
         RobotStatus,
         ArmEstimate,
+        RobotCommand,
+        CommandResult,
+        DriverCommand,
     )
 }
 

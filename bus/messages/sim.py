@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
-from bus.messages.base import Message, Unit, Vec3, check_finite
+from bus.messages.base import Message, NonNegInt, Unit, Vec3, check_finite
 
 __all__ = ["RobotStatus", "TruthPoints"]
 
@@ -34,6 +34,10 @@ class RobotStatus(Message, frozen=True, kw_only=True):
         moving: A move is in progress and the scale is above zero.
         protective_stop: A protective stop is requested.
         task: What the current move is for (e.g. ``pick part_1``).
+        request_id: Id of the move in progress ("" if none; bus-commanded moves).
+        done_id: Id of the latest move that reached its goal.
+        paused: The controller holds on its path (a pause command).
+        queued: Moves waiting behind the one in progress.
     """
 
     SCHEMA: ClassVar[str] = "hricell.RobotStatus"
@@ -42,3 +46,7 @@ class RobotStatus(Message, frozen=True, kw_only=True):
     moving: bool
     protective_stop: bool
     task: str = ""
+    request_id: str = ""
+    done_id: str = ""
+    paused: bool = False
+    queued: NonNegInt = 0
