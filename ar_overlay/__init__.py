@@ -1,6 +1,22 @@
 """AR overlay core: virtual parts placed by gesture, collision checks, drawing.
 
-Lands with the AR issue; the ar_overlay service will wrap it.
+Pure and I/O-free; the ``ar_overlay`` service wraps it (docs/ar-overlay.md).
 """
 
-__all__: list[str] = []
+from ar_overlay.config import ArSettings, FixedBox, PartSpec, TargetPose
+from ar_overlay.geometry import Box, box_box_overlap, box_capsule_distance, point_box_distance
+from ar_overlay.session import ArSession, PartEvent, VirtualPart
+
+__all__ = [
+    "ArSession",
+    "ArSettings",
+    "Box",
+    "FixedBox",
+    "PartEvent",
+    "PartSpec",
+    "TargetPose",
+    "VirtualPart",
+    "box_box_overlap",
+    "box_capsule_distance",
+    "point_box_distance",
+]
