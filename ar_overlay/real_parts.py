@@ -1,0 +1,140 @@
+"""Real parts on the table, from one depth camera (seed 002 section 6.1).
+
+The depth image is back-projected into the base frame; the points over the table's
+top (higher than ``min_height_m``, lower than ``max_height_m``) and not inside the
+robot's capsules are the parts' tops and sides. They are grouped by connected
+components of the corresponding pixels (so two parts a few centimetres apart stay
+two), and each group with enough points is a part: its top face is the points
+within ``top_band_m`` of the group's highest; its centre is the top face's centroid
+moved down by half the measured height; its yaw is the minimum-area rectangle of
+the top face (so 0-90°, a box's symmetry); its footprint that rectangle's sides.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ar_overlay.config import FixedBox
+from sim.pinhole import Intrinsics, pixel_rays
+
+__all__ = ["RealPart", "RealPartDetector"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RealPart:
+    """A part found on the table.
+
+    Attributes:
+        position_m: Centre, base frame.
+        yaw_rad: Turn about z, in [0, pi/2) (a box looks the same turned by 90°).
+        size_m: Footprint (x, y along its yaw) and height, metres.
+        points: Points seen on it.
+    """
+
+    position_m: Array
+    yaw_rad: float
+    size_m: Array
+    points: int
+
+
+class RealPartDetector:
+    """Finds parts on a table in one depth camera's frames.
+
+    Args:
+        k_depth: Depth camera intrinsics.
+        base_T_depth: Its pose in the base frame.
+        table: The table's box.
+        min_height_m: Lowest point over the table top that counts (noise, the table's
+            own depth noise).
+        max_height_m: Highest (a hand or the gripper above the table is no part).
+        min_points: Smallest group taken for a part.
+        top_band_m: Depth of the top face's band.
+    """
+
+    def __init__(
+        self,
+        k_depth: Intrinsics,
+        base_T_depth: Array,
+        table: FixedBox,
+        min_height_m: float = 0.012,
+        max_height_m: float = 0.15,
+        min_points: int = 30,
+        top_band_m: float = 0.008,
+    ) -> None:
+        rays = pixel_rays(k_depth)
+        self.rays_z1 = rays / rays[..., 2:3]
+        self.base_T_depth = base_T_depth
+        self.table = table
+        self.top_z = table.center_m[2] + table.size_m[2] / 2
+        self.min_h, self.max_h = min_height_m, max_height_m
+        self.min_points = min_points
+        self.top_band = top_band_m
+        c, s = np.cos(table.yaw_rad), np.sin(table.yaw_rad)
+        self._table_R = np.array([[c, -s], [s, c]])
+
+    def detect(
+        self,
+        depth_m: Array,
+        robot_p0: Array | None = None,
+        robot_p1: Array | None = None,
+        robot_radius: Array | None = None,
+    ) -> list[RealPart]:
+        """The parts in one depth frame (metres, 0 = no data), robot capsules excluded."""
+        valid = depth_m > 0
+        pts = self.rays_z1 * depth_m[..., None]
+        r, t = self.base_T_depth[:3, :3], self.base_T_depth[:3, 3]
+        base = pts @ r.T + t
+        h = base[..., 2] - self.top_z
+        local = (base[..., :2] - np.asarray(self.table.center_m[:2])) @ self._table_R
+        half = np.asarray(self.table.size_m[:2]) / 2
+        on = valid & (h > self.min_h) & (h < self.max_h)
+        on &= (np.abs(local[..., 0]) < half[0]) & (np.abs(local[..., 1]) < half[1])
+        if robot_p0 is not None and robot_p1 is not None and robot_radius is not None:
+            on &= ~_inside_capsules(base, on, robot_p0, robot_p1, robot_radius + 0.01)
+        n, labels = cv2.connectedComponents(on.astype(np.uint8), connectivity=8)
+        parts = []
+        for k in range(1, n):
+            group = base[labels == k]
+            if len(group) < self.min_points:
+                continue
+            top = group[:, 2].max()
+            face = group[group[:, 2] > top - self.top_band]
+            if len(face) < max(8, self.min_points // 4):
+                continue
+            _, (side_a, side_b), angle = cv2.minAreaRect(face[:, :2].astype(np.float32))
+            yaw = np.radians(angle) % (np.pi / 2)
+            height = float(np.median(face[:, 2])) - self.top_z
+            centre = np.array([float(np.mean(face[:, 0])), float(np.mean(face[:, 1]))])
+            parts.append(
+                RealPart(
+                    np.array([centre[0], centre[1], self.top_z + height / 2]),
+                    float(yaw),
+                    np.array([side_a, side_b, height]),
+                    len(group),
+                )
+            )
+        return parts
+
+
+def _inside_capsules(
+    base: Array, mask: NDArray[np.bool_], p0: Array, p1: Array, radius: Array
+) -> NDArray[np.bool_]:
+    """Which masked points lie inside any capsule."""
+    out = np.zeros(mask.shape, dtype=bool)
+    idx = np.nonzero(mask)
+    pts = base[idx]
+    inside = np.zeros(len(pts), dtype=bool)
+    for a, b, rad in zip(p0, p1, radius, strict=True):
+        ab = b - a
+        denom = float(ab @ ab)
+        s = np.clip(((pts - a) @ ab) / denom, 0, 1) if denom > 0 else np.zeros(len(pts))
+        d = np.linalg.norm(pts - (a + s[:, None] * ab), axis=1)
+        inside |= d < rad
+    out[idx] = inside
+    return out
