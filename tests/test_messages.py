@@ -19,6 +19,7 @@ from bus.messages import (
     CompressedImage,
     DriverCommand,
     FoxgloveTime,
+    GestureEvent,
     HealthSummary,
     Heartbeat,
     JointState,
@@ -81,6 +82,15 @@ def _examples() -> list[msgspec.Struct]:
             people=(
                 Person(track_id=1, joints=(SkeletonJoint(name="head", position_m=(1, 2, 3)),)),
             ),
+        ),
+        GestureEvent(
+            stamp_ns=stamp,
+            frame_id="base",
+            track_id=1,
+            gesture="take",
+            hand="right",
+            position_m=(1.0, 0.2, 1.1),
+            elbow_angle_deg=88.0,
         ),
         BenchPing(stamp_ns=stamp, seq=1, payload=b"\x00\x01"),
         TruthPoints(stamp_ns=stamp, frame_id="base", names=("m1",), positions_m=((0.1, 0.2, 0.3),)),

@@ -12,7 +12,14 @@ from bus.messages.command import (
     RobotCommand,
 )
 from bus.messages.health import HealthSummary, Heartbeat, ServiceHealth
-from bus.messages.human import JOINT_NAMES, JointName, Person, SkeletonJoint, Skeletons
+from bus.messages.human import (
+    JOINT_NAMES,
+    GestureEvent,
+    JointName,
+    Person,
+    SkeletonJoint,
+    Skeletons,
+)
 from bus.messages.robot import ArmEstimate, JointState
 from bus.messages.safety import LimitingPair, ProtectiveTerms, SpeedOverride
 from bus.messages.sim import RobotStatus, TruthPoints
@@ -29,6 +36,7 @@ __all__ = [
     "CompressedImage",
     "DriverCommand",
     "FoxgloveTime",
+    "GestureEvent",
     "HealthSummary",
     "Heartbeat",
     "JointName",
@@ -63,6 +71,7 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         CompressedImage,
         CameraInfo,
         Skeletons,
+        GestureEvent,
         BenchPing,
         TruthPoints,
         RobotStatus,

@@ -8,7 +8,7 @@ import msgspec
 
 from bus.messages.base import Message, NonNegInt, Unit, Vec3, check_finite
 
-__all__ = ["JOINT_NAMES", "JointName", "Person", "SkeletonJoint", "Skeletons"]
+__all__ = ["JOINT_NAMES", "GestureEvent", "JointName", "Person", "SkeletonJoint", "Skeletons"]
 
 #: Joint names follow the Kinect SDK (v2 JointType), in snake case.
 #: Kinect v1 and NITE joints map onto this set (HipCenter -> spine_base,
@@ -100,3 +100,27 @@ class Skeletons(Message, frozen=True, kw_only=True):
 
     people: tuple[Person, ...]
     source: str = ""
+
+
+class GestureEvent(Message, frozen=True, kw_only=True):
+    """A take or place gesture (``human/gestures``, seed 002 section 5).
+
+    Attributes:
+        track_id: The person (their ``human/skeletons`` track id).
+        gesture: ``take`` (upper arm and forearm at about 90 deg, held) or ``place``
+            (the arm stretched out, held).
+        hand: Which arm made it.
+        position_m: The hand's position in the message's frame, metres.
+        elbow_angle_deg: The angle between upper arm and forearm when it fired.
+    """
+
+    SCHEMA: ClassVar[str] = "hricell.GestureEvent"
+
+    track_id: NonNegInt
+    gesture: Literal["take", "place"]
+    hand: Literal["left", "right"]
+    position_m: Vec3
+    elbow_angle_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        check_finite("position_m", self.position_m)
