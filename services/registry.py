@@ -96,6 +96,12 @@ KINDS: dict[str, Kind] = {
             "services.skeleton_player.node:SkeletonPlayerNode",
             "publishes a recorded Kinect skeleton stream as human/skeletons",
         ),
+        Kind(
+            "skeleton",
+            "services.skeleton.node:SkeletonServiceSettings",
+            "services.skeleton.node:SkeletonNode",
+            "tracks people's skeletons from depth; publishes human/skeletons and human/gestures",
+        ),
     )
 }
 

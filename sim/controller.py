@@ -73,11 +73,13 @@ class Move:
         goal_rad: Target joints.
         speed_fraction: Fraction of the joint velocity limits to use (0, 1].
         tag: Free text carried to the state (e.g. ``pick part 2``).
+        request_id: Id carried to the state (moves commanded over the bus).
     """
 
     goal_rad: Array
     speed_fraction: float = 1.0
     tag: str = ""
+    request_id: str = ""
 
 
 @dataclass
@@ -95,6 +97,9 @@ class ControllerState:
     protective_stop: bool
     moving: bool
     tag: str
+    request_id: str = ""
+    done_id: str = ""
+    paused: bool = False
 
 
 @dataclass
@@ -106,6 +111,7 @@ class _Profile:
     v_peak: float  # path units per second of trajectory time
     a: float
     tag: str
+    request_id: str = ""
 
     def at(self, tau: float) -> tuple[float, float]:
         """Path position and velocity (per trajectory second) at trajectory time tau."""
@@ -174,6 +180,9 @@ class RobotController:
         self._brake_rate = 0.0
         self.last_ns: int | None = None
         self.brake_decel = self.amax * self.settings.brake_decel_factor
+        self.paused = False
+        self._cancelling = False
+        self.done_id = ""
 
     # --- inputs -----------------------------------------------------------------------
     def command(self, move: Move) -> None:
@@ -181,6 +190,21 @@ class RobotController:
         if not 0.0 < move.speed_fraction <= 1.0:
             raise ValueError(f"speed_fraction = {move.speed_fraction}, must be in (0, 1]")
         self.queue.append(move)
+
+    def pause(self) -> None:
+        """Hold on the path: slow to a halt within the limits, keep the move."""
+        self.paused = True
+
+    def resume(self) -> None:
+        """Go on after :meth:`pause`."""
+        self.paused = False
+
+    def cancel(self) -> None:
+        """Drop every queued move; slow the move in progress to a halt, then drop it.
+        Moves commanded after this call run next, from where the arm stopped."""
+        self.queue.clear()
+        if self.profile is not None:
+            self._cancelling = True
 
     def set_override(self, scale: float, stop: bool, stamp_ns: int) -> None:
         """The latest speed override (from the safety supervisor)."""
@@ -200,6 +224,8 @@ class RobotController:
 
     # --- dynamics ---------------------------------------------------------------------
     def _target_scale(self, now_ns: int) -> float:
+        if self.paused or self._cancelling:
+            return 0.0
         if self.settings.require_override:
             fresh = (
                 self.override_stamp_ns is not None
@@ -218,6 +244,9 @@ class RobotController:
         """Advance to ``now_ns`` and report the state."""
         dt = 0.0 if self.last_ns is None else max(0.0, (now_ns - self.last_ns) / 1e9)
         self.last_ns = now_ns
+        if self._cancelling and (self.profile is None or self.s <= 0.0):
+            self.profile = None
+            self._cancelling = False
         if self.profile is None and self.queue:
             mv = self.queue.popleft()
             self.profile = _profile(
@@ -228,6 +257,7 @@ class RobotController:
                 mv.speed_fraction,
                 mv.tag,
             )
+            self.profile.request_id = mv.request_id
             self.tau = 0.0
         stopping = self.stop_requested
         if stopping and self._stop_since_ns is not None:
@@ -246,16 +276,19 @@ class RobotController:
             sigma, dsigma = self.profile.at(self.tau)
             self.q_cmd = self.profile.start + sigma * self.profile.delta
             self.qd_cmd = self.profile.delta * dsigma * self.s
-            tag = self.profile.tag
+            tag, request_id = self.profile.tag, self.profile.request_id
             if self.tau >= self.profile.t_total:
                 self.q_cmd = self.profile.start + self.profile.delta
                 self.qd_cmd = np.zeros_like(self.q_cmd)
                 self.profile = None
+                if not self._cancelling:
+                    self.done_id = request_id
+                self._cancelling = False
         else:
             self.qd_cmd = np.zeros_like(self.q_cmd)
-            tag = ""
+            tag, request_id = "", ""
         self._apply_effects(dt)
-        return self._state(now_ns, tag)
+        return self._state(now_ns, tag, request_id)
 
     def _scale_rates(self) -> tuple[float, float]:
         """Fastest rise and fall of ``s`` (1/s) that keep joint accelerations within the
@@ -320,7 +353,7 @@ class RobotController:
         res = self.effects.encoder_resolution_rad
         return np.round(self.q_motor / res) * res if res > 0 else self.q_motor.copy()
 
-    def _state(self, now_ns: int, tag: str) -> ControllerState:
+    def _state(self, now_ns: int, tag: str, request_id: str = "") -> ControllerState:
         moving = self.profile is not None and self.s > 0.0
         return ControllerState(
             stamp_ns=now_ns,
@@ -334,6 +367,9 @@ class RobotController:
             protective_stop=self.stop_requested,
             moving=moving,
             tag=tag,
+            request_id=request_id,
+            done_id=self.done_id,
+            paused=self.paused,
         )
 
     @property

@@ -21,6 +21,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from bus.messages import (
+    DriverCommand,
     JointState,
     Message,
     Person,
@@ -162,7 +163,11 @@ class CellSim:
         self.render_s = 0.0
         self.frames_rendered = 0
         self.frames_skipped = 0
-        self.cycle_moves: list[Move] = self._pick_and_place_moves() if settings.cycle else []
+        self.cycle_moves: list[Move] = (
+            self._pick_and_place_moves()
+            if settings.cycle and settings.command_source == "cycle"
+            else []
+        )
         self._cycle_index = 0
         self._last_tag = ""
 
@@ -238,6 +243,34 @@ class CellSim:
         """Feed the safety supervisor's override to the controller."""
         self.controller.set_override(scale, stop, stamp_ns)
 
+    def command(self, cmd: DriverCommand) -> None:
+        """A command for the controller (``command_source = "bus"``: the software robot's
+        ``robot/driver/command``): queue a move, pause, resume or cancel.
+
+        Raises:
+            ValueError: A move whose goal does not have one angle per joint.
+        """
+        c = self.controller
+        if cmd.action == "move":
+            if len(cmd.goal_rad) != self.arm.dof:
+                raise ValueError(
+                    f"goal_rad has {len(cmd.goal_rad)} values, the robot has {self.arm.dof} joints"
+                )
+            c.command(
+                Move(
+                    goal_rad=np.asarray(cmd.goal_rad, dtype=float),
+                    speed_fraction=cmd.speed_fraction,
+                    tag=cmd.tag,
+                    request_id=cmd.request_id,
+                )
+            )
+        elif cmd.action == "pause":
+            c.pause()
+        elif cmd.action == "resume":
+            c.resume()
+        else:
+            c.cancel()
+
     # --- stepping ---------------------------------------------------------------------
     def _emit(self, publish_ns: int, stream: str, msg: Message) -> None:
         heapq.heappush(self._pending, SimOutput(publish_ns, next(self._seq), stream, msg))
@@ -287,6 +320,10 @@ class CellSim:
                 moving=state.moving,
                 protective_stop=state.protective_stop,
                 task=state.tag,
+                request_id=state.request_id,
+                done_id=state.done_id,
+                paused=state.paused,
+                queued=len(c.queue),
             ),
         )
 

@@ -217,7 +217,13 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
         parts: Real parts on the table (picked by the cycle).
         fixture: Where the cycle places the parts.
         room_half_size_m: Half size of the square room around the robot.
-        cycle: Run the pick-and-place cycle.
+        cycle: Run the pick-and-place cycle (with ``command_source = "cycle"``).
+        command_source: Where the controller's moves come from: ``cycle`` (the
+            built-in pick-and-place cycle, if ``cycle``) or ``bus`` (the software
+            robot's ``robot/driver/command``; no cycle runs).
+        override_stream: Where the controller's speed override comes from: the
+            supervisor's ``safety/speed_override``, or ``robot/driver/override`` in a
+            cell where the software robot applies it.
         tool_targets: What the tool carries for the cameras: the robot config's
             coloured ``colour_markers`` and/or its ``aruco_plate``.
     """
@@ -240,6 +246,8 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
     )
     room_half_size_m: Annotated[float, msgspec.Meta(gt=1.0)] = 5.0
     cycle: bool = True
+    command_source: Literal["cycle", "bus"] = "cycle"
+    override_stream: str = "safety/speed_override"
     tool_targets: tuple[Literal["colour_markers", "aruco_plate"], ...] = ("colour_markers",)
 
 

@@ -1,6 +1,9 @@
 """Simulator node: runs the cell simulator in real time and publishes every stream.
 
-Inputs: ``safety/speed_override`` (fed to the simulated controller). Outputs:
+Inputs: the speed override from ``override_stream`` (``safety/speed_override``, or
+the software robot's ``robot/driver/override``), fed to the simulated controller,
+and with ``command_source = "bus"`` the software robot's ``robot/driver/command``
+(moves and controls, applied in order between two simulation steps). Outputs:
 camera streams, joint states, robot status and the ground-truth twins
 (``sim/truth/*``), each stamped with its sensor's clock and published when the
 simulated sensor would deliver it.
@@ -8,11 +11,12 @@ simulated sensor would deliver it.
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 
 from bus import BaseBus
-from bus.messages import SpeedOverride
+from bus.messages import DriverCommand, SpeedOverride
 from services.runtime.node import HeartbeatSource, Node, ServiceContext
 from sim.engine import CellSim
 from sim.scene import SimSettings
@@ -34,18 +38,31 @@ class SimNode(Node):
         self.sim = CellSim(self.settings, ctx.config_dir, start_ns=time.time_ns())
         self.published = 0
         self.behind_s = 0.0
+        self.commands: queue.SimpleQueue[DriverCommand] = queue.SimpleQueue()
+        self.bad_commands = 0
 
     def run(self, stop: threading.Event) -> None:
         heart = HeartbeatSource(self.ctx, self.bus, None)
         self.bus.wait_connected(timeout_s=5.0)  # so the first messages are routed
-        sub = self.bus.subscribe(
-            self.bus.key("safety/speed_override"),
-            SpeedOverride,
-            lambda _k, m: self.sim.set_override(m.scale, m.stop, m.stamp_ns),
-        )
+        subs = [
+            self.bus.subscribe(
+                self.bus.key(self.settings.override_stream),
+                SpeedOverride,
+                lambda _k, m: self.sim.set_override(m.scale, m.stop, m.stamp_ns),
+            )
+        ]
+        if self.settings.command_source == "bus":
+            subs.append(
+                self.bus.subscribe(
+                    self.bus.key("robot/driver/command"),
+                    DriverCommand,
+                    lambda _k, m: self.commands.put(m),
+                )
+            )
         keys: dict[str, str] = {}
         try:
             while not stop.is_set():
+                self._apply_commands()
                 now = time.time_ns()
                 for out in self.sim.advance(now, max_frame_lag_ns=MAX_FRAME_LAG_NS):
                     key = keys.get(out.stream)
@@ -60,10 +77,26 @@ class SimNode(Node):
                         "degraded",
                         f"simulation {self.behind_s:.2f} s behind real time",
                     )
+                elif self.bad_commands:
+                    detail = f"{self.bad_commands} driver commands refused"
                 elif self.sim.frames_skipped:
                     detail = f"{self.sim.frames_skipped} camera frames skipped to keep real time"
                 heart.maybe_beat(status, detail)
                 stop.wait(STEP_S)
         finally:
-            sub.close()
+            for sub in subs:
+                sub.close()
             heart.beat("stopping", "")
+
+    def _apply_commands(self) -> None:
+        """Hand the queued driver commands to the simulator, in arrival order."""
+        while True:
+            try:
+                cmd = self.commands.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self.sim.command(cmd)
+            except ValueError as exc:
+                self.bad_commands += 1
+                self.log.warning("driver command refused: %s", exc)
