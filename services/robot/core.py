@@ -1,0 +1,247 @@
+"""The software robot's core: validated commands in, driver calls and results out.
+
+It executes ``robot/command`` (from the event handler, already prioritised) in
+the order received: one move at a time on the driver, the next when the driver
+reports the previous one reached its goal. It applies the freshest speed
+override through the driver (a late override, stamped before the one held, is
+ignored; the driver never gets a value faster than the freshest), and with no
+fresh override within ``override_deadline_s`` it commands a protective stop
+through the driver at every tick. Time comes from the caller; nothing here
+reads a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Annotated, Literal
+
+import msgspec
+import numpy as np
+
+from bus.messages import CommandResult, RobotCommand, SpeedOverride
+from kinematics.robot_config import RobotConfig
+from services.robot.driver import DriverMove, RobotDriver
+
+__all__ = ["RobotCore", "RobotSettings"]
+
+
+class RobotSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """``[services.<name>]`` of kind ``robot``.
+
+    Attributes:
+        robot: Robot description file (relative to the cell config).
+        driver: The robot driver (``sim_bus``: the simulator's controller over the bus).
+        override_stream: Where the speed override comes from.
+        require_override: Without a fresh override the robot is held in a protective
+            stop (fail closed). ``false`` only for cells without a supervisor: the
+            robot then runs at full speed until the first override arrives, and
+            from then on overrides are required.
+        override_deadline_s: An override older than this (by its stamp) is missing.
+        max_future_s: An override stamped further ahead than this is refused.
+        rate_hz: The watchdog and override cycle.
+        feedback_deadline_s: Driver feedback older than this makes the service degraded.
+        driver_watchdog_s: The simulated controller's own override timeout (``sim_bus``).
+    """
+
+    robot: str = "robots/lrmate200ib_opw.toml"
+    driver: Literal["sim_bus"] = "sim_bus"
+    override_stream: str = "safety/speed_override"
+    require_override: bool = True
+    override_deadline_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.1
+    max_future_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.01
+    rate_hz: Annotated[float, msgspec.Meta(ge=20.0, le=1000.0)] = 100.0
+    feedback_deadline_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.5
+    driver_watchdog_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.1
+
+
+class RobotCore:
+    """The software robot.
+
+    Args:
+        settings: Its settings.
+        robot: The robot description (joint count and limits).
+        driver: The controller it drives.
+    """
+
+    def __init__(self, settings: RobotSettings, robot: RobotConfig, driver: RobotDriver) -> None:
+        self.settings = settings
+        self.driver = driver
+        self.dof = robot.dof
+        self.lower = robot.lower()
+        self.upper = robot.upper()
+        self.queue: deque[RobotCommand] = deque()
+        self.current: RobotCommand | None = None
+        self.current_move_id = ""
+        self.paused = False
+        self.override: SpeedOverride | None = None
+        self.override_required = settings.require_override
+        self.stopped_for = ""  # why the last tick stopped the robot ("" = it did not)
+        self.refused_overrides = 0
+        self.done = 0
+        self._moves = 0
+        self._cleared = False
+
+    def _clear_driver_once(self) -> None:
+        """Before anything else, drop whatever a previous instance left on the driver: a
+        restarted software robot must not let a move it knows nothing of go on."""
+        if not self._cleared:
+            self._cleared = True
+            self.driver.cancel()
+
+    # --- commands -------------------------------------------------------------------
+    def on_command(self, cmd: RobotCommand, now_ns: int) -> list[CommandResult]:
+        """Take one command; returns the results to publish."""
+        out: list[CommandResult] = []
+        if cmd.kind == "move_joints":
+            reason = self._check_move(cmd)
+            if reason:
+                return [self._result(cmd, "rejected", reason, now_ns)]
+            self.queue.append(cmd)
+            out.append(self._result(cmd, "accepted", "", now_ns))
+        elif cmd.kind == "move_pose":
+            return [
+                self._result(
+                    cmd,
+                    "rejected",
+                    "the software robot takes joint goals; send poses to the event handler",
+                    now_ns,
+                )
+            ]
+        elif cmd.kind == "pause":
+            self.paused = True
+            self.driver.pause()
+            out.append(self._result(cmd, "done", "", now_ns))
+        elif cmd.kind == "resume":
+            self.paused = False
+            self.driver.resume()
+            out.append(self._result(cmd, "done", "", now_ns))
+        elif cmd.kind in ("cancel", "stop"):
+            target = cmd.target_id if cmd.kind == "cancel" else ""
+            aborted = self._abort(target, f"{cmd.kind} {cmd.request_id}", now_ns)
+            if target and not aborted:
+                return [self._result(cmd, "rejected", f"no request {target!r} here", now_ns)]
+            out += aborted
+            out.append(self._result(cmd, "done", "", now_ns))
+        out += self._dispatch(now_ns)
+        return out
+
+    def _check_move(self, cmd: RobotCommand) -> str:
+        goal = cmd.goal_rad
+        if len(goal) != self.dof:
+            return f"goal_rad has {len(goal)} values, the robot has {self.dof} joints"
+        if not all(math.isfinite(v) for v in goal):
+            return "goal_rad is not finite"
+        q = np.asarray(goal)
+        bad = np.flatnonzero((q < self.lower) | (q > self.upper))
+        if bad.size:
+            i = int(bad[0])
+            return (
+                f"joint {i + 1} goal {q[i]:.4f} rad outside its limits "
+                f"[{self.lower[i]:.4f}, {self.upper[i]:.4f}]"
+            )
+        if not (math.isfinite(cmd.speed_fraction) and 0.0 < cmd.speed_fraction <= 1.0):
+            return f"speed_fraction = {cmd.speed_fraction}, must be in (0, 1]"
+        return ""
+
+    def _abort(self, target: str, why: str, now_ns: int) -> list[CommandResult]:
+        out = []
+        if self.current is not None and target in ("", self.current.request_id):
+            self.driver.cancel()
+            out.append(self._result(self.current, "cancelled", why, now_ns))
+            self.current = None
+            self.current_move_id = ""
+        keep: deque[RobotCommand] = deque()
+        for c in self.queue:
+            if target in ("", c.request_id):
+                out.append(self._result(c, "cancelled", why, now_ns))
+            else:
+                keep.append(c)
+        self.queue = keep
+        return out
+
+    def _dispatch(self, now_ns: int) -> list[CommandResult]:
+        """Send the next move once the driver has finished the previous one."""
+        if self.current is not None or not self.queue:
+            return []
+        self._clear_driver_once()
+        cmd = self.queue.popleft()
+        self._moves += 1
+        self.current = cmd
+        self.current_move_id = f"{self._moves}:{cmd.request_id}"
+        self.driver.send_move(
+            DriverMove(self.current_move_id, cmd.goal_rad, cmd.speed_fraction, cmd.tag)
+        )
+        return []
+
+    def poll(self, now_ns: int) -> list[CommandResult]:
+        """Check the driver's feedback: a finished move is done, the next one starts."""
+        fb = self.driver.feedback()
+        if self.current is None or fb is None or fb.done_id != self.current_move_id:
+            return self._dispatch(now_ns)
+        done = self.current
+        self.current = None
+        self.current_move_id = ""
+        self.done += 1
+        return [self._result(done, "done", "", now_ns), *self._dispatch(now_ns)]
+
+    # --- the speed override ---------------------------------------------------------
+    def on_override(self, msg: SpeedOverride, now_ns: int) -> None:
+        """Take an override received at ``now_ns`` and apply it through the driver."""
+        if msg.stamp_ns > now_ns + int(self.settings.max_future_s * 1e9):
+            self.refused_overrides += 1  # a clock ahead of ours could never go stale
+            return
+        held = self.override
+        if held is not None and msg.stamp_ns < held.stamp_ns:
+            return  # late: never replaces (or undercuts the freshness of) a newer one
+        self.override = msg
+        self.override_required = True
+        if self._fresh(now_ns):
+            self.stopped_for = ""
+            self.driver.set_speed_override(msg.scale, msg.stop, msg.stamp_ns)
+
+    def _fresh(self, now_ns: int) -> bool:
+        held = self.override
+        return (
+            held is not None and (now_ns - held.stamp_ns) / 1e9 <= self.settings.override_deadline_s
+        )
+
+    def tick(self, now_ns: int) -> list[CommandResult]:
+        """The fixed-rate cycle: feed the driver's watchdog or stop, and poll."""
+        self._clear_driver_once()
+        held = self.override
+        if held is not None and self._fresh(now_ns):
+            self.stopped_for = ""
+            self.driver.set_speed_override(held.scale, held.stop, held.stamp_ns)
+        elif not self.override_required:
+            self.stopped_for = ""
+            self.driver.set_speed_override(1.0, False, now_ns)
+        else:
+            self.stopped_for = "no speed override yet" if held is None else "speed override stale"
+            self.driver.protective_stop(now_ns)
+        return self.poll(now_ns)
+
+    # --- reporting ------------------------------------------------------------------
+    def _result(self, cmd: RobotCommand, status: str, reason: str, now_ns: int) -> CommandResult:
+        return CommandResult(
+            stamp_ns=now_ns,
+            request_id=cmd.request_id,
+            sender=cmd.sender,
+            status=status,  # type: ignore[arg-type]
+            reason=reason,
+        )
+
+    def status(self, now_ns: int) -> tuple[str, str]:
+        """``ok``, or ``degraded`` with why (override missing, no driver feedback)."""
+        faults = []
+        if self.stopped_for:
+            faults.append(f"protective stop: {self.stopped_for}")
+        fb = self.driver.feedback()
+        if fb is None:
+            faults.append("no driver feedback")
+        elif (now_ns - fb.stamp_ns) / 1e9 > self.settings.feedback_deadline_s:
+            faults.append(f"driver feedback {(now_ns - fb.stamp_ns) / 1e9:.1f} s old")
+        if faults:
+            return "degraded", "; ".join(faults)
+        state = "paused" if self.paused else ("moving" if self.current else "idle")
+        return "ok", f"{state}, {len(self.queue)} queued, {self.done} done"

@@ -1,0 +1,224 @@
+"""The robot driver interface, and the driver for the simulated controller over the bus.
+
+The software robot (:mod:`services.robot.core`) talks to a robot controller only
+through :class:`RobotDriver`. A driver for a real controller (Fanuc stream motion,
+UR RTDE, ...) implements the same methods; ``docs/robot-interface.md`` says what
+each must guarantee. The one contract no driver may weaken is the watchdog: if
+:meth:`RobotDriver.set_speed_override` is not called within
+:attr:`RobotDriver.watchdog_s`, the robot stops by itself, whether or not the
+software robot is still alive.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from bus.messages import DriverCommand, JointState, Message, RobotStatus, SpeedOverride
+
+__all__ = ["DriverFeedback", "DriverMove", "RobotDriver", "SimBusDriver"]
+
+
+@dataclass(frozen=True)
+class DriverMove:
+    """A point-to-point joint move for the driver.
+
+    Attributes:
+        move_id: The driver-level id; :attr:`DriverFeedback.done_id` reports it back.
+        goal_rad: Joint goal, one angle per joint, within the joint limits.
+        speed_fraction: Fraction of the joint velocity limits, in (0, 1].
+        tag: Free text for the controller's display.
+    """
+
+    move_id: str
+    goal_rad: tuple[float, ...]
+    speed_fraction: float
+    tag: str = ""
+
+
+@dataclass(frozen=True)
+class DriverFeedback:
+    """The controller's state as the driver last saw it.
+
+    Attributes:
+        stamp_ns: When the controller reported it (its clock).
+        position_rad: Measured joint angles (empty until the first joint state).
+        velocity_rad_s: Measured (or commanded) joint velocities, or empty.
+        speed_scale: The speed scale the controller applies, [0, 1].
+        moving: A move is in progress and the robot is moving.
+        protective_stop: The controller is in (or braking into) a protective stop.
+        paused: The controller holds on its path.
+        current_id: The move in progress ("" if none).
+        done_id: The latest move that reached its goal.
+        queued: Moves the controller holds behind the current one.
+    """
+
+    stamp_ns: int
+    position_rad: tuple[float, ...] = ()
+    velocity_rad_s: tuple[float, ...] = ()
+    speed_scale: float = 0.0
+    moving: bool = False
+    protective_stop: bool = False
+    paused: bool = False
+    current_id: str = ""
+    done_id: str = ""
+    queued: int = 0
+
+
+class RobotDriver(abc.ABC):
+    """What the software robot needs from a robot controller.
+
+    Moves are executed in the order sent. Every method returns at once (no
+    blocking I/O on the caller's thread beyond a socket write); the state comes
+    back through :meth:`feedback`.
+    """
+
+    #: The driver's own deadline, seconds: without a :meth:`set_speed_override`
+    #: call for this long the robot stops (protective stop or a category-2 stop),
+    #: even if the software robot has died. A driver that cannot guarantee this on
+    #: the controller side (a watchdog in the controller program, a stream-motion
+    #: timeout) must not be used in a collaborative cell.
+    watchdog_s: float
+
+    @abc.abstractmethod
+    def send_move(self, move: DriverMove) -> None:
+        """Queue a point-to-point joint move behind the moves already sent. A
+        streaming driver interpolates it (time-scaled by the override) and streams
+        the set-points at the controller's rate."""
+
+    @abc.abstractmethod
+    def pause(self) -> None:
+        """Slow to a halt on the path within the limits, keeping the move."""
+
+    @abc.abstractmethod
+    def resume(self) -> None:
+        """Continue after :meth:`pause`."""
+
+    @abc.abstractmethod
+    def cancel(self) -> None:
+        """Drop every queued move and bring the move in progress to a halt, then drop
+        it. Moves sent after this call run next, from where the arm stopped."""
+
+    @abc.abstractmethod
+    def set_speed_override(self, scale: float, stop: bool, stamp_ns: int) -> None:
+        """Apply the speed override ``scale`` in [0, 1] (``stop``: protective stop).
+
+        ``stamp_ns`` is the time the override was decided (the watchdog's age is
+        measured from it where the controller shares the clock). The controller
+        must never move faster than the latest value; each call feeds the watchdog.
+        """
+
+    @abc.abstractmethod
+    def protective_stop(self, stamp_ns: int) -> None:
+        """Stop now with the controller's braking (it stays stopped until an override
+        without ``stop`` arrives)."""
+
+    @abc.abstractmethod
+    def feedback(self) -> DriverFeedback | None:
+        """The latest controller state, or ``None`` before the first."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release the connection."""
+
+
+class SimBusDriver(RobotDriver):
+    """The simulated controller (``services/sim``, ``command_source = "bus"``) over
+    the bus: moves and controls on ``robot/driver/command`` (one ordered stream),
+    overrides on ``robot/driver/override`` (the simulator's ``override_stream``),
+    state from ``robot/status`` and ``robot/joint_state``.
+
+    The watchdog is the simulated controller's own: with ``require_override =
+    true`` it brakes to a stop when no override newer than ``override_timeout_s``
+    has arrived, so a killed software robot stops the arm.
+
+    Args:
+        publish: Publishes a message on a full key (the node's bus).
+        command_key: Full key of ``robot/driver/command``.
+        override_key: Full key of ``robot/driver/override``.
+        watchdog_s: The simulated controller's ``override_timeout_s``.
+    """
+
+    def __init__(
+        self,
+        publish: Callable[[str, Message], None],
+        command_key: str,
+        override_key: str,
+        watchdog_s: float = 0.1,
+    ) -> None:
+        self._publish = publish
+        self._command_key = command_key
+        self._override_key = override_key
+        self.watchdog_s = watchdog_s
+        self._seq = 0
+        self._status: RobotStatus | None = None
+        self._joints: JointState | None = None
+
+    # --- commands -------------------------------------------------------------------
+    def _send(self, cmd: DriverCommand) -> None:
+        self._publish(self._command_key, cmd)
+
+    def send_move(self, move: DriverMove) -> None:
+        self._send(
+            DriverCommand(
+                stamp_ns=self._stamp(),
+                action="move",
+                request_id=move.move_id,
+                goal_rad=move.goal_rad,
+                speed_fraction=move.speed_fraction,
+                tag=move.tag,
+            )
+        )
+
+    def pause(self) -> None:
+        self._send(DriverCommand(stamp_ns=self._stamp(), action="pause"))
+
+    def resume(self) -> None:
+        self._send(DriverCommand(stamp_ns=self._stamp(), action="resume"))
+
+    def cancel(self) -> None:
+        self._send(DriverCommand(stamp_ns=self._stamp(), action="cancel"))
+
+    def set_speed_override(self, scale: float, stop: bool, stamp_ns: int) -> None:
+        scale = 0.0 if stop else min(max(scale, 0.0), 1.0)
+        self._publish(
+            self._override_key,
+            SpeedOverride(stamp_ns=stamp_ns, scale=scale, stop=stop, seq=self._seq),
+        )
+        self._seq += 1
+
+    def protective_stop(self, stamp_ns: int) -> None:
+        self.set_speed_override(0.0, True, stamp_ns)
+
+    # --- feedback -------------------------------------------------------------------
+    def on_status(self, msg: RobotStatus) -> None:
+        """The controller's ``robot/status``."""
+        if self._status is None or msg.stamp_ns >= self._status.stamp_ns:
+            self._status = msg
+
+    def on_joint_state(self, msg: JointState) -> None:
+        """The controller's ``robot/joint_state``."""
+        if self._joints is None or msg.stamp_ns >= self._joints.stamp_ns:
+            self._joints = msg
+
+    def feedback(self) -> DriverFeedback | None:
+        s = self._status
+        if s is None:
+            return None
+        j = self._joints
+        return DriverFeedback(
+            stamp_ns=s.stamp_ns,
+            position_rad=j.position_rad if j is not None else (),
+            velocity_rad_s=j.velocity_rad_s if j is not None else (),
+            speed_scale=s.speed_scale,
+            moving=s.moving,
+            protective_stop=s.protective_stop,
+            paused=s.paused,
+            current_id=s.request_id,
+            done_id=s.done_id,
+            queued=s.queued,
+        )
+
+    def _stamp(self) -> int:
+        # Commands carry the controller's latest time (no clock read in the driver).
+        return self._status.stamp_ns if self._status is not None else 0

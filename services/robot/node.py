@@ -1,0 +1,85 @@
+"""Software robot node: ``robot/command`` and the speed override in, the driver out,
+``robot/result`` back.
+
+Every override is applied through the driver on arrival; the tick at ``rate_hz``
+feeds the driver's watchdog with the held override or, when it is missing or
+stale, commands a protective stop. The driver's state (``robot/status``,
+``robot/joint_state`` for the simulated controller) completes moves.
+"""
+
+from __future__ import annotations
+
+import time
+
+from bus import BaseBus
+from bus.messages import (
+    CommandResult,
+    JointState,
+    Message,
+    RobotCommand,
+    RobotStatus,
+    SpeedOverride,
+)
+from kinematics import load_robot_config
+from services.robot.core import RobotCore, RobotSettings
+from services.robot.driver import SimBusDriver
+from services.runtime.node import Node, Outputs, ServiceContext
+
+__all__ = ["RobotNode"]
+
+
+class RobotNode(Node):
+    """Runs :class:`RobotCore` on the bus with the :class:`SimBusDriver`."""
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        self.settings: RobotSettings = ctx.settings
+        self.driver = SimBusDriver(
+            bus.publish,
+            bus.key("robot/driver/command"),
+            bus.key("robot/driver/override"),
+            watchdog_s=self.settings.driver_watchdog_s,
+        )
+        self.core = RobotCore(
+            self.settings, load_robot_config(ctx.resolve(self.settings.robot)), self.driver
+        )
+        self.tick_period_s = 1.0 / self.settings.rate_hz
+        self._command = bus.key("robot/command")
+        self._override = bus.key(self.settings.override_stream)
+        self._status = bus.key("robot/status")
+        self._joints = bus.key("robot/joint_state")
+        self._result = bus.key("robot/result")
+
+    def inputs(self) -> dict[str, type[Message]]:
+        return {
+            self._command: RobotCommand,
+            self._override: SpeedOverride,
+            self._status: RobotStatus,
+            self._joints: JointState,
+        }
+
+    def on_message(self, key: str, msg: Message) -> Outputs:
+        now = time.time_ns()
+        if isinstance(msg, SpeedOverride):
+            self.core.on_override(msg, now)
+            return ()
+        if isinstance(msg, RobotStatus):
+            self.driver.on_status(msg)
+            return self._out(self.core.poll(now))
+        if isinstance(msg, JointState):
+            self.driver.on_joint_state(msg)
+            return ()
+        assert isinstance(msg, RobotCommand)
+        return self._out(self.core.on_command(msg, now))
+
+    def on_tick(self, now_ns: int) -> Outputs:
+        return self._out(self.core.tick(now_ns))
+
+    def _out(self, results: list[CommandResult]) -> Outputs:
+        return [(self._result, r) for r in results]
+
+    def status(self) -> tuple[str, str]:
+        return self.core.status(time.time_ns())
+
+    def close(self) -> None:
+        self.driver.close()
