@@ -1,0 +1,90 @@
+"""Event handler node: ``commands/<sender>`` in, ``robot/command`` and
+``commands/<sender>/result`` out; ``robot/result`` and the joint states back in.
+
+Commands arrive undecoded so that a payload that does not decode still gets an
+answer: it is counted in the bus's reject counters (the heartbeat carries them)
+and the sender hears ``rejected`` with the decoder's reason (with the request id,
+when the payload has a readable one).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import msgspec
+
+from bus import BaseBus, RawSample
+from bus.codec import schema_of_encoding
+from bus.messages import CommandResult, JointState, Message, RobotCommand
+from kinematics import load_robot_config
+from services.event_handler.core import EventHandlerCore, EventHandlerSettings, Output
+from services.runtime.node import Node, Outputs, ServiceContext
+
+__all__ = ["EventHandlerNode"]
+
+
+class EventHandlerNode(Node):
+    """Runs :class:`EventHandlerCore` on the bus."""
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        self.settings: EventHandlerSettings = ctx.settings
+        self.core = EventHandlerCore(
+            self.settings, load_robot_config(ctx.resolve(self.settings.robot))
+        )
+        self._commands = bus.key("commands/*")
+        self._prefix = bus.key("commands/")
+        self._results = bus.key("robot/result")
+        self._joints = bus.key(self.settings.joint_state_stream)
+        self._keys: dict[str, str] = {}
+
+    def raw_inputs(self) -> tuple[str, ...]:
+        return (self._commands,)
+
+    def inputs(self) -> dict[str, type[Message]]:
+        return {self._results: CommandResult, self._joints: JointState}
+
+    def on_raw(self, sample: RawSample) -> Outputs:
+        now = time.time_ns()
+        sender = sample.key[len(self._prefix) :]
+        schema = schema_of_encoding(sample.encoding)
+        try:
+            if schema and schema != RobotCommand.SCHEMA:
+                raise ValueError(f"schema {schema!r}, expected {RobotCommand.SCHEMA!r}")
+            cmd = self.bus.codec.decode(sample.payload, RobotCommand)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
+            self.bus.rejects.reject(sample.key, f"{RobotCommand.SCHEMA}: {exc}")
+            return self._out(
+                self.core.on_malformed(sender, _request_id(sample.payload), str(exc), now)
+            )
+        return self._out(self.core.on_command(sender, cmd, now))
+
+    def on_message(self, key: str, msg: Message) -> Outputs:
+        if isinstance(msg, JointState):
+            self.core.on_joint_state(msg)
+            return ()
+        assert isinstance(msg, CommandResult)
+        return self._out(self.core.on_robot_result(msg, time.time_ns()))
+
+    def _out(self, outputs: list[Output]) -> Outputs:
+        res = []
+        for stream, msg in outputs:
+            key = self._keys.get(stream)
+            if key is None:
+                key = self._keys[stream] = self.bus.key(stream)
+            res.append((key, msg))
+        return res
+
+    def status(self) -> tuple[str, str]:
+        return self.core.status()
+
+
+def _request_id(payload: bytes) -> str:
+    """The request id of a payload that did not decode, if it has a readable one."""
+    try:
+        data = json.loads(payload)
+    except (ValueError, UnicodeDecodeError):
+        return ""
+    rid = data.get("request_id") if isinstance(data, dict) else None
+    return rid if isinstance(rid, str) else ""
