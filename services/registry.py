@@ -91,6 +91,18 @@ KINDS: dict[str, Kind] = {
             "speed and separation monitoring: publishes safety/speed_override",
         ),
         Kind(
+            "event_handler",
+            "services.event_handler.core:EventHandlerSettings",
+            "services.event_handler.node:EventHandlerNode",
+            "validates and prioritises commands from applications for the robot",
+        ),
+        Kind(
+            "robot",
+            "services.robot.core:RobotSettings",
+            "services.robot.node:RobotNode",
+            "the software robot: executes commands on a driver under the speed override",
+        ),
+        Kind(
             "skeleton_player",
             "services.skeleton_player.core:SkeletonPlayerSettings",
             "services.skeleton_player.node:SkeletonPlayerNode",
