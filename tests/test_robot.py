@@ -4,6 +4,8 @@ simulator's bus command path (moves reach their goals, pause, cancel)."""
 
 from __future__ import annotations
 
+import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -11,12 +13,17 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from bus import InMemoryBus
 from bus.messages import DriverCommand, RobotCommand, RobotStatus, SpeedOverride
 from kinematics import load_robot_config
 from services.robot import DriverFeedback, DriverMove, RobotCore, RobotDriver, RobotSettings
+from services.robot.node import RobotNode
+from services.runtime import ServiceContext
 from sim.controller import ControllerSettings
 from sim.engine import CellSim
 from sim.scene import SimSettings
+
+from .conftest import wait_until
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 ROBOT = load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml")
@@ -275,3 +282,42 @@ def test_the_sim_pauses_on_the_path_and_cancels_from_where_it_stopped() -> None:
         assert t < 10e9
     # "a" was cancelled, never done; "b" started from where the arm slowed to a halt.
     np.testing.assert_allclose(sim.controller.q_cmd, back, atol=1e-12)
+
+
+def test_the_node_relays_overrides_to_the_driver_and_stops_when_they_end() -> None:
+    bus = InMemoryBus("t")
+    ctx = ServiceContext(
+        cell_id="t",
+        instance="robot",
+        kind="robot",
+        host="h",
+        settings=RobotSettings(),
+        heartbeat_period_s=0.05,
+        config_dir=CONFIGS,
+    )
+    node = RobotNode(ctx, bus)
+    relayed: list[SpeedOverride] = []
+    bus.subscribe(bus.key("robot/driver/override"), SpeedOverride, lambda _k, m: relayed.append(m))
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        wait_until(lambda: len(relayed) >= 3, 5, "ticks")
+        assert all(m.stop for m in relayed)  # nothing from the supervisor yet
+        quiet = threading.Event()
+
+        def supervisor() -> None:
+            while not quiet.is_set():
+                now = time.time_ns()
+                bus.publish(bus.key("safety/speed_override"), _ov(now, 0.4))
+                time.sleep(0.01)
+
+        feeder = threading.Thread(target=supervisor, daemon=True)
+        feeder.start()
+        wait_until(lambda: relayed[-1].scale == 0.4 and not relayed[-1].stop, 5, "the override")
+        quiet.set()
+        feeder.join(5)
+        wait_until(lambda: relayed[-1].stop, 1, "a protective stop once they end")
+    finally:
+        stop.set()
+        thread.join(5)
