@@ -257,13 +257,14 @@ class EventHandlerCore:
         return t
 
     def _reference(self) -> Array:
-        """Where the next move starts: the last forwarded goal, else the joints now."""
+        """Where the next move starts: the goal of the move at the robot, else the joints
+        now (else the last goal reached)."""
         if self.active is not None and self.active.goal:
             return np.asarray(self.active.goal)
-        if self.q_last_goal is not None:
-            return self.q_last_goal
         if self.q_now is not None:
             return self.q_now
+        if self.q_last_goal is not None:
+            return self.q_last_goal
         return np.clip(np.zeros(self.robot.dof), self.lower, self.upper)
 
     def _solve(self, base_T_tool: Array, q_ref: Array) -> tuple[float, ...]:
