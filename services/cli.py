@@ -50,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", required=True, help="cell config (TOML)")
     p.add_argument("--host", help="host it runs on (default: the host listing it)")
 
+    p = sub.add_parser("view", help="open the 3D cell viewer (the config's viewer service)")
+    p.add_argument("--config", required=True, help="cell config (TOML)")
+    p.add_argument("--name", help="viewer instance (default: the config's only viewer)")
+    p.add_argument("--host", help="host it runs on (default: the host listing it)")
+
     p = sub.add_parser("record", help="record bus traffic to an MCAP file")
     p.add_argument("--out", required=True, type=Path, help="MCAP file to write")
     p.add_argument("--keys", nargs="*", default=[], help="key expressions (default: the cell)")
@@ -269,6 +274,27 @@ def _cmd_safety_check(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from services.cellconfig import load_cell_config
+    from services.runtime import run_service
+
+    name = args.name
+    if name is None:
+        cell = load_cell_config(args.config)
+        viewers = sorted(n for n, svc in cell.services.items() if svc.kind == "viewer")
+        if len(viewers) != 1:
+            found = ", ".join(viewers) or "none"
+            print(
+                f"hricell view: {args.config}: needs exactly one service of kind 'viewer' "
+                f'(found: {found}); add [services.viewer] with kind = "viewer" to a host, '
+                "or name one with --name",
+                file=sys.stderr,
+            )
+            return 2
+        name = viewers[0]
+    return run_service(args.config, name, args.host)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from services.runtime import run_service
 
@@ -278,6 +304,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 _COMMANDS = {
     "launch": _cmd_launch,
     "run": _cmd_run,
+    "view": _cmd_view,
     "record": _cmd_record,
     "replay": _cmd_replay,
     "camera": _cmd_camera,

@@ -103,6 +103,12 @@ KINDS: dict[str, Kind] = {
             "the software robot: executes commands on a driver under the speed override",
         ),
         Kind(
+            "viewer",
+            "services.viewer.core:ViewerSettings",
+            "services.viewer.node:ViewerNode",
+            "the 3D cell viewer (meshcat, in a browser on loopback)",
+        ),
+        Kind(
             "skeleton_player",
             "services.skeleton_player.core:SkeletonPlayerSettings",
             "services.skeleton_player.node:SkeletonPlayerNode",

@@ -1,0 +1,100 @@
+"""Viewer node: the bus in, a meshcat scene out (``hricell view`` or a ``viewer`` service).
+
+meshcat's server runs as a child process listening on loopback only (its web page
+at ``http://127.0.0.1:<port>/static/``, the first free port from 7000); the URL is in
+this service's heartbeat and its log.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import meshcat
+import meshcat.geometry as mg
+import numpy as np
+
+from bus import BaseBus
+from bus.messages import JointState, Message, Skeletons, SpeedOverride
+from kinematics import load_robot_config
+from services.runtime.node import Node, Outputs, ServiceContext
+from services.viewer.core import SceneOp, ViewerCore, ViewerSettings
+
+__all__ = ["ViewerNode", "apply_ops"]
+
+
+def _material(op: SceneOp) -> Any:
+    return mg.MeshLambertMaterial(
+        color=op.colour,
+        opacity=op.opacity,
+        transparent=op.opacity < 1.0,
+        depthWrite=op.opacity >= 1,
+    )
+
+
+def apply_ops(vis: Any, ops: list[SceneOp]) -> None:
+    """Send scene operations to a meshcat visualizer."""
+    for op in ops:
+        node = vis[op.path]
+        if op.op == "delete":
+            node.delete()
+        elif op.op == "transform":
+            node.set_transform(op.transform)
+        elif op.shape == "box":
+            node.set_object(mg.Box(list(op.size)), _material(op))
+        elif op.shape == "sphere":
+            node.set_object(mg.Sphere(op.size[0]), _material(op))
+        elif op.shape == "cylinder":
+            node.set_object(mg.Cylinder(op.size[0], op.size[1]), _material(op))
+
+
+class ViewerNode(Node):
+    """Feeds :class:`ViewerCore` and draws its frames."""
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        self.settings: ViewerSettings = ctx.settings
+        self.core = ViewerCore(load_robot_config(ctx.resolve(self.settings.robot)), self.settings)
+        self.tick_period_s = 1.0 / self.settings.rate_hz
+        self.vis = meshcat.Visualizer()
+        self.url = self.vis.url()
+        self.vis.delete()
+        # Look at the table from the front-right, above (meshcat's camera frame is y-up:
+        # base (x, y, z) is (x, z, -y) there), orbiting around the cell's centre.
+        target = np.eye(4)
+        target[:3, 3] = (0.4, 0.0, 0.3)
+        self.vis["/Cameras/default"].set_transform(target)
+        self.vis["/Cameras/default/rotated/<object>"].set_property("position", [2.6, 1.6, 2.2])
+        self.log.info(f"cell viewer at {self.url}")
+        self._keys: dict[str, type[Message]] = {
+            bus.key(self.settings.joint_state_stream): JointState,
+            bus.key(self.settings.skeletons_stream): Skeletons,
+            bus.key("safety/speed_override"): SpeedOverride,
+        }
+        self.frames = 0
+
+    def inputs(self) -> dict[str, type[Message]]:
+        return dict(self._keys)
+
+    def on_message(self, key: str, msg: Message) -> Outputs:
+        if isinstance(msg, JointState):
+            self.core.on_joint_state(msg)
+        elif isinstance(msg, Skeletons):
+            self.core.on_skeletons(msg)
+        elif isinstance(msg, SpeedOverride):
+            self.core.on_override(msg)
+        return ()
+
+    def on_tick(self, now_ns: int) -> Outputs:
+        apply_ops(self.vis, self.core.frame(time.time_ns()))
+        self.frames += 1
+        return ()
+
+    def status(self) -> tuple[str, str]:
+        return "ok", f"viewer at {self.url}; {self.core.tracked()} people"
+
+    def close(self) -> None:
+        server = getattr(self.vis.window, "server_proc", None)
+        if server is not None:
+            server.kill()
+            server.wait(5)
