@@ -125,7 +125,7 @@ class OverlayRenderer:
                 zbuf[vv, uu] = z
                 shade = 0.55 + 0.45 * abs(float(n[2]))
                 colour[vv, uu] = base * shade
-        drawn = np.isfinite(zbuf)
+        drawn: NDArray[np.bool_] = np.isfinite(zbuf)
         if measured_z is not None:
             drawn &= ~(measured_z < zbuf - self.tol)  # something real is in front
         rgb[drawn] = (0.25 * rgb[drawn] + 0.75 * colour[drawn]).astype(np.uint8)

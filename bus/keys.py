@@ -11,7 +11,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 from bus.messages import (
+    ArCommand,
+    ArEvent,
     ArmEstimate,
+    ArParts,
     BenchPing,
     CameraInfo,
     CommandResult,
@@ -23,6 +26,7 @@ from bus.messages import (
     JointState,
     Message,
     RawImage,
+    RealParts,
     RobotCommand,
     RobotStatus,
     Skeletons,
@@ -92,6 +96,11 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("tracking/arm", ArmEstimate, "interactive", "the arm as the cameras track it"),
     StreamSpec("human/skeletons", Skeletons, "interactive", "tracked people"),
     StreamSpec("human/gestures", GestureEvent, "interactive", "take/place gesture events"),
+    StreamSpec("ar/parts", ArParts, "data", "the virtual parts"),
+    StreamSpec("ar/events", ArEvent, "interactive", "virtual parts taken, placed, refused"),
+    StreamSpec("ar/command", ArCommand, "interactive", "list, remove or reset virtual parts"),
+    StreamSpec("ar/real_parts", RealParts, "data", "real parts found on the table"),
+    StreamSpec("camera/{camera}/overlay_jpeg", CompressedImage, "data", "the AR overlay, JPEG"),
     StreamSpec("safety/speed_override", SpeedOverride, "real_time", "allowed speed scale"),
     StreamSpec("health/{service}", Heartbeat, "data", "a service's heartbeat"),
     StreamSpec("monitor/health", HealthSummary, "data", "the cell's health summary"),

@@ -103,6 +103,12 @@ KINDS: dict[str, Kind] = {
             "the software robot: executes commands on a driver under the speed override",
         ),
         Kind(
+            "ar_overlay",
+            "services.ar_overlay.core:ArOverlaySettings",
+            "services.ar_overlay.node:ArOverlayNode",
+            "virtual parts by gesture, the AR overlay image, real parts on the table",
+        ),
+        Kind(
             "viewer",
             "services.viewer.core:ViewerSettings",
             "services.viewer.node:ViewerNode",

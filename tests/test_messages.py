@@ -12,7 +12,11 @@ from hypothesis import strategies as st
 from bus import Codec, all_json_schemas, encoding_for, json_schema, schema_of_encoding
 from bus.messages import (
     ALL_MESSAGES,
+    ArCommand,
+    ArEvent,
     ArmEstimate,
+    ArPart,
+    ArParts,
     BenchPing,
     CameraInfo,
     CommandResult,
@@ -25,6 +29,8 @@ from bus.messages import (
     JointState,
     Person,
     RawImage,
+    RealPartPose,
+    RealParts,
     RobotCommand,
     RobotStatus,
     ServiceHealth,
@@ -123,6 +129,34 @@ def _examples() -> list[msgspec.Struct]:
         ),
         DriverCommand(
             stamp_ns=stamp, action="move", request_id="1:m1", goal_rad=(0.1, 0.2), tag="t"
+        ),
+        ArParts(
+            stamp_ns=stamp,
+            frame_id="base",
+            parts=(
+                ArPart(
+                    part_id=1,
+                    part="bracket",
+                    state="held",
+                    position_m=(0.5, 0.2, 0.3),
+                    quaternion_xyzw=(0.0, 0.0, 0.0, 1.0),
+                    size_m=(0.06, 0.06, 0.04),
+                    track_id=2,
+                    hand="right",
+                ),
+            ),
+        ),
+        ArEvent(stamp_ns=stamp, frame_id="base", kind="refused", part_id=1, reason="the table"),
+        ArCommand(stamp_ns=stamp, action="remove", part_id=1),
+        RealParts(
+            stamp_ns=stamp,
+            frame_id="base",
+            camera="top",
+            parts=(
+                RealPartPose(
+                    position_m=(0.4, 0.25, 0.125), yaw_rad=0.3, size_m=(0.05, 0.05, 0.05), points=80
+                ),
+            ),
         ),
     ]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from bus.messages.ar import ArCommand, ArEvent, ArPart, ArParts, RealPartPose, RealParts
 from bus.messages.base import FoxgloveTime, Message, Vec3, check_finite, check_len
 from bus.messages.bench import BenchPing
 from bus.messages.camera import IMAGE_ENCODINGS, CameraInfo, CompressedImage, RawImage
@@ -29,6 +30,10 @@ __all__ = [
     "COMMAND_KINDS",
     "IMAGE_ENCODINGS",
     "JOINT_NAMES",
+    "ArCommand",
+    "ArEvent",
+    "ArPart",
+    "ArParts",
     "ArmEstimate",
     "BenchPing",
     "CameraInfo",
@@ -46,6 +51,8 @@ __all__ = [
     "Person",
     "ProtectiveTerms",
     "RawImage",
+    "RealPartPose",
+    "RealParts",
     "RobotCommand",
     "RobotStatus",
     "ServiceHealth",
@@ -79,6 +86,10 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         RobotCommand,
         CommandResult,
         DriverCommand,
+        ArParts,
+        ArEvent,
+        ArCommand,
+        RealParts,
     )
 }
 

@@ -1,0 +1,5 @@
+"""The AR overlay service: virtual parts by gesture, the overlay image, real parts."""
+
+from services.ar_overlay.core import DEFAULT_SESSION, ArOverlaySettings
+
+__all__ = ["DEFAULT_SESSION", "ArOverlaySettings"]

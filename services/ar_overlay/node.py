@@ -1,0 +1,353 @@
+"""AR overlay node: gestures, people, the robot and a camera in; virtual parts, their
+events, the real parts and the overlay image out.
+
+Inputs: ``human/gestures``, ``human/skeletons`` (held parts follow their hands),
+the joint state (collisions and the envelope), ``safety/speed_override`` (the
+envelope's colour and size, the status line), ``ar/command``, and the configured
+camera's ``rgb`` and ``depth``. Outputs: ``ar/parts`` (on change and each second),
+``ar/events``, ``ar/real_parts`` and ``camera/<name>/overlay_jpeg``; the overlay is
+also served live as MJPEG on loopback when ``mjpeg_port`` is set. Placed parts
+are saved to ``session_file`` after every change and loaded at start.
+"""
+
+from __future__ import annotations
+
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import cv2
+import numpy as np
+
+from ar_overlay import ArSession, DrawnPart, OverlayRenderer, PartEvent, RealPartDetector
+from bus import BaseBus
+from bus.messages import (
+    ArCommand,
+    ArEvent,
+    ArPart,
+    ArParts,
+    CompressedImage,
+    FoxgloveTime,
+    GestureEvent,
+    JointState,
+    Message,
+    RawImage,
+    RealPartPose,
+    RealParts,
+    Skeletons,
+    SpeedOverride,
+)
+from kinematics import ArmCapsules, ArmModel, load_robot_config
+from kinematics.transforms import invert_transform, matrix_to_quaternion_xyzw
+from services.ar_overlay.core import ArOverlaySettings
+from services.runtime.node import Node, Outputs, ServiceContext
+
+__all__ = ["ArOverlayNode"]
+
+
+def _event_msg(e: PartEvent) -> ArEvent:
+    return ArEvent(
+        stamp_ns=e.stamp_ns,
+        frame_id="base",
+        kind=e.kind,
+        part_id=e.part_id,
+        part=e.part,
+        position_m=e.position_m,
+        reason=e.reason,
+    )
+
+
+class _Mjpeg:
+    """The newest overlay as an MJPEG stream on loopback (``/overlay.mjpg``, ``/``)."""
+
+    def __init__(self, port: int) -> None:
+        self.frame = b""
+        self.cond = threading.Condition()
+        owner = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: object) -> None:  # quiet
+                pass
+
+            def do_GET(self) -> None:
+                if self.path == "/":
+                    body = b'<html><body style="margin:0"><img src="/overlay.mjpg"></body></html>'
+                    self.send_response(200)
+                    self.send_header("Content-Type", "text/html")
+                    self.end_headers()
+                    self.wfile.write(body)
+                    return
+                self.send_response(200)
+                self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
+                self.end_headers()
+                try:
+                    while True:
+                        with owner.cond:
+                            owner.cond.wait(2.0)
+                            jpeg = owner.frame
+                        self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\n\r\n")
+                        self.wfile.write(jpeg + b"\r\n")
+                except (BrokenPipeError, ConnectionResetError):
+                    return
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
+        self.server.daemon_threads = True
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def push(self, jpeg: bytes) -> None:
+        with self.cond:
+            self.frame = jpeg
+            self.cond.notify_all()
+
+    def close(self) -> None:
+        self.server.shutdown()
+
+
+class ArOverlayNode(Node):
+    """Runs the AR session and draws its overlay."""
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        s: ArOverlaySettings = ctx.settings
+        self.settings = s
+        self.session = ArSession(s.session)
+        self.session_file = ctx.resolve(s.session_file) if s.session_file else None
+        if self.session_file is not None and self.session_file.exists():
+            # A bad file stops the service at start (ValueError names file and field).
+            self.session.load_json(self.session_file.read_text(), str(self.session_file))
+        self.capsules = ArmCapsules(ArmModel.from_config(load_robot_config(ctx.resolve(s.robot))))
+        cam = s.camera
+        self.cam = cam
+        self.renderer: OverlayRenderer | None = None
+        self.detector: RealPartDetector | None = None
+        if cam is not None:
+            rgb_T_depth = cam.rgb_from_depth().matrix()
+            rgb_T_base = rgb_T_depth @ invert_transform(cam.base_T_depth())
+            self.renderer = OverlayRenderer(cam.rgb, rgb_T_base, cam.depth, rgb_T_depth)
+            table = next((f for f in s.session.fixed if f.name == s.table), None)
+            if table is not None:
+                self.detector = RealPartDetector(cam.depth, cam.base_T_depth(), table)
+        self.tick_period_s = 0.1
+        self._keys: dict[str, type[Message]] = {
+            bus.key("human/gestures"): GestureEvent,
+            bus.key(s.skeletons_stream): Skeletons,
+            bus.key(s.joint_state_stream): JointState,
+            bus.key("safety/speed_override"): SpeedOverride,
+            bus.key("ar/command"): ArCommand,
+        }
+        if cam is not None:
+            self._keys[bus.key(f"camera/{cam.name}/rgb")] = RawImage
+            self._keys[bus.key(f"camera/{cam.name}/depth")] = RawImage
+        self._parts_key, self._events_key = bus.key("ar/parts"), bus.key("ar/events")
+        self._real_key = bus.key("ar/real_parts")
+        self._overlay_key = bus.key(f"camera/{cam.name}/overlay_jpeg") if cam else ""
+        self._people: dict[int, dict[str, np.ndarray]] = {}
+        self._override: SpeedOverride | None = None
+        self._robot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._depth: RawImage | None = None
+        self._last_overlay_ns = 0
+        self._last_real_ns = 0
+        self._last_parts_ns = 0
+        self.mjpeg = _Mjpeg(s.mjpeg_port) if s.mjpeg_port else None
+        self.overlays = 0
+
+    def inputs(self) -> dict[str, type[Message]]:
+        return dict(self._keys)
+
+    # --- inputs -----------------------------------------------------------------------
+    def on_message(self, key: str, msg: Message) -> Outputs:
+        if isinstance(msg, GestureEvent):
+            return self._gesture(msg)
+        if isinstance(msg, Skeletons):
+            for person in msg.people:
+                joints = {str(j.name): np.asarray(j.position_m) for j in person.joints}
+                self._people[person.track_id] = joints
+                for hand in ("left", "right"):
+                    if f"hand_{hand}" in joints:
+                        self.session.hand_seen(
+                            msg.stamp_ns,
+                            person.track_id,
+                            hand,
+                            joints[f"hand_{hand}"],
+                            joints.get(f"elbow_{hand}"),
+                        )
+            return self._changed(msg.stamp_ns, self.session.expire(msg.stamp_ns), force=False)
+        if isinstance(msg, JointState):
+            caps = self.capsules.at(np.asarray(msg.position_rad, dtype=float))
+            self._robot = (caps.p0, caps.p1, caps.radius)
+            self.session.set_robot(caps.p0, caps.p1, caps.radius, caps.names)
+            return ()
+        if isinstance(msg, SpeedOverride):
+            self._override = msg
+            return ()
+        if isinstance(msg, ArCommand):
+            return self._command(msg)
+        assert isinstance(msg, RawImage)
+        if key.endswith("/depth"):
+            self._depth = msg
+            return self._real_parts(msg)
+        return self._overlay(msg)
+
+    def _gesture(self, g: GestureEvent) -> Outputs:
+        if g.frame_id != "base":
+            return [
+                (
+                    self._events_key,
+                    self._rejected(g.stamp_ns, f"gesture in frame {g.frame_id!r}, expected 'base'"),
+                )
+            ]
+        joints = self._people.get(g.track_id, {})
+        if g.gesture == "take":
+            events = self.session.take(
+                g.stamp_ns,
+                g.track_id,
+                g.hand,
+                np.asarray(g.position_m),
+                joints.get(f"elbow_{g.hand}"),
+            )
+        else:
+            events = self.session.place(g.stamp_ns, g.track_id, g.hand)
+        return self._changed(g.stamp_ns, events, force=bool(events))
+
+    def _command(self, c: ArCommand) -> Outputs:
+        if c.action == "list":
+            return [(self._parts_key, self._parts_msg(c.stamp_ns))]
+        if c.action == "reset":
+            return self._changed(c.stamp_ns, self.session.reset(c.stamp_ns), force=True)
+        events = self.session.remove(c.stamp_ns, c.part_id)
+        if not events:
+            return [
+                (self._events_key, self._rejected(c.stamp_ns, f"no part {c.part_id} to remove"))
+            ]
+        return self._changed(c.stamp_ns, events, force=True)
+
+    def _rejected(self, stamp_ns: int, reason: str) -> ArEvent:
+        return ArEvent(
+            stamp_ns=stamp_ns, frame_id="base", kind="rejected", part_id=0, reason=reason
+        )
+
+    def _changed(self, stamp_ns: int, events: list[PartEvent], force: bool) -> Outputs:
+        out: list[tuple[str, Message]] = [(self._events_key, _event_msg(e)) for e in events]
+        if events and self.session_file is not None:
+            tmp = self.session_file.with_suffix(".tmp")
+            tmp.write_text(self.session.to_json())
+            tmp.replace(self.session_file)  # never a half-written session
+        if force or events or stamp_ns - self._last_parts_ns > 1_000_000_000:
+            out.append((self._parts_key, self._parts_msg(stamp_ns)))
+            self._last_parts_ns = stamp_ns
+        return out
+
+    def _parts_msg(self, stamp_ns: int) -> ArParts:
+        parts = []
+        for p in sorted(self.session.parts.values(), key=lambda p: p.part_id):
+            pos = p.base_T_part[:3, 3]
+            parts.append(
+                ArPart(
+                    part_id=p.part_id,
+                    part=p.spec.name,
+                    state=p.state,
+                    position_m=(float(pos[0]), float(pos[1]), float(pos[2])),
+                    quaternion_xyzw=matrix_to_quaternion_xyzw(p.base_T_part[:3, :3]),
+                    size_m=p.spec.size_m,
+                    colour_rgb=p.spec.colour_rgb,
+                    track_id=None if p.holder is None else p.holder[0],
+                    hand=None if p.holder is None else p.holder[1],  # type: ignore[arg-type]
+                )
+            )
+        return ArParts(stamp_ns=stamp_ns, frame_id="base", parts=tuple(parts))
+
+    # --- camera -----------------------------------------------------------------------
+    def _real_parts(self, depth_msg: RawImage) -> Outputs:
+        every = int(self.settings.real_parts_period_s * 1e9)
+        if self.detector is None or depth_msg.stamp_ns - self._last_real_ns < every:
+            return ()
+        self._last_real_ns = depth_msg.stamp_ns
+        depth = _depth_m(depth_msg)
+        robot = self._robot or (None, None, None)
+        found = self.detector.detect(depth, *robot)
+        assert self.cam is not None
+        msg = RealParts(
+            stamp_ns=depth_msg.stamp_ns,
+            frame_id="base",
+            camera=self.cam.name,
+            parts=tuple(
+                RealPartPose(
+                    position_m=tuple(float(v) for v in p.position_m),  # type: ignore[arg-type]
+                    yaw_rad=p.yaw_rad,
+                    size_m=tuple(float(v) for v in p.size_m),  # type: ignore[arg-type]
+                    points=p.points,
+                )
+                for p in found
+            ),
+        )
+        return [(self._real_key, msg)]
+
+    def _overlay(self, rgb_msg: RawImage) -> Outputs:
+        every = int(1e9 / self.settings.overlay_rate_hz)
+        if self.renderer is None or rgb_msg.stamp_ns - self._last_overlay_ns < every:
+            return ()
+        self._last_overlay_ns = rgb_msg.stamp_ns
+        image = self.draw(rgb_msg)
+        ok, jpeg = cv2.imencode(
+            ".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 80]
+        )
+        if not ok:
+            return ()
+        data = jpeg.tobytes()
+        if self.mjpeg is not None:
+            self.mjpeg.push(data)
+        self.overlays += 1
+        msg = CompressedImage(
+            stamp_ns=rgb_msg.stamp_ns,
+            timestamp=FoxgloveTime.from_ns(rgb_msg.stamp_ns),
+            frame_id=rgb_msg.frame_id,
+            format="jpeg",
+            data=data,
+        )
+        return [(self._overlay_key, msg)]
+
+    def draw(self, rgb_msg: RawImage) -> np.ndarray:
+        """The overlay on one colour frame (also used for the demo's snapshots)."""
+        assert self.renderer is not None
+        r = self.renderer
+        image = (
+            np.frombuffer(rgb_msg.data, np.uint8).reshape(rgb_msg.height, rgb_msg.width, 3).copy()
+        )
+        measured = None
+        if self._depth is not None and abs(self._depth.stamp_ns - rgb_msg.stamp_ns) < 50_000_000:
+            measured = r.depth_in_rgb(_depth_m(self._depth))
+        parts = [
+            DrawnPart(
+                p.box(),
+                p.spec.colour_rgb,
+                refused=bool(p.state == "held" and self.session.collision(p)),
+            )
+            for p in self.session.parts.values()
+        ]
+        r.draw_parts(image, parts, measured)
+        r.draw_skeletons(image, list(self._people.values()), (80, 200, 255))
+        ov = self._override
+        if self._robot is not None and ov is not None:
+            sp = ov.protective_distance_m or 0.0
+            r.draw_envelope(image, *self._robot, sp, ov.scale)
+        if ov is not None:
+            text = f"override {ov.scale:.2f}" + (" STOP" if ov.stop else "")
+            if ov.separation_m is not None:
+                text += f"  separation {ov.separation_m:.2f} m"
+            r.draw_status(image, text, ov.stop)
+        return image
+
+    def on_tick(self, now_ns: int) -> Outputs:
+        return ()
+
+    def status(self) -> tuple[str, str]:
+        placed = len(self.session.placed())
+        held = len(self.session.parts) - placed
+        return "ok", f"{placed} placed, {held} held, {self.overlays} overlays"
+
+    def close(self) -> None:
+        if self.mjpeg is not None:
+            self.mjpeg.close()
+
+
+def _depth_m(msg: RawImage) -> np.ndarray:
+    return np.frombuffer(msg.data, "<u2").reshape(msg.height, msg.width) / 1000.0
