@@ -1,0 +1,183 @@
+"""The background depth model of the empty cell and per-pixel change detection.
+
+Each pixel keeps the farthest depth it has shown, robustly: the median of the
+first ``learn_frames`` frames, then raised (never lowered) whenever a later frame
+shows something farther for ``reveal_frames`` frames in a row. A person standing
+in view while it learns is therefore forgotten as soon as they step away, and a
+person standing still never becomes background. A pixel is foreground when its
+depth is valid and nearer than the background by more than the depth error model
+allows: ``k_sigma`` standard deviations of the noise (``coeff z^2``, seed 000)
+plus two disparity quantisation steps plus a fixed margin. A pixel with no
+background (never valid) is foreground when it has depth now. Missing depth is
+never foreground. A background may also be loaded (:meth:`BackgroundModel.load`).
+"""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+__all__ = ["BackgroundModel", "BackgroundSettings"]
+
+Array = NDArray[np.float64]
+Mask = NDArray[np.bool_]
+
+
+class BackgroundSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """``[services.<name>.tracker.background]``.
+
+    Attributes:
+        learn_frames: Frames whose per-pixel median starts the model.
+        reveal_frames: Frames in a row a pixel must read farther before the model moves back.
+        fill_frames: Frames in a row a pixel without background (hidden while learning)
+            must show depth outside the people and the robot before it becomes background.
+        k_sigma: Noise standard deviations of the change threshold.
+        noise_coeff_per_m: Depth noise ``sigma = coeff z^2`` (Kinect v1: 1.425e-3 /m).
+        quant_coeff_per_m: Disparity quantisation step ``coeff z^2`` (Kinect v1: 3.07e-3 /m).
+        margin_m: Fixed part of the threshold (clothes against a wall, flying pixels).
+    """
+
+    learn_frames: int = 10
+    reveal_frames: int = 3
+    fill_frames: int = 30
+    k_sigma: float = 4.0
+    noise_coeff_per_m: float = 1.425e-3
+    quant_coeff_per_m: float = 3.07e-3
+    margin_m: float = 0.06
+
+
+@njit(cache=True)
+def _threshold(z: float, k_sigma: float, noise: float, quant: float, margin: float) -> float:
+    z2 = z * z
+    return k_sigma * noise * z2 + 2.0 * quant * z2 + margin
+
+
+@njit(cache=True)
+def _foreground(
+    depth: Array, bg: Array, k_sigma: float, noise: float, quant: float, margin: float, out: Mask
+) -> None:  # pragma: no cover - compiled
+    h, w = depth.shape
+    for i in range(h):
+        for j in range(w):
+            z = depth[i, j]
+            b = bg[i, j]
+            if not z > 0.0:
+                out[i, j] = False
+            elif not b > 0.0:
+                out[i, j] = True
+            else:
+                out[i, j] = z < b - _threshold(z, k_sigma, noise, quant, margin)
+
+
+@njit(cache=True)
+def _update(
+    depth: Array,
+    bg: Array,
+    farther: NDArray[np.int32],
+    protect: Mask,
+    k_sigma: float,
+    noise: float,
+    quant: float,
+    margin: float,
+    reveal: int,
+    fill: int,
+) -> None:  # pragma: no cover - compiled
+    h, w = depth.shape
+    for i in range(h):
+        for j in range(w):
+            z = depth[i, j]
+            b = bg[i, j]
+            if protect[i, j] or not z > 0.0:
+                farther[i, j] = 0
+                continue
+            if not b > 0.0:
+                # No background yet (hidden while learning): fill it once it holds still.
+                farther[i, j] += 1
+                if farther[i, j] >= fill:
+                    bg[i, j] = z
+                    farther[i, j] = 0
+            elif z > b + _threshold(z, k_sigma, noise, quant, margin):
+                farther[i, j] += 1
+                if farther[i, j] >= reveal:
+                    bg[i, j] = z
+                    farther[i, j] = 0
+            else:
+                farther[i, j] = 0
+
+
+class BackgroundModel:
+    """The background of one camera (depths in metres, 0 or NaN = no data)."""
+
+    def __init__(self, shape: tuple[int, int], settings: BackgroundSettings) -> None:
+        self.settings = settings
+        self.shape = shape
+        self._learning: list[Array] = []
+        self.depth_m: Array | None = None
+        self._farther = np.zeros(shape, dtype=np.int32)
+
+    @property
+    def ready(self) -> bool:
+        """Whether the model has been learned or loaded."""
+        return self.depth_m is not None
+
+    def load(self, depth_m: Array) -> None:
+        """Use ``depth_m`` (H, W) as the background (e.g. an empty-cell capture)."""
+        if depth_m.shape != self.shape:
+            raise ValueError(f"background is {depth_m.shape}, the camera is {self.shape}")
+        self.depth_m = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0).astype(float)
+
+    def learn(self, depth_m: Array, exclude: Mask | None = None) -> bool:
+        """Add a learning frame (``exclude``: pixels to leave out, such as the robot).
+
+        Returns:
+            Whether the model is ready (learning is over).
+        """
+        if self.ready:
+            return True
+        d = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, np.nan)
+        if exclude is not None:
+            d[exclude] = np.nan
+        self._learning.append(d)
+        if len(self._learning) >= self.settings.learn_frames:
+            stack = np.stack(self._learning)
+            with np.errstate(all="ignore"):
+                valid: Mask = np.asarray(np.isfinite(stack).any(axis=0))
+                med = np.nanmedian(np.where(valid[None, :, :], stack, 0.0), axis=0)
+            self.depth_m = np.where(valid, med, 0.0)
+            self._learning.clear()
+        return self.ready
+
+    def foreground(self, depth_m: Array) -> Mask:
+        """Pixels nearer than the background, (H, W)."""
+        if self.depth_m is None:
+            raise RuntimeError("the background is not learned yet")
+        s = self.settings
+        d = np.ascontiguousarray(np.nan_to_num(depth_m, nan=0.0), dtype=float)
+        out = np.empty(self.shape, dtype=np.bool_)
+        _foreground(
+            d, self.depth_m, s.k_sigma, s.noise_coeff_per_m, s.quant_coeff_per_m, s.margin_m, out
+        )
+        return out
+
+    def update(self, depth_m: Array, protect: Mask) -> None:
+        """Move the background back where the scene shows something farther for
+        ``reveal_frames`` frames in a row, and fill pixels without one after ``fill_frames``;
+        never under ``protect`` (the people and the robot)."""
+        if self.depth_m is None:
+            return
+        s = self.settings
+        d = np.ascontiguousarray(np.nan_to_num(depth_m, nan=0.0), dtype=float)
+        _update(
+            d,
+            self.depth_m,
+            self._farther,
+            np.ascontiguousarray(protect),
+            s.k_sigma,
+            s.noise_coeff_per_m,
+            s.quant_coeff_per_m,
+            s.margin_m,
+            s.reveal_frames,
+            s.fill_frames,
+        )

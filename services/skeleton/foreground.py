@@ -1,0 +1,135 @@
+"""Foreground pixels to a point cloud in the robot base frame, with the robot taken out.
+
+The robot moves, so the background model cannot hold it: every foreground pixel
+whose back-projected point lies inside one of the arm's collision capsules (placed
+from the joint state by the compiled DH kinematics of ``safety.arm_geometry``)
+grown by ``robot_margin_m`` is dropped. The margin covers the capsules' own slack,
+the markers and a held part, the calibration error and the depth noise. Pixels are
+taken on a ``stride`` grid (every pixel of a 640x480 frame is ~4x more than the
+body fit needs).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from sim.pinhole import Intrinsics
+
+__all__ = ["ForegroundCloud", "foreground_points"]
+
+Array = NDArray[np.float64]
+
+
+@njit(cache=True)
+def _points_kernel(
+    depth: Array,
+    mask: NDArray[np.bool_],
+    stride: int,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    base_T_cam: Array,
+    p0: Array,
+    p1: Array,
+    radius: Array,
+    margin: float,
+    out: Array,
+    pix: NDArray[np.int32],
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    h, w = depth.shape
+    n = 0
+    robot = 0
+    k = p0.shape[0]
+    for i in range(0, h, stride):
+        for j in range(0, w, stride):
+            if not mask[i, j]:
+                continue
+            z = depth[i, j]
+            xc = (j - cx) * z / fx
+            yc = (i - cy) * z / fy
+            x = base_T_cam[0, 0] * xc + base_T_cam[0, 1] * yc + base_T_cam[0, 2] * z
+            y = base_T_cam[1, 0] * xc + base_T_cam[1, 1] * yc + base_T_cam[1, 2] * z
+            zz = base_T_cam[2, 0] * xc + base_T_cam[2, 1] * yc + base_T_cam[2, 2] * z
+            x += base_T_cam[0, 3]
+            y += base_T_cam[1, 3]
+            zz += base_T_cam[2, 3]
+            inside = False
+            for c in range(k):
+                ax, ay, az = p0[c, 0], p0[c, 1], p0[c, 2]
+                dx, dy, dz = p1[c, 0] - ax, p1[c, 1] - ay, p1[c, 2] - az
+                ll = dx * dx + dy * dy + dz * dz
+                t = 0.0
+                if ll > 0.0:
+                    t = ((x - ax) * dx + (y - ay) * dy + (zz - az) * dz) / ll
+                    t = min(1.0, max(0.0, t))
+                ex, ey, ez = x - ax - t * dx, y - ay - t * dy, zz - az - t * dz
+                if math.sqrt(ex * ex + ey * ey + ez * ez) < radius[c] + margin:
+                    inside = True
+                    break
+            if inside:
+                robot += 1
+                continue
+            out[n, 0], out[n, 1], out[n, 2] = x, y, zz
+            pix[n, 0], pix[n, 1] = i, j
+            n += 1
+    return n, robot
+
+
+class ForegroundCloud:
+    """Foreground points of one frame.
+
+    Attributes:
+        points_m: (N, 3) base frame, metres.
+        pixels: (N, 2) their (row, column).
+        robot_pixels: Foreground pixels (on the grid) dropped as the robot.
+    """
+
+    def __init__(self, points_m: Array, pixels: NDArray[np.int32], robot_pixels: int) -> None:
+        self.points_m = points_m
+        self.pixels = pixels
+        self.robot_pixels = robot_pixels
+
+
+def foreground_points(
+    depth_m: Array,
+    mask: NDArray[np.bool_],
+    k: Intrinsics,
+    base_T_cam: Array,
+    robot_p0: Array | None = None,
+    robot_p1: Array | None = None,
+    robot_radius: Array | None = None,
+    robot_margin_m: float = 0.08,
+    stride: int = 2,
+) -> ForegroundCloud:
+    """The foreground pixels (``mask``, on a ``stride`` grid) as base-frame points, minus
+    those inside the robot's capsules (``robot_*``: ends (K, 3) and radii (K,), base frame).
+    """
+    if robot_p0 is None or robot_p1 is None or robot_radius is None:
+        robot_p0 = robot_p1 = np.zeros((0, 3))
+        robot_radius = np.zeros(0)
+    cap = int(mask[::stride, ::stride].sum())
+    out = np.empty((cap, 3))
+    pix = np.empty((cap, 2), dtype=np.int32)
+    d = np.ascontiguousarray(np.nan_to_num(depth_m, nan=0.0), dtype=float)
+    n, robot = _points_kernel(
+        d,
+        np.ascontiguousarray(mask),
+        stride,
+        k.fx,
+        k.fy,
+        k.cx,
+        k.cy,
+        np.ascontiguousarray(base_T_cam, dtype=float),
+        np.ascontiguousarray(robot_p0, dtype=float),
+        np.ascontiguousarray(robot_p1, dtype=float),
+        np.ascontiguousarray(robot_radius, dtype=float),
+        robot_margin_m,
+        out,
+        pix,
+    )
+    return ForegroundCloud(out[:n], pix[:n], robot)

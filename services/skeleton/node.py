@@ -1,0 +1,166 @@
+"""Skeleton tracker node: a depth camera and the joint state in, ``human/skeletons`` and
+``human/gestures`` out.
+
+Inputs: ``camera/<name>/depth`` (16UC1 mm) and ``camera/<name>/camera_info`` of the
+configured camera, and ``robot/joint_state`` (the arm's capsules are taken out of
+the foreground). The camera's pose comes from its calibration in the config (the
+same camera table as the simulator's). A ``camera_info`` whose size or focal length
+disagrees with the configured intrinsics is rejected and counted; so are frames of
+the wrong size or encoding.
+"""
+
+from __future__ import annotations
+
+import time
+
+import msgspec
+import numpy as np
+
+from bus import BaseBus
+from bus.messages import (
+    CameraInfo,
+    GestureEvent,
+    JointState,
+    Message,
+    Person,
+    RawImage,
+    SkeletonJoint,
+    Skeletons,
+)
+from kinematics import load_robot_config
+from safety.arm_geometry import ArmGeometry
+from services.runtime.node import Node, Outputs, ServiceContext
+from services.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
+from sim.scene import CameraSpec
+
+__all__ = ["SkeletonNode", "SkeletonServiceSettings", "skeletons_message"]
+
+
+class SkeletonServiceSettings(
+    msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
+):
+    """``[services.<name>]`` of kind ``skeleton``.
+
+    Attributes:
+        camera: The depth camera as calibrated (name, pose or look_from/look_at, intrinsics).
+        robot: Robot description file (its capsules are removed), "" for none.
+        tracker: Tracker settings (background, people, body, filter, gestures).
+        camera_timeout_s: A camera silent this long makes the service degraded.
+    """
+
+    camera: CameraSpec
+    robot: str = "robots/lrmate200ib_opw.toml"
+    tracker: TrackerSettings = TrackerSettings()
+    camera_timeout_s: float = 1.0
+
+
+def skeletons_message(frame: SkeletonFrame, source: str) -> Skeletons:
+    """The ``human/skeletons`` message of one tracked frame (base frame)."""
+    people = []
+    for p in frame.people:
+        joints = tuple(
+            SkeletonJoint(
+                name=name,  # type: ignore[arg-type]
+                position_m=tuple(p.positions_m[i].tolist()),  # type: ignore[arg-type]
+                velocity_m_s=tuple(p.velocities_m_s[i].tolist()),  # type: ignore[arg-type]
+                confidence=float(np.clip(p.confidence[i], 0.0, 1.0)),
+                covariance_m2=tuple(p.covariances_m2[i].ravel().tolist()),
+            )
+            for i, name in enumerate(OUTPUT_JOINTS)
+        )
+        people.append(Person(track_id=p.track_id, joints=joints))
+    return Skeletons(stamp_ns=frame.stamp_ns, frame_id="base", people=tuple(people), source=source)
+
+
+class SkeletonNode(Node):
+    """Runs :class:`SkeletonCore` on the bus."""
+
+    def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
+        super().__init__(ctx, bus)
+        self.settings: SkeletonServiceSettings = ctx.settings
+        cam = self.settings.camera
+        arm = (
+            ArmGeometry(load_robot_config(ctx.resolve(self.settings.robot)))
+            if self.settings.robot
+            else None
+        )
+        self.core = SkeletonCore(cam.depth, cam.base_T_depth(), self.settings.tracker, arm)
+        self._depth_key = bus.key(f"camera/{cam.name}/depth")
+        self._info_key = bus.key(f"camera/{cam.name}/camera_info")
+        self._joint_key = bus.key("robot/joint_state")
+        self._skeletons = bus.key("human/skeletons")
+        self._gestures = bus.key("human/gestures")
+        self._last_frame_ns: int | None = None
+        self.published = 0
+        self.events = 0
+        self.rejected: dict[str, int] = {}
+
+    def inputs(self) -> dict[str, type[Message]]:
+        return {
+            self._depth_key: RawImage,
+            self._info_key: CameraInfo,
+            self._joint_key: JointState,
+        }
+
+    def _reject(self, key: str, problem: str) -> None:
+        self.rejected[key] = self.rejected.get(key, 0) + 1
+        if self.rejected[key] == 1 or self.rejected[key] % 100 == 0:
+            self.log.warning(f"{key}: {problem} ({self.rejected[key]} rejected)")
+
+    def on_message(self, key: str, msg: Message) -> Outputs:
+        k = self.settings.camera.depth
+        if isinstance(msg, JointState):
+            try:
+                self.core.joint_state(msg.stamp_ns, np.asarray(msg.position_rad))
+            except ValueError as exc:
+                self._reject(key, str(exc))
+            return ()
+        if isinstance(msg, CameraInfo):
+            if (msg.width, msg.height) != (k.width, k.height) or abs(msg.K[0] - k.fx) > 1.0:
+                self._reject(
+                    key,
+                    f"camera_info {msg.width}x{msg.height} fx {msg.K[0]:.1f} "
+                    f"disagrees with the calibration ({k.width}x{k.height} fx {k.fx:.1f})",
+                )
+            return ()
+        assert isinstance(msg, RawImage)
+        if (msg.width, msg.height, msg.encoding) != (k.width, k.height, "16UC1"):
+            self._reject(
+                key,
+                f"image {msg.width}x{msg.height} {msg.encoding}, expected "
+                f"{k.width}x{k.height} 16UC1",
+            )
+            return ()
+        depth = np.frombuffer(msg.data, "<u2").reshape(msg.height, msg.width) / 1000.0
+        self._last_frame_ns = time.monotonic_ns()
+        frame = self.core.step(msg.stamp_ns, depth)
+        out: list[tuple[str, Message]] = []
+        if self.core.background.ready:
+            out.append((self._skeletons, skeletons_message(frame, self.ctx.instance)))
+            self.published += 1
+        for e in frame.events:
+            out.append(
+                (
+                    self._gestures,
+                    GestureEvent(
+                        stamp_ns=e.stamp_ns,
+                        frame_id="base",
+                        track_id=e.track_id,
+                        gesture=e.gesture,  # type: ignore[arg-type]
+                        hand=e.hand,  # type: ignore[arg-type]
+                        position_m=e.position_m,
+                        elbow_angle_deg=e.elbow_angle_deg,
+                    ),
+                )
+            )
+            self.events += 1
+        return out
+
+    def status(self) -> tuple[str, str]:
+        now = time.monotonic_ns()
+        t = self._last_frame_ns
+        if t is None or now - t > self.settings.camera_timeout_s * 1e9:
+            return "degraded", f"no depth frames from {self.settings.camera.name}"
+        if not self.core.background.ready:
+            return "degraded", "learning the background"
+        return "ok", f"{self.published} frames, {self.events} gestures"

@@ -1,0 +1,166 @@
+"""Skeleton tracker core pieces: background, foreground without the robot, blobs and
+tracks, the body fit, joint filters, gestures."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kinematics.body import BONES
+from services.skeleton.background import BackgroundModel, BackgroundSettings
+from services.skeleton.body_model import (
+    MODEL_JOINTS,
+    BodySettings,
+    fit_body,
+    template_pose,
+    tree_lengths,
+)
+from services.skeleton.evaluate import gestures_on_scripted, score_events
+from services.skeleton.foreground import foreground_points
+from services.skeleton.gestures import GestureDetector, GestureSettings
+from services.skeleton.joint_filter import JointFilter, JointFilterSettings
+from services.skeleton.people import BlobTracker, PeopleSettings, find_blobs
+from sim.people import standing_pose
+from sim.pinhole import Intrinsics
+
+K = Intrinsics(width=64, height=48, fx=58.0, fy=58.0, cx=31.5, cy=23.5)
+
+
+def test_background_detects_nearer_pixels_beyond_the_noise_and_forgets_a_leaver() -> None:
+    rng = np.random.default_rng(0)
+    s = BackgroundSettings(learn_frames=5, reveal_frames=3)
+    bg = BackgroundModel((48, 64), s)
+    wall = np.full((48, 64), 3.0)
+    person = wall.copy()
+    person[10:30, 20:30] = 2.0  # someone stands there while it learns
+    for _ in range(5):
+        bg.learn(person + rng.normal(0, 1.425e-3 * 9, person.shape))
+    assert bg.ready
+    noisy = wall + rng.normal(0, 1.425e-3 * 9, wall.shape)
+    assert not bg.foreground(noisy).any()  # noise is not change; neither is what went away
+    for _ in range(3):
+        bg.update(noisy, np.zeros((48, 64), bool))
+    back = person.copy()
+    back[0:5, 0:5] = 0.0  # missing depth is never foreground
+    fg = bg.foreground(back)
+    assert fg[10:30, 20:30].all() and fg.sum() == 200
+
+
+def test_robot_capsules_are_cut_out_of_the_foreground() -> None:
+    depth = np.full((48, 64), 2.0)
+    mask = np.ones((48, 64), bool)
+    base_T_cam = np.eye(4)
+    all_pts = foreground_points(depth, mask, K, base_T_cam, stride=1)
+    assert len(all_pts.points_m) == 48 * 64 and all_pts.robot_pixels == 0
+    p0, p1 = np.array([[-0.3, 0.0, 2.0]]), np.array([[0.3, 0.0, 2.0]])
+    cut = foreground_points(depth, mask, K, base_T_cam, p0, p1, np.array([0.1]), 0.05, stride=1)
+    assert cut.robot_pixels > 0
+    d = np.abs(cut.points_m[:, 1])  # distance to the capsule's axis (y = 0 plane, z = 2)
+    inside_x = np.abs(cut.points_m[:, 0]) <= 0.3
+    assert (d[inside_x] >= 0.15 - 1e-9).all()
+
+
+def _person_cloud(x: np.ndarray, rng: np.random.Generator, cam: np.ndarray) -> np.ndarray:
+    """Points on the camera-facing surface of the body capsules at joints ``x``."""
+    j = {n: i for i, n in enumerate(MODEL_JOINTS)}
+    pts = []
+    for _, a, b, r in BONES:
+        pa, pb = x[j[a]], x[j[b]]
+        n = max(int(np.linalg.norm(pb - pa) / 0.01), 5) * 6
+        t = rng.random(n)
+        dirs = rng.normal(size=(n, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        p = pa + t[:, None] * (pb - pa) + r * dirs
+        centre = pa + t[:, None] * (pb - pa)
+        pts.append(p[np.sum((p - centre) * (cam - centre), axis=1) > 0])
+    return np.vstack(pts)
+
+
+def test_body_fit_recovers_a_pose_from_the_template() -> None:
+    rng = np.random.default_rng(1)
+    cam = np.array([-2.0, 0.0, 1.3])
+    truth = np.array([standing_pose()[n] for n in MODEL_JOINTS]) + np.array([0.5, 0.0, 0.0])
+    # The right arm lifted sideways (in view of the camera behind the person); a much
+    # larger move than a frame's needs the extremity re-seeding, which is not built yet.
+    truth[MODEL_JOINTS.index("elbow_right")] += (0.0, -0.05, 0.04)
+    truth[MODEL_JOINTS.index("wrist_right")] += (0.0, -0.12, 0.1)
+    truth[MODEL_JOINTS.index("hand_right")] += (0.0, -0.14, 0.12)
+    pts = _person_cloud(truth, rng, cam) + rng.normal(0, 0.005, (1, 3))
+    x0 = template_pose(
+        1.74, truth[0, :2] + (0.05, 0.03), np.array([1.0, 0.1])
+    )  # faces +x like the truth
+    start = np.linalg.norm(x0 - truth, axis=1).mean()
+    fit = fit_body(pts, x0, tree_lengths(truth), cam, BodySettings(), 25)
+    err = np.linalg.norm(fit.x - truth, axis=1)
+    rest = [i for i, n in enumerate(MODEL_JOINTS) if n not in ("wrist_right", "hand_right")]
+    assert start > 0.05 and err.mean() < 0.04 and err[rest].max() < 0.04, (start, err.round(3))
+    # Known weakness: the lifted hand is found only part of the way (~12 cm off) from
+    # the template alone; frame-to-frame tracking follows it (see the accuracy test).
+    assert err.max() < 0.15
+    np.testing.assert_allclose(tree_lengths(fit.x), tree_lengths(truth), atol=1e-9)
+    assert (fit.support > 0).all()
+
+
+def test_blobs_and_tracks_keep_ids_and_drop_small_or_leaving_things() -> None:
+    rng = np.random.default_rng(2)
+
+    def body(x: float, y: float) -> np.ndarray:
+        return rng.uniform([x - 0.2, y - 0.2, 0.0], [x + 0.2, y + 0.2, 1.7], (4000, 3))
+
+    small = rng.uniform([3, 3, 0], [3.1, 3.1, 0.1], (200, 3))
+    s = PeopleSettings()
+    tracker = BlobTracker(s)
+    ids = []
+    for k in range(6):
+        blobs, rejected = find_blobs(np.vstack([body(1 + 0.05 * k, -1), body(2, 1), small]), s)
+        assert len(blobs) == 2 and rejected == 1
+        tracks = tracker.step(blobs, k * 33_000_000)
+        ids.append(
+            sorted((round(float(t.blob.centroid_m[1])), t.track_id) for t in tracks if t.blob)
+        )
+    assert ids[0] == [] and ids[1] == ids[5] and len(ids[5]) == 2  # confirmed on frame 2
+    blobs, _ = find_blobs(body(2, 1), s)
+    for k in range(6, 30):
+        tracks = tracker.step(blobs, k * 33_000_000)
+    assert [t.track_id for t in tracker.tracks] == [dict(ids[5])[1]]
+
+
+def test_joint_filter_gives_velocities_and_unseen_joints_lose_confidence() -> None:
+    f = JointFilter(2, JointFilterSettings())
+    base_T_cam = np.eye(4)
+    k = Intrinsics(width=640, height=480, fx=580.0, fy=580.0, cx=319.5, cy=239.5)
+    for i in range(60):
+        t = i / 30
+        z = np.array([[0.5 * t, 0.0, 2.5], [0.0, 0.2, 2.5]])
+        support = np.array([20.0, 20.0 if i < 30 else 0.0])
+        f.update(int(t * 1e9), z, support, base_T_cam, k)
+    np.testing.assert_allclose(f.velocities[0], [0.5, 0.0, 0.0], atol=0.05)
+    c = f.confidence()
+    assert c[0] > 0.9 and c[1] < 0.1
+
+
+def test_gestures_on_a_scripted_sequence_and_none_from_walking() -> None:
+    score = gestures_on_scripted()
+    assert score.precision >= 0.95 and score.recall >= 0.95, score
+    assert score.labelled == 8
+    # Hysteresis and debounce: one held pose, one event, however it jitters.
+    det = GestureDetector(GestureSettings())
+    pose = standing_pose()
+    events = []
+    for i in range(90):
+        p = dict(pose)
+        bend = np.radians(90 + 20 * np.sin(i / 3))  # crosses the entry band, not the exit
+        e = p["elbow_right"]
+        p["wrist_right"] = e + 0.25 * np.array([np.sin(bend), 0.0, -np.cos(bend)])
+        events += det.step(int(i / 30 * 1e9), 1, p)
+    assert [ev.gesture for ev in events] == ["take"]
+
+
+def test_score_events_counts_right_and_wrong() -> None:
+    from services.skeleton.gestures import GestureEventData
+
+    ev = [
+        GestureEventData(int(1.0e9), 1, "take", "left", (0, 0, 0), 90.0),
+        GestureEventData(int(5.0e9), 1, "take", "left", (0, 0, 0), 90.0),
+    ]
+    s = score_events(ev, [("take", 0.8, 1.5), ("place", 2.0, 3.0)])
+    assert (s.true_positive, s.false_positive, s.found, s.labelled) == (1, 1, 1, 2)

@@ -1,0 +1,154 @@
+"""The skeleton tracker end to end: accuracy on a short simulated run against the truth,
+the real URFD depth frames, the real MSRC-12 gesture streams, and the node through its
+run loop on the in-memory bus."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import pytest
+
+from bus import InMemoryBus
+from bus.codec import Codec
+from bus.messages import FoxgloveTime, GestureEvent, JointState, RawImage, Skeletons
+from services.runtime import ServiceContext
+from services.skeleton.body_model import BodySettings
+from services.skeleton.core import TrackerSettings
+from services.skeleton.evaluate import (
+    CAMERA,
+    HANDS,
+    _settings,
+    gestures_on_recording,
+    run_on_real,
+    run_on_sim,
+    sim_people,
+)
+from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
+from sim.engine import CellSim, run
+
+from .conftest import SHARED_DATA, wait_until
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+needs_data = pytest.mark.skipif(
+    not SHARED_DATA.is_dir(), reason=f"real data folder {SHARED_DATA} is absent"
+)
+V1 = TrackerSettings(body=BodySettings(spine_mid_fraction=0.17))
+
+
+@needs_data
+def test_accuracy_on_a_short_simulated_run() -> None:
+    acc = run_on_sim(CONFIGS, sim_people(SHARED_DATA, 1), 3.0, V1)
+    assert acc.matched == acc.expected > 50
+    per_joint = acc.per_joint()
+    print({k: round(v, 3) for k, v in per_joint.items()})
+    assert acc.mpjpe() < 0.06 and acc.mpjpe(HANDS) < 0.10, per_joint
+
+
+@needs_data
+def test_real_depth_frames_person_found_and_plausible() -> None:
+    r = run_on_real(SHARED_DATA / "urfd_fall01_cam0_depth")
+    print(r)
+    assert r.frames == 98
+    assert r.detected >= 0.95 * r.frames  # the first frames are the confirmation delay
+    assert r.plausible == r.detected
+    assert max(r.bone_cv.values()) < 0.10
+    assert 0.5 < r.camera_height_m < 2.0
+
+
+@needs_data
+def test_real_gesture_streams_fire_place_on_lifted_arms() -> None:
+    for name in ("P1_1_1_p06.csv", "P1_1_1_p19.csv", "P1_1_1_p22.csv"):
+        sc = gestures_on_recording(SHARED_DATA / "msrc12_kinectv1" / name)
+        assert sc.precision >= 0.95 and sc.recall >= 0.9, (name, sc.precision, sc.recall)
+
+
+@pytest.fixture(scope="module")
+def recorded():  # type: ignore[no-untyped-def]
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"real data folder {SHARED_DATA} is absent")
+    # The person comes in through the far wall after the node has learned the empty cell.
+    walker = msgspec.structs.replace(
+        sim_people(SHARED_DATA, 1)[0], start_xy_m=(6.0, 0.0), end_xy_m=(1.8, 0.0), speed_m_s=1.5
+    )
+    sim = CellSim(_settings((walker,), 0), CONFIGS)
+    return list(run(sim, 2.5) or [])
+
+
+def test_node_tracks_people_through_its_run_loop(recorded) -> None:  # type: ignore[no-untyped-def]
+    bus = InMemoryBus("t")
+    ctx = ServiceContext(
+        cell_id="t",
+        instance="skeleton",
+        kind="skeleton",
+        host="h",
+        settings=SkeletonServiceSettings(camera=CAMERA),
+        heartbeat_period_s=0.05,
+        config_dir=CONFIGS,
+    )
+    node = SkeletonNode(ctx, bus)
+    got: list[Skeletons] = []
+    bus.subscribe(bus.key("human/skeletons"), Skeletons, lambda _k, m: got.append(m))
+    bus.subscribe(bus.key("human/gestures"), GestureEvent, lambda _k, m: None)
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    truth: dict[int, Skeletons] = {}
+    frames = 0
+    try:
+        wait_until(lambda: any("health/skeleton" in s.key for s in bus.published), 5, "up")
+        for o in recorded:
+            if o.stream == "sim/truth/skeletons":
+                truth[o.msg.stamp_ns] = o.msg
+            elif o.stream in ("camera/cam0/depth", "camera/cam0/camera_info") or (
+                o.stream == "robot/joint_state"
+            ):
+                if o.stream.endswith("depth"):
+                    frames += 1
+                    # One frame at a time: the inbox keeps only the newest few per key.
+                    wait_until(lambda n=frames - 1: node.core.frames >= n, 10, f"frame {frames}")
+                bus.publish(bus.key(o.stream), o.msg)
+        wait_until(lambda: node.core.frames >= frames, 10, "the last frame")
+    finally:
+        stop.set()
+        thread.join(5)
+    tracked = [m for m in got if m.people]
+    assert tracked, "nobody tracked"
+    last = tracked[-1]
+    j = {x.name: x for x in last.people[0].joints}
+    gt = {x.name: np.array(x.position_m) for x in truth[last.stamp_ns].people[0].joints}
+    assert np.linalg.norm(np.array(j["head"].position_m) - gt["head"]) < 0.1
+    assert len(j["head"].covariance_m2) == 9 and 0 <= j["head"].confidence <= 1
+    assert last.frame_id == "base"
+    codec = Codec()
+    assert codec.decode(codec.encode(last), Skeletons) == last
+
+
+def test_bad_frames_are_counted_and_the_node_carries_on() -> None:
+    bus = InMemoryBus("t")
+    ctx = ServiceContext(
+        cell_id="t",
+        instance="skeleton",
+        kind="skeleton",
+        host="h",
+        settings=SkeletonServiceSettings(camera=CAMERA),
+        config_dir=CONFIGS,
+    )
+    node = SkeletonNode(ctx, bus)
+    key = bus.key("camera/cam0/depth")
+    small = RawImage(
+        stamp_ns=1,
+        timestamp=FoxgloveTime.from_ns(1),
+        width=2,
+        height=2,
+        encoding="16UC1",
+        step=4,
+        data=bytes(8),
+    )
+    assert node.on_message(key, small) == ()
+    bad = JointState(stamp_ns=2, names=("a",), position_rad=(0.0,))
+    assert node.on_message(bus.key("robot/joint_state"), bad) == ()
+    assert node.rejected == {key: 1, bus.key("robot/joint_state"): 1}
+    assert node.status()[0] == "degraded"
