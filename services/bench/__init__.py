@@ -25,6 +25,7 @@ PARTS: dict[str, str] = {
     "filters": "services.bench.filters_bench:run",
     "arm_tracker": "services.bench.arm_tracker_bench:run",
     "safety": "services.bench.safety_bench:run",
+    "skeleton": "services.bench.skeleton_bench:run",
 }
 
 

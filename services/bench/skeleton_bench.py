@@ -1,0 +1,112 @@
+"""``hricell bench skeleton``: accuracy against the simulator's truth, detection on real
+depth, gesture precision/recall, and frames per second on one core with the per-stage
+breakdown, for 1 and 3 people. Baseline in the same run: the body template placed on
+the blob without the fit (what the fit adds)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from services.bench.framework import BenchReport, Goal, Metric
+from services.skeleton.body_model import BodySettings
+from services.skeleton.core import TrackerSettings
+from services.skeleton.evaluate import (
+    HANDS,
+    SimAccuracy,
+    gestures_on_recording,
+    gestures_on_scripted,
+    run_on_real,
+    run_on_sim,
+    sim_people,
+)
+
+__all__ = ["run"]
+
+ROOT = Path(__file__).resolve().parents[2]
+CONFIGS = ROOT / "configs"
+DATA = ROOT.parent / "shared" / "data"
+#: The MSRC-12 recordings are Kinect v1: its "Spine" joint sits 17 % up the torso.
+V1 = TrackerSettings(body=BodySettings(spine_mid_fraction=0.17))
+
+
+def _fps(acc: SimAccuracy) -> tuple[float, dict[str, float]]:
+    frames = [f for f in acc.results[5:] if f.people]
+    stages = {k: float(np.mean([f.stage_s[k] for f in frames])) for k in frames[0].stage_s}
+    return 1.0 / sum(stages.values()), stages
+
+
+def run(report: BenchReport, quick: bool) -> None:
+    """Add the skeleton tracker metrics to ``report``."""
+    if not DATA.is_dir():
+        report.add(Metric("skeleton.skipped", 1.0, "flag", note=f"{DATA} is absent"))
+        return
+    seconds = 4.0 if quick else 8.0
+    one = run_on_sim(CONFIGS, sim_people(DATA, 1), seconds, V1, keep_frames=True)
+    per_joint = ", ".join(f"{k} {v * 100:.1f}" for k, v in one.per_joint().items())
+    note = f"1 person, {one.matched}/{one.expected} frames at 1.5-3.5 m matched; cm: {per_joint}"
+    report.add(Metric("skeleton.mpjpe_m", one.mpjpe(), "m", goal=Goal(0.05), note=note))
+    report.add(
+        Metric("skeleton.mpjpe_hands_m", one.mpjpe(HANDS), "m", goal=Goal(0.10), note="hands")
+    )
+    base = run_on_sim(
+        CONFIGS,
+        sim_people(DATA, 1),
+        seconds,
+        TrackerSettings(
+            body=BodySettings(spine_mid_fraction=0.17, iterations=0, init_iterations=0)
+        ),
+    )
+    report.add(
+        Metric(
+            "skeleton.baseline_template_mpjpe_m",
+            base.mpjpe(),
+            "m",
+            note="baseline: standing template on the blob, no fit "
+            f"(hands {base.mpjpe(HANDS):.3f} m)",
+        )
+    )
+    fps1, st1 = _fps(one)
+    three = run_on_sim(CONFIGS, sim_people(DATA, 3), seconds / 2, V1, keep_frames=True)
+    fps3, st3 = _fps(three)
+    for name, fps, st, goal in (
+        ("1_person", fps1, st1, Goal(60.0, True)),
+        ("3_people", fps3, st3, None),
+    ):
+        stages = ", ".join(f"{k} {v * 1e3:.2f}" for k, v in st.items())
+        report.add(
+            Metric(f"skeleton.fps_{name}", fps, "fps", goal=goal, note=f"640x480, ms: {stages}")
+        )
+    report.add(
+        Metric(
+            "skeleton.mpjpe_3_people_m",
+            three.mpjpe(),
+            "m",
+            note=f"{three.matched}/{three.expected} matched",
+        )
+    )
+    real = run_on_real(DATA / "urfd_fall01_cam0_depth")
+    report.add(
+        Metric(
+            "skeleton.real_detection_rate",
+            real.detected / real.frames,
+            "fraction",
+            goal=Goal(1.0, True),
+            note=f"URFD fall-01, {real.frames} frames, head>neck>torso in {real.plausible}, "
+            f"worst bone CV {max(real.bone_cv.values()):.3f}",
+        )
+    )
+    sc = gestures_on_scripted()
+    for f in sorted((DATA / "msrc12_kinectv1").glob("*.csv")):
+        sc.add(gestures_on_recording(f))
+    note = (
+        f"scripted + 4 MSRC-12 G1 streams: {sc.true_positive} right, "
+        f"{sc.false_positive} wrong, {sc.found}/{sc.labelled} found"
+    )
+    report.add(
+        Metric(
+            "skeleton.gesture_precision", sc.precision, "fraction", goal=Goal(0.95, True), note=note
+        )
+    )
+    report.add(Metric("skeleton.gesture_recall", sc.recall, "fraction", goal=Goal(0.95, True)))
