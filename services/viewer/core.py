@@ -2,8 +2,9 @@
 
 The scene: the table, the robot's link capsules (a cylinder and two spheres each),
 the protective envelope (each link grown by S_p, translucent, green to red as the
-speed override falls), every tracked person's body capsules, and the virtual and
-real parts. Objects are created once and then only moved; a person not seen for
+speed override falls), every tracked person's body capsules, the virtual parts
+(``ar/parts``; translucent while held) and the real parts (``ar/real_parts``).
+Objects are created once and then only moved; a person not seen for
 ``forget_after_s`` is deleted. :meth:`ViewerCore.frame` returns what changed since
 the last frame, so the node sends a few transforms per update, not the scene.
 """
@@ -17,7 +18,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import JointState, Skeletons, SpeedOverride
+from bus.messages import ArParts, JointState, RealParts, Skeletons, SpeedOverride
 from kinematics import ArmCapsules, ArmModel
 from kinematics.body import body_capsules
 from kinematics.robot_config import RobotConfig
@@ -91,6 +92,18 @@ def _along(p0: Array, p1: Array) -> Array:
     return t
 
 
+def _pose(position: tuple[float, float, float], q: tuple[float, float, float, float]) -> Array:
+    x, y, z, w = q
+    t = np.eye(4)
+    t[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    t[:3, 3] = position
+    return t
+
+
 def _at(p: Array) -> Array:
     t = np.eye(4)
     t[:3, 3] = p
@@ -115,6 +128,9 @@ class ViewerCore:
         self._override: SpeedOverride | None = None
         self._envelope_key: tuple[int, int] | None = None
         self._started = False
+        self._virtual: ArParts | None = None
+        self._real: RealParts | None = None
+        self._drawn_parts: dict[str, tuple[tuple[float, float, float], int, float]] = {}
 
     # --- inputs -----------------------------------------------------------------------
     def on_joint_state(self, msg: JointState) -> None:
@@ -128,6 +144,14 @@ class ViewerCore:
                 str(j.name): np.asarray(j.position_m, dtype=float) for j in person.joints
             }
             self._people[person.track_id] = (msg.stamp_ns, joints)
+
+    def on_parts(self, msg: ArParts) -> None:
+        """The virtual parts."""
+        self._virtual = msg
+
+    def on_real_parts(self, msg: RealParts) -> None:
+        """The real parts found on the table."""
+        self._real = msg
 
     def on_override(self, msg: SpeedOverride) -> None:
         """The speed override (colours the envelope, sizes it by S_p)."""
@@ -144,6 +168,36 @@ class ViewerCore:
             ops.append(SceneOp("table", "transform", transform=_at(np.array(s.table_center_m))))
         ops += self._robot_ops()
         ops += self._people_ops(now_ns)
+        ops += self._parts_ops()
+        return ops
+
+    def _parts_ops(self) -> list[SceneOp]:
+        """Virtual parts (their colour, red-tinged while held) and real parts (grey)."""
+        Look = tuple[tuple[float, float, float], int, float]
+        want: dict[str, tuple[Look, Array]] = {}
+        if self._virtual is not None:
+            for p in self._virtual.parts:
+                r, g, b = p.colour_rgb
+                look = (p.size_m, (r << 16) | (g << 8) | b, 0.6 if p.state == "held" else 1.0)
+                want[f"parts/virtual/{p.part_id}"] = (look, _pose(p.position_m, p.quaternion_xyzw))
+        if self._real is not None:
+            for i, rp in enumerate(self._real.parts):
+                c, s_ = np.cos(rp.yaw_rad), np.sin(rp.yaw_rad)
+                t = np.eye(4)
+                t[:3, :3] = [[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]
+                t[:3, 3] = rp.position_m
+                want[f"parts/real/{i}"] = ((rp.size_m, 0x28A03C, 1.0), t)
+        ops = []
+        for path in list(self._drawn_parts):
+            if path not in want:
+                ops.append(SceneOp(path, "delete"))
+                del self._drawn_parts[path]
+        for path, (look, t) in want.items():
+            if self._drawn_parts.get(path) != look:
+                size, colour, opacity = look
+                ops.append(SceneOp(path, "object", "box", tuple(size), colour, opacity))
+                self._drawn_parts[path] = look
+            ops.append(SceneOp(path, "transform", transform=t))
         return ops
 
     def _robot_ops(self) -> list[SceneOp]:

@@ -15,7 +15,7 @@ import meshcat.geometry as mg
 import numpy as np
 
 from bus import BaseBus
-from bus.messages import JointState, Message, Skeletons, SpeedOverride
+from bus.messages import ArParts, JointState, Message, RealParts, Skeletons, SpeedOverride
 from kinematics import load_robot_config
 from services.runtime.node import Node, Outputs, ServiceContext
 from services.viewer.core import SceneOp, ViewerCore, ViewerSettings
@@ -70,6 +70,8 @@ class ViewerNode(Node):
             bus.key(self.settings.joint_state_stream): JointState,
             bus.key(self.settings.skeletons_stream): Skeletons,
             bus.key("safety/speed_override"): SpeedOverride,
+            bus.key("ar/parts"): ArParts,
+            bus.key("ar/real_parts"): RealParts,
         }
         self.frames = 0
 
@@ -83,6 +85,10 @@ class ViewerNode(Node):
             self.core.on_skeletons(msg)
         elif isinstance(msg, SpeedOverride):
             self.core.on_override(msg)
+        elif isinstance(msg, ArParts):
+            self.core.on_parts(msg)
+        elif isinstance(msg, RealParts):
+            self.core.on_real_parts(msg)
         return ()
 
     def on_tick(self, now_ns: int) -> Outputs:
