@@ -108,6 +108,7 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("sim/truth/joint_state", JointState, "data", "true link angles (simulator)"),
     StreamSpec("sim/truth/markers", TruthPoints, "data", "true marker positions (simulator)"),
     StreamSpec("sim/truth/skeletons", Skeletons, "data", "true skeleton joints (simulator)"),
+    StreamSpec("sim/truth/parts", TruthPoints, "data", "true real-part positions (simulator)"),
     StreamSpec("commands/{sender}", RobotCommand, "interactive", "an application's robot commands"),
     StreamSpec(
         "commands/{sender}/result", CommandResult, "interactive", "what became of its commands"

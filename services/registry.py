@@ -109,6 +109,12 @@ KINDS: dict[str, Kind] = {
             "virtual parts by gesture, the AR overlay image, real parts on the table",
         ),
         Kind(
+            "assembly",
+            "services.assembly.core:AssemblySettings",
+            "services.assembly.node:AssemblyNode",
+            "the assembly program: real parts into the fixture via the event handler",
+        ),
+        Kind(
             "viewer",
             "services.viewer.core:ViewerSettings",
             "services.viewer.node:ViewerNode",

@@ -32,6 +32,7 @@ from bus.messages import (
 )
 from kinematics import ArmCapsules, ArmModel, ClosedFormIK, load_robot_config
 from kinematics.transforms import apply_transform, invert_transform
+from sim.arm_gestures import pose_arm
 from sim.aruco_plate import PlateArtist
 from sim.camera_frames import frame_messages
 from sim.controller import Move, RobotController
@@ -138,6 +139,7 @@ class CellSim:
         self.parts = {p.name: np.asarray(p.center_m, dtype=float) for p in settings.parts}
         self.part_specs = {p.name: p for p in settings.parts}
         self.held: str | None = None
+        self.picked = 0
         self.placed = 0
         self.people = [
             (
@@ -328,11 +330,17 @@ class CellSim:
         )
 
     def _on_task_change(self, finished: str) -> None:
-        # A finished grasp picks the part up; a finished release puts it down.
-        verb, _, name = finished.partition(" ")
-        if verb == "grasp" and name in self.parts:
-            self.held = name
-        elif verb == "release" and self.held == name:
+        # A finished grasp picks up the part between the fingers (within 4 cm of the tool
+        # centre: a gripper takes what is there, whatever the move's tag names); a
+        # finished release puts the held part down where it is.
+        verb = finished.partition(" ")[0]
+        if verb == "grasp" and self.held is None and self.parts:
+            tcp = self.arm.fk(self.controller.link_angles())[:3, 3]
+            name, centre = min(self.parts.items(), key=lambda kv: np.linalg.norm(kv[1] - tcp))
+            if np.linalg.norm(centre - tcp) < 0.04:
+                self.held = name
+                self.picked += 1
+        elif verb == "release" and self.held is not None:
             self.held = None
             self.placed += 1
 
@@ -362,6 +370,9 @@ class CellSim:
         skeletons: dict[int, tuple[Array, Array]] = {}
         for k, (person, player) in enumerate(self.people):
             joints = player.joints(t_s)
+            for g in self.settings.gestures:
+                if g.track_id == person.track_id:
+                    joints = pose_arm(joints, g, g.weight(t_s))
             for j, (_, a, b, r) in enumerate(body_capsules(joints)):
                 rows.append(capsule_solid(PERSON_ID_BASE + 100 * k + j, 4, a, b, r))
             skeletons[person.track_id] = (
@@ -440,6 +451,18 @@ class CellSim:
                 "sim/truth/skeletons",
                 Skeletons(stamp_ns=t_ns, frame_id="base", people=people, source="sim"),
             )
+            if self.parts:
+                names = tuple(self.parts)
+                self._emit(
+                    t_ns,
+                    "sim/truth/parts",
+                    TruthPoints(
+                        stamp_ns=t_ns,
+                        frame_id="base",
+                        names=names,
+                        positions_m=tuple(tuple(self.parts[n].tolist()) for n in names),  # type: ignore[misc]
+                    ),
+                )
 
     def _render_rgb(self, cam: _Camera, solids: Array) -> NDArray[np.uint8]:
         buf = cam.rgb_rc.render(

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.robot_config import Placement
+from sim.arm_gestures import ScriptedGesture
 from sim.controller import ControllerSettings, RobotEffects
 from sim.depth_effects import IDEAL_DEPTH, REALISTIC_DEPTH, DepthEffects
 from sim.pinhole import Intrinsics
@@ -213,6 +214,7 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
         robot_effects: Servo and mechanical effects.
         cameras: The RGB-D cameras.
         people: The people.
+        gestures: Scripted take/place arm gestures of the people.
         table: The work table.
         parts: Real parts on the table (picked by the cycle).
         fixture: Where the cycle places the parts.
@@ -236,6 +238,7 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
     robot_effects: RobotEffects = RobotEffects()
     cameras: tuple[CameraSpec, ...] = msgspec.field(default_factory=_default_cameras)
     people: tuple[PersonSpec, ...] = ()
+    gestures: tuple[ScriptedGesture, ...] = ()
     table: BoxSpec = BoxSpec(name="table", center_m=(0.45, 0.0, 0.05), size_m=(0.5, 0.9, 0.1))
     parts: tuple[BoxSpec, ...] = (
         BoxSpec(name="part_1", center_m=(0.40, 0.25, 0.125), size_m=(0.05, 0.05, 0.05), material=5),

@@ -9,6 +9,7 @@ import pytest
 
 from bus import ConfigError
 from services.cellconfig import load_cell_config, router_instance_name
+from services.registry import known_kinds
 
 GOOD = """
 [cell]
@@ -57,7 +58,7 @@ def test_router_is_implicit_and_first(write_config: Callable[..., Path]) -> None
         (
             lambda t: t.replace('kind = "health_monitor"', 'kind = "teleporter"'),
             "services.mon.kind",
-            "known kinds: camera, health_monitor, recorder",
+            "known kinds: " + ", ".join(known_kinds()),
         ),
         (
             lambda t: t.replace('expect = ["x"]', "expect = 3"),
