@@ -57,12 +57,17 @@ class RobotEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             joints 2 and 3 (the encoders on the motors do not see it).
         backlash_rad: Dead band on direction reversal, per joint (link side).
         encoder_resolution_rad: Quantisation of the measured angles (0 = none).
+        gravity_sag_joints: Which joints (1-based) sag under gravity (default 2 and 3).
+        joint_offset_rad: Encoder zero error per joint, added to what the encoders
+            report (empty = none). Written by ``hricell diagnose --write-effects``.
     """
 
     servo_lag_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     gravity_compliance_rad_per_nm: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     backlash_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     encoder_resolution_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    gravity_sag_joints: tuple[int, ...] = (2, 3)
+    joint_offset_rad: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -169,6 +174,7 @@ class RobotController:
         self.qd_cmd = np.zeros_like(self.q_cmd)
         self.q_motor = self.q_cmd.copy()
         self._link = self.q_cmd.copy()  # link angles before gravity sag
+        self._prev_cmd = self.q_cmd.copy()  # the command at the previous step (servo lag)
         self.queue: deque[Move] = deque()
         self.profile: _Profile | None = None
         self.tau = 0.0
@@ -325,10 +331,16 @@ class RobotController:
     def _apply_effects(self, dt: float) -> None:
         e = self.effects
         if e.servo_lag_s > 0.0 and dt > 0.0:
-            alpha = 1.0 - math.exp(-dt / e.servo_lag_s)
-            self.q_motor = self.q_motor + alpha * (self.q_cmd - self.q_motor)
+            # Exact for a command linear over the step (a plain Euler-like update
+            # would lag a ramp by servo_lag_s - dt/2 instead of servo_lag_s).
+            a = math.exp(-dt / e.servo_lag_s)
+            ramp = 1.0 - e.servo_lag_s * (1.0 - a) / dt
+            self.q_motor = (
+                a * self.q_motor + (1.0 - a) * self._prev_cmd + ramp * (self.q_cmd - self._prev_cmd)
+            )
         else:
             self.q_motor = self.q_cmd.copy()
+        self._prev_cmd = self.q_cmd.copy()
         if e.backlash_rad > 0.0:
             # Play: the link stays put until the motor, crossing the dead band on a
             # reversal, pushes it from the other side.
@@ -344,14 +356,19 @@ class RobotController:
         if self.effects.gravity_compliance_rad_per_nm > 0.0 and callable(self.gravity_torque):
             tau = np.asarray(self.gravity_torque(q), dtype=float)
             sag = np.zeros_like(q)
-            sag[1:3] = -self.effects.gravity_compliance_rad_per_nm * tau[1:3]
+            idx = [j - 1 for j in self.effects.gravity_sag_joints if 0 < j <= len(q)]
+            sag[idx] = -self.effects.gravity_compliance_rad_per_nm * tau[idx]
             q = q + sag
         return q
 
     def measured(self) -> Array:
         """What the encoders report (motor side, quantised)."""
         res = self.effects.encoder_resolution_rad
-        return np.round(self.q_motor / res) * res if res > 0 else self.q_motor.copy()
+        q: Array = np.round(self.q_motor / res) * res if res > 0 else self.q_motor.copy()
+        offset = self.effects.joint_offset_rad
+        if offset:
+            q = q + np.asarray(offset, dtype=float)[: len(q)]
+        return q
 
     def _state(self, now_ns: int, tag: str, request_id: str = "") -> ControllerState:
         moving = self.profile is not None and self.s > 0.0
