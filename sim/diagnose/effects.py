@@ -1,0 +1,251 @@
+"""Candidate joint effects as parameterised models applied to the expected stream.
+
+The expected joints are resampled on a uniform grid (``Context``), then each active
+effect is applied in the physical order the simulator uses: servo lag (first-order
+motor lag, in continuous time), backlash (play operator), gravity
+sag (deflection = -compliance x gravity torque on the sagging joints), then the
+measurement: the stream's clock (``latency``: constant delay, ``clock_drift``: a
+delay growing linearly from the first sample) and the encoders' zero error
+(``joint_offset``). An effect may be limited to a time window (present only in
+part of the run); outside it the prediction is the one without that effect.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+from scipy.interpolate import CubicSpline
+from scipy.signal import lfilter
+
+__all__ = [
+    "EFFECTS",
+    "Active",
+    "Context",
+    "EffectSpec",
+    "Index",
+    "ParamSpec",
+    "make_context",
+    "predict",
+]
+
+Array = NDArray[np.float64]
+Index = NDArray[Any]  # sample indices
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name (with its unit), bounds, scale and starting values."""
+
+    name: str
+    lo: float
+    hi: float
+    scale: float
+    starts: tuple[float, ...]
+    per_joint: bool = False
+
+
+@dataclass(frozen=True)
+class EffectSpec:
+    """A candidate effect: its parameters and the variable that exposes it."""
+
+    name: str
+    params: tuple[ParamSpec, ...]
+    exposed_by: str  # "velocity" | "time" | "gravity_torque"
+    needs_gravity: bool = False
+    description: str = ""
+
+    def size(self, n_joints: int) -> int:
+        """Number of scalar parameters for ``n_joints`` channels."""
+        return sum(n_joints if p.per_joint else 1 for p in self.params)
+
+
+EFFECTS: dict[str, EffectSpec] = {
+    e.name: e
+    for e in (
+        EffectSpec(
+            "latency",
+            (ParamSpec("latency_s", -0.2, 0.5, 0.01, (0.001, 0.01, 0.05)),),
+            "velocity",
+            description="the measured stream is the physical one delayed by a constant",
+        ),
+        EffectSpec(
+            "clock_drift",
+            (ParamSpec("drift_ppm", -2e4, 2e4, 100.0, (50.0, 500.0, -500.0)),),
+            "time",
+            description="delay growing linearly with time (the two clocks run at different rates)",
+        ),
+        EffectSpec(
+            "servo_lag",
+            (ParamSpec("servo_lag_s", 0.0, 0.5, 0.01, (0.002, 0.01, 0.05)),),
+            "velocity",
+            description="first-order tracking lag of the joints behind the command",
+        ),
+        EffectSpec(
+            "backlash",
+            (ParamSpec("backlash_rad", 0.0, 0.1, 1e-3, (2e-4, 2e-3, 1e-2)),),
+            "velocity",
+            description="dead band on direction reversal: the link trails the motor by half of it",
+        ),
+        EffectSpec(
+            "gravity_sag",
+            (ParamSpec("gravity_compliance_rad_per_nm", 0.0, 0.05, 1e-4, (1e-5, 1e-4, 1e-3)),),
+            "gravity_torque",
+            needs_gravity=True,
+            description="joint deflection proportional to the gravity torque",
+        ),
+        EffectSpec(
+            "joint_offset",
+            (ParamSpec("joint_offset_rad", -0.5, 0.5, 1e-3, (0.0,), per_joint=True),),
+            "time",
+            description="constant encoder zero error per joint",
+        ),
+    )
+}
+
+
+@dataclass
+class Active:
+    """An effect switched on: its parameter vector and an optional time window."""
+
+    name: str
+    x: Array
+    window: tuple[float, float] | None = None
+
+
+@dataclass
+class Context:
+    """What every prediction needs, computed once per pair of streams.
+
+    Attributes:
+        t: Measured sample times, s.
+        grid_t: Uniform grid over the expected stream, s.
+        dt: Grid step, s.
+        expected: Expected joints on the grid (G x n).
+        gravity: Gravity torque of the expected joints on the grid (G x n), or None.
+        sag_joints: 0-based joints that sag (where the gravity torque varies).
+        t0: First measured time (clock drift grows from here).
+    """
+
+    t: Array
+    grid_t: Array
+    dt: float
+    expected: Array
+    gravity: Array | None
+    sag_joints: list[int]
+    t0: float
+    velocity: Array = field(default_factory=lambda: np.zeros((0, 0)))
+
+
+def make_context(t_exp: Array, q_exp: Array, t_meas: Array, gravity_fn: object = None) -> Context:
+    """Resample the expected joints (cubic spline) on a uniform grid of half the finer
+    median sampling step (at least 0.5 ms)."""
+    dt = 0.5 * float(min(np.median(np.diff(t_exp)), np.median(np.diff(t_meas))))
+    dt = max(dt, 5e-4)
+    grid = np.arange(t_exp[0], t_exp[-1] + 0.5 * dt, dt)
+    grid = grid[grid <= t_exp[-1]]
+    # A cubic spline keeps the command's curvature between its samples: with linear
+    # interpolation a lag and a delay shorter than the step differ only by its error.
+    e = np.asarray(CubicSpline(t_exp, q_exp, axis=0)(grid), dtype=float)
+    grav: Array | None = None
+    sag: list[int] = []
+    if callable(gravity_fn):
+        step = max(1, round(0.004 / dt))  # gravity torque varies slowly: every 4 ms
+        coarse = grid[::step]
+        g = np.array([np.asarray(gravity_fn(q), dtype=float) for q in e[::step]])
+        grav = np.column_stack([np.interp(grid, coarse, g[:, j]) for j in range(g.shape[1])])
+        spread = np.ptp(grav, axis=0)
+        sag = [j for j in range(grav.shape[1]) if spread[j] > 0.05 * max(spread.max(), 1e-12)]
+    ctx = Context(t_meas, grid, dt, e, grav, sag, float(t_meas[0]))
+    ctx.velocity = np.column_stack(
+        [np.interp(t_meas, grid, np.gradient(e[:, j], dt)) for j in range(e.shape[1])]
+    )
+    return ctx
+
+
+@numba.njit(cache=True)  # type: ignore[misc]
+def _play(u: Array, half: float) -> Array:  # pragma: no cover - compiled
+    out = np.empty_like(u)
+    state = u[0].copy()
+    for k in range(u.shape[0]):
+        for j in range(u.shape[1]):
+            lo = u[k, j] - half
+            hi = u[k, j] + half
+            if state[j] < lo:
+                state[j] = lo
+            elif state[j] > hi:
+                state[j] = hi
+            out[k, j] = state[j]
+    return out
+
+
+_PHYSICAL = ("servo_lag", "backlash", "gravity_sag")
+_cache: dict[str, object] = {}
+
+
+def lag_filter(y: Array, tau: float, dt: float) -> Array:
+    """First-order lag ``tau dy/dt = u - y`` of ``y`` (rows every ``dt``), exact for an
+    input linear between samples, starting at rest on the first sample."""
+    if tau <= 1e-7:
+        return y
+    a = float(np.exp(-dt / tau))
+    b0 = 1.0 - tau * (1.0 - a) / dt
+    b1 = (1.0 - a) - b0
+    zi = ((1.0 - b0) * y[0])[None, :]
+    out: Array = lfilter([b0, b1], [1.0, -a], y, axis=0, zi=zi)[0]
+    return out
+
+
+def _physical(ctx: Context, effects: list[Active]) -> Array:
+    key = repr([(a.name, a.x.tobytes()) for a in effects if a.name in _PHYSICAL])
+    if _cache.get("ctx") is ctx and _cache.get("key") == key:  # the same ctx object
+        return _cache["value"]  # type: ignore[return-value]
+    y = ctx.expected
+    by = {a.name: a for a in effects}
+    if "servo_lag" in by:
+        y = lag_filter(y, float(by["servo_lag"].x[0]), ctx.dt)
+    if "backlash" in by:
+        b = float(by["backlash"].x[0])
+        if b > 0:
+            y = _play(np.ascontiguousarray(y), 0.5 * b)
+    if "gravity_sag" in by and ctx.gravity is not None and ctx.sag_joints:
+        y = y.copy()
+        c = float(by["gravity_sag"].x[0])
+        y[:, ctx.sag_joints] -= c * ctx.gravity[:, ctx.sag_joints]
+    _cache["ctx"], _cache["key"], _cache["value"] = ctx, key, y
+    return np.asarray(y)
+
+
+def _measure(ctx: Context, y: Array, effects: list[Active], idx: Index) -> Array:
+    by = {a.name: a for a in effects}
+    t = ctx.t[idx]
+    delay = np.zeros_like(t)
+    if "latency" in by:
+        delay = delay + float(by["latency"].x[0])
+    if "clock_drift" in by:
+        delay = delay + 1e-6 * float(by["clock_drift"].x[0]) * (t - ctx.t0)
+    tq = np.clip(t - delay, ctx.grid_t[0], ctx.grid_t[-1])
+    f = (tq - ctx.grid_t[0]) / ctx.dt
+    i0 = np.clip(np.floor(f).astype(np.int64), 0, len(ctx.grid_t) - 2)
+    w = (f - i0)[:, None]
+    out = y[i0] * (1.0 - w) + y[i0 + 1] * w
+    if "joint_offset" in by:
+        out = out + by["joint_offset"].x[None, : out.shape[1]]
+    return np.asarray(out)
+
+
+def predict(ctx: Context, effects: list[Active], idx: Index) -> Array:
+    """The measured joints at samples ``idx`` predicted with ``effects`` on."""
+    y = _measure(ctx, _physical(ctx, effects), effects, idx)
+    for k, a in enumerate(effects):
+        if a.window is None:
+            continue
+        others = [b for i, b in enumerate(effects) if i != k]
+        base = _measure(ctx, _physical(ctx, others), others, idx)
+        t = ctx.t[idx]
+        inside = ((t >= a.window[0]) & (t <= a.window[1]))[:, None]
+        y = np.where(inside, y, base)
+    return y
