@@ -108,10 +108,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_safety_check(sub)
 
-    p = sub.add_parser("demo", help="run the demo cell and summarise its recording")
+    from services.diagnose.command import add_parser as add_diagnose
+
+    add_diagnose(sub)
+
+    p = sub.add_parser("demo", help="run the gesture-driven assembly demo and report on it")
     p.add_argument("--config", default="configs/demo.toml")
-    p.add_argument("--duration", type=float, default=20.0, help="seconds of cell time")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds of cell time")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    p.add_argument(
+        "--scenario",
+        choices=["assembly", "two_people"],
+        help="another scenario from the config's folder (default: the config itself)",
+    )
+    p.add_argument("--viewer", action="store_true", help="also run the 3D viewer")
+    p.add_argument("--picture", type=Path, help="also write the report's picture here")
     return parser
 
 
@@ -259,7 +270,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from services.demo import run_demo
 
-    return run_demo(Path(args.config), args.duration, args.out)
+    return run_demo(
+        Path(args.config), args.duration, args.out, args.scenario, args.viewer, args.picture
+    )
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -272,6 +285,18 @@ def _cmd_safety_check(args: argparse.Namespace) -> int:
     from services.safety_check.command import run
 
     return run(args)
+
+
+def _cmd_diagnose(args: argparse.Namespace) -> int:
+    from services.diagnose.command import run
+
+    return run(args)
+
+
+def _cmd_diagnose_bench(args: argparse.Namespace) -> int:
+    from services.diagnose.command import run_bench
+
+    return run_bench(args)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -315,6 +340,8 @@ _COMMANDS = {
     "demo": _cmd_demo,
     "calibrate": _cmd_calibrate,
     "safety-check": _cmd_safety_check,
+    "diagnose": _cmd_diagnose,
+    "diagnose-bench": _cmd_diagnose_bench,
 }
 
 

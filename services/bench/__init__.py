@@ -26,6 +26,7 @@ PARTS: dict[str, str] = {
     "arm_tracker": "services.bench.arm_tracker_bench:run",
     "safety": "services.bench.safety_bench:run",
     "skeleton": "services.bench.skeleton_bench:run",
+    "diagnosis": "services.bench.diagnosis_bench:run",
 }
 
 

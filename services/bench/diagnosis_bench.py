@@ -1,0 +1,76 @@
+"""``hricell bench diagnosis``: the sim-vs-real diagnosis on its scored set of joint
+recordings with concealed effects (sim/diagnose/generate.py): identification rates,
+the null clean rate, the parameter error, and seconds of diagnosis per minute of
+recording."""
+
+from __future__ import annotations
+
+from services.bench.framework import BenchReport, Goal, Metric
+from sim.diagnose.generate import bench_cases, load_arm
+from sim.diagnose.score import SCORED_SEED, run_cases
+
+__all__ = ["run"]
+
+
+def run(report: BenchReport, quick: bool) -> None:
+    """Add the diagnosis metrics to ``report``."""
+    arm = load_arm()
+    cases = bench_cases(SCORED_SEED, arm.dof, quick)
+    score = run_cases(arm, cases)
+    n = {k: sum(r.kind == k for r in score.results) for k in ("single", "pair", "null")}
+    minutes = sum(r.minutes for r in score.results)
+    report.add(
+        Metric(
+            "diagnosis.s_per_min",
+            score.s_per_min,
+            "s/min",
+            goal=Goal(5.0),
+            note=f"joint channels, 6 joints at 250 Hz, {minutes:.1f} min of recordings",
+        )
+    )
+    report.add(
+        Metric(
+            "diagnosis.single_accuracy",
+            score.rate("single"),
+            "fraction",
+            goal=Goal(0.9, higher_is_better=True),
+            note=f"{n['single']} single-effect cases, exactly the hidden effect named",
+        )
+    )
+    report.add(
+        Metric(
+            "diagnosis.pair_accuracy",
+            score.rate("pair"),
+            "fraction",
+            goal=Goal(0.75, higher_is_better=True),
+            note=f"{n['pair']} two-effect cases, both named and nothing else",
+        )
+    )
+    report.add(
+        Metric(
+            "diagnosis.null_clean_rate",
+            score.rate("null"),
+            "fraction",
+            goal=Goal(0.95, higher_is_better=True),
+            note=f"{n['null']} null recordings without any finding",
+        )
+    )
+    report.add(
+        Metric(
+            "diagnosis.param_error_median",
+            score.param_error_median,
+            "ratio",
+            goal=Goal(0.15),
+            note=f"relative error of {len(score.param_errors)} fitted hidden parameters",
+        )
+    )
+    med, within = score.heldout_ratio()
+    report.add(
+        Metric(
+            "diagnosis.heldout_over_noise_median",
+            med,
+            "ratio",
+            goal=Goal(1.2),
+            note=f"held-out RMS / noise floor after the fit; {within:.2f} of cases within 1.2x",
+        )
+    )

@@ -1,0 +1,154 @@
+"""``hricell diagnose`` and ``hricell diagnose-bench`` (docs/diagnose.md).
+
+``diagnose --expected CSV --measured CSV [--robot configs/robots/NAME.toml] --out DIR
+[--write-effects FILE]``: the table mode. Exit 0 with a verdict of "match", 1 with
+"mismatch", 2 when an input is malformed (``file:line:column: what is wrong``).
+``--franka-log DIR`` converts the Franka Panda identification log into the two
+tables (written into ``--out``) and diagnoses them.
+
+``diagnose-bench [--set scored|dev] [--quick]``: recordings with concealed effects,
+scored; prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from bus.errors import HricellError
+
+__all__ = ["add_parser", "run", "run_bench"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``diagnose`` and ``diagnose-bench`` to the CLI."""
+    p = sub.add_parser(
+        "diagnose",
+        help="sim-vs-real diagnosis of joint tables: locate the mismatch, name the effect "
+        "left out, fit it, score it on held-out data",
+    )
+    p.add_argument("--expected", type=Path, help="expected (simulated/commanded) table, CSV")
+    p.add_argument("--measured", type=Path, help="measured table, CSV")
+    p.add_argument(
+        "--franka-log",
+        type=Path,
+        help="instead of the two tables: a Franka Panda identification log folder "
+        "(../shared/data/franka_panda_ident_traj1)",
+    )
+    p.add_argument("--robot", type=Path, help="robot description (needed for gravity_sag)")
+    p.add_argument("--out", type=Path, required=True, help="report folder")
+    p.add_argument("--write-effects", type=Path, help="write the fitted effects (TOML) here")
+    p = sub.add_parser(
+        "diagnose-bench",
+        help="score the diagnosis on generated recordings with concealed effects",
+    )
+    p.add_argument("--set", choices=("scored", "dev"), default="scored")
+    p.add_argument("--quick", action="store_true", help="fewer cases")
+    p.add_argument("--json", type=Path, help="write the per-case results here")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``hricell diagnose``."""
+    from sim.diagnose.diagnose import diagnose_tables
+    from sim.diagnose.effects_file import write_effects
+    from sim.diagnose.report import write_report
+    from sim.diagnose.table import TableError, read_table, write_table
+
+    try:
+        if args.franka_log is not None:
+            from sim.diagnose.franka import franka_tables
+
+            expected, measured = franka_tables(args.franka_log)
+            for name, t in (("expected.csv", expected), ("measured.csv", measured)):
+                write_table(args.out / name, t.t_s, t.names, t.values)
+        elif args.expected is None or args.measured is None:
+            print(
+                "hricell diagnose: needs --expected and --measured (or --franka-log)",
+                file=sys.stderr,
+            )
+            return 2
+        else:
+            expected, measured = read_table(args.expected), read_table(args.measured)
+    except TableError as exc:
+        print(f"hricell diagnose: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:
+        print(f"hricell diagnose: {exc}", file=sys.stderr)
+        return 2
+    gravity = None
+    if args.robot is not None:
+        from kinematics import ArmModel, load_robot_config
+        from sim.diagnose.generate import gravity_function
+
+        try:
+            arm = ArmModel.from_config(load_robot_config(args.robot))
+        except HricellError as exc:
+            print(f"hricell diagnose: {exc}", file=sys.stderr)
+            return 2
+        joints = [n for n in expected.joint_names if n in measured.names]
+        if joints and len(joints) != arm.dof:
+            print(
+                f"hricell diagnose: {args.robot} has {arm.dof} joints, the tables {len(joints)}",
+                file=sys.stderr,
+            )
+            return 2
+        gravity = gravity_function(arm)
+    t0 = time.perf_counter()
+    try:
+        diag = diagnose_tables(expected, measured, gravity)  # type: ignore[arg-type]
+    except ValueError as exc:
+        print(f"hricell diagnose: {exc}", file=sys.stderr)
+        return 2
+    seconds = time.perf_counter() - t0
+    for w in diag.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    for line in write_report(diag, args.out):
+        print(line)
+    minutes = max(measured.duration_s, 1e-9) / 60.0
+    print(
+        f"({seconds:.2f} s for {measured.duration_s:.1f} s of recording, "
+        f"{seconds / minutes:.2f} s per minute; report in {args.out})"
+    )
+    if args.write_effects is not None:
+        write_effects(diag, args.write_effects, source=str(measured.path))
+        print(f"wrote {args.write_effects}")
+    return 0 if diag.report["verdict"] == "match" else 1
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    """``hricell diagnose-bench``."""
+    from sim.diagnose.generate import bench_cases, load_arm
+    from sim.diagnose.score import DEV_SEED, SCORED_SEED, CaseResult, run_cases
+
+    arm = load_arm()
+    cases = bench_cases(SCORED_SEED if args.set == "scored" else DEV_SEED, arm.dof, args.quick)
+    print(f"{len(cases)} {args.set} cases ...", file=sys.stderr, flush=True)
+
+    def progress(r: CaseResult) -> None:
+        print(f"  {r.case.name}: {'+'.join(r.found) or '-'} ({r.seconds:.2f} s)", file=sys.stderr)
+
+    score = run_cases(arm, cases, progress)
+    print(score.table())
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        rows = [
+            {
+                "case": r.case.name,
+                "seed": r.case.seed,
+                "truth": r.case.truth,
+                "window_s": r.case.window_s,
+                "found": r.found,
+                "ambiguous": r.ambiguous,
+                "parameters": r.parameters,
+                "param_errors": r.param_errors,
+                "heldout_over_noise": r.heldout_over_noise,
+                "seconds": r.seconds,
+                "correct": r.correct,
+            }
+            for r in score.results
+        ]
+        args.json.write_text(json.dumps(rows, indent=2, default=float) + "\n")
+    return 0
