@@ -172,10 +172,21 @@ class ArSession:
         return events
 
     def place(self, stamp_ns: int, track_id: int, hand: str) -> list[PartEvent]:
-        """A place gesture: the part in that hand stays where it is, if nothing is in the way."""
+        """A place gesture: the part in that hand stays where it is, if nothing is in the way.
+
+        A person holding one part places it whichever arm made the gesture: depth
+        trackers swap left and right when the arms cross or point at the camera.
+        """
         part = self.held_by(track_id, hand)
         if part is None:
-            return []
+            mine = [
+                p
+                for p in self.parts.values()
+                if p.state == "held" and p.holder and p.holder[0] == track_id
+            ]
+            if len(mine) != 1:
+                return []
+            part = mine[0]
         pose = self._settled(part)
         candidate = replace(part, base_T_part=pose)
         hit = self.collision(candidate)

@@ -1,120 +1,182 @@
-"""``hricell demo``: run the demo cell through the launcher, record it, and summarise it.
+"""``hricell demo``: the gesture-driven collaborative assembly in the simulated cell.
 
-What runs today is the foundation: a per-host zenoh router, the health
-monitor, and a real recorded Kinect skeleton stream played onto the bus, all
-as separate processes started by the launcher users use, recorded to MCAP by
-a separate ``hricell record`` process. The gesture-driven assembly of the demo
-issue builds on this.
+The whole cell is started by the launcher users use (every service its own OS
+process on the zenoh bus, the simulator as cameras, robot and person), watched on
+the bus while it runs (elapsed time, speed override, separation, people, events),
+recorded to MCAP by the cell's recorder service, and then summarised from the
+recording: ``report.json``, ``report.html`` and ``demo.png`` in the output folder.
 """
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
 from bus import ZenohBus
-from bus.mcap_reader import RecordingReader
-from bus.messages import HealthSummary, Skeletons
+from bus.messages import ArEvent, GestureEvent, HealthSummary, RobotStatus, Skeletons, SpeedOverride
+from kinematics import load_robot_config
+from safety import load_safety_config
 from services.cellconfig import load_cell_config
+from services.demo_config import SCENARIOS, demo_config
+from services.demo_report import analyse, write_report
 from services.launcher import Launcher
 from services.runtime import install_stop_handlers, setup_logging
 
 __all__ = ["run_demo"]
 
 
-def run_demo(config: Path, duration_s: float, out_dir: Path) -> int:
-    """Run the cell in ``config`` for ``duration_s`` and write ``out_dir/report.json``.
+class _Watch:
+    """What the console shows, fed from the bus."""
+
+    def __init__(self) -> None:
+        self.override: SpeedOverride | None = None
+        self.status: RobotStatus | None = None
+        self.health: HealthSummary | None = None
+        self.people = 0
+        self.events: list[str] = []
+        self.lock = threading.Lock()
+
+    def event(self, text: str) -> None:
+        with self.lock:
+            self.events = [*self.events[-5:], text]
+
+    def table(self, elapsed: float, duration: float) -> Table:
+        t = Table(title=f"hricell demo  {elapsed:5.1f} / {duration:.0f} s", show_header=False)
+        ov, st, h = self.override, self.status, self.health
+        scale = "-" if ov is None else f"{ov.scale:.2f}" + (" STOP" if ov.stop else "")
+        sep = "-" if ov is None or ov.separation_m is None else f"{ov.separation_m:.2f} m"
+        sp = (
+            "-"
+            if ov is None or ov.protective_distance_m is None
+            else f"{ov.protective_distance_m:.2f} m"
+        )
+        t.add_row("speed override", scale)
+        t.add_row("separation / S_p", f"{sep} / {sp}")
+        t.add_row("people tracked", str(self.people))
+        t.add_row("robot task", "-" if st is None else st.task or "idle")
+        if h is not None:
+            ok = sum(s.healthy for s in h.services)
+            t.add_row("services healthy", f"{ok}/{len(h.services)}")
+        with self.lock:
+            for e in self.events:
+                t.add_row("event", e)
+        return t
+
+
+def run_demo(
+    config: Path,
+    duration_s: float,
+    out_dir: Path,
+    scenario: str | None = None,
+    viewer: bool = False,
+    picture: Path | None = None,
+) -> int:
+    """Run the demo cell for ``duration_s`` and write its report into ``out_dir``.
+
+    Args:
+        config: The cell config (``configs/demo.toml``); ``scenario`` picks another one
+            of :data:`SCENARIOS` from the same folder.
+        duration_s: Cell time to run, seconds.
+        out_dir: Output folder (recording, report, logs).
+        scenario: A scenario name.
+        viewer: Also run the 3D viewer.
+        picture: Also write the report's picture here (the README's, docs/demo.png).
 
     Returns:
-        0 if every service was healthy at the end and the recording is intact, else 1.
+        0 if every service was healthy at the end and the safety check found no
+        violation, else 1.
     """
+    if scenario is not None:
+        config = config.parent / SCENARIOS[scenario]
     logger = setup_logging("demo", "all")
-    cell = load_cell_config(config)
     out_dir.mkdir(parents=True, exist_ok=True)
-    recording = out_dir / "recording.mcap"
+    for old in ("recording.mcap", "ar_session.json", "report.json", "report.html"):
+        (out_dir / old).unlink(missing_ok=True)
+    cell_path = demo_config(config, out_dir, viewer)
+    cell = load_cell_config(cell_path)
+    raw = tomllib.loads(cell_path.read_text())["services"]
+    console = Console()
     launcher = Launcher(cell, list(cell.hosts), logger, log_dir=out_dir / "logs")
     stop = threading.Event()
     install_stop_handlers(stop)
-    host = cell.hosts[0]
-    watcher = ZenohBus(cell.bus_for(host), cell.cell.id, logger=logger)
-    last_health: list[HealthSummary] = []
-    people = [0]
-    watcher.subscribe(
-        watcher.key("monitor/health"), HealthSummary, lambda _k, m: last_health.append(m)
+    watch = _Watch()
+    bus = ZenohBus(cell.bus_for(cell.hosts[0]), cell.cell.id, logger=logger)
+    bus.subscribe(
+        bus.key("safety/speed_override"), SpeedOverride, lambda _k, m: setattr(watch, "override", m)
     )
-    watcher.subscribe(
-        watcher.key("human/skeletons"),
-        Skeletons,
-        lambda _k, m: people.__setitem__(0, len(m.people)),
+    bus.subscribe(bus.key("robot/status"), RobotStatus, lambda _k, m: setattr(watch, "status", m))
+    bus.subscribe(
+        bus.key("monitor/health"), HealthSummary, lambda _k, m: setattr(watch, "health", m)
     )
-    recorder: subprocess.Popen[bytes] | None = None
+    bus.subscribe(
+        bus.key("human/skeletons"), Skeletons, lambda _k, m: setattr(watch, "people", len(m.people))
+    )
+    bus.subscribe(
+        bus.key("human/gestures"),
+        GestureEvent,
+        lambda _k, m: watch.event(f"gesture {m.gesture} ({m.hand})"),
+    )
+    bus.subscribe(
+        bus.key("ar/events"),
+        ArEvent,
+        lambda _k, m: watch.event(f"virtual {m.part}: {m.kind} {m.reason}"),
+    )
+    console.print(f"hricell demo: {config.name}, {duration_s:.0f} s of cell time, output {out_dir}")
     t0 = time.monotonic()
     try:
         launcher.start()
-        recorder = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "services.cli",
-                "record",
-                "--out",
-                str(recording),
-                "--force",
-                "--config",
-                str(config),
-                "--host",
-                host.name,
-            ],
-            stderr=open(out_dir / "logs" / "record.log", "ab"),  # noqa: SIM115
-        )
-        next_print = 0.0
-        while not stop.is_set():
-            elapsed = time.monotonic() - t0
-            if elapsed >= duration_s:
-                break
-            launcher.poll()
-            if elapsed >= next_print:
-                h = last_health[-1] if last_health else None
-                healthy = sum(s.healthy for s in h.services) if h else 0
-                total = len(h.services) if h else 0
-                print(
-                    f"t={elapsed:5.1f}s  services healthy {healthy}/{total}  "
-                    f"people tracked {people[0]}",
-                    flush=True,
-                )
-                next_print += 2.0
-            stop.wait(0.05)
+        with Live(watch.table(0.0, duration_s), console=console, refresh_per_second=2) as live:
+            while not stop.is_set():
+                elapsed = time.monotonic() - t0
+                if elapsed >= duration_s:
+                    break
+                launcher.poll()
+                live.update(watch.table(elapsed, duration_s))
+                stop.wait(0.25)
     finally:
-        final = last_health[-1] if last_health else None
-        if recorder is not None:
-            recorder.terminate()
-            recorder.wait(timeout=10)
         launcher.stop()
-        watcher.close()
-    summary = RecordingReader(recording).summarize()
-    services = {
-        s.service: {"healthy": s.healthy, "status": s.status, "restarts": s.restarts}
-        for s in (final.services if final else ())
-    }
-    report = {
-        "duration_s": round(time.monotonic() - t0, 3),
-        "services": services,
-        "recording": {
-            "file": str(recording),
-            "messages": summary.messages,
-            "per_key": summary.per_key,
-            "duration_s": summary.duration_s,
-            "damage": summary.damage,
-        },
-    }
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    print(f"recording: {recording} ({summary.messages} messages, {summary.duration_s:.1f} s)")
-    for key in sorted(summary.per_key):
-        print(f"  {key:<45} {summary.per_key[key]:>6}")
-    print(f"report: {out_dir / 'report.json'}")
-    ok = bool(services) and all(s["healthy"] for s in services.values()) and not summary.damage
+        bus.close()
+    assembly = raw.get("assembly", {})
+    safety_file = raw["safety"]["config"]
+    fig = analyse(
+        out_dir / "recording.mcap",
+        load_safety_config(safety_file),
+        load_robot_config(raw["safety"]["robot"]),
+        tuple(assembly.get("fixture_center_m", (0.45, -0.25, 0.12))),  # type: ignore[arg-type]
+        float(assembly.get("fixture_half_m", 0.07)),
+        raw["ar"]["camera"]["name"],
+    )
+    # The health at the end of the run, before the services were told to stop.
+    final = watch.health
+    if final is not None:
+        fig.report["services"] = {
+            s.service: {"healthy": s.healthy, "status": s.status, "restarts": s.restarts}
+            for s in final.services
+        }
+    fig.report["duration_s"] = round(min(time.monotonic() - t0, duration_s), 2)
+    html_path = write_report(fig, out_dir, picture)
+    r = fig.report
+    console.print(
+        f"safety: {r['safety']['violations']} violations, {r['safety']['slowdowns']} slow-downs, "
+        f"{r['safety']['stops']} stops, min separation {r['safety']['min_separation_m']} m"
+    )
+    console.print(
+        f"assembly: {r['assembly']['virtual_parts_placed']} virtual parts placed by gesture, "
+        f"{r['assembly']['real_parts_placed']} real parts placed in the fixture "
+        f"({r['assembly']['real_parts_picked']} picked)"
+    )
+    healthy = [n for n, s in r["services"].items() if s["healthy"]]
+    console.print(f"services healthy at the end: {len(healthy)}/{len(r['services'])}")
+    console.print(f"report: {html_path} (and {out_dir / 'report.json'})")
+    ok = (
+        bool(r["services"])
+        and len(healthy) == len(r["services"])
+        and r["safety"]["violations"] == 0
+    )
     return 0 if ok else 1

@@ -4,12 +4,11 @@ A recorded body walks as recorded; during a scripted gesture one arm is posed
 instead, blended in and out over ``blend_s`` so the tracker sees a movement, not
 a jump:
 
-* ``take``: the upper arm forward and level, the forearm straight up (the elbow
-  at 90 degrees);
+* ``take``: the upper arm down at the side, the forearm level, forward and out (the
+  elbow at about 90 degrees, holding a tray);
 * ``place``: the whole arm stretched forward, ``place_pitch_rad`` below level.
 
-The body's forward direction is horizontal and perpendicular to the shoulder
-line; bone lengths are the person's own.
+The body's forward direction is the person's heading; bone lengths are their own.
 """
 
 from __future__ import annotations
@@ -61,31 +60,35 @@ class ScriptedGesture(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
 _ARM = ("elbow", "wrist", "hand", "hand_tip", "thumb")
 
 
-def pose_arm(joints: dict[str, Array], g: ScriptedGesture, weight: float) -> dict[str, Array]:
-    """``joints`` with ``g``'s arm moved ``weight`` of the way to its pose."""
+def pose_arm(
+    joints: dict[str, Array], g: ScriptedGesture, weight: float, heading_rad: float
+) -> dict[str, Array]:
+    """``joints`` with ``g``'s arm moved ``weight`` of the way to its pose.
+
+    Args:
+        joints: The person's joints, base frame.
+        g: The gesture.
+        weight: How far into the pose (0-1).
+        heading_rad: Where the person faces (their walk's heading): the shoulder line
+            of a recorded body is too noisy to say.
+    """
     side = g.hand
-    needed = (
-        f"shoulder_{side}",
-        f"elbow_{side}",
-        f"wrist_{side}",
-        "shoulder_left",
-        "shoulder_right",
-    )
+    needed = (f"shoulder_{side}", f"elbow_{side}", f"wrist_{side}")
     if weight <= 0.0 or not all(n in joints for n in needed):
         return joints
     shoulder = joints[f"shoulder_{side}"]
     upper = float(np.linalg.norm(joints[f"elbow_{side}"] - shoulder))
     fore = float(np.linalg.norm(joints[f"wrist_{side}"] - joints[f"elbow_{side}"]))
-    across = joints["shoulder_right"] - joints["shoulder_left"]
     up = np.array([0.0, 0.0, 1.0])
-    forward = np.cross(up, across)
-    n = float(np.linalg.norm(forward[:2]))
-    if n < 1e-6:
-        return joints
-    forward = np.array([forward[0], forward[1], 0.0]) / n
+    forward = np.array([np.cos(heading_rad), np.sin(heading_rad), 0.0])
     if g.gesture == "take":
-        elbow = shoulder + forward * upper
-        out_dir = up
+        # The elbow at the side, a little out, the forearm level, forward and outward:
+        # holding a tray. Its outline shows to a camera in front; a forearm raised
+        # before the chest would hide in the torso.
+        side_dir = np.cross(forward, up) * (1.0 if side == "right" else -1.0)
+        upper_dir = -up * np.cos(0.35) + side_dir * np.sin(0.35)
+        elbow = shoulder + upper_dir * upper
+        out_dir = forward * np.cos(0.6) + side_dir * np.sin(0.6)
     else:
         out_dir = forward * np.cos(g.place_pitch_rad) - up * np.sin(g.place_pitch_rad)
         elbow = shoulder + out_dir * upper

@@ -371,8 +371,9 @@ class CellSim:
         for k, (person, player) in enumerate(self.people):
             joints = player.joints(t_s)
             for g in self.settings.gestures:
-                if g.track_id == person.track_id:
-                    joints = pose_arm(joints, g, g.weight(t_s))
+                if g.track_id == person.track_id and g.weight(t_s) > 0:
+                    heading = player.walk.position(t_s)[1]
+                    joints = pose_arm(joints, g, g.weight(t_s), heading)
             for j, (_, a, b, r) in enumerate(body_capsules(joints)):
                 rows.append(capsule_solid(PERSON_ID_BASE + 100 * k + j, 4, a, b, r))
             skeletons[person.track_id] = (

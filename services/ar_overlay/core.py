@@ -43,6 +43,8 @@ class ArOverlaySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
         session_file: Where placed parts are saved and loaded ("" = not kept).
         camera: The camera the overlay is drawn on and real parts are found in (its
             table as the simulator's; ``None`` = no overlay, no real parts).
+        parts_camera: The camera real parts are found in, if not ``camera`` (one that
+            looks down at the table).
         table: Name of the fixed box real parts lie on.
         skeletons_stream: People (held parts follow their hands).
         joint_state_stream: The robot's joints.
@@ -55,6 +57,7 @@ class ArOverlaySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     session: ArSettings = DEFAULT_SESSION
     session_file: str = ""
     camera: CameraSpec | None = None
+    parts_camera: CameraSpec | None = None
     table: str = "table"
     skeletons_stream: str = "human/skeletons"
     joint_state_stream: str = "robot/joint_state"

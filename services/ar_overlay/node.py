@@ -123,9 +123,12 @@ class ArOverlayNode(Node):
             rgb_T_depth = cam.rgb_from_depth().matrix()
             rgb_T_base = rgb_T_depth @ invert_transform(cam.base_T_depth())
             self.renderer = OverlayRenderer(cam.rgb, rgb_T_base, cam.depth, rgb_T_depth)
+        self.parts_cam = s.parts_camera or cam
+        if self.parts_cam is not None:
             table = next((f for f in s.session.fixed if f.name == s.table), None)
             if table is not None:
-                self.detector = RealPartDetector(cam.depth, cam.base_T_depth(), table)
+                pc = self.parts_cam
+                self.detector = RealPartDetector(pc.depth, pc.base_T_depth(), table)
         self.tick_period_s = 0.1
         self._keys: dict[str, type[Message]] = {
             bus.key("human/gestures"): GestureEvent,
@@ -137,6 +140,11 @@ class ArOverlayNode(Node):
         if cam is not None:
             self._keys[bus.key(f"camera/{cam.name}/rgb")] = RawImage
             self._keys[bus.key(f"camera/{cam.name}/depth")] = RawImage
+        self._parts_depth_key = ""
+        if self.parts_cam is not None:
+            self._parts_depth_key = bus.key(f"camera/{self.parts_cam.name}/depth")
+            self._keys[self._parts_depth_key] = RawImage
+        self._overlay_depth_key = bus.key(f"camera/{cam.name}/depth") if cam else ""
         self._parts_key, self._events_key = bus.key("ar/parts"), bus.key("ar/events")
         self._real_key = bus.key("ar/real_parts")
         self._overlay_key = bus.key(f"camera/{cam.name}/overlay_jpeg") if cam else ""
@@ -182,10 +190,14 @@ class ArOverlayNode(Node):
         if isinstance(msg, ArCommand):
             return self._command(msg)
         assert isinstance(msg, RawImage)
-        if key.endswith("/depth"):
+        out: list[tuple[str, Message]] = []
+        if key == self._parts_depth_key:
+            out += self._real_parts(msg)
+        if key == self._overlay_depth_key:
             self._depth = msg
-            return self._real_parts(msg)
-        return self._overlay(msg)
+        elif not key.endswith("/depth"):
+            out += self._overlay(msg)
+        return out
 
     def _gesture(self, g: GestureEvent) -> Outputs:
         if g.frame_id != "base":
@@ -264,11 +276,11 @@ class ArOverlayNode(Node):
         depth = _depth_m(depth_msg)
         robot = self._robot or (None, None, None)
         found = self.detector.detect(depth, *robot)
-        assert self.cam is not None
+        assert self.parts_cam is not None
         msg = RealParts(
             stamp_ns=depth_msg.stamp_ns,
             frame_id="base",
-            camera=self.cam.name,
+            camera=self.parts_cam.name,
             parts=tuple(
                 RealPartPose(
                     position_m=tuple(float(v) for v in p.position_m),  # type: ignore[arg-type]

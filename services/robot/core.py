@@ -42,6 +42,8 @@ class RobotSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         rate_hz: The watchdog and override cycle.
         feedback_deadline_s: Driver feedback older than this makes the service degraded.
         driver_watchdog_s: The simulated controller's own override timeout (``sim_bus``).
+        max_speed_fraction: Moves are capped at this fraction of the joint speed limits;
+            it must not exceed the safety config's ``max_program_speed_fraction``.
     """
 
     robot: str = "robots/lrmate200ib_opw.toml"
@@ -53,6 +55,7 @@ class RobotSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     rate_hz: Annotated[float, msgspec.Meta(ge=20.0, le=1000.0)] = 100.0
     feedback_deadline_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.5
     driver_watchdog_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.1
+    max_speed_fraction: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0
 
 
 class RobotCore:
@@ -169,9 +172,9 @@ class RobotCore:
         self._moves += 1
         self.current = cmd
         self.current_move_id = f"{self._moves}:{cmd.request_id}"
-        self.driver.send_move(
-            DriverMove(self.current_move_id, cmd.goal_rad, cmd.speed_fraction, cmd.tag)
-        )
+        # Programs never move faster than the safety supervisor assumes they can.
+        speed = min(cmd.speed_fraction, self.settings.max_speed_fraction)
+        self.driver.send_move(DriverMove(self.current_move_id, cmd.goal_rad, speed, cmd.tag))
         return []
 
     def poll(self, now_ns: int) -> list[CommandResult]:
