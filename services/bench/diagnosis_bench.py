@@ -22,7 +22,7 @@ def run(report: BenchReport, quick: bool) -> None:
     report.add(
         Metric(
             "diagnosis.s_per_min",
-            score.s_per_min,
+            float(score.s_per_min),
             "s/min",
             goal=Goal(5.0),
             note=f"joint channels, 6 joints at 250 Hz, {minutes:.1f} min of recordings",
@@ -31,7 +31,7 @@ def run(report: BenchReport, quick: bool) -> None:
     report.add(
         Metric(
             "diagnosis.single_accuracy",
-            score.rate("single"),
+            float(score.rate("single")),
             "fraction",
             goal=Goal(0.9, higher_is_better=True),
             note=f"{n['single']} single-effect cases, exactly the hidden effect named",
@@ -40,7 +40,7 @@ def run(report: BenchReport, quick: bool) -> None:
     report.add(
         Metric(
             "diagnosis.pair_accuracy",
-            score.rate("pair"),
+            float(score.rate("pair")),
             "fraction",
             goal=Goal(0.75, higher_is_better=True),
             note=f"{n['pair']} two-effect cases, both named and nothing else",
@@ -49,7 +49,7 @@ def run(report: BenchReport, quick: bool) -> None:
     report.add(
         Metric(
             "diagnosis.null_clean_rate",
-            score.rate("null"),
+            float(score.rate("null")),
             "fraction",
             goal=Goal(0.95, higher_is_better=True),
             note=f"{n['null']} null recordings without any finding",
@@ -58,7 +58,7 @@ def run(report: BenchReport, quick: bool) -> None:
     report.add(
         Metric(
             "diagnosis.param_error_median",
-            score.param_error_median,
+            float(score.param_error_median),
             "ratio",
             goal=Goal(0.15),
             note=f"relative error of {len(score.param_errors)} fitted hidden parameters",
@@ -68,7 +68,7 @@ def run(report: BenchReport, quick: bool) -> None:
     report.add(
         Metric(
             "diagnosis.heldout_over_noise_median",
-            med,
+            float(med),
             "ratio",
             goal=Goal(1.2),
             note=f"held-out RMS / noise floor after the fit; {within:.2f} of cases within 1.2x",

@@ -183,10 +183,15 @@ def _finding(diag: Diagnosis, step: Step, n: int) -> dict[str, object]:
     elif spec.exposed_by == "gravity_torque" and data.ctx.gravity is not None:
         where["region"] = {"sag_joints": [f"q{j + 1}_rad" for j in data.ctx.sag_joints]}
     noise = float(np.sqrt(np.mean(data.sigma[cj] ** 2)))
+    runner = _runner_up(step)
     ev = (
         f"held-out chi^2 {step.before.chi2_held:.4g} -> {step.fit.chi2_held:.4g} "
-        f"({step.fit.n_params - step.before.n_params} parameter(s)); the best other "
-        f"candidate scored {_runner_up(step):.4g} worse"
+        f"({step.fit.n_params - step.before.n_params} parameter(s)); "
+        + (
+            f"the best other candidate scored {runner:.4g} worse"
+            if math.isfinite(runner)
+            else "no other candidate had a parameter distinguishable from off"
+        )
     )
     return {
         "effect": step.chosen,

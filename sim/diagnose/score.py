@@ -78,7 +78,7 @@ def run_case(arm: ArmModel, case: Case) -> CaseResult:
         errors,
         float(r["heldout_rms_final"]) / float(r["noise_floor_rms"]),  # type: ignore[arg-type]
         seconds,
-        (rec.t_meas[-1] - rec.t_meas[0]) / 60.0,
+        float(rec.t_meas[-1] - rec.t_meas[0]) / 60.0,
         params,
     )
 
