@@ -4,7 +4,7 @@
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.hricell-installed
-DEMO_DURATION ?= 20
+DEMO_DURATION ?= 60
 
 .PHONY: setup demo test lint typecheck unit bench soak clean
 

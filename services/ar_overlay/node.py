@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from ar_overlay import ArSession, DrawnPart, OverlayRenderer, PartEvent, RealPartDetector
-from bus import BaseBus
+from bus import BaseBus, RawSample
 from bus.messages import (
     ArCommand,
     ArEvent,
@@ -137,14 +137,24 @@ class ArOverlayNode(Node):
             bus.key("safety/speed_override"): SpeedOverride,
             bus.key("ar/command"): ArCommand,
         }
-        if cam is not None:
-            self._keys[bus.key(f"camera/{cam.name}/rgb")] = RawImage
-            self._keys[bus.key(f"camera/{cam.name}/depth")] = RawImage
+        # Camera frames arrive raw and are decoded only when used (a few per second):
+        # decoding every 1 MB frame would cost more than drawing.
+        self._raw_keys: list[str] = []
+        self._overlay_rgb_key = bus.key(f"camera/{cam.name}/rgb") if cam else ""
+        self._overlay_depth_key = bus.key(f"camera/{cam.name}/depth") if cam else ""
         self._parts_depth_key = ""
         if self.parts_cam is not None:
             self._parts_depth_key = bus.key(f"camera/{self.parts_cam.name}/depth")
-            self._keys[self._parts_depth_key] = RawImage
-        self._overlay_depth_key = bus.key(f"camera/{cam.name}/depth") if cam else ""
+        self._raw_keys = sorted(
+            {
+                k
+                for k in (self._overlay_rgb_key, self._overlay_depth_key, self._parts_depth_key)
+                if k
+            }
+        )
+        self._raw_depth: RawSample | None = None
+        self._next_decode_ns: dict[str, int] = {}
+        self.undecodable = 0
         self._parts_key, self._events_key = bus.key("ar/parts"), bus.key("ar/events")
         self._real_key = bus.key("ar/real_parts")
         self._overlay_key = bus.key(f"camera/{cam.name}/overlay_jpeg") if cam else ""
@@ -160,6 +170,44 @@ class ArOverlayNode(Node):
 
     def inputs(self) -> dict[str, type[Message]]:
         return dict(self._keys)
+
+    def raw_inputs(self) -> tuple[str, ...]:
+        return tuple(self._raw_keys)
+
+    def on_raw(self, sample: RawSample) -> Outputs:
+        key, now = sample.key, sample.received_ns
+        out: list[tuple[str, Message]] = []
+        if key == self._overlay_depth_key:
+            self._raw_depth = sample  # decoded when an overlay is drawn
+        periods = {
+            self._parts_depth_key: self.settings.real_parts_period_s,
+            self._overlay_rgb_key: 1.0 / self.settings.overlay_rate_hz,
+        }
+        period = periods.get(key)
+        if period is None or now < self._next_decode_ns.get(key, 0):
+            return ()
+        self._next_decode_ns[key] = now + int(period * 1e9)
+        msg = self._decode(sample)
+        if msg is None:
+            return ()
+        if key == self._parts_depth_key:
+            out += self._real_parts(msg, force=True)
+        if key == self._overlay_rgb_key:
+            if self._raw_depth is not None:
+                depth = self._decode(self._raw_depth)
+                if depth is not None:
+                    self._depth = depth
+            out += self._overlay(msg, force=True)
+        return out
+
+    def _decode(self, sample: RawSample) -> RawImage | None:
+        try:
+            return self.bus.codec.decode(sample.payload, RawImage)
+        except (ValueError, TypeError) as exc:
+            self.undecodable += 1
+            if self.undecodable == 1 or self.undecodable % 100 == 0:
+                self.log.warning(f"{sample.key}: {exc} ({self.undecodable} undecodable)")
+            return None
 
     # --- inputs -----------------------------------------------------------------------
     def on_message(self, key: str, msg: Message) -> Outputs:
@@ -268,9 +316,11 @@ class ArOverlayNode(Node):
         return ArParts(stamp_ns=stamp_ns, frame_id="base", parts=tuple(parts))
 
     # --- camera -----------------------------------------------------------------------
-    def _real_parts(self, depth_msg: RawImage) -> Outputs:
+    def _real_parts(self, depth_msg: RawImage, force: bool = False) -> Outputs:
         every = int(self.settings.real_parts_period_s * 1e9)
-        if self.detector is None or depth_msg.stamp_ns - self._last_real_ns < every:
+        if self.detector is None:
+            return ()
+        if not force and depth_msg.stamp_ns - self._last_real_ns < every:
             return ()
         self._last_real_ns = depth_msg.stamp_ns
         depth = _depth_m(depth_msg)
@@ -293,9 +343,11 @@ class ArOverlayNode(Node):
         )
         return [(self._real_key, msg)]
 
-    def _overlay(self, rgb_msg: RawImage) -> Outputs:
+    def _overlay(self, rgb_msg: RawImage, force: bool = False) -> Outputs:
         every = int(1e9 / self.settings.overlay_rate_hz)
-        if self.renderer is None or rgb_msg.stamp_ns - self._last_overlay_ns < every:
+        if self.renderer is None:
+            return ()
+        if not force and rgb_msg.stamp_ns - self._last_overlay_ns < every:
             return ()
         self._last_overlay_ns = rgb_msg.stamp_ns
         image = self.draw(rgb_msg)
