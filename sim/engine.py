@@ -420,7 +420,8 @@ class CellSim:
         publish = t_ns + int(delay * 1e9)
         dropped = timing.drop_prob > 0 and self.rng.random() < timing.drop_prob
         if not dropped:
-            rgb = self._render_rgb(cam, solids) if spec.render_rgb else None
+            colour = spec.render_rgb and cam.frame % spec.rgb_every == 0
+            rgb = self._render_rgb(cam, solids) if colour else None
             for stream, msg in frame_messages(spec.name, stamp, depth, spec.depth, rgb, spec.rgb):
                 self._emit(publish, stream, msg)
         # Ground truth at the true exposure time, once per frame of the first camera.

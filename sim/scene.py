@@ -122,6 +122,8 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
         effects: ``ideal`` or ``realistic``, or the effects spelled out.
         timing: Stream timing effects.
         render_rgb: Also render the colour image.
+        rgb_every: Render the colour image every this many frames (1 = all; a camera
+            whose colour only feeds a few-per-second overlay need not pay for all).
         occluded_s: Intervals ``(start_s, end_s)`` of cell time during which a hand
             covers the lens (0.3 m in front: too near for depth, so no data, and the
             RGB image sees only the hand).
@@ -138,6 +140,7 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
     effects: Literal["ideal", "realistic"] | DepthEffects = "ideal"
     timing: CameraTiming = CameraTiming()
     render_rgb: bool = True
+    rgb_every: Annotated[int, msgspec.Meta(ge=1)] = 1
     occluded_s: tuple[tuple[float, float], ...] = ()
 
     def occluded_at(self, t_s: float) -> bool:

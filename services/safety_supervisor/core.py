@@ -1,9 +1,9 @@
 """Safety supervisor core: when to run :class:`safety.SafetyCore` and what to publish.
 
-Every input (skeletons, joint state) runs a cycle at once and its override is
-published, so a person stepping closer reaches the robot within the bus and one
-cycle; a fixed-rate tick runs one more, so an input that stops arriving drives
-the override to a stop within one tick past its freshness deadline. Time comes
+Every skeleton message runs a cycle at once and its override is published, so a
+person stepping closer reaches the robot within the bus and one cycle; joint
+states are taken in and decided on at the fixed-rate tick, which also drives the
+override to a stop within one tick past an input's freshness deadline. Time comes
 from the caller (the node passes the wall clock, the clock the sensors stamp
 with); nothing here reads a clock.
 """
@@ -58,9 +58,14 @@ class SupervisorCore:
         """Take a skeleton message received at ``now_ns`` and decide."""
         return self._decide(self.safety.step(now_ns, skeletons=msg))
 
-    def on_joint_state(self, msg: JointState, now_ns: int) -> SpeedOverride:
-        """Take a joint state received at ``now_ns`` and decide."""
-        return self._decide(self.safety.step(now_ns, joint_state=msg))
+    def on_joint_state(self, msg: JointState, now_ns: int) -> None:
+        """Take a joint state received at ``now_ns``; the next tick decides on it.
+
+        Joint states come at the controller's rate (125 Hz and more); a decision on each
+        would double the supervisor's work for a robot whose own speed the override
+        already bounds, and the tick follows within one period.
+        """
+        self.safety.on_joint_state(msg)
 
     def tick(self, now_ns: int) -> SpeedOverride:
         """The fixed-rate cycle: inputs age, a stale one stops the robot."""

@@ -1,6 +1,6 @@
 """Safety supervisor node: skeletons and joint states in, ``safety/speed_override`` out.
 
-Publishes after every input and at ``rate_hz``; its heartbeat is degraded while an
+Publishes after every skeleton message and at ``rate_hz``; its heartbeat is degraded while an
 input is missing, stale or invalid (the override is then a stop). The robot side
 stops by itself when overrides stop arriving (the simulated controller's
 ``require_override``; a real driver must do the same).
@@ -43,7 +43,8 @@ class SupervisorNode(Node):
         if isinstance(msg, Skeletons):
             return [(self._out, self.core.on_skeletons(msg, now))]
         assert isinstance(msg, JointState)
-        return [(self._out, self.core.on_joint_state(msg, now))]
+        self.core.on_joint_state(msg, now)
+        return ()
 
     def on_tick(self, now_ns: int) -> Outputs:
         return [(self._out, self.core.tick(now_ns))]
