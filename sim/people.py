@@ -53,12 +53,18 @@ def standing_pose() -> dict[str, Array]:
 class Walk:
     """A scripted walk: out along a straight line and back, with pauses.
 
+    At each end the person turns round on the spot over the last ``turn_s`` of the
+    pause (all of it if the pause is shorter), the heading easing in and out (a real
+    person takes about a second); ``turn_s = 0`` turns in one step as the walk back
+    starts.
+
     Attributes:
         start_xy_m: Where the walk starts (cell frame).
         end_xy_m: The turning point.
         speed_m_s: Walking speed.
         pause_s: Standing time at the turning point and before walking back out.
         start_s: Time the walk starts (before it, the person waits at the start).
+        turn_s: Time to turn round at each end.
     """
 
     start_xy_m: tuple[float, float]
@@ -66,6 +72,15 @@ class Walk:
     speed_m_s: float = 1.0
     pause_s: float = 3.0
     start_s: float = 0.0
+    turn_s: float = 1.0
+
+    def _turned(self, into_pause_s: float) -> float:
+        """How far round (0..1) a person is, ``into_pause_s`` into a pause."""
+        turn = min(self.turn_s, self.pause_s)
+        if turn <= 0.0:
+            return 0.0
+        f = min(max((into_pause_s - (self.pause_s - turn)) / turn, 0.0), 1.0)
+        return float(0.5 - 0.5 * np.cos(np.pi * f))
 
     def position(self, t_s: float) -> tuple[Array, float]:
         """Floor position (x, y) and heading (rad) at time ``t_s``."""
@@ -79,11 +94,11 @@ class Walk:
         if t < leg:
             return a + (b - a) * (t / leg), heading
         if t < leg + self.pause_s:
-            return b.copy(), heading
+            return b.copy(), heading + np.pi * self._turned(t - leg)
         if t < 2 * leg + self.pause_s:
             f = (t - leg - self.pause_s) / leg
             return b + (a - b) * f, heading + np.pi
-        return a.copy(), heading + np.pi
+        return a.copy(), heading + np.pi + np.pi * self._turned(t - 2 * leg - self.pause_s)
 
 
 class PersonPlayer:
