@@ -11,6 +11,8 @@ from services.skeleton.body_model import (
     MODEL_JOINTS,
     BodySettings,
     fit_body,
+    geodesic_extremities,
+    reseed_arms,
     template_pose,
     tree_lengths,
 )
@@ -19,7 +21,7 @@ from services.skeleton.foreground import foreground_points
 from services.skeleton.gestures import GestureDetector, GestureSettings
 from services.skeleton.joint_filter import JointFilter, JointFilterSettings
 from services.skeleton.people import BlobTracker, PeopleSettings, find_blobs
-from sim.people import standing_pose
+from sim.people import Walk, standing_pose
 from sim.pinhole import Intrinsics
 
 K = Intrinsics(width=64, height=48, fx=58.0, fy=58.0, cx=31.5, cy=23.5)
@@ -75,12 +77,11 @@ def _person_cloud(x: np.ndarray, rng: np.random.Generator, cam: np.ndarray) -> n
     return np.vstack(pts)
 
 
-def test_body_fit_recovers_a_pose_from_the_template() -> None:
+def test_body_fit_recovers_a_pose_from_the_template_and_extremities() -> None:
     rng = np.random.default_rng(1)
     cam = np.array([-2.0, 0.0, 1.3])
     truth = np.array([standing_pose()[n] for n in MODEL_JOINTS]) + np.array([0.5, 0.0, 0.0])
-    # The right arm lifted sideways (in view of the camera behind the person); a much
-    # larger move than a frame's needs the extremity re-seeding, which is not built yet.
+    # The right arm lifted sideways (in view of the camera behind the person).
     truth[MODEL_JOINTS.index("elbow_right")] += (0.0, -0.05, 0.04)
     truth[MODEL_JOINTS.index("wrist_right")] += (0.0, -0.12, 0.1)
     truth[MODEL_JOINTS.index("hand_right")] += (0.0, -0.14, 0.12)
@@ -89,15 +90,34 @@ def test_body_fit_recovers_a_pose_from_the_template() -> None:
         1.74, truth[0, :2] + (0.05, 0.03), np.array([1.0, 0.1])
     )  # faces +x like the truth
     start = np.linalg.norm(x0 - truth, axis=1).mean()
-    fit = fit_body(pts, x0, tree_lengths(truth), cam, BodySettings(), 25)
+    lengths = tree_lengths(truth)
+    fit = fit_body(pts, x0, lengths, cam, BodySettings(), 25)
     err = np.linalg.norm(fit.x - truth, axis=1)
     rest = [i for i, n in enumerate(MODEL_JOINTS) if n not in ("wrist_right", "hand_right")]
     assert start > 0.05 and err.mean() < 0.04 and err[rest].max() < 0.04, (start, err.round(3))
-    # Known weakness: the lifted hand is found only part of the way (~12 cm off) from
-    # the template alone; frame-to-frame tracking follows it (see the accuracy test).
-    assert err.max() < 0.15
-    np.testing.assert_allclose(tree_lengths(fit.x), tree_lengths(truth), atol=1e-9)
+    # From the template alone the lifted hand is found only part of the way (~12 cm off).
+    hand = MODEL_JOINTS.index("hand_right")
+    assert 0.08 < err[hand] < 0.15
+    np.testing.assert_allclose(tree_lengths(fit.x), lengths, atol=1e-9)
     assert (fit.support > 0).all()
+    # Seeded on the cloud's geodesic extremities, the arm is found (on the voxel cloud
+    # the tracker fits).
+    pts = find_blobs(pts, PeopleSettings(min_points=10))[0][0].points_m
+    ext = geodesic_extremities(pts, x0[0])
+    assert np.min(np.linalg.norm(ext - truth[hand], axis=1)) < 0.08
+    seeded = fit_body(pts, reseed_arms(x0, pts, lengths), lengths, cam, BodySettings(), 25)
+    err2 = np.linalg.norm(seeded.x - truth, axis=1)
+    assert err2[hand] < 0.06 and err2.mean() < err.mean(), err2.round(3)
+
+
+def test_walk_turns_round_smoothly() -> None:
+    w = Walk((2.6, 0.0), (0.9, 0.0), speed_m_s=0.3, pause_s=2.0, turn_s=1.0)
+    leg = 1.7 / 0.3
+    yaw = [w.position(leg + 1.0 + k * 0.05)[1] for k in range(21)]  # the last 1 s of the pause
+    steps = np.abs(np.diff(np.unwrap(yaw)))
+    assert abs(yaw[-1] - yaw[0] - np.pi) < 1e-6 and steps.max() < np.radians(15)
+    old = Walk((2.6, 0.0), (0.9, 0.0), speed_m_s=0.3, pause_s=2.0, turn_s=0.0)
+    assert old.position(leg + 1.99)[1] == old.position(0.0)[1]  # turns in one step
 
 
 def test_blobs_and_tracks_keep_ids_and_drop_small_or_leaving_things() -> None:
@@ -107,7 +127,7 @@ def test_blobs_and_tracks_keep_ids_and_drop_small_or_leaving_things() -> None:
         return rng.uniform([x - 0.2, y - 0.2, 0.0], [x + 0.2, y + 0.2, 1.7], (4000, 3))
 
     small = rng.uniform([3, 3, 0], [3.1, 3.1, 0.1], (200, 3))
-    s = PeopleSettings()
+    s = PeopleSettings(confirm_height_m=1.2)
     tracker = BlobTracker(s)
     ids = []
     for k in range(6):
@@ -117,7 +137,23 @@ def test_blobs_and_tracks_keep_ids_and_drop_small_or_leaving_things() -> None:
         ids.append(
             sorted((round(float(t.blob.centroid_m[1])), t.track_id) for t in tracks if t.blob)
         )
-    assert ids[0] == [] and ids[1] == ids[5] and len(ids[5]) == 2  # confirmed on frame 2
+    # With confirm_height_m set, tall, full blobs are people from their first frame;
+    # by default every track waits for its second.
+    assert ids[0] == ids[5] and len(ids[5]) == 2
+    default = BlobTracker(PeopleSettings())
+    two = find_blobs(body(2, 1), PeopleSettings())[0]
+    assert default.step(two, 0) == [] and len(default.step(two, 33_000_000)) == 1
+    # A short one (1 m: a person crouching, or not) waits for a second frame.
+    short = BlobTracker(s)
+    one_m = rng.uniform([3 - 0.2, -2.2, 0.0], [3 + 0.2, -1.8, 1.0], (3000, 3))
+    got = [short.step(find_blobs(one_m, s)[0], k * 33_000_000) for k in range(2)]
+    assert [len(g) for g in got] == [0, 1]
+    # A confirmed track keeps a thin blob (too few points for a new person) near it.
+    pole = np.column_stack([np.full(400, 3.0), np.full(400, -2.0), np.linspace(0, 1.5, 400)])
+    thin, _ = find_blobs(pole, s)
+    assert len(thin) == 1 and thin[0].weak
+    assert [t.track_id for t in short.step(thin, 2 * 33_000_000)] == [got[1][0].track_id]
+    assert BlobTracker(s).step(thin, 0) == []  # and never starts a track
     blobs, _ = find_blobs(body(2, 1), s)
     for k in range(6, 30):
         tracks = tracker.step(blobs, k * 33_000_000)

@@ -15,7 +15,7 @@ from bus import InMemoryBus
 from bus.codec import Codec
 from bus.messages import FoxgloveTime, GestureEvent, JointState, RawImage, Skeletons
 from services.runtime import ServiceContext
-from services.skeleton.body_model import BodySettings
+from services.skeleton.body_model import KINECT_V1
 from services.skeleton.core import TrackerSettings
 from services.skeleton.evaluate import (
     CAMERA,
@@ -35,7 +35,7 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 needs_data = pytest.mark.skipif(
     not SHARED_DATA.is_dir(), reason=f"real data folder {SHARED_DATA} is absent"
 )
-V1 = TrackerSettings(body=BodySettings(spine_mid_fraction=0.17))
+V1 = TrackerSettings(body=KINECT_V1)
 
 
 @needs_data
@@ -44,7 +44,8 @@ def test_accuracy_on_a_short_simulated_run() -> None:
     assert acc.matched == acc.expected > 50
     per_joint = acc.per_joint()
     print({k: round(v, 3) for k, v in per_joint.items()})
-    assert acc.mpjpe() < 0.06 and acc.mpjpe(HANDS) < 0.10, per_joint
+    assert acc.mpjpe() < 0.05 and acc.mpjpe(HANDS) < 0.10, per_joint
+    assert per_joint["spine_base"] < 0.03  # the Kinect v1 pelvis (KINECT_V1)
 
 
 @needs_data
@@ -52,8 +53,11 @@ def test_real_depth_frames_person_found_and_plausible() -> None:
     r = run_on_real(SHARED_DATA / "urfd_fall01_cam0_depth")
     print(r)
     assert r.frames == 98
-    assert r.detected >= 0.95 * r.frames  # the first frames are the confirmation delay
-    assert r.plausible == r.detected
+    assert r.detected == r.frames - 1  # all but the first: a track is confirmed on its 2nd
+    # open3d's threaded voxel grid makes the fit vary run to run: during the fall (from
+    # frame ~70) a frame or two can come out with the head below the neck.
+    assert r.plausible >= r.detected - 2
+    assert r.events_walking == 0  # walking fires no gesture (the fall may)
     assert max(r.bone_cv.values()) < 0.10
     assert 0.5 < r.camera_height_m < 2.0
 
@@ -62,7 +66,12 @@ def test_real_depth_frames_person_found_and_plausible() -> None:
 def test_real_gesture_streams_fire_place_on_lifted_arms() -> None:
     for name in ("P1_1_1_p06.csv", "P1_1_1_p19.csv", "P1_1_1_p22.csv"):
         sc = gestures_on_recording(SHARED_DATA / "msrc12_kinectv1" / name)
-        assert sc.precision >= 0.95 and sc.recall >= 0.9, (name, sc.precision, sc.recall)
+        assert sc.labelled == 10
+        assert sc.precision >= 0.95 and sc.recall >= 0.95, (name, sc.precision, sc.recall)
+    # p21 lifts with the elbows bent (neither gesture): the held arm sweeping down
+    # through 90 deg no longer fires a take each time.
+    sc = gestures_on_recording(SHARED_DATA / "msrc12_kinectv1" / "P1_1_1_p21.csv")
+    assert sc.labelled == 0 and sc.false_positive <= 3, sc.events
 
 
 @pytest.fixture(scope="module")

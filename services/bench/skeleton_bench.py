@@ -7,10 +7,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import msgspec
 import numpy as np
 
 from services.bench.framework import BenchReport, Goal, Metric
-from services.skeleton.body_model import BodySettings
+from services.skeleton.body_model import KINECT_V1
 from services.skeleton.core import TrackerSettings
 from services.skeleton.evaluate import (
     HANDS,
@@ -21,14 +22,15 @@ from services.skeleton.evaluate import (
     run_on_sim,
     sim_people,
 )
+from services.skeleton.people import PeopleSettings
 
 __all__ = ["run"]
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
 DATA = ROOT.parent / "shared" / "data"
-#: The MSRC-12 recordings are Kinect v1: its "Spine" joint sits 17 % up the torso.
-V1 = TrackerSettings(body=BodySettings(spine_mid_fraction=0.17))
+#: The MSRC-12 recordings are Kinect v1: its joint definitions (pelvis, "Spine").
+V1 = TrackerSettings(body=KINECT_V1)
 
 
 def _fps(acc: SimAccuracy) -> tuple[float, dict[str, float]]:
@@ -54,9 +56,7 @@ def run(report: BenchReport, quick: bool) -> None:
         CONFIGS,
         sim_people(DATA, 1),
         seconds,
-        TrackerSettings(
-            body=BodySettings(spine_mid_fraction=0.17, iterations=0, init_iterations=0)
-        ),
+        TrackerSettings(body=msgspec.structs.replace(KINECT_V1, iterations=0, init_iterations=0)),
     )
     report.add(
         Metric(
@@ -87,6 +87,10 @@ def run(report: BenchReport, quick: bool) -> None:
         )
     )
     real = run_on_real(DATA / "urfd_fall01_cam0_depth")
+    instant = run_on_real(
+        DATA / "urfd_fall01_cam0_depth",
+        TrackerSettings(people=PeopleSettings(confirm_height_m=1.2)),
+    )
     report.add(
         Metric(
             "skeleton.real_detection_rate",
@@ -94,15 +98,23 @@ def run(report: BenchReport, quick: bool) -> None:
             "fraction",
             goal=Goal(1.0, True),
             note=f"URFD fall-01, {real.frames} frames, head>neck>torso in {real.plausible}, "
-            f"worst bone CV {max(real.bone_cv.values()):.3f}",
+            f"worst bone CV {max(real.bone_cv.values()):.3f}, gesture events "
+            f"{real.events_walking} while walking (first 60 frames), {real.events} in all "
+            "(the fall starts ~frame 70); a track is confirmed on its 2nd frame: with "
+            f"confirm_height_m = 1.2 (tall blobs at once) {instant.detected}/{instant.frames}",
         )
     )
     sc = gestures_on_scripted()
-    for f in sorted((DATA / "msrc12_kinectv1").glob("*.csv")):
+    every = gestures_on_scripted()
+    recs = sorted((DATA / "msrc12_kinectv1").glob("*.csv"))
+    for f in recs:
         sc.add(gestures_on_recording(f))
+        every.add(gestures_on_recording(f, stretched_max_bend_deg=None))
     note = (
-        f"scripted + 4 MSRC-12 G1 streams: {sc.true_positive} right, "
-        f"{sc.false_positive} wrong, {sc.found}/{sc.labelled} found"
+        f"scripted + {len(recs)} MSRC-12 G1 streams, lifts with stretched arms labelled "
+        f"place: {sc.true_positive} right, {sc.false_positive} wrong, "
+        f"{sc.found}/{sc.labelled} found; every lift labelled place: P {every.precision:.3f}"
+        f" R {every.recall:.3f} ({every.found}/{every.labelled})"
     )
     report.add(
         Metric(

@@ -14,9 +14,10 @@ its points.
 
 The fit starts from the previous frame moved by the filter's velocities. A new
 person starts from a standing template scaled to the blob's height and facing the
-camera. Not built yet: re-seeding limbs on the blob's geodesic extremities, so a
-person who enters with an arm far from the template's (raised above the head, say)
-is fitted badly on that arm until it comes near the template's.
+camera, its arms re-posed (two-bone IK) to reach the blob's geodesic extremities
+(as NITE found head, hands and feet: the points farthest from the torso along the
+surface graph), so an arm held far from the template's is found from the first
+frame. An arm unseen for a while (turned away, lost) is re-seeded the same way.
 """
 
 from __future__ import annotations
@@ -27,19 +28,29 @@ import msgspec
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from kinematics.body import BONES
 from sim.people import standing_pose
 
 __all__ = [
     "CAPSULES",
+    "KINECT_V1",
+    "KINECT_V2",
+    "LIMBS",
     "MIRROR",
     "MODEL_JOINTS",
     "PARENT",
     "BodyFit",
     "BodySettings",
     "fit_body",
+    "geodesic_extremities",
+    "place_arm",
+    "reseed_arms",
     "template_pose",
+    "torso_frame",
     "tree_lengths",
 ]
 
@@ -105,6 +116,25 @@ class BodySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         neck_fraction: Where ``neck`` sits from ``spine_shoulder`` to ``head``.
         foot_forward_m: The foot joint ahead of the ankle.
         foot_down_m: The foot joint below the ankle.
+        base_height_fraction: The template's ``spine_base`` height, as a fraction of
+            the head joint's. The SDKs place the pelvis joints differently: measured
+            on the recordings in ../shared/data, Kinect v1 (MSRC-12, HipCenter)
+            0.62-0.64, Kinect v2 (SpineBase) 0.48-0.51.
+        hip_drop_fraction: The hips below ``spine_base`` (same unit): v1 0.040-0.048,
+            v2 0.0.
+        hip_half_width_fraction: Each hip out from ``spine_base`` (same unit): v1 and
+            v2 0.045-0.05.
+        knee_height_fraction: The knees' height (same unit): v1 0.26-0.32, v2 0.27-0.29.
+        max_head_bend_deg: Joint limit of the neck: the head bone (``spine_shoulder`` to
+            ``head``) turns at most this far from the torso's axis.
+        reseed_after_frames: An arm unseen this many frames is re-seeded on the
+            cloud's geodesic extremities (kept if the fit is better for it); a new
+            person's arms are seeded so from the start.
+        reseed_gain: A re-seeded fit is kept only if it lowers the robust cost (points
+            left unexplained included) by this fraction.
+        limb_min_support: A limb (arm below the shoulder, leg below the hip) with
+            fewer points than this is unseen: it keeps its last seen pose relative to
+            the torso (it turns with the body instead of staying behind).
     """
 
     iterations: int = 6
@@ -119,6 +149,32 @@ class BodySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     neck_fraction: float = 0.35
     foot_forward_m: float = 0.06
     foot_down_m: float = 0.06
+    base_height_fraction: float = 0.95 / 1.64
+    hip_drop_fraction: float = 0.03 / 1.64
+    hip_half_width_fraction: float = 0.10 / 1.64
+    knee_height_fraction: float = 0.50 / 1.64
+    max_head_bend_deg: float = 50.0
+    reseed_after_frames: int = 10
+    reseed_gain: float = 0.05
+    limb_min_support: float = 16.0
+
+
+#: Kinect v1 (SDK 1.x) joint definitions, from the MSRC-12 recordings.
+KINECT_V1 = BodySettings(
+    spine_mid_fraction=0.17,
+    base_height_fraction=0.63,
+    hip_drop_fraction=0.045,
+    hip_half_width_fraction=0.046,
+    knee_height_fraction=0.28,
+)
+#: Kinect v2 (SDK 2.0) joint definitions, from the Labanotation recordings.
+KINECT_V2 = BodySettings(
+    spine_mid_fraction=0.55,
+    base_height_fraction=0.50,
+    hip_drop_fraction=0.0,
+    hip_half_width_fraction=0.048,
+    knee_height_fraction=0.285,
+)
 
 
 @njit(cache=True)
@@ -206,18 +262,164 @@ def enforce_lengths(x: Array, lengths: Array) -> Array:
     return out
 
 
-def template_pose(height_m: float, centre_xy: Array, forward_xy: Array) -> Array:
+def limit_head(x: Array, max_bend_deg: float) -> Array:
+    """The head bone turned back to within ``max_bend_deg`` of the torso's axis (the
+    neck's joint limit; a free fit can fold the head down onto the chest)."""
+    sb, ss, hd = x[_J["spine_base"]], x[_J["spine_shoulder"]], x[_J["head"]]
+    axis, bone = ss - sb, hd - ss
+    na, nb = float(np.linalg.norm(axis)), float(np.linalg.norm(bone))
+    if na < 1e-9 or nb < 1e-9:
+        return x
+    a = axis / na
+    cos = float(np.dot(bone, a)) / nb
+    lim = math.radians(max_bend_deg)
+    if cos >= math.cos(lim):
+        return x
+    side = bone / nb - cos * a
+    ns = float(np.linalg.norm(side))
+    side = side / ns if ns > 1e-9 else np.array([1.0, 0.0, 0.0])
+    out = x.copy()
+    out[_J["head"]] = ss + nb * (math.cos(lim) * a + math.sin(lim) * side)
+    return out
+
+
+def template_pose(
+    height_m: float, centre_xy: Array, forward_xy: Array, s: BodySettings | None = None
+) -> Array:
     """The standing template (J, 3): ``height_m`` tall, spine base over ``centre_xy``,
-    facing ``forward_xy`` (left to its left)."""
+    facing ``forward_xy`` (left to its left), its pelvis and knees placed as ``s`` says
+    (the SDK's joint definitions)."""
+    s = s or BodySettings()
     pose = standing_pose()
+    head = float(pose["head"][2])
+    base = s.base_height_fraction * head
+    hip = base - s.hip_drop_fraction * head
+    knee = s.knee_height_fraction * head
+    pose["spine_base"] = np.array([0.0, 0.0, base])
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        y = sign * s.hip_half_width_fraction * head
+        pose[f"hip_{side}"] = np.array([0.0, y, hip])
+        pose[f"knee_{side}"] = np.array([0.0, y, knee])
+        pose[f"ankle_{side}"] = np.array([0.0, y, float(pose[f"ankle_{side}"][2])])
     scale = height_m / 1.74  # the template's head top (head joint + its capsule's radius)
     f = np.asarray(forward_xy, dtype=float)
     f = f / (np.linalg.norm(f) + 1e-12)
     rot = np.array([[f[0], -f[1], 0.0], [f[1], f[0], 0.0], [0.0, 0.0, 1.0]])
-    base = np.array([centre_xy[0], centre_xy[1], 0.0])
     x = np.array([rot @ (pose[n] * scale) for n in MODEL_JOINTS])
-    x[:, :2] += base[:2] - x[0, :2]
+    x[:, :2] += np.asarray(centre_xy, dtype=float)[:2] - x[0, :2]
     return x
+
+
+#: The limbs (joints below the torso) that can go unseen, and be re-seeded.
+LIMBS: dict[str, tuple[int, ...]] = {
+    "arm_left": (_J["elbow_left"], _J["wrist_left"], _J["hand_left"]),
+    "arm_right": (_J["elbow_right"], _J["wrist_right"], _J["hand_right"]),
+    "leg_left": (_J["knee_left"], _J["ankle_left"]),
+    "leg_right": (_J["knee_right"], _J["ankle_right"]),
+}
+
+
+def torso_frame(x: Array) -> tuple[Array, Array]:
+    """The torso's frame at pose ``x``: origin ``spine_base`` and rotation (columns
+    forward, left, up; up is the base frame's z)."""
+    across = (x[_J["shoulder_left"]] - x[_J["shoulder_right"]]) + (
+        x[_J["hip_left"]] - x[_J["hip_right"]]
+    )
+    left = np.array([across[0], across[1], 0.0])
+    left /= np.linalg.norm(left) + 1e-12
+    up = np.array([0.0, 0.0, 1.0])
+    return x[0].copy(), np.stack([np.cross(left, up), left, up], axis=1)
+
+
+def geodesic_extremities(
+    points_m: Array, start_m: Array, edge_m: float = 0.09, count: int = 8, spread_m: float = 0.3
+) -> Array:
+    """The cloud's extremities by geodesic distance from ``start_m`` (the torso), as
+    NITE found head, hands and feet: the point farthest along the surface graph (edges
+    between points within ``edge_m``), then the farthest of those more than
+    ``spread_m`` (geodesic) from every one found, up to ``count``. Returns (E, 3),
+    farthest first."""
+    n = len(points_m)
+    if n < 2:
+        return np.zeros((0, 3))
+    tree = cKDTree(points_m)
+    pairs = tree.query_pairs(edge_m, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros((0, 3))
+    w = np.linalg.norm(points_m[pairs[:, 0]] - points_m[pairs[:, 1]], axis=1) + 1e-6
+    graph = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    src = int(tree.query(start_m)[1])
+    reach = dijkstra(graph, directed=False, indices=src)
+    reach[~np.isfinite(reach)] = -1.0
+    out = []
+    for _ in range(count):
+        i = int(np.argmax(reach))
+        if reach[i] < spread_m:
+            break
+        out.append(points_m[i])
+        near = dijkstra(graph, directed=False, indices=i, limit=spread_m)
+        reach[np.isfinite(near)] = -1.0
+    return np.array(out).reshape(-1, 3)
+
+
+def place_arm(x: Array, side: str, target_m: Array, lengths: Array) -> Array:
+    """The arm on ``side`` re-posed (two-bone IK) to put its hand at ``target_m``, the
+    elbow bending down: how an extremity re-seeds a limb."""
+    sh, el, wr, hd = (_J[f"{n}_{side}"] for n in ("shoulder", "elbow", "wrist", "hand"))
+    l1, l2 = lengths[el], lengths[wr] + lengths[hd]
+    s0 = x[sh]
+    d_vec = target_m - s0
+    d = min(float(np.linalg.norm(d_vec)), 0.999 * (l1 + l2))
+    if d < 1e-6:
+        return x
+    u = d_vec / np.linalg.norm(d_vec)
+    cos_a = np.clip((l1 * l1 + d * d - l2 * l2) / (2 * l1 * d), -1.0, 1.0)
+    pole = np.array([0.0, 0.0, -1.0]) - u * (-u[2])
+    if np.linalg.norm(pole) < 1e-6:
+        pole = np.cross(u, np.array([0.0, 1.0, 0.0]))
+    pole /= np.linalg.norm(pole)
+    out = x.copy()
+    out[el] = s0 + l1 * (cos_a * u + math.sqrt(1.0 - cos_a * cos_a) * pole)
+    f = s0 + d * u - out[el]
+    f /= np.linalg.norm(f) + 1e-12
+    out[wr] = out[el] + lengths[wr] * f
+    out[hd] = out[wr] + lengths[hd] * f
+    return out
+
+
+def reseed_arms(
+    x: Array, points_m: Array, lengths: Array, sides: tuple[str, ...] = ("left", "right")
+) -> Array:
+    """Each arm on ``sides`` re-posed to reach the farthest (geodesic) extremity that
+    it can reach (half to 1.1 arm lengths away), nearer its own shoulder than the
+    other, not the head nor below the knees; left alone if its hand is there already."""
+    ext = geodesic_extremities(points_m, x[0])
+    if len(ext) == 0:
+        return x
+    out = x.copy()
+    head, knee = x[_J["head"]], 0.5 * (x[_J["knee_left"]] + x[_J["knee_right"]])
+    used: list[int] = []
+    for side in sides:
+        sh, hd = _J[f"shoulder_{side}"], _J[f"hand_{side}"]
+        other = _J[f"shoulder_{'right' if side == 'left' else 'left'}"]
+        reach = lengths[_J[f"elbow_{side}"]] + lengths[_J[f"wrist_{side}"]] + lengths[hd]
+        best = -1
+        for k, e in enumerate(ext):
+            d = float(np.linalg.norm(e - out[sh]))
+            if (
+                k in used
+                or not 0.5 * reach <= d <= 1.1 * reach
+                or e[2] < knee[2]
+                or np.linalg.norm(e - head) < 0.15
+                or np.linalg.norm(e - out[other]) < d  # nearer the other shoulder
+            ):
+                continue
+            best = k
+            break
+        if best >= 0 and np.linalg.norm(ext[best] - out[hd]) > 0.08:
+            used.append(best)
+            out = place_arm(out, side, ext[best], lengths)
+    return out
 
 
 class BodyFit:
@@ -281,4 +483,5 @@ def fit_body(
         x = x - np.linalg.solve(h, g).reshape(nj, 3)
         if lengths is not None:
             x = enforce_lengths(x, lengths)
+        x = limit_head(x, s.max_head_bend_deg)
     return BodyFit(x, support, cost / max(len(pts), 1))

@@ -18,12 +18,16 @@ from numpy.typing import NDArray
 from safety.arm_geometry import ArmGeometry
 from services.skeleton.background import BackgroundModel, BackgroundSettings
 from services.skeleton.body_model import (
+    LIMBS,
     MIRROR,
     MODEL_JOINTS,
+    BodyFit,
     BodySettings,
     enforce_lengths,
     fit_body,
+    reseed_arms,
     template_pose,
+    torso_frame,
     tree_lengths,
 )
 from services.skeleton.foreground import foreground_points
@@ -95,6 +99,10 @@ class _Person:
     frames: int = 0
     last_ns: int = 0
     support: Array = field(default_factory=lambda: np.zeros(len(MODEL_JOINTS)))
+    #: Each limb's joints in the torso frame when last seen.
+    limb_local: dict[str, Array] = field(default_factory=dict)
+    #: Frames each limb has gone unseen.
+    limb_unseen: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -227,9 +235,17 @@ class SkeletonCore:
             to_cam = self.camera_m[:2] - tr.blob.centroid_m[:2]
             height = float(pts[:, 2].max())
             x0 = template_pose(
-                height, tr.blob.centroid_m[:2] - 0.1 * to_cam / np.linalg.norm(to_cam), to_cam
+                height,
+                tr.blob.centroid_m[:2] - 0.1 * to_cam / np.linalg.norm(to_cam),
+                to_cam,
+                b,
             )
             fit = fit_body(pts, x0, tree_lengths(x0), self.camera_m, b, b.init_iterations)
+            seeded = reseed_arms(x0, pts, tree_lengths(x0)) if b.init_iterations > 0 else x0
+            if not np.array_equal(seeded, x0):
+                again = fit_body(pts, seeded, tree_lengths(x0), self.camera_m, b, b.init_iterations)
+                if _worse(again, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
+                    fit = again
             person = _Person(
                 JointFilter(len(OUTPUT_JOINTS), self.s.filter),
                 GestureDetector(self.s.gestures),
@@ -251,18 +267,47 @@ class SkeletonCore:
                     else tree_lengths(x0)
                 )
             fit = fit_body(pts, x0, lengths, self.camera_m, b, b.iterations)
+            lost = tuple(
+                side
+                for side in ("left", "right")
+                if person.limb_unseen.get(f"arm_{side}", 0) >= b.reseed_after_frames
+            )
+            if lost and b.iterations > 0:
+                seeded = reseed_arms(fit.x, pts, lengths, lost)
+                if not np.array_equal(seeded, fit.x):
+                    again = fit_body(pts, seeded, lengths, self.camera_m, b, b.iterations)
+                    if _worse(again, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
+                        fit = again
+                for side in lost:
+                    person.limb_unseen[f"arm_{side}"] = 0
         free = fit_body(pts, fit.x, None, self.camera_m, b, 1) if person.lengths is None else None
         if free is not None:
             person.samples.append(_symmetric(tree_lengths(free.x)))
             if len(person.samples) >= b.learn_frames:
                 person.lengths = np.median(np.array(person.samples), axis=0)
                 fit.x = enforce_lengths(fit.x, person.lengths)
-        person.x = fit.x
+        person.x = self._limbs(person, fit.x, fit.support, lengths_of(person, fit.x))
         person.support = fit.support
         person.frames += 1
         person.last_ns = stamp_ns
         self._face_walk(tr, person)
         return person
+
+    def _limbs(self, person: _Person, x: Array, support: Array, lengths: Array) -> Array:
+        """A seen limb's pose is kept in the torso frame; an unseen one is put back
+        there (it turns with the body)."""
+        o, r = torso_frame(x)
+        out = x.copy()
+        for name, idx in LIMBS.items():
+            ix = list(idx)
+            if support[ix].sum() >= self.s.body.limb_min_support:
+                person.limb_local[name] = (x[ix] - o) @ r
+                person.limb_unseen[name] = 0
+            else:
+                person.limb_unseen[name] = person.limb_unseen.get(name, 0) + 1
+                if name in person.limb_local:
+                    out[ix] = o + person.limb_local[name] @ r.T
+        return enforce_lengths(out, lengths)
 
     def _face_walk(self, tr: BlobTrack, person: _Person) -> None:
         """A person walking faster than ``turn_speed_m_s`` faces where they walk: if the
@@ -279,6 +324,11 @@ class SkeletonCore:
         if float(np.dot(forward, v)) < -0.3 * speed * np.linalg.norm(forward):
             person.x = x[MIRROR]
             person.filter.swap(_OUT_MIRROR)
+            flip = np.array([1.0, -1.0, 1.0])
+            person.limb_local = {
+                n.replace("left", "@").replace("right", "left").replace("@", "right"): v * flip
+                for n, v in person.limb_local.items()
+            }
 
     def _filter(self, track_id: int, person: _Person, stamp_ns: int) -> PersonEstimate:
         b = self.s.body
@@ -310,6 +360,20 @@ class SkeletonCore:
             covariances_m2=f.covariances.copy(),
             confidence=f.confidence(),
         )
+
+
+def _worse(fit: BodyFit, pts: Array, b: BodySettings) -> float:
+    """A fit's total robust cost, points it leaves unexplained (beyond
+    ``max_residual_m``) counted at the Huber cost of that distance: a pose that
+    explains fewer points is not better for it."""
+    n = len(pts)
+    outliers = max(n - float(fit.support.sum()), 0.0)
+    return fit.cost * n + outliers * b.huber_m * b.max_residual_m
+
+
+def lengths_of(person: _Person, x: Array) -> Array:
+    """The person's bone lengths (while they are measured: those of ``x``)."""
+    return person.lengths if person.lengths is not None else tree_lengths(x)
 
 
 def _symmetric(lengths: Array) -> Array:

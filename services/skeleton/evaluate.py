@@ -19,7 +19,12 @@ from numpy.typing import NDArray
 from bus.messages import JointState, RawImage, Skeletons
 from safety.arm_geometry import ArmGeometry
 from services.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
-from services.skeleton.gestures import GestureDetector, GestureEventData, GestureSettings
+from services.skeleton.gestures import (
+    GestureDetector,
+    GestureEventData,
+    GestureSettings,
+    elbow_angles,
+)
 from sim.controller import ControllerSettings
 from sim.engine import CellSim, run
 from sim.kinect_recordings import load_skeleton_recording
@@ -282,19 +287,33 @@ def gestures_on_scripted(settings: GestureSettings | None = None, seed: int = 0)
     return score_events(events, labels)
 
 
-def gestures_on_recording(path: Path, settings: GestureSettings | None = None) -> GestureScore:
-    """MSRC-12 gesture G1 ("lift outstretched arms", Start system): every lift, both
-    hands above the head for 0.3 s or more, is a labelled *place* (stretched arm);
-    *take* never occurs. Kinect skeleton space: +y is up."""
+def gestures_on_recording(
+    path: Path,
+    settings: GestureSettings | None = None,
+    stretched_max_bend_deg: float | None = 35.0,
+) -> GestureScore:
+    """The detector on an MSRC-12 G1 stream ("lift outstretched arms", Start system).
+
+    The MSRC-12 label files (.tagstream) are not in ../shared/data, so the labels are
+    made here from the recorded joints: a *lift* is both hands above the head for 0.3 s
+    or more. A lift is a labelled *place* (the seed's stretched arm) when the median
+    elbow bend of both arms over it is at most ``stretched_max_bend_deg``; a lift with
+    the elbows bent more (subject p21: 38-80 deg) is neither gesture, so any event in
+    it is wrong. ``None``: every lift is a *place* whatever the arms do. *Take* is
+    never labelled. Kinect skeleton space: +y is up.
+    """
     rec = load_skeleton_recording(path)
     names = rec.joint_names
     present = rec.person_present()
+    pos = rec.positions_m
     head, hl, hr = (names.index(n) for n in ("head", "hand_left", "hand_right"))
-    above = (
-        present
-        & (rec.positions_m[:, hl, 1] > rec.positions_m[:, head, 1])
-        & (rec.positions_m[:, hr, 1] > rec.positions_m[:, head, 1])
-    )
+    above = present & (pos[:, hl, 1] > pos[:, head, 1]) & (pos[:, hr, 1] > pos[:, head, 1])
+    up = np.array([0.0, 1.0, 0.0])
+
+    def bend(f: int, side: str) -> float:
+        sh, el, wr = (pos[f, names.index(f"{n}_{side}")] for n in ("shoulder", "elbow", "wrist"))
+        return elbow_angles(sh, el, wr, up)[0]
+
     t = rec.t_ns / 1e9
     labels: list[tuple[str, float, float]] = []
     i = 0
@@ -304,19 +323,27 @@ def gestures_on_recording(path: Path, settings: GestureSettings | None = None) -
             while j + 1 < len(above) and above[j + 1]:
                 j += 1
             if t[j] - t[i] >= 0.3:
-                labels.append(("place", float(t[i]), float(t[j])))
+                worst = max(
+                    float(np.median([bend(f, side) for f in range(i, j + 1)]))
+                    for side in ("left", "right")
+                )
+                if stretched_max_bend_deg is None or worst <= stretched_max_bend_deg:
+                    labels.append(("place", float(t[i]), float(t[j])))
             i = j + 1
         else:
             i += 1
-    det = GestureDetector(settings or GestureSettings(), up=np.array([0.0, 1.0, 0.0]))
+    det = GestureDetector(settings or GestureSettings(), up=up)
     events = []
     for f in np.nonzero(present)[0]:
-        joints = {n: rec.positions_m[f, k] for k, n in enumerate(names) if rec.confidence[f, k] > 0}
+        joints = {n: pos[f, k] for k, n in enumerate(names) if rec.confidence[f, k] > 0}
         events += det.step(int(rec.t_ns[f]), 1, joints)
     return score_events(events, labels)
 
 
 # --- real depth -------------------------------------------------------------------
+#: URFD fall-01 frames in which the person only walks (the fall starts near frame 70:
+#: the head drops from there on).
+WALKING_FRAMES = 60
 URFD_K = Intrinsics(width=640, height=480, fx=580.0, fy=580.0, cx=320.0, cy=240.0)
 
 
@@ -367,6 +394,8 @@ class RealDepthResult:
     bone_cv: dict[str, float]
     camera_height_m: float
     ms_per_frame: float
+    events: int = 0
+    events_walking: int = 0
 
 
 def run_on_real(folder: Path, settings: TrackerSettings | None = None) -> RealDepthResult:
@@ -385,7 +414,7 @@ def run_on_real(folder: Path, settings: TrackerSettings | None = None) -> RealDe
     base_T_depth = floor_frame(bg, URFD_K)
     core = SkeletonCore(URFD_K, base_T_depth, settings)
     core.background.load(bg)
-    detected = plausible = 0
+    detected = plausible = events = walking = 0
     bones: dict[str, list[float]] = {}
     pairs = (
         ("spine_shoulder", "head"),
@@ -400,6 +429,8 @@ def run_on_real(folder: Path, settings: TrackerSettings | None = None) -> RealDe
     t0 = time.perf_counter()
     for i, d in enumerate(frames):
         fr = core.step(33_333_333 * (i + 1), d)
+        events += len(fr.events)
+        walking += len(fr.events) if i < WALKING_FRAMES else 0
         if not fr.people:
             continue
         detected += 1
@@ -410,4 +441,6 @@ def run_on_real(folder: Path, settings: TrackerSettings | None = None) -> RealDe
             bones.setdefault(f"{a}-{b}", []).append(float(np.linalg.norm(p.joint(a) - p.joint(b))))
     ms = (time.perf_counter() - t0) / len(frames) * 1e3
     cv = {k: float(np.std(v) / np.mean(v)) for k, v in bones.items()}
-    return RealDepthResult(len(frames), detected, plausible, cv, float(base_T_depth[2, 3]), ms)
+    return RealDepthResult(
+        len(frames), detected, plausible, cv, float(base_T_depth[2, 3]), ms, events, walking
+    )

@@ -10,8 +10,13 @@ A walking arm swings nearly straight and low, and bends far less than 90 deg.
 
 Each gesture is a two-threshold state (enter inside ``*_tol``, leave outside it plus
 ``hysteresis_deg``) that must hold for ``hold_s`` before its event fires, once; it
-fires again only after the pose has been left for ``rearm_s`` (debounce). Joints
-below ``min_confidence`` stop the clock.
+fires again only after the pose has been left for ``rearm_s`` (debounce). The hand
+(relative to the shoulder) must stay within ``hold_radius_m`` of where the hold
+began: an arm sweeping through the pose on its way elsewhere (lowering from above
+the head with the elbow bent, say) restarts the clock. *Take* also needs the upper
+arm no higher than ``take_max_upper_elevation_deg`` (about horizontal): above it the
+arms are lifting overhead. Joints below ``min_confidence`` stop the clock; a gap
+between frames longer than ``max_gap_s`` starts afresh.
 """
 
 from __future__ import annotations
@@ -34,23 +39,32 @@ class GestureSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
         take_angle_deg: Elbow angle of *take* (upper arm vs forearm).
         take_tol_deg: How far from it still counts.
         take_min_elevation_deg: The forearm must be raised this far from hanging.
+        take_max_upper_elevation_deg: The upper arm may be raised at most this far from
+            hanging (90: horizontal). Above it the arm is lifting overhead, not taking.
         place_max_bend_deg: Largest elbow bend of a stretched arm.
         place_min_elevation_deg: Smallest upper-arm elevation from hanging for *place*.
         hysteresis_deg: Added to the tolerances to leave a pose.
         hold_s: Time a pose must hold before its event.
+        hold_radius_m: The hand (relative to the shoulder) must stay this close to where
+            the hold started: a held pose, not one the arm sweeps through.
         rearm_s: Time out of the pose before it can fire again.
         min_confidence: Arm joints less confident than this do not count.
+        max_gap_s: Frames further apart than this start both arms afresh (a pose
+            cannot be taken as held, or as never left, across a gap).
     """
 
     take_angle_deg: float = 90.0
     take_tol_deg: float = 22.0
     take_min_elevation_deg: float = 45.0
+    take_max_upper_elevation_deg: float = 100.0
     place_max_bend_deg: float = 30.0
     place_min_elevation_deg: float = 60.0
     hysteresis_deg: float = 10.0
     hold_s: float = 0.4
+    hold_radius_m: float = 0.2
     rearm_s: float = 0.3
     min_confidence: float = 0.3
+    max_gap_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -85,12 +99,24 @@ class _PoseClock:
     since_ns: int = 0
     fired: bool = False
     left_ns: int | None = None
+    anchor: Array | None = None
 
-    def step(self, enter: bool, stay: bool, stamp_ns: int, hold_ns: int, rearm_ns: int) -> bool:
-        """Advance; True when the event fires."""
+    def step(
+        self,
+        enter: bool,
+        stay: bool,
+        stamp_ns: int,
+        hold_ns: int,
+        rearm_ns: int,
+        hand: Array | None = None,
+        radius_m: float = float("inf"),
+    ) -> bool:
+        """Advance; True when the event fires. ``hand`` (relative to the shoulder) must
+        stay within ``radius_m`` of where the hold started: a pose swept through on the
+        way somewhere else restarts its clock."""
         now_in = stay if self.inside else enter
         if now_in and not self.inside:
-            self.since_ns = stamp_ns
+            self.since_ns, self.anchor = stamp_ns, hand
         if not now_in and self.inside:
             self.left_ns = stamp_ns
         self.inside = now_in
@@ -98,6 +124,12 @@ class _PoseClock:
             if self.fired and self.left_ns is not None and stamp_ns - self.left_ns >= rearm_ns:
                 self.fired = False
             return False
+        if (
+            hand is not None
+            and self.anchor is not None
+            and float(np.linalg.norm(hand - self.anchor)) > radius_m
+        ):
+            self.since_ns, self.anchor = stamp_ns, hand
         if not self.fired and stamp_ns - self.since_ns >= hold_ns:
             self.fired = True
             return True
@@ -119,6 +151,7 @@ class GestureDetector:
         self.s = settings
         self.up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=float)
         self.arms = {"left": ArmGestures(), "right": ArmGestures()}
+        self.last_ns: int | None = None
 
     def step(
         self,
@@ -131,6 +164,10 @@ class GestureDetector:
         s = self.s
         out: list[GestureEventData] = []
         hold, rearm = int(s.hold_s * 1e9), int(s.rearm_s * 1e9)
+        if self.last_ns is not None and stamp_ns - self.last_ns > s.max_gap_s * 1e9:
+            # Unseen for a while: nothing is known to have been held, or left.
+            self.arms = {"left": ArmGestures(), "right": ArmGestures()}
+        self.last_ns = stamp_ns
         for side, arm in self.arms.items():
             names = (f"shoulder_{side}", f"elbow_{side}", f"wrist_{side}")
             hand = joints.get(f"hand_{side}", joints.get(f"wrist_{side}"))
@@ -144,10 +181,15 @@ class GestureDetector:
             sh, el, wr = (joints[n] for n in names)
             bend, elev, fore_elev = elbow_angles(sh, el, wr, self.up)
             dev = abs(bend - s.take_angle_deg)
-            take_in = dev <= s.take_tol_deg and fore_elev >= s.take_min_elevation_deg
+            take_in = (
+                dev <= s.take_tol_deg
+                and fore_elev >= s.take_min_elevation_deg
+                and elev <= s.take_max_upper_elevation_deg
+            )
             take_stay = (
                 dev <= s.take_tol_deg + s.hysteresis_deg
                 and fore_elev >= s.take_min_elevation_deg - s.hysteresis_deg
+                and elev <= s.take_max_upper_elevation_deg + s.hysteresis_deg
             )
             place_in = bend <= s.place_max_bend_deg and elev >= s.place_min_elevation_deg
             place_stay = (
@@ -158,7 +200,7 @@ class GestureDetector:
                 ("take", arm.take, take_in, take_stay),
                 ("place", arm.place, place_in, place_stay),
             ):
-                if clock.step(enter, stay, stamp_ns, hold, rearm):
+                if clock.step(enter, stay, stamp_ns, hold, rearm, hand - sh, s.hold_radius_m):
                     p = tuple(float(v) for v in hand)
                     out.append(
                         GestureEventData(stamp_ns, track_id, gesture, side, p, bend)  # type: ignore[arg-type]

@@ -6,8 +6,12 @@ the depth, can cut a body in two). A blob is a person if it has ``min_points``
 voxels, stands ``min_height_m`` tall and is no wider than ``max_width_m``. Each
 track's floor position runs through a constant-velocity filter; blobs are
 assigned to the tracks' predictions, nearest pair first, within ``gate_m``.
-A new blob starts a tentative track, reported once seen ``confirm_frames`` times;
-a track unseen for ``lost_after_s`` is dropped (the person left).
+A new blob starts a tentative track, reported once seen ``confirm_frames`` times,
+or, if ``confirm_height_m`` is set, at once when it is that tall and has twice
+``min_points`` (a noise blob is neither). A confirmed track also takes a *weak* blob near its
+prediction (tall and narrow, ``weak_points_fraction`` of ``min_points``), which
+never starts a track. A track unseen for ``lost_after_s`` is dropped (the person
+left).
 """
 
 from __future__ import annotations
@@ -39,6 +43,14 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         max_width_m: Largest horizontal extent of a person.
         gate_m: Largest distance from a track's prediction to its blob.
         confirm_frames: Detections before a track is reported.
+        confirm_height_m: A new blob this tall with twice ``min_points`` is a person
+            from its first frame (no confirmation delay); 0: off. Off by default: on,
+            URFD's first frame is found, but 3 simulated people were fitted worse
+            (MPJPE 0.077 against 0.047 m; a fit started one frame earlier, on a
+            partly hidden body, kept one arm wrong).
+        weak_points_fraction: A confirmed track takes a blob of this fraction of
+            ``min_points`` near its prediction (a person at the far end of the range
+            whose torso is as deep as the wall behind).
         lost_after_s: A track unseen this long is dropped.
         sigma_accel_m_s2: Acceleration noise of the floor-position filter.
     """
@@ -52,6 +64,8 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     max_width_m: float = 1.6
     gate_m: float = 0.8
     confirm_frames: int = 2
+    confirm_height_m: float = 0.0
+    weak_points_fraction: float = 0.5
     lost_after_s: float = 0.5
     sigma_accel_m_s2: float = 3.0
 
@@ -62,6 +76,10 @@ class Blob:
 
     points_m: Array
     centroid_m: Array
+    #: Too few points for a new person, kept for a confirmed track near it.
+    weak: bool = False
+    #: Tall and full enough to be a person from its first frame.
+    big: bool = False
 
 
 def find_blobs(points_m: Array, s: PeopleSettings) -> tuple[list[Blob], int]:
@@ -92,10 +110,18 @@ def find_blobs(points_m: Array, s: PeopleSettings) -> tuple[list[Blob], int]:
     for g in merged:
         lo, hi = g.min(axis=0), g.max(axis=0)
         width = float(np.linalg.norm(hi[:2] - lo[:2]))
-        if len(g) < s.min_points or hi[2] - lo[2] < s.min_height_m or width > s.max_width_m:
+        tall, narrow = hi[2] - lo[2] >= s.min_height_m, width <= s.max_width_m
+        if len(g) < s.min_points or not tall or not narrow:
             rejected += 1
+            if tall and narrow and len(g) >= s.weak_points_fraction * s.min_points:
+                blobs.append(Blob(points_m=g, centroid_m=g.mean(axis=0), weak=True))
             continue
-        blobs.append(Blob(points_m=g, centroid_m=g.mean(axis=0)))
+        big = (
+            s.confirm_height_m > 0
+            and len(g) >= 2 * s.min_points
+            and hi[2] - lo[2] >= s.confirm_height_m
+        )
+        blobs.append(Blob(points_m=g, centroid_m=g.mean(axis=0), big=big))
     return blobs, rejected
 
 
@@ -146,13 +172,18 @@ class BlobTracker:
         preds = np.array([t.filter.positions[0] for t in self.tracks]).reshape(-1, 3)
         cents = np.array([b.centroid_m for b in blobs]).reshape(-1, 3)
         used: set[int] = set()
+        taken: set[int] = set()
+        weak = np.array([b.weak for b in blobs], dtype=bool)
+        confirmed = np.array([t.hits >= self.s.confirm_frames for t in self.tracks], dtype=bool)
         if len(preds) and len(cents):
             cost = np.linalg.norm(preds[:, None, :2] - cents[None, :, :2], axis=2)
-            taken: set[int] = set()
+            # A weak blob goes only to a confirmed track, after the full blobs.
+            cost[np.ix_(~confirmed, weak)] = np.inf
+            cost[:, weak] += 1e3
             # Greedy by distance: optimal for the few, well-separated people of a cell.
             for flat in np.argsort(cost, axis=None):
                 ti, bi = divmod(int(flat), cost.shape[1])
-                if ti in taken or bi in used or cost[ti, bi] > self.s.gate_m:
+                if ti in taken or bi in used or cost[ti, bi] - 1e3 * weak[bi] > self.s.gate_m:
                     continue
                 taken.add(ti)
                 used.add(bi)
@@ -160,11 +191,14 @@ class BlobTracker:
                 t.filter.update(cents[bi][None], r[None], np.array([True]), stamp_ns)
                 t.blob, t.hits, t.last_seen_ns = blobs[bi], t.hits + 1, stamp_ns
         for bi, b in enumerate(blobs):
-            if bi in used:
+            if bi in used or b.weak:
                 continue
             f = self._new_filter()
             f.update(b.centroid_m[None], r[None], np.array([True]), stamp_ns)
-            self.tracks.append(BlobTrack(self._next_id, f, last_seen_ns=stamp_ns, blob=b))
+            hits = self.s.confirm_frames if b.big else 1
+            self.tracks.append(
+                BlobTrack(self._next_id, f, hits=hits, last_seen_ns=stamp_ns, blob=b)
+            )
             self._next_id += 1
         lost = int(self.s.lost_after_s * 1e9)
         self.tracks = [
