@@ -25,7 +25,8 @@ def run(report: BenchReport, quick: bool) -> None:
             float(score.s_per_min),
             "s/min",
             goal=Goal(5.0),
-            note=f"joint channels, 6 joints at 250 Hz, {minutes:.1f} min of recordings",
+            note=f"wall; joint channels, 6 joints at 250 Hz, {minutes:.1f} min of recordings; "
+            f"CPU {score.cpu_s_per_min:.2f} s/min",
         )
     )
     report.add(

@@ -128,6 +128,8 @@ class Context:
         gravity: Gravity torque of the expected joints on the grid (G x n), or None.
         sag_joints: 0-based joints that sag (where the gravity torque varies).
         t0: First measured time (clock drift grows from here).
+        velocity: Expected joint velocities at the measured times.
+        gravity_jac: d(gravity torque of the sag joints)/dq on the grid (G x s x n).
     """
 
     t: Array
@@ -138,6 +140,7 @@ class Context:
     sag_joints: list[int]
     t0: float
     velocity: Array = field(default_factory=lambda: np.zeros((0, 0)))
+    gravity_jac: Array = field(default_factory=lambda: np.zeros((0, 0, 0)))
 
 
 def make_context(t_exp: Array, q_exp: Array, t_meas: Array, gravity_fn: object = None) -> Context:
@@ -159,11 +162,36 @@ def make_context(t_exp: Array, q_exp: Array, t_meas: Array, gravity_fn: object =
         grav = np.column_stack([np.interp(grid, coarse, g[:, j]) for j in range(g.shape[1])])
         spread = np.ptp(grav, axis=0)
         sag = [j for j in range(grav.shape[1]) if spread[j] > 0.05 * max(spread.max(), 1e-12)]
+        jac = _gravity_jacobian(gravity_fn, grid, e, sag, max(1, round(0.02 / dt)))
     ctx = Context(t_meas, grid, dt, e, grav, sag, float(t_meas[0]))
+    if grav is not None:
+        ctx.gravity_jac = jac
     ctx.velocity = np.column_stack(
         [np.interp(t_meas, grid, np.gradient(e[:, j], dt)) for j in range(e.shape[1])]
     )
     return ctx
+
+
+def _gravity_jacobian(
+    gravity_fn: object, grid: Array, e: Array, rows: list[int], step: int, h: float = 1e-5
+) -> Array:
+    """d(gravity torque of joints ``rows``)/dq along the expected joints (G x rows x n),
+    by central differences every ``step`` grid points, interpolated between them."""
+    assert callable(gravity_fn)
+    n = e.shape[1]
+    pts = e[::step]
+    jac = np.zeros((len(pts), len(rows), n))
+    for i, q in enumerate(pts):
+        for k in range(n):
+            dq = np.zeros(n)
+            dq[k] = h
+            up = np.asarray(gravity_fn(q + dq), dtype=float)[rows]
+            down = np.asarray(gravity_fn(q - dq), dtype=float)[rows]
+            jac[i, :, k] = (up - down) / (2 * h)
+    coarse = grid[::step]
+    flat = jac.reshape(len(pts), -1)
+    out = np.column_stack([np.interp(grid, coarse, flat[:, c]) for c in range(flat.shape[1])])
+    return out.reshape(len(grid), len(rows), n)
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
@@ -212,9 +240,12 @@ def _physical(ctx: Context, effects: list[Active]) -> Array:
         if b > 0:
             y = _play(np.ascontiguousarray(y), 0.5 * b)
     if "gravity_sag" in by and ctx.gravity is not None and ctx.sag_joints:
+        # The torque at the lagged/backlashed joints, to first order about the expected.
+        torque = ctx.gravity[:, ctx.sag_joints]
+        if y is not ctx.expected and ctx.gravity_jac.size:
+            torque = torque + np.einsum("gsk,gk->gs", ctx.gravity_jac, y - ctx.expected)
         y = y.copy()
-        c = float(by["gravity_sag"].x[0])
-        y[:, ctx.sag_joints] -= c * ctx.gravity[:, ctx.sag_joints]
+        y[:, ctx.sag_joints] -= float(by["gravity_sag"].x[0]) * torque
     _cache["ctx"], _cache["key"], _cache["value"] = ctx, key, y
     return np.asarray(y)
 

@@ -38,7 +38,8 @@ Array = NDArray[np.float64]
 ACCEPT = 10.0  # held-out score gain (chi^2 units) needed to add an effect
 AMBIGUOUS = 10.0  # score difference below which two candidates cannot be told apart
 MAX_EFFECTS = 3
-WINDOWED = 3  # candidates also tried limited to the located time window
+WINDOWED = 6  # candidates also tried limited to the located time window (all six: an
+# effect present in part of the run can score worse than none when fitted globally)
 
 
 @dataclass
@@ -248,7 +249,7 @@ def select(
             trial = [*current.effects, Active(name, _start(name, n))]
             scored[name] = fit_set(data, trial, new=name)
         if window is not None and not current.effects:
-            # the same effects limited to the located window: the three best only
+            # the same effects limited to the located window
             for name in sorted(scored, key=lambda k: scored[k].score)[:WINDOWED]:
                 trial = [Active(name, _start(name, n), window)]
                 f = fit_set(data, trial, new=name)

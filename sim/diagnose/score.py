@@ -29,6 +29,7 @@ class CaseResult:
     seconds: float
     minutes: float
     parameters: dict[str, object] = field(default_factory=dict)
+    cpu_seconds: float = 0.0
 
     @property
     def kind(self) -> str:
@@ -55,7 +56,7 @@ def run_case(arm: ArmModel, case: Case) -> CaseResult:
     moves = make_moves(arm, rng, case.duration_s)
     eff, timing = effects_of(case, arm.dof)
     rec = simulate(arm, moves, eff, timing, case.duration_s, rng, window_s=case.window_s)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     diag = diagnose_arrays(
         rec.t_exp,
         rec.q_exp,
@@ -64,7 +65,7 @@ def run_case(arm: ArmModel, case: Case) -> CaseResult:
         rec.names,
         gravity_function(arm),  # type: ignore[arg-type]
     )
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     r = diag.report
     findings = r["findings"]
     assert isinstance(findings, list)
@@ -80,6 +81,7 @@ def run_case(arm: ArmModel, case: Case) -> CaseResult:
         seconds,
         float(rec.t_meas[-1] - rec.t_meas[0]) / 60.0,
         params,
+        cpu,
     )
 
 
@@ -110,6 +112,11 @@ class Score:
         """Diagnosis seconds per minute of recording."""
         return sum(r.seconds for r in self.results) / sum(r.minutes for r in self.results)
 
+    @property
+    def cpu_s_per_min(self) -> float:
+        """Process CPU seconds per minute of recording (what a loaded machine hides)."""
+        return sum(r.cpu_seconds for r in self.results) / sum(r.minutes for r in self.results)
+
     def heldout_ratio(self) -> tuple[float, float]:
         """(median held-out RMS / noise floor, fraction within 1.2x) over non-null cases."""
         v = [r.heldout_over_noise for r in self.results if r.kind != "null"]
@@ -138,7 +145,8 @@ class Score:
             f"parameter error median        {self.param_error_median:.4f}  "
             f"({within15:.3f} within 15 %)",
             f"held-out RMS / noise floor    median {med:.3f}, {within:.3f} within 1.2x",
-            f"seconds per minute            {self.s_per_min:.2f}  (goal <= 5)",
+            f"seconds per minute            {self.s_per_min:.2f}  (goal <= 5; CPU "
+            f"{self.cpu_s_per_min:.2f})",
         ]
         return "\n".join(lines)
 
