@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.diagnose.blas import single_blas_thread
 from sim.diagnose.effects import EFFECTS, Active, Index, make_context, predict
 from sim.diagnose.fit import ACCEPT, Data, SetFit, Step, consistent_with_noise, select
 from sim.diagnose.locate import (
@@ -31,7 +32,7 @@ Array = NDArray[np.float64]
 
 CANDIDATES = ["latency", "clock_drift", "servo_lag", "backlash", "gravity_sag", "joint_offset"]
 HELD_BLOCKS = (2, 5, 8)
-FIT_SAMPLES = 2500  # training samples the least squares uses (all held-out ones score)
+FIT_RESIDUALS = 12000  # training residuals the least squares uses (all held-out ones score)
 
 
 @dataclass
@@ -107,8 +108,9 @@ def diagnose_arrays(
     r0 = m - predict(ctx, [], every)
     sigma = noise_floor(r0)
     train, held = _split(t)
-    if len(train) > FIT_SAMPLES:  # fitting cost: evenly spread training samples suffice
-        train = train[np.linspace(0, len(train) - 1, FIT_SAMPLES).astype(np.int64)]
+    n_fit = max(500, FIT_RESIDUALS // m.shape[1])
+    if len(train) > n_fit:  # fitting cost: evenly spread training samples suffice
+        train = train[np.linspace(0, len(train) - 1, n_fit).astype(np.int64)]
     data = Data(ctx, m, sigma, train, held)
     z0 = r0 / sigma
     seg = elevated_segment(t, z0)
@@ -121,7 +123,8 @@ def diagnose_arrays(
         and seg.inside > 2.0 * seg.outside
     ):
         window = (seg.start_s, seg.end_s)
-    final, steps = select(data, CANDIDATES, window)
+    with single_blas_thread():
+        final, steps = select(data, CANDIDATES, window)
     locate: dict[str, object] = {
         "channels": [
             s.__dict__ | {"consistent": s.consistent} for s in channel_stats(channels, r0, sigma)
