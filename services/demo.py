@@ -25,6 +25,7 @@ from safety import load_safety_config
 from services.cellconfig import load_cell_config
 from services.demo_config import SCENARIOS, demo_config
 from services.demo_report import analyse, write_report
+from services.demo_warmup import warm_up
 from services.launcher import Launcher
 from services.runtime import install_stop_handlers, setup_logging
 
@@ -128,6 +129,8 @@ def run_demo(
         lambda _k, m: watch.event(f"virtual {m.part}: {m.kind} {m.reason}"),
     )
     console.print(f"hricell demo: {config.name}, {duration_s:.0f} s of cell time, output {out_dir}")
+    # Compiled kernels are compiled once here, not by every service at once at start.
+    console.print(f"compiled kernels ready in {warm_up(cell, cell_path.parent):.1f} s")
     t0 = time.monotonic()
     try:
         launcher.start()
