@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import signal
 import socket
 import subprocess
 import sys
@@ -136,3 +138,29 @@ def write_kinect_v1(path: Path, frames: int = 300, dt_us: int = 33_333) -> Path:
         lines.append(" ".join(vals))
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def copy_robot(folder: Path, name: str = "arm.toml") -> Path:
+    """The reference robot description copied to ``folder/robots/name`` (a cell's own)."""
+    robots = folder / "robots"
+    robots.mkdir(exist_ok=True)
+    target = robots / name
+    target.write_text((REPO_ROOT / "configs/robots/lrmate200ib_opw.toml").read_text())
+    return target
+
+
+@contextlib.contextmanager
+def launched_cell(config: Path, log_dir: Path, host: str = "a") -> Iterator[None]:
+    """``hricell launch`` of ``config``'s ``host`` for the block, then SIGINT (kill if stuck)."""
+    launcher = hricell(
+        "launch", "--config", str(config), "--host", host, "--log-dir", str(log_dir),
+        stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        yield
+    finally:
+        launcher.send_signal(signal.SIGINT)
+        try:
+            launcher.wait(30)
+        except subprocess.TimeoutExpired:
+            launcher.kill()

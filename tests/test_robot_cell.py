@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import threading
 import time
 from collections.abc import Callable
@@ -20,7 +19,7 @@ import pytest
 from bus import ZenohBus
 from bus.messages import CommandResult, Heartbeat, JointState, RobotCommand, RobotStatus
 
-from .conftest import hricell, wait_until
+from .conftest import copy_robot, launched_cell, wait_until
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 A = (0.6, 0.2, -0.2, 0.0, -1.2, 0.0)
@@ -36,10 +35,7 @@ def test_a_cell_runs_prioritised_commands_and_stops_without_its_robot_service(
     client_bus: Callable[[str, str], ZenohBus],
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
-    (tmp_path / "robots").mkdir()
-    (tmp_path / "robots" / "arm.toml").write_text(
-        (CONFIGS / "robots/lrmate200ib_opw.toml").read_text()
-    )
+    copy_robot(tmp_path)
     cfg = write_config(f"""
         [cell]
         id = "rc"
@@ -67,16 +63,6 @@ def test_a_cell_runs_prioritised_commands_and_stops_without_its_robot_service(
         operator = "operator"
         assembly = "program"
     """)
-    launcher = hricell(
-        "launch",
-        "--config",
-        str(cfg),
-        "--host",
-        "a",
-        "--log-dir",
-        str(tmp_path / "logs"),
-        stderr=subprocess.DEVNULL,
-    )
     lock = threading.Lock()
     results: list[CommandResult] = []
     status: list[tuple[float, RobotStatus]] = []
@@ -98,7 +84,7 @@ def test_a_cell_runs_prioritised_commands_and_stops_without_its_robot_service(
                 None,
             )
 
-    try:
+    with launched_cell(cfg, tmp_path / "logs"):
         bus = client_bus("rc", endpoint)
         bus.subscribe(
             bus.key("health/*"), Heartbeat, lambda _k, hb: pids.__setitem__(hb.service, hb.pid)
@@ -197,9 +183,3 @@ def test_a_cell_runs_prioritised_commands_and_stops_without_its_robot_service(
         time.sleep(0.5)
         np.testing.assert_allclose(q_now(), q_stop, atol=1e-9)  # and stays stopped
         assert result("assembly", "m3", "done") is None
-    finally:
-        launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.wait(30)
-        except subprocess.TimeoutExpired:
-            launcher.kill()

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import threading
 import time
 from collections.abc import Callable
@@ -33,7 +32,7 @@ from services.safety_supervisor import SupervisorCore, SupervisorSettings
 from services.safety_supervisor.node import SupervisorNode
 from sim.people import standing_pose
 
-from .conftest import hricell, wait_until
+from .conftest import copy_robot, launched_cell, wait_until
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 ROBOT = load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml")
@@ -125,10 +124,7 @@ def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervis
     client_bus: Callable[[str, str], ZenohBus],
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
-    (tmp_path / "robots").mkdir()
-    (tmp_path / "robots" / "arm.toml").write_text(
-        (CONFIGS / "robots/lrmate200ib_opw.toml").read_text()
-    )
+    copy_robot(tmp_path)
     (tmp_path / "safety.toml").write_text((CONFIGS / "safety.toml").read_text())
     cfg = write_config(f"""
         [cell]
@@ -158,17 +154,7 @@ def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervis
         fps = 30.0
         depth = {{ width = 80, height = 60, fx = 72.5, fy = 72.5, cx = 39.5, cy = 29.5 }}
     """)
-    launcher = hricell(
-        "launch",
-        "--config",
-        str(cfg),
-        "--host",
-        "a",
-        "--log-dir",
-        str(tmp_path / "logs"),
-        stderr=subprocess.DEVNULL,
-    )
-    try:
+    with launched_cell(cfg, tmp_path / "logs"):
         bus = client_bus("ss", endpoint)
         pids: dict[str, int] = {}
         status: list[tuple[float, RobotStatus]] = []
@@ -210,9 +196,3 @@ def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervis
         assert stopped_at - killed_at < 1.0, stopped_at - killed_at
         scales = np.array([m.speed_scale for t, m in status if t > killed_at])
         assert np.all(np.diff(scales) <= 1e-9)  # it only slowed
-    finally:
-        launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.wait(30)
-        except subprocess.TimeoutExpired:
-            launcher.kill()

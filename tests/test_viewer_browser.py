@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import json
 import re
-import signal
-import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -21,7 +19,7 @@ from bus import ZenohBus
 from bus.messages import Heartbeat
 
 from .browser import CHROMIUM, HeadlessChromium
-from .conftest import REPO_ROOT, free_port, hricell, wait_until
+from .conftest import REPO_ROOT, copy_robot, free_port, launched_cell, wait_until
 
 ARTIFACTS = REPO_ROOT / "out" / "test-artifacts"
 SCENE = """(() => {
@@ -44,9 +42,7 @@ def test_the_viewer_shows_the_robot_and_a_person_in_a_real_browser(
     client_bus: Callable[[str, str], ZenohBus],
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
-    (tmp_path / "robots").mkdir()
-    robot = (REPO_ROOT / "configs/robots/lrmate200ib_opw.toml").read_text()
-    (tmp_path / "robots" / "arm.toml").write_text(robot)
+    copy_robot(tmp_path)
     cfg = write_config(f"""
         [cell]
         id = "vw"
@@ -74,11 +70,7 @@ def test_the_viewer_shows_the_robot_and_a_person_in_a_real_browser(
         render_rgb = false
         depth = {{ width = 80, height = 60, fx = 72.5, fy = 72.5, cx = 39.5, cy = 29.5 }}
     """)
-    launcher = hricell(
-        "launch", "--config", str(cfg), "--host", "a", "--log-dir", str(tmp_path / "logs"),
-        stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    try:
+    with launched_cell(cfg, tmp_path / "logs"):
         bus = client_bus("vw", endpoint)
         details: dict[str, str] = {}
         bus.subscribe(
@@ -107,9 +99,3 @@ def test_the_viewer_shows_the_robot_and_a_person_in_a_real_browser(
         yellow = ((h > 18) & (h < 35) & (s > 120)).sum()  # the robot (0xF0C800)
         person = ((h < 10) & (s > 120)).sum()  # the person (0xD05A3C, red-orange)
         assert yellow > 500 and person > 200, (counts, yellow, person)
-    finally:
-        launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.wait(30)
-        except subprocess.TimeoutExpired:
-            launcher.kill()
