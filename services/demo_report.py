@@ -356,6 +356,31 @@ def _plot_png(fig: DemoFigures) -> bytes:
     return buf.getvalue()
 
 
+def _latency_png(fig: DemoFigures) -> bytes:
+    """Per-service latency: p50 and p99 of each stream's age on arrival, as bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = sorted(k for k, v in fig.latency_ms.items() if v)
+    f, ax = plt.subplots(figsize=(9, 0.6 + 0.5 * max(len(names), 1)))
+    y = np.arange(len(names))
+    p50 = [float(np.percentile(fig.latency_ms[n], 50)) for n in names]
+    p99 = [float(np.percentile(fig.latency_ms[n], 99)) for n in names]
+    ax.barh(y + 0.2, p99, height=0.4, color="tab:orange", label="p99")
+    ax.barh(y - 0.2, p50, height=0.4, color="tab:blue", label="p50")
+    ax.set_yticks(y, names, fontsize=8)
+    ax.set_xlabel("ms")
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3, axis="x")
+    f.tight_layout()
+    buf = io.BytesIO()
+    f.savefig(buf, format="png", dpi=90)
+    plt.close(f)
+    return buf.getvalue()
+
+
 def write_report(fig: DemoFigures, out_dir: Path, picture: Path | None = None) -> Path:
     """``report.json``, ``report.html`` (self-contained) and ``demo.png``; the HTML's path."""
     report = {k: v for k, v in fig.report.items() if k != "last_overlay"}
@@ -377,6 +402,8 @@ simulator's ground truth in it.</p>
 <h2>Figures</h2><pre>{html.escape(json.dumps(report, indent=2))}</pre>
 <h2>Separation, S_p and the speed override</h2>
 <img src="data:image/png;base64,{base64.b64encode(plot).decode()}" width="900">
+<h2>Latency per service (sensor stamp to arrival; the skeleton each override used)</h2>
+<img src="data:image/png;base64,{base64.b64encode(_latency_png(fig)).decode()}" width="900">
 <h2>The AR overlay at key moments</h2>{snaps or "<p>(no overlay frames recorded)</p>"}
 <h2>Events</h2><ul>{events}</ul></body></html>"""
     path = out_dir / "report.html"

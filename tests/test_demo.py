@@ -66,5 +66,5 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(tmp_pat
     # The person came close: the robot slowed or stopped for them; the robot worked.
     assert report["safety"]["slowdowns"] + report["safety"]["stops"] >= 1, report["safety"]
     assert report["tracking"]["skeleton_frames"] > 0 and report["tracking"]["arm_estimates"] > 0
-    assert (out / "report.html").read_text().count("data:image/png;base64") == 1
+    assert (out / "report.html").read_text().count("data:image/png;base64") == 2  # 2 plots
     assert (out / "demo.png").stat().st_size > 10_000
