@@ -20,6 +20,7 @@ from bus.messages import JointState, Person, SkeletonJoint, Skeletons
 from kinematics import load_robot_config
 from safety import SafetyCore, load_safety_config
 from services.cellconfig import CellConfig
+from sim.camera_frames import depth_m, rgb_pixels
 from sim.engine import CellSim, run
 from sim.people import standing_pose
 
@@ -45,12 +46,12 @@ def warm_up(cell: CellConfig, config_dir: Path) -> float:
                 joints.append((msg.stamp_ns, np.asarray(msg.position_rad)))
             elif o.stream.endswith("/depth") and o.stream.count("/") == 2:
                 cam = o.stream.split("/")[1]
-                d = np.frombuffer(msg.data, "<u2").reshape(msg.height, msg.width) / 1000.0
+                d = depth_m(msg)
                 frames[cam] = (msg.stamp_ns, d, None)
             elif o.stream.endswith("/rgb") and o.stream.count("/") == 2:
                 cam = o.stream.split("/")[1]
                 if cam in frames:
-                    image = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.width, 3)
+                    image = rgb_pixels(msg)
                     frames[cam] = (frames[cam][0], frames[cam][1], image)
     for name, svc in cell.services.items():
         s = svc.settings

@@ -1,6 +1,7 @@
 """Camera frames as bus messages: depth (16UC1 mm), colour (rgb8) and their camera_info.
 
-One place builds them, for the simulator's cameras and for the real-camera drivers.
+One place builds them, for the simulator's cameras and for the real-camera drivers,
+and one place turns them back into arrays (:func:`depth_m`, :func:`rgb_pixels`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from numpy.typing import NDArray
 from bus.messages import CameraInfo, FoxgloveTime, Message, RawImage
 from sim.pinhole import Intrinsics
 
-__all__ = ["camera_info_message", "frame_messages"]
+__all__ = ["camera_info_message", "depth_m", "frame_messages", "rgb_pixels"]
 
 
 def camera_info_message(k: Intrinsics, stamp_ns: int, frame_id: str) -> CameraInfo:
@@ -64,3 +65,30 @@ def frame_messages(
         out.append((f"camera/{name}/rgb", _image(stamp_ns, fid, c, "rgb8")))
         out.append((f"camera/{name}/rgb_camera_info", camera_info_message(k_rgb, stamp_ns, fid)))
     return out
+
+
+def depth_m(msg: RawImage) -> NDArray[np.float64]:
+    """A ``16UC1`` depth message as metres (H, W), 0 = no data (row padding honoured).
+
+    Raises:
+        ValueError: Not a 16UC1 image.
+    """
+    if msg.encoding != "16UC1":
+        raise ValueError(f"depth image encoding {msg.encoding!r}, expected '16UC1'")
+    rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)[:, : 2 * msg.width]
+    mm = np.ascontiguousarray(rows).view("<u2")
+    out: NDArray[np.float64] = mm / 1000.0
+    return out
+
+
+def rgb_pixels(msg: RawImage) -> NDArray[np.uint8]:
+    """An ``rgb8`` colour message as (H, W, 3) pixels (a read-only view when unpadded).
+
+    Raises:
+        ValueError: Not an rgb8 image.
+    """
+    if msg.encoding != "rgb8":
+        raise ValueError(f"colour image encoding {msg.encoding!r}, expected 'rgb8'")
+    rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)[:, : 3 * msg.width]
+    px: NDArray[np.uint8] = rows.reshape(msg.height, msg.width, 3)
+    return px

@@ -456,3 +456,24 @@ def test_dark_surfaces_lose_their_depth(caster: Raycaster) -> None:
     lost_dark = float((z[buf.object_id == 1] == 0).mean())
     assert lost_dark == pytest.approx(0.9, abs=0.02)
     assert np.all(z[buf.object_id == 2] > 0)
+
+
+def test_frames_turn_back_into_arrays_with_row_padding_and_encoding_checked() -> None:
+    from bus.messages import FoxgloveTime, RawImage
+    from sim.camera_frames import depth_m, frame_messages, rgb_pixels
+    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
+
+    mm = (np.arange(480 * 640) % 4000).astype(np.uint16).reshape(480, 640)
+    rgb = (np.arange(480 * 640 * 3) % 251).astype(np.uint8).reshape(480, 640, 3)
+    msgs = dict(frame_messages("c", 5, mm, KINECT_V1_DEPTH, rgb, KINECT_V1_RGB))
+    np.testing.assert_array_equal(depth_m(msgs["camera/c/depth"]), mm / 1000.0)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(rgb_pixels(msgs["camera/c/rgb"]), rgb)  # type: ignore[arg-type]
+    padded = np.zeros((2, 8), np.uint8)  # 3 pixels of 16 bits per row, 2 bytes of padding
+    padded[:, :6] = np.array([[1, 0, 2, 0, 3, 0], [4, 0, 5, 0, 6, 0]])
+    msg = RawImage(
+        stamp_ns=1, timestamp=FoxgloveTime.from_ns(1), width=3, height=2,
+        encoding="16UC1", step=8, data=padded.tobytes(),
+    )  # fmt: skip
+    np.testing.assert_array_equal(depth_m(msg), np.array([[1, 2, 3], [4, 5, 6]]) / 1000.0)
+    with pytest.raises(ValueError, match="expected 'rgb8'"):
+        rgb_pixels(msg)

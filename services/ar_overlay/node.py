@@ -40,6 +40,7 @@ from kinematics import ArmCapsules, ArmModel, load_robot_config
 from kinematics.transforms import invert_transform, matrix_to_quaternion_xyzw
 from services.ar_overlay.core import ArOverlaySettings
 from services.runtime.node import Node, Outputs, ServiceContext
+from sim.camera_frames import depth_m, rgb_pixels
 
 __all__ = ["ArOverlayNode"]
 
@@ -202,7 +203,11 @@ class ArOverlayNode(Node):
 
     def _decode(self, sample: RawSample) -> RawImage | None:
         try:
-            return self.bus.codec.decode(sample.payload, RawImage)
+            msg = self.bus.codec.decode(sample.payload, RawImage)
+            want = "16UC1" if sample.key.endswith("/depth") else "rgb8"
+            if msg.encoding != want:
+                raise ValueError(f"image encoding {msg.encoding!r}, expected {want!r}")
+            return msg
         except (ValueError, TypeError) as exc:
             self.undecodable += 1
             if self.undecodable == 1 or self.undecodable % 100 == 0:
@@ -323,7 +328,7 @@ class ArOverlayNode(Node):
         if not force and depth_msg.stamp_ns - self._last_real_ns < every:
             return ()
         self._last_real_ns = depth_msg.stamp_ns
-        depth = _depth_m(depth_msg)
+        depth = depth_m(depth_msg)
         robot = self._robot or (None, None, None)
         found = self.detector.detect(depth, *robot)
         assert self.parts_cam is not None
@@ -373,12 +378,10 @@ class ArOverlayNode(Node):
         """The overlay on one colour frame (also used for the demo's snapshots)."""
         assert self.renderer is not None
         r = self.renderer
-        image = (
-            np.frombuffer(rgb_msg.data, np.uint8).reshape(rgb_msg.height, rgb_msg.width, 3).copy()
-        )
+        image = rgb_pixels(rgb_msg).copy()
         measured = None
         if self._depth is not None and abs(self._depth.stamp_ns - rgb_msg.stamp_ns) < 50_000_000:
-            measured = r.depth_in_rgb(_depth_m(self._depth))
+            measured = r.depth_in_rgb(depth_m(self._depth))
         parts = [
             DrawnPart(
                 p.box(),
@@ -411,7 +414,3 @@ class ArOverlayNode(Node):
     def close(self) -> None:
         if self.mjpeg is not None:
             self.mjpeg.close()
-
-
-def _depth_m(msg: RawImage) -> np.ndarray:
-    return np.frombuffer(msg.data, "<u2").reshape(msg.height, msg.width) / 1000.0

@@ -21,6 +21,7 @@ from kinematics import ThreePointPose
 from services.arm_tracker.cameras import tracker_camera
 from services.arm_tracker.core import ArmTrackerCore, ArmTrackerSettings
 from services.arm_tracker.markers import MarkerMeasurement, combine_measurements
+from sim.camera_frames import depth_m, rgb_pixels
 from sim.controller import ControllerSettings, RobotEffects
 from sim.engine import CellSim, run
 from sim.scene import CameraSpec, SimSettings
@@ -222,8 +223,8 @@ def run_tracker_on_sim(config_dir: Path, scenario: TrackerScenario) -> TrackerRu
             rgb_msg = f.get(f"camera/{cam.name}/rgb")
             if not isinstance(depth_msg, RawImage) or not isinstance(rgb_msg, RawImage):
                 continue
-            d = np.frombuffer(depth_msg.data, "<u2").reshape(480, 640) / 1000.0
-            rgb = np.frombuffer(rgb_msg.data, np.uint8).reshape(480, 640, 3)
+            d = depth_m(depth_msg)
+            rgb = rgb_pixels(rgb_msg)
             meas = core.measure(cam.name, rgb, d)
             measured.append(meas)
             e = core.step_points(cam.name, stamp, meas.points_m, meas.covariances_m2, meas.valid)

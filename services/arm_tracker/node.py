@@ -21,6 +21,7 @@ from kinematics.transforms import matrix_to_quaternion_xyzw
 from services.arm_tracker.cameras import CameraCalibration, tracker_camera_from_files
 from services.arm_tracker.core import ArmTrackerCore, ArmTrackerSettings, TrackerEstimate
 from services.runtime.node import Node, Outputs, ServiceContext
+from sim.camera_frames import depth_m, rgb_pixels
 from sim.scene import CameraSpec
 
 __all__ = ["ArmTrackerNode", "ArmTrackerServiceSettings"]
@@ -181,10 +182,8 @@ class ArmTrackerNode(Node):
             return ()
         rgb_msg, depth_msg = pending.pop("rgb"), pending.pop("depth")
         self._last_frame_ns[camera] = time.monotonic_ns()
-        rgb = np.frombuffer(rgb_msg.data, np.uint8).reshape(rgb_msg.height, rgb_msg.width, 3)
-        depth = (
-            np.frombuffer(depth_msg.data, "<u2").reshape(depth_msg.height, depth_msg.width) / 1000.0
-        )
+        rgb = rgb_pixels(rgb_msg)
+        depth = depth_m(depth_msg)
         est = self.core.step(camera, depth_msg.stamp_ns, rgb, depth)
         if est is None:
             self._reject(key, "frame too far out of order")

@@ -104,6 +104,7 @@ def _tracker_step_ms(quick: bool) -> tuple[float, float]:
 
     from bus.messages import RawImage
     from services.arm_tracker.evaluate import collect_streams, sim_with_cameras, tracker_for
+    from sim.camera_frames import depth_m, rgb_pixels
 
     configs = Path(__file__).resolve().parents[2] / "configs"
     sim, cams = sim_with_cameras(configs, (((1.2, -0.6, 1.3), (0.45, 0.0, 0.2)),))
@@ -115,8 +116,8 @@ def _tracker_step_ms(quick: bool) -> tuple[float, float]:
             decoded.append(
                 (
                     stamp,
-                    np.frombuffer(rgb.data, np.uint8).reshape(480, 640, 3),
-                    np.frombuffer(depth.data, "<u2").reshape(480, 640) / 1000.0,
+                    rgb_pixels(rgb),
+                    depth_m(depth),
                 )
             )
     out = []
