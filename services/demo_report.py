@@ -8,7 +8,8 @@ override then in force. A violation is a moment when the robot moves, no stop is
 force, and some body/robot capsule pair is closer than the protective separation
 distance at the robot's actual motion. A slow-down is the override falling from 0.9
 or more to below 0.9 (not to 0), a stop its falling to 0 for a person (not for a stale
-input), each while someone was tracked in the last second. Parts: virtual ones from
+input), each while someone was tracked in the last second; a stop episode counts
+once, as the person's, if any decision holding it was for the person. Parts: virtual ones from
 ``ar/events`` (``placed``), real ones from ``sim/truth/parts`` (moved off their start;
 placed when resting over the fixture at the end).
 """
@@ -141,6 +142,7 @@ def analyse(
     q_prev: tuple[int, np.ndarray] | None = None
     last_health: HealthSummary | None = None
     people_seen_t: float | None = None
+    stop_counted = False
     violations = slowdowns = stops = 0
     min_sep = float("inf")
     first_parts: dict[str, np.ndarray] = {}
@@ -196,7 +198,12 @@ def analyse(
             fail_safe = "stale" in msg.reason or "no " in msg.reason[:25]
             was_stop = prev_ov is not None and (prev_ov.stop or prev_ov.scale == 0.0)
             now_stop = msg.stop or msg.scale == 0.0
-            if person_near and not fail_safe and now_stop and not was_stop:
+            if now_stop and not was_stop:
+                stop_counted = False  # a new stop episode
+            # A stop is the person's if, while it lasts, some decision holding it is
+            # theirs (a stop for a stale input can turn into one for a person).
+            if person_near and not fail_safe and now_stop and not stop_counted:
+                stop_counted = True
                 stops += 1
                 fig.events.append((t, "stop: " + msg.reason[:70]))
                 want_snap.add("stop")
