@@ -185,6 +185,7 @@ def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervis
         wait_until(lambda: status[-1][1].speed_scale > 0.2, 10, "the robot moving again")
         # Kill the supervisor: the controller's watchdog stops the robot on its own.
         killed_at = time.monotonic()
+        allowed = overrides[-1].scale  # what the last decision before the kill allowed
         os.kill(pids["safety"], signal.SIGKILL)
         wait_until(
             lambda: status[-1][0] > killed_at and status[-1][1].speed_scale == 0.0,
@@ -195,4 +196,8 @@ def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervis
         # Override timeout 0.1 s, then braking: well within a second.
         assert stopped_at - killed_at < 1.0, stopped_at - killed_at
         scales = np.array([m.speed_scale for t, m in status if t > killed_at])
-        assert np.all(np.diff(scales) <= 1e-9)  # it only slowed
+        # Never faster than the last override allowed (the controller may still be
+        # ramping up to it when the supervisor dies), and only slowing once it brakes.
+        assert scales.max() <= allowed + 1e-9, (scales.max(), allowed)
+        peak = int(np.argmax(scales))
+        assert np.all(np.diff(scales[peak:]) <= 1e-9)
