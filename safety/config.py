@@ -51,6 +51,9 @@ class SsmConfig(_Strict, frozen=True, kw_only=True):
             reaching out speeds up ~5-10 m/s²; 0 trusts the tracked speed as is).
         min_joint_confidence: Joints below this confidence count as unmeasured
             (default speed, worst uncertainty).
+        lost_person_confidence: A person whose every joint is below this confidence
+            is lost (a tracker coasting on a prediction): their skeleton is a fault,
+            as a stale one is, and the robot stops.
         intrusion_distance_m: ``C``: body parts that reach past what the tracker sees.
         uncertainty_sigmas: ``k`` in ``Z_d = k sqrt(u^T Sigma u)``.
         unknown_position_uncertainty_m: ``Z_d`` of a joint without a covariance.
@@ -68,6 +71,7 @@ class SsmConfig(_Strict, frozen=True, kw_only=True):
     min_human_speed_m_s: NonNeg = 0.0
     human_accel_m_s2: NonNeg = 0.0
     min_joint_confidence: Fraction = 0.5
+    lost_person_confidence: Fraction = 0.01
     intrusion_distance_m: NonNeg = 0.1
     uncertainty_sigmas: NonNeg = 3.0
     unknown_position_uncertainty_m: NonNeg = 0.1

@@ -105,7 +105,8 @@ def capsules_from_skeletons(msg: Skeletons, config: SsmConfig) -> BodyCapsules:
     Raises:
         SafetyInputError: A person without joints, or a non-finite or malformed
             position, velocity, confidence or covariance (messages are checked when
-            decoded; this guards against values that bypassed that).
+            decoded; this guards against values that bypassed that), or a person
+            whose every joint is below ``lost_person_confidence``.
     """
     joints = [j for person in msg.people for j in person.joints]
     ia: list[int] = []
@@ -165,6 +166,16 @@ def capsules_from_skeletons(msg: Skeletons, config: SsmConfig) -> BodyCapsules:
             f"position {j.position_m}, velocity {j.velocity_m_s}, confidence "
             f"{j.confidence}, covariance {j.covariance_m2}",
         )
+    start = 0
+    for person in msg.people:
+        count = len(person.joints)
+        if float(conf[start : start + count].max()) < config.lost_person_confidence:
+            raise SafetyInputError(
+                "skeletons",
+                f"person {person.track_id}: every joint's confidence is below "
+                f"{config.lost_person_confidence} (the tracker has lost them)",
+            )
+        start += count
     confident = conf >= config.min_joint_confidence
     # A zero velocity is what trackers without a velocity estimate publish.
     moving = (vel != 0.0).any(axis=1)

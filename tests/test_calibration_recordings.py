@@ -620,8 +620,10 @@ def test_online_registration_over_zenoh(
         "k",
         "--board",
         BOARD,
+        # Every recorded view: which 4 of the 6 a timed run collects varies, and
+        # some subsets of 4 give 2.5 mm (a fresh-clone run failed so).
         "--samples",
-        "4",
+        "6",
         "--every-s",
         "0.1",
         "--out",

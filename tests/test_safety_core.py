@@ -130,10 +130,18 @@ def _nan_skeletons(t_ns: int) -> Skeletons:
     return sk
 
 
+def _lost_skeletons(t_ns: int) -> Skeletons:
+    # A tracker coasting on a prediction: every joint's confidence has decayed.
+    p = person(3.0)
+    joints = tuple(msgspec.structs.replace(j, confidence=0.005) for j in p.joints)
+    return skeletons(t_ns, msgspec.structs.replace(p, joints=joints))
+
+
 @pytest.mark.parametrize(
     ("case", "make"),
     [
         ("NaN joint position", lambda t: {"joint_state": _nan_joint_state(t)}),
+        ("a lost person", lambda t: {"skeletons": _lost_skeletons(t)}),
         ("NaN skeleton joint", lambda t: {"skeletons": _nan_skeletons(t)}),
         (
             "skeletons in the wrong frame",

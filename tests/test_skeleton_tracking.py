@@ -28,6 +28,7 @@ from services.skeleton.evaluate import (
 )
 from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
 from sim.engine import CellSim, run
+from sim.scene import PersonSpec
 
 from .conftest import SHARED_DATA, wait_until
 
@@ -46,6 +47,25 @@ def test_accuracy_on_a_short_simulated_run() -> None:
     print({k: round(v, 3) for k, v in per_joint.items()})
     assert acc.mpjpe() < 0.05 and acc.mpjpe(HANDS) < 0.10, per_joint
     assert per_joint["spine_base"] < 0.03  # the Kinect v1 pelvis (KINECT_V1)
+
+
+def test_the_body_keeps_up_with_a_fast_walker_when_frames_are_dropped() -> None:
+    # A fresh-clone demo run under load: the tracker processed few frames while the
+    # person walked in at 0.9 m/s, the fit lost its points and the body stayed 2 m
+    # behind for 12 s. The body now moves with its blob (0.185 m before, 0.043 after).
+    walker = PersonSpec(
+        recording="",
+        start_xy_m=(3.4, 0.1),
+        end_xy_m=(1.3, 0.1),
+        speed_m_s=0.9,
+        pause_s=5.0,
+        start_s=1.5,
+        track_id=1,
+    )
+    acc = run_on_sim(CONFIGS, (walker,), 5.0, V1, seed=0, drop_fraction=0.6, learn_background=True)
+    assert acc.expected > 30
+    assert acc.matched == acc.expected, (acc.matched, acc.expected)
+    assert acc.mpjpe() < 0.08, acc.per_joint()
 
 
 @needs_data

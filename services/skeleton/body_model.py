@@ -135,6 +135,8 @@ class BodySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         limb_min_support: A limb (arm below the shoulder, leg below the hip) with
             fewer points than this is unseen: it keeps its last seen pose relative to
             the torso (it turns with the body instead of staying behind).
+        reanchor_m: A body predicted this far (on the floor) from where its blob puts
+            it is moved onto the blob before the fit (it would not see its points).
     """
 
     iterations: int = 6
@@ -156,6 +158,7 @@ class BodySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     max_head_bend_deg: float = 50.0
     reseed_after_frames: int = 10
     reseed_gain: float = 0.05
+    reanchor_m: float = 0.1
     limb_min_support: float = 16.0
 
 

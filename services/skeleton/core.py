@@ -103,6 +103,8 @@ class _Person:
     limb_local: dict[str, Array] = field(default_factory=dict)
     #: Frames each limb has gone unseen.
     limb_unseen: dict[str, int] = field(default_factory=dict)
+    #: The body's pelvis on the floor minus its blob's centroid (xy, m), last frame.
+    blob_offset_m: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -259,6 +261,7 @@ class SkeletonCore:
             if person.filter.bank.stamp_ns is not None and 0 < dt < 0.5:
                 seen = person.support >= self.s.filter.min_support
                 x0[seen] += person.filter.velocities[: len(MODEL_JOINTS)][seen] * dt
+            self._reanchor(person, x0, tr.blob.centroid_m)
             lengths = person.lengths
             if lengths is None:
                 lengths = (
@@ -287,11 +290,28 @@ class SkeletonCore:
                 person.lengths = np.median(np.array(person.samples), axis=0)
                 fit.x = enforce_lengths(fit.x, person.lengths)
         person.x = self._limbs(person, fit.x, fit.support, lengths_of(person, fit.x))
+        person.blob_offset_m = person.x[_J["spine_base"], :2] - tr.blob.centroid_m[:2]
         person.support = fit.support
         person.frames += 1
         person.last_ns = stamp_ns
         self._face_walk(tr, person)
         return person
+
+    def _reanchor(self, person: _Person, x0: Array, centroid_m: Array) -> None:
+        """Move the predicted body (in place) onto its blob when the two part by more
+        than ``reanchor_m`` on the floor.
+
+        The fit only sees points within ``max_residual_m`` of the body, so a person who
+        moved farther than that since the last processed frame (frames dropped under
+        load, or a sudden start) would leave the body behind, fitted to nothing, while
+        the blob tracker follows them.
+        """
+        if person.blob_offset_m is None:
+            return
+        want = centroid_m[:2] + person.blob_offset_m
+        shift = want - x0[_J["spine_base"], :2]
+        if float(np.linalg.norm(shift)) > self.s.body.reanchor_m:
+            x0[:, :2] += shift
 
     def _limbs(self, person: _Person, x: Array, support: Array, lengths: Array) -> Array:
         """A seen limb's pose is kept in the torso frame; an unseen one is put back

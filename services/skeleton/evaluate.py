@@ -126,21 +126,30 @@ def run_on_sim(
     seed: int = 0,
     warmup_s: float = 1.0,
     keep_frames: bool = False,
+    drop_fraction: float = 0.0,
+    learn_background: bool = False,
 ) -> SimAccuracy:
-    """Track ``people`` for ``seconds`` of simulated time and score against the truth."""
+    """Track ``people`` for ``seconds`` of simulated time and score against the truth
+    (``drop_fraction``: skip that fraction of the frames at random, seeded by ``seed``,
+    as a tracker that falls behind under load does; ``learn_background``: learn it from
+    the first frames, people in view, instead of loading the empty cell)."""
     sim = CellSim(_settings(people, seed), config_dir)
     core = SkeletonCore(CAMERA.depth, CAMERA.base_T_depth(), settings, ArmGeometry(sim.arm.config))
-    core.background.load(empty_background(config_dir, seed=seed))
+    if not learn_background:
+        core.background.load(empty_background(config_dir, seed=seed))
     truth: dict[int, Skeletons] = {}
     tracked: list[SkeletonFrame] = []
     acc = SimAccuracy()
     cam = CAMERA.base_T_depth()[:3, 3]
+    drops = np.random.default_rng(seed)
     for o in run(sim, seconds) or []:
         if o.stream == "robot/joint_state" and isinstance(o.msg, JointState):
             core.joint_state(o.msg.stamp_ns, np.asarray(o.msg.position_rad))
         elif o.stream == "sim/truth/skeletons" and isinstance(o.msg, Skeletons):
             truth[o.msg.stamp_ns] = o.msg
         elif o.stream == "camera/cam0/depth" and isinstance(o.msg, RawImage):
+            if drop_fraction and drops.random() < drop_fraction:
+                continue
             frame = core.step(o.msg.stamp_ns, depth_of(o.msg))
             acc.frames += 1
             tracked.append(frame)
