@@ -79,6 +79,24 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             "scouting/gossip/enabled": json.dumps(self.gossip_scouting),
             # Keep the admin space and plugins off: nothing listens but the endpoints.
             "adminspace/enabled": "false",
+            # Transmission queues, in batches per priority (zenoh's default is 2 each,
+            # and a message that waits 1 ms for room is dropped). Under load the small
+            # real-time and interactive messages (overrides, joint states, skeletons)
+            # were dropped on the way to a busy recorder; deeper queues keep them, while
+            # images (``data``) are still dropped rather than queued. A late override is
+            # harmless: its receiver judges it by its stamp.
+            "transport/link/tx/queue/size": json.dumps(
+                {
+                    "control": 2,
+                    "real_time": 16,  # zenoh allows at most 16
+                    "interactive_high": 16,
+                    "interactive_low": 4,
+                    "data_high": 2,
+                    "data": 2,
+                    "data_low": 2,
+                    "background": 2,
+                }
+            ),
         }
         if self.tls is not None:
             tls = {

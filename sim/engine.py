@@ -96,6 +96,8 @@ class _Camera:
     scratch_rgb: Buffers
     next_frame_ns: int
     frame: int = 0
+    #: The last depth image sent (mm), repeated while the camera is frozen.
+    last_depth_mm: NDArray[np.uint16] | None = None
 
 
 class CellSim:
@@ -406,10 +408,13 @@ class CellSim:
         self.render_s += time.perf_counter() - t0
         self.frames_rendered += 1
         depth = to_depth_mm(apply_depth_effects(buf, spec.depth_effects(), self.rng))
+        if timing.frozen_at(t_s) and cam.last_depth_mm is not None:
+            depth = cam.last_depth_mm
         stamp = int(
             t_ns
             + timing.clock_offset_s * 1e9
             + (t_ns - self.start_ns) * timing.clock_drift_ppm * 1e-6
+            + timing.stamp_shift_ns(t_s)
         )
         stamp = max(stamp, 0)
         delay = (
@@ -419,7 +424,9 @@ class CellSim:
         )
         publish = t_ns + int(delay * 1e9)
         dropped = timing.drop_prob > 0 and self.rng.random() < timing.drop_prob
+        dropped = dropped or timing.blackout_at(t_s)
         if not dropped:
+            cam.last_depth_mm = depth
             colour = spec.render_rgb and cam.frame % spec.rgb_every == 0
             rgb = self._render_rgb(cam, solids) if colour else None
             for stream, msg in frame_messages(spec.name, stamp, depth, spec.depth, rgb, spec.rgb):

@@ -97,6 +97,13 @@ class CameraTiming(_Strict, frozen=True, kw_only=True):
         drop_prob: Probability a frame is lost.
         clock_offset_s: Camera clock minus controller clock.
         clock_drift_ppm: Camera clock runs fast by this many parts per million.
+        frozen_s: Intervals ``(start_s, end_s)`` of cell time during which the camera
+            repeats the last frame it sent before (the same pixels with new stamps: a
+            driver stuck on one buffer).
+        blackout_s: Intervals during which the camera sends nothing.
+        stamp_back_s: Intervals during which the camera's stamps are ``stamp_back_by_s``
+            earlier (its clock jumped back).
+        stamp_back_by_s: How far the stamps go back in ``stamp_back_s``.
     """
 
     latency_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
@@ -104,6 +111,23 @@ class CameraTiming(_Strict, frozen=True, kw_only=True):
     drop_prob: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     clock_offset_s: float = 0.0
     clock_drift_ppm: float = 0.0
+    frozen_s: tuple[tuple[float, float], ...] = ()
+    blackout_s: tuple[tuple[float, float], ...] = ()
+    stamp_back_s: tuple[tuple[float, float], ...] = ()
+    stamp_back_by_s: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0
+
+    def frozen_at(self, t_s: float) -> bool:
+        """Whether the camera repeats its last frame at cell time ``t_s``."""
+        return any(a <= t_s < b for a, b in self.frozen_s)
+
+    def blackout_at(self, t_s: float) -> bool:
+        """Whether the camera is silent at cell time ``t_s``."""
+        return any(a <= t_s < b for a, b in self.blackout_s)
+
+    def stamp_shift_ns(self, t_s: float) -> int:
+        """What is added to the stamp at cell time ``t_s`` (negative when set back)."""
+        back = any(a <= t_s < b for a, b in self.stamp_back_s)
+        return -int(self.stamp_back_by_s * 1e9) if back else 0
 
 
 class CameraSpec(_Strict, frozen=True, kw_only=True):

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from services.runtime.frame_guard import FrameGuard, FrameGuardSettings, FrameVerdict
 from services.runtime.inbox import Inbox
 from services.runtime.logs import JsonFormatter, setup_logging
 from services.runtime.node import HeartbeatSource, Node, Outputs, Pacer, ServiceContext
 from services.runtime.process import install_stop_handlers, run_service
 
 __all__ = [
+    "FrameGuard",
+    "FrameGuardSettings",
+    "FrameVerdict",
     "HeartbeatSource",
     "Inbox",
     "JsonFormatter",

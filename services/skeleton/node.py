@@ -6,7 +6,9 @@ configured camera, and ``robot/joint_state`` (the arm's capsules are taken out o
 the foreground). The camera's pose comes from its calibration in the config (the
 same camera table as the simulator's). A ``camera_info`` whose size or focal length
 disagrees with the configured intrinsics is rejected and counted; so are frames of
-the wrong size or encoding.
+the wrong size or encoding, and frames the :class:`FrameGuard` refuses (stamps that go
+back or repeat, a frozen image): nothing is published for them, so the skeletons go
+stale and the supervisor stops the robot. Rejections are counted in the heartbeat.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from bus.messages import (
 )
 from kinematics import load_robot_config
 from safety.arm_geometry import ArmGeometry
+from services.runtime.frame_guard import FrameGuard, FrameGuardSettings
 from services.runtime.node import Node, Outputs, ServiceContext
 from services.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
 from sim.scene import CameraSpec
@@ -46,12 +49,14 @@ class SkeletonServiceSettings(
         robot: Robot description file (its capsules are removed), "" for none.
         tracker: Tracker settings (background, people, body, filter, gestures).
         camera_timeout_s: A camera silent this long makes the service degraded.
+        frame_guard: Checks of the depth stream (frozen images, stamps).
     """
 
     camera: CameraSpec
     robot: str = "robots/lrmate200ib_opw.toml"
     tracker: TrackerSettings = TrackerSettings()
     camera_timeout_s: float = 1.0
+    frame_guard: FrameGuardSettings = FrameGuardSettings()
 
 
 def skeletons_message(frame: SkeletonFrame, source: str) -> Skeletons:
@@ -91,6 +96,8 @@ class SkeletonNode(Node):
         self._skeletons = bus.key("human/skeletons")
         self._gestures = bus.key("human/gestures")
         self._last_frame_ns: int | None = None
+        self.guard = FrameGuard(1.0 / cam.fps, self.settings.frame_guard)
+        self._last_guard_ns: int | None = None
         self.published = 0
         self.events = 0
         self.rejected: dict[str, int] = {}
@@ -104,8 +111,7 @@ class SkeletonNode(Node):
 
     def _reject(self, key: str, problem: str) -> None:
         self.rejected[key] = self.rejected.get(key, 0) + 1
-        if self.rejected[key] == 1 or self.rejected[key] % 100 == 0:
-            self.log.warning(f"{key}: {problem} ({self.rejected[key]} rejected)")
+        self.bus.rejects.reject(key, problem)  # counted in the heartbeat, logged rate-limited
 
     def on_message(self, key: str, msg: Message) -> Outputs:
         k = self.settings.camera.depth
@@ -131,8 +137,13 @@ class SkeletonNode(Node):
                 f"{k.width}x{k.height} 16UC1",
             )
             return ()
-        depth = np.frombuffer(msg.data, "<u2").reshape(msg.height, msg.width) / 1000.0
         self._last_frame_ns = time.monotonic_ns()
+        verdict = self.guard.check(msg.stamp_ns, msg.data)
+        if not verdict.ok:
+            self._last_guard_ns = self._last_frame_ns
+            self._reject(key, f"frame stamped {msg.stamp_ns}: {verdict.problem}")
+            return ()
+        depth = np.frombuffer(msg.data, "<u2").reshape(msg.height, msg.width) / 1000.0
         frame = self.core.step(msg.stamp_ns, depth)
         out: list[tuple[str, Message]] = []
         if self.core.background.ready:
@@ -163,4 +174,8 @@ class SkeletonNode(Node):
             return "degraded", f"no depth frames from {self.settings.camera.name}"
         if not self.core.background.ready:
             return "degraded", "learning the background"
-        return "ok", f"{self.published} frames, {self.events} gestures"
+        g = self.guard
+        if self._last_guard_ns is not None and now - self._last_guard_ns < 1e9:
+            return "degraded", f"{self.settings.camera.name}: frames refused {g.rejected}"
+        dropped = f", {g.dropped} dropped" if g.dropped else ""
+        return "ok", f"{self.published} frames, {self.events} gestures{dropped}"
