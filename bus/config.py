@@ -8,7 +8,17 @@ from typing import Annotated, Literal
 
 import msgspec
 
-__all__ = ["DEFAULT_ROUTER_ENDPOINT", "BusConfig", "validate_endpoint"]
+__all__ = [
+    "DEFAULT_ROUTER_ENDPOINT",
+    "AccessControl",
+    "AclMessage",
+    "AclPolicy",
+    "AclRule",
+    "AclSubject",
+    "BusConfig",
+    "TlsConfig",
+    "validate_endpoint",
+]
 
 #: Where a single-host cell's router listens unless the config says otherwise.
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -40,6 +50,107 @@ class TlsConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     enable_mtls: bool = True
 
 
+#: The message kinds zenoh 1.x access control filters (``AclMessage`` in zenoh-config).
+AclMessage = Literal[
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+]
+
+
+class _Acl(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    pass
+
+
+class AclRule(_Acl, frozen=True, kw_only=True):
+    """One rule of zenoh's ``access_control.rules``.
+
+    Attributes:
+        id: Unique among the rules.
+        permission: ``allow`` or ``deny``. Within one subject a matching deny wins over
+            any allow, so generated configs use allow rules only.
+        messages: The message kinds it applies to.
+        flows: ``ingress`` (into this node from the remote) and/or ``egress``.
+        key_exprs: Key expressions it applies to (a rule matches a message whose key
+            expression it includes).
+    """
+
+    id: str
+    permission: Literal["allow", "deny"]
+    messages: tuple[AclMessage, ...]
+    flows: tuple[Literal["ingress", "egress"], ...]
+    key_exprs: tuple[str, ...]
+
+
+class AclSubject(_Acl, frozen=True, kw_only=True, omit_defaults=True):
+    """One entry of ``access_control.subjects``: the remotes a policy applies to.
+
+    An absent property is a wildcard; zenoh refuses an empty list (so empty ones are
+    left out of the JSON).
+
+    Attributes:
+        id: Unique among the subjects.
+        cert_common_names: Common names of the remote's TLS certificate (the
+            client's needs mutual TLS on the listener).
+        usernames: User names of user/password authentication.
+        interfaces: Network interfaces of the link.
+    """
+
+    id: str
+    cert_common_names: tuple[str, ...] = ()
+    usernames: tuple[str, ...] = ()
+    interfaces: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not (self.cert_common_names or self.usernames or self.interfaces):
+            # A subject without properties matches every remote: never what we mean.
+            raise ValueError(f"access control subject {self.id!r} names no remote")
+
+
+class AclPolicy(_Acl, frozen=True, kw_only=True):
+    """One entry of ``access_control.policies``: rules applied to subjects."""
+
+    id: str
+    rules: tuple[str, ...]
+    subjects: tuple[str, ...]
+
+
+class AccessControl(_Acl, frozen=True, kw_only=True):
+    """zenoh 1.x ``access_control`` (see docs/security.md), normally generated from the
+    cell's ``[security]`` section by ``services.router.acl``.
+
+    Attributes:
+        enabled: Enforce the rules.
+        default_permission: What a message no policy allows gets (and every message of a
+            remote that matches no subject).
+        rules: The rules.
+        subjects: The subjects.
+        policies: Which rules apply to which subjects.
+    """
+
+    enabled: bool = True
+    default_permission: Literal["allow", "deny"] = "deny"
+    rules: tuple[AclRule, ...]
+    subjects: tuple[AclSubject, ...]
+    policies: tuple[AclPolicy, ...]
+
+    def __post_init__(self) -> None:
+        rules = {r.id for r in self.rules}
+        subjects = {s.id for s in self.subjects}
+        if len(rules) != len(self.rules) or len(subjects) != len(self.subjects):
+            raise ValueError("access control rule and subject ids must be unique")
+        for p in self.policies:
+            unknown = sorted((set(p.rules) - rules) | (set(p.subjects) - subjects))
+            if unknown:
+                raise ValueError(f"access control policy {p.id!r} names unknown ids {unknown}")
+
+
 class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """How one process opens its zenoh session.
 
@@ -55,6 +166,8 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         queue_depth: Messages kept per subscribed key before the oldest is
             dropped (services want fresh data, not a backlog).
         tls: TLS material for ``tls/`` endpoints.
+        access_control: zenoh access control (a router's, generated from the cell's
+            ``[security]``; see docs/security.md).
     """
 
     mode: Literal["peer", "client", "router"] = "peer"
@@ -64,6 +177,7 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     gossip_scouting: bool = True
     queue_depth: Annotated[int, msgspec.Meta(ge=1, le=10_000)] = 4
     tls: TlsConfig | None = None
+    access_control: AccessControl | None = None
 
     def __post_init__(self) -> None:
         for endpoint in (*self.connect, *self.listen):
@@ -113,4 +227,6 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                 if value:
                     tls[name] = value
             entries["transport/link/tls"] = json.dumps(tls)
+        if self.access_control is not None:
+            entries["access_control"] = msgspec.json.encode(self.access_control).decode()
         return entries

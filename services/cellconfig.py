@@ -13,16 +13,18 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from bus import BusConfig, ConfigError, convert_config, read_toml, validate_name
-from bus.config import validate_endpoint
+from bus.config import TlsConfig, validate_endpoint
 from services.registry import config_type_for, known_kinds
 
 __all__ = [
+    "OPERATOR_IDENTITY",
     "CellConfig",
     "CellSection",
     "HostConfig",
     "LauncherConfig",
     "RestartPolicy",
     "RouterConfig",
+    "SecurityConfig",
     "ServiceInstance",
     "cell_config_from_data",
     "load_cell_config",
@@ -135,6 +137,38 @@ class ServiceInstance(msgspec.Struct, frozen=True, kw_only=True):
     settings: Any
 
 
+#: The identity of command-line tools (``hricell record``, ``replay``, ``demo``...) in a
+#: secured cell: they may subscribe, and publish only what any service may.
+OPERATOR_IDENTITY = "operator"
+
+
+class SecurityConfig(_Strict, frozen=True, kw_only=True):
+    """``[security]``: TLS with per-identity certificates and router access control.
+
+    With it enabled every service is a zenoh *client* of its host's router over
+    ``tls/`` with mutual authentication (a peer would reach other peers directly,
+    past the router's access control), and each router enforces the access
+    control generated from the cell (see docs/security.md).
+
+    Attributes:
+        enabled: Turn it on (``false`` keeps the table but runs the cell open).
+        certs: Folder of the certificates ``hricell certs`` makes, relative to the
+            config file: ``ca.pem`` and ``<identity>.pem`` / ``<identity>.key`` for
+            each router (``router_<host>``), service instance and ``operator``.
+        router_names: Per host, further DNS names or IP addresses other hosts dial
+            its router by (the router's certificate must name them; its listen
+            addresses are included already).
+    """
+
+    enabled: bool = True
+    certs: str = "certs"
+    router_names: dict[str, tuple[str, ...]] = {}
+
+    def common_name(self, cell_id: str, identity: str) -> str:
+        """The certificate common name of ``identity`` (what access control matches)."""
+        return f"{identity}.{cell_id}.hricell"
+
+
 class CellConfig(msgspec.Struct, frozen=True, kw_only=True):
     """The whole cell. Build with :func:`load_cell_config`.
 
@@ -145,6 +179,7 @@ class CellConfig(msgspec.Struct, frozen=True, kw_only=True):
         hosts: The hosts, in file order.
         services: Every service instance, by name.
         launcher: Launcher defaults.
+        security: TLS and access control, if the file has ``[security]``.
     """
 
     path: str
@@ -153,6 +188,12 @@ class CellConfig(msgspec.Struct, frozen=True, kw_only=True):
     hosts: tuple[HostConfig, ...]
     services: dict[str, ServiceInstance]
     launcher: LauncherConfig
+    security: SecurityConfig | None = None
+
+    @property
+    def secured(self) -> bool:
+        """TLS and access control are on."""
+        return self.security is not None and self.security.enabled
 
     def host(self, name: str) -> HostConfig:
         """The host called ``name``.
@@ -192,13 +233,51 @@ class CellConfig(msgspec.Struct, frozen=True, kw_only=True):
         router = (router_instance_name(host.name),) if host.router is not None else ()
         return router + tuple(s for s in host.services if s not in router)
 
-    def bus_for(self, host: HostConfig) -> BusConfig:
-        """How services on ``host`` join the bus."""
+    def bus_for(self, host: HostConfig, identity: str = OPERATOR_IDENTITY) -> BusConfig:
+        """How ``identity`` (a service instance, or the operator's tools) on ``host``
+        joins the bus: in a secured cell, a TLS client with its own certificate.
+
+        Raises:
+            ConfigError: The cell is secured and the identity's certificate files
+                are missing.
+        """
         if host.bus is not None:
-            return host.bus
-        if host.router is not None:
-            return msgspec.structs.replace(self.bus, connect=host.router.listen)
-        return self.bus
+            bus = host.bus
+        elif host.router is not None:
+            bus = msgspec.structs.replace(self.bus, connect=host.router.listen)
+        else:
+            bus = self.bus
+        if not self.secured:
+            return bus
+        ca, cert, key = self.identity_files(identity)
+        tls = TlsConfig(root_ca_certificate=ca, connect_certificate=cert, connect_private_key=key)
+        return msgspec.structs.replace(
+            bus, mode="client", listen=(), multicast_scouting=False, tls=tls
+        )
+
+    def certs_dir(self) -> Path:
+        """The folder of the cell's certificates (``[security] certs``, resolved)."""
+        certs = self.security.certs if self.security is not None else "certs"
+        return (Path(self.path).resolve().parent / certs).resolve()
+
+    def identity_files(self, identity: str, check: bool = True) -> tuple[str, str, str]:
+        """(CA certificate, certificate, private key) paths of ``identity``.
+
+        Raises:
+            ConfigError: ``check`` and a file is missing.
+        """
+        d = self.certs_dir()
+        files = (d / "ca.pem", d / f"{identity}.pem", d / f"{identity}.key")
+        if check:
+            for f in files:
+                if not f.is_file():
+                    raise ConfigError(
+                        self.path,
+                        "security.certs",
+                        f"{f} does not exist; make the cell's certificates with "
+                        f"`hricell certs --config {self.path}`",
+                    )
+        return str(files[0]), str(files[1]), str(files[2])
 
 
 class _FileLayout(_Strict, frozen=True, kw_only=True):
@@ -207,6 +286,7 @@ class _FileLayout(_Strict, frozen=True, kw_only=True):
     hosts: tuple[HostConfig, ...]
     services: dict[str, dict[str, Any]] = {}
     launcher: LauncherConfig = LauncherConfig()
+    security: SecurityConfig | None = None
 
 
 _GENERIC_KEYS = ("kind", "restart", "safety_critical")
@@ -279,6 +359,8 @@ def cell_config_from_data(data: dict[str, Any], file: str) -> CellConfig:
                 safety_critical=False,
                 settings=config_type_for("router")(),
             )
+    if layout.security is not None and layout.security.enabled:
+        _check_security(layout, services, file)
     return CellConfig(
         path=file,
         cell=layout.cell,
@@ -286,7 +368,48 @@ def cell_config_from_data(data: dict[str, Any], file: str) -> CellConfig:
         hosts=layout.hosts,
         services=services,
         launcher=layout.launcher,
+        security=layout.security,
     )
+
+
+def _check_security(layout: _FileLayout, services: dict[str, ServiceInstance], file: str) -> None:
+    """A secured cell's links are all TLS, and its identities are unambiguous."""
+
+    def tls_only(field: str, endpoints: tuple[str, ...]) -> None:
+        for j, ep in enumerate(endpoints):
+            if not ep.startswith("tls/"):
+                raise ConfigError(
+                    file,
+                    f"{field}[{j}]",
+                    f"{ep!r} is not a tls/ endpoint; with [security] enabled every router "
+                    "endpoint and every endpoint a service connects to must be tls/",
+                )
+
+    if OPERATOR_IDENTITY in services:
+        raise ConfigError(
+            file,
+            f"services.{OPERATOR_IDENTITY}",
+            f"{OPERATOR_IDENTITY!r} is the identity of the command-line tools in a "
+            "secured cell; name the service otherwise",
+        )
+    assert layout.security is not None
+    routed = {h.name for h in layout.hosts if h.router is not None}
+    for name in layout.security.router_names:
+        if name not in routed:
+            raise ConfigError(
+                file,
+                f"security.router_names.{name}",
+                f"no host {name!r} with a [hosts.router]; hosts with routers: "
+                f"{', '.join(sorted(routed)) or '(none)'}",
+            )
+    for i, host in enumerate(layout.hosts):
+        if host.router is not None:
+            tls_only(f"hosts[{i}].router.listen", host.router.listen)
+            tls_only(f"hosts[{i}].router.connect", host.router.connect)
+        if host.bus is not None:
+            tls_only(f"hosts[{i}].bus.connect", host.bus.connect)
+        elif host.router is None:
+            tls_only("bus.connect", layout.bus.connect)
 
 
 def load_cell_config(path: str | Path) -> CellConfig:

@@ -95,10 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", required=True, type=Path, help="configs/robots/NAME.toml")
     p.add_argument("--out", required=True, type=Path)
 
-    p = sub.add_parser("bench", help="run benchmarks (parts: bus, kinematics, ... or 'all')")
-    p.add_argument("parts", nargs="*", default=["all"])
-    p.add_argument("--quick", action="store_true", help="short runs for a smoke test")
-    p.add_argument("--json", type=Path, help="write the metrics here")
+    from services.bench.command import add_parser as add_bench
+
+    add_bench(sub)
 
     from services.calibration.commands import add_parser as add_calibrate
 
@@ -111,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     from services.diagnose.command import add_parser as add_diagnose
 
     add_diagnose(sub)
+
+    from services.certs.command import add_parser as add_certs
+
+    add_certs(sub)
 
     p = sub.add_parser("demo", help="run the gesture-driven assembly demo and report on it")
     p.add_argument("--config", default="configs/demo.toml")
@@ -246,25 +249,9 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from services.bench import PARTS, BenchReport, load_part
+    from services.bench.command import run
 
-    parts = list(PARTS) if args.parts == ["all"] else args.parts
-    unknown = [p for p in parts if p not in PARTS]
-    if unknown:
-        print(
-            f"hricell bench: unknown part(s) {', '.join(unknown)}; parts: {', '.join(PARTS)}",
-            file=sys.stderr,
-        )
-        return 2
-    report = BenchReport()
-    for part in parts:
-        print(f"running bench part {part} ...", file=sys.stderr, flush=True)
-        load_part(part)(report, args.quick)
-    print(report.table())
-    if args.json:
-        report.write_json(args.json)
-        print(f"wrote {args.json}")
-    return 0
+    return run(args)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -297,6 +284,12 @@ def _cmd_diagnose_bench(args: argparse.Namespace) -> int:
     from services.diagnose.command import run_bench
 
     return run_bench(args)
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from services.certs.command import run
+
+    return run(args)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -342,6 +335,7 @@ _COMMANDS = {
     "safety-check": _cmd_safety_check,
     "diagnose": _cmd_diagnose,
     "diagnose-bench": _cmd_diagnose_bench,
+    "certs": _cmd_certs,
 }
 
 

@@ -20,12 +20,13 @@ __all__ = ["Child", "Launcher", "wait_for_endpoint"]
 
 
 def wait_for_endpoint(endpoint: str, timeout_s: float) -> bool:
-    """Wait until a ``tcp/HOST:PORT`` endpoint accepts connections; True if it did.
+    """Wait until a ``tcp/HOST:PORT`` or ``tls/HOST:PORT`` endpoint accepts connections
+    (TLS runs over TCP; a connection is enough); True if it did.
 
     Endpoints of other protocols are not probed (returns True at once).
     """
     proto, _, addr = endpoint.partition("/")
-    if proto != "tcp":
+    if proto not in ("tcp", "tls"):
         return True
     host, _, port = addr.rpartition(":")
     host = host.strip("[]")

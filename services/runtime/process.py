@@ -9,8 +9,6 @@ import threading
 from pathlib import Path
 from types import FrameType
 
-import msgspec
-
 from bus import BusConfig, HricellError, ZenohBus
 from services.cellconfig import CellConfig, HostConfig, load_cell_config
 from services.registry import KINDS, node_class_for
@@ -39,18 +37,15 @@ def resolve_host(cell: CellConfig, instance: str, host: str | None) -> HostConfi
     return cell.host_of(instance)
 
 
-def bus_config_for(cell: CellConfig, kind: str, host: HostConfig) -> BusConfig:
-    """The session a service of ``kind`` opens on ``host``."""
+def bus_config_for(
+    cell: CellConfig, kind: str, host: HostConfig, instance: str | None = None
+) -> BusConfig:
+    """The session a service of ``kind`` (instance ``instance``) opens on ``host``."""
     if KINDS[kind].router:
-        if host.router is None:
-            raise HricellError(
-                f"{cell.path}:hosts.{host.name}.router: host runs a router service "
-                "but has no [hosts.router] table"
-            )
-        return msgspec.structs.replace(
-            cell.bus, mode="router", listen=host.router.listen, connect=host.router.connect
-        )
-    return cell.bus_for(host)
+        from services.router.session import router_bus_config
+
+        return router_bus_config(cell, host)
+    return cell.bus_for(host, instance) if instance is not None else cell.bus_for(host)
 
 
 def build_node(cell: CellConfig, instance: str, host: HostConfig, bus: ZenohBus) -> Node:
@@ -86,7 +81,7 @@ def run_service(config_path: str, instance: str, host_name: str | None = None) -
         host = resolve_host(cell, instance, host_name)
         setup_logging(instance, host.name)
         svc = cell.service(instance)
-        bus = ZenohBus(bus_config_for(cell, svc.kind, host), cell.cell.id, logger=log)
+        bus = ZenohBus(bus_config_for(cell, svc.kind, host, instance), cell.cell.id, logger=log)
     except HricellError as exc:
         log.error("%s", exc)
         print(f"hricell run: {exc}", file=sys.stderr)

@@ -1,0 +1,149 @@
+"""The routers' zenoh access control, generated from the cell config.
+
+Every identity of the cell (each service instance, each host's router, the
+operator's tools) is a certificate common name. The generated policy is
+*allow-only over a default deny* because zenoh merges the rules of every subject
+a remote matches and a matching deny beats any allow: "everyone but the
+supervisor" cannot be written as a deny next to an allow. So:
+
+- every identity may subscribe to the cell's keys and receive what is published;
+- every identity may publish the streams of :data:`bus.keys.STREAMS` that are not
+  protected (a key outside the scheme is refused);
+- a protected stream (:data:`PROTECTED`) may be published only by the instances of
+  the kinds listed for it;
+- other hosts' routers may forward anything in the cell (each router enforces the
+  policy for its own clients: routers trust each other);
+- a remote that matches no subject (a certificate of the cell CA with an unknown
+  name) may do nothing.
+"""
+
+from __future__ import annotations
+
+import re
+
+from bus.config import AccessControl, AclMessage, AclPolicy, AclRule, AclSubject
+from bus.keys import STREAMS, cell_prefix
+from services.cellconfig import OPERATOR_IDENTITY, CellConfig
+
+__all__ = ["CAMERA_KINDS", "PROTECTED", "cell_access_control", "publishers_of"]
+
+#: Kinds that produce camera images: real cameras, the simulator, a replay standing in.
+CAMERA_KINDS = ("camera", "sim", "replay")
+
+#: Streams (``bus.keys`` patterns) only instances of these kinds may publish. The
+#: actuation path: the supervisor's override, the event handler's validated robot
+#: commands, the software robot's driver stream to the controller; and the camera
+#: streams, which every estimate of where people are starts from.
+PROTECTED: dict[str, tuple[str, ...]] = {
+    "safety/speed_override": ("safety_supervisor",),
+    "robot/command": ("event_handler",),
+    "robot/driver/command": ("robot",),
+    "robot/driver/override": ("robot",),
+    "camera/{camera}/depth": CAMERA_KINDS,
+    "camera/{camera}/rgb": CAMERA_KINDS,
+    "camera/{camera}/rgb_jpeg": CAMERA_KINDS,
+    "camera/{camera}/camera_info": CAMERA_KINDS,
+    # The overlay is drawn by the AR node into the camera's namespace.
+    "camera/{camera}/overlay_jpeg": ("ar_overlay",),
+}
+
+_PUB: tuple[AclMessage, ...] = ("put", "delete")
+
+
+def publishers_of(pattern: str) -> tuple[str, ...] | None:
+    """Kinds that may publish the stream ``pattern``; ``None`` if every identity may.
+
+    Every ``camera/...`` stream is protected, listed or not: a new camera stream
+    is read-only until someone decides who writes it.
+    """
+    if pattern in PROTECTED:
+        return PROTECTED[pattern]
+    if pattern.startswith("camera/"):
+        return CAMERA_KINDS
+    return None
+
+
+def _key_expr(prefix: str, pattern: str) -> str:
+    return f"{prefix}/" + re.sub(r"\{[a-z_]+\}", "*", pattern)
+
+
+def cell_access_control(cell: CellConfig) -> AccessControl:
+    """The access control every router of ``cell`` enforces (see the module docs)."""
+    assert cell.security is not None, "cell_access_control needs a [security] section"
+    sec, cell_id = cell.security, cell.cell.id
+    prefix = cell_prefix(cell_id)
+
+    def cn(identity: str) -> str:
+        return sec.common_name(cell_id, identity)
+
+    everyone = (*(cn(n) for n in sorted(cell.services)), cn(OPERATOR_IDENTITY))
+    routers = tuple(cn(n) for n, s in sorted(cell.services.items()) if s.kind == "router")
+    open_streams = tuple(
+        _key_expr(prefix, s.pattern) for s in STREAMS if publishers_of(s.pattern) is None
+    )
+    rules = [
+        AclRule(
+            id="subscribe",
+            permission="allow",
+            messages=("declare_subscriber",),
+            flows=("ingress", "egress"),
+            key_exprs=(f"{prefix}/**",),
+        ),
+        AclRule(
+            id="receive",
+            permission="allow",
+            messages=_PUB,
+            flows=("egress",),
+            key_exprs=(f"{prefix}/**",),
+        ),
+        AclRule(
+            id="publish",
+            permission="allow",
+            messages=_PUB,
+            flows=("ingress",),
+            key_exprs=open_streams,
+        ),
+    ]
+    subjects = [AclSubject(id="cell", cert_common_names=everyone)]
+    policies = [AclPolicy(id="cell", rules=("subscribe", "receive", "publish"), subjects=("cell",))]
+    if routers:
+        rules.append(
+            AclRule(
+                id="forward",
+                permission="allow",
+                messages=_PUB,
+                flows=("ingress",),
+                key_exprs=(f"{prefix}/**",),
+            )
+        )
+        subjects.append(AclSubject(id="routers", cert_common_names=routers))
+        policies.append(AclPolicy(id="routers", rules=("forward",), subjects=("routers",)))
+    kinds = sorted({k for s in STREAMS if (ks := publishers_of(s.pattern)) for k in ks})
+    for kind in kinds:
+        keys = tuple(
+            _key_expr(prefix, s.pattern)
+            for s in STREAMS
+            if kind in (publishers_of(s.pattern) or ())
+        )
+        names = tuple(cn(n) for n, s in sorted(cell.services.items()) if s.kind == kind)
+        if not names:
+            continue  # no instance of the kind in this cell: nobody publishes its streams
+        rules.append(
+            AclRule(
+                id=f"publish_as_{kind}",
+                permission="allow",
+                messages=_PUB,
+                flows=("ingress",),
+                key_exprs=keys,
+            )
+        )
+        subjects.append(AclSubject(id=f"kind_{kind}", cert_common_names=names))
+        policies.append(
+            AclPolicy(id=f"kind_{kind}", rules=(f"publish_as_{kind}",), subjects=(f"kind_{kind}",))
+        )
+    return AccessControl(
+        default_permission="deny",
+        rules=tuple(rules),
+        subjects=tuple(subjects),
+        policies=tuple(policies),
+    )
