@@ -26,6 +26,7 @@ from safety.hysteresis import OverrideLimiter
 from safety.pairs import PairsResult, evaluate_pairs, pair_params
 from safety.separation import largest_safe_override, protective_distance_m, protective_terms
 from safety.skeleton_capsules import BodyCapsules, capsules_from_skeletons
+from safety.skeleton_sources import SkeletonSources, merge_bodies
 from safety.zones import zone_override
 
 __all__ = [
@@ -42,6 +43,7 @@ __all__ = [
     "SafetyCore",
     "SafetyInputError",
     "SafetyStatus",
+    "SkeletonSources",
     "SsmConfig",
     "ZonesConfig",
     "braking_points_from_sim_controller",
@@ -50,6 +52,7 @@ __all__ = [
     "evaluate_pairs",
     "largest_safe_override",
     "load_safety_config",
+    "merge_bodies",
     "pair_params",
     "protective_distance_m",
     "protective_terms",

@@ -7,8 +7,10 @@ Fail closed: the override is a protective stop, within the same ``step``, when a
 input is missing (none received yet), stale (older than its deadline at the tick),
 stamped in the future, invalid (NaN, wrong frame, wrong joints, outside the joint
 limits) or when tick time runs backwards. A message older than the one held is
-ignored, so a late message cannot refresh a stale stream. The override published is
-never above what the freshest valid inputs allow (the limiter only lowers it).
+ignored, so a late message cannot refresh a stale stream. Skeletons are held per
+source (one tracker per camera, ``safety.skeleton_sources``), each checked on its
+own. The override published is never above what the freshest valid inputs allow
+(the limiter only lowers it).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
 from safety.pairs import PairsResult, evaluate_pairs, pair_params
 from safety.separation import protective_terms
-from safety.skeleton_capsules import BodyCapsules, capsules_from_skeletons
+from safety.skeleton_sources import SkeletonSources
 from safety.zones import zone_override
 
 __all__ = ["JOINT_LIMIT_TOLERANCE_RAD", "SafetyCore", "SafetyStatus"]
@@ -71,12 +73,18 @@ class SafetyCore:
     Args:
         config: The safety configuration (checked again here).
         robot: The robot description (DH table, limits, capsules).
+        skeleton_sources: Skeleton sources (``Skeletons.source``, one tracker per
+            camera) that must all have sent, and stay fresh, before the robot moves;
+            any other source is held, and must stay fresh, once it has sent.
 
     Raises:
         ConfigError: ``config`` breaks a rule between its fields.
+        ValueError: A skeleton source is listed twice.
     """
 
-    def __init__(self, config: SafetyConfig, robot: RobotConfig) -> None:
+    def __init__(
+        self, config: SafetyConfig, robot: RobotConfig, skeleton_sources: tuple[str, ...] = ()
+    ) -> None:
         check_safety_config(config)
         self.config = config
         self.arm = ArmGeometry(robot)
@@ -89,9 +97,7 @@ class SafetyCore:
         self._lower_l = self._lower.tolist()
         self._upper_l = self._upper.tolist()
         self._vmax_l = self.arm.velocity_limits_rad_s.tolist()
-        self._skeleton_stamp_ns: int | None = None
-        self._body: BodyCapsules | None = None
-        self._skeleton_fault = ""
+        self.skeletons = SkeletonSources(config, skeleton_sources)
         self._robot: _Robot | None = None
         self._robot_stamp_ns: int | None = None
         self._robot_fault = ""
@@ -102,25 +108,12 @@ class SafetyCore:
 
     # --- inputs -------------------------------------------------------------------------
     def on_skeletons(self, msg: Skeletons) -> None:
-        """Take a skeleton message (ignored if older than the one held).
+        """Take a skeleton message (ignored if older than the one held from its source).
 
         Args:
             msg: Tracked people; must be in ``config.frame_id``.
         """
-        if self._skeleton_stamp_ns is not None and msg.stamp_ns < self._skeleton_stamp_ns:
-            return
-        self._skeleton_stamp_ns = msg.stamp_ns
-        try:
-            if msg.frame_id != self.config.frame_id:
-                raise SafetyInputError(
-                    "skeletons",
-                    f"frame_id {msg.frame_id!r}, expected {self.config.frame_id!r}",
-                )
-            self._body = capsules_from_skeletons(msg, self.config.ssm)
-            self._skeleton_fault = ""
-        except SafetyInputError as exc:
-            self._body = None
-            self._skeleton_fault = str(exc)
+        self.skeletons.take(msg)
 
     def on_joint_state(self, msg: JointState) -> None:
         """Take a joint state (ignored if older than the one held).
@@ -207,7 +200,7 @@ class SafetyCore:
                 stop=True,
                 seq=self._seq,
                 reason="protective stop: " + "; ".join(faults),
-                skeletons_stamp_ns=self._skeleton_stamp_ns,
+                skeletons_stamp_ns=self.skeletons.stamp_ns,
                 joint_state_stamp_ns=self._robot_stamp_ns,
             )
         return self._evaluate(now_ns)
@@ -217,20 +210,18 @@ class SafetyCore:
         faults: list[str] = []
         if self._last_tick_ns is not None and now_ns < self._last_tick_ns:
             faults.append(f"tick time {now_ns} ns went back from {self._last_tick_ns} ns")
-        for name, stamp, fault, max_age in (
-            ("skeletons", self._skeleton_stamp_ns, self._skeleton_fault, fr.skeletons_max_age_s),
-            ("joint_state", self._robot_stamp_ns, self._robot_fault, fr.joint_state_max_age_s),
-        ):
-            if stamp is None:
-                faults.append(f"no {name} yet")
-                continue
-            if fault:
-                faults.append(fault)
+        faults += self.skeletons.faults(now_ns)
+        stamp, max_age = self._robot_stamp_ns, fr.joint_state_max_age_s
+        if stamp is None:
+            faults.append("no joint_state yet")
+        else:
+            if self._robot_fault:
+                faults.append(self._robot_fault)
             age_s = (now_ns - stamp) / 1e9
             if age_s > max_age:
-                faults.append(f"{name} stale: {age_s:.3f} s old > {max_age} s")
+                faults.append(f"joint_state stale: {age_s:.3f} s old > {max_age} s")
             elif -age_s > fr.max_future_s:
-                faults.append(f"{name} stamped {-age_s:.3f} s ahead of the tick")
+                faults.append(f"joint_state stamped {-age_s:.3f} s ahead of the tick")
         return tuple(faults)
 
     def _placed_arm(self, robot: _Robot) -> PlacedArm:
@@ -239,12 +230,15 @@ class SafetyCore:
         return self._placed[1]
 
     def _evaluate(self, now_ns: int) -> SpeedOverride:
-        robot, body = self._robot, self._body
-        assert robot is not None and body is not None  # no faults
+        robot = self._robot
+        assert robot is not None  # no faults
+        body, body_sources = self.skeletons.body()
         cfg = self.config
         margin = cfg.hysteresis.resume_margin_m
-        if self._skeleton_stamp_ns is not None:
-            age_s = max(now_ns - self._skeleton_stamp_ns, 0) / 1e9
+        oldest = self.skeletons.stamp_ns
+        if oldest is not None:
+            # The oldest source's age: every tracked person is taken as that stale.
+            age_s = max(now_ns - oldest, 0) / 1e9
             self._params[9] = cfg.ssm.human_accel_m_s2 * (age_s + cfg.ssm.reaction_time_s)
         if len(body) == 0:
             value = self.limiter.update(now_ns, 1.0, 1.0, stop=False)
@@ -316,8 +310,10 @@ class SafetyCore:
         elif self.limiter.stopped:
             reason = "stopped: waiting for the separation to clear"
         else:
+            # Track ids are each tracker's own: name the tracker when there are several.
+            seen_by = f" ({body_sources[j]})" if len(self.skeletons.sources) > 1 else ""
             reason = (
-                f"track {pair.track_id} {pair.human_capsule} vs {pair.robot_link}: "
+                f"track {pair.track_id}{seen_by} {pair.human_capsule} vs {pair.robot_link}: "
                 f"separation {res.limiting_separation_m:.3f} m, S_p {terms.total_m:.3f} m"
             )
         return self._publish(now_ns, value, reason, sep, pair, terms)
@@ -345,6 +341,6 @@ class SafetyCore:
             protective_distance_m=None if terms is None else terms.total_m,
             limiting_pair=pair,
             terms=terms,
-            skeletons_stamp_ns=self._skeleton_stamp_ns,
+            skeletons_stamp_ns=self.skeletons.stamp_ns,
             joint_state_stamp_ns=self._robot_stamp_ns,
         )

@@ -31,6 +31,10 @@ class SupervisorSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
         skeletons_stream: Where tracked people come from (``human/skeletons``; the
             simulator's ``sim/truth/skeletons`` stands in for a tracker in tests).
         joint_state_stream: Where the robot's joints come from.
+        skeleton_sources: The trackers (``Skeletons.source``: their instance names)
+            that must all have sent, and stay fresh, before the robot moves: list
+            every camera's tracker. Any other source is held once it sends and must
+            stay fresh too (a cell's sources are fixed; a vanished one stops it).
     """
 
     config: str = "safety.toml"
@@ -38,6 +42,11 @@ class SupervisorSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     rate_hz: Annotated[float, msgspec.Meta(ge=100.0, le=1000.0)] = 100.0
     skeletons_stream: str = "human/skeletons"
     joint_state_stream: str = "robot/joint_state"
+    skeleton_sources: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if len(set(self.skeleton_sources)) != len(self.skeleton_sources):
+            raise ValueError(f"skeleton_sources lists a source twice: {self.skeleton_sources}")
 
 
 class SupervisorCore:
@@ -46,10 +55,14 @@ class SupervisorCore:
     Args:
         config: Safety configuration.
         robot: Robot description.
+        skeleton_sources: Skeleton sources that must all be fresh (see
+            :class:`SupervisorSettings`).
     """
 
-    def __init__(self, config: SafetyConfig, robot: RobotConfig) -> None:
-        self.safety = SafetyCore(config, robot)
+    def __init__(
+        self, config: SafetyConfig, robot: RobotConfig, skeleton_sources: tuple[str, ...] = ()
+    ) -> None:
+        self.safety = SafetyCore(config, robot, skeleton_sources)
         self.last: SpeedOverride | None = None
         self.cycles = 0
         self.changes = 0

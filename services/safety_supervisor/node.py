@@ -29,6 +29,7 @@ class SupervisorNode(Node):
         self.core = SupervisorCore(
             load_safety_config(ctx.resolve(self.settings.config)),
             load_robot_config(ctx.resolve(self.settings.robot)),
+            self.settings.skeleton_sources,
         )
         self.tick_period_s = 1.0 / self.settings.rate_hz
         self._out = bus.key("safety/speed_override")
