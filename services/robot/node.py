@@ -3,8 +3,10 @@
 
 Every override is applied through the driver on arrival; the tick at ``rate_hz``
 feeds the driver's watchdog with the held override or, when it is missing or
-stale, commands a protective stop. The driver's state (``robot/status``,
-``robot/joint_state`` for the simulated controller) completes moves.
+stale, commands a protective stop (an extra tick at the instant the held override
+goes stale makes that stop come at the deadline, not up to a cycle after it). The
+driver's state (``robot/status``, ``robot/joint_state`` for the simulated controller)
+completes moves.
 """
 
 from __future__ import annotations
@@ -74,6 +76,13 @@ class RobotNode(Node):
 
     def on_tick(self, now_ns: int) -> Outputs:
         return self._out(self.core.tick(now_ns))
+
+    def tick_due_ns(self) -> int | None:
+        # Stop the instant the held override goes stale, not up to a cycle later.
+        held = self.core.override
+        if held is None or self.core.stopped_for:
+            return None  # nothing to expire, or already stopped
+        return held.stamp_ns + int(self.settings.override_deadline_s * 1e9) + 1
 
     def _out(self, results: list[CommandResult]) -> Outputs:
         return [(self._result, r) for r in results]

@@ -134,6 +134,12 @@ class Node:
         """Periodic work; ``now_ns`` is the wall clock (for nodes that publish on time)."""
         return ()
 
+    def tick_due_ns(self) -> int | None:
+        """A wall-clock time (ns) at which :meth:`on_tick` must run even if its period
+        has not come round, or ``None``: a node whose state expires at a known instant
+        (an input's deadline) acts at that instant, not up to a period later."""
+        return None
+
     def status(self) -> tuple[str, str]:
         """``(status, detail)`` for the heartbeat: ``ok`` or ``degraded``."""
         return "ok", ""
@@ -169,12 +175,17 @@ class Node:
                 if now >= next_beat:
                     heart.beat(*self.status())
                     next_beat = now + period
+                due_ns = self.tick_due_ns()
+                due = now + (due_ns - time.time_ns()) / 1e9 if due_ns is not None else next_tick
                 if now >= next_tick:
                     self.publish_all(self.on_tick(time.time_ns()))
                     assert self.tick_period_s is not None
                     # Skip missed ticks rather than bursting to catch up.
                     next_tick = max(next_tick + self.tick_period_s, now)
-                item = inbox.get(min(next_beat, next_tick) - time.monotonic())
+                elif now >= due:
+                    self.publish_all(self.on_tick(time.time_ns()))
+                    continue  # the node's next due time may be sooner than the period
+                item = inbox.get(min(next_beat, next_tick, due) - time.monotonic())
                 if item is None:
                     continue
                 key, payload = item

@@ -1,0 +1,558 @@
+"""A network partition between two hosts of a cell (issue 12).
+
+The cell is split as a real one would be: host ``robot`` runs the simulator (the
+controller, its encoders, the cameras) and the software robot; host ``perception``
+runs the safety supervisor (fed by the simulator's ground-truth skeletons and the
+encoders, both from the other host) and a recorder of what the supervisor decides.
+Each host has its own launcher and zenoh router; only the routers link the hosts,
+and every service is a client of its own host's router, so everything between the
+hosts crosses that one link.
+
+The link is cut while the robot moves, held cut, and restored:
+
+- through a userspace TCP proxy between the routers (portable; the cut closes the
+  connections, the way a peer's crash or a reset does);
+- in network namespaces joined by a veth pair (root only): the cut takes the link
+  down, so nothing is closed and zenoh only notices by its lease (a cable pulled).
+
+Asserted: the robot side stops on its own within its deadline (the software robot's
+``override_deadline_s`` plus one cycle, from the stamp of the last override it held
+to the stamp of the protective stop it commanded), stays stopped while cut, and both
+sides recover without help once the link is back: the supervisor decides on fresh
+inputs again and the robot resumes its move. The figures are printed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+from bus import ZenohBus
+from bus.codec import Codec
+from bus.mcap_reader import RecordingReader
+from bus.messages import CommandResult, Heartbeat, RobotCommand, RobotStatus, SpeedOverride
+from services.launcher import wait_for_endpoint
+from services.robot import RobotSettings
+
+from ..conftest import REPO_ROOT, copy_robot, free_port, wait_until
+
+CELL = "part"
+MS = 1_000_000
+#: Back and forth, slowly, so a move is in progress whenever the link is cut.
+GOALS = ((0.6, 0.2, -0.2, 0.0, -1.2, 0.0), (-0.9, 0.1, 0.1, 0.3, -1.4, 0.5))
+ROBOT = RobotSettings()  # the test cell's robot runs with the defaults
+
+
+class TcpLink:
+    """A TCP proxy between two routers that can be cut and restored.
+
+    A cut closes every proxied connection and refuses new ones (they are accepted
+    and closed at once) until :meth:`restore`.
+
+    Args:
+        upstream_port: The port on 127.0.0.1 connections are forwarded to.
+    """
+
+    def __init__(self, upstream_port: int) -> None:
+        self._upstream = ("127.0.0.1", upstream_port)
+        self._server = socket.create_server(("127.0.0.1", 0))
+        self.port: int = self._server.getsockname()[1]
+        self._lock = threading.Lock()
+        self._open: list[socket.socket] = []
+        self._cut = False
+        self.connections = 0
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                downstream, _ = self._server.accept()
+            except OSError:
+                return  # closed
+            if self._cut:
+                downstream.close()
+                continue
+            try:
+                upstream = socket.create_connection(self._upstream, timeout=2.0)
+            except OSError:
+                downstream.close()
+                continue
+            upstream.settimeout(None)
+            with self._lock:
+                self._open += [downstream, upstream]
+                self.connections += 1
+            for a, b in ((downstream, upstream), (upstream, downstream)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    def _pump(self, src: socket.socket, dst: socket.socket) -> None:
+        try:
+            while data := src.recv(65536):
+                dst.sendall(data)
+        except OSError:
+            pass
+        self._close(src, dst)
+
+    @staticmethod
+    def _close(*socks: socket.socket) -> None:
+        for s in socks:
+            with contextlib.suppress(OSError):
+                s.shutdown(socket.SHUT_RDWR)
+            s.close()
+
+    def cut(self) -> None:
+        """Close every connection and refuse new ones."""
+        self._cut = True
+        with self._lock:
+            socks, self._open = self._open, []
+        self._close(*socks)
+
+    def restore(self) -> None:
+        """Accept and forward connections again."""
+        self._cut = False
+
+    def close(self) -> None:
+        self.cut()
+        self._server.close()
+
+
+def _sh(*cmd: str) -> None:
+    subprocess.run(cmd, check=True, capture_output=True, timeout=10)
+
+
+@dataclass(frozen=True)
+class VethLink:
+    """Network namespace ``ns`` (host perception) joined to the root namespace (host
+    robot) by a veth pair: ``robot_ip`` on ``robot_if`` here, ``perception_ip`` there."""
+
+    ns: str
+    robot_if: str
+    robot_ip: str
+    perception_ip: str
+
+    def cut(self) -> None:
+        """Take the link down: packets are lost, no connection is closed."""
+        _sh("ip", "link", "set", self.robot_if, "down")
+
+    def restore(self) -> None:
+        _sh("ip", "link", "set", self.robot_if, "up")
+
+
+@contextlib.contextmanager
+def veth_link() -> Iterator[VethLink]:
+    """A fresh namespace and veth pair, named after this process; removed afterwards."""
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root (ip netns add); the TCP-proxy variant runs")
+    if shutil.which("ip") is None:
+        pytest.skip("iproute2's `ip` is not installed; the TCP-proxy variant runs")
+    tag = os.getpid() % 100_000
+    link = VethLink(
+        ns=f"hricell_part{tag}",
+        robot_if=f"hcr{tag}",
+        robot_ip=f"10.{100 + tag // 256 % 150}.{tag % 256}.1",
+        perception_ip=f"10.{100 + tag // 256 % 150}.{tag % 256}.2",
+    )
+    peer_if = f"hcp{tag}"
+    try:
+        _sh("ip", "netns", "add", link.ns)
+    except subprocess.CalledProcessError as exc:
+        pytest.skip(f"cannot create a network namespace here: {exc.stderr.decode().strip()}")
+    try:
+        _sh("ip", "link", "add", link.robot_if, "type", "veth", "peer", "name", peer_if)
+        _sh("ip", "link", "set", peer_if, "netns", link.ns)
+        _sh("ip", "addr", "add", f"{link.robot_ip}/30", "dev", link.robot_if)
+        _sh("ip", "link", "set", link.robot_if, "up")
+        inside = ("ip", "netns", "exec", link.ns, "ip")
+        _sh(*inside, "addr", "add", f"{link.perception_ip}/30", "dev", peer_if)
+        _sh(*inside, "link", "set", peer_if, "up")
+        _sh(*inside, "link", "set", "lo", "up")
+        yield link
+    finally:
+        # Deleting the namespace deletes both ends of the veth pair.
+        subprocess.run(["ip", "netns", "del", link.ns], capture_output=True, timeout=10)
+        subprocess.run(["ip", "link", "del", link.robot_if], capture_output=True, timeout=10)
+
+
+def _cell(
+    folder: Path,
+    robot_listen: list[str],
+    robot_local: str,
+    perception_listen: list[str],
+    perception_local: str,
+    perception_connect: str,
+) -> Path:
+    copy_robot(folder)
+    (folder / "safety.toml").write_text((REPO_ROOT / "configs/safety.toml").read_text())
+
+    def toml_list(items: list[str]) -> str:
+        return "[" + ", ".join(f'"{i}"' for i in items) + "]"
+
+    path = folder / "cell.toml"
+    path.write_text(f"""
+[cell]
+id = "{CELL}"
+[launcher]
+heartbeat_period_s = 0.2
+
+[[hosts]]
+name = "robot"
+services = ["sim", "robot"]
+[hosts.router]
+listen = {toml_list(robot_listen)}
+[hosts.bus]
+mode = "client"
+connect = ["{robot_local}"]
+listen = []
+
+[[hosts]]
+name = "perception"
+services = ["safety", "rec"]
+[hosts.router]
+listen = {toml_list(perception_listen)}
+connect = ["{perception_connect}"]
+[hosts.bus]
+mode = "client"
+connect = ["{perception_local}"]
+listen = []
+
+[services.sim]
+robot = "robots/arm.toml"
+command_source = "bus"
+override_stream = "robot/driver/override"
+[[services.sim.cameras]]
+name = "tiny"        # the ground-truth skeletons come once per frame of the first camera
+render_rgb = false
+fps = 30.0
+depth = {{ width = 80, height = 60, fx = 72.5, fy = 72.5, cx = 39.5, cy = 29.5 }}
+
+[services.robot]
+robot = "robots/arm.toml"
+
+[services.safety]
+kind = "safety_supervisor"
+robot = "robots/arm.toml"
+skeletons_stream = "sim/truth/skeletons"
+
+[services.rec]
+kind = "recorder"
+out = "perception.mcap"
+overwrite = true
+keys = ["hricell/{CELL}/safety/**", "hricell/{CELL}/health/**"]
+""")
+    return path
+
+
+@dataclass
+class Seen:
+    """What the test's client on the robot host's router received, with monotonic
+    receive times in seconds."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    driver: list[tuple[float, SpeedOverride]] = field(default_factory=list)
+    safety: list[tuple[float, SpeedOverride]] = field(default_factory=list)
+    status: list[tuple[float, RobotStatus]] = field(default_factory=list)
+    results: list[CommandResult] = field(default_factory=list)
+    pids: dict[str, int] = field(default_factory=dict)
+
+    def attach(self, bus: ZenohBus) -> None:
+        def keep(store: list, stamp: bool = True) -> Callable[[str, object], None]:  # type: ignore[type-arg]
+            def add(_k: str, m: object) -> None:
+                with self.lock:
+                    store.append((time.monotonic(), m) if stamp else m)
+
+            return add
+
+        bus.subscribe(bus.key("robot/driver/override"), SpeedOverride, keep(self.driver))
+        bus.subscribe(bus.key("safety/speed_override"), SpeedOverride, keep(self.safety))
+        bus.subscribe(bus.key("robot/status"), RobotStatus, keep(self.status))
+        bus.subscribe(bus.key("robot/result"), CommandResult, keep(self.results, stamp=False))
+        bus.subscribe(
+            bus.key("health/*"), Heartbeat, lambda _k, hb: self.pids.__setitem__(hb.service, hb.pid)
+        )
+
+    def after(self, store: str, t: float) -> list[tuple[float, SpeedOverride]]:
+        with self.lock:
+            return [(ti, m) for ti, m in getattr(self, store) if ti > t]
+
+
+@dataclass
+class Figures:
+    """One partition's measurements (seconds)."""
+
+    stop_latency_s: float  # last override the robot held -> its protective stop (stamps)
+    bound_s: float  # override_deadline_s + one cycle
+    standstill_s: float  # last supervisor override received -> status speed_scale 0
+    supervisor_stop_s: float  # last joint state the supervisor had -> its stop (stamps)
+    fresh_override_s: float  # link restored -> first fresh supervisor go on the robot host
+    resumed_s: float  # link restored -> robot status speed_scale > 0.9 again
+
+
+def _launch(
+    cfg: Path, host: str, logs: Path, prefix: tuple[str, ...] = ()
+) -> subprocess.Popen[bytes]:
+    return subprocess.Popen(
+        [*prefix, sys.executable, "-m", "services.cli", "launch", "--config", str(cfg),
+         "--host", host, "--log-dir", str(logs / host)],
+        cwd=REPO_ROOT,
+        stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+
+
+def _stop(launchers: list[subprocess.Popen[bytes]]) -> None:
+    for p in launchers:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in launchers:
+        try:
+            p.wait(30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(10)
+
+
+def _moving(seen: Seen) -> bool:
+    with seen.lock:
+        return (
+            bool(seen.status) and seen.status[-1][1].moving and seen.status[-1][1].speed_scale > 0.9
+        )
+
+
+def _send_moves(bus: ZenohBus, seen: Seen) -> None:
+    """Queue a long back-and-forth on the software robot (resent until accepted: it may
+    still be joining its router)."""
+    key = bus.key("robot/command")
+
+    def send(i: int) -> None:
+        bus.publish(
+            key,
+            RobotCommand(
+                stamp_ns=time.time_ns(),
+                request_id=f"m{i}",
+                sender="test",
+                kind="move_joints",
+                goal_rad=GOALS[i % 2],
+                speed_fraction=0.08,
+            ),
+        )
+
+    def accepted(rid: str) -> bool:
+        with seen.lock:
+            return any(r.request_id == rid and r.status == "accepted" for r in seen.results)
+
+    def first() -> bool:
+        if not accepted("m0"):
+            send(0)
+            time.sleep(0.3)
+        return accepted("m0")
+
+    wait_until(first, 30, "the software robot to accept a move")
+    for i in range(1, 12):
+        send(i)
+
+
+def _partition(
+    seen: Seen, cut: Callable[[], None], restore: Callable[[], None], cut_s: float
+) -> tuple[float, float]:
+    """Cut the link for ``cut_s`` while the robot moves; returns (cut, restore) times."""
+    wait_until(lambda: _moving(seen), 60, "the robot moving at full speed before the cut")
+    t_cut = time.monotonic()
+    cut()
+    wait_until(
+        lambda: any(m.stop for _, m in seen.after("driver", t_cut)), 10, "the robot's stop command"
+    )
+    wait_until(
+        lambda: seen.status[-1][0] > t_cut and seen.status[-1][1].speed_scale == 0.0,
+        10,
+        "the controller at a standstill",
+    )
+    left = t_cut + cut_s - time.monotonic()
+    if left > 0:
+        time.sleep(left)
+    t_restore = time.monotonic()
+    restore()
+    return t_cut, t_restore
+
+
+def _figures(seen: Seen, t_cut: float, t_restore: float, recording: Path) -> Figures:
+    with seen.lock:
+        driver = list(seen.driver)
+        safety = list(seen.safety)
+        status = list(seen.status)
+    # The robot's own commands to the controller: each non-stop one carries the stamp of
+    # the override it holds; the protective stop carries the tick time it was decided.
+    after_cut = [(t, m) for t, m in driver if t > t_cut]
+    i_stop = next(i for i, (_, m) in enumerate(after_cut) if m.stop)
+    held = next(
+        m for _, m in reversed(driver[: len(driver) - len(after_cut) + i_stop]) if not m.stop
+    )
+    stop_cmd = after_cut[i_stop][1]
+    stop_latency_s = (stop_cmd.stamp_ns - held.stamp_ns) / 1e9
+    # While cut, after the stop: nothing but stops to the controller, and it stays still.
+    during = [(t, m) for t, m in after_cut[i_stop:] if t < t_restore]
+    assert all(m.stop for _, m in during), "a non-stop override reached the controller while cut"
+    t_stop_cmd = after_cut[i_stop][0]
+    last_received = max(t for t, _ in safety if t < t_stop_cmd)
+    t_still = next(t for t, m in status if t > t_cut and m.speed_scale == 0.0)
+    standstill_s = t_still - last_received
+    held_still = [m.speed_scale for t, m in status if t_still <= t < t_restore]
+    assert max(held_still) == 0.0, f"the robot moved while cut: {max(held_still)}"
+    # Recovery on the robot host: a fresh go from the supervisor, then full speed again.
+    fresh = next(
+        t for t, m in safety if t > t_restore and not m.stop and _decided_after(m, t_restore)
+    )
+    t_resumed = next(t for t, m in status if t > t_restore and m.speed_scale > 0.9)
+    first_motion = next(t for t, m in status if t > t_restore and m.speed_scale > 0.0)
+    assert first_motion >= fresh, "the robot moved before a fresh override arrived"
+    # The perception host's own view (its recording): the supervisor stopped for its
+    # stale inputs while cut, and decided on fresh ones again after.
+    codec = Codec()
+    decided = [
+        (m.log_time_ns, codec.decode(m.data, SpeedOverride))
+        for m in RecordingReader(recording).messages()
+        if m.key.endswith("/safety/speed_override")
+    ]
+    cut_ns = time.time_ns() - int((time.monotonic() - t_cut) * 1e9)
+    restore_ns = cut_ns + int((t_restore - t_cut) * 1e9)
+    stops = [m for t, m in decided if cut_ns < t < restore_ns and m.stop]
+    assert stops, "the supervisor never stopped while the link was cut"
+    first = stops[0]
+    assert "joint_state stale" in first.reason or "skeletons stale" in first.reason, first.reason
+    assert first.joint_state_stamp_ns is not None
+    supervisor_stop_s = (first.stamp_ns - first.joint_state_stamp_ns) / 1e9
+    assert any(t > restore_ns and not m.stop for t, m in decided), "the supervisor never recovered"
+    return Figures(
+        stop_latency_s=stop_latency_s,
+        bound_s=ROBOT.override_deadline_s + 1.0 / ROBOT.rate_hz,
+        standstill_s=standstill_s,
+        supervisor_stop_s=supervisor_stop_s,
+        fresh_override_s=fresh - t_restore,
+        resumed_s=t_resumed - t_restore,
+    )
+
+
+def _decided_after(m: SpeedOverride, t: float) -> bool:
+    """Whether ``m`` was decided after monotonic time ``t`` (the hosts share a clock)."""
+    return m.stamp_ns > time.time_ns() - int((time.monotonic() - t) * 1e9)
+
+
+def _report(name: str, f: Figures, cut_s: float) -> None:
+    print(
+        f"\npartition ({name}, cut {cut_s:.1f} s):"
+        f"\n  robot stop command       {f.stop_latency_s * 1e3:7.1f} ms after the last override it"
+        f" held (bound: deadline {ROBOT.override_deadline_s * 1e3:.0f} ms + one"
+        f" {1e3 / ROBOT.rate_hz:.0f} ms cycle = {f.bound_s * 1e3:.0f} ms)"
+        f"\n  controller standstill    {f.standstill_s * 1e3:7.1f} ms after the last supervisor"
+        " override received (includes reaction time and braking)"
+        f"\n  supervisor stop          {f.supervisor_stop_s * 1e3:7.1f} ms after its last joint"
+        " state's stamp (its freshness limit + one cycle)"
+        f"\n  fresh override back      {f.fresh_override_s * 1e3:7.1f} ms after the link returned"
+        f"\n  robot at full speed      {f.resumed_s * 1e3:7.1f} ms after the link returned"
+        " (includes the supervisor's resume hold and ramp)"
+    )
+
+
+def _scenario(
+    tmp_path: Path,
+    cfg: Path,
+    robot_local: str,
+    launch: Callable[[], list[subprocess.Popen[bytes]]],
+    cut: Callable[[], None],
+    restore: Callable[[], None],
+    cut_s: float,
+    name: str,
+    client_bus: Callable[..., ZenohBus],
+) -> Figures:
+    launchers = launch()
+    try:
+        assert wait_for_endpoint(robot_local, timeout_s=30), (
+            "the robot host's router never listened"
+        )
+        bus = client_bus(CELL, robot_local, mode="client")
+        seen = Seen()
+        seen.attach(bus)
+        wait_until(
+            lambda: {"sim", "robot", "safety", "rec"} <= set(seen.pids), 60, "every service up"
+        )
+        _send_moves(bus, seen)
+        t_cut, t_restore = _partition(seen, cut, restore, cut_s)
+        wait_until(
+            lambda: _moving(seen) and seen.status[-1][0] > t_restore, 60, "the robot resumed"
+        )
+        time.sleep(0.5)  # the recorder flushes at least every 0.5 s
+    finally:
+        _stop(launchers)
+    figures = _figures(seen, t_cut, t_restore, tmp_path / "perception.mcap")
+    _report(name, figures, cut_s)
+    assert figures.stop_latency_s <= figures.bound_s, (
+        f"the robot stopped {figures.stop_latency_s * 1e3:.1f} ms after its last override, "
+        f"beyond its deadline + one cycle ({figures.bound_s * 1e3:.0f} ms)"
+    )
+    return figures
+
+
+@pytest.mark.timeout(150)
+def test_a_cut_tcp_link_between_the_routers_stops_the_robot_and_both_sides_recover(
+    tmp_path: Path, client_bus: Callable[..., ZenohBus]
+) -> None:
+    pr, pp = free_port(), free_port()
+    robot_ep, perception_ep = f"tcp/127.0.0.1:{pr}", f"tcp/127.0.0.1:{pp}"
+    link = TcpLink(pr)
+    cfg = _cell(
+        tmp_path,
+        robot_listen=[robot_ep],
+        robot_local=robot_ep,
+        perception_listen=[perception_ep],
+        perception_local=perception_ep,
+        perception_connect=f"tcp/127.0.0.1:{link.port}",
+    )
+    logs = tmp_path / "logs"
+
+    def launch() -> list[subprocess.Popen[bytes]]:
+        return [_launch(cfg, "robot", logs), _launch(cfg, "perception", logs)]
+
+    try:
+        _scenario(
+            tmp_path, cfg, robot_ep, launch, link.cut, link.restore, 3.0, "TCP proxy", client_bus
+        )
+        assert link.connections >= 2, "the routers never linked again through the proxy"
+    finally:
+        link.close()
+
+
+@pytest.mark.timeout(150)
+def test_a_downed_veth_link_between_network_namespaces_stops_the_robot_and_both_recover(
+    tmp_path: Path, client_bus: Callable[..., ZenohBus]
+) -> None:
+    with veth_link() as link:
+        pr, px = free_port(), free_port()
+        robot_local = f"tcp/127.0.0.1:{pr}"
+        robot_link = f"tcp/{link.robot_ip}:{px}"
+        perception_local = "tcp/127.0.0.1:7447"  # the namespace's own loopback
+        cfg = _cell(
+            tmp_path,
+            robot_listen=[robot_local, robot_link],
+            robot_local=robot_local,
+            perception_listen=[perception_local],
+            perception_local=perception_local,
+            perception_connect=robot_link,
+        )
+        logs = tmp_path / "logs"
+        inside = ("ip", "netns", "exec", link.ns)
+
+        def launch() -> list[subprocess.Popen[bytes]]:
+            return [_launch(cfg, "robot", logs), _launch(cfg, "perception", logs, inside)]
+
+        _scenario(
+            tmp_path, cfg, robot_local, launch, link.cut, link.restore, 3.0, "veth down", client_bus
+        )
