@@ -33,8 +33,8 @@ bench: setup
 	$(BIN)/hricell bench all --json out/bench.json
 
 soak: setup
-	# Long runs (issue 12 adds them); exit code 5 means none are collected yet.
-	$(BIN)/pytest -m soak; rc=$$?; if [ $$rc -eq 5 ]; then echo "no soak tests yet"; else exit $$rc; fi
+	# Long runs: the 30-minute demo loop with random kills, partitions, the full fuzz.
+	$(BIN)/pytest -m soak -s $(SOAK_ARGS)
 
 clean:
 	rm -rf out recordings .pytest_cache .mypy_cache .ruff_cache

@@ -20,6 +20,15 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--soak-minutes",
+        type=float,
+        default=30.0,
+        help="how long the soak tests (make soak) run, minutes",
+    )
+
+
 @pytest.fixture
 def repo_root() -> Path:
     return REPO_ROOT
