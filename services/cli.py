@@ -44,6 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", required=True, help="host name from the config, or 'all'")
     p.add_argument("--duration", type=float, help="stop everything after this many seconds")
     p.add_argument("--log-dir", type=Path, help="write each service's log to DIR/NAME.log")
+    p.add_argument(
+        "--no-warm-up",
+        action="store_true",
+        help="skip compiling the services' kernels before they start",
+    )
 
     p = sub.add_parser("run", help="run one service in this process")
     p.add_argument("service", help="service instance name from the config")
@@ -173,6 +178,14 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     logger = setup_logging("launcher", args.host)
     cell = load_cell_config(args.config)
     hosts = list(cell.hosts) if args.host == "all" else [cell.host(args.host)]
+    if not args.no_warm_up:
+        from services.warm_up import warm_up
+
+        # Compiled once here, not by every service at once as they start (they
+        # would miss their deadlines on a fresh machine for half a minute).
+        names = [n for h in hosts for n in h.services]
+        seconds = warm_up(cell, Path(args.config).parent, names)
+        logger.info(f"compiled kernels ready in {seconds:.1f} s")
     stop = threading.Event()
     install_stop_handlers(stop)
     return Launcher(cell, hosts, logger, log_dir=args.log_dir).run(stop, args.duration)

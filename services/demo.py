@@ -25,9 +25,9 @@ from safety import load_safety_config
 from services.cellconfig import load_cell_config
 from services.demo_config import SCENARIOS, demo_config
 from services.demo_report import analyse, write_report
-from services.demo_warmup import warm_up
 from services.launcher import Launcher
 from services.runtime import install_stop_handlers, setup_logging
+from services.warm_up import warm_up
 
 __all__ = ["run_demo"]
 

@@ -23,7 +23,7 @@ from bus.messages import Heartbeat, JointState, Message, Skeletons, SpeedOverrid
 from safety import load_safety_config
 from services.cellconfig import load_cell_config
 from services.demo_config import demo_config
-from services.demo_warmup import warm_up
+from services.warm_up import warm_up
 
 from ..conftest import hricell, wait_until
 

@@ -3,13 +3,15 @@
 The kernels are compiled on first use and cached on disk (``cache=True``). On a
 fresh machine every service would compile its own at start, all at once on two
 cores, and a supervisor busy compiling for half a minute misses its deadlines. So
-``hricell demo`` first runs one step of each core here, in one process, with the
-cell's own settings; the services then load the cached machine code in a moment.
+``hricell demo`` and ``hricell launch`` first run one step of each core here, in one
+process, with the cell's own settings; the services then load the cached machine code
+in a moment.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -27,9 +29,17 @@ from sim.people import standing_pose
 __all__ = ["warm_up"]
 
 
-def warm_up(cell: CellConfig, config_dir: Path) -> float:
-    """Run one step of the simulator, trackers and safety core; the seconds it took."""
+def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = None) -> float:
+    """Run one step of the simulator, trackers and safety core; the seconds it took.
+
+    Args:
+        cell: The cell.
+        config_dir: Folder the cell's relative paths resolve against.
+        only: Warm the services of these instance names (default: all); the simulator,
+            if the cell has one, still renders the frames the trackers are warmed on.
+    """
     t0 = time.monotonic()
+    wanted = set(cell.services) if only is None else set(only)
     frames: dict[str, tuple[int, np.ndarray, np.ndarray | None]] = {}
     joints: list[tuple[int, np.ndarray]] = []
     if "sim" in cell.services:
@@ -54,6 +64,8 @@ def warm_up(cell: CellConfig, config_dir: Path) -> float:
                     image = rgb_pixels(msg)
                     frames[cam] = (frames[cam][0], frames[cam][1], image)
     for name, svc in cell.services.items():
+        if name not in wanted:
+            continue
         s = svc.settings
         if svc.kind == "safety_supervisor":
             robot = load_robot_config(config_dir / s.robot)
@@ -103,5 +115,4 @@ def warm_up(cell: CellConfig, config_dir: Path) -> float:
                 stamp, depth, colour = frames[cams[0].name]
                 assert colour is not None
                 at.step(cams[0].name, stamp, colour, depth)
-        del name
     return time.monotonic() - t0
