@@ -4,10 +4,19 @@ from __future__ import annotations
 
 import importlib
 
-from services.bench.framework import BenchReport, Goal, Metric, PartFn, machine_info, percentile
+from services.bench.framework import (
+    BenchOptions,
+    BenchReport,
+    Goal,
+    Metric,
+    PartFn,
+    machine_info,
+    percentile,
+)
 
 __all__ = [
     "PARTS",
+    "BenchOptions",
     "BenchReport",
     "Goal",
     "Metric",
@@ -27,6 +36,7 @@ PARTS: dict[str, str] = {
     "safety": "services.bench.safety_bench:run",
     "skeleton": "services.bench.skeleton_bench:run",
     "diagnosis": "services.bench.diagnosis_bench:run",
+    "pipeline": "services.bench.pipeline_bench:run",
 }
 
 

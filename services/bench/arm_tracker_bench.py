@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from services.arm_tracker.evaluate import TrackerScenario, run_tracker_on_sim
-from services.bench.framework import BenchReport, Goal, Metric
+from services.bench.framework import BenchOptions, BenchReport, Goal, Metric
 
 __all__ = ["run"]
 
@@ -15,8 +15,9 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 VIEWS = (((1.3, 0.9, 1.3), (0.35, 0.0, 0.35)), ((1.2, -0.6, 1.3), (0.45, 0.0, 0.2)))
 
 
-def run(report: BenchReport, quick: bool) -> None:
+def run(report: BenchReport, opts: BenchOptions) -> None:
     """Add the arm tracker accuracy metrics to ``report``."""
+    quick = opts.quick
     seconds, cover = (6.0, (1, 1.0, 6.0)) if quick else (12.0, (1, 3.0, 8.0))
     result = run_tracker_on_sim(
         CONFIGS, TrackerScenario(views=VIEWS, seconds=seconds, occluded=cover)
@@ -31,6 +32,7 @@ def run(report: BenchReport, quick: bool) -> None:
             "arm_tracker.rms_filtered_m",
             result.rms("filtered"),
             "m",
+            baseline=result.rms("raw"),
             note="per-point constant-velocity filters (vision only)",
         )
     )
@@ -39,6 +41,7 @@ def run(report: BenchReport, quick: bool) -> None:
             "arm_tracker.rms_fused_m",
             result.rms("fused"),
             "m",
+            baseline=result.rms("raw"),
             note="joint-space EKF: encoders predict, markers correct",
         )
     )

@@ -15,7 +15,7 @@ import zenoh
 from bus import BusConfig, Codec, ZenohBus
 from bus.messages import BenchPing
 from services.bench.echo import BENCH_CELL
-from services.bench.framework import BenchReport, Goal, Metric, percentile
+from services.bench.framework import BenchOptions, BenchReport, Goal, Metric, percentile
 
 __all__ = ["free_tcp_port", "run"]
 
@@ -50,8 +50,9 @@ def _measure(send: Callable[[int], None], got: threading.Event, n: int) -> list[
     return rtts
 
 
-def run(report: BenchReport, quick: bool) -> None:
+def run(report: BenchReport, opts: BenchOptions) -> None:
     """Measure both paths in interleaved blocks and add the bus metrics to ``report``."""
+    quick = opts.quick
     n_total = 2_000 if quick else 20_000
     blocks = 10
     port = free_tcp_port()
@@ -108,8 +109,10 @@ def run(report: BenchReport, quick: bool) -> None:
     p50, p99 = percentile(typed, 0.5), percentile(typed, 0.99)
     r50, r99 = percentile(raw, 0.5), percentile(raw, 0.99)
     note = f"{len(typed)} round trips of {MESSAGE_BYTES} B each way"
-    report.add(Metric("bus.rtt_p50_us", p50, "us", note=note))
-    report.add(Metric("bus.rtt_p99_us", p99, "us"))
+    report.add(
+        Metric("bus.rtt_p50_us", p50, "us", note=note + "; baseline raw zenoh", baseline=r50)
+    )
+    report.add(Metric("bus.rtt_p99_us", p99, "us", baseline=r99))
     report.add(Metric("bus.raw_rtt_p50_us", r50, "us", note="raw zenoh, same processes"))
     report.add(Metric("bus.raw_rtt_p99_us", r99, "us"))
     report.add(

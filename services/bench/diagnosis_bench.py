@@ -5,15 +5,16 @@ recording."""
 
 from __future__ import annotations
 
-from services.bench.framework import BenchReport, Goal, Metric
+from services.bench.framework import BenchOptions, BenchReport, Goal, Metric
 from sim.diagnose.generate import bench_cases, load_arm
 from sim.diagnose.score import SCORED_SEED, run_cases
 
 __all__ = ["run"]
 
 
-def run(report: BenchReport, quick: bool) -> None:
+def run(report: BenchReport, opts: BenchOptions) -> None:
     """Add the diagnosis metrics to ``report``."""
+    quick = opts.quick
     arm = load_arm()
     cases = bench_cases(SCORED_SEED, arm.dof, quick)
     score = run_cases(arm, cases)

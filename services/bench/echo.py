@@ -1,7 +1,9 @@
 """The far end of the bus benchmark: echoes pings through the project's bus and raw zenoh.
 
 Run as its own OS process: ``python -m services.bench.echo --listen tcp/127.0.0.1:PORT``
-(a peer) or ``--connect ENDPOINT`` (a client of a router, as cell services are).
+(a peer), ``--connect ENDPOINT`` (a client of a router) or ``--peer ENDPOINT`` (a peer
+that joins through the router and then talks to the other peers directly, as cell
+services do by default).
 """
 
 from __future__ import annotations
@@ -26,9 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     where = parser.add_mutually_exclusive_group(required=True)
     where.add_argument("--listen", help="be a peer listening here")
     where.add_argument("--connect", help="be a client of the router here")
+    where.add_argument("--peer", help="be a peer joining through the router here")
     args = parser.parse_args(argv)
     if args.listen:
         config = BusConfig(mode="peer", connect=(), listen=(args.listen,))
+    elif args.peer:
+        config = BusConfig(mode="peer", connect=(args.peer,))
     else:
         config = BusConfig(mode="client", connect=(args.connect,), listen=())
     bus = ZenohBus(config, BENCH_CELL)

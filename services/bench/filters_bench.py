@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from kinematics import KalmanBank
-from services.bench.framework import BenchReport, Goal, Metric
+from services.bench.framework import BenchOptions, BenchReport, Goal, Metric
 
 __all__ = ["run"]
 
@@ -51,8 +51,9 @@ def _bank_us_per_point(n: int, steps: int, z: np.ndarray, r: np.ndarray) -> floa
     return (time.perf_counter() - t0) / (steps * n) * 1e6
 
 
-def run(report: BenchReport, quick: bool) -> None:
+def run(report: BenchReport, opts: BenchOptions) -> None:
     """Add the filter metrics to ``report``."""
+    quick = opts.quick
     rng = np.random.default_rng(0)
     for n in (3, 100, 10_000):
         steps = (
@@ -67,7 +68,11 @@ def run(report: BenchReport, quick: bool) -> None:
         bank = _bank_us_per_point(n, steps, z, r)
         goal = Goal(50.0, higher_is_better=True) if n == 10_000 else None
         report.add(Metric(f"filters.filterpy_us_per_point_{n}", fp, "us"))
-        report.add(Metric(f"filters.bank_us_per_point_{n}", bank, "us"))
+        report.add(
+            Metric(
+                f"filters.bank_us_per_point_{n}", bank, "us", note="baseline filterpy", baseline=fp
+            )
+        )
         report.add(
             Metric(
                 f"filters.speedup_{n}",

@@ -20,7 +20,7 @@ from kinematics import (
     closest_pair,
     load_robot_config,
 )
-from services.bench.framework import BenchReport, Goal, Metric
+from services.bench.framework import BenchOptions, BenchReport, Goal, Metric
 
 __all__ = ["pinocchio_dls", "run"]
 
@@ -68,8 +68,9 @@ def _time_each(
     return (time.perf_counter() - t0) / n * 1e6, out
 
 
-def run(report: BenchReport, quick: bool) -> None:
+def run(report: BenchReport, opts: BenchOptions) -> None:
     """Add the kinematics metrics to ``report``."""
+    quick = opts.quick
     arm = ArmModel.from_config(load_robot_config(ROBOT))
     n = 1_000 if quick else 10_000
     rng = np.random.default_rng(2026)
@@ -130,7 +131,16 @@ def run(report: BenchReport, quick: bool) -> None:
     note = f"{n} random reachable targets, start = truth +- 0.3 rad"
     report.add(Metric("kinematics.fk_us", fk_us, "us", note="tool frame, pinocchio via Python"))
     report.add(Metric("kinematics.jacobian_us", jac_us, "us"))
-    report.add(Metric("kinematics.ik_closed_form_us", cf_us, "us", goal=Goal(20.0), note=note))
+    report.add(
+        Metric(
+            "kinematics.ik_closed_form_us",
+            cf_us,
+            "us",
+            goal=Goal(20.0),
+            note=note + "; baseline plain Pinocchio DLS",
+            baseline=dls_us,
+        )
+    )
     report.add(
         Metric(
             "kinematics.ik_closed_form_success",
@@ -139,7 +149,15 @@ def run(report: BenchReport, quick: bool) -> None:
             goal=Goal(1.0, higher_is_better=True),
         )
     )
-    report.add(Metric("kinematics.ik_numeric_us", num_us, "us", note="ours: Levenberg-Marquardt"))
+    report.add(
+        Metric(
+            "kinematics.ik_numeric_us",
+            num_us,
+            "us",
+            note="ours: Levenberg-Marquardt",
+            baseline=dls_us,
+        )
+    )
     report.add(Metric("kinematics.ik_numeric_success", float(num_ok), "fraction"))
     report.add(Metric("kinematics.ik_pinocchio_dls_us", dls_us, "us", note="baseline: plain DLS"))
     report.add(Metric("kinematics.ik_pinocchio_dls_success", float(dls_ok), "fraction"))

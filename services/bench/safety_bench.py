@@ -32,7 +32,8 @@ from kinematics import load_robot_config
 from safety import SafetyCore, load_safety_config
 from services.bench.bus_bench import free_tcp_port
 from services.bench.echo import BENCH_CELL
-from services.bench.framework import BenchReport, Goal, Metric, percentile
+from services.bench.framework import BenchOptions, BenchReport, Goal, Metric, percentile
+from services.bench.safety_baseline import brute_force_decision
 from sim.people import standing_pose
 
 __all__ = ["run"]
@@ -59,8 +60,10 @@ def _people(stamp_ns: int) -> Skeletons:
     return Skeletons(stamp_ns=stamp_ns, frame_id="base", people=tuple(people))
 
 
-def _core_step_us(n: int) -> tuple[float, float]:
-    """Median µs of a supervisor cycle with a new joint state, and with a new skeleton too."""
+def _core_step_us(n: int) -> tuple[float, float, float, str]:
+    """Median µs of a supervisor cycle with a new joint state, with a new skeleton too,
+    and of the brute-force baseline of the first (every pair the plain way); and how
+    the baseline's decision compares with the core's."""
     robot = load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml")
     core = SafetyCore(load_safety_config(CONFIGS / "safety.toml"), robot)
     names = tuple(j.name for j in robot.joints)
@@ -79,7 +82,36 @@ def _core_step_us(n: int) -> tuple[float, float]:
         if k >= 200:  # after compilation and the limiter settling
             both.append((b - a) / 1e3)
             step.append((c - b) / 1e3)
-    return float(np.median(step)), float(np.median(both))
+    # The baseline decides the last cycle again, every pair the plain way.
+    t = t0 + (n + 199) * 10_000_000 + 5_000_000
+    held_robot = core._robot
+    assert (
+        held_robot is not None and held_robot.qd_rad_s is not None and core.status.pairs is not None
+    )
+    placed = core.arm.place(held_robot.q_rad)
+    body, _ = core.skeletons.body()
+    held = core.skeletons.stamp_ns
+    assert held is not None
+    args = (
+        placed,
+        body,
+        held_robot.qd_rad_s,
+        core.arm.velocity_limits_rad_s,
+        (t - held) / 1e9,
+        core.config,
+        core.braking,
+    )
+    base = []
+    for _ in range(max(20, n // 20)):
+        a = time.perf_counter_ns()
+        sep, override = brute_force_decision(*args)
+        base.append((time.perf_counter_ns() - a) / 1e3)
+    pairs = core.status.pairs
+    agree = (
+        f"baseline separation {sep:.4f} m, override {override:.4f}; "
+        f"core {pairs.min_separation_m:.4f} m, {pairs.override:.4f}"
+    )
+    return float(np.median(step)), float(np.median(both)), float(np.median(base)), agree
 
 
 def _cell_config(folder: Path, endpoint: str) -> Path:
@@ -102,11 +134,12 @@ def _cell_config(folder: Path, endpoint: str) -> Path:
     return cfg
 
 
-def run(report: BenchReport, quick: bool) -> None:
+def run(report: BenchReport, opts: BenchOptions) -> None:
     """Add the safety metrics to ``report``."""
+    quick = opts.quick
     n_total = 1_000 if quick else 10_000
     blocks = 10
-    step_us, both_us = _core_step_us(500 if quick else 3000)
+    step_us, both_us, base_us, agree = _core_step_us(500 if quick else 3000)
     latencies, baseline = _latencies(n_total, blocks)
     note = f"{len(latencies)} skeleton messages (2 people), supervisor in its own process"
     p50, p99 = percentile(latencies, 0.5), percentile(latencies, 0.99)
@@ -130,7 +163,10 @@ def run(report: BenchReport, quick: bool) -> None:
             step_us,
             "us",
             goal=Goal(100.0),
-            note="core alone, 2 people: a cycle with a new joint state (the 100 Hz cycle)",
+            note="core alone, 2 people (38 body x 10 arm capsules): a cycle with a new joint "
+            "state (distance + S_p + override, the 100 Hz cycle); baseline every pair in "
+            f"numpy + the one-pair solver ({agree})",
+            baseline=base_us,
         )
     )
     report.add(

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from services.bench.framework import BenchReport, Goal, Metric
+from services.bench.framework import BenchOptions, BenchReport, Goal, Metric
 from sim.controller import ControllerSettings
 from sim.engine import CellSim
 from sim.scene import CameraSpec, PersonSpec, SimSettings
@@ -16,8 +16,9 @@ __all__ = ["run"]
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-def run(report: BenchReport, quick: bool) -> None:
+def run(report: BenchReport, opts: BenchOptions) -> None:
     """Add the simulator metrics to ``report``."""
+    quick = opts.quick
     settings = SimSettings(
         controller=ControllerSettings(require_override=False),
         cameras=(CameraSpec(name="cam", effects="realistic", render_rgb=False),),
@@ -64,7 +65,9 @@ def run(report: BenchReport, quick: bool) -> None:
             ms,
             "ms",
             goal=Goal(5.0),
-            note=f"arm + 2 people + markers + parts, {len(solids)} solids, {frames} frames",
+            note=f"arm + 2 people + markers + parts, {len(solids)} solids, {frames} frames; "
+            "baseline every pixel x every solid",
+            baseline=base_ms,
         )
     )
     report.add(

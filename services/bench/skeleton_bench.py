@@ -10,7 +10,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from services.bench.framework import BenchReport, Goal, Metric
+from services.bench.framework import BenchOptions, BenchReport, Goal, Metric
 from services.skeleton.body_model import KINECT_V1
 from services.skeleton.core import TrackerSettings
 from services.skeleton.evaluate import (
@@ -39,8 +39,9 @@ def _fps(acc: SimAccuracy) -> tuple[float, dict[str, float]]:
     return 1.0 / sum(stages.values()), stages
 
 
-def run(report: BenchReport, quick: bool) -> None:
+def run(report: BenchReport, opts: BenchOptions) -> None:
     """Add the skeleton tracker metrics to ``report``."""
+    quick = opts.quick
     if not DATA.is_dir():
         report.add(Metric("skeleton.skipped", 1.0, "flag", note=f"{DATA} is absent"))
         return
@@ -48,7 +49,7 @@ def run(report: BenchReport, quick: bool) -> None:
     one = run_on_sim(CONFIGS, sim_people(DATA, 1), seconds, V1, keep_frames=True)
     per_joint = ", ".join(f"{k} {v * 100:.1f}" for k, v in one.per_joint().items())
     note = f"1 person, {one.matched}/{one.expected} frames at 1.5-3.5 m matched; cm: {per_joint}"
-    report.add(Metric("skeleton.mpjpe_m", one.mpjpe(), "m", goal=Goal(0.05), note=note))
+    mpjpe = one.mpjpe()
     report.add(
         Metric("skeleton.mpjpe_hands_m", one.mpjpe(HANDS), "m", goal=Goal(0.10), note="hands")
     )
@@ -57,6 +58,16 @@ def run(report: BenchReport, quick: bool) -> None:
         sim_people(DATA, 1),
         seconds,
         TrackerSettings(body=msgspec.structs.replace(KINECT_V1, iterations=0, init_iterations=0)),
+    )
+    report.add(
+        Metric(
+            "skeleton.mpjpe_m",
+            mpjpe,
+            "m",
+            goal=Goal(0.05),
+            note=note + "; baseline the template without the fit",
+            baseline=base.mpjpe(),
+        )
     )
     report.add(
         Metric(
