@@ -11,6 +11,7 @@ the last frame, so the node sends a few transforms per update, not the scene.
 
 from __future__ import annotations
 
+import ipaddress
 from dataclasses import dataclass
 from typing import Literal
 
@@ -43,6 +44,8 @@ class ViewerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         table_center_m: The table's centre, base frame.
         table_size_m: Its sides.
         forget_after_s: A person unseen this long is removed.
+        bind: The IP address the viewer's web page is served on: loopback unless set
+            (``0.0.0.0``: every interface, so anyone on the network sees the cell).
     """
 
     robot: str = "robots/lrmate200ib_opw.toml"
@@ -52,6 +55,13 @@ class ViewerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     table_center_m: tuple[float, float, float] = (0.45, 0.0, 0.05)
     table_size_m: tuple[float, float, float] = (0.5, 0.9, 0.1)
     forget_after_s: float = 1.0
+    bind: str = "127.0.0.1"
+
+    def __post_init__(self) -> None:
+        try:
+            ipaddress.ip_address(self.bind)
+        except ValueError:
+            raise ValueError(f"bind {self.bind!r} is not an IP address") from None
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """Viewer node: the bus in, a meshcat scene out (``hricell view`` or a ``viewer`` service).
 
-meshcat's server runs as a child process listening on loopback only (its web page
-at ``http://127.0.0.1:<port>/static/``, the first free port from 7000); the URL is in
+meshcat's server runs as a child process (``services/viewer/server.py``) whose web
+page listens on loopback only unless ``bind`` says otherwise
+(``http://127.0.0.1:<port>/static/``, the first free port from 7000); the URL is in
 this service's heartbeat and its log.
 """
 
@@ -19,6 +20,7 @@ from bus.messages import ArParts, JointState, Message, RealParts, Skeletons, Spe
 from kinematics import load_robot_config
 from services.runtime.node import Node, Outputs, ServiceContext
 from services.viewer.core import SceneOp, ViewerCore, ViewerSettings
+from services.viewer.server import start_server
 
 __all__ = ["ViewerNode", "apply_ops"]
 
@@ -56,8 +58,9 @@ class ViewerNode(Node):
         self.settings: ViewerSettings = ctx.settings
         self.core = ViewerCore(load_robot_config(ctx.resolve(self.settings.robot)), self.settings)
         self.tick_period_s = 1.0 / self.settings.rate_hz
-        self.vis = meshcat.Visualizer()
-        self.url = self.vis.url()
+        # Our own meshcat server: meshcat's binds every interface (services/viewer/server.py).
+        self.server, zmq_url, self.url = start_server(self.settings.bind)
+        self.vis = meshcat.Visualizer(zmq_url=zmq_url)
         self.vis.delete()
         # Look at the table from the front-right, above (meshcat's camera frame is y-up:
         # base (x, y, z) is (x, z, -y) there), orbiting around the cell's centre.
@@ -100,7 +103,5 @@ class ViewerNode(Node):
         return "ok", f"viewer at {self.url}; {self.core.tracked()} people"
 
     def close(self) -> None:
-        server = getattr(self.vis.window, "server_proc", None)
-        if server is not None:
-            server.kill()
-            server.wait(5)
+        self.server.kill()
+        self.server.wait(5)
