@@ -12,7 +12,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from services.cellconfig import load_cell_config
+from services.cellconfig import OPERATOR_IDENTITY, load_cell_config
 from services.certs.cell import CertOutcome, make_cell_certs
 
 __all__ = ["add_parser", "host_files", "run", "table"]
@@ -57,12 +57,16 @@ def table(outcomes: list[CertOutcome], out: Path) -> Table:
 
 def host_files(outcomes: list[CertOutcome]) -> dict[str, list[str]]:
     """Per host, the files it needs (``ca.pem`` and its identities' files); the
-    operator's go to whichever machine runs the command-line tools."""
+    operator's go to whichever machine runs the command-line tools, those of a
+    service no host lists to the machine that runs it (``hricell run --host``)."""
     by_host: dict[str, list[str]] = {}
     for o in outcomes:
         if o.identity.name == "ca":
             continue
-        host = o.identity.host or "(tools)"
+        if o.identity.name == OPERATOR_IDENTITY:
+            host = "(command-line tools)"
+        else:
+            host = o.identity.host or "(on no host)"
         by_host.setdefault(host, ["ca.pem"]).extend(f.name for f in o.files)
     return by_host
 

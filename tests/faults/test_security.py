@@ -360,3 +360,96 @@ def test_camera_streams_are_read_only_but_to_the_camera_services(cell: SecuredCe
         wait_until(lambda s=sink: s.count("sim") == 10, 10, "the simulator's 10 depth images")
     time.sleep(0.3)
     assert all(set(s) == {"sim"} for s in got)
+
+
+TWO_HOSTS = """
+[cell]
+id = "sec"
+
+[security]
+
+[[hosts]]
+name = "vision"
+services = ["safety", "assembly"]
+
+[hosts.router]
+listen = ["{a}"]
+
+[[hosts]]
+name = "control"
+services = ["robot", "events"]
+
+[hosts.router]
+listen = ["{b}"]
+connect = ["{a}"]
+
+[services.safety]
+kind = "safety_supervisor"
+
+[services.assembly]
+kind = "assembly"
+
+[services.robot]
+kind = "robot"
+
+[services.events]
+kind = "event_handler"
+"""
+
+
+def test_two_hosts_link_their_routers_over_tls_and_both_enforce(tmp_path: Path) -> None:
+    a, b = f"tls/127.0.0.1:{free_port()}", f"tls/127.0.0.1:{free_port()}"
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(TWO_HOSTS.format(a=a, b=b))
+    cell = load_cell_config(cfg)
+    make_cell_certs(cell, cell.certs_dir(), dt.datetime.now(dt.UTC))
+    routers = [
+        hricell("run", f"router_{h}", "--config", str(cfg), stderr=subprocess.DEVNULL)
+        for h in ("vision", "control")
+    ]
+    opened: list[ZenohBus] = []
+
+    def bus_as(identity: str, host: str) -> ZenohBus:
+        bus = ZenohBus(cell.bus_for(cell.host(host), identity), "sec")
+        opened.append(bus)
+        assert bus.wait_connected(10.0)
+        return bus
+
+    try:
+        assert wait_for_endpoint(a, 30) and wait_for_endpoint(b, 30)
+        robot = bus_as("robot", "control")
+        got: list[str] = []
+        robot.subscribe(
+            robot.key("safety/speed_override"), SpeedOverride, lambda _k, m: got.append(m.reason)
+        )
+        # The supervisor on the other host, an intruder on each host.
+        supervisor, far, near = (
+            bus_as("safety", "vision"),
+            bus_as("assembly", "vision"),
+            bus_as("events", "control"),
+        )
+        key = "safety/speed_override"
+
+        def crossed() -> bool:  # until the routers have linked and exchanged interest
+            supervisor.publish(supervisor.key(key), _override(0.3, 0, "supervisor"))
+            return "supervisor" in got
+
+        wait_until(crossed, 20, "the supervisor's override across the router link")
+        got.clear()
+        for i in range(20):
+            for bus, who in ((far, "far"), (near, "near"), (supervisor, "supervisor")):
+                bus.publish(bus.key(key), _override(1.0 if who != "supervisor" else 0.3, i, who))
+            time.sleep(0.01)
+        wait_until(lambda: got.count("supervisor") >= 20, 10, "20 supervisor overrides")
+        time.sleep(0.3)
+        assert set(got) == {"supervisor"}
+    finally:
+        for bus in opened:
+            bus.close()
+        for r in routers:
+            r.send_signal(signal.SIGINT)
+        for r in routers:
+            try:
+                r.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                r.kill()
