@@ -3,15 +3,43 @@
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["RejectCounter"]
+__all__ = ["REASON_CLASSES", "RejectCounter", "reason_class"]
+
+#: Classes of rejection reasons, in the order they are tried; ``invalid value`` is
+#: the rest (a message's own consistency checks, a service's checks of its input).
+REASON_CLASSES: tuple[tuple[str, re.Pattern[str]], ...] = tuple(
+    (name, re.compile(rx))
+    for name, rx in (
+        ("wrong schema", r"^schema '|expected 'hricell\.|expected 'foxglove\."),
+        ("truncated", r"Input data was truncated"),
+        ("malformed JSON", r"JSON is malformed|invalid utf-8|Invalid base64"),
+        ("wrong version", r"at `\$\.schema_version`"),
+        ("missing field", r"missing required field"),
+        ("not finite", r"Number out of range|is not finite|non-finite"),
+        ("wrong length", r"of length \d|entries, expected|length \d+ (?:but|expected)|names but"),
+        ("wrong type", r"Expected `\w+`, got `\w+`"),
+        ("out of range", r"Expected `\w+` [<>]=? |Invalid enum value|[Ii]nteger .*out of range"),
+        ("invalid value", r""),
+    )
+)
+
+
+def reason_class(reason: str) -> str:
+    """The class of a rejection reason (one of :data:`REASON_CLASSES`' names)."""
+    for name, rx in REASON_CLASSES:
+        if rx.search(reason):
+            return name
+    return "invalid value"
 
 
 class RejectCounter:
-    """Counts rejected payloads per key; logs each key at most once per interval.
+    """Counts rejected payloads per key and reason class; logs each key at most once per
+    interval.
 
     Args:
         logger: Where the rejection lines go.
@@ -30,15 +58,21 @@ class RejectCounter:
         self._clock = clock
         self._lock = threading.Lock()
         self._counts: dict[str, int] = {}
+        self._by_reason: dict[str, dict[str, int]] = {}
         self._last_log: dict[str, float] = {}
         self._last_reason: dict[str, str] = {}
         self._suppressed: dict[str, int] = {}
 
     def reject(self, key: str, reason: str) -> None:
-        """Count one rejected payload on ``key`` for ``reason``."""
+        """Count one rejected payload on ``key`` for ``reason`` (which must say what is
+        wrong: an empty reason is counted as ``no reason given``)."""
+        reason = reason or "no reason given"
+        cls = reason_class(reason)
         now = self._clock()
         with self._lock:
             self._counts[key] = self._counts.get(key, 0) + 1
+            per = self._by_reason.setdefault(key, {})
+            per[cls] = per.get(cls, 0) + 1
             self._last_reason[key] = reason
             last = self._last_log.get(key)
             if last is not None and now - last < self._interval:
@@ -53,13 +87,18 @@ class RejectCounter:
             key,
             reason,
             more,
-            extra={"key": key, "reason": reason, "rejected_total": total},
+            extra={"key": key, "reason": reason, "reason_class": cls, "rejected_total": total},
         )
 
     def counts(self) -> dict[str, int]:
         """A snapshot of rejected payloads per key."""
         with self._lock:
             return dict(self._counts)
+
+    def by_reason(self) -> dict[str, dict[str, int]]:
+        """A snapshot of rejected payloads per key and reason class."""
+        with self._lock:
+            return {k: dict(v) for k, v in self._by_reason.items()}
 
     def total(self) -> int:
         """All rejected payloads, over every key."""

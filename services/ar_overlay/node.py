@@ -20,6 +20,7 @@ import numpy as np
 
 from ar_overlay import ArSession, DrawnPart, OverlayRenderer, PartEvent, RealPartDetector
 from bus import BaseBus, RawSample
+from bus.codec import schema_of_encoding
 from bus.messages import (
     ArCommand,
     ArEvent,
@@ -203,6 +204,9 @@ class ArOverlayNode(Node):
 
     def _decode(self, sample: RawSample) -> RawImage | None:
         try:
+            schema = schema_of_encoding(sample.encoding)
+            if schema and schema != RawImage.SCHEMA:  # as the typed inputs check it
+                raise ValueError(f"schema {schema!r}, expected {RawImage.SCHEMA!r}")
             msg = self.bus.codec.decode(sample.payload, RawImage)
             want = "16UC1" if sample.key.endswith("/depth") else "rgb8"
             if msg.encoding != want:
@@ -210,8 +214,8 @@ class ArOverlayNode(Node):
             return msg
         except (ValueError, TypeError) as exc:
             self.undecodable += 1
-            if self.undecodable == 1 or self.undecodable % 100 == 0:
-                self.log.warning(f"{sample.key}: {exc} ({self.undecodable} undecodable)")
+            # Counted in the heartbeat, logged rate-limited, like a typed input's.
+            self.bus.rejects.reject(sample.key, f"{RawImage.SCHEMA}: {exc}")
             return None
 
     # --- inputs -----------------------------------------------------------------------

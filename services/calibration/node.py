@@ -229,6 +229,7 @@ class CalibrationNode(Node):
 
     def _feed(self, key: str, msg: Message | None) -> None:
         if self.failure:
+            self._joints.clear()  # collecting has stopped: keeping them would grow forever
             return
         try:
             while self._joints:

@@ -17,7 +17,11 @@ from safety import load_safety_config
 from services.runtime.node import Node, Outputs, ServiceContext
 from services.safety_supervisor.core import SupervisorCore, SupervisorSettings
 
-__all__ = ["SupervisorNode"]
+__all__ = ["MAX_AHEAD_S", "SupervisorNode"]
+
+#: An input stamped further ahead of the clock than this is not clock skew but bogus:
+#: rejected and counted. Nearer ones reach the core, which stops for them.
+MAX_AHEAD_S = 1.0
 
 
 class SupervisorNode(Node):
@@ -41,6 +45,14 @@ class SupervisorNode(Node):
 
     def on_message(self, key: str, msg: Message) -> Outputs:
         now = time.time_ns()
+        ahead_s = (msg.stamp_ns - now) / 1e9
+        if ahead_s > MAX_AHEAD_S:
+            # The core would hold it and ignore every older (valid) message after it:
+            # the robot would stay stopped until the clock caught up, for ever for 2**63.
+            self.bus.rejects.reject(
+                key, f"stamp_ns {msg.stamp_ns} is {ahead_s:.3g} s ahead of the clock"
+            )
+            return ()
         if isinstance(msg, Skeletons):
             return [(self._out, self.core.on_skeletons(msg, now))]
         assert isinstance(msg, JointState)

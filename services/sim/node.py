@@ -99,4 +99,5 @@ class SimNode(Node):
                 self.sim.command(cmd)
             except ValueError as exc:
                 self.bad_commands += 1
-                self.log.warning("driver command refused: %s", exc)
+                # Counted in the heartbeat's rejects (and logged, rate-limited) as well.
+                self.bus.rejects.reject(self.bus.key("robot/driver/command"), f"refused: {exc}")

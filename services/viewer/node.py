@@ -89,6 +89,12 @@ class ViewerNode(Node):
         elif isinstance(msg, SpeedOverride):
             self.core.on_override(msg)
         elif isinstance(msg, ArParts):
+            # The schema does not bound colours; meshcat cannot send one past 24 bits
+            # (and would fail every frame after): refuse the message, counted.
+            bad = [p.part_id for p in msg.parts if not all(0 <= c <= 255 for c in p.colour_rgb)]
+            if bad:
+                self.bus.rejects.reject(key, f"parts {bad}: colour_rgb outside 0..255")
+                return ()
             self.core.on_parts(msg)
         elif isinstance(msg, RealParts):
             self.core.on_real_parts(msg)

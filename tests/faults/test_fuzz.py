@@ -1,0 +1,575 @@
+"""Fuzzed payloads to every subscriber of every service: nothing crashes, every payload
+is accounted for (rejected with a reason, or handled), payloads no schema accepts are
+all rejected, the heartbeat carries the counts, and the safety supervisor never
+publishes a speed override above what the valid inputs alone allow.
+
+``make test`` runs a few thousand payloads; ``make soak`` runs more than 100 000 and
+prints the counts per service, mutation kind and rejection reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gc
+import math
+import os
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import pytest
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+
+from bus import Codec
+from bus.codec import encoding_for
+from bus.mcap_writer import McapRecorder
+from bus.messages import ArParts, JointState, Message, Skeletons, SpeedOverride
+from kinematics import load_robot_config
+from safety import load_safety_config
+from services.registry import KINDS, node_class_for
+from services.runtime import ServiceContext
+from services.safety_supervisor import SupervisorCore, SupervisorSettings
+
+from ..conftest import write_kinect_v1
+from .fuzz_harness import FuzzBus, Harness, concrete, type_of
+from .fuzz_payloads import MUST_REJECT, Payload, bad_payloads
+from .fuzz_seeds import CAMERA, CONFIGS, T_TEMPLATE, fresh_stamp, person, restamp, seed
+
+CODEC = Codec()
+#: Payloads per service, in batches of a valid message and bad ones made from it.
+FAST, SOAK = 250, 8_000
+BATCH = 20
+#: The supervisor's, in 100 Hz cycles of a valid skeleton and joint state and bad ones
+#: (its overrides move only after 0.5 s of good inputs, so its run must last seconds).
+SUPERVISOR_FAST = 2_500
+#: Kinds that subscribe to nothing (they only publish), checked as such.
+PUBLISH_ONLY = ("camera", "replay", "skeleton_player", "router")
+
+
+def _settings(kind: str, tmp: Path) -> Any:
+    """Settings of each kind for the fuzzed cell."""
+    from services.ar_overlay.core import ArOverlaySettings
+    from services.arm_tracker.node import ArmTrackerServiceSettings
+    from services.assembly.core import AssemblySettings
+    from services.calibration.node import CalibrationSettings
+    from services.camera.core import CameraSettings
+    from services.event_handler.core import EventHandlerSettings
+    from services.health_monitor.core import HealthMonitorSettings
+    from services.recorder.core import RecorderSettings
+    from services.replay.core import ReplaySettings
+    from services.robot.core import RobotSettings
+    from services.router.node import RouterSettings
+    from services.skeleton.node import SkeletonServiceSettings
+    from services.skeleton_player.core import SkeletonPlayerSettings
+    from services.viewer.core import ViewerSettings
+    from sim.scene import ControllerSettings, SimSettings
+
+    rec = tmp / "small.mcap"
+    if kind in ("camera", "replay") and not rec.exists():
+        r = McapRecorder(rec)
+        from bus import RawSample
+
+        for i in range(3):
+            msg = seed(JointState, 1000 + i)
+            r.write(RawSample("hricell/fz/robot/joint_state", CODEC.encode(msg), "", 1000 + i))
+        r.close()
+    table: dict[str, Callable[[], Any]] = {
+        "health_monitor": lambda: HealthMonitorSettings(publish_period_s=0.05, expect=("fuzz",)),
+        "recorder": lambda: RecorderSettings(out=str(tmp / "rec.mcap")),
+        "replay": lambda: ReplaySettings(file=str(rec), rate=0),
+        "camera": lambda: CameraSettings(source="replay", name="c", file=str(rec), rate=0),
+        "sim": lambda: SimSettings(
+            cameras=(),
+            cycle=False,
+            command_source="bus",
+            controller=ControllerSettings(require_override=True),
+        ),
+        "calibration": lambda: CalibrationSettings(
+            procedure="camera-robot", camera="c", out=str(tmp / "cal.toml"), every_s=0.0
+        ),
+        "arm_tracker": lambda: ArmTrackerServiceSettings(cameras=(CAMERA,)),
+        "safety_supervisor": lambda: SupervisorSettings(config="safety.toml"),
+        "event_handler": lambda: EventHandlerSettings(),
+        "robot": lambda: RobotSettings(),
+        "ar_overlay": lambda: ArOverlaySettings(
+            camera=CAMERA,
+            session_file=str(tmp / "session.json"),
+            overlay_rate_hz=30.0,
+            real_parts_period_s=1e-6,
+        ),
+        "assembly": lambda: AssemblySettings(start_after_s=0.0),
+        "viewer": lambda: ViewerSettings(),
+        "skeleton_player": lambda: SkeletonPlayerSettings(
+            file=str(write_kinect_v1(tmp / "p.csv", frames=10)), rate=0
+        ),
+        "skeleton": lambda: SkeletonServiceSettings(camera=CAMERA),
+        "router": lambda: RouterSettings(),
+    }
+    return table[kind]()
+
+
+def _build(kind: str, tmp: Path) -> Harness:
+    bus = FuzzBus("fz")
+    ctx = ServiceContext(
+        cell_id="fz",
+        instance=kind,
+        kind=kind,
+        host="h",
+        settings=_settings(kind, tmp),
+        heartbeat_period_s=0.05,
+        queue_depth=10_000_000,  # nothing dropped: every payload reaches the handler
+        config_dir=CONFIGS,
+    )
+    if kind == "sim":
+        # The simulator subscribes in its own loop: callbacks act (or queue) at once.
+        bus.direct |= {bus.key("safety/speed_override"), bus.key("robot/driver/command")}
+    if kind == "calibration":
+        bus.direct.add(bus.key("robot/joint_state"))  # into a deque the loop drains
+    node = node_class_for(kind)(ctx, bus)
+    idle: Callable[[], bool] = lambda: True  # noqa: E731
+    if kind == "sim":
+        idle = node.commands.empty
+    if kind == "calibration":
+        idle = lambda: not node._joints  # noqa: E731
+    return Harness(node, bus, idle=idle)
+
+
+@dataclass
+class Report:
+    """What one service made of its payloads."""
+
+    kind: str
+    sent: Counter[str] = field(default_factory=Counter)
+    accepted: Counter[str] = field(default_factory=Counter)
+    reasons: Counter[str] = field(default_factory=Counter)
+    keys: int = 0
+
+    def line(self) -> str:
+        bad = sum(v for k, v in self.sent.items() if k != "valid")
+        return (
+            f"{self.kind:<18} {sum(self.sent.values()):>7} payloads on {self.keys} keys, "
+            f"{bad} bad, {sum(self.reasons.values())} rejected: "
+            + ", ".join(f"{r} {n}" for r, n in self.reasons.most_common())
+            + (
+                f"; bad but decodable: {dict(self.accepted)}"
+                if any(k != "valid" for k in self.accepted)
+                else ""
+            )
+        )
+
+
+def _targets(h: Harness) -> list[tuple[str, type[Message], bool]]:
+    """(concrete key, message type, typed) of every subscription the node made."""
+    out: list[tuple[str, type[Message], bool]] = []
+    for expr, t in h.bus.typed:
+        out.append((concrete(expr), t, True))
+    for expr in h.bus.raw:
+        key = concrete(expr)
+        mt = type_of(key, None)
+        assert mt is not None, f"{h.node.ctx.kind}: raw key {key} carries no known stream"
+        out.append((key, mt, False))
+    return out
+
+
+def _send(h: Harness, key: str, p: Payload, t: int, valid: bool = False) -> None:
+    h.send(key, dataclasses.replace(p, data=restamp(p.data, t)), valid)
+
+
+def _feed(h: Harness, targets: list[tuple[str, type[Message], bool]], n: int) -> None:
+    """Send ``n`` payloads in batches: a valid message, then bad ones made from it."""
+
+    @settings(
+        max_examples=max(1, n // BATCH),
+        deadline=None,
+        database=None,
+        phases=[Phase.generate],
+        suppress_health_check=list(HealthCheck),
+    )
+    @given(st.data())
+    def batch(data: st.DataObject) -> None:
+        key, mt, _typed = data.draw(st.sampled_from(targets))
+        valid = seed(mt, T_TEMPLATE, data.draw(st.floats(0.0, 2 * math.pi)))
+        now = fresh_stamp()
+        _send(h, key, Payload("valid", "", CODEC.encode(valid), encoding_for(mt)), now, True)
+        for _ in range(BATCH - 1):
+            _send(h, key, data.draw(bad_payloads(valid)), now)
+        h.drain()
+
+    while sum(h.sent.values()) < n:
+        batch()
+
+
+def _check(h: Harness, targets: list[tuple[str, type[Message], bool]]) -> Report:
+    bus = h.bus
+    kind = h.node.ctx.kind
+    assert not bus.crashes, f"{kind} crashed:\n" + "\n".join(
+        f"{c.key} {c.payload}\n{c.error}" for c in bus.crashes[:3]
+    )
+    assert bus.callback_errors == 0
+    report = Report(kind, keys=len(targets))
+    counts, by_reason = bus.rejects.counts(), bus.rejects.by_reason()
+    for key, _mt, typed in targets:
+        accepted = h.accepted_kinds.get(key, Counter())
+        sent = h.sent[key]
+        if typed:  # raw inputs all pass to the node, which decodes (and rejects) them
+            report.accepted.update({k: v for k, v in accepted.items() if k != "valid"})
+        rejected = counts.get(key, 0)
+        reasons = by_reason.get(key, {})
+        assert sum(reasons.values()) == rejected, (key, reasons, rejected)
+        assert "no reason given" not in (bus.rejects.last_reason(key) or "")
+        report.reasons.update(reasons)
+        if typed:
+            # Decoding rejects or passes each payload; the node may reject more.
+            assert rejected >= sent - sum(accepted.values()), (key, sent, accepted, rejected)
+            never = {k: v for k, v in accepted.items() if k in MUST_REJECT}
+            assert not never, f"{kind} {key}: decoded payloads no schema accepts: {never}"
+    for k, v in h.sent_kinds.items():
+        report.sent[k] += v
+    beat = h.heartbeat_after(0.06)
+    assert beat.rejected == bus.rejects.counts(), "the heartbeat carries the reject counts"
+    return report
+
+
+SUBSCRIBERS = sorted(set(KINDS) - set(PUBLISH_ONLY) - {"safety_supervisor"})
+
+
+def test_every_kind_is_fuzzed_or_publishes_only() -> None:
+    assert set(SUBSCRIBERS) | set(PUBLISH_ONLY) | {"safety_supervisor"} == set(KINDS)
+
+
+@pytest.mark.parametrize("kind", PUBLISH_ONLY)
+def test_publish_only_services_subscribe_to_nothing(kind: str, tmp_path: Path) -> None:
+    h = _build(kind, tmp_path)
+    h.start()
+    try:
+        assert h.bus.typed == [] and h.bus.raw == []
+    finally:
+        h.stop()
+
+
+def _fuzz(kind: str, n: int, tmp: Path) -> Report:
+    h = _build(kind, tmp)
+    h.start()
+    try:
+        targets = _targets(h)
+        assert targets, f"{kind} subscribes to nothing"
+        _feed(h, targets, n)
+        return _check(h, targets)
+    finally:
+        h.stop()
+        if kind == "viewer":
+            # meshcat leaks a zmq socket; collect it here, where its warning is ignored.
+            h.node.vis.window.zmq_socket.close()  # type: ignore[attr-defined]
+            gc.collect()
+
+
+def _param(kind: str) -> Any:
+    if kind != "viewer":
+        return kind
+    # meshcat imports pyzmq's deprecated ioloop and leaks a zmq socket: theirs, not ours.
+    return pytest.param(
+        kind,
+        marks=[
+            pytest.mark.filterwarnings("ignore::DeprecationWarning"),
+            pytest.mark.filterwarnings("ignore::ResourceWarning"),
+            pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning"),
+        ],
+    )
+
+
+@pytest.mark.parametrize("kind", [_param(k) for k in SUBSCRIBERS])
+def test_fuzzed_payloads_are_rejected_with_a_reason_and_nothing_crashes(
+    kind: str, tmp_path: Path
+) -> None:
+    report = _fuzz(kind, FAST, tmp_path)
+    print(report.line())
+    assert sum(report.sent.values()) >= FAST
+
+
+# --- the safety supervisor: its overrides never above the valid inputs' -----------------
+
+
+class _LoggingCore:
+    """The supervisor's core, logging every call and result (for the twin to replay)."""
+
+    def __init__(self, core: SupervisorCore) -> None:
+        self._core = core
+        self.calls: list[tuple[str, Message | None, int, SpeedOverride | None]] = []
+        self._lock = threading.Lock()
+
+    def on_skeletons(self, msg: Skeletons, now_ns: int) -> SpeedOverride:
+        out = self._core.on_skeletons(msg, now_ns)
+        with self._lock:
+            self.calls.append(("skeletons", msg, now_ns, out))
+        return out
+
+    def on_joint_state(self, msg: JointState, now_ns: int) -> None:
+        self._core.on_joint_state(msg, now_ns)
+        with self._lock:
+            self.calls.append(("joint_state", msg, now_ns, None))
+
+    def tick(self, now_ns: int) -> SpeedOverride:
+        out = self._core.tick(now_ns)
+        with self._lock:
+            self.calls.append(("tick", None, now_ns, out))
+        return out
+
+    def status(self) -> tuple[str, str]:
+        return self._core.status()
+
+
+def _supervisor_twin_check(calls: list[Any], valid: set[bytes]) -> tuple[int, int, float]:
+    """Replay the node's calls on a twin that sees only the valid inputs; every override
+    published must be at or below the twin's. Returns (overrides, moving, max scale)."""
+    twin = SupervisorCore(
+        load_safety_config(CONFIGS / "safety.toml"),
+        load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"),
+    )
+    compared = moving = 0
+    top = 0.0
+    for what, msg, now, out in calls:
+        is_valid = msg is not None and CODEC.encode(msg) in valid
+        if what == "skeletons":
+            ref = twin.on_skeletons(msg, now) if is_valid else twin.tick(now)
+        elif what == "joint_state":
+            if is_valid:
+                twin.on_joint_state(msg, now)
+            continue
+        else:
+            ref = twin.tick(now)
+        assert out is not None
+        compared += 1
+        moving += out.scale > 0
+        top = max(top, out.scale)
+        assert out.scale <= ref.scale + 1e-12, (
+            f"override {out.scale} above the valid inputs' {ref.scale} at {now}: "
+            f"{out.reason} / twin: {ref.reason}"
+        )
+    return compared, moving, top
+
+
+def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int, float]]:
+    bus = FuzzBus("fz")
+    ctx = ServiceContext(
+        cell_id="fz",
+        instance="safety",
+        kind="safety_supervisor",
+        host="h",
+        settings=SupervisorSettings(config="safety.toml"),
+        heartbeat_period_s=0.05,
+        queue_depth=10_000_000,
+        config_dir=CONFIGS,
+    )
+    node = node_class_for("safety_supervisor")(ctx, bus)
+    core = _LoggingCore(node.core)
+    node.core = core
+    h = Harness(node, bus)
+    valid: set[bytes] = set()
+    sk_key, js_key = bus.key("human/skeletons"), bus.key("robot/joint_state")
+    targets = [(sk_key, Skeletons, True), (js_key, JointState, True)]
+    h.start()
+    try:
+        t0 = time.monotonic()
+
+        @settings(
+            max_examples=max(1, n // (2 + bad_per_cycle)),
+            deadline=None,
+            database=None,
+            phases=[Phase.generate],
+            suppress_health_check=list(HealthCheck),
+        )
+        @given(st.data())
+        def batch(data: st.DataObject) -> None:
+            now = time.time_ns()
+            phase = time.monotonic() - t0
+            # The person walks to 0.6 m of the robot and back every 4 s.
+            sk = person(now, 1.5 + 0.9 * math.cos(2 * math.pi * phase / 4.0))
+            js = seed(JointState, now, phase)
+            for key, msg in ((js_key, js), (sk_key, sk)):
+                b = CODEC.encode(msg)
+                valid.add(b)
+                h.send(key, Payload("valid", "", b, encoding_for(type(msg))), valid=True)
+            # Bad payloads are made from templates (hypothesis needs the same message for
+            # the same draws), then stamped now like the valid ones.
+            x = data.draw(st.floats(0.5, 2.5))
+            templates = [(sk_key, person(T_TEMPLATE, x)), (js_key, seed(JointState, T_TEMPLATE, x))]
+            for _ in range(bad_per_cycle):
+                key, msg = data.draw(st.sampled_from(templates))
+                _send(h, key, data.draw(bad_payloads(msg)), now)
+            h.drain()
+            # Valid inputs every ~10 ms, as the tracker and the controller send them.
+            time.sleep(max(0.0, 0.008 - (time.time_ns() - now) / 1e9))
+
+        while sum(h.sent.values()) < n:
+            batch()
+        report = _check(h, targets)
+    finally:
+        h.stop()
+    return report, _supervisor_twin_check(core.calls, valid)
+
+
+def test_supervisor_overrides_never_exceed_what_the_valid_inputs_allow() -> None:
+    report, (compared, moving, top) = _fuzz_supervisor(SUPERVISOR_FAST, 3)
+    print(report.line())
+    print(f"{compared} overrides compared with the twin, {moving} moving, max scale {top:.3f}")
+    assert moving > 0, "the valid inputs never let the robot move: the comparison proves nothing"
+
+
+# --- the long run ----------------------------------------------------------------------
+
+
+@pytest.fixture
+def soak_tmp(tmp_path: Path) -> Iterator[Path]:
+    yield tmp_path
+
+
+@pytest.mark.soak
+@pytest.mark.timeout(3600)
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # meshcat's, as above
+@pytest.mark.filterwarnings("ignore::ResourceWarning")
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_soak_over_100000_payloads_to_every_subscriber(soak_tmp: Path) -> None:
+    n = int(os.environ.get("HRICELL_FUZZ_PER_SERVICE", SOAK))
+    lines = []
+    total = 0
+    for kind in SUBSCRIBERS:
+        (soak_tmp / kind).mkdir()
+        r = _fuzz(kind, n, soak_tmp / kind)
+        total += sum(r.sent.values())
+        lines.append(r.line())
+    r, (compared, moving, top) = _fuzz_supervisor(4 * n, 10)
+    total += sum(r.sent.values())
+    lines.append(r.line())
+    lines.append(f"  supervisor: {compared} overrides vs the twin, {moving} moving, max {top:.3f}")
+    print("\nfuzzed payloads per service (all survived, every rejection counted):")
+    print("\n".join(lines))
+    print(f"total: {total} payloads")
+    assert moving > 0
+    assert total >= 100_000 or n < SOAK
+
+
+# --- cases the fuzzer found, kept as plain tests ------------------------------------------
+
+
+def test_supervisor_rejects_a_far_future_stamp_instead_of_latching_a_stop() -> None:
+    """A skeleton stamped 2**64 ns was held by the core, which then ignored every older
+    (valid) message: the robot stayed stopped for ever. Now it is rejected and counted."""
+    h = _build("safety_supervisor", Path("."))
+    node, bus = h.node, h.bus
+    key = bus.key("human/skeletons")
+    now = time.time_ns()
+    node.on_message(bus.key("robot/joint_state"), seed(JointState, now))
+    assert list(node.on_message(key, person(2**64, 1.5))) == []
+    assert bus.rejects.counts() == {key: 1}
+    assert "ahead of the clock" in (bus.rejects.last_reason(key) or "")
+    [(_, out)] = node.on_message(key, person(now, 1.5))
+    assert out.skeletons_stamp_ns == now  # the valid message is used, not shadowed
+
+
+def test_calibration_stops_keeping_joint_states_once_it_has_failed(tmp_path: Path) -> None:
+    """After a joint state without the robot's joints stopped the calibration, every later
+    joint state was still queued and never drained: memory grew without bound."""
+    h = _build("calibration", tmp_path)
+    node, bus = h.node, h.bus
+    wrong = msgspec.structs.replace(seed(JointState, 1), names=("a", "b", "c", "d", "e", "f"))
+    node.on_message(bus.key("robot/joint_state"), wrong)
+    assert "lacks the robot's joints" in node.failure
+    for i in range(100):
+        node._joints.append(seed(JointState, 2 + i))
+    node.on_tick(0)
+    assert not node._joints
+
+
+def test_ar_overlay_counts_undecodable_camera_frames_in_the_heartbeat(tmp_path: Path) -> None:
+    """Camera frames arrive raw; the ones that failed to decode were counted only in a
+    private counter, not in the rejects the heartbeat carries. A frame tagged with another
+    schema was decoded as an image all the same."""
+    from bus import RawSample
+
+    h = _build("ar_overlay", tmp_path)
+    node, bus = h.node, h.bus
+    key = bus.key("camera/c/depth")
+    good = CODEC.encode(seed(Skeletons, 5))
+    for i, (data, enc) in enumerate(
+        [(b'{"stamp_ns": 1', "application/json"), (good, "application/json;hricell.Skeletons")]
+    ):
+        node.on_raw(RawSample(key, data, enc, received_ns=10**9 * (i + 1)))
+    assert bus.rejects.counts() == {key: 2}
+    assert bus.rejects.by_reason() == {key: {"truncated": 1, "wrong schema": 1}}
+
+
+def test_sim_counts_refused_driver_commands_in_the_heartbeat(tmp_path: Path) -> None:
+    from bus.messages import DriverCommand
+
+    h = _build("sim", tmp_path)
+    node, bus = h.node, h.bus
+    node.commands.put(DriverCommand(stamp_ns=1, action="move", goal_rad=(0.1, 0.2)))
+    node._apply_commands()
+    key = bus.key("robot/driver/command")
+    assert node.bad_commands == 1 and bus.rejects.counts() == {key: 1}
+    assert "goal_rad has 2 values" in (bus.rejects.last_reason(key) or "")
+
+
+def test_reject_reasons_are_classed() -> None:
+    import logging
+
+    from bus import RejectCounter
+
+    c = RejectCounter(logging.getLogger("t"))
+    for reason in (
+        "hricell.JointState: Input data was truncated",
+        "hricell.JointState: Object missing required field `stamp_ns`",
+        "hricell.JointState: Invalid enum value 2 - at `$.schema_version`",
+        "hricell.JointState: Expected `int` >= 0 - at `$.stamp_ns`",
+        "hricell.JointState: Expected `array`, got `str` - at `$.position_rad`",
+        "hricell.JointState: position_rad has 2 entries, expected 1 (one per name)",
+        "hricell.JointState: Number out of range - at `$.position_rad[0]`",
+        "schema 'hricell.Heartbeat', expected 'hricell.JointState'",
+        "hricell.JointState: JSON is malformed: invalid character (byte 0)",
+        "refused: goal_rad has 2 values, the robot has 6 joints",
+        "",
+    ):
+        c.reject("k", reason)
+    assert c.by_reason() == {
+        "k": {
+            "truncated": 1,
+            "missing field": 1,
+            "wrong version": 1,
+            "out of range": 1,
+            "wrong type": 1,
+            "wrong length": 1,
+            "not finite": 1,
+            "wrong schema": 1,
+            "malformed JSON": 1,
+            "invalid value": 2,
+        }
+    }
+    assert c.last_reason("k") == "no reason given"
+
+
+def test_viewer_refuses_parts_whose_colour_meshcat_cannot_send() -> None:
+    """An ``ar/parts`` colour of 2**64 decoded (the schema does not bound it) and made
+    every later frame of the viewer raise in meshcat's encoder: the service died."""
+    from services.viewer.core import ViewerCore, ViewerSettings
+    from services.viewer.node import ViewerNode
+
+    bus = FuzzBus("fz")
+    node = ViewerNode.__new__(ViewerNode)  # no meshcat server: only on_message is tested
+    node.bus = bus
+    node.core = ViewerCore(
+        load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"), ViewerSettings()
+    )
+    parts = seed(ArParts, 1)
+    assert isinstance(parts, ArParts)
+    bad = msgspec.structs.replace(parts.parts[0], colour_rgb=(2**64, 0, 0))
+    key = bus.key("ar/parts")
+    node.on_message(key, msgspec.structs.replace(parts, parts=(bad,)))
+    assert bus.rejects.counts() == {key: 1} and node.core._virtual is None
+    node.on_message(key, parts)
+    assert node.core._virtual == parts
