@@ -62,6 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("record", help="record bus traffic to an MCAP file")
     p.add_argument("--out", required=True, type=Path, help="MCAP file to write")
+    p.add_argument(
+        "--recover",
+        type=Path,
+        metavar="DAMAGED",
+        help="do not record: copy every readable message of the damaged recording DAMAGED "
+        "into --out and report the damage (exit 1 if there was any)",
+    )
     p.add_argument("--keys", nargs="*", default=[], help="key expressions (default: the cell)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
@@ -193,6 +200,13 @@ def _cmd_launch(args: argparse.Namespace) -> int:
 
 def _cmd_record(args: argparse.Namespace) -> int:
     from services.recorder import RecorderSettings
+
+    if args.recover is not None:
+        from bus.mcap_recover import recover
+
+        report = recover(args.recover, args.out)
+        print("\n".join(report.lines()))
+        return 1 if report.damage else 0
 
     if args.out.exists() and not args.force:
         print(f"hricell record: {args.out} exists; use --force to overwrite", file=sys.stderr)
