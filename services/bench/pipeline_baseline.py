@@ -80,10 +80,15 @@ def in_process(frames: FrameSet, cameras: tuple[str, ...], configs: Path, warm: 
         stamp = T0_NS + k * period_ns
         for tracker in trackers.values():
             tracker.joint_state(stamp, q)
-        supervisor.on_joint_state(
-            JointState(stamp_ns=stamp, names=frames.joint_names, position_rad=frames.q_home_rad),
-            stamp,
+        # As the probe publishes them (measured zero velocities: the same compiled
+        # kernels as in the services).
+        js = JointState(
+            stamp_ns=stamp,
+            names=frames.joint_names,
+            position_rad=frames.q_home_rad,
+            velocity_rad_s=(0.0,) * len(frames.q_home_rad),
         )
+        supervisor.on_joint_state(js, stamp)
         timed = k >= warm
         t_frame = time.perf_counter()
         for cam, tracker in trackers.items():

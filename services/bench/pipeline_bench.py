@@ -122,7 +122,7 @@ def _cell_points(
                         bus, endpoint, first.payload_bytes, plan.transit_n
                     )
                 _say(f"{cams} camera(s): priming the services for {plan.prime_s:.0f} s")
-                probe.play(sets[max(sets)], played, plan.prime_s, 0.0, settle_s=0.2)
+                probe.prime(sets[max(sets)], played, plan.prime_s, 120.0)
                 pids = {s: probe.heartbeats[s].pid for s in services}
                 with MemoryWatch(pids, 1.0) as memory:
                     for people, n in plan.points:

@@ -45,6 +45,10 @@ class PointResult:
         processed: Per camera, measured instants its tracker published skeletons for.
         people_seen: Mean people per skeleton message.
         late_publishes: Frame instants the player published more than 5 ms late.
+        inbox_dropped: Per camera, frames its tracker's inbox dropped (a newer one
+            came while it was busy) over the measured window, from its heartbeats
+            (which come every 0.5 s, so the window's edges are approximate); the
+            other untracked frames never reached the inbox in time.
     """
 
     people: int
@@ -56,6 +60,7 @@ class PointResult:
     processed: dict[str, int] = field(default_factory=dict)
     people_seen: float = 0.0
     late_publishes: int = 0
+    inbox_dropped: dict[str, int] = field(default_factory=dict)
 
     @property
     def dropped(self) -> int:
@@ -133,6 +138,22 @@ class Probe:
         missing = [s for s in services if s not in self.heartbeats]
         raise RuntimeError(f"no heartbeat within {timeout_s:.0f} s from {', '.join(missing)}")
 
+    def prime(
+        self, frames: FrameSet, cameras: tuple[str, ...], seconds: float, limit_s: float
+    ) -> None:
+        """Play ``frames`` for ``seconds``, then on until every service's heartbeat says
+        ``ok`` (the trackers have learnt the background, the supervisor has decided on
+        fresh inputs and so run every kernel), at most ``limit_s`` in all."""
+        self.play(frames, cameras, seconds, 0.0, settle_s=0.0)
+        deadline = time.monotonic() + limit_s - seconds
+        k = round(seconds * FPS)
+        while not all(hb.status == "ok" for hb in self.heartbeats.values()):
+            if time.monotonic() > deadline:
+                bad = {s: hb.detail for s, hb in self.heartbeats.items() if hb.status != "ok"}
+                raise RuntimeError(f"the cell is not ok after {limit_s:.0f} s of frames: {bad}")
+            self.play(frames, cameras, 0.5, 0.0, settle_s=0.0, first=k)
+            k += round(0.5 * FPS)
+
     def play(
         self,
         frames: FrameSet,
@@ -140,9 +161,10 @@ class Probe:
         warm_s: float,
         measure_s: float,
         settle_s: float = 0.5,
+        first: int = 0,
     ) -> PointResult:
-        """Publish ``frames`` of ``cameras`` at the camera rate for ``warm_s`` (not
-        measured: background learning, tracks forming) then ``measure_s``; results."""
+        """Publish ``frames`` of ``cameras`` (from frame ``first`` on) at the camera rate
+        for ``warm_s`` (not measured: tracks forming) then ``measure_s``; the results."""
         with self._lock:
             self._overrides.clear()
             self._skeletons.clear()
@@ -150,6 +172,7 @@ class Probe:
         n_warm, n_total = round(warm_s * FPS), round((warm_s + measure_s) * FPS)
         measured: list[int] = []
         late = 0
+        before: dict[str, int] = self._inbox_drops(cameras)
         t_next = time.perf_counter()
         for k in range(n_total):
             delay = t_next - time.perf_counter()
@@ -159,8 +182,10 @@ class Probe:
                 late += 1
             stamp = time.time_ns()
             for cam in cameras:
-                payload = frames.payload(cam, k, stamp)
+                payload = frames.payload(cam, first + k, stamp)
                 self.bus.publish_raw(self._depth_keys[cam], payload, self._depth_encoding)
+            if k == n_warm:
+                before = self._inbox_drops(cameras)
             if k >= n_warm:
                 measured.append(stamp)
             # A late frame does not make the next ones come in a burst (a camera has a clock).
@@ -171,7 +196,18 @@ class Probe:
             skeletons = list(self._skeletons)
         result = self._analyse(frames.people, cameras, measured, overrides, skeletons)
         result.late_publishes = late
+        after = self._inbox_drops(cameras)
+        result.inbox_dropped = {c: after[c] - before[c] for c in cameras}
         return result
+
+    def _inbox_drops(self, cameras: tuple[str, ...]) -> dict[str, int]:
+        """Per camera: depth frames its tracker's inbox has dropped so far."""
+        out = {}
+        for cam in cameras:
+            hb = self.heartbeats.get(self.sources[cam])
+            drops = hb.dropped_stale if hb is not None else {}
+            out[cam] = sum(n for k, n in drops.items() if k.endswith(f"camera/{cam}/depth"))
+        return out
 
     def _analyse(
         self,

@@ -90,7 +90,10 @@ def _goal_point(report: BenchReport, main: PointResult, base: InProcess, frames:
         )
     )
     report.add(Metric("pipeline.latency_max_ms", max(lat), "ms", baseline=max(ideal)))
-    done = ", ".join(f"{c} {main.processed[c]}/{len(main.stamps)}" for c in cams)
+    done = ", ".join(
+        f"{c} {main.processed[c]}/{len(main.stamps)} (inbox dropped {main.inbox_dropped[c]})"
+        for c in cams
+    )
     report.add(
         Metric(
             "pipeline.frames_dropped",
