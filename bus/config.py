@@ -9,6 +9,7 @@ from typing import Annotated, Literal
 import msgspec
 
 __all__ = [
+    "DEFAULT_PAYLOAD_LIMITS_B",
     "DEFAULT_ROUTER_ENDPOINT",
     "AccessControl",
     "AclMessage",
@@ -22,6 +23,18 @@ __all__ = [
 
 #: Where a single-host cell's router listens unless the config says otherwise.
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+
+#: The largest payload a subscriber takes, per message schema ("*": every other one),
+#: bytes. It is checked before decoding: a larger payload is refused and counted, so
+#: a flood of huge messages costs no decoding and no memory. A 4K rgb8 frame's JSON
+#: is 33 MB; a skeleton message of 512 KiB holds about 200 people (each about 10 ms
+#: to decode and 10 ms of safety cycle per 200).
+DEFAULT_PAYLOAD_LIMITS_B: dict[str, int] = {
+    "*": 1 << 20,
+    "foxglove.RawImage": 40 << 20,
+    "foxglove.CompressedImage": 40 << 20,
+    "hricell.Skeletons": 512 << 10,
+}
 
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream)/[^\s]+$")
 
@@ -168,6 +181,10 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         tls: TLS material for ``tls/`` endpoints.
         access_control: zenoh access control (a router's, generated from the cell's
             ``[security]``; see docs/security.md).
+        max_payload_bytes: Per message schema (``"*"`` for the rest), the largest
+            payload a subscriber decodes; these entries replace those of
+            :data:`DEFAULT_PAYLOAD_LIMITS_B`. The transport drops any message over
+            twice the largest limit before it is even reassembled.
     """
 
     mode: Literal["peer", "client", "router"] = "peer"
@@ -178,10 +195,32 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     queue_depth: Annotated[int, msgspec.Meta(ge=1, le=10_000)] = 4
     tls: TlsConfig | None = None
     access_control: AccessControl | None = None
+    max_payload_bytes: dict[str, Annotated[int, msgspec.Meta(ge=1)]] = msgspec.field(
+        default_factory=dict
+    )
 
     def __post_init__(self) -> None:
         for endpoint in (*self.connect, *self.listen):
             validate_endpoint(endpoint)
+        from bus.messages import ALL_MESSAGES
+
+        for schema in self.max_payload_bytes:
+            if schema != "*" and schema not in ALL_MESSAGES:
+                raise ValueError(
+                    f"max_payload_bytes: unknown schema {schema!r}; "
+                    f"expected '*' or one of {', '.join(sorted(ALL_MESSAGES))}"
+                )
+
+    def payload_limit_bytes(self, schema: str) -> int:
+        """The largest payload of ``schema`` a subscriber takes, bytes."""
+        limit = self.max_payload_bytes.get(schema, DEFAULT_PAYLOAD_LIMITS_B.get(schema))
+        if limit is None:
+            limit = self.max_payload_bytes.get("*", DEFAULT_PAYLOAD_LIMITS_B["*"])
+        return limit
+
+    def transport_limit_bytes(self) -> int:
+        """The largest message the transport reassembles: twice the largest limit."""
+        return 2 * max(*DEFAULT_PAYLOAD_LIMITS_B.values(), *self.max_payload_bytes.values())
 
     def zenoh_json5(self) -> dict[str, str]:
         """The zenoh config entries (path -> JSON5 value) this config sets."""
@@ -193,6 +232,9 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             "scouting/gossip/enabled": json.dumps(self.gossip_scouting),
             # Keep the admin space and plugins off: nothing listens but the endpoints.
             "adminspace/enabled": "false",
+            # Bounds the memory a flood of giant messages can take before a subscriber
+            # sees (and refuses) them; zenoh drops a larger message itself.
+            "transport/link/rx/max_message_size": json.dumps(self.transport_limit_bytes()),
             # Transmission queues, in batches per priority (zenoh's default is 2 each,
             # and a message that waits 1 ms for room is dropped). Under load the small
             # real-time and interactive messages (overrides, joint states, skeletons)

@@ -106,15 +106,32 @@ class ZenohBus(BaseBus):
         else:  # replay or a bridge publishing several schemas on one key
             pub.put(payload, encoding=zenoh.Encoding(encoding))
 
+    def _too_large(self, key: str, size: int, schema: str, limit: int) -> bool:
+        """Refuse (and count) a payload over ``limit`` bytes before anything decodes it."""
+        if size <= limit:
+            return False
+        self.rejects.reject(key, f"payload {size} B > {limit} B, the limit for {schema}")
+        return True
+
     def subscribe_raw(self, key_expr: str, callback: RawCallback) -> Subscription:
-        """Deliver every payload on keys matching ``key_expr``."""
+        """Deliver every payload on keys matching ``key_expr`` (up to the size limit of
+        the key's stream, :meth:`BusConfig.payload_limit_bytes`)."""
         if self._closed:
             raise BusError(f"subscribe to {key_expr} after the bus was closed")
+        limits: dict[str, tuple[str, int]] = {}
 
         def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
+            limit = limits.get(key)
+            if limit is None:
+                spec = stream_of(key)
+                schema = spec.msg_type.SCHEMA if spec is not None else "*"
+                limit = limits[key] = (schema, self.config.payload_limit_bytes(schema))
+            if self._too_large(key, len(sample.payload), *limit):
+                return
             callback(
                 RawSample(
-                    key=str(sample.key_expr),
+                    key=key,
                     payload=sample.payload.to_bytes(),
                     encoding=str(sample.encoding),
                     received_ns=time.time_ns(),
@@ -145,16 +162,23 @@ class ZenohBus(BaseBus):
         self, key_expr: str, msg_type: type[M], callback: MessageCallback[M]
     ) -> Subscription:
         """As :meth:`BaseBus.subscribe`, straight from the zenoh callback: a payload that
-        carries the expected encoding skips the encoding's text (the common case)."""
+        carries the expected encoding skips the encoding's text (the common case), and
+        one over the type's size limit (:meth:`BusConfig.payload_limit_bytes`) is
+        refused and counted before it is copied or decoded."""
         if self._closed:
             raise BusError(f"subscribe to {key_expr} after the bus was closed")
         handle = self._typed_handler(msg_type, callback)
         expected = zenoh.Encoding(encoding_for(msg_type))
+        limit = self.config.payload_limit_bytes(msg_type.SCHEMA)
 
         def on_sample(sample: zenoh.Sample) -> None:
+            payload = sample.payload
+            key = str(sample.key_expr)
+            if self._too_large(key, len(payload), msg_type.SCHEMA, limit):
+                return
             enc = sample.encoding
             schema = "" if enc == expected else schema_of_encoding(str(enc))
-            handle(str(sample.key_expr), sample.payload.to_bytes(), schema)
+            handle(key, payload.to_bytes(), schema)
 
         sub = _ZenohSubscription(self.session.declare_subscriber(key_expr, on_sample))
         self._subs.append(sub)
