@@ -33,6 +33,9 @@ class ServiceContext:
         settings: The kind's validated settings.
         heartbeat_period_s: Heartbeat period.
         queue_depth: Inbox depth per key.
+        inbox_max_bytes: Payload bytes (raw samples, images) the inbox holds at most;
+            past it the oldest entries are dropped and counted, so a deep inbox of
+            large frames cannot exhaust memory.
         config_dir: Directory of the cell config (relative paths resolve here).
         logger: The service's logger.
     """
@@ -44,6 +47,7 @@ class ServiceContext:
     settings: Any
     heartbeat_period_s: float = 0.5
     queue_depth: int = 4
+    inbox_max_bytes: int = 256 << 20
     config_dir: Path = Path(".")
     logger: logging.Logger = field(default_factory=lambda: logging.getLogger("hricell"))
 
@@ -155,7 +159,7 @@ class Node:
 
     def run(self, stop: threading.Event) -> None:
         """Deliver inputs, ticks and heartbeats until ``stop`` is set."""
-        inbox = Inbox(self.ctx.queue_depth)
+        inbox = Inbox(self.ctx.queue_depth, max_bytes=self.ctx.inbox_max_bytes)
         subs = [
             self.bus.subscribe(expr, t, lambda k, m: inbox.put(k, m))
             for expr, t in self.inputs().items()

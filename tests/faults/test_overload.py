@@ -46,6 +46,7 @@ from bus import BusConfig, RawSample, ZenohBus
 from bus.codec import Codec, encoding_for
 from bus.messages import Heartbeat, Person, RawImage, SkeletonJoint, Skeletons, SpeedOverride
 from services.launcher import wait_for_endpoint
+from services.runtime import Inbox
 from sim.camera_frames import frame_messages
 from sim.people import standing_pose
 from sim.pinhole import Intrinsics
@@ -294,6 +295,31 @@ def _print_phase(p: Phase) -> None:
     )
 
 
+def test_the_inbox_holds_a_bounded_number_of_bytes_and_counts_what_it_drops() -> None:
+    """Large frames queue up to the byte bound, oldest dropped first (never a key's
+    newest), each drop counted under its key; small messages are untouched."""
+    box = Inbox(depth=100, max_bytes=1000)
+
+    def raw(n: int, tag: int) -> RawSample:
+        return RawSample(key="k", payload=bytes([tag]) * n, encoding="", received_ns=tag)
+
+    for tag in range(5):
+        box.put("cam/a", raw(300, tag))  # 1500 B offered, 900 B kept
+    box.put("small", Skeletons(stamp_ns=1, frame_id="base", people=()))  # 0 B counted
+    box.put("cam/b", raw(600, 9))  # over again: the oldest of cam/a go
+    assert box.bytes <= 1000
+    assert box.dropped() == {"cam/a": 4}
+    got = [box.get(0.0) for _ in range(len(box))]
+    assert [(k, getattr(v, "received_ns", None)) for k, v in got if k != "small"] == [
+        ("cam/a", 4),
+        ("cam/b", 9),
+    ]
+    assert box.bytes == 0
+    # One frame over the bound on its own is still delivered: the newest of its key.
+    box.put("cam/a", raw(5000, 7))
+    assert len(box) == 1 and box.dropped() == {"cam/a": 4}
+
+
 def test_payloads_over_their_type_limit_are_refused_before_decoding_and_counted(
     port: int,
 ) -> None:
@@ -336,6 +362,16 @@ def test_payloads_over_their_type_limit_are_refused_before_decoding_and_counted(
         )
         assert "payload 2001 B > 2000 B" in (sub.rejects.last_reason(sub.key("ar/parts")) or "")
         assert {m.stamp_ns for m in typed} == {1} and {r.payload for r in raw} == {b"{}"}
+        # The override streams go first and are never queued behind anything else.
+        for stream, priority in (
+            ("safety/speed_override", zenoh.Priority.REAL_TIME),
+            ("robot/driver/override", zenoh.Priority.REAL_TIME),
+            ("robot/joint_state", zenoh.Priority.INTERACTIVE_HIGH),
+            (DEPTH, zenoh.Priority.DATA),
+        ):
+            declared, _ = pub._publisher(pub.key(stream), "application/json")
+            assert declared.priority == priority, stream
+            assert declared.congestion_control == zenoh.CongestionControl.DROP, stream
     finally:
         for b in (pub, sub, router):
             b.close()
