@@ -41,9 +41,15 @@ def read_calibration(path: Path, kind: str) -> dict[str, Any]:
         raise CalibrationError(f"{path}: no such calibration file") from None
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"{path}: not JSON ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CalibrationError(f"{path}: cannot read: {exc}") from None
+    if not isinstance(doc, dict):
+        raise CalibrationError(f"{path}: a {type(doc).__name__}, expected a JSON object")
     if doc.get("schema") != SCHEMA:
         raise CalibrationError(f"{path}:schema: {doc.get('schema')!r}, expected {SCHEMA!r}")
     if doc.get("kind") != kind:
         raise CalibrationError(f"{path}:kind: {doc.get('kind')!r}, expected {kind!r}")
-    result: dict[str, Any] = doc["result"]
+    result = doc.get("result")
+    if not isinstance(result, dict):
+        raise CalibrationError(f"{path}:result: {result!r}, expected an object of results")
     return result

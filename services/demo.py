@@ -18,7 +18,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from bus import ZenohBus
+from bus import ConfigError, ZenohBus
 from bus.messages import ArEvent, GestureEvent, HealthSummary, RobotStatus, Skeletons, SpeedOverride
 from kinematics import load_robot_config
 from safety import load_safety_config
@@ -100,7 +100,13 @@ def run_demo(
     for old in ("recording.mcap", "ar_session.json", "report.json", "report.html"):
         (out_dir / old).unlink(missing_ok=True)
     cell_path = demo_config(config, out_dir, viewer)
-    cell = load_cell_config(cell_path)
+    try:
+        cell = load_cell_config(cell_path)
+    except ConfigError as exc:
+        if exc.file != str(cell_path):
+            raise
+        # The written file keeps the fields of the one the person wrote: name theirs.
+        raise ConfigError(str(config), exc.field, exc.problem) from None
     raw = tomllib.loads(cell_path.read_text())["services"]
     console = Console()
     launcher = Launcher(cell, list(cell.hosts), logger, log_dir=out_dir / "logs")
