@@ -185,12 +185,15 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     logger = setup_logging("launcher", args.host)
     cell = load_cell_config(args.config)
     hosts = list(cell.hosts) if args.host == "all" else [cell.host(args.host)]
+    names = [n for h in hosts for n in h.services]
+    from services.preflight import preflight
+
+    preflight(cell, Path(args.config).parent, names)  # broken files: nothing starts
     if not args.no_warm_up:
         from services.warm_up import warm_up
 
         # Compiled once here, not by every service at once as they start (they
         # would miss their deadlines on a fresh machine for half a minute).
-        names = [n for h in hosts for n in h.services]
         seconds = warm_up(cell, Path(args.config).parent, names)
         logger.info(f"compiled kernels ready in {seconds:.1f} s")
     stop = threading.Event()

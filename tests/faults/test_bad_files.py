@@ -145,6 +145,25 @@ def test_launch_refuses_a_broken_file_and_starts_nothing(
     assert _children_of(tmp_path) == []
 
 
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("edited", ["safety.toml", "robots/arm.toml"])
+def test_launch_without_warm_up_still_checks_referenced_files_first(
+    tmp_path: Path, edited: str
+) -> None:
+    # The warm-up happened to load the referenced files; the preflight does it anyway.
+    files = _write_cell(tmp_path)
+    files[edited].write_text(files[edited].read_text() + "\n[[[broken\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "services.cli", "launch", "--config", str(files["cell.toml"]),
+         "--host", "a", "--duration", "20", "--no-warm-up"],
+        cwd=REPO_ROOT, capture_output=True, text=True, timeout=100,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr[-2000:]
+    _one_line(r.stderr, "launch", tmp_path / edited, "")
+    assert "referred to by services." in r.stderr
+    assert _children_of(tmp_path) == []
+
+
 #: (case, edit of configs/demo.toml, field named in the error)
 DEMO_CASES: list[tuple[str, Callable[[str], str], str]] = [
     ("syntax error", _sub(r"^\[cell\]", "[cell"), ""),
