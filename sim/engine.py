@@ -107,10 +107,22 @@ class CellSim:
         settings: The cell's description.
         config_dir: Folder relative paths (robot file, recordings) resolve against.
         start_ns: Simulation start time (the controller's clock), ns.
+        render_frames: False steps the robot and the world at the same instants (joint
+            states and every camera's frame times) but renders and publishes no camera
+            frame and no ``sim/truth/*`` of frames: the diagnosis re-simulates a
+            recording this way and renders only the frames it compares
+            (:meth:`moving_solids`).
     """
 
-    def __init__(self, settings: SimSettings, config_dir: Path, start_ns: int = 0) -> None:
+    def __init__(
+        self,
+        settings: SimSettings,
+        config_dir: Path,
+        start_ns: int = 0,
+        render_frames: bool = True,
+    ) -> None:
         self.settings = settings
+        self.render_frames = render_frames
         self.rng = np.random.default_rng(settings.seed)
         self.arm = ArmModel.from_config(load_robot_config(config_dir / settings.robot))
         self.ik = ClosedFormIK(self.arm.config)
@@ -177,7 +189,7 @@ class CellSim:
 
     # --- setup -----------------------------------------------------------------------
     def _make_camera(self, spec: CameraSpec, start_ns: int) -> _Camera:
-        base_T_depth = spec.base_T_depth()
+        base_T_depth = spec.rendered_base_T_depth()
         depth_T_base = invert_transform(base_T_depth)
         rgb_T_base = spec.rgb_from_depth().matrix() @ depth_T_base
         d, c = spec.depth, spec.rgb
@@ -193,9 +205,11 @@ class CellSim:
             rgb_rc=rgb_rc,
             depth_T_base=depth_T_base,
             rgb_T_base=rgb_T_base,
-            static_depth=depth_rc.render(self.static, depth_T_base),
+            static_depth=depth_rc.render(self.static, depth_T_base)
+            if self.render_frames
+            else depth_rc.empty(),
             static_rgb=rgb_rc.render(self.static, rgb_T_base)
-            if spec.render_rgb
+            if spec.render_rgb and self.render_frames
             else rgb_rc.empty(),
             scratch_depth=depth_rc.empty(),
             scratch_rgb=rgb_rc.empty(),
@@ -384,6 +398,12 @@ class CellSim:
             )
         return np.stack(rows), skeletons
 
+    def moving_solids(self) -> tuple[Array, dict[int, tuple[Array, Array]]]:
+        """The solids that move (the arm, its markers or plate, the parts, the people)
+        as the world is at :attr:`now_ns`, and each person's skeleton (track id ->
+        joint names, positions); :attr:`static` holds the rest of the room."""
+        return self._dynamic_solids((self.now_ns - self.start_ns) / 1e9)
+
     def marker_positions(self, base_T_tool: Array) -> Array:
         """The three markers' true positions in the base frame, (3, 3)."""
         m = self.arm.config.markers
@@ -401,6 +421,8 @@ class CellSim:
             centre = apply_transform(invert_transform(cam.depth_T_base), np.array([0, 0, 0.3]))
             hand = sphere_solid(OCCLUDER_ID, 4, centre, 0.2)
             solids = np.vstack([solids, hand[None, :]])
+        if not self.render_frames:
+            return  # the world has moved to t_ns; nothing is rendered or published
         t0 = time.perf_counter()
         buf = cam.depth_rc.render(
             solids, cam.depth_T_base, onto=cam.static_depth.copy_into(cam.scratch_depth)

@@ -151,6 +151,10 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
         occluded_s: Intervals ``(start_s, end_s)`` of cell time during which a hand
             covers the lens (0.3 m in front: too near for depth, so no data, and the
             RGB image sees only the hand).
+        extrinsic_offset: A pose error the cell does not know about: the depth camera
+            really sits at ``base_T_depth() @ extrinsic_offset`` (``depth_T_true``).
+            The simulator renders from there; everything that reads the calibration
+            keeps ``base_T_depth()``. None = no error.
     """
 
     name: str
@@ -166,6 +170,7 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
     render_rgb: bool = True
     rgb_every: Annotated[int, msgspec.Meta(ge=1)] = 1
     occluded_s: tuple[tuple[float, float], ...] = ()
+    extrinsic_offset: Placement | None = None
 
     def occluded_at(self, t_s: float) -> bool:
         """Whether the lens is covered at cell time ``t_s``."""
@@ -186,6 +191,15 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
         t = np.eye(4)
         t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, f, eye
         return t
+
+    def rendered_base_T_depth(self) -> Array:
+        """Where the simulator renders the depth camera from: ``base_T_depth()`` with
+        the :attr:`extrinsic_offset` applied."""
+        pose = self.base_T_depth()
+        if self.extrinsic_offset is None:
+            return pose
+        out: Array = pose @ self.extrinsic_offset.matrix()
+        return out
 
     def depth_effects(self) -> DepthEffects:
         """The effects as an object."""

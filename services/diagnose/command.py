@@ -27,10 +27,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     """Add ``diagnose`` and ``diagnose-bench`` to the CLI."""
     p = sub.add_parser(
         "diagnose",
-        help="sim-vs-real diagnosis of joint tables: locate the mismatch, name the effect "
-        "left out, fit it, score it on held-out data",
+        help="sim-vs-real diagnosis of a recording (MCAP) or of joint tables: locate the "
+        "mismatch, name the effect left out, fit it, score it on held-out data",
     )
-    p.add_argument("--expected", type=Path, help="expected (simulated/commanded) table, CSV")
+    p.add_argument(
+        "recording",
+        type=Path,
+        nargs="?",
+        help="an MCAP recording (docs/recording-format.md); needs --config (or --expected)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        help="the cell config the recording came from (its [services.sim] is re-simulated)",
+    )
+    p.add_argument(
+        "--max-frames",
+        type=int,
+        default=16,
+        help="depth frames per camera the MCAP mode compares (evenly spread)",
+    )
+    p.add_argument(
+        "--expected",
+        type=Path,
+        help="expected table (CSV), or with a recording: the expected recording (MCAP)",
+    )
     p.add_argument("--measured", type=Path, help="measured table, CSV")
     p.add_argument(
         "--franka-log",
@@ -57,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     from sim.diagnose.report import write_report
     from sim.diagnose.table import TableError, read_table, write_table
 
+    if args.recording is not None:
+        return _run_mcap(args)
     try:
         if args.franka_log is not None:
             from sim.diagnose.franka import franka_tables
@@ -114,6 +137,43 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.write_effects is not None:
         write_effects(diag, args.write_effects, source=str(measured.path))
+        print(f"wrote {args.write_effects}")
+    return 0 if diag.report["verdict"] == "match" else 1
+
+
+def _run_mcap(args: argparse.Namespace) -> int:
+    """``hricell diagnose RECORDING.mcap --config CELL.toml [--expected OTHER.mcap]``."""
+    from sim.diagnose.effects_file import write_mcap_effects
+    from sim.diagnose.mcap_mode import diagnose_recording
+    from sim.diagnose.mcap_report import write_mcap_report
+    from sim.diagnose.resim import load_sim_settings
+
+    settings = config_dir = None
+    try:
+        if args.config is not None:
+            settings, config_dir = load_sim_settings(args.config)
+        elif args.expected is None:
+            print(
+                "hricell diagnose: a recording needs --config CELL.toml (or --expected OTHER.mcap)",
+                file=sys.stderr,
+            )
+            return 2
+        diag = diagnose_recording(
+            args.recording, settings, config_dir, args.expected, args.max_frames
+        )
+    except (HricellError, OSError, ValueError) as exc:
+        print(f"hricell diagnose: {exc}", file=sys.stderr)
+        return 2
+    for w in diag.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    for line in write_mcap_report(diag, args.out):
+        print(line)
+    print(
+        f"({diag.seconds:.2f} s for {diag.minutes * 60:.1f} s of recording, "
+        f"{diag.seconds / max(diag.minutes, 1e-9):.2f} s per minute; report in {args.out})"
+    )
+    if args.write_effects is not None:
+        write_mcap_effects(diag, args.write_effects, source=str(args.recording))
         print(f"wrote {args.write_effects}")
     return 0 if diag.report["verdict"] == "match" else 1
 

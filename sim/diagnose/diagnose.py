@@ -92,8 +92,12 @@ def diagnose_arrays(
     channels: list[str],
     gravity_fn: Callable[[Array], Array] | None = None,
     warnings: list[str] | None = None,
+    min_sigma: float = 0.0,
 ) -> Diagnosis:
-    """The diagnosis of arrays (samples x channels) on their own time bases."""
+    """The diagnosis of arrays (samples x channels) on their own time bases.
+
+    ``min_sigma`` is the least noise floor a channel is given (a simulator's encoders
+    have none; their resolution is the floor a real one would have)."""
     warnings = list(warnings or [])
     inside = (t_meas >= t_exp[0]) & (t_meas <= t_exp[-1])
     if inside.sum() < 50:
@@ -106,7 +110,7 @@ def diagnose_arrays(
         warnings.append("gravity_sag not assessable: no --robot given (needs the arm model)")
     every = np.arange(len(t))
     r0 = m - predict(ctx, [], every)
-    sigma = noise_floor(r0)
+    sigma = np.maximum(noise_floor(r0), min_sigma)
     train, held = _split(t)
     n_fit = max(500, FIT_RESIDUALS // m.shape[1])
     if len(train) > n_fit:  # fitting cost: evenly spread training samples suffice

@@ -18,7 +18,14 @@ from sim.controller import RobotEffects
 from sim.diagnose.diagnose import Diagnosis
 from sim.diagnose.generate import StreamTiming
 
-__all__ = ["effects_toml", "load_effects", "write_effects"]
+__all__ = [
+    "apply_effects",
+    "camera_effects_toml",
+    "effects_toml",
+    "load_effects",
+    "write_effects",
+    "write_mcap_effects",
+]
 
 
 def effects_toml(diag: Diagnosis, source: str = "") -> str:
@@ -75,3 +82,149 @@ def load_effects(path: Path) -> tuple[RobotEffects, StreamTiming]:
     effects = msgspec.convert(doc.get("robot_effects", {}), RobotEffects)
     timing = StreamTiming(**doc.get("stream_timing", {}))
     return effects, timing
+
+
+def camera_effects_toml(diag: object) -> list[str]:
+    """``[cameras.<name>]`` sections of the fitted camera effects of an MCAP diagnosis
+    (absolute values: the configured ones where nothing was fitted)."""
+    import numpy as np
+
+    from sim.diagnose.camera_model import PARAMS
+    from sim.diagnose.mcap_mode import McapDiagnosis
+
+    assert isinstance(diag, McapDiagnosis)
+    lines: list[str] = []
+    for cam, cd in diag.cameras.items():
+        fitted = cd.final.effects
+        if not fitted:
+            continue
+        x = dict(zip(PARAMS, (float(v) for v in cd.final.x), strict=True))
+        spec = cd.data.view.spec
+        lines += ["", f"[cameras.{cam}]", f"# {', '.join(fitted)}"]
+        if "depth_scale_bias" in fitted:
+            lines.append(f"scale = {x['scale']:.9g}")
+        if "depth_offset" in fitted:
+            lines.append(f"offset_m = {x['offset_m']:.9g}")
+        if "depth_noise_quadratic" in fitted:
+            lines += ["noise = true", f"noise_coeff_per_m = {x['noise_coeff_per_m']:.9g}"]
+        if "depth_dropout" in fitted:
+            if x["range_max_m"] < 1e3 or x["range_min_m"] > 0:
+                lines += [
+                    "range_limits = true",
+                    f"range_min_m = {x['range_min_m']:.9g}",
+                    f"range_max_m = {min(x['range_max_m'], 1e3):.9g}",
+                ]
+            if x["max_incidence_deg"] < 90.0:
+                lines += [
+                    "grazing_dropout = true",
+                    f"max_incidence_deg = {x['max_incidence_deg']:.9g}",
+                ]
+        if "lens_distortion" in fitted:
+            d = (x["k1"], x["k2"], *spec.depth.dist[2:])
+            lines.append("dist = [" + ", ".join(f"{v:.9g}" for v in d) + "]")
+        if "extrinsic_offset" in fitted:
+            import pinocchio as pin
+
+            from sim.diagnose.camera_model import rpy_matrix
+
+            delta = np.eye(4)
+            delta[:3, :3] = rpy_matrix(x["rx_rad"], x["ry_rad"], x["rz_rad"])
+            delta[:3, 3] = [x["tx_m"], x["ty_m"], x["tz_m"]]
+            e0 = spec.extrinsic_offset
+            full = (np.asarray(e0.matrix()) if e0 is not None else np.eye(4)) @ delta
+            rpy = pin.rpy.matrixToRpy(full[:3, :3])
+            lines.append(
+                "extrinsic_offset = {xyz_m = ["
+                + ", ".join(f"{v:.9g}" for v in full[:3, 3])
+                + "], rpy_rad = ["
+                + ", ".join(f"{float(v):.9g}" for v in rpy)
+                + "]}"
+            )
+    return lines
+
+
+def _robot_lines(diag: object) -> list[str]:
+    """``[robot_effects]`` of an MCAP diagnosis: the configured value plus the fitted
+    one (the joint fits are on top of the configured simulator), only the fields fitted."""
+    from sim.diagnose.mcap_mode import McapDiagnosis
+
+    assert isinstance(diag, McapDiagnosis) and diag.settings is not None
+    conf = diag.settings.robot_effects
+    fx: dict[str, object] = {}
+    for key in ("robot/joint_state", "sim/truth/joint_state"):
+        d = diag.joints.get(key)
+        if d is not None:
+            for a in d.final.effects:
+                fx.setdefault(a.name, a.x)
+    lines = ["[robot_effects]"]
+    if "servo_lag" in fx:
+        lines.append(f"servo_lag_s = {conf.servo_lag_s + float(fx['servo_lag'][0]):.9g}")  # type: ignore[index]
+    if "backlash" in fx:
+        lines.append(f"backlash_rad = {conf.backlash_rad + float(fx['backlash'][0]):.9g}")  # type: ignore[index]
+    if "gravity_sag" in fx:
+        c = conf.gravity_compliance_rad_per_nm + float(fx["gravity_sag"][0])  # type: ignore[index]
+        lines.append(f"gravity_compliance_rad_per_nm = {c:.9g}")
+    if "joint_offset" in fx:
+        v = list(fx["joint_offset"])  # type: ignore[call-overload]
+        base = list(conf.joint_offset_rad) or [0.0] * len(v)
+        lines.append(
+            "joint_offset_rad = ["
+            + ", ".join(f"{b + float(x):.9g}" for b, x in zip(base, v, strict=False))
+            + "]"
+        )
+    timing = [n for n in ("latency", "clock_drift") if n in fx]
+    if timing:
+        lines.append(
+            f"# also found on the joint stream (not simulator effects): {', '.join(timing)}"
+        )
+    return lines if len(lines) > 1 else []
+
+
+def write_mcap_effects(diag: object, path: Path, source: str = "") -> None:
+    """The effects fitted in an MCAP diagnosis as a snippet :func:`apply_effects`
+    loads onto the cell's ``[services.sim]``: ``[robot_effects]`` (fields fitted on
+    the joint streams) and ``[cameras.<name>]`` (the fields of
+    ``sim.depth_effects.DepthEffects``, the depth intrinsics' ``dist`` and the
+    camera's ``extrinsic_offset``)."""
+    text = [
+        f"# Fitted by hricell diagnose{f' from {source}' if source else ''}.",
+        "# Absolute values (the configured ones plus what was fitted); load onto the cell's",
+        "# [services.sim] with sim.diagnose.effects_file.apply_effects.",
+    ]
+    text += _robot_lines(diag)
+    text += camera_effects_toml(diag)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(text) + "\n")
+
+
+def apply_effects(settings: object, path: Path) -> object:
+    """``settings`` (a :class:`sim.scene.SimSettings`) with the effects of the snippet
+    at ``path`` switched on: ``[robot_effects]`` replaces the robot's effects and
+    ``[cameras.<name>]`` sets that camera's depth effects, lens and pose error."""
+    from kinematics.robot_config import Placement
+    from sim.depth_effects import DepthEffects
+    from sim.scene import SimSettings
+
+    assert isinstance(settings, SimSettings)
+    with path.open("rb") as f:
+        doc = tomllib.load(f)
+    out = settings
+    if doc.get("robot_effects"):
+        merged = msgspec.to_builtins(out.robot_effects) | doc["robot_effects"]
+        out = msgspec.structs.replace(out, robot_effects=msgspec.convert(merged, RobotEffects))
+    cams = []
+    for c in out.cameras:
+        sec = dict(doc.get("cameras", {}).get(c.name, {}))
+        if not sec:
+            cams.append(c)
+            continue
+        dist = sec.pop("dist", None)
+        extr = sec.pop("extrinsic_offset", None)
+        eff = msgspec.to_builtins(c.depth_effects()) | sec
+        c = msgspec.structs.replace(c, effects=msgspec.convert(eff, DepthEffects))
+        if dist is not None:
+            c = msgspec.structs.replace(c, depth=msgspec.structs.replace(c.depth, dist=tuple(dist)))
+        if extr is not None:
+            c = msgspec.structs.replace(c, extrinsic_offset=msgspec.convert(extr, Placement))
+        cams.append(c)
+    return msgspec.structs.replace(out, cameras=tuple(cams))
