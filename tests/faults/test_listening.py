@@ -146,7 +146,7 @@ def _run_cell(root: Path, scheme: str, secured: bool, bus_for_test: str) -> Iter
         make_cell_certs(cell, cell.certs_dir(), dt.datetime.now(dt.UTC))
     launcher = hricell(
         "launch", "--config", str(cfg), "--host", "cellpc", "--log-dir", str(root / "logs"),
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        "--no-warm-up", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     bus: ZenohBus | None = None
     try:

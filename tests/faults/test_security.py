@@ -109,6 +109,7 @@ def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecuredCell]:
         "cellpc",
         "--log-dir",
         str(log_dir),
+        "--no-warm-up",  # nothing here needs numba kernels before it starts
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
