@@ -32,10 +32,16 @@ CAMERA_KINDS = ("camera", "sim", "replay")
 
 #: Streams (``bus.keys`` patterns) only instances of these kinds may publish. The
 #: actuation path: the supervisor's override, the event handler's validated robot
-#: commands, the software robot's driver stream to the controller; and the camera
-#: streams, which every estimate of where people are starts from.
+#: commands, the software robot's driver stream to the controller; the supervisor's
+#: own inputs (a member that could publish "nobody here" or a still robot would get
+#: more speed); and the camera streams, which every estimate of where people are
+#: starts from. A replay stands in for any recorded producer.
 PROTECTED: dict[str, tuple[str, ...]] = {
     "safety/speed_override": ("safety_supervisor",),
+    "human/skeletons": ("skeleton", "skeleton_player", "replay"),
+    "sim/truth/skeletons": ("sim", "replay"),
+    "robot/joint_state": ("sim", "robot", "replay"),
+    "tracking/arm": ("arm_tracker", "replay"),
     "robot/command": ("event_handler",),
     "robot/driver/command": ("robot",),
     "robot/driver/override": ("robot",),
