@@ -254,6 +254,15 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                 }
             ),
         }
+        if self.mode == "router":
+            # Routers link hosts. A link that drops (a partition longer than the lease, a
+            # reset) is retried for ever, at least every second, so a healed partition
+            # is routed again within about a second rather than zenoh's default 4 s.
+            entries["connect/timeout_ms"] = "-1"
+            entries["connect/exit_on_failure"] = "false"
+            entries["connect/retry"] = json.dumps(
+                {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+            )
         if self.tls is not None:
             tls = {
                 "root_ca_certificate": self.tls.root_ca_certificate,

@@ -59,7 +59,9 @@ class TcpLink:
     """A TCP proxy between two routers that can be cut and restored.
 
     A cut closes every proxied connection and refuses new ones (they are accepted
-    and closed at once) until :meth:`restore`.
+    and closed at once) until :meth:`restore`; a silent cut closes nothing but stops
+    forwarding (the bytes wait, as behind a pulled cable, until the restore or until
+    zenoh's lease gives up on the link).
 
     Args:
         upstream_port: The port on 127.0.0.1 connections are forwarded to.
@@ -72,6 +74,8 @@ class TcpLink:
         self._lock = threading.Lock()
         self._open: list[socket.socket] = []
         self._cut = False
+        self._flowing = threading.Event()
+        self._flowing.set()
         self.connections = 0
         threading.Thread(target=self._accept, daemon=True).start()
 
@@ -99,6 +103,7 @@ class TcpLink:
     def _pump(self, src: socket.socket, dst: socket.socket) -> None:
         try:
             while data := src.recv(65536):
+                self._flowing.wait()
                 dst.sendall(data)
         except OSError:
             pass
@@ -111,8 +116,11 @@ class TcpLink:
                 s.shutdown(socket.SHUT_RDWR)
             s.close()
 
-    def cut(self) -> None:
-        """Close every connection and refuse new ones."""
+    def cut(self, silent: bool = False) -> None:
+        """Close every connection and refuse new ones (``silent``: just stop forwarding)."""
+        if silent:
+            self._flowing.clear()
+            return
         self._cut = True
         with self._lock:
             socks, self._open = self._open, []
@@ -121,8 +129,10 @@ class TcpLink:
     def restore(self) -> None:
         """Accept and forward connections again."""
         self._cut = False
+        self._flowing.set()
 
     def close(self) -> None:
+        self.restore()
         self.cut()
         self._server.close()
 
@@ -192,6 +202,7 @@ def _cell(
     perception_local: str,
     perception_connect: str,
 ) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
     copy_robot(folder)
     (folder / "safety.toml").write_text((REPO_ROOT / "configs/safety.toml").read_text())
 
@@ -294,6 +305,7 @@ class Figures:
     bound_s: float  # override_deadline_s + one cycle
     standstill_s: float  # last supervisor override received -> status speed_scale 0
     supervisor_stop_s: float  # last joint state the supervisor had -> its stop (stamps)
+    relinked_s: float  # link restored -> first override decided since, on the robot host
     fresh_override_s: float  # link restored -> first fresh supervisor go on the robot host
     resumed_s: float  # link restored -> robot status speed_scale > 0.9 again
 
@@ -328,7 +340,7 @@ def _moving(seen: Seen) -> bool:
         )
 
 
-def _send_moves(bus: ZenohBus, seen: Seen) -> None:
+def _send_moves(bus: ZenohBus, seen: Seen, moves: int) -> None:
     """Queue a long back-and-forth on the software robot (resent until accepted: it may
     still be joining its router)."""
     key = bus.key("robot/command")
@@ -357,7 +369,7 @@ def _send_moves(bus: ZenohBus, seen: Seen) -> None:
         return accepted("m0")
 
     wait_until(first, 30, "the software robot to accept a move")
-    for i in range(1, 12):
+    for i in range(1, moves):
         send(i)
 
 
@@ -407,7 +419,9 @@ def _figures(seen: Seen, t_cut: float, t_restore: float, recording: Path) -> Fig
     standstill_s = t_still - last_received
     held_still = [m.speed_scale for t, m in status if t_still <= t < t_restore]
     assert max(held_still) == 0.0, f"the robot moved while cut: {max(held_still)}"
-    # Recovery on the robot host: a fresh go from the supervisor, then full speed again.
+    # Recovery on the robot host: the supervisor's decisions again, then a go on fresh
+    # inputs (after its resume hold), then full speed.
+    relinked = next(t for t, m in safety if t > t_restore and _decided_after(m, t_restore))
     fresh = next(
         t for t, m in safety if t > t_restore and not m.stop and _decided_after(m, t_restore)
     )
@@ -436,6 +450,7 @@ def _figures(seen: Seen, t_cut: float, t_restore: float, recording: Path) -> Fig
         bound_s=ROBOT.override_deadline_s + 1.0 / ROBOT.rate_hz,
         standstill_s=standstill_s,
         supervisor_stop_s=supervisor_stop_s,
+        relinked_s=relinked - t_restore,
         fresh_override_s=fresh - t_restore,
         resumed_s=t_resumed - t_restore,
     )
@@ -456,24 +471,36 @@ def _report(name: str, f: Figures, cut_s: float) -> None:
         " override received (includes reaction time and braking)"
         f"\n  supervisor stop          {f.supervisor_stop_s * 1e3:7.1f} ms after its last joint"
         " state's stamp (its freshness limit + one cycle)"
-        f"\n  fresh override back      {f.fresh_override_s * 1e3:7.1f} ms after the link returned"
+        f"\n  link back                {f.relinked_s * 1e3:7.1f} ms after the link returned (the"
+        " first supervisor decision since, on the robot host)"
+        f"\n  fresh go back            {f.fresh_override_s * 1e3:7.1f} ms after the link returned"
+        " (includes the supervisor's 0.5 s resume hold)"
         f"\n  robot at full speed      {f.resumed_s * 1e3:7.1f} ms after the link returned"
         " (includes the supervisor's resume hold and ramp)"
     )
 
 
+@dataclass(frozen=True)
+class Cut:
+    """One partition: how to cut, for how long, and its name in the report."""
+
+    name: str
+    cut: Callable[[], None]
+    restore: Callable[[], None]
+    seconds: float
+
+
 def _scenario(
     tmp_path: Path,
-    cfg: Path,
     robot_local: str,
     launch: Callable[[], list[subprocess.Popen[bytes]]],
-    cut: Callable[[], None],
-    restore: Callable[[], None],
-    cut_s: float,
-    name: str,
+    cuts: list[Cut],
     client_bus: Callable[..., ZenohBus],
-) -> Figures:
+) -> list[Figures]:
+    """Launch both hosts, partition them as ``cuts`` says (one after the other, the
+    robot back at full speed before each), and check and report every partition."""
     launchers = launch()
+    windows = []
     try:
         assert wait_for_endpoint(robot_local, timeout_s=30), (
             "the robot host's router never listened"
@@ -484,27 +511,31 @@ def _scenario(
         wait_until(
             lambda: {"sim", "robot", "safety", "rec"} <= set(seen.pids), 60, "every service up"
         )
-        _send_moves(bus, seen)
-        t_cut, t_restore = _partition(seen, cut, restore, cut_s)
-        wait_until(
-            lambda: _moving(seen) and seen.status[-1][0] > t_restore, 60, "the robot resumed"
-        )
+        _send_moves(bus, seen, moves=12 * len(cuts))
+        for c in cuts:
+            t_cut, t_restore = _partition(seen, c.cut, c.restore, c.seconds)
+            windows.append((t_cut, t_restore))
+            wait_until(
+                lambda t=t_restore: _moving(seen) and seen.status[-1][0] > t,  # type: ignore[misc]
+                60,
+                f"the robot resumed after the partition {c.name}",
+            )
         time.sleep(0.5)  # the recorder flushes at least every 0.5 s
     finally:
         _stop(launchers)
-    figures = _figures(seen, t_cut, t_restore, tmp_path / "perception.mcap")
-    _report(name, figures, cut_s)
-    assert figures.stop_latency_s <= figures.bound_s, (
-        f"the robot stopped {figures.stop_latency_s * 1e3:.1f} ms after its last override, "
-        f"beyond its deadline + one cycle ({figures.bound_s * 1e3:.0f} ms)"
-    )
-    return figures
+    out = []
+    for c, (t_cut, t_restore) in zip(cuts, windows, strict=True):
+        f = _figures(seen, t_cut, t_restore, tmp_path / "perception.mcap")
+        _report(c.name, f, c.seconds)
+        assert f.stop_latency_s <= f.bound_s, (
+            f"{c.name}: the robot stopped {f.stop_latency_s * 1e3:.1f} ms after its last "
+            f"override, beyond its deadline + one cycle ({f.bound_s * 1e3:.0f} ms)"
+        )
+        out.append(f)
+    return out
 
 
-@pytest.mark.timeout(150)
-def test_a_cut_tcp_link_between_the_routers_stops_the_robot_and_both_sides_recover(
-    tmp_path: Path, client_bus: Callable[..., ZenohBus]
-) -> None:
+def _proxy_cell(tmp_path: Path) -> tuple[Path, str, TcpLink]:
     pr, pp = free_port(), free_port()
     robot_ep, perception_ep = f"tcp/127.0.0.1:{pr}", f"tcp/127.0.0.1:{pp}"
     link = TcpLink(pr)
@@ -516,15 +547,40 @@ def test_a_cut_tcp_link_between_the_routers_stops_the_robot_and_both_sides_recov
         perception_local=perception_ep,
         perception_connect=f"tcp/127.0.0.1:{link.port}",
     )
-    logs = tmp_path / "logs"
+    return cfg, robot_ep, link
 
-    def launch() -> list[subprocess.Popen[bytes]]:
-        return [_launch(cfg, "robot", logs), _launch(cfg, "perception", logs)]
 
+def _veth_cell(tmp_path: Path, link: VethLink) -> tuple[Path, str]:
+    pr, px = free_port(), free_port()
+    robot_local = f"tcp/127.0.0.1:{pr}"
+    robot_link = f"tcp/{link.robot_ip}:{px}"
+    perception_local = "tcp/127.0.0.1:7447"  # the namespace's own loopback
+    cfg = _cell(
+        tmp_path,
+        robot_listen=[robot_local, robot_link],
+        robot_local=robot_local,
+        perception_listen=[perception_local],
+        perception_local=perception_local,
+        perception_connect=robot_link,
+    )
+    return cfg, robot_local
+
+
+def _launcher(
+    cfg: Path, logs: Path, ns: str | None = None
+) -> Callable[[], list[subprocess.Popen[bytes]]]:
+    inside = ("ip", "netns", "exec", ns) if ns else ()
+    return lambda: [_launch(cfg, "robot", logs), _launch(cfg, "perception", logs, inside)]
+
+
+@pytest.mark.timeout(150)
+def test_a_cut_tcp_link_between_the_routers_stops_the_robot_and_both_sides_recover(
+    tmp_path: Path, client_bus: Callable[..., ZenohBus]
+) -> None:
+    cfg, robot_ep, link = _proxy_cell(tmp_path)
     try:
-        _scenario(
-            tmp_path, cfg, robot_ep, launch, link.cut, link.restore, 3.0, "TCP proxy", client_bus
-        )
+        cuts = [Cut("TCP proxy, connections closed", link.cut, link.restore, 3.0)]
+        _scenario(tmp_path, robot_ep, _launcher(cfg, tmp_path / "logs"), cuts, client_bus)
         assert link.connections >= 2, "the routers never linked again through the proxy"
     finally:
         link.close()
@@ -535,24 +591,59 @@ def test_a_downed_veth_link_between_network_namespaces_stops_the_robot_and_both_
     tmp_path: Path, client_bus: Callable[..., ZenohBus]
 ) -> None:
     with veth_link() as link:
-        pr, px = free_port(), free_port()
-        robot_local = f"tcp/127.0.0.1:{pr}"
-        robot_link = f"tcp/{link.robot_ip}:{px}"
-        perception_local = "tcp/127.0.0.1:7447"  # the namespace's own loopback
-        cfg = _cell(
-            tmp_path,
-            robot_listen=[robot_local, robot_link],
-            robot_local=robot_local,
-            perception_listen=[perception_local],
-            perception_local=perception_local,
-            perception_connect=robot_link,
-        )
-        logs = tmp_path / "logs"
-        inside = ("ip", "netns", "exec", link.ns)
-
-        def launch() -> list[subprocess.Popen[bytes]]:
-            return [_launch(cfg, "robot", logs), _launch(cfg, "perception", logs, inside)]
-
+        cfg, robot_local = _veth_cell(tmp_path, link)
+        cuts = [Cut("veth down", link.cut, link.restore, 3.0)]
         _scenario(
-            tmp_path, cfg, robot_local, launch, link.cut, link.restore, 3.0, "veth down", client_bus
+            tmp_path, robot_local, _launcher(cfg, tmp_path / "logs", link.ns), cuts, client_bus
+        )
+
+
+@pytest.mark.soak
+@pytest.mark.timeout(900)
+def test_repeated_partitions_short_and_longer_than_the_zenoh_lease_soak(
+    tmp_path: Path, client_bus: Callable[..., ZenohBus]
+) -> None:
+    """Partitions of 1 to 25 s, shorter and longer than zenoh's 10 s lease (past it the
+    routers drop the link and must reconnect): closed connections and silent cuts
+    through the proxy, and a downed veth link where root allows."""
+    lengths = (1.0, 4.0, 12.0, 2.0, 25.0)
+    figures: list[tuple[str, Figures, float]] = []
+    cfg, robot_ep, proxy = _proxy_cell(tmp_path / "proxy")
+    try:
+        cuts = [
+            Cut(
+                f"proxy {'silent' if i % 2 else 'closed'}",
+                lambda i=i: proxy.cut(silent=bool(i % 2)),
+                proxy.restore,
+                s,
+            )
+            for i, s in enumerate(lengths)
+        ]
+        got = _scenario(
+            tmp_path / "proxy", robot_ep, _launcher(cfg, tmp_path / "proxy/logs"), cuts, client_bus
+        )
+        figures += [(c.name, f, c.seconds) for c, f in zip(cuts, got, strict=True)]
+    finally:
+        proxy.close()
+    if os.geteuid() == 0 and shutil.which("ip"):
+        with veth_link() as link:
+            cfg, robot_local = _veth_cell(tmp_path / "veth", link)
+            cuts = [Cut("veth down", link.cut, link.restore, s) for s in lengths]
+            got = _scenario(
+                tmp_path / "veth",
+                robot_local,
+                _launcher(cfg, tmp_path / "veth/logs", link.ns),
+                cuts,
+                client_bus,
+            )
+            figures += [(c.name, f, c.seconds) for c, f in zip(cuts, got, strict=True)]
+    print(
+        "\npartitions:"
+        f"\n  {'how':<15} {'cut s':>5} {'stop ms':>8} {'bound ms':>8} {'standstill ms':>13}"
+        f" {'link back ms':>12} {'full speed ms':>13}"
+    )
+    for name, f, cut_s in figures:
+        print(
+            f"  {name:<15} {cut_s:5.1f} {f.stop_latency_s * 1e3:8.1f} {f.bound_s * 1e3:8.0f}"
+            f" {f.standstill_s * 1e3:13.1f} {f.relinked_s * 1e3:12.1f} {f.resumed_s * 1e3:13.1f}"
         )
