@@ -16,8 +16,10 @@ resident sets over the run (``--long``: 10 minutes at 2 cameras and 2 people).
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,7 +35,7 @@ from services.bench.pipeline_cell import (
     write_cell_config,
 )
 from services.bench.pipeline_frames import CAMERAS, FPS, FrameSet, render_frames
-from services.bench.pipeline_memory import MemoryWatch
+from services.bench.pipeline_memory import MemoryWatch, cpu_s
 from services.bench.pipeline_probe import PointResult, Probe
 from services.bench.pipeline_report import report_long, report_pipeline
 
@@ -134,9 +136,11 @@ def _cell_points(
                         if main and opts.profile_dir is not None:
                             spies = profile_services(pids, plan.warm_s + seconds, opts.profile_dir)
                         _say(f"{people} people, {n} camera(s): {seconds:.0f} s")
-                        out.results[(people, n)] = probe.play(
-                            sets[people], played, plan.warm_s, seconds
-                        )
+                        cpu0, t0 = _cpu(pids), time.monotonic()
+                        r = probe.play(sets[people], played, plan.warm_s, seconds)
+                        cpu1, wall = _cpu(pids), time.monotonic() - t0
+                        r.busy = {s: (cpu1[s] - cpu0[s]) / wall for s in cpu0 if s in cpu1}
+                        out.results[(people, n)] = r
                         wait_profiles(spies)
                 out.memory[cams] = memory
                 if opts.long and cams == MAIN[1]:
@@ -147,6 +151,15 @@ def _cell_points(
             finally:
                 probe.close()
                 bus.close()
+
+
+def _cpu(pids: dict[str, int]) -> dict[str, float]:
+    """CPU seconds used so far by each service and by this process (``player``)."""
+    got = {s: cpu_s(p) for s, p in pids.items()}
+    out = {s: v for s, v in got.items() if v is not None}
+    t = os.times()
+    out["player"] = t.user + t.system
+    return out
 
 
 def _say(text: str) -> None:

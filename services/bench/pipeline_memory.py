@@ -8,13 +8,14 @@ first-use growth (caches, buffers), which is why the flatness check is the
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["MemoryWatch", "rss_mb"]
+__all__ = ["MemoryWatch", "cpu_s", "rss_mb"]
 
 
 def rss_mb(pid: int) -> float | None:
@@ -26,6 +27,16 @@ def rss_mb(pid: int) -> float | None:
     except (OSError, ValueError):
         return None
     return None
+
+
+def cpu_s(pid: int) -> float | None:
+    """CPU time (user + system) process ``pid`` has used, seconds (None if it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        # Fields 14 and 15 of proc(5), counted after the command name's closing parenthesis.
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 class MemoryWatch:

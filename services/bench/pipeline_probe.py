@@ -49,6 +49,9 @@ class PointResult:
             came while it was busy) over the measured window, from its heartbeats
             (which come every 0.5 s, so the window's edges are approximate); the
             other untracked frames never reached the inbox in time.
+        busy: Per process (the services, and ``player`` for this one), CPU seconds
+            per wall second over the point (warm-up included): near 1 a
+            single-threaded service has no time to spare.
     """
 
     people: int
@@ -61,6 +64,7 @@ class PointResult:
     people_seen: float = 0.0
     late_publishes: int = 0
     inbox_dropped: dict[str, int] = field(default_factory=dict)
+    busy: dict[str, float] = field(default_factory=dict)
 
     @property
     def dropped(self) -> int:
@@ -88,6 +92,7 @@ class Probe:
         self._overrides: list[tuple[int, bytes]] = []
         self._skeletons: list[tuple[int, bytes]] = []
         self.heartbeats: dict[str, Heartbeat] = {}
+        self._inbox_seen: dict[str, dict[str, int]] = {}
         self._stop = threading.Event()
         self._depth_keys = {c: bus.key(f"camera/{c}/depth") for c in frames_for}
         self._depth_encoding = encoding_for(RawImage)
@@ -106,6 +111,11 @@ class Probe:
 
     def _on_heartbeat(self, _key: str, hb: Heartbeat) -> None:
         self.heartbeats[hb.service] = hb
+        # Cumulative counts; beats sent while the node is busy carry none, so keep the most.
+        with self._lock:
+            held = self._inbox_seen.setdefault(hb.service, {})
+            for key, n in hb.dropped_stale.items():
+                held[key] = max(held.get(key, 0), n)
 
     def start_joint_states(self, names: tuple[str, ...], q_rad: tuple[float, ...]) -> None:
         """Publish the robot standing at ``q_rad`` at 125 Hz, freshly stamped, until closed."""
@@ -204,8 +214,8 @@ class Probe:
         """Per camera: depth frames its tracker's inbox has dropped so far."""
         out = {}
         for cam in cameras:
-            hb = self.heartbeats.get(self.sources[cam])
-            drops = hb.dropped_stale if hb is not None else {}
+            with self._lock:
+                drops = dict(self._inbox_seen.get(self.sources[cam], {}))
             out[cam] = sum(n for k, n in drops.items() if k.endswith(f"camera/{cam}/depth"))
         return out
 

@@ -104,6 +104,18 @@ def _goal_point(report: BenchReport, main: PointResult, base: InProcess, frames:
             f"{main.late_publishes} instants published > 5 ms late by the player",
         )
     )
+    for k, (service, busy) in enumerate(main.busy.items()):
+        report.add(
+            Metric(
+                f"pipeline.busy_{service}",
+                busy,
+                "cpu s/s",
+                note=""
+                if k
+                else "CPU seconds per wall second over the point (warm-up included): a "
+                "single-threaded service near 1 has no time to spare; player = this process",
+            )
+        )
 
 
 def _stages(
