@@ -19,7 +19,9 @@ Asserted: the robot side stops on its own within its deadline (the software robo
 ``override_deadline_s`` plus one cycle, from the stamp of the last override it held
 to the stamp of the protective stop it commanded), stays stopped while cut, and both
 sides recover without help once the link is back: the supervisor decides on fresh
-inputs again and the robot resumes its move. The figures are printed.
+inputs again and the robot resumes its move. The figures are printed (and kept in
+docs/faults.md). The soak variant (``-m soak``) repeats partitions of 1 to 25 s, closed
+and silent, shorter and longer than zenoh's lease, and prints them as a table.
 """
 
 from __future__ import annotations
