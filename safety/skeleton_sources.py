@@ -7,7 +7,10 @@ everyone any of them tracks: a person seen by two cameras counts twice, which ca
 only make the robot slower. It fails closed per source: the robot stops while any
 held source is stale, invalid or stamped in the future, and while a source the
 cell expects has not sent yet. A source once seen is held for good, so a tracker
-that dies stops the robot instead of silently dropping out of the decision.
+that dies stops the robot instead of silently dropping out of the decision. Where
+the cell lists its sources, a message from any other is not taken (the supervisor
+node counts it as rejected): one stray or misnamed publisher would otherwise be
+held for good and keep the robot stopped until the supervisor restarts.
 """
 
 from __future__ import annotations
@@ -77,7 +80,10 @@ class SkeletonSources:
         self._merged: tuple[BodyCapsules, tuple[str, ...]] | None = None
 
     def take(self, msg: Skeletons) -> None:
-        """Hold ``msg`` for its source (ignored if older than the one held from it)."""
+        """Hold ``msg`` for its source (ignored if older than the one held from it, or
+        if the cell lists its sources and this is not one of them)."""
+        if self.expected and msg.source not in self.expected:
+            return
         held = self._held.get(msg.source)
         if held is not None and msg.stamp_ns < held.stamp_ns:
             return

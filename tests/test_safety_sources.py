@@ -112,6 +112,21 @@ def test_an_unlisted_source_is_held_once_seen_and_must_stay_fresh() -> None:
     assert out.stop and out.reason.count("skeletons stale") == 2
 
 
+def test_a_source_the_cell_does_not_list_is_not_taken() -> None:
+    # A stray publisher would otherwise be held for good and stop the robot for ever.
+    core = SafetyCore(CONFIG, ROBOT, CAMS)
+    t = _both_fresh(core, 300)
+    core.step(t, skeletons=seen(t, "stray", person(4.0)))
+    for k in range(1, 31):
+        t += 10 * MS
+        if k % 3 == 0:
+            core.step(t, skeletons=seen(t, CAMS[0], person(4.0)))
+            core.step(t, skeletons=seen(t, CAMS[1], person(4.0)))
+        out = core.step(t, joint_state=joints(t))
+    assert core.skeletons.sources == tuple(sorted(CAMS))
+    assert not out.stop, out.reason
+
+
 def test_an_invalid_message_from_one_source_stops_until_it_sends_a_valid_one() -> None:
     core = SafetyCore(CONFIG, ROBOT, CAMS)
     t = _both_fresh(core, 300) + 10 * MS

@@ -54,6 +54,12 @@ class SupervisorNode(Node):
             )
             return ()
         if isinstance(msg, Skeletons):
+            listed = self.settings.skeleton_sources
+            if listed and msg.source not in listed:
+                self.bus.rejects.reject(
+                    key, f"source {msg.source!r} is not one of skeleton_sources {list(listed)}"
+                )
+                return ()
             return [(self._out, self.core.on_skeletons(msg, now))]
         assert isinstance(msg, JointState)
         self.core.on_joint_state(msg, now)
