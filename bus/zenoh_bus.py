@@ -76,6 +76,7 @@ class ZenohBus(BaseBus):
         self._publishers: dict[str, tuple[Any, str]] = {}
         self._subs: list[_ZenohSubscription] = []
         self._pub_lock = threading.Lock()
+        self._use_lock = threading.Lock()
         self._closed = False
 
     def _publisher(self, key: str, encoding: str) -> tuple[Any, str]:
@@ -98,13 +99,16 @@ class ZenohBus(BaseBus):
 
     def publish_raw(self, key: str, payload: bytes, encoding: str) -> None:
         """Publish ``payload`` on ``key`` with ``encoding``."""
-        if self._closed:
-            raise BusError(f"publish on {key} after the bus was closed")
-        pub, declared = self._publisher(key, encoding)
-        if declared == encoding:
-            pub.put(payload)
-        else:  # replay or a bridge publishing several schemas on one key
-            pub.put(payload, encoding=zenoh.Encoding(encoding))
+        # Held while putting, so close() never undeclares a publisher in use (zenoh's
+        # Python objects then raise "Already borrowed" and exit could hang).
+        with self._use_lock:
+            if self._closed:
+                raise BusError(f"publish on {key} after the bus was closed")
+            pub, declared = self._publisher(key, encoding)
+            if declared == encoding:
+                pub.put(payload)
+            else:  # replay or a bridge publishing several schemas on one key
+                pub.put(payload, encoding=zenoh.Encoding(encoding))
 
     def _too_large(self, key: str, size: int, schema: str, limit: int) -> bool:
         """Refuse (and count) a payload over ``limit`` bytes before anything decodes it."""
@@ -191,15 +195,17 @@ class ZenohBus(BaseBus):
 
     def close(self) -> None:
         """Undeclare subscribers and publishers, then close the session."""
-        if self._closed:
-            return
-        self._closed = True
+        with self._use_lock:
+            if self._closed:
+                return
+            self._closed = True
         for sub in self._subs:
             sub.close()
-        for pub, _ in self._publishers.values():
-            try:
-                pub.undeclare()
-            except zenoh.ZError:
-                pass
-        self._publishers.clear()
+        with self._use_lock:
+            for pub, _ in self._publishers.values():
+                try:
+                    pub.undeclare()
+                except zenoh.ZError:
+                    pass
+            self._publishers.clear()
         self.session.close()
