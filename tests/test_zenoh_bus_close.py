@@ -14,13 +14,13 @@ def test_close_while_another_thread_publishes() -> None:
         bus = ZenohBus(BusConfig(mode="peer", connect=()), "r")
         errors: list[str] = []
 
-        def publish(b: ZenohBus = bus) -> None:
+        def publish(b: ZenohBus = bus, errors: list[str] = errors) -> None:
             while True:
                 try:
                     b.publish_raw("hricell/r/x", b"abc", "application/octet-stream")
                 except BusError:
                     return
-                except Exception as exc:  # noqa: BLE001 - the bug being tested for
+                except Exception as exc:  # the bug being tested for
                     errors.append(repr(exc))
                     return
 
