@@ -142,6 +142,7 @@ def _cell_points(
                         r.busy = {s: (cpu1[s] - cpu0[s]) / wall for s in cpu0 if s in cpu1}
                         out.results[(people, n)] = r
                         wait_profiles(spies)
+                        _check_alive(probe, pids, Path(tmp) / "logs")
                 out.memory[cams] = memory
                 if opts.long and cams == MAIN[1]:
                     _say(f"the {LONG_S:.0f} s run at {MAIN[0]} people, {MAIN[1]} cameras")
@@ -151,6 +152,19 @@ def _cell_points(
             finally:
                 probe.close()
                 bus.close()
+
+
+def _check_alive(probe: Probe, pids: dict[str, int], logs: Path) -> None:
+    """Raise if a service was restarted (a crash is a result, not noise to average)."""
+    for service, pid in pids.items():
+        now = probe.heartbeats[service].pid
+        if now != pid:
+            log = logs / f"{service}.log"
+            tail = log.read_text().splitlines()[-5:] if log.exists() else []
+            raise RuntimeError(
+                f"{service} was restarted during the benchmark (pid {pid} -> {now}); "
+                "its log ends: " + " | ".join(tail)
+            )
 
 
 def _cpu(pids: dict[str, int]) -> dict[str, float]:
