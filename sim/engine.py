@@ -398,6 +398,16 @@ class CellSim:
             )
         return np.stack(rows), skeletons
 
+    def step_to(self, t_ns: int) -> None:
+        """Step the robot and the world to ``t_ns`` without publishing, as a camera
+        frame at ``t_ns`` does: a re-simulation steps at the instants the recorded run
+        stepped (its frames, some skipped in real time), so the controller integrates
+        over the same steps. Times before the last step are ignored."""
+        last = self.controller.last_ns
+        if last is None or t_ns > last:
+            self._step_robot(t_ns, publish=False)
+            self.now_ns = max(self.now_ns, t_ns)
+
     def moving_solids(self) -> tuple[Array, dict[int, tuple[Array, Array]]]:
         """The solids that move (the arm, its markers or plate, the parts, the people)
         as the world is at :attr:`now_ns`, and each person's skeleton (track id ->

@@ -27,6 +27,7 @@ from sim.engine import CellSim, run
 from sim.scene import SimSettings
 
 DURATION = 8.0
+REPO_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def _case(
@@ -116,6 +117,36 @@ def test_hidden_servo_lag_is_found_on_the_joint_stream(tmp_path: Path) -> None:
     assert not any(f["channels"][0].startswith("camera/") for f in d.report["findings"])
     # the markers follow the lagged arm: located as not noise
     assert not d.report["streams"]["sim/truth/markers"]["consistent"]
+
+
+def test_robot_that_stops_later_and_longer_gives_braking_delay(tmp_path: Path) -> None:
+    truth = {"braking_delay": {"braking_delay_s": 0.04, "brake_decel_ratio": 0.8}}
+    rec = tmp_path / "brake.mcap"
+    case = CameraCase("brake", 10, truth, duration_s=DURATION, stops_s=((3.0, 4.5),))
+    settings = record_case(case, rec)
+    cfg = tmp_path / "brake.toml"
+    cfg.write_text(settings_toml(settings))
+    fx = tmp_path / "fx.toml"
+    out = tmp_path / "out"
+    args = ["diagnose", str(rec), "--config", str(cfg), "--out", str(out), "--max-frames", "4"]
+    assert main([*args, "--write-effects", str(fx)]) == 1
+    report = json.loads((out / "diagnosis.json").read_text())
+    assert [f["effect"] for f in report["findings"]] == ["braking_delay"], report["findings"]
+    f = report["findings"][0]
+    # the reaction acts at the controller's 8 ms steps: the delay is known to one step
+    assert abs(f["parameters"]["braking_delay_s"] - 0.04) <= 0.004
+    assert f["parameters"]["brake_decel_ratio"] == pytest.approx(0.8, rel=0.02)
+    assert f["heldout_rms_after"] < 0.01 * f["heldout_rms_before"]
+    assert "braking_delay: residual in the protective stops" in (out / "diagnosis.html").read_text()
+    loaded, _ = load_sim_settings(cfg)
+    fitted = apply_effects(loaded, fx)
+    assert isinstance(fitted, SimSettings)
+    assert fitted.controller.reaction_s == pytest.approx(0.05 + 0.04, abs=0.004)
+    # the same stop with the configured braking: nothing found
+    null = tmp_path / "null.mcap"
+    record_case(CameraCase("null", 10, {}, duration_s=DURATION, stops_s=((3.0, 4.5),)), null)
+    d = diagnose_recording(null, loaded, REPO_CONFIGS, max_frames=4)
+    assert d.report["findings"] == [] and d.report["ambiguous"] == []
 
 
 def test_expected_recording_instead_of_a_resimulation(tmp_path: Path) -> None:

@@ -6,8 +6,9 @@
 ``--franka-log DIR`` converts the Franka Panda identification log into the two
 tables (written into ``--out``) and diagnoses them.
 
-``diagnose-bench [--set scored|dev] [--quick]``: recordings with concealed effects,
-scored; prints the table.
+``diagnose-bench [--set scored|dev] [--part joints|cameras|all] [--quick]``:
+recordings with concealed effects (joint tables; MCAP recordings of the simulated
+cell with camera and braking effects), scored; prints the tables.
 """
 
 from __future__ import annotations
@@ -67,6 +68,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help="score the diagnosis on generated recordings with concealed effects",
     )
     p.add_argument("--set", choices=("scored", "dev"), default="scored")
+    p.add_argument(
+        "--part",
+        choices=("joints", "cameras", "all"),
+        default="all",
+        help="joint tables (table mode) and/or MCAP recordings with camera and braking effects",
+    )
     p.add_argument("--quick", action="store_true", help="fewer cases")
     p.add_argument("--json", type=Path, help="write the per-case results here")
 
@@ -180,22 +187,38 @@ def _run_mcap(args: argparse.Namespace) -> int:
 
 def run_bench(args: argparse.Namespace) -> int:
     """``hricell diagnose-bench``."""
-    from sim.diagnose.generate import bench_cases, load_arm
-    from sim.diagnose.score import DEV_SEED, SCORED_SEED, CaseResult, run_cases
+    from sim.diagnose.score import DEV_SEED, SCORED_SEED, CaseResult, Score
 
-    arm = load_arm()
-    cases = bench_cases(SCORED_SEED if args.set == "scored" else DEV_SEED, arm.dof, args.quick)
-    print(f"{len(cases)} {args.set} cases ...", file=sys.stderr, flush=True)
+    seed = SCORED_SEED if args.set == "scored" else DEV_SEED
 
     def progress(r: CaseResult) -> None:
         print(f"  {r.case.name}: {'+'.join(r.found) or '-'} ({r.seconds:.2f} s)", file=sys.stderr)
 
-    score = run_cases(arm, cases, progress)
-    print(score.table())
+    scores: dict[str, Score] = {}
+    if args.part in ("joints", "all"):
+        from sim.diagnose.generate import bench_cases, load_arm
+        from sim.diagnose.score import run_cases
+
+        arm = load_arm()
+        cases = bench_cases(seed, arm.dof, args.quick)
+        print(f"{len(cases)} {args.set} joint-table cases ...", file=sys.stderr, flush=True)
+        scores["joints"] = run_cases(arm, cases, progress)
+        print("joint tables (table mode):")
+        print(scores["joints"].table())
+    if args.part in ("cameras", "all"):
+        from sim.diagnose.camera_score import run_camera_cases
+        from sim.diagnose.mcap_cases import camera_cases
+
+        ccases = camera_cases(seed, args.quick)
+        print(f"{len(ccases)} {args.set} MCAP cases ...", file=sys.stderr, flush=True)
+        scores["cameras"] = run_camera_cases(ccases, progress)
+        print("\nMCAP recordings (camera effects, braking):")
+        print(scores["cameras"].table())
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         rows = [
             {
+                "part": part,
                 "case": r.case.name,
                 "seed": r.case.seed,
                 "truth": r.case.truth,
@@ -208,6 +231,7 @@ def run_bench(args: argparse.Namespace) -> int:
                 "seconds": r.seconds,
                 "correct": r.correct,
             }
+            for part, score in scores.items()
             for r in score.results
         ]
         args.json.write_text(json.dumps(rows, indent=2, default=float) + "\n")

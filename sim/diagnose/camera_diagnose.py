@@ -28,6 +28,7 @@ from sim.diagnose.camera_fit import (
     CameraData,
     CameraFit,
     CameraStep,
+    Window,
     evaluate,
     select_camera,
 )
@@ -134,10 +135,10 @@ def _bins(values: Array, edges: Array) -> NDArray[np.int64]:
     return out
 
 
-def locate_camera(data: CameraData, x: Array) -> dict[str, object]:
+def locate_camera(data: CameraData, x: Array, window: Window | None = None) -> dict[str, object]:
     """Where the residual against parameters ``x`` is not noise (module docstring)."""
     idx = np.arange(len(data.z))
-    ev = evaluate(data, x, idx)
+    ev = evaluate(data, x, idx, window)
     ok = ev.geometry.valid
     pres = ok & ev.present
     zr = np.where(pres, (ev.zm - ev.mean) / ev.sigma, np.nan)
@@ -201,9 +202,11 @@ def locate_camera(data: CameraData, x: Array) -> dict[str, object]:
     return out
 
 
-def depth_rms(data: CameraData, x: Array, idx: NDArray[np.int64]) -> tuple[float, float]:
+def depth_rms(
+    data: CameraData, x: Array, idx: NDArray[np.int64], window: Window | None = None
+) -> tuple[float, float]:
     """(RMS residual over pixels with data, RMS of the model's noise there), m."""
-    ev = evaluate(data, x, idx)
+    ev = evaluate(data, x, idx, window)
     ok = ev.geometry.valid & ev.present
     r = (ev.zm - ev.mean)[ok]
     s = ev.sigma[ok]
@@ -242,18 +245,22 @@ def _finding(
         moved = {p: v for p, v in params.items() if v != float(cd.base[PARAMS.index(p)])}
         params = moved or params
         ci = {p: ci[p] for p in params}
-    rb, _ = depth_rms(cd, step.before.x, np.arange(len(cd.z)))
-    ra, _ = depth_rms(cd, fit.x, np.arange(len(cd.z)))
-    hb, nb = depth_rms(cd, step.before.x, cd.held)
-    ha, na = depth_rms(cd, fit.x, cd.held)
+    every = np.arange(len(cd.z))
+    rb, _ = depth_rms(cd, step.before.x, every, step.before.window)
+    ra, _ = depth_rms(cd, fit.x, every, fit.window)
+    hb, nb = depth_rms(cd, step.before.x, cd.held, step.before.window)
+    ha, na = depth_rms(cd, fit.x, cd.held, fit.window)
     gain = step.gains.get(name, float("nan"))
-    loc = locate_camera(cd, step.before.x)
-    region = {k: _merged(loc[k]) for k in ("depth_m", "image_radius")}
+    loc = locate_camera(cd, step.before.x, step.before.window)
+    region: dict[str, object] = {k: _merged(loc[k]) for k in ("depth_m", "image_radius")}
     windows = _merged(loc["frame_time_s"])
+    where: dict[str, object] = {"time_windows": windows, "region": region}
+    if src.window is not None and src.window.effect == name:
+        where["effect_window_s"] = [src.window.start_s, src.window.end_s]
     return {
         "effect": name,
         "channels": [f"camera/{camera}/depth"],
-        "where": {"time_windows": windows, "region": region},
+        "where": where,
         "parameters": params,
         "parameter_ci": ci,
         "configured": {p: float(cd.base[PARAMS.index(p)]) for p in params},

@@ -20,7 +20,7 @@ later ones made redundant.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +46,7 @@ __all__ = [
     "CameraFit",
     "CameraStep",
     "Evaluation",
+    "Window",
     "evaluate",
     "fit_camera_set",
     "select_camera",
@@ -195,8 +196,44 @@ class Evaluation:
     zm: Array = field(default_factory=lambda: np.zeros(0))
 
 
-def evaluate(data: CameraData, x: Array, idx: NDArray[np.int64]) -> Evaluation:
+@dataclass(frozen=True)
+class Window:
+    """An effect present only in frames ``start_s <= t <= end_s`` (s from the start of
+    the recording); outside them its parameters are the configured ones."""
+
+    effect: str
+    start_s: float
+    end_s: float
+
+
+def evaluate(
+    data: CameraData, x: Array, idx: NDArray[np.int64], window: Window | None = None
+) -> Evaluation:
     """Predictions and per-sample ``-2 log L`` of parameters ``x`` at samples ``idx``."""
+    if window is not None:
+        inside = (data.t_s[idx] >= window.start_s) & (data.t_s[idx] <= window.end_s)
+        out = x.copy()
+        for q in CAMERA_EFFECTS[window.effect].params:
+            out[PARAMS.index(q)] = data.base[PARAMS.index(q)]
+        a, b = evaluate(data, x, idx), evaluate(data, out, idx)
+        ga, gb = a.geometry, b.geometry
+        g = Geometry(
+            np.where(inside, ga.z_m, gb.z_m),
+            np.where(inside, ga.u, gb.u),
+            np.where(inside, ga.v, gb.v),
+            np.where(inside, ga.cos_incidence, gb.cos_incidence),
+            np.where(inside, ga.material, gb.material),
+        )
+        m = [
+            np.where(inside, u, v)
+            for u, v in (
+                (a.mean, b.mean),
+                (a.sigma, b.sigma),
+                (a.p_valid, b.p_valid),
+                (a.nll, b.nll),
+            )
+        ]
+        return Evaluation(g, m[0], m[1], m[2], m[3], a.present, a.zm)
     g = geometry(data.view, data.xd[idx], data.yd[idx], x)
     p = dict(zip(PARAMS, x, strict=True))
     mean = p["scale"] * g.z_m + p["offset_m"]
@@ -215,13 +252,14 @@ def evaluate(data: CameraData, x: Array, idx: NDArray[np.int64]) -> Evaluation:
 
 @dataclass
 class CameraFit:
-    """A fitted set of camera effects."""
+    """A fitted set of camera effects (one of them perhaps only in a time window)."""
 
     effects: list[str]
     x: Array
     ci: dict[str, tuple[float, float]]
     n_params: int
     held_nll: Array  # per held-out sample
+    window: Window | None = None
 
     def distinct(self, name: str, base: Array) -> bool:
         """A parameter of effect ``name`` whose interval excludes the configured value."""
@@ -243,11 +281,15 @@ def _free(effects: list[str], kind: str) -> list[int]:
 
 
 def _fit_means(
-    data: CameraData, x: Array, free: list[int], idx: NDArray[np.int64]
+    data: CameraData,
+    x: Array,
+    free: list[int],
+    idx: NDArray[np.int64],
+    window: Window | None = None,
 ) -> tuple[Array, dict[str, tuple[float, float]]]:
     if len(idx) > FIT_SAMPLES:  # evenly spread training samples suffice for the fit
         idx = idx[np.linspace(0, len(idx) - 1, FIT_SAMPLES).astype(np.int64)]
-    ev = evaluate(data, x, idx)
+    ev = evaluate(data, x, idx, window)
     near = np.abs(ev.zm - ev.mean) < 0.3 + 0.1 * np.nan_to_num(ev.mean)
     sel = ev.present & ev.geometry.valid & near
     use = idx[sel]
@@ -258,12 +300,27 @@ def _fit_means(
     fixed_geometry = not any(PARAMS[i] in GEOMETRY for i in free)
     g0 = ev.geometry.z_m[sel]
     i_s, i_o = PARAMS.index("scale"), PARAMS.index("offset_m")
+    inside = np.ones(len(use), dtype=bool)
+    if window is not None:
+        inside = (data.t_s[use] >= window.start_s) & (data.t_s[use] <= window.end_s)
+        w_idx = [PARAMS.index(q) for q in CAMERA_EFFECTS[window.effect].params]
+
+    def at(xx: Array, sel_: NDArray[np.bool_]) -> Array:
+        if fixed_geometry:
+            zg = g0[sel_]
+        else:
+            zg = geometry(data.view, data.xd[use[sel_]], data.yd[use[sel_]], xx).z_m
+        return np.asarray(xx[i_s] * zg + xx[i_o])
 
     def resid(v: Array) -> Array:
         xx = x.copy()
         xx[free] = v
-        zg = g0 if fixed_geometry else geometry(data.view, data.xd[use], data.yd[use], xx).z_m
-        m = xx[i_s] * zg + xx[i_o]
+        m = np.empty(len(use))
+        m[inside] = at(xx, inside)
+        if window is not None and (~inside).any():
+            xo = xx.copy()
+            xo[w_idx] = data.base[w_idx]
+            m[~inside] = at(xo, ~inside)
         r = (data.z[use] - m) / sig
         return np.asarray(np.where(np.isfinite(r), r, 0.0))
 
@@ -350,9 +407,9 @@ def _gauss_nll(r: Array, sigma: Array) -> float:
 
 
 def _fit_noise(
-    data: CameraData, x: Array, idx: NDArray[np.int64]
+    data: CameraData, x: Array, idx: NDArray[np.int64], window: Window | None = None
 ) -> tuple[Array, tuple[float, float]]:
-    ev = evaluate(data, x, idx)
+    ev = evaluate(data, x, idx, window)
     ok = ev.present & ev.geometry.valid
     r, m = (data.z[idx] - ev.mean)[ok], ev.mean[ok]
     k = PARAMS.index("noise_coeff_per_m")
@@ -395,13 +452,13 @@ def _drop_nll(data: CameraData, ev: Evaluation, x: Array) -> float:
 
 
 def _fit_dropout(
-    data: CameraData, x: Array, idx: NDArray[np.int64]
+    data: CameraData, x: Array, idx: NDArray[np.int64], window: Window | None = None
 ) -> tuple[Array, dict[str, tuple[float, float]], int]:
     """The dropout thresholds: for each, a grid over the samples' quantiles then a
     bounded search beside the best grid value, twice round; a threshold moves off
     its configured value only if that gains more than BIC's ``ln N``; intervals
     from the profile (where ``-2 log L`` rises by 3.84)."""
-    ev = evaluate(data, x, idx)
+    ev = evaluate(data, x, idx, window)
     ok = ev.geometry.valid
     mean = ev.mean[ok]
     ang = np.degrees(np.arccos(np.clip(ev.geometry.cos_incidence[ok], 0.0, 1.0)))
@@ -465,8 +522,22 @@ def _profile_edge(f: object, at: float, fbest: float, direction: float) -> float
     return float(v)
 
 
-def fit_camera_set(data: CameraData, effects: list[str], start: Array | None = None) -> CameraFit:
-    """Fit ``effects`` jointly on the training samples (module docstring)."""
+def fit_camera_set(
+    data: CameraData,
+    effects: list[str],
+    start: Array | None = None,
+    window: Window | None = None,
+) -> CameraFit:
+    """Fit ``effects`` jointly on the training samples (module docstring); with
+    ``window`` (an effect alone, present only in part of the run) on the training
+    samples of the frames inside it."""
+    if window is not None and effects == [window.effect]:
+        inside = (data.t_s[data.train] >= window.start_s) & (data.t_s[data.train] <= window.end_s)
+        fit = fit_camera_set(replace(data, train=data.train[inside]), effects, start)
+        held = evaluate(data, fit.x, data.held, window).nll
+        return CameraFit(fit.effects, fit.x, fit.ci, fit.n_params + 2, held, window)
+    if window is not None and window.effect not in effects:
+        window = None
     x = (data.base if start is None else start).copy()
     # effects not in the set keep their configured values
     for name, eff in CAMERA_EFFECTS.items():
@@ -476,22 +547,25 @@ def fit_camera_set(data: CameraData, effects: list[str], start: Array | None = N
     ci: dict[str, tuple[float, float]] = {}
     means = _free(effects, "mean")
     n_params = len(means)
+    if window is not None:  # the windowed effect stays as fitted; the others are global
+        means = [i for i in means if PARAMS[i] not in CAMERA_EFFECTS[window.effect].params]
+        n_params += 2 + len(CAMERA_EFFECTS[window.effect].params)
     if means:
-        x, c = _fit_means(data, x, means, data.train)
+        x, c = _fit_means(data, x, means, data.train, window)
         ci |= c
     if "depth_noise_quadratic" in effects:
-        x, c1 = _fit_noise(data, x, data.train)
+        x, c1 = _fit_noise(data, x, data.train, window)
         ci["noise_coeff_per_m"] = c1
         n_params += 1
         if means:
-            x, c = _fit_means(data, x, means, data.train)
+            x, c = _fit_means(data, x, means, data.train, window)
             ci |= c
     if "depth_dropout" in effects:
-        x, c2, moved = _fit_dropout(data, x, data.train)
+        x, c2, moved = _fit_dropout(data, x, data.train, window)
         ci |= c2
         n_params += max(moved, 1)
-    held = evaluate(data, x, data.held).nll
-    return CameraFit(list(effects), x, ci, n_params, held)
+    held = evaluate(data, x, data.held, window).nll
+    return CameraFit(list(effects), x, ci, n_params, held, window)
 
 
 def _gain(before: CameraFit, after: CameraFit) -> tuple[float, int]:
@@ -535,23 +609,78 @@ class CameraStep:
 
 
 class _Fits:
-    """Fits by set of effects: backward elimination reuses the greedy steps' fits."""
+    """Fits by set of effects (and window): backward elimination reuses the greedy
+    steps' fits; a windowed effect, not refitted later, keeps its interval."""
 
     def __init__(self, data: CameraData) -> None:
         self.data = data
-        self.done: dict[frozenset[str], CameraFit] = {}
+        self.done: dict[tuple[frozenset[str], Window | None], CameraFit] = {}
+        self.window_ci: dict[str, tuple[float, float]] = {}
 
-    def __call__(self, effects: list[str], start: Array | None = None) -> CameraFit:
-        key = frozenset(effects)
+    def __call__(
+        self, effects: list[str], start: Array | None = None, window: Window | None = None
+    ) -> CameraFit:
+        if window is not None and window.effect not in effects:
+            window = None
+        key = (frozenset(effects), window)
         if key not in self.done:
-            self.done[key] = fit_camera_set(self.data, effects, start)
+            fit = fit_camera_set(self.data, effects, start, window)
+            if window is not None and effects == [window.effect]:
+                self.window_ci = {q: fit.ci[q] for q in CAMERA_EFFECTS[window.effect].params}
+            elif window is not None:
+                fit.ci = self.window_ci | fit.ci
+            self.done[key] = fit
         return self.done[key]
+
+
+def _frame_gain(data: CameraData, before: CameraFit, fit: CameraFit) -> tuple[Array, Array]:
+    """Per frame (in time order): the summed -2 log L gain of ``fit`` with its effect
+    everywhere over ``before``, at every sample."""
+    idx = np.arange(len(data.z))
+    a = evaluate(data, before.x, idx, before.window).nll
+    b = evaluate(data, fit.x, idx).nll
+    g = np.where(np.isfinite(a) & np.isfinite(b), a - b, 0.0)
+    times, inv = np.unique(data.t_s, return_inverse=True)
+    sums: Array = np.bincount(inv, weights=g, minlength=len(times)).astype(float)
+    return np.asarray(times, dtype=float), sums
+
+
+def _best_span(gain: Array) -> tuple[int, int]:
+    """The run of frames with the largest summed gain (maximum subarray)."""
+    best, run, start, span = -np.inf, 0.0, 0, (0, 0)
+    for k, g in enumerate(gain):
+        run, start = (float(g), k) if run <= 0 else (run + float(g), start)
+        if run > best:
+            best, span = run, (start, k)
+    return span
+
+
+def _windowed(data: CameraData, fit: CameraFit, before: CameraFit, fits: _Fits) -> CameraFit | None:
+    """The effect of ``fit`` limited to the frames where it gains (a change point
+    pair located by a maximum subarray over the per-frame gains), if they are less
+    than 85 % of the run; the edges are moved once more after the refit."""
+    name = fit.effects[-1]
+    times, gain = _frame_gain(data, before, fit)
+    a, b = _best_span(gain)
+    if len(times) < 4 or b - a + 1 >= 0.85 * len(times):
+        return None
+    out = fits([name], None, Window(name, float(times[a]), float(times[b])))
+    times, gain = _frame_gain(data, before, replace(out, window=None))
+    a, b = _best_span(gain)
+    w = Window(name, float(times[a]), float(times[b]))
+    if w != out.window and b - a + 1 < 0.85 * len(times):
+        trial = fits([name], None, w)
+        if score_gain(before, trial) > score_gain(before, out):
+            out = trial
+    return out
 
 
 def select_camera(
     data: CameraData, candidates: list[str] | None = None
 ) -> tuple[CameraFit, list[CameraStep]]:
-    """Greedy forward selection over the camera effects, then backward elimination."""
+    """Greedy forward selection over the camera effects (in the first step also each
+    depth-changing effect limited to the frames where it gains, when that is part of
+    the run), then backward elimination."""
     names = list(candidates or CAMERA_EFFECTS)
     fits = _Fits(data)
     current = fits([])
@@ -561,19 +690,34 @@ def select_camera(
         # of samples a depth bias of a tenth of the noise passes it, the likelihood
         # ratio below does not
         scored = {
-            n: fits([*current.effects, n], current.x) for n in names if n not in current.effects
+            n: fits([*current.effects, n], current.x, current.window)
+            for n in names
+            if n not in current.effects
         }
+        if not current.effects:
+            for n in names:
+                if CAMERA_EFFECTS[n].kind == "mean":
+                    f = _windowed(data, scored[n], current, fits)
+                    if f is not None:
+                        scored[f"{n}@window"] = f
         gains = {n: score_gain(current, f) for n, f in scored.items()}
-        ok = {n: g for n, g in gains.items() if scored[n].distinct(n, data.base)}
+        ok = {n: g for n, g in gains.items() if scored[n].distinct(n.split("@")[0], data.base)}
         if not ok:
             break
         best = max(ok, key=lambda n: ok[n])
         if ok[best] <= ACCEPT:
             break
+        base = best.split("@")[0]
         amb = sorted(
-            n for n, g in ok.items() if n != best and ok[best] - g < AMBIGUOUS and g > ACCEPT
+            {
+                n.split("@")[0]
+                for n, g in ok.items()
+                if n.split("@")[0] != base and ok[best] - g < AMBIGUOUS and g > ACCEPT
+            }
         )
-        steps.append(CameraStep(best, scored[best], current, scored, gains, amb))
+        cands = {n: f for n, f in scored.items()}
+        cands[base] = scored[best]
+        steps.append(CameraStep(base, scored[best], current, cands, gains | {base: ok[best]}, amb))
         current = scored[best]
     return _prune(data, current, steps, fits)
 
@@ -583,7 +727,10 @@ def _prune(
 ) -> tuple[CameraFit, list[CameraStep]]:
     dropped = False
     while len(final.effects) > 1:
-        trials = [fits([e for e in final.effects if e != drop], final.x) for drop in final.effects]
+        trials = [
+            fits([e for e in final.effects if e != drop], final.x, final.window)
+            for drop in final.effects
+        ]
         losses = [score_gain(t, final) for t in trials]  # what each effect still adds
         k = int(np.argmin(losses))
         weak = [e for e in final.effects if not final.distinct(e, data.base)]
@@ -602,7 +749,7 @@ def _prune(
         if s.chosen not in final.effects:
             continue
         kept.append(s.chosen)
-        fit = final if len(kept) == len(final.effects) else fits(list(kept), before.x)
+        fit = final if len(kept) == len(final.effects) else fits(list(kept), before.x, final.window)
         old = by[s.chosen]
         rebuilt.append(
             CameraStep(s.chosen, fit, before, old.candidates, old.gains, old.ambiguous_with)

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.diagnose.camera_diagnose import CameraDiagnosis, depth_rms
-from sim.diagnose.camera_fit import CAMERA_EFFECTS, evaluate
+from sim.diagnose.camera_fit import CAMERA_EFFECTS, Window, evaluate
 from sim.diagnose.camera_model import PARAMS
 from sim.diagnose.mcap_cases import ROBOTS_DIR, CameraCase, record_case
 from sim.diagnose.mcap_mode import diagnose_recording
@@ -34,7 +34,9 @@ from sim.diagnose.score import CaseResult, Score
 __all__ = ["run_camera_case", "run_camera_cases"]
 
 
-def _signature_error(cd: CameraDiagnosis, name: str, truth: dict[str, float]) -> float:
+def _signature_error(
+    cd: CameraDiagnosis, name: str, truth: dict[str, float], window: tuple[float, float] | None
+) -> float:
     data = cd.data
     idx = np.arange(len(data.z))
     base = data.base.copy()
@@ -43,9 +45,11 @@ def _signature_error(cd: CameraDiagnosis, name: str, truth: dict[str, float]) ->
         k = PARAMS.index(p)
         true_x[k] = truth.get(p, base[k])
         fit_x[k] = cd.final.x[k]
+    fw = cd.final.window if cd.final.window and cd.final.window.effect == name else None
+    tw = Window(name, *window) if window else None
     e0 = evaluate(data, base, idx).mean
-    et = evaluate(data, true_x, idx).mean
-    ef = evaluate(data, fit_x, idx).mean
+    et = evaluate(data, true_x, idx, tw).mean
+    ef = evaluate(data, fit_x, idx, fw).mean
     ok = np.isfinite(e0) & np.isfinite(et) & np.isfinite(ef)
     size = float(np.sqrt(np.mean((et[ok] - e0[ok]) ** 2)))
     return float(np.sqrt(np.mean((ef[ok] - et[ok]) ** 2))) / max(size, 1e-12)
@@ -76,17 +80,27 @@ def run_camera_case(case: CameraCase, workdir: Path | None = None) -> CaseResult
     raw: dict[str, object] = {}
     ratio = float("nan")
     if cd is not None:
-        rms, noise = depth_rms(cd.data, cd.final.x, cd.data.held)
+        rms, noise = depth_rms(cd.data, cd.final.x, cd.data.held, cd.final.window)
         ratio = rms / max(noise, 1e-12)
         for name, truth in case.truth.items():
             if name not in cd.final.effects:
                 continue
             kind = CAMERA_EFFECTS[name].kind
             if kind == "mean":
-                errors[name] = _signature_error(cd, name, truth)
+                errors[name] = _signature_error(cd, name, truth, case.window_s)
             else:
                 errors[name] = max(_raw_errors(cd, name, truth).values())
             raw[name] = _raw_errors(cd, name, truth)
+    b = diag.braking
+    if "braking_delay" in case.truth and b is not None and "braking_delay" in found:
+        tr = case.truth["braking_delay"]
+        raw["braking_delay"] = {
+            "braking_delay_s": abs(b.delay_s - tr["braking_delay_s"]) / tr["braking_delay_s"],
+            "brake_decel_ratio": abs(b.ratio - tr["brake_decel_ratio"]) / tr["brake_decel_ratio"],
+        }
+        errors["braking_delay"] = max(raw["braking_delay"].values())  # type: ignore[attr-defined]
+        # the held-out figure of a braking case is the joint stream's, in the stops
+        ratio = b.heldout_rms_after / max(b.noise_floor_rms, 1e-12)
     params = {
         str(f["effect"]): f["parameters"]
         for f in r["findings"]  # type: ignore[attr-defined]

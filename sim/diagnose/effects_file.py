@@ -14,7 +14,7 @@ from pathlib import Path
 
 import msgspec
 
-from sim.controller import RobotEffects
+from sim.controller import ControllerSettings, RobotEffects
 from sim.diagnose.diagnose import Diagnosis
 from sim.diagnose.generate import StreamTiming
 
@@ -180,6 +180,25 @@ def _robot_lines(diag: object) -> list[str]:
     return lines if len(lines) > 1 else []
 
 
+def _controller_lines(diag: object) -> list[str]:
+    """``[controller]``: the reaction and braking of a fitted ``braking_delay``."""
+    from sim.diagnose.mcap_mode import McapDiagnosis
+
+    assert isinstance(diag, McapDiagnosis) and diag.settings is not None
+    found = any(f["effect"] == "braking_delay" for f in diag.report["findings"])  # type: ignore[attr-defined]
+    b = diag.braking
+    if not found or b is None:
+        return []
+    c = diag.settings.controller
+    return [
+        "",
+        "[controller]",
+        "# braking_delay: the robot reacts later and brakes more gently than configured",
+        f"reaction_s = {c.reaction_s + b.delay_s:.9g}",
+        f"brake_decel_factor = {c.brake_decel_factor * b.ratio:.9g}",
+    ]
+
+
 def write_mcap_effects(diag: object, path: Path, source: str = "") -> None:
     """The effects fitted in an MCAP diagnosis as a snippet :func:`apply_effects`
     loads onto the cell's ``[services.sim]``: ``[robot_effects]`` (fields fitted on
@@ -192,6 +211,7 @@ def write_mcap_effects(diag: object, path: Path, source: str = "") -> None:
         "# [services.sim] with sim.diagnose.effects_file.apply_effects.",
     ]
     text += _robot_lines(diag)
+    text += _controller_lines(diag)
     text += camera_effects_toml(diag)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(text) + "\n")
@@ -200,7 +220,8 @@ def write_mcap_effects(diag: object, path: Path, source: str = "") -> None:
 def apply_effects(settings: object, path: Path) -> object:
     """``settings`` (a :class:`sim.scene.SimSettings`) with the effects of the snippet
     at ``path`` switched on: ``[robot_effects]`` replaces the robot's effects and
-    ``[cameras.<name>]`` sets that camera's depth effects, lens and pose error."""
+    ``[controller]`` the controller's reaction and braking, ``[cameras.<name>]``
+    that camera's depth effects, lens and pose error."""
     from kinematics.robot_config import Placement
     from sim.depth_effects import DepthEffects
     from sim.scene import SimSettings
@@ -212,6 +233,9 @@ def apply_effects(settings: object, path: Path) -> object:
     if doc.get("robot_effects"):
         merged = msgspec.to_builtins(out.robot_effects) | doc["robot_effects"]
         out = msgspec.structs.replace(out, robot_effects=msgspec.convert(merged, RobotEffects))
+    if doc.get("controller"):
+        merged = msgspec.to_builtins(out.controller) | doc["controller"]
+        out = msgspec.structs.replace(out, controller=msgspec.convert(merged, ControllerSettings))
     cams = []
     for c in out.cameras:
         sec = dict(doc.get("cameras", {}).get(c.name, {}))

@@ -25,6 +25,7 @@ import numpy as np
 from bus.base_bus import RawSample
 from bus.codec import Codec, encoding_for
 from bus.mcap_writer import McapRecorder, describe_metadata
+from bus.messages import SpeedOverride
 from kinematics.robot_config import Placement
 from sim.controller import ControllerSettings, RobotEffects
 from sim.depth_effects import DepthEffects
@@ -55,7 +56,10 @@ CAMERA_BANDS: dict[str, dict[str, tuple[float, float]]] = {
     "extrinsic_offset": {"low": (5e-4, 1.5e-3), "mid": (3e-3, 8e-3), "high": (1.2e-2, 2.5e-2)},
     "depth_noise_quadratic": {"low": (1.1, 1.25), "mid": (1.5, 2.0), "high": (3.0, 5.0)},
     "depth_dropout": {"low": (4.6, 5.2), "mid": (3.8, 4.4), "high": (3.0, 3.5)},
+    # the reaction acts at the controller's steps (8 ms): delays from 30 ms
+    "braking_delay": {"low": (0.03, 0.05), "mid": (0.06, 0.12), "high": (0.15, 0.25)},
 }
+STOPS_S = ((3.0, 4.5), (8.0, 9.5))  # protective stops of the braking cases
 
 
 @dataclass
@@ -68,6 +72,7 @@ class CameraCase:
     window_s: tuple[float, float] | None = None
     duration_s: float = 12.0
     camera: str = "kinect_a"
+    stops_s: tuple[tuple[float, float], ...] = ()  # protective stops: (stop, resume) s
 
 
 def base_settings(seed: int, cameras: int = 1, fps: float = 2.0) -> SimSettings:
@@ -105,7 +110,14 @@ def hidden_settings(
     """``settings`` with the hidden effects switched on in camera ``camera`` (and,
     for ``servo_lag``, ``backlash``, ``gravity_sag``, ``joint_offset``, in the robot)."""
     robot = {k: v for k, v in truth.items() if k in _ROBOT}
-    truth = {k: v for k, v in truth.items() if k not in _ROBOT}
+    brake = truth.get("braking_delay")
+    truth = {k: v for k, v in truth.items() if k not in _ROBOT and k != "braking_delay"}
+    if brake is not None:
+        from sim.diagnose.braking import braking_settings
+
+        settings = braking_settings(
+            settings, brake.get("braking_delay_s", 0.0), brake.get("brake_decel_ratio", 1.0)
+        )
     if robot:
         fields = {f: v for p in robot.values() for f, v in p.items()}
         settings = msgspec.structs.replace(
@@ -177,6 +189,8 @@ def _draw(name: str, band: str, rng: np.random.Generator) -> dict[str, float]:
         return {"noise_coeff_per_m": BASE_NOISE * mag}
     if name == "depth_dropout":
         return {"range_max_m": mag}
+    if name == "braking_delay":
+        return {"braking_delay_s": mag, "brake_decel_ratio": float(rng.uniform(0.6, 0.9))}
     raise ValueError(name)
 
 
@@ -191,7 +205,9 @@ def camera_cases(seed0: int, quick: bool = False) -> list[CameraCase]:
     for name in names:
         for band in bands:
             seed += 1
-            cases.append(CameraCase(f"{name}/{band}", seed, {name: _draw(name, band, rng)}))
+            stops = STOPS_S if name == "braking_delay" else ()
+            truth = {name: _draw(name, band, rng)}
+            cases.append(CameraCase(f"{name}/{band}", seed, truth, stops_s=stops))
     for name in [] if quick else ["depth_offset", "extrinsic_offset"]:
         seed += 1
         a = float(rng.uniform(3.0, 5.0))
@@ -199,16 +215,18 @@ def camera_cases(seed0: int, quick: bool = False) -> list[CameraCase]:
             CameraCase(f"{name}/partial", seed, {name: _draw(name, "mid", rng)}, (a, a + 5.0))
         )
     mean_effects = ["depth_scale_bias", "depth_offset", "lens_distortion", "extrinsic_offset"]
+    camera = [n for n in names if n != "braking_delay"]
     for _ in range(2 if quick else 8):
         seed += 1
         e1 = str(rng.choice(mean_effects))
-        e2 = str(rng.choice([n for n in names if n != e1]))
+        e2 = str(rng.choice([n for n in camera if n != e1]))
         cases.append(
             CameraCase(f"{e1}+{e2}", seed, {e1: _draw(e1, "mid", rng), e2: _draw(e2, "high", rng)})
         )
     for i in range(2 if quick else 8):
         seed += 1
-        cases.append(CameraCase(f"null/{i}", seed))
+        # half of them with protective stops: braking as configured
+        cases.append(CameraCase(f"null/{i}", seed, stops_s=STOPS_S if i % 2 else ()))
     return cases
 
 
@@ -243,9 +261,16 @@ def record_case(
     w = _Writer(path, {"cell": CELL, "recorder": "hricell diagnose-bench", "start_ns": start_ns})
     end = start_ns + int(case.duration_s * 1e9)
     t = start_ns
+    events = sorted(
+        [(start_ns + int(a * 1e9), True) for a, _ in case.stops_s]
+        + [(start_ns + int(b * 1e9), False) for _, b in case.stops_s]
+    )
+    seq = 0
     try:
         while t < end:
             t = min(end, t + 20_000_000)
+            if events and events[0][0] - 1 <= t:
+                t = events[0][0] - 1
             outs = main.advance(t)
             if twin is not None:
                 alt = {(o.stream, o.msg.stamp_ns): o for o in twin.advance(t)}
@@ -259,6 +284,14 @@ def record_case(
                 ]
             for o in outs:
                 w.put(o.stream, o.msg, o.publish_ns)
+            while events and events[0][0] - 1 <= t:
+                at, stop = events.pop(0)
+                seq += 1
+                for sim in (main, twin):
+                    if sim is not None:
+                        sim.set_override(0.0 if stop else 1.0, stop, at)
+                msg = SpeedOverride(stamp_ns=at, scale=0.0 if stop else 1.0, stop=stop, seq=seq)
+                w.put("safety/speed_override", msg, at)
     finally:
         w.rec.close()
     return base

@@ -22,6 +22,8 @@ from numpy.typing import NDArray
 
 from kinematics import ArmModel, load_robot_config
 from sim.diagnose.blas import single_blas_thread
+from sim.diagnose.braking import ACCEPT as BRAKING_ACCEPT
+from sim.diagnose.braking import BrakingFit, braking_settings, fit_braking
 from sim.diagnose.camera_diagnose import CameraDiagnosis, diagnose_camera
 from sim.diagnose.camera_model import static_view
 from sim.diagnose.diagnose import Diagnosis, diagnose_arrays
@@ -48,6 +50,9 @@ class McapDiagnosis:
     seconds: float = 0.0
     minutes: float = 0.0
     warnings: list[str] = field(default_factory=list)
+    timing: dict[str, float] = field(default_factory=dict)
+    braking: BrakingFit | None = None
+    joints_measured: Series | None = None
 
 
 def _interp_points(t_src: NDArray[np.int64], pts: Array, t_dst: NDArray[np.int64]) -> Array:
@@ -82,6 +87,26 @@ def _joint_diagnosis(exp: Series, meas: Series, gravity: object, key: str) -> Di
         [],
         MIN_JOINT_SIGMA,
     )
+
+
+def _braking_finding(b: BrakingFit, joints: Series | None) -> dict[str, object]:
+    names = [f"robot/joint_state:q{i + 1}_rad" for i in range(len(joints.names if joints else []))]
+    return {
+        "effect": "braking_delay",
+        "stream": "robot/joint_state",
+        "channels": names,
+        "where": {"time_windows": [list(w) for w in b.windows_s], "region": "protective stops"},
+        "parameters": {"braking_delay_s": b.delay_s, "brake_decel_ratio": b.ratio},
+        "parameter_ci": {k: list(v) for k, v in b.ci.items()},
+        "rms_before": b.rms_before,
+        "rms_after": b.rms_after,
+        "heldout_rms_before": b.heldout_rms_before,
+        "heldout_rms_after": b.heldout_rms_after,
+        "noise_floor_rms": b.noise_floor_rms,
+        "evidence": f"held-out chi^2 of the stop windows {b.chi2_held_before:.4g} -> "
+        f"{b.chi2_held_after:.4g} (2 parameters, {len(b.windows_s)} stops), the robot "
+        "re-simulated with the fitted reaction and braking",
+    }
 
 
 def _label(d: dict[str, object], stream: str) -> dict[str, object]:
@@ -146,7 +171,9 @@ def diagnose_recording(
     """Diagnose ``recording`` against the configured simulator ``settings`` (or the
     ``expected`` recording for the non-camera channels)."""
     t_start = time.perf_counter()
+    timing: dict[str, float] = {}
     rec = read_recording(recording, max_frames)
+    timing["read_s"] = time.perf_counter() - t_start
     warnings = list(rec.warnings)
     if settings is None and expected is None:
         raise ValueError("the MCAP mode needs --config CELL.toml or --expected OTHER.mcap")
@@ -168,11 +195,16 @@ def diagnose_recording(
     frames = sorted({t for f in rec.depth.values() for t in f.stamps_ns})
     origin_info: dict[str, object]
     resim: Resim | None = None
+    braking: BrakingFit | None = None
+    braking_finding: dict[str, object] | None = None
     exp_js: Series | None
     exp_truth: Series | None
     if expected is None:
         assert settings is not None and config_dir is not None
-        origin: Origin = find_origin(settings, config_dir, rec)
+        # most recordings start with the simulation: re-simulate from there, and
+        # search for the start only if the robot's tasks disagree
+        resim = resimulate(settings, config_dir, rec, start, end, probes, frames)
+        origin: Origin = find_origin(settings, config_dir, rec, first=resim)
         if origin.method.startswith("first joint state (no"):
             warnings.append(
                 f"{recording}: no robot/status; the re-simulation starts at the first joint state"
@@ -183,7 +215,14 @@ def diagnose_recording(
                 f"{origin.agreement:.0%} of the recorded robot/status (different commands, "
                 "or not this cell's recording?)"
             )
-        resim = resimulate(settings, config_dir, rec, origin.start_ns, end, probes, frames)
+        if origin.start_ns != start:
+            resim = resimulate(settings, config_dir, rec, origin.start_ns, end, probes, frames)
+        braking = fit_braking(settings, config_dir, rec, origin.start_ns, end, resim.joints)
+        if braking is not None and braking.gain > BRAKING_ACCEPT and braking.distinct:
+            # the other effects are fitted on top of the robot that brakes as found
+            fitted = braking_settings(settings, braking.delay_s, braking.ratio)
+            resim = resimulate(fitted, config_dir, rec, origin.start_ns, end, probes, frames)
+            braking_finding = _braking_finding(braking, rec.joints)
         exp_js, exp_truth = resim.joints, resim.truth_joints
         origin_info = {
             "start_ns": origin.start_ns,
@@ -200,13 +239,15 @@ def diagnose_recording(
         exp_js, exp_truth, exp_markers, exp_tool, exp_skel = _expected_from(exp_rec, shift)
         origin_info = {"shift_ns": shift, "method": how, "expected": str(expected)}
         link_t, link_q = np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+    timing["expected_s"] = time.perf_counter() - t_start - timing["read_s"]
+    t_mark = time.perf_counter()
     report: dict[str, object] = {
         "recording": str(recording),
         "cell": rec.cell,
         "origin": origin_info,
     }
-    out = McapDiagnosis(report, settings=settings)
-    findings: list[dict[str, object]] = []
+    out = McapDiagnosis(report, settings=settings, braking=braking, joints_measured=rec.joints)
+    findings: list[dict[str, object]] = [] if braking_finding is None else [braking_finding]
     ambiguous: list[dict[str, object]] = []
     streams: dict[str, object] = {}
     with single_blas_thread():
@@ -288,6 +329,8 @@ def diagnose_recording(
                 1e-5 if truth else 1e-3,
                 noise_free=truth,
             )
+    timing["joints_and_points_s"] = time.perf_counter() - t_mark
+    t_mark = time.perf_counter()
     # cameras
     if settings is not None:
         specs = {c.name: c for c in settings.cameras}
@@ -327,8 +370,10 @@ def diagnose_recording(
                 "heldout_samples": len(cd.data.held),
                 "locate": cd.locate,
             }
+    timing["cameras_s"] = time.perf_counter() - t_mark
     minutes = max((end - start) / 1e9, 1e-9) / 60.0
     out.seconds = time.perf_counter() - t_start
+    out.timing = timing
     out.minutes = minutes
     report |= {
         "verdict": "match" if not findings and not ambiguous else "mismatch",
@@ -337,6 +382,7 @@ def diagnose_recording(
         "streams": streams,
         "duration_s": (end - start) / 1e9,
         "seconds": out.seconds,
+        "seconds_by_part": timing,
         "warnings": warnings,
     }
     out.report = report

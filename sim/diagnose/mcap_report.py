@@ -106,6 +106,17 @@ def camera_line(f: dict[str, object]) -> str:
 def mcap_summary(diag: McapDiagnosis) -> list[str]:
     """The console lines."""
     lines: list[str] = []
+    for f in diag.report["findings"]:  # type: ignore[attr-defined]
+        if f["effect"] == "braking_delay":
+            p, ci = f["parameters"], f["parameter_ci"]
+            lines.append(
+                f"robot/joint_state: braking_delay: the robot stops "
+                f"{p['braking_delay_s'] * 1e3:.3g} ms later (95% CI "
+                f"{ci['braking_delay_s'][0] * 1e3:.3g} - {ci['braking_delay_s'][1] * 1e3:.3g} ms) "
+                f"and brakes at {p['brake_decel_ratio']:.3g}x the configured deceleration; "
+                f"held-out error in the stops {f['heldout_rms_before'] * 1e3:.3g} mrad -> "
+                f"{f['heldout_rms_after'] * 1e3:.3g} mrad"
+            )
     for key, d in diag.joints.items():
         for line in joint_lines(d)[:-1]:
             lines.append(f"{key}: {line}")
@@ -133,10 +144,10 @@ def _camera_plots(cd: CameraDiagnosis) -> list[str]:
     data = cd.data
     idx = np.arange(len(data.z))
     parts = []
-    final = evaluate(data, cd.final.x, idx)
+    final = evaluate(data, cd.final.x, idx, cd.final.window)
     for k, step in enumerate(cd.steps):
         spec = CAMERA_EFFECTS[step.chosen]
-        before = evaluate(data, step.before.x, idx)
+        before = evaluate(data, step.before.x, idx, step.before.window)
         ok = before.geometry.valid & final.geometry.valid
         pres = ok & before.present & final.present
         parts.append(f"<h3>{html.escape(cd.camera)}: {html.escape(step.chosen)}</h3>")
@@ -219,6 +230,37 @@ def _html(diag: McapDiagnosis, lines: list[str]) -> str:
         f"{html.escape(str(r['verdict']))}</h1>",
         "<pre>" + html.escape("\n".join(lines)) + "</pre>",
     ]
+    b = diag.braking
+    meas = diag.joints_measured
+    if (
+        b is not None
+        and meas is not None
+        and any(
+            f["effect"] == "braking_delay"
+            for f in r["findings"]  # type: ignore[attr-defined]
+        )
+    ):
+        from sim.diagnose.braking import at_times
+
+        t = meas.t_ns
+        sel = np.zeros(len(t), dtype=bool)
+        t0 = int(b.baseline.t_ns[0])
+        for w0, w1 in b.windows_s:
+            sel |= (t >= t0 + w0 * 1e9) & (t <= t0 + w1 * 1e9)
+        ts = (t[sel] - t0) / 1e9
+        worst = [
+            np.max(np.abs(meas.values[sel] - at_times(e, t[sel])), axis=1) * 1e3
+            for e in (b.baseline, b.expected)
+        ]
+        parts.append("<h2>robot/joint_state: braking_delay</h2>")
+        parts.append(
+            scatter_svg(
+                [("as configured", ts, worst[0]), ("fitted braking", ts, worst[1])],
+                "time (s)",
+                "largest joint residual (mrad)",
+                "braking_delay: residual in the protective stops",
+            )
+        )
     for key, d in diag.joints.items():
         if d.steps:
             parts.append(f"<h2>{html.escape(key)}</h2>")

@@ -51,7 +51,11 @@ def locate_points(
                 "mean_m": [float(v) for v in rj.mean(axis=0)],
                 "noise_floor_m": float(np.sqrt(np.mean(sigma**2))),
                 "chi2_per_dof": float(np.mean(z * z)),
-                "consistent": all(s.consistent for s in stats),
+                # whiteness says nothing of a residual far below its noise floor
+                "consistent": all(
+                    s.p_value > 1e-3 and (s.ljung_box_p > 1e-3 or s.chi2_per_dof < 0.25)
+                    for s in stats
+                ),
                 "time_windows": flagged_windows(t_s[ok], z),
             }
         )

@@ -94,7 +94,8 @@ class DepthFrames:
 
 @dataclass
 class RecordedStreams:
-    """Everything the diagnosis uses from one recording."""
+    """Everything the diagnosis uses from one recording (``frame_stamps_ns``: every
+    camera frame's stamp, from its ``camera_info``, kept or not)."""
 
     path: str
     cell: str
@@ -108,6 +109,7 @@ class RecordedStreams:
     commands: list[tuple[int, DriverCommand]] = field(default_factory=list)
     overrides: dict[str, list[tuple[int, SpeedOverride]]] = field(default_factory=dict)
     depth: dict[str, DepthFrames] = field(default_factory=dict)
+    frame_stamps_ns: dict[str, list[int]] = field(default_factory=dict)
     bad_messages: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
@@ -195,11 +197,13 @@ def read_recording(path: str | Path, max_frames: int = 16) -> RecordedStreams:
             continue
         if stream.startswith("camera/") and stream.endswith("/camera_info"):
             cam = stream.split("/")[1]
-            if cam not in infos:
-                try:
-                    infos[cam] = info_dec.decode(m.data)
-                except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
-                    _bad(out, m.key, n, exc)
+            try:
+                info = info_dec.decode(m.data)
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
+                _bad(out, m.key, n, exc)
+                continue
+            infos.setdefault(cam, info)
+            out.frame_stamps_ns.setdefault(cam, []).append(info.stamp_ns)
             continue
         dec = decoders.get(stream)
         if dec is None:
@@ -227,6 +231,8 @@ def read_recording(path: str | Path, max_frames: int = 16) -> RecordedStreams:
             out.overrides[key] = [(t, m) for t, m in raw[key]]  # type: ignore[misc]
     for cam, th in thin.items():
         out.depth[cam] = _frames(cam, th, infos.get(cam), out)
+    for stamps in out.frame_stamps_ns.values():
+        stamps.sort()
     return out
 
 

@@ -21,23 +21,28 @@ stream the first joint state is taken as the start (with a warning).
 
 from __future__ import annotations
 
+import copy
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
 from bus.errors import ConfigError
 from bus.messages import JointState, RobotStatus
+from sim.controller import ControllerSettings
 from sim.diagnose.recording import PointSeries, RecordedStreams, Series
 from sim.engine import CellSim
 from sim.scene import SimSettings
 
 __all__ = [
+    "JointRunner",
     "Origin",
     "Resim",
+    "fast_joints",
     "find_origin",
     "load_sim_settings",
     "resimulate",
@@ -112,10 +117,22 @@ def resimulate(
     probes_ns: list[int] | None = None,
     frame_stamps_ns: list[int] | None = None,
 ) -> Resim:
-    """Run the simulator from ``origin_ns`` to ``end_ns`` on the recording's inputs."""
-    sim = CellSim(settings, config_dir, start_ns=origin_ns, render_frames=False)
+    """Run the simulator from ``origin_ns`` to ``end_ns`` on the recording's inputs.
+
+    When the recording has its cameras' ``camera_info`` (one per frame sent), the
+    robot is stepped at those frames' instants (the configured camera clocks undone)
+    instead of at every frame the cameras' rates call for: a simulator running in
+    real time skips the frames it is late for, and the controller's integration
+    depends on where it steps."""
+    instants = _frame_instants(settings, rec, origin_ns, end_ns)
+    if instants:
+        cams = msgspec.structs.replace(settings, cameras=())
+        sim = CellSim(cams, config_dir, start_ns=origin_ns, render_frames=False)
+    else:
+        sim = CellSim(settings, config_dir, start_ns=origin_ns, render_frames=False)
     events = _inputs(settings, rec)
     probes = sorted({p for p in probes_ns or [] if origin_ns <= p <= end_ns})
+    instants = _snap(instants, probes)
     frames = set(frame_stamps_ns or [])
     marks = sorted({*probes, *(f for f in frames if origin_ns <= f <= end_ns)})
     js: list[JointState] = []
@@ -125,7 +142,7 @@ def resimulate(
     probe_q: list[Array] = []
     skel: list[dict[str, Array]] = []
     moving: dict[int, Array] = {}
-    ei, mi = 0, 0
+    ei, mi, si = 0, 0, 0
     t = origin_ns
     step = 10_000_000
     while t < end_ns:
@@ -134,8 +151,13 @@ def resimulate(
             nxt = min(nxt, max(events[ei][0] - 1, t))
         if mi < len(marks):
             nxt = min(nxt, marks[mi])
+        if si < len(instants):
+            nxt = min(nxt, instants[si])
         _collect(sim.advance(nxt), js, truth, status)
         t = nxt
+        while si < len(instants) and instants[si] <= t:
+            sim.step_to(instants[si])
+            si += 1
         while ei < len(events) and events[ei][0] - 1 <= t:
             _apply(sim, events[ei][2])
             ei += 1
@@ -167,6 +189,47 @@ def resimulate(
         moving,
         status,
     )
+
+
+def _frame_instants(
+    settings: SimSettings, rec: RecordedStreams, origin_ns: int, end_ns: int
+) -> list[int]:
+    """The instants the recorded simulator stepped for camera frames: each frame's
+    stamp with its camera's configured clock offset and drift taken out."""
+    specs = {c.name: c for c in settings.cameras}
+    out: set[int] = set()
+    for cam, stamps in rec.frame_stamps_ns.items():
+        spec = specs.get(cam)
+        if spec is None:
+            continue
+        tm = spec.timing
+        for st in stamps:
+            # stamp = t + offset + (t - origin) drift  =>  t
+            t = origin_ns + (st - origin_ns - tm.clock_offset_s * 1e9) / (
+                1 + tm.clock_drift_ppm * 1e-6
+            )
+            out.add(round(t))
+    # the ground truth of the first camera's frames carries their exact instants, also
+    # of frames dropped or still in flight when the recorder stopped
+    for series in (rec.markers, rec.truth_skeletons):
+        if series is not None and out:
+            out.update(int(t) for t in series.t_ns)
+    return sorted(t for t in out if origin_ns <= t <= end_ns)
+
+
+def _snap(instants: list[int], probes: list[int], tol_ns: int = 2000) -> list[int]:
+    """Frame instants moved onto the probes within ``tol_ns`` of them: a camera's
+    stamp went through a float (a few hundred ns off at epoch times) while the
+    ground truth of the same frame carries the exact instant."""
+    if not instants or not probes:
+        return instants
+    arr = np.array(instants, dtype=np.int64)
+    pr = np.array(probes, dtype=np.int64)
+    j = np.clip(np.searchsorted(arr, pr), 1, len(arr) - 1)
+    near = np.where(np.abs(arr[j - 1] - pr) <= np.abs(arr[j] - pr), j - 1, j)
+    close = np.abs(arr[near] - pr) <= tol_ns
+    arr[near[close]] = pr[close]
+    return sorted(set(arr.tolist()))
 
 
 def _apply(sim: CellSim, msg: object) -> None:
@@ -246,9 +309,15 @@ def _transitions(items: list[tuple[int, str]]) -> list[tuple[int, str, str]]:
 
 
 def find_origin(
-    settings: SimSettings, config_dir: Path, rec: RecordedStreams, search_s: float = 30.0
+    settings: SimSettings,
+    config_dir: Path,
+    rec: RecordedStreams,
+    search_s: float = 30.0,
+    first: Resim | None = None,
 ) -> Origin:
-    """The simulation's start time in the recording's clock (module docstring)."""
+    """The simulation's start time in the recording's clock (module docstring).
+    ``first``: a re-simulation from the first joint state already run (checked
+    instead of a new one)."""
     start, end = rec.span_ns
     if not rec.status:
         return Origin(
@@ -256,8 +325,9 @@ def find_origin(
         )
     prefix_end = min(end, start + int(_PREFIX_S * 1e9))
     rec_prefix = [(t, m) for t, m in rec.status if t <= prefix_end]
-    first = resimulate(settings, config_dir, rec, start, prefix_end)
-    score = _agreement(rec_prefix, first.status)
+    if first is None:
+        first = resimulate(settings, config_dir, rec, start, prefix_end)
+    score = _agreement(rec_prefix, [(t, k) for t, k in first.status if t <= prefix_end])
     if score >= 0.99:
         return Origin(start, "first joint state (checked against robot/status)", score)
     period = int(1e9 / settings.joint_state_rate_hz)
@@ -283,3 +353,82 @@ def find_origin(
                 s,
             )
     return best
+
+
+class JointRunner:
+    """Only the encoders' joint states of a re-simulation (no people, no messages):
+    the robot stepped at the same instants as by :func:`resimulate` (the joint-state
+    period and the recorded frames), the recorded overrides and commands applied
+    the same way; about fifteen times faster. :meth:`run` can change the
+    controller's settings from a checkpoint taken just before ``checkpoint_ns``
+    (the run is the same up to there whatever they are, if the speed scale never
+    fell before it), for fits that re-simulate many times."""
+
+    def __init__(
+        self,
+        settings: SimSettings,
+        config_dir: Path,
+        rec: RecordedStreams,
+        origin_ns: int,
+        end_ns: int,
+        checkpoint_ns: int | None = None,
+    ) -> None:
+        quiet = msgspec.structs.replace(settings, people=(), cameras=())
+        self.sim = CellSim(quiet, config_dir, start_ns=origin_ns, render_frames=False)
+        period = int(1e9 / settings.joint_state_rate_hz)
+        js = list(range(origin_ns, end_ns + 1, period))
+        frames = _frame_instants(settings, rec, origin_ns, end_ns)
+        if not frames and settings.cameras:  # the cameras' own schedule, as CellSim steps
+            for c in settings.cameras:
+                k = 0
+                while (t := origin_ns + int(k * 1e9 / c.fps)) <= end_ns:
+                    frames.append(t)
+                    k += 1
+        self.steps = sorted(set(js) | set(frames))
+        self.js = set(js)
+        self.events = _inputs(settings, rec)
+        self.names = list(self.sim.joint_names)
+        self.t_out: list[int] = []
+        self.q_out: list[Array] = []
+        self.k, self.ei = 0, 0
+        if checkpoint_ns is not None:
+            self._advance(self.sim, checkpoint_ns, self.t_out, self.q_out)
+
+    def _advance(self, sim: CellSim, until_ns: int, t_out: list[int], q_out: list[Array]) -> None:
+        while self.k < len(self.steps) and self.steps[self.k] < until_ns:
+            t = self.steps[self.k]
+            while self.ei < len(self.events) and self.events[self.ei][0] - 1 < t:
+                _apply(sim, self.events[self.ei][2])
+                self.ei += 1
+            sim.step_to(t)
+            if t in self.js:
+                t_out.append(t)
+                q_out.append(sim.controller.measured())
+            self.k += 1
+
+    def run(self, controller: ControllerSettings | None = None) -> Series:
+        """The joint states to the end, with ``controller`` from the checkpoint on."""
+        sim = copy.deepcopy(self.sim)
+        k, ei = self.k, self.ei
+        if controller is not None:
+            c = sim.controller
+            c.settings = controller
+            c.brake_decel = c.amax * controller.brake_decel_factor
+        t_out, q_out = list(self.t_out), list(self.q_out)
+        self._advance(sim, 1 << 62, t_out, q_out)
+        self.k, self.ei = k, ei
+        n = len(self.names)
+        return Series(
+            np.array(t_out, dtype=np.int64), self.names, np.array(q_out).reshape(len(q_out), n)
+        )
+
+
+def fast_joints(
+    settings: SimSettings,
+    config_dir: Path,
+    rec: RecordedStreams,
+    origin_ns: int,
+    end_ns: int,
+) -> Series:
+    """The encoders' joint states of a re-simulation (:class:`JointRunner`)."""
+    return JointRunner(settings, config_dir, rec, origin_ns, end_ns).run()
