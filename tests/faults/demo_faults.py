@@ -171,9 +171,9 @@ class KillVerdict:
     faster_after_deadline: int
 
 
-def judge_kills(rec: Path, kills: list[Kill]) -> tuple[list[KillVerdict], int]:
-    """Each kill's verdict, and the overrides missing from the recording within a
-    supervisor's life (sequence numbers skipped; must be 0)."""
+def judge_kills(rec: Path, kills: list[Kill]) -> tuple[list[KillVerdict], int, int]:
+    """Each kill's verdict, the overrides missing from the recording within a
+    supervisor's life (sequence numbers skipped), and the overrides recorded."""
     fresh = load_safety_config(ROOT / "configs/demo_safety.toml").freshness
     streams = _read(rec)
     decided, commanded = streams["/safety/speed_override"], streams["/robot/driver/override"]
@@ -214,7 +214,7 @@ def judge_kills(rec: Path, kills: list[Kill]) -> tuple[list[KillVerdict], int]:
     for life in np.split(seqs, np.where(np.diff(seqs) < 0)[0] + 1):
         if len(life):
             missing += int(life[-1] - life[0] + 1 - len(np.unique(life)))
-    return out, missing
+    return out, missing, len(seqs)
 
 
 def verdict_lines(verdicts: list[KillVerdict]) -> list[str]:
