@@ -25,7 +25,7 @@ typecheck: setup
 	$(BIN)/mypy
 
 unit: setup
-	$(BIN)/pytest -m "not soak"
+	$(BIN)/pytest -m "not soak" --durations=25
 
 test: lint typecheck unit
 
