@@ -10,8 +10,8 @@ and its braking deceleration scaled by ``brake_decel_ratio``, minimising the joi
 residual's chi-square over the training samples of the stop windows (from each
 stop request until 1.5 s after it, or the resume). The controller reacts at its
 steps, so the chi-square is flat in the delay between two steps: a lattice of
-delays (two joint-state periods apart, then half a period near the best three)
-with the ratio fitted for each by a bounded search; delays acting at the same step
+delays one joint-state period apart up to 0.25 s (then half a period beside the
+best two) with the ratio fitted for each by a bounded search; delays acting at the same step
 are one and the middle of them is reported. The held-out samples of the stop
 windows score it, with BIC's penalty for its two parameters. Intervals: the
 delays and ratios whose chi-square is within 3.84 (times its reduced value) of
@@ -159,35 +159,31 @@ def fit_braking(
     # bounded search (it acts continuously).
     period = 1.0 / settings.joint_state_rate_hz
 
-    def best_ratio(delay: float) -> tuple[float, float]:
+    def best_ratio(delay: float, iterations: int) -> tuple[float, float]:
         res = minimize_scalar(
             lambda lq: chi2(delay, math.exp(lq), train),
             bounds=(math.log(0.3), math.log(2.0)),
             method="bounded",
-            options={"xatol": 3e-3, "maxiter": 12},
+            options={"xatol": 3e-3, "maxiter": iterations},
         )
         return math.exp(float(res.x)), float(res.fun)
 
-    ratios = (0.4, 0.55, 0.75, 1.0, 1.35)
-    coarse = {
-        (float(dl), r): chi2(float(dl), r, train)
-        for dl in np.arange(0.0, 0.25 + 1e-9, 2 * period)
-        for r in ratios
-    }
-    ranked: list[float] = []
-    for k in sorted(coarse, key=lambda k: coarse[k]):
-        if k[0] not in ranked:
-            ranked.append(k[0])
-    prof: dict[float, tuple[float, float]] = {}  # delay -> (best ratio, chi-square)
-    for (dl, r), f in coarse.items():
-        if dl not in prof or f < prof[dl][1]:
-            prof[dl] = (r, f)
-    for d0 in ranked[:3]:
-        for dl in np.arange(max(0.0, d0 - period), d0 + period + 1e-9, period / 2):
+    # the profile over a lattice of delays one step apart (each with its best ratio),
+    # then half a step beside the best two
+    prof: dict[float, tuple[float, float]] = {0.0: (1.0, chi2(0.0, 1.0, train))}
+    for dl in np.arange(0.0, 0.25 + 1e-9, period):
+        key = round(float(dl), 9)
+        got = best_ratio(key, 7)
+        if key not in prof or got[1] < prof[key][1]:
+            prof[key] = got
+    for d0 in sorted(prof, key=lambda k: prof[k][1])[:2]:
+        for dl in (d0 - period / 2, d0, d0 + period / 2):
             key = round(float(dl), 9)
-            refined = best_ratio(key)
-            if key not in prof or refined[1] < prof[key][1]:
-                prof[key] = refined
+            if key < 0:
+                continue
+            got = best_ratio(key, 12)
+            if key not in prof or got[1] < prof[key][1]:
+                prof[key] = got
     d = min(prof, key=lambda k: prof[k][1])
     q, f_best = prof[d]
     n_train = int(train.sum()) * meas.values.shape[1]

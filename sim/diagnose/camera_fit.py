@@ -333,7 +333,9 @@ def _fit_means(
     dof = max(len(r) - len(free), 1)
     red = max(1.0, float(np.sum(w * r * r)) / dof)
     try:
-        cov = np.linalg.pinv(jac.T @ (w[:, None] * jac)) * red
+        # directions the depths do not see (singular values below 1e-9 of the largest)
+        # are left out rather than spreading their infinite variance over the others
+        cov = np.linalg.pinv(jac.T @ (w[:, None] * jac), rcond=1e-9) * red
     except np.linalg.LinAlgError:
         cov = np.full((len(free), len(free)), np.inf)
     half = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
@@ -376,8 +378,9 @@ def _gauss_newton(
         g = jac.T @ (w * r)
         improved = False
         for _ in range(6):
-            d = np.diag(a) * lam + 1e-12
-            step = -np.linalg.solve(a + np.diag(d), g)
+            # a pseudo-inverse: a direction that changes no depth (a pose error parallel
+            # to the planes in view) gets no step rather than one to the bound
+            step = -np.linalg.pinv(a + np.diag(np.diag(a) * lam), rcond=1e-9) @ g
             trial = np.clip(v + step, lo, hi)
             rt = resid(trial)
             ct = _robust_cost(rt)

@@ -354,6 +354,17 @@ def diagnose_recording(
                     f"{spec.depth.height}; not diagnosed"
                 )
                 continue
+            k_rec, k_cfg = fr.intrinsics, spec.depth
+            if k_rec is not None and (
+                max(abs(k_rec.fx - k_cfg.fx), abs(k_rec.fy - k_cfg.fy)) > 0.5
+                or max(abs(k_rec.cx - k_cfg.cx), abs(k_rec.cy - k_cfg.cy)) > 0.5
+                or max(abs(a - b) for a, b in zip(k_rec.dist, k_cfg.dist, strict=True)) > 1e-6
+            ):
+                warnings.append(
+                    f"{recording}:{key}: its camera_info (fx {k_rec.fx:.1f}, cx {k_rec.cx:.1f}, "
+                    f"dist {list(k_rec.dist)}) differs from the config's; the config is the "
+                    "model under test"
+                )
             moving = resim.moving if resim is not None else {}
             try:
                 cd = diagnose_camera(static_view(spec, settings), fr, moving, start)
