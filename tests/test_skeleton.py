@@ -4,27 +4,34 @@ tracks, the body fit, joint filters, gestures."""
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from kinematics.body import BONES
 from services.skeleton.background import BackgroundModel, BackgroundSettings
+from services.skeleton.body_fit import fit_body
 from services.skeleton.body_model import (
     MODEL_JOINTS,
     BodySettings,
-    fit_body,
-    geodesic_extremities,
-    reseed_arms,
+    girdle_directions,
+    limit_girdle,
     template_pose,
     tree_lengths,
 )
 from services.skeleton.evaluate import gestures_on_scripted, score_events
+from services.skeleton.extremities import geodesic_extremities, reseed_arms
 from services.skeleton.foreground import foreground_points
 from services.skeleton.gestures import GestureDetector, GestureSettings
 from services.skeleton.joint_filter import JointFilter, JointFilterSettings
-from services.skeleton.people import BlobTracker, PeopleSettings, find_blobs
+from services.skeleton.people import BlobTracker, PeopleSettings, border_margin_px, find_blobs
 from sim.people import Walk, standing_pose
 from sim.pinhole import Intrinsics
+from sim.scene import CameraSpec
 
 K = Intrinsics(width=64, height=48, fx=58.0, fy=58.0, cx=31.5, cy=23.5)
+#: A Kinect v1 looking along +x from 3 m behind the origin: (depth_T_base, intrinsics).
+_CAM = CameraSpec(name="c", look_from_m=(-3.0, 0.0, 1.0), look_at_m=(2.0, 0.0, 0.9))
+VIEW = (np.linalg.inv(_CAM.base_T_depth()), _CAM.depth)
 
 
 def test_background_detects_nearer_pixels_beyond_the_noise_and_forgets_a_leaver() -> None:
@@ -110,6 +117,61 @@ def test_body_fit_recovers_a_pose_from_the_template_and_extremities() -> None:
     assert err2[hand] < 0.06 and err2.mean() < err.mean(), err2.round(3)
 
 
+def _girdle_angles_deg(x: np.ndarray, frame_of: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Each girdle bone's angle (deg) from ``ref`` in the torso frame of ``frame_of``."""
+    j = {n: i for i, n in enumerate(MODEL_JOINTS)}
+    u = frame_of[j["spine_shoulder"]] - frame_of[j["spine_base"]]
+    u /= np.linalg.norm(u)
+    across = (frame_of[j["shoulder_left"]] - frame_of[j["shoulder_right"]]) + (
+        frame_of[j["hip_left"]] - frame_of[j["hip_right"]]
+    )
+    left = across - (across @ u) * u
+    left /= np.linalg.norm(left)
+    rot = np.stack([np.cross(left, u), left, u], axis=1)
+    out = []
+    for (c, p), d in zip(
+        (
+            ("shoulder_left", "spine_shoulder"),
+            ("shoulder_right", "spine_shoulder"),
+            ("hip_left", "spine_base"),
+            ("hip_right", "spine_base"),
+        ),
+        ref,
+        strict=True,
+    ):
+        bone = x[j[c]] - x[j[p]]
+        cos = bone @ (rot @ d) / np.linalg.norm(bone)
+        out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return np.array(out)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(10.0, 60.0))
+def test_girdle_limit_keeps_bones_and_turns_a_folded_shoulder_back(seed: int, lim: float) -> None:
+    rng = np.random.default_rng(seed)
+    j = {n: i for i, n in enumerate(MODEL_JOINTS)}
+    ref = girdle_directions(BodySettings())
+    x = template_pose(1.7, np.array([2.0, 0.0]), np.array([-1.0, 0.2]))
+    assert np.array_equal(limit_girdle(x, ref, lim), x)  # the template is within any limit
+    bent = x + rng.normal(0, 0.08, x.shape)
+    out = limit_girdle(bent, ref, lim)
+    np.testing.assert_allclose(tree_lengths(out), tree_lengths(bent), atol=1e-9)
+    arm = [j[f"{n}_right"] for n in ("shoulder", "elbow", "wrist", "hand")]
+    np.testing.assert_allclose(np.diff(out[arm], axis=0), np.diff(bent[arm], axis=0), atol=1e-12)
+    before = _girdle_angles_deg(bent, bent, ref)
+    after = _girdle_angles_deg(out, bent, ref)
+    assert (after <= np.maximum(before, lim) + 1e-6).all() and (after <= lim + 1e-6).all()
+    np.testing.assert_allclose(after[before <= lim], before[before <= lim], atol=1e-9)
+    # A right shoulder folded forward onto the chest comes back out to the side.
+    folded = x.copy()
+    sh, ss = j["shoulder_right"], j["spine_shoulder"]
+    turn = np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1.0]])
+    folded[sh] = x[ss] + (x[sh] - x[ss]) @ turn
+    back = limit_girdle(folded, ref, lim)
+    assert _girdle_angles_deg(back, folded, ref)[1] <= lim + 1e-6
+    assert _girdle_angles_deg(folded, folded, ref)[1] > 45
+
+
 def test_walk_turns_round_smoothly() -> None:
     w = Walk((2.6, 0.0), (0.9, 0.0), speed_m_s=0.3, pause_s=2.0, turn_s=1.0)
     leg = 1.7 / 0.3
@@ -127,30 +189,31 @@ def test_blobs_and_tracks_keep_ids_and_drop_small_or_leaving_things() -> None:
         return rng.uniform([x - 0.2, y - 0.2, 0.0], [x + 0.2, y + 0.2, 1.7], (4000, 3))
 
     small = rng.uniform([3, 3, 0], [3.1, 3.1, 0.1], (200, 3))
-    s = PeopleSettings(confirm_height_m=1.2)
+    s = PeopleSettings()
     tracker = BlobTracker(s)
     ids = []
     for k in range(6):
-        blobs, rejected = find_blobs(np.vstack([body(1 + 0.05 * k, -1), body(2, 1), small]), s)
+        cloud = np.vstack([body(1 + 0.05 * k, -1), body(2, 1), small])
+        blobs, rejected = find_blobs(cloud, s, *VIEW)
         assert len(blobs) == 2 and rejected == 1
         tracks = tracker.step(blobs, k * 33_000_000)
         ids.append(
             sorted((round(float(t.blob.centroid_m[1])), t.track_id) for t in tracks if t.blob)
         )
-    # With confirm_height_m set, tall, full blobs are people from their first frame;
-    # by default every track waits for its second.
+    # Bodies fully in view are people from their first frame.
     assert ids[0] == ids[5] and len(ids[5]) == 2
-    default = BlobTracker(PeopleSettings())
-    two = find_blobs(body(2, 1), PeopleSettings())[0]
-    assert default.step(two, 0) == [] and len(default.step(two, 33_000_000)) == 1
+    # Without the camera (is it cut by the image's edges?) a track waits for its second.
+    waits = BlobTracker(s)
+    two = find_blobs(body(2, 1), s)[0]
+    assert waits.step(two, 0) == [] and len(waits.step(two, 33_000_000)) == 1
     # A short one (1 m: a person crouching, or not) waits for a second frame.
     short = BlobTracker(s)
     one_m = rng.uniform([3 - 0.2, -2.2, 0.0], [3 + 0.2, -1.8, 1.0], (3000, 3))
-    got = [short.step(find_blobs(one_m, s)[0], k * 33_000_000) for k in range(2)]
+    got = [short.step(find_blobs(one_m, s, *VIEW)[0], k * 33_000_000) for k in range(2)]
     assert [len(g) for g in got] == [0, 1]
     # A confirmed track keeps a thin blob (too few points for a new person) near it.
     pole = np.column_stack([np.full(400, 3.0), np.full(400, -2.0), np.linspace(0, 1.5, 400)])
-    thin, _ = find_blobs(pole, s)
+    thin, _ = find_blobs(pole, s, *VIEW)
     assert len(thin) == 1 and thin[0].weak
     assert [t.track_id for t in short.step(thin, 2 * 33_000_000)] == [got[1][0].track_id]
     assert BlobTracker(s).step(thin, 0) == []  # and never starts a track
@@ -158,6 +221,73 @@ def test_blobs_and_tracks_keep_ids_and_drop_small_or_leaving_things() -> None:
     for k in range(6, 30):
         tracks = tracker.step(blobs, k * 33_000_000)
     assert [t.track_id for t in tracker.tracks] == [dict(ids[5])[1]]
+
+
+def test_a_body_is_fully_in_view_only_whole_clear_of_the_edges_and_standing() -> None:
+    rng = np.random.default_rng(3)
+    depth_T_base = VIEW[0]
+
+    def body(x: float, y: float, z0: float = 0.0, top: float = 1.7) -> np.ndarray:
+        return rng.uniform([x - 0.2, y - 0.2, z0], [x + 0.2, y + 0.2, top], (4000, 3))
+
+    s = PeopleSettings()
+    whole = find_blobs(body(2.0, 0.0), s, *VIEW)[0]
+    assert [b.full for b in whole] == [True]
+    assert border_margin_px(whole[0].points_m, depth_T_base, VIEW[1]) > 8
+    # Cut by the image's side, its feet unseen (legs behind a table), too short, or no
+    # camera to tell: tracked from the second frame only.
+    side = find_blobs(body(2.0, 2.75), s, *VIEW)[0]
+    assert len(side) == 1 and border_margin_px(side[0].points_m, *VIEW) < 0
+    assert not side[0].full
+    assert not find_blobs(body(2.0, 0.0, z0=0.6), s, *VIEW)[0][0].full
+    assert not find_blobs(body(2.0, 0.0, top=1.1), s, *VIEW)[0][0].full
+    assert not find_blobs(body(2.0, 0.0), s)[0][0].full
+    assert not find_blobs(body(2.0, 0.0), PeopleSettings(confirm_height_m=0.0), *VIEW)[0][0].full
+    behind = np.array([[-4.0, 0.0, 1.0]])
+    assert border_margin_px(behind, *VIEW) == -np.inf
+
+
+def test_a_person_who_steps_out_of_view_and_back_keeps_their_id() -> None:
+    rng = np.random.default_rng(4)
+    s = PeopleSettings()
+
+    def body(x: float, y: float, top: float = 1.7) -> list:
+        pts = rng.uniform([x - 0.2, y - 0.2, 0.0], [x + 0.2, y + 0.2, top], (4000, 3))
+        return find_blobs(pts, s, *VIEW)[0]
+
+    def frames(tracker: BlobTracker, blobs: list, t0_s: float, t1_s: float) -> list[int]:
+        ids: list[int] = []
+        for k in range(int(t0_s * 30), int(t1_s * 30)):
+            ids += [t.track_id for t in tracker.step(blobs, int(k * 1e9 / 30))]
+        return ids
+
+    def visit(back_xy: tuple[float, float], gap_s: float, top: float = 1.7) -> tuple[int, int]:
+        tracker = BlobTracker(s)
+        first = frames(tracker, body(2.0, 0.5), 0.0, 1.0)
+        assert len(set(first)) == 1
+        assert frames(tracker, [], 1.0, 1.0 + gap_s) == [] and not tracker.tracks
+        again = frames(tracker, body(*back_xy, top=top), 1.0 + gap_s, 2.0 + gap_s)
+        assert len(set(again)) == 1
+        return first[0], again[0]
+
+    a, b = visit((2.3, 0.7), gap_s=3.0)  # back near where they left, 3 s later
+    assert a == b
+    a, b = visit((2.0, -1.5), gap_s=3.0)  # someone 2 m away
+    assert a != b
+    a, b = visit((2.3, 0.7), gap_s=9.0)  # after reid_s
+    assert a != b
+    a, b = visit((2.3, 0.7), gap_s=3.0, top=1.45)  # a shorter person
+    assert a != b
+    # Two people in view: a new one near where one of them left gets that one's id,
+    # never the id of someone still tracked.
+    tracker = BlobTracker(s)
+    ids = frames(tracker, body(2.0, 0.5) + body(2.0, -1.0), 0.0, 1.0)
+    assert len(set(ids)) == 2
+    stay = tracker.tracks[[t.blob.centroid_m[1] < 0 for t in tracker.tracks].index(True)].track_id
+    frames(tracker, body(2.0, -1.0), 1.0, 3.0)
+    back = frames(tracker, body(2.0, -1.0) + body(2.2, 0.3), 3.0, 4.0)
+    assert sorted(set(back)) == sorted(set(ids)) and stay in back
+    assert BlobTracker(PeopleSettings(reid_s=0.0)).s.reid_s == 0.0
 
 
 def test_joint_filter_gives_velocities_and_unseen_joints_lose_confidence() -> None:
@@ -172,6 +302,11 @@ def test_joint_filter_gives_velocities_and_unseen_joints_lose_confidence() -> No
     np.testing.assert_allclose(f.velocities[0], [0.5, 0.0, 0.0], atol=0.05)
     c = f.confidence()
     assert c[0] > 0.9 and c[1] < 0.1
+    # The fit jumping to a new hypothesis moves the filter with it, not its velocity.
+    v, x = f.velocities.copy(), f.positions.copy()
+    f.shift(np.array([[0.0, 0.3, 0.0], [0.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(f.positions - x, [[0.0, 0.3, 0.0], [0.0, 0.0, 0.0]])
+    np.testing.assert_array_equal(f.velocities, v)
 
 
 def test_gestures_on_a_scripted_sequence_and_none_from_walking() -> None:

@@ -68,12 +68,39 @@ def test_the_body_keeps_up_with_a_fast_walker_when_frames_are_dropped() -> None:
     assert acc.mpjpe() < 0.08, acc.per_joint()
 
 
+def test_a_person_who_walks_out_of_view_and_back_keeps_their_track_id() -> None:
+    # Out of the camera's side for about 2 s (the track is dropped after 0.5 s), back
+    # where they left: the same id (the AR overlay keeps a part held by that id).
+    walker = PersonSpec(
+        recording="",
+        start_xy_m=(2.0, 0.3),
+        end_xy_m=(2.0, 2.9),
+        speed_m_s=1.5,
+        pause_s=0.6,
+        track_id=1,
+    )
+
+    def ids(settings: TrackerSettings) -> tuple[set[int], set[int], int]:
+        acc = run_on_sim(CONFIGS, (walker,), 4.6, settings, keep_frames=True, warmup_s=0.0)
+        before = {p.track_id for f in acc.results if f.stamp_ns < 0.8e9 for p in f.people}
+        after = {p.track_id for f in acc.results if f.stamp_ns > 4.0e9 for p in f.people}
+        gone = sum(not f.people for f in acc.results if 0.8e9 <= f.stamp_ns <= 4.0e9)
+        return before, after, gone
+
+    before, after, gone = ids(V1)
+    assert gone > 30, gone  # out of view for over a second
+    assert len(before) == 1 and after == before, (before, after)
+    off = msgspec.structs.replace(V1, people=msgspec.structs.replace(V1.people, reid_s=0.0))
+    before, after, _ = ids(off)
+    assert len(before) == 1 and len(after) == 1 and after != before  # a new id without it
+
+
 @needs_data
 def test_real_depth_frames_person_found_and_plausible() -> None:
     r = run_on_real(SHARED_DATA / "urfd_fall01_cam0_depth")
     print(r)
     assert r.frames == 98
-    assert r.detected == r.frames - 1  # all but the first: a track is confirmed on its 2nd
+    assert r.detected == r.frames  # the first frame too: the whole body is in view
     # open3d's threaded voxel grid makes the fit vary run to run: during the fall (from
     # frame ~70) a frame or two can come out with the head below the neck.
     assert r.plausible >= r.detected - 2

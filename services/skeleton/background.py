@@ -48,6 +48,10 @@ class BackgroundSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     margin_m: float = 0.06
 
 
+#: Depths at or beyond this (or NaN, or 0) are no data.
+_FAR_M = 1.0e6
+
+
 @njit(cache=True)
 def _threshold(z: float, k_sigma: float, noise: float, quant: float, margin: float) -> float:
     z2 = z * z
@@ -63,7 +67,7 @@ def _foreground(
         for j in range(w):
             z = depth[i, j]
             b = bg[i, j]
-            if not z > 0.0:
+            if not 0.0 < z < _FAR_M:  # no data (0, NaN) or nonsense
                 out[i, j] = False
             elif not b > 0.0:
                 out[i, j] = True
@@ -89,7 +93,7 @@ def _update(
         for j in range(w):
             z = depth[i, j]
             b = bg[i, j]
-            if protect[i, j] or not z > 0.0:
+            if protect[i, j] or not 0.0 < z < _FAR_M:
                 farther[i, j] = 0
                 continue
             if not b > 0.0:
@@ -154,7 +158,7 @@ class BackgroundModel:
         if self.depth_m is None:
             raise RuntimeError("the background is not learned yet")
         s = self.settings
-        d = np.ascontiguousarray(np.nan_to_num(depth_m, nan=0.0), dtype=float)
+        d = np.ascontiguousarray(depth_m, dtype=float)  # NaN is no data to the kernels
         out = np.empty(self.shape, dtype=np.bool_)
         _foreground(
             d, self.depth_m, s.k_sigma, s.noise_coeff_per_m, s.quant_coeff_per_m, s.margin_m, out
@@ -168,7 +172,7 @@ class BackgroundModel:
         if self.depth_m is None:
             return
         s = self.settings
-        d = np.ascontiguousarray(np.nan_to_num(depth_m, nan=0.0), dtype=float)
+        d = np.ascontiguousarray(depth_m, dtype=float)  # NaN is no data to the kernels
         _update(
             d,
             self.depth_m,

@@ -1,23 +1,13 @@
-"""The body as a kinematic tree of capsules, fitted to a person's point cloud each frame.
+"""The body as a kinematic tree of capsules: its joints, bones and capsules, the
+settings of its fit, the standing template a new person starts from, and the joint
+limits of the neck and of the shoulder and pelvic girdles.
 
 Seed 002: "a human body can be modeled like some interconnected robots". The
 tree is rooted at ``spine_base``; each of its 16 bones is a rigid link of a length
 estimated per person, and 15 of them carry the capsules of ``kinematics.body``
-(the shapes the simulator renders and the safety core measures). A fit moves the
-17 joints to minimise the distance of every cloud point to the surface of its
-nearest capsule (Gauss-Newton, Huber-weighted, the bone lengths as stiff
-residuals and the prediction as a weak prior), then puts each child back at its
-bone's length from its parent, root outwards: the result is always a pose of the
-tree. A camera sees only the near side of a limb, so a point is a residual to the
-*camera-facing* half of the capsule surface: a capsule cannot settle in front of
-its points.
-
-The fit starts from the previous frame moved by the filter's velocities. A new
-person starts from a standing template scaled to the blob's height and facing the
-camera, its arms re-posed (two-bone IK) to reach the blob's geodesic extremities
-(as NITE found head, hands and feet: the points farthest from the torso along the
-surface graph), so an arm held far from the template's is found from the first
-frame. An arm unseen for a while (turned away, lost) is re-seeded the same way.
+(the shapes the simulator renders and the safety core measures). ``body_fit``
+fits it to a person's points each frame; ``extremities`` re-poses its limbs on the
+cloud's geodesic extremities.
 """
 
 from __future__ import annotations
@@ -28,27 +18,29 @@ import msgspec
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
-from scipy.spatial import cKDTree
 
 from kinematics.body import BONES
 from sim.people import standing_pose
 
 __all__ = [
     "CAPSULES",
+    "GIRDLE_BELOW",
+    "GIRDLE_JOINTS",
+    "GIRDLE_PARENTS",
     "KINECT_V1",
     "KINECT_V2",
     "LIMBS",
     "MIRROR",
     "MODEL_JOINTS",
     "PARENT",
-    "BodyFit",
     "BodySettings",
-    "fit_body",
-    "geodesic_extremities",
-    "place_arm",
-    "reseed_arms",
+    "enforce_lengths",
+    "enforce_lengths_inplace",
+    "girdle_directions",
+    "limit_girdle",
+    "limit_girdle_inplace",
+    "limit_head",
+    "limit_head_inplace",
     "template_pose",
     "torso_frame",
     "tree_lengths",
@@ -85,9 +77,6 @@ PARENT = np.array(
 )
 #: Capsules as (joint a, joint b, radius): the bones of ``kinematics.body``.
 CAPSULES: tuple[tuple[int, int, float], ...] = tuple((_J[a], _J[b], r) for _, a, b, r in BONES)
-_CAP_A = np.array([c[0] for c in CAPSULES], dtype=np.int64)
-_CAP_B = np.array([c[1] for c in CAPSULES], dtype=np.int64)
-_CAP_R = np.array([c[2] for c in CAPSULES])
 #: Left/right joint pairs (the same bone lengths; swapped when a person turns round).
 MIRROR = np.array(
     [
@@ -130,6 +119,16 @@ class BodySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         reseed_after_frames: An arm unseen this many frames is re-seeded on the
             cloud's geodesic extremities (kept if the fit is better for it); a new
             person's arms are seeded so from the start.
+        reseed_every_frames: Every this many frames both arms are tried so as well
+            (0: never; a ``seen`` arm can be caught in a wrong pose).
+        reinit_every_frames: Every this many frames the body is also fitted afresh
+            from the template (with the person's bone lengths, facing as the fit
+            does) and that fit kept if it is ``reseed_gain`` better (0: never): the
+            fit no longer depends on the frame it started on (3 simulated people
+            from frame 0 or 1 of the same run: MPJPE 0.056 or 0.042 m without it).
+        max_girdle_deg: Joint limit of the shoulders and hips: each girdle bone
+            (``spine_shoulder`` to a shoulder, ``spine_base`` to a hip) stays within
+            this of the template's direction in the torso's frame (0: free).
         reseed_gain: A re-seeded fit is kept only if it lowers the robust cost (points
             left unexplained included) by this fraction.
         limb_min_support: A limb (arm below the shoulder, leg below the hip) with
@@ -160,6 +159,9 @@ class BodySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     reseed_gain: float = 0.05
     reanchor_m: float = 0.1
     limb_min_support: float = 16.0
+    max_girdle_deg: float = 30.0
+    reseed_every_frames: int = 10
+    reinit_every_frames: int = 15
 
 
 #: Kinect v1 (SDK 1.x) joint definitions, from the MSRC-12 recordings.
@@ -180,73 +182,6 @@ KINECT_V2 = BodySettings(
 )
 
 
-@njit(cache=True)
-def _normal_equations(
-    pts: Array,
-    x: Array,
-    cap_a: IntArray,
-    cap_b: IntArray,
-    cap_r: Array,
-    cam: Array,
-    max_res: float,
-    huber: float,
-    h: Array,
-    g: Array,
-    support: Array,
-) -> float:  # pragma: no cover - compiled
-    """Accumulate J^T W J and J^T W r of the point-to-surface residuals; returns the cost."""
-    n = pts.shape[0]
-    k = cap_a.shape[0]
-    cost = 0.0
-    for i in range(n):
-        px, py, pz = pts[i, 0], pts[i, 1], pts[i, 2]
-        best = 1e9
-        bc = -1
-        bt = 0.0
-        bres = 0.0
-        bnx = bny = bnz = 0.0
-        for c in range(k):
-            a, b = cap_a[c], cap_b[c]
-            ax, ay, az = x[a, 0], x[a, 1], x[a, 2]
-            dx, dy, dz = x[b, 0] - ax, x[b, 1] - ay, x[b, 2] - az
-            ll = dx * dx + dy * dy + dz * dz
-            t = 0.0
-            if ll > 1e-12:
-                t = ((px - ax) * dx + (py - ay) * dy + (pz - az) * dz) / ll
-                t = min(1.0, max(0.0, t))
-            qx, qy, qz = ax + t * dx, ay + t * dy, az + t * dz
-            ex, ey, ez = px - qx, py - qy, pz - qz
-            d = math.sqrt(ex * ex + ey * ey + ez * ez) + 1e-9
-            # The camera-facing half: a point behind the axis pulls the axis back past it.
-            vx, vy, vz = cam[0] - qx, cam[1] - qy, cam[2] - qz
-            sgn = 1.0 if ex * vx + ey * vy + ez * vz >= 0.0 else -1.0
-            res = sgn * d - cap_r[c]
-            if abs(res) < best:
-                best = abs(res)
-                bc, bt, bres = c, t, res
-                bnx, bny, bnz = sgn * ex / d, sgn * ey / d, sgn * ez / d
-        if bc < 0 or best > max_res:
-            continue
-        w = 1.0 if best <= huber else huber / best
-        cost += w * bres * bres
-        a, b = cap_a[bc], cap_b[bc]
-        support[a] += 1.0 - bt
-        support[b] += bt
-        # d res / d x_a = -(1 - t) n, d res / d x_b = -t n.
-        ja, jb = -(1.0 - bt), -bt
-        nv = (bnx, bny, bnz)
-        for p in range(3):
-            g[3 * a + p] += w * ja * nv[p] * bres
-            g[3 * b + p] += w * jb * nv[p] * bres
-            for q in range(3):
-                nn = w * nv[p] * nv[q]
-                h[3 * a + p, 3 * a + q] += ja * ja * nn
-                h[3 * b + p, 3 * b + q] += jb * jb * nn
-                h[3 * a + p, 3 * b + q] += ja * jb * nn
-                h[3 * b + p, 3 * a + q] += ja * jb * nn
-    return cost
-
-
 def tree_lengths(x: Array) -> Array:
     """Bone lengths (J,) of joint positions ``x`` (J, 3); 0 for the root."""
     lengths = np.zeros(len(MODEL_JOINTS))
@@ -256,33 +191,154 @@ def tree_lengths(x: Array) -> Array:
 
 def enforce_lengths(x: Array, lengths: Array) -> Array:
     """Each child put back at its bone's length from its parent, root outwards."""
-    out = x.copy()
-    for j in range(1, len(MODEL_JOINTS)):
-        p = PARENT[j]
-        d = out[j] - out[p]
-        n = float(np.linalg.norm(d))
-        out[j] = out[p] + (d / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])) * lengths[j]
+    out = np.array(x, dtype=float)
+    enforce_lengths_inplace(out, np.asarray(lengths, dtype=float), PARENT)
     return out
+
+
+@njit(cache=True)
+def enforce_lengths_inplace(x: Array, lengths: Array, parent: IntArray) -> None:
+    """:func:`enforce_lengths` on ``x`` itself (compiled: it runs every iteration)."""
+    for j in range(1, x.shape[0]):
+        p = parent[j]
+        dx, dy, dz = x[j, 0] - x[p, 0], x[j, 1] - x[p, 1], x[j, 2] - x[p, 2]
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if n > 1e-9:
+            dx, dy, dz = dx / n, dy / n, dz / n
+        else:
+            dx, dy, dz = 0.0, 0.0, 1.0
+        x[j, 0] = x[p, 0] + dx * lengths[j]
+        x[j, 1] = x[p, 1] + dy * lengths[j]
+        x[j, 2] = x[p, 2] + dz * lengths[j]
+
+
+@njit(cache=True)
+def _turn_into_cone(
+    bone: Array, want: Array, fallback: Array, cos_lim: float, sin_lim: float
+) -> Array:
+    """``bone`` turned onto the cone of half-angle ``lim`` round the unit ``want`` if it
+    lies outside (same length); else itself."""
+    nb = math.sqrt(bone[0] ** 2 + bone[1] ** 2 + bone[2] ** 2)
+    if nb < 1e-9:
+        return bone
+    cos = (bone[0] * want[0] + bone[1] * want[1] + bone[2] * want[2]) / nb
+    if cos >= cos_lim:
+        return bone
+    side = bone / nb - cos * want
+    ns = math.sqrt(side[0] ** 2 + side[1] ** 2 + side[2] ** 2)
+    side = side / ns if ns > 1e-9 else fallback
+    out: Array = nb * (cos_lim * want + sin_lim * side)
+    return out
+
+
+@njit(cache=True)
+def limit_head_inplace(x: Array, cos_lim: float, sin_lim: float) -> None:
+    """:func:`limit_head` on ``x`` itself, the limit as its cosine and sine."""
+    axis = x[1] - x[0]  # spine_base -> spine_shoulder
+    na = math.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
+    if na < 1e-9:
+        return
+    x[2] = x[1] + _turn_into_cone(
+        x[2] - x[1], axis / na, np.array([1.0, 0.0, 0.0]), cos_lim, sin_lim
+    )
 
 
 def limit_head(x: Array, max_bend_deg: float) -> Array:
     """The head bone turned back to within ``max_bend_deg`` of the torso's axis (the
     neck's joint limit; a free fit can fold the head down onto the chest)."""
-    sb, ss, hd = x[_J["spine_base"]], x[_J["spine_shoulder"]], x[_J["head"]]
-    axis, bone = ss - sb, hd - ss
-    na, nb = float(np.linalg.norm(axis)), float(np.linalg.norm(bone))
-    if na < 1e-9 or nb < 1e-9:
-        return x
-    a = axis / na
-    cos = float(np.dot(bone, a)) / nb
+    out = np.array(x, dtype=float)
     lim = math.radians(max_bend_deg)
-    if cos >= math.cos(lim):
-        return x
-    side = bone / nb - cos * a
-    ns = float(np.linalg.norm(side))
-    side = side / ns if ns > 1e-9 else np.array([1.0, 0.0, 0.0])
-    out = x.copy()
-    out[_J["head"]] = ss + nb * (math.cos(lim) * a + math.sin(lim) * side)
+    limit_head_inplace(out, math.cos(lim), math.sin(lim))
+    return out
+
+
+_GIRDLE = (
+    (_J["shoulder_left"], _J["spine_shoulder"]),
+    (_J["shoulder_right"], _J["spine_shoulder"]),
+    (_J["hip_left"], _J["spine_base"]),
+    (_J["hip_right"], _J["spine_base"]),
+)
+
+
+def _below(j: int) -> list[int]:
+    """The joints below ``j`` in the tree."""
+    out = []
+    for k in range(len(MODEL_JOINTS)):
+        a = int(PARENT[k])
+        while a >= 0 and a != j:
+            a = int(PARENT[a])
+        if a == j:
+            out.append(k)
+    return out
+
+
+#: The girdle joints, their parents, and the joints below each (padded with -1).
+GIRDLE_JOINTS = np.array([j for j, _ in _GIRDLE], dtype=np.int64)
+GIRDLE_PARENTS = np.array([p for _, p in _GIRDLE], dtype=np.int64)
+GIRDLE_BELOW = np.full((4, 3), -1, dtype=np.int64)
+for _i, (_j, _) in enumerate(_GIRDLE):
+    GIRDLE_BELOW[_i, : len(_below(_j))] = _below(_j)
+
+
+def girdle_directions(s: BodySettings) -> Array:
+    """The template's girdle bones (shoulders from ``spine_shoulder``, hips from
+    ``spine_base``) as unit vectors in the torso frame (forward, left, up), (4, 3)."""
+    x = template_pose(1.0, np.zeros(2), np.array([1.0, 0.0]), s)
+    d = np.array([x[j] - x[p] for j, p in _GIRDLE])
+    out: Array = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return out
+
+
+@njit(cache=True)
+def limit_girdle_inplace(
+    x: Array,
+    ref: Array,
+    joints: IntArray,
+    parents: IntArray,
+    below: IntArray,
+    cos_lim: float,
+    sin_lim: float,
+) -> None:
+    """:func:`limit_girdle` on ``x`` itself (the girdle as ``GIRDLE_*``)."""
+    u = x[1] - x[0]
+    nu = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
+    if nu < 1e-9:
+        return
+    u = u / nu
+    across = (x[joints[0]] - x[joints[1]]) + (x[joints[2]] - x[joints[3]])
+    left = across - (across[0] * u[0] + across[1] * u[1] + across[2] * u[2]) * u
+    nl = math.sqrt(left[0] ** 2 + left[1] ** 2 + left[2] ** 2)
+    if nl < 1e-9:
+        return
+    left = left / nl
+    fwd = np.array(
+        [
+            left[1] * u[2] - left[2] * u[1],
+            left[2] * u[0] - left[0] * u[2],
+            left[0] * u[1] - left[1] * u[0],
+        ]
+    )
+    for i in range(joints.shape[0]):
+        j, p = joints[i], parents[i]
+        want = ref[i, 0] * fwd + ref[i, 1] * left + ref[i, 2] * u
+        bone = x[j] - x[p]
+        shift = x[p] + _turn_into_cone(bone, want, fwd, cos_lim, sin_lim) - x[j]
+        x[j] += shift
+        for k in below[i]:
+            if k >= 0:
+                x[k] += shift
+
+
+def limit_girdle(x: Array, ref: Array, max_deg: float) -> Array:
+    """The shoulders and hips turned back to within ``max_deg`` of the template's
+    girdle directions ``ref`` (:func:`girdle_directions`) in the torso's frame (spine
+    axis up), each with the limb below it: the shoulder and pelvic girdles barely move
+    against the spine, while a free fit can fold a shoulder onto the chest."""
+    out = np.array(x, dtype=float)
+    lim = math.radians(max_deg)
+    limit_girdle_inplace(
+        out, ref, GIRDLE_JOINTS, GIRDLE_PARENTS, GIRDLE_BELOW, math.cos(lim), math.sin(lim)
+    )
     return out
 
 
@@ -332,159 +388,3 @@ def torso_frame(x: Array) -> tuple[Array, Array]:
     left /= np.linalg.norm(left) + 1e-12
     up = np.array([0.0, 0.0, 1.0])
     return x[0].copy(), np.stack([np.cross(left, up), left, up], axis=1)
-
-
-def geodesic_extremities(
-    points_m: Array, start_m: Array, edge_m: float = 0.09, count: int = 8, spread_m: float = 0.3
-) -> Array:
-    """The cloud's extremities by geodesic distance from ``start_m`` (the torso), as
-    NITE found head, hands and feet: the point farthest along the surface graph (edges
-    between points within ``edge_m``), then the farthest of those more than
-    ``spread_m`` (geodesic) from every one found, up to ``count``. Returns (E, 3),
-    farthest first."""
-    n = len(points_m)
-    if n < 2:
-        return np.zeros((0, 3))
-    tree = cKDTree(points_m)
-    pairs = tree.query_pairs(edge_m, output_type="ndarray")
-    if len(pairs) == 0:
-        return np.zeros((0, 3))
-    w = np.linalg.norm(points_m[pairs[:, 0]] - points_m[pairs[:, 1]], axis=1) + 1e-6
-    graph = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
-    src = int(tree.query(start_m)[1])
-    reach = dijkstra(graph, directed=False, indices=src)
-    reach[~np.isfinite(reach)] = -1.0
-    out = []
-    for _ in range(count):
-        i = int(np.argmax(reach))
-        if reach[i] < spread_m:
-            break
-        out.append(points_m[i])
-        near = dijkstra(graph, directed=False, indices=i, limit=spread_m)
-        reach[np.isfinite(near)] = -1.0
-    return np.array(out).reshape(-1, 3)
-
-
-def place_arm(x: Array, side: str, target_m: Array, lengths: Array) -> Array:
-    """The arm on ``side`` re-posed (two-bone IK) to put its hand at ``target_m``, the
-    elbow bending down: how an extremity re-seeds a limb."""
-    sh, el, wr, hd = (_J[f"{n}_{side}"] for n in ("shoulder", "elbow", "wrist", "hand"))
-    l1, l2 = lengths[el], lengths[wr] + lengths[hd]
-    s0 = x[sh]
-    d_vec = target_m - s0
-    d = min(float(np.linalg.norm(d_vec)), 0.999 * (l1 + l2))
-    if d < 1e-6:
-        return x
-    u = d_vec / np.linalg.norm(d_vec)
-    cos_a = np.clip((l1 * l1 + d * d - l2 * l2) / (2 * l1 * d), -1.0, 1.0)
-    pole = np.array([0.0, 0.0, -1.0]) - u * (-u[2])
-    if np.linalg.norm(pole) < 1e-6:
-        pole = np.cross(u, np.array([0.0, 1.0, 0.0]))
-    pole /= np.linalg.norm(pole)
-    out = x.copy()
-    out[el] = s0 + l1 * (cos_a * u + math.sqrt(1.0 - cos_a * cos_a) * pole)
-    f = s0 + d * u - out[el]
-    f /= np.linalg.norm(f) + 1e-12
-    out[wr] = out[el] + lengths[wr] * f
-    out[hd] = out[wr] + lengths[hd] * f
-    return out
-
-
-def reseed_arms(
-    x: Array, points_m: Array, lengths: Array, sides: tuple[str, ...] = ("left", "right")
-) -> Array:
-    """Each arm on ``sides`` re-posed to reach the farthest (geodesic) extremity that
-    it can reach (half to 1.1 arm lengths away), nearer its own shoulder than the
-    other, not the head nor below the knees; left alone if its hand is there already."""
-    ext = geodesic_extremities(points_m, x[0])
-    if len(ext) == 0:
-        return x
-    out = x.copy()
-    head, knee = x[_J["head"]], 0.5 * (x[_J["knee_left"]] + x[_J["knee_right"]])
-    used: list[int] = []
-    for side in sides:
-        sh, hd = _J[f"shoulder_{side}"], _J[f"hand_{side}"]
-        other = _J[f"shoulder_{'right' if side == 'left' else 'left'}"]
-        reach = lengths[_J[f"elbow_{side}"]] + lengths[_J[f"wrist_{side}"]] + lengths[hd]
-        best = -1
-        for k, e in enumerate(ext):
-            d = float(np.linalg.norm(e - out[sh]))
-            if (
-                k in used
-                or not 0.5 * reach <= d <= 1.1 * reach
-                or e[2] < knee[2]
-                or np.linalg.norm(e - head) < 0.15
-                or np.linalg.norm(e - out[other]) < d  # nearer the other shoulder
-            ):
-                continue
-            best = k
-            break
-        if best >= 0 and np.linalg.norm(ext[best] - out[hd]) > 0.08:
-            used.append(best)
-            out = place_arm(out, side, ext[best], lengths)
-    return out
-
-
-class BodyFit:
-    """One fitted frame: joints (J, 3), their support (points near each joint's
-    capsules, J) and the final cost per point."""
-
-    def __init__(self, x: Array, support: Array, cost: float) -> None:
-        self.x = x
-        self.support = support
-        self.cost = cost
-
-
-def fit_body(
-    points_m: Array,
-    x0: Array,
-    lengths: Array | None,
-    camera_m: Array,
-    s: BodySettings,
-    iterations: int,
-) -> BodyFit:
-    """Fit the tree to ``points_m`` (N, 3) from ``x0`` (J, 3).
-
-    Args:
-        points_m: The person's points, base frame.
-        x0: Start pose (also the prior).
-        lengths: Bone lengths to hold (None: free, while a new person's are measured).
-        camera_m: The camera centre, base frame (which side of a capsule it sees).
-        s: Settings.
-        iterations: Gauss-Newton iterations.
-    """
-    nj = len(MODEL_JOINTS)
-    x = x0.copy()
-    pts = np.ascontiguousarray(points_m, dtype=float)
-    cam = np.ascontiguousarray(camera_m, dtype=float)
-    support = np.zeros(nj)
-    cost = 0.0
-    for _ in range(iterations):
-        h = np.zeros((3 * nj, 3 * nj))
-        g = np.zeros(3 * nj)
-        support[:] = 0.0
-        cost = _normal_equations(
-            pts, x, _CAP_A, _CAP_B, _CAP_R, cam, s.max_residual_m, s.huber_m, h, g, support
-        )
-        if lengths is not None:
-            for j in range(1, nj):
-                p = PARENT[j]
-                d = x[j] - x[p]
-                n = float(np.linalg.norm(d)) + 1e-9
-                u, r = d / n, n - lengths[j]
-                w = s.length_weight
-                jj, pp = slice(3 * j, 3 * j + 3), slice(3 * p, 3 * p + 3)
-                uu = w * np.outer(u, u)
-                h[jj, jj] += uu
-                h[pp, pp] += uu
-                h[jj, pp] -= uu
-                h[pp, jj] -= uu
-                g[jj] += w * u * r
-                g[pp] -= w * u * r
-        h[np.diag_indices_from(h)] += s.prior_weight
-        g += s.prior_weight * (x - x0).ravel()
-        x = x - np.linalg.solve(h, g).reshape(nj, 3)
-        if lengths is not None:
-            x = enforce_lengths(x, lengths)
-        x = limit_head(x, s.max_head_bend_deg)
-    return BodyFit(x, support, cost / max(len(pts), 1))

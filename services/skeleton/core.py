@@ -17,19 +17,18 @@ from numpy.typing import NDArray
 
 from safety.arm_geometry import ArmGeometry
 from services.skeleton.background import BackgroundModel, BackgroundSettings
+from services.skeleton.body_fit import BodyFit, fit_body
 from services.skeleton.body_model import (
     LIMBS,
     MIRROR,
     MODEL_JOINTS,
-    BodyFit,
     BodySettings,
     enforce_lengths,
-    fit_body,
-    reseed_arms,
     template_pose,
     torso_frame,
     tree_lengths,
 )
+from services.skeleton.extremities import reseed_arms
 from services.skeleton.foreground import foreground_points
 from services.skeleton.gestures import GestureDetector, GestureEventData, GestureSettings
 from services.skeleton.joint_filter import JointFilter, JointFilterSettings
@@ -105,6 +104,12 @@ class _Person:
     limb_unseen: dict[str, int] = field(default_factory=dict)
     #: The body's pelvis on the floor minus its blob's centroid (xy, m), last frame.
     blob_offset_m: Array | None = None
+    #: The body was scaled to a blob wholly in view (else to a cut one: rescaled when
+    #: the whole body comes into view).
+    scaled_in_view: bool = False
+    #: This frame's fit jumped to a new hypothesis (re-seed, re-fit): by this much at
+    #: each output joint.
+    jump_m: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -156,6 +161,7 @@ class SkeletonCore:
         self.k = k
         self.base_T_depth = np.asarray(base_T_depth, dtype=float)
         self.camera_m = self.base_T_depth[:3, 3].copy()
+        self.depth_T_base = np.linalg.inv(self.base_T_depth)
         self.s = settings or TrackerSettings()
         self.arm = arm
         self.q: Array | None = None
@@ -199,7 +205,7 @@ class SkeletonCore:
             self.s.stride,
         )
         t.append(time.perf_counter())
-        blobs, rejected = find_blobs(cloud.points_m, self.s.people)
+        blobs, rejected = find_blobs(cloud.points_m, self.s.people, self.depth_T_base, self.k)
         tracks = self.tracker.step(blobs, stamp_ns)
         t.append(time.perf_counter())
         fits = [(tr, self._fit(tr, stamp_ns)) for tr in tracks]
@@ -235,26 +241,26 @@ class SkeletonCore:
         person = tr.state if isinstance(tr.state, _Person) else None
         if person is None:
             to_cam = self.camera_m[:2] - tr.blob.centroid_m[:2]
-            height = float(pts[:, 2].max())
-            x0 = template_pose(
-                height,
-                tr.blob.centroid_m[:2] - 0.1 * to_cam / np.linalg.norm(to_cam),
-                to_cam,
-                b,
-            )
-            fit = fit_body(pts, x0, tree_lengths(x0), self.camera_m, b, b.init_iterations)
-            seeded = reseed_arms(x0, pts, tree_lengths(x0)) if b.init_iterations > 0 else x0
-            if not np.array_equal(seeded, x0):
-                again = fit_body(pts, seeded, tree_lengths(x0), self.camera_m, b, b.init_iterations)
-                if _worse(again, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
-                    fit = again
+            fit, lengths0 = self._initial_fit(pts, tr.blob.centroid_m, to_cam)  # facing it
             person = _Person(
                 JointFilter(len(OUTPUT_JOINTS), self.s.filter),
                 GestureDetector(self.s.gestures),
                 fit.x,
-                lengths=None if b.learn_frames > 0 else tree_lengths(x0),
+                lengths=None if b.learn_frames > 0 else lengths0,
+                scaled_in_view=tr.blob.in_view,
             )
             tr.state = person
+        elif not person.scaled_in_view and tr.blob.in_view:
+            # Started on a body cut by the image (walking in from its side, the first
+            # columns seen are a shoulder's): now that all of it is seen, scale the body
+            # to it afresh.
+            forward = torso_frame(person.x)[1][:2, 0]
+            fit, lengths0 = self._initial_fit(pts, tr.blob.centroid_m, forward)
+            person.jump_m = self._outputs(fit.x) - self._outputs(person.x)
+            person.lengths = None if b.learn_frames > 0 else lengths0
+            person.samples.clear()
+            person.limb_local.clear()
+            person.scaled_in_view = True
         else:
             x0 = person.x.copy()
             dt = (stamp_ns - person.last_ns) / 1e9
@@ -270,19 +276,35 @@ class SkeletonCore:
                     else tree_lengths(x0)
                 )
             fit = fit_body(pts, x0, lengths, self.camera_m, b, b.iterations)
-            lost = tuple(
+            tracked = fit.x
+            # Every arm now and then, and an arm unseen a while, is re-seeded on the
+            # extremities; now and then the whole body is fitted afresh from the
+            # template (a limb caught in a wrong pose that explains its points about as
+            # well is not otherwise let go). People (track ids) take turns.
+            turn = person.frames + 7 * tr.track_id
+            periodic = b.reseed_every_frames > 0 and turn % b.reseed_every_frames == 0
+            arms = tuple(
                 side
                 for side in ("left", "right")
-                if person.limb_unseen.get(f"arm_{side}", 0) >= b.reseed_after_frames
+                if periodic or person.limb_unseen.get(f"arm_{side}", 0) >= b.reseed_after_frames
             )
-            if lost and b.iterations > 0:
-                seeded = reseed_arms(fit.x, pts, lengths, lost)
+            if arms and b.iterations > 0:
+                seeded = reseed_arms(fit.x, pts, lengths, arms)
                 if not np.array_equal(seeded, fit.x):
                     again = fit_body(pts, seeded, lengths, self.camera_m, b, b.iterations)
                     if _worse(again, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
                         fit = again
-                for side in lost:
+                for side in arms:
                     person.limb_unseen[f"arm_{side}"] = 0
+            if b.reinit_every_frames > 0 and (turn + 3) % b.reinit_every_frames == 0:
+                forward = torso_frame(fit.x)[1][:2, 0]
+                fresh, _ = self._initial_fit(pts, tr.blob.centroid_m, forward, lengths)
+                if _worse(fresh, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
+                    fit = fresh
+                    person.limb_local.clear()
+            if fit.x is not tracked:
+                # A new hypothesis, not motion: the joint filters jump with the body.
+                person.jump_m = self._outputs(fit.x) - self._outputs(tracked)
         free = fit_body(pts, fit.x, None, self.camera_m, b, 1) if person.lengths is None else None
         if free is not None:
             person.samples.append(_symmetric(tree_lengths(free.x)))
@@ -296,6 +318,30 @@ class SkeletonCore:
         person.last_ns = stamp_ns
         self._face_walk(tr, person)
         return person
+
+    def _initial_fit(
+        self, pts: Array, centroid_m: Array, facing_xy: Array, lengths: Array | None = None
+    ) -> tuple[BodyFit, Array]:
+        """A body fitted from the standing template: as tall as the blob, facing
+        ``facing_xy``, its pelvis 0.1 m behind the blob's centroid as the camera sees it
+        (the centroid of a body's visible surface), its limbs seeded on the geodesic
+        extremities if that explains the cloud better; with the template's bone lengths
+        (scaled to the blob) unless ``lengths`` are given."""
+        b = self.s.body
+        to_cam = self.camera_m[:2] - centroid_m[:2]
+        back = 0.1 * to_cam / (np.linalg.norm(to_cam) + 1e-12)
+        x0 = template_pose(float(pts[:, 2].max()), centroid_m[:2] - back, facing_xy, b)
+        if lengths is None:
+            lengths = tree_lengths(x0)
+        else:
+            x0 = enforce_lengths(x0, lengths)
+        fit = fit_body(pts, x0, lengths, self.camera_m, b, b.init_iterations)
+        seeded = reseed_arms(x0, pts, lengths) if b.init_iterations > 0 else x0
+        if not np.array_equal(seeded, x0):
+            again = fit_body(pts, seeded, lengths, self.camera_m, b, b.init_iterations)
+            if _worse(again, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
+                fit = again
+        return fit, lengths
 
     def _reanchor(self, person: _Person, x0: Array, centroid_m: Array) -> None:
         """Move the predicted body (in place) onto its blob when the two part by more
@@ -350,9 +396,9 @@ class SkeletonCore:
                 for n, v in person.limb_local.items()
             }
 
-    def _filter(self, track_id: int, person: _Person, stamp_ns: int) -> PersonEstimate:
+    def _outputs(self, x: Array) -> Array:
+        """The output joints (``OUTPUT_JOINTS``) of tree pose ``x``."""
         b = self.s.body
-        x = person.x
         sb, ss, hd = x[_J["spine_base"]], x[_J["spine_shoulder"]], x[_J["head"]]
         across = x[_J["hip_left"]] - x[_J["hip_right"]]
         fwd = np.array([across[1], -across[0], 0.0])
@@ -366,7 +412,14 @@ class SkeletonCore:
                 x[_J["ankle_right"]] + b.foot_forward_m * fwd - down,
             ]
         )
-        z = np.vstack([x, extra])
+        out: Array = np.vstack([x, extra])
+        return out
+
+    def _filter(self, track_id: int, person: _Person, stamp_ns: int) -> PersonEstimate:
+        z = self._outputs(person.x)
+        if person.jump_m is not None:
+            person.filter.shift(person.jump_m)
+            person.jump_m = None
         sup = person.support
         support = np.concatenate(
             [sup, [min(sup[0], sup[1]), min(sup[1], sup[2]), sup[13], sup[16]]]

@@ -374,6 +374,7 @@ def floor_frame(depth_m: Array, k: Intrinsics) -> Array:
     sel = (z > 0) & (v > k.height * 0.55)
     pts = np.stack([(u[sel] - k.cx) * z[sel] / k.fx, (v[sel] - k.cy) * z[sel] / k.fy, z[sel]], 1)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    o3d.utility.random.seed(0)  # RANSAC: the same floor (and figures) every run
     plane, _ = pcd.segment_plane(0.03, 3, 200)
     a, b, c, d = plane
     n = np.array([a, b, c])

@@ -47,9 +47,9 @@ def _points_kernel(
     k = p0.shape[0]
     for i in range(0, h, stride):
         for j in range(0, w, stride):
-            if not mask[i, j]:
-                continue
             z = depth[i, j]
+            if not mask[i, j] or not 0.0 < z < 1.0e6:  # NaN or 0: no data
+                continue
             xc = (j - cx) * z / fx
             yc = (i - cy) * z / fy
             x = base_T_cam[0, 0] * xc + base_T_cam[0, 1] * yc + base_T_cam[0, 2] * z
@@ -115,7 +115,7 @@ def foreground_points(
     cap = int(mask[::stride, ::stride].sum())
     out = np.empty((cap, 3))
     pix = np.empty((cap, 2), dtype=np.int32)
-    d = np.ascontiguousarray(np.nan_to_num(depth_m, nan=0.0), dtype=float)
+    d = np.ascontiguousarray(depth_m, dtype=float)  # the kernel skips NaN
     n, robot = _points_kernel(
         d,
         np.ascontiguousarray(mask),

@@ -96,6 +96,12 @@ class JointFilter:
         """Propagate to ``stamp_ns`` without measurements."""
         self.bank.predict(stamp_ns)
 
+    def shift(self, delta_m: Array) -> None:
+        """Move the filtered positions by ``delta_m`` (n, 3), velocities and covariances
+        kept: the body fit jumped to a better hypothesis, which is not motion."""
+        b = self.bank
+        b.x[:, :3] += np.where(b.initialised[:, None], delta_m, 0.0)
+
     def swap(self, perm: NDArray[np.int64]) -> None:
         """Relabel the joints (a person found to face the other way)."""
         b = self.bank

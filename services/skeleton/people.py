@@ -7,15 +7,19 @@ voxels, stands ``min_height_m`` tall and is no wider than ``max_width_m``. Each
 track's floor position runs through a constant-velocity filter; blobs are
 assigned to the tracks' predictions, nearest pair first, within ``gate_m``.
 A new blob starts a tentative track, reported once seen ``confirm_frames`` times,
-or, if ``confirm_height_m`` is set, at once when it is that tall and has twice
-``min_points`` (a noise blob is neither). A confirmed track also takes a *weak* blob near its
+or at once when the whole body is in view (``confirm_height_m`` tall from the
+floor up, twice ``min_points``, clear of the image's edges: a noise blob or a body
+cut by the frame is none of these). A confirmed track also takes a *weak* blob near its
 prediction (tall and narrow, ``weak_points_fraction`` of ``min_points``), which
 never starts a track. A track unseen for ``lost_after_s`` is dropped (the person
-left).
+left); for ``reid_s`` after, a new track confirmed within ``reid_m`` of where it was
+last seen, of the same height (``reid_height_m``), takes back its id (the person
+stepped out of view and came back).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import msgspec
@@ -24,8 +28,9 @@ import open3d as o3d
 from numpy.typing import NDArray
 
 from kinematics.kalman_bank import KalmanBank
+from sim.pinhole import Intrinsics, project
 
-__all__ = ["Blob", "BlobTrack", "BlobTracker", "PeopleSettings", "find_blobs"]
+__all__ = ["Blob", "BlobTrack", "BlobTracker", "PeopleSettings", "border_margin_px", "find_blobs"]
 
 Array = NDArray[np.float64]
 
@@ -43,15 +48,24 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         max_width_m: Largest horizontal extent of a person.
         gate_m: Largest distance from a track's prediction to its blob.
         confirm_frames: Detections before a track is reported.
-        confirm_height_m: A new blob this tall with twice ``min_points`` is a person
-            from its first frame (no confirmation delay); 0: off. Off by default: on,
-            URFD's first frame is found, but 3 simulated people were fitted worse
-            (MPJPE 0.077 against 0.047 m; a fit started one frame earlier, on a
-            partly hidden body, kept one arm wrong).
+        confirm_height_m: A new blob *fully in view* is a person from its first frame
+            (no confirmation delay): this tall (head to feet), twice ``min_points``,
+            its lowest point within ``confirm_floor_m`` of the floor (the feet seen)
+            and its image footprint ``confirm_border_px`` clear of the image's edges
+            (not cut by the frame); 0: off.
+        confirm_floor_m: See ``confirm_height_m`` (also: the whole body is in view).
+        confirm_border_px: See ``confirm_height_m`` (also: the whole body is in view).
         weak_points_fraction: A confirmed track takes a blob of this fraction of
             ``min_points`` near its prediction (a person at the far end of the range
             whose torso is as deep as the wall behind).
         lost_after_s: A track unseen this long is dropped.
+        reid_s: A confirmed track dropped at most this long ago gives its id back to
+            a new track that starts near where it was last seen: a person who steps
+            out of view and comes back keeps their id (whoever holds what by track
+            id keeps it); 0: off.
+        reid_m: ... within this distance on the floor of where it was last seen ...
+        reid_height_m: ... and whose height is within this of its height (the one
+            bone-length measure the tracker has: the body's bones are scaled to it).
         sigma_accel_m_s2: Acceleration noise of the floor-position filter.
     """
 
@@ -64,9 +78,14 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     max_width_m: float = 1.6
     gate_m: float = 0.8
     confirm_frames: int = 2
-    confirm_height_m: float = 0.0
+    confirm_height_m: float = 1.2
+    confirm_floor_m: float = 0.3
+    confirm_border_px: float = 8.0
     weak_points_fraction: float = 0.5
     lost_after_s: float = 0.5
+    reid_s: float = 8.0
+    reid_m: float = 1.0
+    reid_height_m: float = 0.12
     sigma_accel_m_s2: float = 3.0
 
 
@@ -78,12 +97,34 @@ class Blob:
     centroid_m: Array
     #: Too few points for a new person, kept for a confirmed track near it.
     weak: bool = False
-    #: Tall and full enough to be a person from its first frame.
-    big: bool = False
+    #: The whole body in the image: the feet at the floor, clear of the image's edges
+    #: (its height is the person's).
+    in_view: bool = False
+    #: In view, tall and full: a person from its first frame.
+    full: bool = False
 
 
-def find_blobs(points_m: Array, s: PeopleSettings) -> tuple[list[Blob], int]:
-    """Person blobs in a foreground cloud (N, 3); also the number of clusters rejected."""
+def border_margin_px(points_m: Array, depth_T_base: Array, k: Intrinsics) -> float:
+    """How far (pixels) the image footprint of base-frame ``points_m`` (N, 3) stays
+    from the image's edges (negative: beyond one; -inf: a point behind the camera)."""
+    cam = points_m @ depth_T_base[:3, :3].T + depth_T_base[:3, 3]
+    if len(cam) == 0 or float(cam[:, 2].min()) <= 1e-6:
+        return -math.inf
+    u, v = project(k, cam)
+    return float(
+        min(u.min() + 0.5, v.min() + 0.5, k.width - 0.5 - u.max(), k.height - 0.5 - v.max())
+    )
+
+
+def find_blobs(
+    points_m: Array,
+    s: PeopleSettings,
+    depth_T_base: Array | None = None,
+    k: Intrinsics | None = None,
+) -> tuple[list[Blob], int]:
+    """Person blobs in a foreground cloud (N, 3, base frame, z up from the floor); also
+    the number of clusters rejected. With the camera (``depth_T_base``, ``k``) a blob
+    fully in view is marked ``full`` (see ``PeopleSettings.confirm_height_m``)."""
     if len(points_m) < s.min_points:
         return [], 0
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
@@ -98,10 +139,10 @@ def find_blobs(points_m: Array, s: PeopleSettings) -> tuple[list[Blob], int]:
     cents: list[Array] = []
     for g in sorted(groups, key=len, reverse=True):
         c = g[:, :2].mean(axis=0)
-        for k, ck in enumerate(cents):
+        for m, ck in enumerate(cents):
             if np.linalg.norm(c - ck) < s.merge_m:
-                merged[k] = np.vstack([merged[k], g])
-                cents[k] = merged[k][:, :2].mean(axis=0)
+                merged[m] = np.vstack([merged[m], g])
+                cents[m] = merged[m][:, :2].mean(axis=0)
                 break
         else:
             merged.append(g)
@@ -116,12 +157,19 @@ def find_blobs(points_m: Array, s: PeopleSettings) -> tuple[list[Blob], int]:
             if tall and narrow and len(g) >= s.weak_points_fraction * s.min_points:
                 blobs.append(Blob(points_m=g, centroid_m=g.mean(axis=0), weak=True))
             continue
-        big = (
-            s.confirm_height_m > 0
+        in_view = (
+            depth_T_base is not None
+            and k is not None
+            and lo[2] <= s.confirm_floor_m
+            and border_margin_px(g, depth_T_base, k) >= s.confirm_border_px
+        )
+        full = (
+            in_view
+            and s.confirm_height_m > 0
             and len(g) >= 2 * s.min_points
             and hi[2] - lo[2] >= s.confirm_height_m
         )
-        blobs.append(Blob(points_m=g, centroid_m=g.mean(axis=0), big=big))
+        blobs.append(Blob(g, g.mean(axis=0), in_view=in_view, full=full))
     return blobs, rejected
 
 
@@ -136,6 +184,11 @@ class BlobTrack:
         last_seen_ns: Stamp of the last blob.
         blob: The blob of the current frame (None if unseen this frame).
         state: Whatever the caller keeps per person (the body fit).
+        height_m: The person's height (the tops of the blobs wholly in view, smoothed;
+            0 until one is).
+        confirmed: Reported (seen ``confirm_frames`` times or fully in view at once).
+        reidentified_from_ns: If the track took back a departed track's id: when that
+            one was last seen.
     """
 
     track_id: int
@@ -144,6 +197,20 @@ class BlobTrack:
     last_seen_ns: int = 0
     blob: Blob | None = None
     state: object = field(default=None)
+    height_m: float = 0.0
+    confirmed: bool = False
+    reidentified_from_ns: int | None = None
+
+    def see(self, blob: Blob, stamp_ns: int) -> None:
+        """This frame's blob."""
+        self.blob, self.hits, self.last_seen_ns = blob, self.hits + 1, stamp_ns
+        self._height(blob)
+
+    def _height(self, blob: Blob) -> None:
+        if blob.weak or not blob.in_view:  # the top of a cut body need not be the head's
+            return
+        top = float(blob.points_m[:, 2].max())
+        self.height_m = top if self.height_m == 0.0 else 0.8 * self.height_m + 0.2 * top
 
     @property
     def velocity_m_s(self) -> Array:
@@ -152,12 +219,23 @@ class BlobTrack:
         return v
 
 
+@dataclass(frozen=True)
+class _Departed:
+    """A confirmed track that was dropped: where and when it was last seen."""
+
+    track_id: int
+    xy_m: Array
+    height_m: float
+    last_seen_ns: int
+
+
 class BlobTracker:
     """Tracks of person blobs across frames."""
 
     def __init__(self, settings: PeopleSettings) -> None:
         self.s = settings
         self.tracks: list[BlobTrack] = []
+        self.departed: list[_Departed] = []
         self._next_id = 1
 
     def _new_filter(self) -> KalmanBank:
@@ -189,21 +267,55 @@ class BlobTracker:
                 used.add(bi)
                 t = self.tracks[ti]
                 t.filter.update(cents[bi][None], r[None], np.array([True]), stamp_ns)
-                t.blob, t.hits, t.last_seen_ns = blobs[bi], t.hits + 1, stamp_ns
+                t.see(blobs[bi], stamp_ns)
         for bi, b in enumerate(blobs):
             if bi in used or b.weak:
                 continue
             f = self._new_filter()
             f.update(b.centroid_m[None], r[None], np.array([True]), stamp_ns)
-            hits = self.s.confirm_frames if b.big else 1
-            self.tracks.append(
-                BlobTrack(self._next_id, f, hits=hits, last_seen_ns=stamp_ns, blob=b)
-            )
+            t = BlobTrack(self._next_id, f, hits=0, last_seen_ns=stamp_ns)
+            t.see(b, stamp_ns)
+            t.hits = self.s.confirm_frames if b.full else 1
+            self.tracks.append(t)
             self._next_id += 1
         lost = int(self.s.lost_after_s * 1e9)
-        self.tracks = [
-            t
-            for t in self.tracks
-            if stamp_ns - t.last_seen_ns <= lost and (t.hits >= self.s.confirm_frames or t.blob)
+        keep = []
+        for t in self.tracks:
+            if stamp_ns - t.last_seen_ns <= lost and (t.hits >= self.s.confirm_frames or t.blob):
+                keep.append(t)
+            elif t.confirmed:
+                self.departed.append(
+                    _Departed(
+                        t.track_id, t.filter.positions[0, :2].copy(), t.height_m, t.last_seen_ns
+                    )
+                )
+        self.tracks = keep
+        self.departed = [
+            d for d in self.departed if stamp_ns - d.last_seen_ns <= self.s.reid_s * 1e9
         ]
-        return [t for t in self.tracks if t.blob is not None and t.hits >= self.s.confirm_frames]
+        for t in self.tracks:
+            if not t.confirmed and t.hits >= self.s.confirm_frames:
+                t.confirmed = True
+                self._reidentify(t)
+        return [t for t in self.tracks if t.blob is not None and t.confirmed]
+
+    def _reidentify(self, t: BlobTrack) -> None:
+        """Give a newly confirmed track the id of the nearest departed one that was
+        last seen within ``reid_m`` of it, at most ``reid_s`` ago, of its height (when
+        both heights are known: someone coming back in from the image's side is cut by
+        it)."""
+        xy = t.filter.positions[0, :2]
+        near = [
+            (float(np.linalg.norm(d.xy_m - xy)), i)
+            for i, d in enumerate(self.departed)
+            if np.linalg.norm(d.xy_m - xy) <= self.s.reid_m
+            and (
+                d.height_m == 0.0
+                or t.height_m == 0.0
+                or abs(d.height_m - t.height_m) <= self.s.reid_height_m
+            )
+        ]
+        if not near:
+            return
+        d = self.departed.pop(min(near)[1])
+        t.track_id, t.reidentified_from_ns = d.track_id, d.last_seen_ns

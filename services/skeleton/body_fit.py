@@ -1,0 +1,199 @@
+"""The body tree fitted to a person's points, one frame: Gauss-Newton on the
+point-to-capsule-surface residuals.
+
+A fit moves the 17 joints to minimise the distance of every cloud point to the
+surface of its nearest capsule (Huber-weighted, the bone lengths as stiff residuals
+and the prediction as a weak prior), then puts each child back at its bone's length
+from its parent, root outwards, and applies the joint limits (neck, girdles): the
+result is always a pose of the tree. A camera sees only the near side of a limb,
+so a point is a residual to the *camera-facing* half of the capsule surface: a
+capsule cannot settle in front of its points.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from services.skeleton.body_model import (
+    CAPSULES,
+    GIRDLE_BELOW,
+    GIRDLE_JOINTS,
+    GIRDLE_PARENTS,
+    MODEL_JOINTS,
+    PARENT,
+    BodySettings,
+    enforce_lengths_inplace,
+    girdle_directions,
+    limit_girdle_inplace,
+    limit_head_inplace,
+)
+
+__all__ = ["BodyFit", "fit_body"]
+
+Array = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+_CAP_A = np.array([c[0] for c in CAPSULES], dtype=np.int64)
+_CAP_B = np.array([c[1] for c in CAPSULES], dtype=np.int64)
+_CAP_R = np.array([c[2] for c in CAPSULES])
+
+
+@njit(cache=True)
+def _normal_equations(
+    pts: Array,
+    x: Array,
+    cap_a: IntArray,
+    cap_b: IntArray,
+    cap_r: Array,
+    cam: Array,
+    max_res: float,
+    huber: float,
+    h: Array,
+    g: Array,
+    support: Array,
+) -> float:  # pragma: no cover - compiled
+    """Accumulate J^T W J and J^T W r of the point-to-surface residuals; returns the cost."""
+    n = pts.shape[0]
+    k = cap_a.shape[0]
+    cost = 0.0
+    for i in range(n):
+        px, py, pz = pts[i, 0], pts[i, 1], pts[i, 2]
+        best = 1e9
+        bc = -1
+        bt = 0.0
+        bres = 0.0
+        bnx = bny = bnz = 0.0
+        for c in range(k):
+            a, b = cap_a[c], cap_b[c]
+            ax, ay, az = x[a, 0], x[a, 1], x[a, 2]
+            dx, dy, dz = x[b, 0] - ax, x[b, 1] - ay, x[b, 2] - az
+            ll = dx * dx + dy * dy + dz * dz
+            t = 0.0
+            if ll > 1e-12:
+                t = ((px - ax) * dx + (py - ay) * dy + (pz - az) * dz) / ll
+                t = min(1.0, max(0.0, t))
+            qx, qy, qz = ax + t * dx, ay + t * dy, az + t * dz
+            ex, ey, ez = px - qx, py - qy, pz - qz
+            d = math.sqrt(ex * ex + ey * ey + ez * ez) + 1e-9
+            # The camera-facing half: a point behind the axis pulls the axis back past it.
+            vx, vy, vz = cam[0] - qx, cam[1] - qy, cam[2] - qz
+            sgn = 1.0 if ex * vx + ey * vy + ez * vz >= 0.0 else -1.0
+            res = sgn * d - cap_r[c]
+            if abs(res) < best:
+                best = abs(res)
+                bc, bt, bres = c, t, res
+                bnx, bny, bnz = sgn * ex / d, sgn * ey / d, sgn * ez / d
+        if bc < 0 or best > max_res:
+            continue
+        w = 1.0 if best <= huber else huber / best
+        cost += w * bres * bres
+        a, b = cap_a[bc], cap_b[bc]
+        support[a] += 1.0 - bt
+        support[b] += bt
+        # d res / d x_a = -(1 - t) n, d res / d x_b = -t n.
+        ja, jb = -(1.0 - bt), -bt
+        nv = (bnx, bny, bnz)
+        for p in range(3):
+            g[3 * a + p] += w * ja * nv[p] * bres
+            g[3 * b + p] += w * jb * nv[p] * bres
+            for q in range(3):
+                nn = w * nv[p] * nv[q]
+                h[3 * a + p, 3 * a + q] += ja * ja * nn
+                h[3 * b + p, 3 * b + q] += jb * jb * nn
+                h[3 * a + p, 3 * b + q] += ja * jb * nn
+                h[3 * b + p, 3 * a + q] += ja * jb * nn
+    return cost
+
+
+class BodyFit:
+    """One fitted frame: joints (J, 3), their support (points near each joint's
+    capsules, J) and the final cost per point."""
+
+    def __init__(self, x: Array, support: Array, cost: float) -> None:
+        self.x = x
+        self.support = support
+        self.cost = cost
+
+
+def fit_body(
+    points_m: Array,
+    x0: Array,
+    lengths: Array | None,
+    camera_m: Array,
+    s: BodySettings,
+    iterations: int,
+) -> BodyFit:
+    """Fit the tree to ``points_m`` (N, 3) from ``x0`` (J, 3).
+
+    Args:
+        points_m: The person's points, base frame.
+        x0: Start pose (also the prior).
+        lengths: Bone lengths to hold (None: free, while a new person's are measured).
+        camera_m: The camera centre, base frame (which side of a capsule it sees).
+        s: Settings.
+        iterations: Gauss-Newton iterations.
+    """
+    nj = len(MODEL_JOINTS)
+    x = np.array(x0, dtype=float)
+    x0 = x.copy()
+    pts = np.ascontiguousarray(points_m, dtype=float)
+    cam = np.ascontiguousarray(camera_m, dtype=float)
+    held = np.asarray(lengths, dtype=float) if lengths is not None else None
+    support = np.zeros(nj)
+    cost = 0.0
+    ref = girdle_directions(s)
+    head = math.radians(s.max_head_bend_deg)
+    girdle = math.radians(s.max_girdle_deg)
+    h = np.empty((3 * nj, 3 * nj))
+    g = np.empty(3 * nj)
+    for _ in range(iterations):
+        h[:] = 0.0
+        g[:] = 0.0
+        support[:] = 0.0
+        cost = _normal_equations(
+            pts, x, _CAP_A, _CAP_B, _CAP_R, cam, s.max_residual_m, s.huber_m, h, g, support
+        )
+        if held is not None:
+            _length_terms(x, held, PARENT, s.length_weight, h, g)
+        h[np.diag_indices_from(h)] += s.prior_weight
+        g += s.prior_weight * (x - x0).ravel()
+        x -= np.linalg.solve(h, g).reshape(nj, 3)
+        if held is not None:
+            enforce_lengths_inplace(x, held, PARENT)
+        limit_head_inplace(x, math.cos(head), math.sin(head))
+        if s.max_girdle_deg > 0:
+            limit_girdle_inplace(
+                x,
+                ref,
+                GIRDLE_JOINTS,
+                GIRDLE_PARENTS,
+                GIRDLE_BELOW,
+                math.cos(girdle),
+                math.sin(girdle),
+            )
+    return BodyFit(x, support, cost / max(len(pts), 1))
+
+
+@njit(cache=True)
+def _length_terms(
+    x: Array, lengths: Array, parent: IntArray, w: float, h: Array, g: Array
+) -> None:  # pragma: no cover - compiled
+    """Add the bone-length residuals (weight ``w``) to J^T W J and J^T W r."""
+    for j in range(1, x.shape[0]):
+        p = parent[j]
+        d = x[j] - x[p]
+        n = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) + 1e-9
+        r = n - lengths[j]
+        for a in range(3):
+            ua = d[a] / n
+            g[3 * j + a] += w * ua * r
+            g[3 * p + a] -= w * ua * r
+            for b in range(3):
+                uu = w * ua * d[b] / n
+                h[3 * j + a, 3 * j + b] += uu
+                h[3 * p + a, 3 * p + b] += uu
+                h[3 * j + a, 3 * p + b] -= uu
+                h[3 * p + a, 3 * j + b] -= uu
