@@ -110,7 +110,8 @@ def test_hidden_servo_lag_is_found_on_the_joint_stream(tmp_path: Path) -> None:
     settings, config_dir = load_sim_settings(cfg)
     d = diagnose_recording(rec, settings, config_dir, max_frames=4)
     found = {(f["stream"], f["effect"]) for f in d.report["findings"]}
-    assert ("robot/joint_state", "servo_lag") in found, d.report["findings"]
+    # the encoders and the simulator's link angles both lag; nothing else is found
+    assert found == {("robot/joint_state", "servo_lag"), ("sim/truth/joint_state", "servo_lag")}
     f = next(f for f in d.report["findings"] if f["stream"] == "robot/joint_state")
     assert f["parameters"]["servo_lag_s"] == pytest.approx(0.02, rel=0.05)
     assert f["channels"][0].startswith("robot/joint_state:q")

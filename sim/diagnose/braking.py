@@ -40,7 +40,7 @@ __all__ = ["BrakingFit", "at_times", "braking_settings", "fit_braking", "stop_wi
 Array = NDArray[np.float64]
 ACCEPT = 10.0
 HELD_BLOCKS = (2, 5, 8)
-MIN_SIGMA = 1e-6
+MIN_SIGMA = 2e-5  # rad, as the joint channels of the MCAP mode (mcap_mode.MIN_JOINT_SIGMA)
 
 
 def stop_windows(

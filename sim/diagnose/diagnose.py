@@ -93,11 +93,14 @@ def diagnose_arrays(
     gravity_fn: Callable[[Array], Array] | None = None,
     warnings: list[str] | None = None,
     min_sigma: float = 0.0,
+    interpolation: str = "cubic",
 ) -> Diagnosis:
     """The diagnosis of arrays (samples x channels) on their own time bases.
 
     ``min_sigma`` is the least noise floor a channel is given (a simulator's encoders
-    have none; their resolution is the floor a real one would have)."""
+    have none; their resolution is the floor a real one would have);
+    ``interpolation`` reads the expected stream between its samples (see
+    :func:`sim.diagnose.effects.make_context`)."""
     warnings = list(warnings or [])
     inside = (t_meas >= t_exp[0]) & (t_meas <= t_exp[-1])
     if inside.sum() < 50:
@@ -105,7 +108,7 @@ def diagnose_arrays(
     if (~inside).any():
         warnings.append(f"{int((~inside).sum())} measured samples outside the expected time span")
     t, m = t_meas[inside], q_meas[inside]
-    ctx = make_context(t_exp, q_exp, t, gravity_fn)
+    ctx = make_context(t_exp, q_exp, t, gravity_fn, interpolation)
     if gravity_fn is None:
         warnings.append("gravity_sag not assessable: no --robot given (needs the arm model)")
     every = np.arange(len(t))

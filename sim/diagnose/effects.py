@@ -143,16 +143,27 @@ class Context:
     gravity_jac: Array = field(default_factory=lambda: np.zeros((0, 0, 0)))
 
 
-def make_context(t_exp: Array, q_exp: Array, t_meas: Array, gravity_fn: object = None) -> Context:
-    """Resample the expected joints (cubic spline) on a uniform grid of half the finer
-    median sampling step (at least 0.5 ms)."""
+def make_context(
+    t_exp: Array,
+    q_exp: Array,
+    t_meas: Array,
+    gravity_fn: object = None,
+    interpolation: str = "cubic",
+) -> Context:
+    """Resample the expected joints (cubic spline, or ``"linear"``) on a uniform grid
+    of half the finer median sampling step (at least 0.5 ms). Linear is what a
+    simulated controller does between its steps (its servo lag is exact for a
+    command linear over a step), so a re-simulated expected stream is read that way."""
     dt = 0.5 * float(min(np.median(np.diff(t_exp)), np.median(np.diff(t_meas))))
     dt = max(dt, 5e-4)
     grid = np.arange(t_exp[0], t_exp[-1] + 0.5 * dt, dt)
     grid = grid[grid <= t_exp[-1]]
     # A cubic spline keeps the command's curvature between its samples: with linear
     # interpolation a lag and a delay shorter than the step differ only by its error.
-    e = np.asarray(CubicSpline(t_exp, q_exp, axis=0)(grid), dtype=float)
+    if interpolation == "linear":
+        e = np.column_stack([np.interp(grid, t_exp, q_exp[:, j]) for j in range(q_exp.shape[1])])
+    else:
+        e = np.asarray(CubicSpline(t_exp, q_exp, axis=0)(grid), dtype=float)
     grav: Array | None = None
     sag: list[int] = []
     if callable(gravity_fn):

@@ -36,7 +36,11 @@ from sim.scene import SimSettings
 __all__ = ["McapDiagnosis", "diagnose_recording"]
 
 Array = NDArray[np.float64]
-MIN_JOINT_SIGMA = 1e-6  # rad: a fine encoder's resolution (a simulator has no noise)
+# rad: the least noise floor of a joint channel. A simulator's encoders have none;
+# 20 urad is about one count of an 18-bit encoder, and the size of the
+# re-simulation's own error where the simulator stepped between two joint states
+# (for a camera frame) and the expected stream is read linearly across that step.
+MIN_JOINT_SIGMA = 2e-5
 
 
 @dataclass
@@ -86,6 +90,7 @@ def _joint_diagnosis(exp: Series, meas: Series, gravity: object, key: str) -> Di
         gravity,  # type: ignore[arg-type]
         [],
         MIN_JOINT_SIGMA,
+        "linear",  # the simulator's controller is linear between its steps
     )
 
 

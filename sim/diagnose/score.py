@@ -120,6 +120,8 @@ class Score:
     def heldout_ratio(self) -> tuple[float, float]:
         """(median held-out RMS / noise floor, fraction within 1.2x) over non-null cases."""
         v = [r.heldout_over_noise for r in self.results if r.kind != "null"]
+        if not v:
+            return float("nan"), float("nan")
         return float(np.median(v)), float(np.mean(np.asarray(v) <= 1.2))
 
     def table(self) -> str:
