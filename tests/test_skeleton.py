@@ -223,6 +223,30 @@ def test_blobs_and_tracks_keep_ids_and_drop_small_or_leaving_things() -> None:
     assert [t.track_id for t in tracker.tracks] == [dict(ids[5])[1]]
 
 
+def test_clustering_on_the_coarse_grid_finds_the_same_people() -> None:
+    rng = np.random.default_rng(5)
+
+    def body(x: float, y: float) -> np.ndarray:
+        trunk = rng.uniform([x - 0.2, y - 0.2, 0.0], [x + 0.2, y + 0.2, 1.7], (4000, 3))
+        # An arm held out sideways: a chain one coarse cell thick.
+        t = rng.uniform(0.0, 0.6, 300)
+        arm = np.column_stack([np.full(300, x), y + 0.2 + t, np.full(300, 1.35)])
+        return np.vstack([trunk, arm + rng.normal(0, 0.01, arm.shape)])
+
+    noise = rng.uniform([0.0, -3.0, 0.0], [4.0, 3.0, 2.0], (30, 3))  # flying pixels
+    cloud = np.vstack([body(2.0, -1.0), body(2.5, 0.8), noise])
+    fine = find_blobs(cloud, PeopleSettings(cluster_voxel_m=0.0))[0]
+    coarse = find_blobs(cloud, PeopleSettings())[0]
+    assert len(fine) == len(coarse) == 2
+    for a, b in zip(
+        sorted(fine, key=lambda b: b.centroid_m[1]),
+        sorted(coarse, key=lambda b: b.centroid_m[1]),
+        strict=True,
+    ):
+        assert abs(len(a.points_m) - len(b.points_m)) <= 3
+        assert b.points_m[:, 1].max() > b.centroid_m[1] + 0.7  # the arm's hand is in it
+
+
 def test_a_body_is_fully_in_view_only_whole_clear_of_the_edges_and_standing() -> None:
     rng = np.random.default_rng(3)
     depth_T_base = VIEW[0]

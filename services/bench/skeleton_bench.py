@@ -87,21 +87,32 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
     ):
         stages = ", ".join(f"{k} {v * 1e3:.2f}" for k, v in st.items())
         report.add(
-            Metric(f"skeleton.fps_{name}", fps, "fps", goal=goal, note=f"640x480, ms: {stages}")
+            Metric(
+                f"skeleton.fps_{name}",
+                fps,
+                "fps",
+                goal=goal,
+                note=f"640x480, mean stage times of the accuracy run (each stage runs on one "
+                f"thread), ms: {stages}",
+            )
         )
+    # Baseline: every track confirmed on its second frame (no first-frame confirmation).
+    two = TrackerSettings(people=PeopleSettings(confirm_height_m=0.0))
+    three2 = run_on_sim(
+        CONFIGS, sim_people(DATA, 3), seconds / 2, msgspec.structs.replace(V1, people=two.people)
+    )
     report.add(
         Metric(
             "skeleton.mpjpe_3_people_m",
             three.mpjpe(),
             "m",
-            note=f"{three.matched}/{three.expected} matched",
+            note=f"{three.matched}/{three.expected} matched; baseline: confirmed on the "
+            f"second frame ({three2.matched} matched)",
+            baseline=three2.mpjpe(),
         )
     )
     real = run_on_real(DATA / "urfd_fall01_cam0_depth")
-    instant = run_on_real(
-        DATA / "urfd_fall01_cam0_depth",
-        TrackerSettings(people=PeopleSettings(confirm_height_m=1.2)),
-    )
+    second = run_on_real(DATA / "urfd_fall01_cam0_depth", two)
     report.add(
         Metric(
             "skeleton.real_detection_rate",
@@ -111,8 +122,8 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
             note=f"URFD fall-01, {real.frames} frames, head>neck>torso in {real.plausible}, "
             f"worst bone CV {max(real.bone_cv.values()):.3f}, gesture events "
             f"{real.events_walking} while walking (first 60 frames), {real.events} in all "
-            "(the fall starts ~frame 70); a track is confirmed on its 2nd frame: with "
-            f"confirm_height_m = 1.2 (tall blobs at once) {instant.detected}/{instant.frames}",
+            "(the fall starts ~frame 70); a body wholly in view is a person from its first "
+            f"frame: confirmed on the second instead {second.detected}/{second.frames}",
         )
     )
     sc = gestures_on_scripted()

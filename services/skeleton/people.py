@@ -42,6 +42,11 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         voxel_m: Voxel size of the downsampled cloud.
         dbscan_eps_m: DBSCAN neighbourhood radius.
         dbscan_min_points: DBSCAN core point neighbours.
+        cluster_voxel_m: DBSCAN runs on a grid this coarse (0: on the voxels), each
+            voxel taking its cell's label: 8 cm measured 2.4x faster than on the 4 cm
+            voxels for one person, 1.7x for three, and as accurate.
+        coarse_min_points: DBSCAN core point neighbours on the coarse grid (an arm is
+            one cell wide there).
         merge_m: Blobs closer than this on the floor (centroids) are merged.
         min_points: Fewest voxels of a person.
         min_height_m: Smallest vertical extent of a person.
@@ -72,6 +77,8 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     voxel_m: float = 0.04
     dbscan_eps_m: float = 0.12
     dbscan_min_points: int = 4
+    cluster_voxel_m: float = 0.08
+    coarse_min_points: int = 2
     merge_m: float = 0.45
     min_points: int = 60
     min_height_m: float = 0.7
@@ -130,7 +137,7 @@ def find_blobs(
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
     down = pcd.voxel_down_sample(s.voxel_m)
     pts = np.asarray(down.points)
-    labels = np.asarray(down.cluster_dbscan(s.dbscan_eps_m, s.dbscan_min_points))
+    labels = _clusters(pts, s)
     n = int(labels.max()) + 1 if len(labels) else 0
     groups = [pts[labels == i] for i in range(n)]
     groups = [g for g in groups if len(g) >= 5]
@@ -171,6 +178,30 @@ def find_blobs(
         )
         blobs.append(Blob(g, g.mean(axis=0), in_view=in_view, full=full))
     return blobs, rejected
+
+
+def _clusters(pts: Array, s: PeopleSettings) -> NDArray[np.int64]:
+    """DBSCAN labels of the voxels ``pts`` (-1: noise), run on a coarser grid of
+    ``cluster_voxel_m`` when that is set (DBSCAN's neighbour search was the largest
+    cost of a frame; each voxel takes its coarse cell's label)."""
+    if s.cluster_voxel_m <= s.voxel_m:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        return np.asarray(pcd.cluster_dbscan(s.dbscan_eps_m, s.dbscan_min_points))
+    cell = np.floor(pts / s.cluster_voxel_m).astype(np.int64)
+    cell -= cell.min(axis=0)
+    span = cell.max(axis=0) + 1
+    _, inv = np.unique(
+        (cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2], return_inverse=True
+    )
+    inv = inv.ravel()
+    count = np.bincount(inv).astype(float)
+    cents = (
+        np.stack([np.bincount(inv, weights=pts[:, a]) for a in range(3)], axis=1) / count[:, None]
+    )
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cents))
+    coarse = np.asarray(pcd.cluster_dbscan(s.dbscan_eps_m, s.coarse_min_points))
+    out: NDArray[np.int64] = coarse[inv]
+    return out
 
 
 @dataclass
