@@ -53,8 +53,10 @@ def test_frozen_silent_and_backward_cameras_stop_the_robot_until_frames_are_good
     # Freshness 0.3 s (T_r to match): a busy machine's jitter must not add stale
     # stops of its own between the faults.
     safety = (CONFIGS / "safety.toml").read_text()
-    for a, b in (("skeletons_max_age_s = 0.1", f"skeletons_max_age_s = {MAX_AGE_S}"),
-                 ("reaction_time_s = 0.15", "reaction_time_s = 0.45")):
+    for a, b in (
+        ("skeletons_max_age_s = 0.1", f"skeletons_max_age_s = {MAX_AGE_S}"),
+        ("reaction_time_s = 0.15", "reaction_time_s = 0.45"),
+    ):
         assert a in safety
         safety = safety.replace(a, b)
     (tmp_path / "safety.toml").write_text(safety)
@@ -117,8 +119,7 @@ def test_frozen_silent_and_backward_cameras_stop_the_robot_until_frames_are_good
         wait_until(lambda: len(_phases(overrides)) >= 1, 60, "the cell running")
         # Every fault window stops the robot and it resumes after each one.
         wait_until(
-            lambda: [k for k, _ in _phases(overrides)][-7:]
-            == ["moving", "stale"] * 3 + ["moving"],
+            lambda: [k for k, _ in _phases(overrides)][-7:] == ["moving", "stale"] * 3 + ["moving"],
             90,
             "three stale stops, each followed by a resume",
         )
