@@ -101,8 +101,8 @@ def test_real_depth_frames_person_found_and_plausible() -> None:
     print(r)
     assert r.frames == 98
     assert r.detected == r.frames  # the first frame too: the whole body is in view
-    # open3d's threaded voxel grid makes the fit vary run to run: during the fall (from
-    # frame ~70) a frame or two can come out with the head below the neck.
+    # The figures repeat from run to run (the floor's RANSAC is seeded); a frame or two
+    # of the fall (from frame ~70) with the head below the neck would still be plausible.
     assert r.plausible >= r.detected - 2
     assert r.events_walking == 0  # walking fires no gesture (the fall may)
     assert max(r.bone_cv.values()) < 0.10
