@@ -45,7 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         "--max-frames",
         type=int,
-        default=16,
+        default=24,
         help="depth frames per camera the MCAP mode compares (evenly spread)",
     )
     p.add_argument(

@@ -41,7 +41,7 @@ __all__ = ["CameraDiagnosis", "camera_samples", "depth_rms", "diagnose_camera", 
 
 Array = NDArray[np.float64]
 
-STRIDE = 14
+STRIDE = 10
 BLOCK = 32
 HELD = (2, 5, 8)
 DILATE_PX = 12

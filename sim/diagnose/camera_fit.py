@@ -60,7 +60,7 @@ AMBIGUOUS = 10.0
 MAX_EFFECTS = 3
 OUTLIER = 1e-3
 OUTLIER_DENSITY = 0.1  # per metre: uniform over 10 m
-FIT_SAMPLES = 12000  # training samples the least squares of the means uses
+FIT_SAMPLES = 20000  # training samples the least squares of the means uses
 
 
 @dataclass(frozen=True)

@@ -171,7 +171,7 @@ def diagnose_recording(
     settings: SimSettings | None,
     config_dir: Path | None,
     expected: Path | None = None,
-    max_frames: int = 16,
+    max_frames: int = 24,
 ) -> McapDiagnosis:
     """Diagnose ``recording`` against the configured simulator ``settings`` (or the
     ``expected`` recording for the non-camera channels)."""

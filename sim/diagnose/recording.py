@@ -169,7 +169,7 @@ def _cell_of(key: str) -> tuple[str, str] | None:
     return parts[1], parts[2]
 
 
-def read_recording(path: str | Path, max_frames: int = 16) -> RecordedStreams:
+def read_recording(path: str | Path, max_frames: int = 24) -> RecordedStreams:
     """Read ``path`` (see the module docstring).
 
     Raises:
