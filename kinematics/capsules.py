@@ -50,6 +50,44 @@ class CapsuleSet:
 
 
 @njit(cache=True)
+def _parallel_pair(
+    a: float,
+    b: float,
+    c: float,
+    e: float,
+    f: float,
+    rx: float,
+    ry: float,
+    rz: float,
+    d1x: float,
+    d1y: float,
+    d1z: float,
+    d2x: float,
+    d2y: float,
+    d2z: float,
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """``(s, t)`` of the closest pair of two (nearly) parallel segments: the best of each
+    segment's ends against the other segment."""
+    best, bs, bt = math.inf, 0.0, 0.0
+    for k in range(4):
+        if k == 0:
+            s, t = 0.0, min(max(f / e, 0.0), 1.0)
+        elif k == 1:
+            s, t = 1.0, min(max((b + f) / e, 0.0), 1.0)
+        elif k == 2:
+            s, t = min(max(-c / a, 0.0), 1.0), 0.0
+        else:
+            s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
+        px = rx + s * d1x - t * d2x
+        py = ry + s * d1y - t * d2y
+        pz = rz + s * d1z - t * d2z
+        d2 = px * px + py * py + pz * pz
+        if d2 < best:
+            best, bs, bt = d2, s, t
+    return bs, bt
+
+
+@njit(cache=True)
 def _segments_kernel(
     a0: Array, a1: Array, b0: Array, b1: Array, dist: Array, s_out: Array, t_out: Array
 ) -> None:  # pragma: no cover - compiled
@@ -73,16 +111,20 @@ def _segments_kernel(
                 else:
                     b = d1x * d2x + d1y * d2y + d1z * d2z
                     denom = a * e - b * b
-                    s = (
-                        min(max((b * f - c * e) / denom, 0.0), 1.0)
-                        if denom > 1e-12 * a * e
-                        else 0.0
-                    )
-                    t = (b * s + f) / e
-                    if t < 0.0:
-                        t, s = 0.0, min(max(-c / a, 0.0), 1.0)
-                    elif t > 1.0:
-                        t, s = 1.0, min(max((b - c) / a, 0.0), 1.0)
+                    if denom > 1e-12 * a * e:
+                        s = min(max((b * f - c * e) / denom, 0.0), 1.0)
+                        t = (b * s + f) / e
+                        if t < 0.0:
+                            t, s = 0.0, min(max(-c / a, 0.0), 1.0)
+                        elif t > 1.0:
+                            t, s = 1.0, min(max((b - c) / a, 0.0), 1.0)
+                    else:
+                        # (Nearly) parallel: the closest pair has an end of one segment;
+                        # try all four ends (s = 0 alone misses a pair closer at s = 1
+                        # when the two are not exactly parallel).
+                        s, t = _parallel_pair(
+                            a, b, c, e, f, rx, ry, rz, d1x, d1y, d1z, d2x, d2y, d2z
+                        )
             px = rx + s * d1x - t * d2x
             py = ry + s * d1y - t * d2y
             pz = rz + s * d1z - t * d2z

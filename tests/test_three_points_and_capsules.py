@@ -182,3 +182,13 @@ def test_urdf_loads_into_meshcat(arm: ArmModel, tmp_path: Path) -> None:
         vis.window.zmq_socket.close()
         vis.window.server_proc.kill()
         vis.window.server_proc.wait()
+
+
+def test_nearly_parallel_segments_meeting_at_the_far_end() -> None:
+    # Found by hypothesis on a fresh clone: s = 0 alone gave 1e-7 m for segments
+    # that touch at their far ends.
+    a0, a1 = np.array([0.0, 0.0, 1e-7]), np.array([1.0, 0.0, 0.0])
+    b0, b1 = np.array([0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    d, s, t = segment_distances(a0[None], a1[None], b0[None], b1[None])
+    assert d[0, 0] == pytest.approx(0.0, abs=1e-12)
+    assert s[0, 0] == pytest.approx(1.0) and t[0, 0] == pytest.approx(1.0)
