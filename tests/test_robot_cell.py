@@ -27,7 +27,7 @@ B = (-0.9, 0.1, 0.1, 0.3, -1.4, 0.5)
 C = (0.9, 0.0, 0.0, 0.0, -1.57, 0.0)
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 def test_a_cell_runs_prioritised_commands_and_stops_without_its_robot_service(
     tmp_path: Path,
     port: int,
@@ -94,7 +94,7 @@ def test_a_cell_runs_prioritised_commands_and_stops_without_its_robot_service(
             bus.key("robot/status"), RobotStatus, lambda _k, m: keep(status, (time.monotonic(), m))
         )
         bus.subscribe(bus.key("robot/joint_state"), JointState, lambda _k, m: keep(joints, m))
-        wait_until(lambda: {"sim", "robot", "events"} <= set(pids), 60, "the services up")
+        wait_until(lambda: {"sim", "robot", "events"} <= set(pids), 150, "the services up")
 
         def send(sender: str, rid: str, kind: str, **kw: object) -> None:
             bus.publish(

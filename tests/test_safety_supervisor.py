@@ -116,7 +116,7 @@ def test_node_publishes_per_input_and_at_its_rate(tmp_path: Path) -> None:
         thread.join(5)
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(300)
 def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervisor(
     tmp_path: Path,
     port: int,
@@ -172,7 +172,7 @@ def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervis
         bus.subscribe(
             bus.key("safety/speed_override"), SpeedOverride, lambda _k, m: overrides.append(m)
         )
-        wait_until(lambda: {"sim", "safety"} <= set(pids), 60, "sim and supervisor up")
+        wait_until(lambda: {"sim", "safety"} <= set(pids), 150, "sim and supervisor up")
         # The person walks in (1 m/s from 3.5 m): the robot slows, then stops.
         wait_until(lambda: any(0 < m.scale < 0.9 for m in overrides), 30, "a slow-down")
         wait_until(lambda: any(m.stop for m in overrides[-50:]), 30, "a protective stop")

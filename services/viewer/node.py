@@ -50,6 +50,10 @@ def apply_ops(vis: Any, ops: list[SceneOp]) -> None:
             node.set_object(mg.Cylinder(op.size[0], op.size[1]), _material(op))
 
 
+#: Positions and sizes beyond this are refused (counted): nothing in a cell is that far.
+MAX_COORD_M = 1e4
+
+
 class ViewerNode(Node):
     """Feeds :class:`ViewerCore` and draws its frames."""
 
@@ -85,6 +89,15 @@ class ViewerNode(Node):
         if isinstance(msg, JointState):
             self.core.on_joint_state(msg)
         elif isinstance(msg, Skeletons):
+            # Finite but absurd positions (1e200 m) overflow the drawing's arithmetic.
+            far = [
+                p.track_id
+                for p in msg.people
+                if any(abs(c) > MAX_COORD_M for j in p.joints for c in j.position_m)
+            ]
+            if far:
+                self.bus.rejects.reject(key, f"people {far}: a joint beyond {MAX_COORD_M} m")
+                return ()
             self.core.on_skeletons(msg)
         elif isinstance(msg, SpeedOverride):
             self.core.on_override(msg)
@@ -95,8 +108,19 @@ class ViewerNode(Node):
             if bad:
                 self.bus.rejects.reject(key, f"parts {bad}: colour_rgb outside 0..255")
                 return ()
+            far = [
+                p.part_id
+                for p in msg.parts
+                if any(abs(c) > MAX_COORD_M for c in (*p.position_m, *p.size_m))
+            ]
+            if far:
+                self.bus.rejects.reject(key, f"parts {far}: beyond {MAX_COORD_M} m")
+                return ()
             self.core.on_parts(msg)
         elif isinstance(msg, RealParts):
+            if any(abs(c) > MAX_COORD_M for p in msg.parts for c in (*p.position_m, *p.size_m)):
+                self.bus.rejects.reject(key, f"a real part beyond {MAX_COORD_M} m")
+                return ()
             self.core.on_real_parts(msg)
         return ()
 

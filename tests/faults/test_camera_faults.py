@@ -41,7 +41,7 @@ def _phases(overrides: list[SpeedOverride]) -> list[tuple[str, SpeedOverride]]:
     return out
 
 
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(420)
 def test_frozen_silent_and_backward_cameras_stop_the_robot_until_frames_are_good(
     tmp_path: Path,
     port: int,
@@ -116,7 +116,8 @@ def test_frozen_silent_and_backward_cameras_stop_the_robot_until_frames_are_good
                 skeleton_rejects[0] = sum(hb.rejected.values())
 
         bus.subscribe(bus.key("health/*"), Heartbeat, on_beat)
-        wait_until(lambda: len(_phases(overrides)) >= 1, 60, "the cell running")
+        # The launcher first compiles the kernels (a minute on a fresh clone).
+        wait_until(lambda: len(_phases(overrides)) >= 1, 240, "the cell running")
         # Every fault window stops the robot and it resumes after each one.
         wait_until(
             lambda: [k for k, _ in _phases(overrides)][-7:] == ["moving", "stale"] * 3 + ["moving"],

@@ -573,3 +573,33 @@ def test_viewer_refuses_parts_whose_colour_meshcat_cannot_send() -> None:
     assert bus.rejects.counts() == {key: 1} and node.core._virtual is None
     node.on_message(key, parts)
     assert node.core._virtual == parts
+
+
+def test_viewer_refuses_people_and_parts_too_far_to_draw() -> None:
+    """A skeleton joint at 1e200 m (finite, so it decodes) overflowed the viewer's
+    drawing arithmetic on every frame after it: found by the fuzz on a fresh clone."""
+    from services.viewer.core import ViewerCore, ViewerSettings
+    from services.viewer.node import MAX_COORD_M, ViewerNode
+
+    bus = FuzzBus("fz")
+    node = ViewerNode.__new__(ViewerNode)  # no meshcat server: only on_message is tested
+    node.bus = bus
+    node.core = ViewerCore(
+        load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"), ViewerSettings()
+    )
+    sk = person(T_TEMPLATE, 0.0)
+    assert isinstance(sk, Skeletons)
+    j = sk.people[0].joints[0]
+    far_joint = msgspec.structs.replace(j, position_m=(1e200, 0.0, 0.0))
+    far = msgspec.structs.replace(
+        sk,
+        people=(
+            msgspec.structs.replace(sk.people[0], joints=(far_joint, *sk.people[0].joints[1:])),
+        ),
+    )
+    key = bus.key("human/skeletons")
+    node.on_message(key, far)
+    assert bus.rejects.counts() == {key: 1}
+    assert MAX_COORD_M < 1e200
+    node.on_message(key, sk)
+    node.core.frame(T_TEMPLATE)  # draws without overflow
