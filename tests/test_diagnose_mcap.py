@@ -78,6 +78,22 @@ def test_null_recording_is_a_match(tmp_path: Path, capsys: pytest.CaptureFixture
     assert report["streams"]["sim/truth/markers"]["rms_m"] == pytest.approx(0.0, abs=1e-9)
 
 
+def test_realistic_camera_as_configured_is_a_match(tmp_path: Path) -> None:
+    """A Kinect whose config says "realistic" (noise, disparity rounding, range limits,
+    grazing and dark dropout, flying pixels): nothing it models is reported."""
+    base = base_settings(11)
+    cam = msgspec.structs.replace(base.cameras[0], effects="realistic")
+    settings = msgspec.structs.replace(base, cameras=(cam,))
+    rec = tmp_path / "realistic.mcap"
+    record_case(CameraCase("realistic", 11, {}, duration_s=DURATION), rec, settings)
+    d = diagnose_recording(rec, settings, REPO_CONFIGS, max_frames=12)
+    assert d.report["findings"] == [] and d.report["ambiguous"] == [], d.report["findings"]
+    overall = d.cameras["kinect_a"].locate["overall"]
+    assert overall["missing_fraction"] == pytest.approx(
+        overall["expected_missing_fraction"], abs=0.01
+    )
+
+
 def test_written_camera_effects_reproduce_the_recording(tmp_path: Path) -> None:
     truth = {"depth_offset": {"offset_m": 0.02}, "lens_distortion": {"k1": 0.08, "k2": 0.0}}
     rec, cfg = _case(tmp_path, "pair", truth, seed=5)
@@ -235,3 +251,25 @@ def test_simulator_renders_from_the_extrinsic_offset_and_steps_alike_without_fra
     qb = [o.msg.position_rad for o in outs_b if o.stream == "robot/joint_state"]
     assert qa == qb
     assert not any(o.stream.startswith("camera/") for o in outs_b)
+
+
+def test_apply_effects_merges_onto_the_configured_cell(tmp_path: Path) -> None:
+    settings = base_settings(12)
+    snippet = tmp_path / "fx.toml"
+    snippet.write_text(
+        "[robot_effects]\nservo_lag_s = 0.01\n\n[controller]\nreaction_s = 0.09\n\n"
+        "[cameras.kinect_a]\nscale = 1.01\ndist = [0.05, -0.01, 0, 0, 0]\n"
+        "extrinsic_offset = {xyz_m = [0.0, 0.0, 0.02], rpy_rad = [0.0, 0.01, 0.0]}\n"
+    )
+    out = apply_effects(settings, snippet)
+    assert isinstance(out, SimSettings)
+    cam = out.cameras[0]
+    assert cam.depth_effects().scale == 1.01
+    assert cam.depth_effects().noise  # the configured noise is kept
+    assert cam.depth.dist == (0.05, -0.01, 0.0, 0.0, 0.0)
+    assert cam.extrinsic_offset is not None and cam.extrinsic_offset.xyz_m == (0.0, 0.0, 0.02)
+    moved = cam.rendered_base_T_depth()[:3, 3] - cam.base_T_depth()[:3, 3]
+    assert np.allclose(moved, 0.02 * cam.base_T_depth()[:3, 2])
+    assert out.controller.reaction_s == 0.09
+    assert out.controller.require_override is False  # unchanged fields stay
+    assert out.robot_effects.servo_lag_s == 0.01

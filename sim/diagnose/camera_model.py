@@ -389,6 +389,19 @@ def noise_sigma(view: StaticView, z: Array, x: Array) -> Array:
     return out
 
 
+def _bin_edge(limit: float, e: DepthEffects, upper: bool) -> float:
+    """The noisy depth at which a quantising camera's rounded depth crosses ``limit``:
+    the edge between the last disparity bin inside the limit and the first outside."""
+    if limit <= 0.0 or limit >= _RANGE_OFF:
+        return limit
+    c1, c0 = e.disparity_c1, e.disparity_c0
+    d = (1.0 / limit - c0) / c1  # the disparity at the limit (c1 < 0: far = small d)
+    # bins whose depth 1 / (c1 k + c0) is inside: k >= ceil(d) for a far limit
+    k = math.ceil(d - 1e-12) if upper else math.floor(d + 1e-12)
+    edge = k - 0.5 if upper else k + 0.5
+    return float(1.0 / (c1 * edge + c0))
+
+
 def valid_probability(view: StaticView, g: Geometry, mean: Array, sigma: Array, x: Array) -> Array:
     """Probability that a pixel has data (range limits, grazing incidence, dark
     materials), clipped to ``[EPS, 1 - EPS]``."""
@@ -396,11 +409,17 @@ def valid_probability(view: StaticView, g: Geometry, mean: Array, sigma: Array, 
 
     p = dict(zip(PARAMS, x, strict=True))
     prob = np.ones_like(mean)
+    e = view.effects
     if p["range_max_m"] < _RANGE_OFF or p["range_min_m"] > 0.0:
-        prob = ndtr((p["range_max_m"] - mean) / sigma) - ndtr((p["range_min_m"] - mean) / sigma)
+        # the range is checked after the noise and the disparity rounding, before the
+        # millimetre rounding: on the noisy depth, against the rounding's bin edge
+        hi, lo = p["range_max_m"], p["range_min_m"]
+        if e.quantize:
+            hi, lo = _bin_edge(hi, e, upper=True), _bin_edge(lo, e, upper=False)
+        noise = np.maximum(p["noise_coeff_per_m"] * mean * mean, 1e-4)
+        prob = ndtr((hi - mean) / noise) - ndtr((lo - mean) / noise)
     if p["max_incidence_deg"] < 90.0:
         prob = np.where(g.cos_incidence < math.cos(math.radians(p["max_incidence_deg"])), 0.0, prob)
-    e = view.effects
     if e.dark_dropout and e.dark_materials:
         dark = np.isin(g.material, e.dark_materials)
         prob = np.where(dark, prob * (1.0 - e.dark_dropout_prob), prob)

@@ -144,8 +144,10 @@ class _Thinned:
         self.count += 1
 
     def final(self) -> list[tuple[int, bytes]]:
-        step = max(1, len(self.kept) // self.n) if len(self.kept) > self.n else 1
-        return self.kept[::step]
+        if len(self.kept) <= self.n:
+            return self.kept
+        pick = np.linspace(0, len(self.kept) - 1, self.n).round().astype(int)
+        return [self.kept[i] for i in pick]
 
 
 _TYPES: dict[str, type[msgspec.Struct]] = {
