@@ -2,7 +2,8 @@
 
 Samples: in each kept frame, pixels on a grid (staggered from frame to frame)
 where the room is seen away from depth edges and no moving solid of the
-re-simulated world (arm, markers, parts, people, dilated by 12 pixels) is in
+re-simulated world (arm, markers, parts, people, dilated by 12 pixels, up to 36
+at the corners) is in
 front; a measured depth far in front of the model (0.3 m + 10 %) is something the
 re-simulation does not have (a person it does not know) and is left out. Held
 out: image blocks of 32 x 32 pixels, 3 in 10 (the same blocks in every frame), so
@@ -45,6 +46,7 @@ STRIDE = 10
 BLOCK = 32
 HELD = (2, 5, 8)
 DILATE_PX = 12
+DILATE_CORNER_PX = 24  # more at the image corners (cubed radius)
 
 
 @dataclass
@@ -70,7 +72,12 @@ def _moving_mask(view: StaticView, rc: Raycaster, moving: Array | None) -> NDArr
     hit = np.isfinite(buf.depth_m)
     if not hit.any():
         return hit
-    return np.asarray(distance_transform_edt(~hit) <= DILATE_PX)
+    # the margin grows towards the corners, where a lens or pose error the config
+    # does not know moves the measured image furthest (k1 = 0.15: about 30 px)
+    v, u = np.mgrid[0:h, 0:w]
+    r = np.hypot((u - view.k.cx) / view.k.fx, (v - view.k.cy) / view.k.fy)
+    margin = DILATE_PX + DILATE_CORNER_PX * (r / max(float(r.max()), 1e-9)) ** 3
+    return np.asarray(distance_transform_edt(~hit) <= margin)
 
 
 def camera_samples(
