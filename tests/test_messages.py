@@ -277,3 +277,15 @@ def test_foxglove_time_splits_exactly(stamp: int) -> None:
 def test_constructing_a_bad_message_fails_at_the_source() -> None:
     with pytest.raises(ValueError, match="not finite"):
         JointState(stamp_ns=1, names=("a",), position_rad=(float("nan"),))
+
+
+def test_real_parts_beyond_the_cell_are_refused_at_decode() -> None:
+    # A finite position of 1e200 m overflowed the assembly program's distances.
+    import pytest as _pytest
+
+    from bus.messages.ar import RealPartPose
+
+    with _pytest.raises(ValueError, match="beyond 1e4 m"):
+        RealPartPose(position_m=(1e200, 0.0, 0.0), yaw_rad=0.0, size_m=(0.05, 0.05, 0.05), points=3)
+    with _pytest.raises(ValueError, match="size_m"):
+        RealPartPose(position_m=(0.4, 0.0, 0.1), yaw_rad=0.0, size_m=(1e300, 0.05, 0.05), points=3)

@@ -104,6 +104,11 @@ class RealPartPose(msgspec.Struct, frozen=True, kw_only=True):
 
     def __post_init__(self) -> None:
         check_finite("position_m", self.position_m)
+        # Finite but absurd sizes (1e200 m) overflow every consumer's distance
+        # arithmetic (the fuzz found the assembly program dying so).
+        for name, v in (("position_m", self.position_m), ("size_m", self.size_m)):
+            if any(abs(c) > 1e4 for c in v):
+                raise ValueError(f"{name} = {v} is beyond 1e4 m of the base")
 
 
 class RealParts(Message, frozen=True, kw_only=True):
