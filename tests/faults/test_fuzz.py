@@ -378,7 +378,8 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
         t0 = time.monotonic()
 
         @settings(
-            max_examples=max(1, n // (2 + bad_per_cycle)),
+            # In rounds of at most 100 cycles, so the run stops close to n payloads.
+            max_examples=max(1, min(100, n // (2 + bad_per_cycle))),
             deadline=None,
             database=None,
             phases=[Phase.generate],
@@ -388,8 +389,9 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
         def batch(data: st.DataObject) -> None:
             now = time.time_ns()
             phase = time.monotonic() - t0
-            # The person walks to 0.6 m of the robot and back every 4 s.
-            sk = person(now, 1.5 + 0.9 * math.cos(2 * math.pi * phase / 4.0))
+            # The person walks from 4 m to 0.6 m of the robot and back every 4 s.
+            walk = math.cos(2 * math.pi * phase / 4.0)
+            sk = person(now, 2.3 + 1.7 * walk)
             js = seed(JointState, now, phase)
             for key, msg in ((js_key, js), (sk_key, sk)):
                 b = CODEC.encode(msg)
@@ -399,9 +401,16 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
             # the same draws), then stamped now like the valid ones.
             x = data.draw(st.floats(0.5, 2.5))
             templates = [(sk_key, person(T_TEMPLATE, x)), (js_key, seed(JointState, T_TEMPLATE, x))]
+            # A bad payload that decodes (a huge joint angle) rightly stops the robot
+            # and restarts its 0.5 s resume hold; at several a second it would never
+            # move and the comparison would prove nothing. So none are sent for the
+            # second of each walk the person is farthest (beyond 3.5 m), where the robot
+            # must resume. (They are drawn all the same: hypothesis wants the same draws.)
             for _ in range(bad_per_cycle):
                 key, msg = data.draw(st.sampled_from(templates))
-                _send(h, key, data.draw(bad_payloads(msg)), now)
+                bad = data.draw(bad_payloads(msg))
+                if walk < 0.7:
+                    _send(h, key, bad, now)
             h.drain()
             # Valid inputs every ~10 ms, as the tracker and the controller send them.
             time.sleep(max(0.0, 0.008 - (time.time_ns() - now) / 1e9))
