@@ -1,5 +1,16 @@
 """The demo cell under ``hricell launch`` for fault tests: start it, kill its services,
-and judge each kill from the recording (used by test_kills and the soak)."""
+partition its two hosts, and judge each fault from the recording (used by test_kills
+and the soak).
+
+Split in two hosts, the cell runs as a real one would: host ``robot`` (the simulator,
+i.e. the controller and the cameras, the supervisor, the software robot, the event
+handler, assembly, the health monitor and the recorder) and host ``vision`` (the
+skeleton and arm trackers, the AR overlay), each with its own launcher and zenoh
+router, every service a client of its own host's router; the routers are linked
+through a TCP proxy the test can cut. A cut takes the skeletons away from the
+supervisor (and the camera frames from the trackers): the robot side must stop on its
+own within the skeletons' deadline, and the cell must resume once the link is back.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +19,12 @@ import signal
 import subprocess
 import threading
 import time
+import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import psutil
@@ -22,10 +35,12 @@ from bus.mcap_reader import RecordingReader
 from bus.messages import Heartbeat, JointState, Message, Skeletons, SpeedOverride
 from safety import load_safety_config
 from services.cellconfig import load_cell_config
-from services.demo_config import demo_config
+from services.demo_config import demo_config, to_toml
+from services.launcher import wait_for_endpoint
 from services.warm_up import warm_up
 
-from ..conftest import hricell, wait_until
+from ..conftest import free_port, hricell, wait_until
+from .tcp_link import TcpLink
 
 ROOT = Path(__file__).resolve().parents[2]
 MS = 1_000_000
@@ -34,15 +49,23 @@ ROBOT_OVERRIDE_DEADLINE_S = 0.1
 #: Services whose death must stop the robot, and those whose death must not.
 SAFETY_VICTIMS = ("skeleton", "safety", "sim")
 OTHER_VICTIMS = ("arm_tracker",)
+#: The split cell's hosts (see the module's docstring).
+VISION_SERVICES = ("skeleton", "arm_tracker", "ar")
+#: How long after a kill an override above 0 counts against it: the victim's
+#: replacement (a new process, warm kernels) cannot be deciding before then.
+RESTART_S = 2.0
 
 
 @dataclass
-class Kill:
-    """One SIGKILL: the victim, its pid, when (wall clock, ns)."""
+class Fault:
+    """One fault injected: a SIGKILL of service ``victim`` (pid ``pid``), or a
+    ``"partition"`` of the two hosts (pid 0); from ``at_ns`` to ``until_ns`` (wall
+    clock, ns: the kill plus :data:`RESTART_S`, or the link restored)."""
 
     victim: str
     pid: int
     at_ns: int
+    until_ns: int
 
 
 @dataclass
@@ -52,7 +75,8 @@ class RunningCell:
     bus: ZenohBus
     pids: dict[str, int] = field(default_factory=dict)
     overrides: list[SpeedOverride] = field(default_factory=list)
-    kills: list[Kill] = field(default_factory=list)
+    faults: list[Fault] = field(default_factory=list)
+    link: TcpLink | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
 
     def moving(self) -> bool:
@@ -70,36 +94,96 @@ class RunningCell:
                 pass
         return out
 
-    def kill(self, victim: str, resume_timeout_s: float = 90.0) -> Kill:
+    def kill(self, victim: str, resume_timeout_s: float = 90.0) -> Fault:
         """SIGKILL ``victim``, wait for its restart and for the cell to resume."""
         old = self.pids[victim]
-        k = Kill(victim, old, time.time_ns())
+        at = time.time_ns()
+        k = Fault(victim, old, at, at + int(RESTART_S * 1e9))
         os.kill(old, signal.SIGKILL)
-        self.kills.append(k)
+        self.faults.append(k)
         wait_until(lambda: self.pids.get(victim, old) != old, 60, f"{victim} restarted")
+        self._resumed(k, resume_timeout_s)
+        return k
+
+    def partition(self, seconds: float, silent: bool, resume_timeout_s: float = 90.0) -> Fault:
+        """Cut the link between the hosts for ``seconds`` (``silent``: forward nothing
+        but close nothing, as a pulled cable; else close every connection), restore it,
+        and wait for the cell to resume."""
+        assert self.link is not None, "a partition needs the cell split in two hosts"
+        at = time.time_ns()
+        self.link.cut(silent=silent)
+        time.sleep(seconds)
+        self.link.restore()
+        f = Fault("partition", 0, at, time.time_ns())
+        self.faults.append(f)
+        self._resumed(f, resume_timeout_s)
+        return f
+
+    def _resumed(self, f: Fault, timeout_s: float) -> None:
         n = len(self.overrides)
         wait_until(
             lambda: len(self.overrides) > n and self.moving(),
-            resume_timeout_s,
-            f"the cell resumed after {victim} was killed",
+            timeout_s,
+            f"the cell resumed after the {f.victim} fault",
         )
-        return k
+
+
+def _split(cfg: Path, robot_ep: str, vision_ep: str, link_port: int) -> None:
+    """Rewrite the demo's one-host ``cfg`` as the two hosts of the module's docstring."""
+    doc = tomllib.loads(cfg.read_text())
+    [host] = doc["hosts"]
+    vision = [s for s in host["services"] if s in VISION_SERVICES]
+    robot = [s for s in host["services"] if s not in VISION_SERVICES]
+
+    def side(name: str, services: list[str], ep: str, connect: list[str]) -> dict[str, Any]:
+        router: dict[str, Any] = {"listen": [ep]}
+        if connect:
+            router["connect"] = connect
+        bus = {"mode": "client", "connect": [ep], "listen": []}
+        return {"name": name, "services": services, "router": router, "bus": bus}
+
+    doc["hosts"] = [
+        side("robot", robot, robot_ep, []),
+        side("vision", vision, vision_ep, [f"tcp/127.0.0.1:{link_port}"]),
+    ]
+    cfg.write_text(to_toml(doc))
 
 
 @contextmanager
-def demo_cell(tmp_path: Path, port: int) -> Iterator[RunningCell]:
-    """The demo cell, recording to ``tmp_path/demo/recording.mcap``, for the block."""
+def demo_cell(tmp_path: Path, port: int, split: bool = False) -> Iterator[RunningCell]:
+    """The demo cell, recording to ``tmp_path/demo/recording.mcap``, for the block.
+
+    Args:
+        tmp_path: The test's folder.
+        port: The (robot host's) router port.
+        split: Run it as two hosts linked through a :class:`TcpLink` (the cell's
+            ``link``), see the module's docstring.
+    """
     (tmp_path / "demo").mkdir(exist_ok=True)
     cfg = demo_config(ROOT / "configs/demo.toml", tmp_path / "demo", viewer=False)
     cfg.write_text(cfg.read_text().replace("127.0.0.1:7457", f"127.0.0.1:{port}"))
+    robot_ep = f"tcp/127.0.0.1:{port}"
+    link = TcpLink(port) if split else None
+    if link is not None:
+        _split(cfg, robot_ep, f"tcp/127.0.0.1:{free_port()}", link.port)
     warm_up(load_cell_config(cfg), cfg.parent)  # compiled kernels cached, as `hricell demo`
-    launcher = hricell(
-        "launch", "--config", str(cfg), "--host", "all", "--log-dir", str(tmp_path / "logs"),
-        stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    bus = ZenohBus(BusConfig(mode="peer", connect=(f"tcp/127.0.0.1:{port}",)), "demo")
-    cell = RunningCell(bus)
+    hosts = ("robot", "vision") if split else ("all",)
+    logs = tmp_path / "logs"
+    launchers = [
+        hricell(
+            *("launch", "--config", str(cfg)),
+            *("--host", h, "--log-dir", str(logs / h)),
+            stderr=subprocess.DEVNULL,
+        )
+        for h in hosts
+    ]
+    bus: ZenohBus | None = None
     try:
+        # A client needs its router listening; a peer connects when it can.
+        if split:
+            assert wait_for_endpoint(robot_ep, timeout_s=60), "the robot host's router is not up"
+        bus = ZenohBus(BusConfig(mode="client" if split else "peer", connect=(robot_ep,)), "demo")
+        cell = RunningCell(bus, link=link)
         bus.subscribe(
             bus.key("health/*"), Heartbeat, lambda _k, hb: cell.pids.__setitem__(hb.service, hb.pid)
         )
@@ -113,12 +197,17 @@ def demo_cell(tmp_path: Path, port: int) -> Iterator[RunningCell]:
         wait_until(cell.moving, 90, "the robot allowed to move")
         yield cell
     finally:
-        bus.close()
-        launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.wait(60)
-        except subprocess.TimeoutExpired:
-            launcher.kill()
+        if bus is not None:
+            bus.close()
+        for p in launchers:
+            p.send_signal(signal.SIGINT)
+        for p in launchers:
+            try:
+                p.wait(60)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        if link is not None:
+            link.close()
 
 
 def _read(rec: Path) -> dict[str, list[tuple[int, Message]]]:
@@ -151,42 +240,47 @@ def stop_latency_s(overrides: list[tuple[int, Message]], deadline_ns: int) -> fl
 
 
 @dataclass(frozen=True)
-class KillVerdict:
-    """What the recording says of one kill.
+class FaultVerdict:
+    """What the recording says of one fault.
 
     Attributes:
-        kill: The kill.
+        fault: The fault.
         deadline_ns: When the killed input went stale for its consumer (0: not a
             safety input).
         decided_s: Deadline to the supervisor's stop (None: none; 0: already stopped).
         commanded_s: Deadline to the stop sent to the controller.
         faster_after_deadline: Overrides above 0 published after the deadline and
-            before the victim's replacement could have caught up (must be 0).
+            before the fault ended (the victim's replacement could have caught up, or
+            the link was back): must be 0.
     """
 
-    kill: Kill
+    fault: Fault
     deadline_ns: int
     decided_s: float | None
     commanded_s: float | None
     faster_after_deadline: int
 
 
-def judge_kills(rec: Path, kills: list[Kill]) -> tuple[list[KillVerdict], int, int]:
-    """Each kill's verdict, the overrides missing from the recording within a
-    supervisor's life (sequence numbers skipped), and the overrides recorded."""
+def judge_faults(rec: Path, faults: list[Fault]) -> tuple[list[FaultVerdict], int, int]:
+    """Each fault's verdict, the overrides missing from the recording within a
+    supervisor's life (sequence numbers skipped), and the overrides recorded.
+
+    The recording is the robot host's: a partition takes the skeletons away from its
+    supervisor, so it is judged as the skeleton tracker's death is."""
     fresh = load_safety_config(ROOT / "configs/demo_safety.toml").freshness
     streams = _read(rec)
     decided, commanded = streams["/safety/speed_override"], streams["/robot/driver/override"]
     limits = {
         "skeleton": ("/human/skeletons", fresh.skeletons_max_age_s),
+        "partition": ("/human/skeletons", fresh.skeletons_max_age_s),
         "sim": ("/robot/joint_state", fresh.joint_state_max_age_s),
     }
     out = []
-    for k in kills:
+    for k in faults:
         if k.victim == "safety":
             stamps = [o.stamp_ns for t, o in decided if t <= k.at_ns]
             deadline = max(stamps) + int(ROBOT_OVERRIDE_DEADLINE_S * 1e9)
-            out.append(KillVerdict(k, deadline, None, stop_latency_s(commanded, deadline), 0))
+            out.append(FaultVerdict(k, deadline, None, stop_latency_s(commanded, deadline), 0))
         elif k.victim in limits:
             suffix, max_age = limits[k.victim]
             last = max(m.stamp_ns for t, m in streams[suffix] if t <= k.at_ns)
@@ -195,11 +289,11 @@ def judge_kills(rec: Path, kills: list[Kill]) -> tuple[list[KillVerdict], int, i
                 1
                 for _, o in decided
                 if isinstance(o, SpeedOverride)
-                and deadline + 50 * MS <= o.stamp_ns <= k.at_ns + 2_000 * MS
+                and deadline + 50 * MS <= o.stamp_ns <= k.until_ns
                 and o.scale > 0.0
             )
             out.append(
-                KillVerdict(
+                FaultVerdict(
                     k,
                     deadline,
                     stop_latency_s(decided, deadline),
@@ -208,7 +302,7 @@ def judge_kills(rec: Path, kills: list[Kill]) -> tuple[list[KillVerdict], int, i
                 )
             )
         else:
-            out.append(KillVerdict(k, 0, None, None, 0))
+            out.append(FaultVerdict(k, 0, None, None, 0))
     seqs = np.array([o.seq for _, o in decided if isinstance(o, SpeedOverride)])
     missing = 0
     for life in np.split(seqs, np.where(np.diff(seqs) < 0)[0] + 1):
@@ -217,14 +311,15 @@ def judge_kills(rec: Path, kills: list[Kill]) -> tuple[list[KillVerdict], int, i
     return out, missing, len(seqs)
 
 
-def verdict_lines(verdicts: list[KillVerdict]) -> list[str]:
-    """One printable line per kill."""
+def verdict_lines(verdicts: list[FaultVerdict]) -> list[str]:
+    """One printable line per fault."""
 
     def ms(v: float | None) -> str:
         return "   none" if v is None else f"{v * 1000:7.1f}"
 
     return [
-        f"kill {v.kill.victim:12s} stop decided {ms(v.decided_s)} ms, "
+        f"{'cut' if v.fault.victim == 'partition' else 'kill'} {v.fault.victim:12s} "
+        f"stop decided {ms(v.decided_s)} ms, "
         f"commanded {ms(v.commanded_s)} ms after the deadline"
         for v in verdicts
     ]

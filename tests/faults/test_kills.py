@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-from .demo_faults import demo_cell, judge_kills, verdict_lines
+from .demo_faults import demo_cell, judge_faults, verdict_lines
 
 
 @pytest.mark.timeout(420)
@@ -36,12 +36,12 @@ def test_killed_services_stop_the_robot_are_restarted_and_the_cell_resumes(
     with demo_cell(tmp_path, port) as cell:
         for victim in ("skeleton", "safety", "sim", "arm_tracker"):
             cell.kill(victim)
-    verdicts, missing, recorded = judge_kills(tmp_path / "demo" / "recording.mcap", cell.kills)
+    verdicts, missing, recorded = judge_faults(tmp_path / "demo" / "recording.mcap", cell.faults)
     print("\n".join(verdict_lines(verdicts)))
     for v in verdicts:
-        if v.kill.victim == "safety":
+        if v.fault.victim == "safety":
             assert v.commanded_s is not None and v.commanded_s < 1.0, v
-        elif v.kill.victim in ("skeleton", "sim"):
+        elif v.fault.victim in ("skeleton", "sim"):
             assert v.decided_s is not None and v.decided_s < 1.0, v
             assert v.commanded_s is not None and v.commanded_s < 1.5, v
             assert v.faster_after_deadline == 0, v
