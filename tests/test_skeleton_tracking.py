@@ -206,5 +206,5 @@ def test_bad_frames_are_counted_and_the_node_carries_on() -> None:
     assert node.on_message(key, small) == ()
     bad = JointState(stamp_ns=2, names=("a",), position_rad=(0.0,))
     assert node.on_message(bus.key("robot/joint_state"), bad) == ()
-    assert node.rejected == {key: 1, bus.key("robot/joint_state"): 1}
+    assert bus.rejects.counts() == {key: 1, bus.key("robot/joint_state"): 1}
     assert node.status()[0] == "degraded"

@@ -6,7 +6,7 @@ from typing import ClassVar, Literal
 
 import msgspec
 
-from bus.messages.base import Message, NonNegInt, Vec3, check_finite
+from bus.messages.base import Message, NonNegInt, Vec3, check_finite, check_within
 
 __all__ = ["ArCommand", "ArEvent", "ArPart", "ArParts", "RealPartPose", "RealParts"]
 
@@ -39,6 +39,8 @@ class ArPart(msgspec.Struct, frozen=True, kw_only=True):
     def __post_init__(self) -> None:
         check_finite(f"part {self.part_id} position_m", self.position_m)
         check_finite(f"part {self.part_id} quaternion_xyzw", self.quaternion_xyzw)
+        check_within(f"part {self.part_id} position_m", self.position_m)
+        check_within(f"part {self.part_id} size_m", self.size_m)
 
 
 class ArParts(Message, frozen=True, kw_only=True):
@@ -104,11 +106,9 @@ class RealPartPose(msgspec.Struct, frozen=True, kw_only=True):
 
     def __post_init__(self) -> None:
         check_finite("position_m", self.position_m)
-        # Finite but absurd sizes (1e200 m) overflow every consumer's distance
-        # arithmetic (the fuzz found the assembly program dying so).
-        for name, v in (("position_m", self.position_m), ("size_m", self.size_m)):
-            if any(abs(c) > 1e4 for c in v):
-                raise ValueError(f"{name} = {v} is beyond 1e4 m of the base")
+        # The fuzz found the assembly program dying on a part at 1e200 m.
+        check_within("position_m", self.position_m)
+        check_within("size_m", self.size_m)
 
 
 class RealParts(Message, frozen=True, kw_only=True):

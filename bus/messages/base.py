@@ -9,6 +9,7 @@ from typing import Annotated, ClassVar, Literal
 import msgspec
 
 __all__ = [
+    "MAX_CELL_COORD_M",
     "FoxgloveTime",
     "Message",
     "NonNegInt",
@@ -16,6 +17,7 @@ __all__ = [
     "Vec3",
     "check_finite",
     "check_len",
+    "check_within",
 ]
 
 #: An integer that is never negative (stamps, counters, sizes).
@@ -31,6 +33,24 @@ def check_finite(field: str, values: Iterable[float]) -> None:
     for i, v in enumerate(values):
         if not math.isfinite(v):
             raise ValueError(f"{field}[{i}] = {v!r} is not finite")
+
+
+#: Positions and sizes beyond this (m) are no cell's: finite but absurd values (1e200)
+#: overflow every consumer's distance and drawing arithmetic.
+MAX_CELL_COORD_M = 1e4
+
+
+def check_within(field: str, values: Iterable[float], limit_m: float = MAX_CELL_COORD_M) -> None:
+    """Raise ``ValueError`` naming ``field`` if any value's magnitude exceeds ``limit_m``.
+
+    Args:
+        field: The field's name, for the message.
+        values: Its values, m.
+        limit_m: The largest magnitude allowed, m.
+    """
+    for i, v in enumerate(values):
+        if abs(v) > limit_m:
+            raise ValueError(f"{field}[{i}] = {v!r} is beyond {limit_m:g} m of the base")
 
 
 def check_len(field: str, values: tuple[object, ...], expected: int, what: str) -> None:

@@ -100,7 +100,6 @@ class SkeletonNode(Node):
         self._last_guard_ns: int | None = None
         self.published = 0
         self.events = 0
-        self.rejected: dict[str, int] = {}
 
     def inputs(self) -> dict[str, type[Message]]:
         return {
@@ -110,7 +109,6 @@ class SkeletonNode(Node):
         }
 
     def _reject(self, key: str, problem: str) -> None:
-        self.rejected[key] = self.rejected.get(key, 0) + 1
         self.bus.rejects.reject(key, problem)  # counted in the heartbeat, logged rate-limited
 
     def on_message(self, key: str, msg: Message) -> Outputs:

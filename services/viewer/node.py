@@ -17,6 +17,7 @@ import numpy as np
 
 from bus import BaseBus
 from bus.messages import ArParts, JointState, Message, RealParts, Skeletons, SpeedOverride
+from bus.messages.base import MAX_CELL_COORD_M
 from kinematics import load_robot_config
 from services.runtime.node import Node, Outputs, ServiceContext
 from services.viewer.core import SceneOp, ViewerCore, ViewerSettings
@@ -48,10 +49,6 @@ def apply_ops(vis: Any, ops: list[SceneOp]) -> None:
             node.set_object(mg.Sphere(op.size[0]), _material(op))
         elif op.shape == "cylinder":
             node.set_object(mg.Cylinder(op.size[0], op.size[1]), _material(op))
-
-
-#: Positions and sizes beyond this are refused (counted): nothing in a cell is that far.
-MAX_COORD_M = 1e4
 
 
 class ViewerNode(Node):
@@ -93,10 +90,10 @@ class ViewerNode(Node):
             far = [
                 p.track_id
                 for p in msg.people
-                if any(abs(c) > MAX_COORD_M for j in p.joints for c in j.position_m)
+                if any(abs(c) > MAX_CELL_COORD_M for j in p.joints for c in j.position_m)
             ]
             if far:
-                self.bus.rejects.reject(key, f"people {far}: a joint beyond {MAX_COORD_M} m")
+                self.bus.rejects.reject(key, f"people {far}: a joint beyond {MAX_CELL_COORD_M} m")
                 return ()
             self.core.on_skeletons(msg)
         elif isinstance(msg, SpeedOverride):
@@ -108,19 +105,9 @@ class ViewerNode(Node):
             if bad:
                 self.bus.rejects.reject(key, f"parts {bad}: colour_rgb outside 0..255")
                 return ()
-            far = [
-                p.part_id
-                for p in msg.parts
-                if any(abs(c) > MAX_COORD_M for c in (*p.position_m, *p.size_m))
-            ]
-            if far:
-                self.bus.rejects.reject(key, f"parts {far}: beyond {MAX_COORD_M} m")
-                return ()
+            # (Parts' positions and sizes beyond the cell are refused at decode.)
             self.core.on_parts(msg)
         elif isinstance(msg, RealParts):
-            if any(abs(c) > MAX_COORD_M for p in msg.parts for c in (*p.position_m, *p.size_m)):
-                self.bus.rejects.reject(key, f"a real part beyond {MAX_COORD_M} m")
-                return ()
             self.core.on_real_parts(msg)
         return ()
 

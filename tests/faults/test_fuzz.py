@@ -587,8 +587,9 @@ def test_viewer_refuses_parts_whose_colour_meshcat_cannot_send() -> None:
 def test_viewer_refuses_people_and_parts_too_far_to_draw() -> None:
     """A skeleton joint at 1e200 m (finite, so it decodes) overflowed the viewer's
     drawing arithmetic on every frame after it: found by the fuzz on a fresh clone."""
+    from bus.messages.base import MAX_CELL_COORD_M
     from services.viewer.core import ViewerCore, ViewerSettings
-    from services.viewer.node import MAX_COORD_M, ViewerNode
+    from services.viewer.node import ViewerNode
 
     bus = FuzzBus("fz")
     node = ViewerNode.__new__(ViewerNode)  # no meshcat server: only on_message is tested
@@ -609,6 +610,6 @@ def test_viewer_refuses_people_and_parts_too_far_to_draw() -> None:
     key = bus.key("human/skeletons")
     node.on_message(key, far)
     assert bus.rejects.counts() == {key: 1}
-    assert MAX_COORD_M < 1e200
+    assert MAX_CELL_COORD_M < 1e200
     node.on_message(key, sk)
     node.core.frame(T_TEMPLATE)  # draws without overflow
