@@ -123,6 +123,15 @@ def test_only_the_listed_kinds_may_publish_protected_streams(
     assert may_publish(acl, cn["sim"], "hricell/sc/camera/front/depth")
     assert not may_publish(acl, cn["ar"], "hricell/sc/camera/front/depth")
     assert may_publish(acl, cn["ar"], "hricell/sc/camera/front/overlay_jpeg")
+    # What one service produces for others to act on: a part handed out or a move
+    # finished that never happened.
+    assert may_publish(acl, cn["ar"], "hricell/sc/ar/real_parts")
+    assert not may_publish(acl, cn["assembly"], "hricell/sc/ar/real_parts")
+    assert not may_publish(acl, cn["assembly"], "hricell/sc/human/gestures")
+    assert not may_publish(acl, cn["assembly"], "hricell/sc/robot/result")
+    assert may_publish(acl, cn["events"], "hricell/sc/commands/program/result")
+    assert not may_publish(acl, cn["assembly"], "hricell/sc/commands/program/result")
+    assert may_publish(acl, cn["assembly"], "hricell/sc/commands/program")  # open
     # Keys outside the scheme or the cell, and unknown names: nobody.
     assert not may_publish(acl, cn["safety"], "hricell/sc/not/a/stream")
     assert not may_publish(acl, cn["safety"], "hricell/other/safety/speed_override")

@@ -34,14 +34,29 @@ CAMERA_KINDS = ("camera", "sim", "replay")
 #: actuation path: the supervisor's override, the event handler's validated robot
 #: commands, the software robot's driver stream to the controller; the supervisor's
 #: own inputs (a member that could publish "nobody here" or a still robot would get
-#: more speed); and the camera streams, which every estimate of where people are
-#: starts from. A replay stands in for any recorded producer.
+#: more speed); the camera streams, which every estimate of where people are starts
+#: from; and the streams one service produces for others to act on (gestures, the
+#: virtual and real parts, the robot's and the event handler's results, the health
+#: summary), so a member cannot hand out a part or finish a move that never
+#: happened. A replay stands in for any recorded producer. Left open: applications'
+#: commands (``commands/<sender>``; the event handler validates them) and the AR
+#: session's ``ar/command`` (operator tools), heartbeats and ``robot/status``.
 PROTECTED: dict[str, tuple[str, ...]] = {
     "safety/speed_override": ("safety_supervisor",),
     "human/skeletons": ("skeleton", "skeleton_player", "replay"),
     "sim/truth/skeletons": ("sim", "replay"),
     "robot/joint_state": ("sim", "robot", "replay"),
     "tracking/arm": ("arm_tracker", "replay"),
+    "human/gestures": ("skeleton", "replay"),
+    "ar/parts": ("ar_overlay", "replay"),
+    "ar/events": ("ar_overlay", "replay"),
+    "ar/real_parts": ("ar_overlay", "replay"),
+    "robot/result": ("robot", "replay"),
+    "commands/{sender}/result": ("event_handler", "replay"),
+    "monitor/health": ("health_monitor", "replay"),
+    "sim/truth/joint_state": ("sim", "replay"),
+    "sim/truth/markers": ("sim", "replay"),
+    "sim/truth/parts": ("sim", "replay"),
     "robot/command": ("event_handler",),
     "robot/driver/command": ("robot",),
     "robot/driver/override": ("robot",),
