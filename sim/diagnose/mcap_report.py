@@ -7,7 +7,6 @@ console line per finding."""
 from __future__ import annotations
 
 import html
-import json
 import math
 from pathlib import Path
 
@@ -19,6 +18,7 @@ from sim.diagnose.camera_fit import CAMERA_EFFECTS, evaluate
 from sim.diagnose.mcap_mode import McapDiagnosis
 from sim.diagnose.report import _plot as joint_plot
 from sim.diagnose.report import summary_lines as joint_lines
+from sim.diagnose.report import write_report_files
 from sim.diagnose.svg import scatter_svg
 
 __all__ = ["camera_line", "mcap_summary", "write_mcap_report"]
@@ -294,32 +294,6 @@ def _html(diag: McapDiagnosis, lines: list[str]) -> str:
 
 def write_mcap_report(diag: McapDiagnosis, out: Path) -> list[str]:
     """Write ``diagnosis.json`` and ``diagnosis.html``; the console lines."""
-    out.mkdir(parents=True, exist_ok=True)
     lines = mcap_summary(diag)
-    doc = _clean(diag.report)
-    (out / "diagnosis.json").write_text(
-        json.dumps(doc, indent=2, default=_json, allow_nan=False) + "\n"
-    )
-    (out / "diagnosis.html").write_text(_html(diag, lines))
+    write_report_files(out, diag.report, _html(diag, lines))
     return lines
-
-
-def _clean(v: object) -> object:
-    """Non-finite numbers as null (JSON has none)."""
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(float(v)) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
-
-
-def _json(v: object) -> object:
-    if isinstance(v, (np.floating, np.integer)):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    return float(v)  # type: ignore[arg-type]

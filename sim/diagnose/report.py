@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import html
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -151,8 +152,36 @@ def _html(diag: Diagnosis, lines: list[str]) -> str:
 
 def write_report(diag: Diagnosis, out: Path) -> list[str]:
     """Write ``diagnosis.json`` and ``diagnosis.html`` into ``out``; the summary lines."""
-    out.mkdir(parents=True, exist_ok=True)
     lines = summary_lines(diag)
-    (out / "diagnosis.json").write_text(json.dumps(diag.report, indent=2, default=float) + "\n")
-    (out / "diagnosis.html").write_text(_html(diag, lines))
+    write_report_files(out, diag.report, _html(diag, lines))
     return lines
+
+
+def write_report_files(out: Path, doc: object, page: str) -> None:
+    """Write ``doc`` as ``out/diagnosis.json`` (strict JSON: non-finite numbers as null,
+    numpy scalars and arrays as numbers and lists) and ``page`` as ``diagnosis.html``."""
+    out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(_clean(doc), indent=2, default=_json, allow_nan=False)
+    (out / "diagnosis.json").write_text(text + "\n")
+    (out / "diagnosis.html").write_text(page)
+
+
+def _clean(v: object) -> object:
+    """Non-finite numbers as null (JSON has none)."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(float(v)) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+def _json(v: object) -> object:
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return float(v)  # type: ignore[arg-type]
