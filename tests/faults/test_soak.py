@@ -69,6 +69,8 @@ def test_soak_demo_with_random_kills_and_partitions(
         ("overrides lost from the recording", f"{missing} of {recorded}"),
         ("memory at start / end (services)", f"{mem0:.0f} MB / {mem1:.0f} MB"),
     ]
+    # Per service: a restarted one starts afresh, so its end is its last life's.
+    rows += [(f"  {n}", f"{rss_start[n]:.0f} MB / {rss_end[n]:.0f} MB") for n in both]
     width = max(len(a) for a, _ in rows)
     print("\n".join(f"{a:<{width}}  {b}" for a, b in rows))
     assert all(x is not None for x in lat), verdicts
