@@ -278,12 +278,18 @@ def judge_faults(rec: Path, faults: list[Fault]) -> tuple[list[FaultVerdict], in
     out = []
     for k in faults:
         if k.victim == "safety":
-            stamps = [o.stamp_ns for t, o in decided if t <= k.at_ns]
+            # By stamp, not by when the recorder logged it: one published just before
+            # the kill may be logged after it, and the robot may have it.
+            stamps = [o.stamp_ns for _, o in decided if o.stamp_ns <= k.at_ns]
             deadline = max(stamps) + int(ROBOT_OVERRIDE_DEADLINE_S * 1e9)
             out.append(FaultVerdict(k, deadline, None, stop_latency_s(commanded, deadline), 0))
         elif k.victim in limits:
             suffix, max_age = limits[k.victim]
-            last = max(m.stamp_ns for t, m in streams[suffix] if t <= k.at_ns)
+            # The newest input made before the fault (stamps are capture times: the
+            # dead tracker, or one across the cut link, made none after it). Not the
+            # newest logged before it: a skeleton in flight is logged a few ms later,
+            # and the supervisor had it (a 15 fps frame early, once in a 10-minute soak).
+            last = max(m.stamp_ns for _, m in streams[suffix] if m.stamp_ns <= k.at_ns)
             deadline = last + int(max_age * 1e9)
             faster = sum(
                 1
