@@ -168,8 +168,18 @@ def launched_cell(config: Path, log_dir: Path, host: str = "a") -> Iterator[None
     try:
         yield
     finally:
-        launcher.send_signal(signal.SIGINT)
+        stop_launchers([launcher])
+
+
+def stop_launchers(launchers: list[subprocess.Popen[bytes]], timeout_s: float = 30.0) -> None:
+    """SIGINT every launcher still running (they stop their services), then wait for
+    each; kill one that does not stop within ``timeout_s``."""
+    for p in launchers:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in launchers:
         try:
-            launcher.wait(30)
+            p.wait(timeout_s)
         except subprocess.TimeoutExpired:
-            launcher.kill()
+            p.kill()
+            p.wait(10)

@@ -39,7 +39,7 @@ from services.demo_config import demo_config, to_toml
 from services.launcher import wait_for_endpoint
 from services.warm_up import warm_up
 
-from ..conftest import free_port, hricell, wait_until
+from ..conftest import free_port, hricell, stop_launchers, wait_until
 from .tcp_link import TcpLink
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -199,13 +199,7 @@ def demo_cell(tmp_path: Path, port: int, split: bool = False) -> Iterator[Runnin
     finally:
         if bus is not None:
             bus.close()
-        for p in launchers:
-            p.send_signal(signal.SIGINT)
-        for p in launchers:
-            try:
-                p.wait(60)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        stop_launchers(launchers, timeout_s=60.0)
         if link is not None:
             link.close()
 

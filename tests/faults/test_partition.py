@@ -29,7 +29,6 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -47,7 +46,7 @@ from bus.messages import CommandResult, Heartbeat, RobotCommand, RobotStatus, Sp
 from services.launcher import wait_for_endpoint
 from services.robot import RobotSettings
 
-from ..conftest import REPO_ROOT, copy_robot, free_port, wait_until
+from ..conftest import REPO_ROOT, copy_robot, free_port, stop_launchers, wait_until
 from .tcp_link import TcpLink
 
 CELL = "part"
@@ -241,18 +240,6 @@ def _launch(
     )  # fmt: skip
 
 
-def _stop(launchers: list[subprocess.Popen[bytes]]) -> None:
-    for p in launchers:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for p in launchers:
-        try:
-            p.wait(30)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(10)
-
-
 def _moving(seen: Seen) -> bool:
     with seen.lock:
         return (
@@ -442,7 +429,7 @@ def _scenario(
             )
         time.sleep(0.5)  # the recorder flushes at least every 0.5 s
     finally:
-        _stop(launchers)
+        stop_launchers(launchers)
     out = []
     for c, (t_cut, t_restore) in zip(cuts, windows, strict=True):
         f = _figures(seen, t_cut, t_restore, tmp_path / "perception.mcap")
