@@ -289,20 +289,3 @@ def test_real_parts_beyond_the_cell_are_refused_at_decode() -> None:
         RealPartPose(position_m=(1e200, 0.0, 0.0), yaw_rad=0.0, size_m=(0.05, 0.05, 0.05), points=3)
     with _pytest.raises(ValueError, match="size_m"):
         RealPartPose(position_m=(0.4, 0.0, 0.1), yaw_rad=0.0, size_m=(1e300, 0.05, 0.05), points=3)
-
-
-def test_virtual_parts_beyond_the_cell_are_refused_at_decode() -> None:
-    import pytest as _pytest
-
-    from bus import Codec
-    from bus.messages import ArPart, ArParts
-
-    ok = ArPart(
-        part_id=1, part="block", state="placed", position_m=(0.4, 0.0, 0.1),
-        quaternion_xyzw=(0.0, 0.0, 0.0, 1.0), size_m=(0.05, 0.05, 0.05),
-    )  # fmt: skip
-    payload = Codec().encode(ArParts(stamp_ns=1, parts=(ok,))).replace(b"0.4", b"-2e200")
-    with _pytest.raises(msgspec.ValidationError, match=r"part 1 position_m\[0\] = -2e\+200"):
-        Codec().decode(payload, ArParts)
-    with _pytest.raises(ValueError, match=r"size_m\[2\] .* beyond 10000 m"):
-        msgspec.structs.replace(ok, size_m=(0.05, 0.05, 1e5))

@@ -39,8 +39,6 @@ class ArPart(msgspec.Struct, frozen=True, kw_only=True):
     def __post_init__(self) -> None:
         check_finite(f"part {self.part_id} position_m", self.position_m)
         check_finite(f"part {self.part_id} quaternion_xyzw", self.quaternion_xyzw)
-        check_within(f"part {self.part_id} position_m", self.position_m)
-        check_within(f"part {self.part_id} size_m", self.size_m)
 
 
 class ArParts(Message, frozen=True, kw_only=True):

@@ -105,7 +105,16 @@ class ViewerNode(Node):
             if bad:
                 self.bus.rejects.reject(key, f"parts {bad}: colour_rgb outside 0..255")
                 return ()
-            # (Parts' positions and sizes beyond the cell are refused at decode.)
+            # Not refused at decode: the AR overlay builds held parts from hand positions,
+            # and a part must not fail to construct there (it would stop the service).
+            far = [
+                p.part_id
+                for p in msg.parts
+                if any(abs(c) > MAX_CELL_COORD_M for c in (*p.position_m, *p.size_m))
+            ]
+            if far:
+                self.bus.rejects.reject(key, f"parts {far}: beyond {MAX_CELL_COORD_M} m")
+                return ()
             self.core.on_parts(msg)
         elif isinstance(msg, RealParts):
             self.core.on_real_parts(msg)

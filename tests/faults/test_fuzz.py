@@ -613,3 +613,11 @@ def test_viewer_refuses_people_and_parts_too_far_to_draw() -> None:
     assert MAX_CELL_COORD_M < 1e200
     node.on_message(key, sk)
     node.core.frame(T_TEMPLATE)  # draws without overflow
+    # A virtual part far away (the AR overlay builds held parts from hands, so they are
+    # not refused at decode): refused here, counted.
+    parts = seed(ArParts, 1)
+    assert isinstance(parts, ArParts)
+    far_part = msgspec.structs.replace(parts.parts[0], position_m=(0.0, 2e200, 0.0))
+    pkey = bus.key("ar/parts")
+    node.on_message(pkey, msgspec.structs.replace(parts, parts=(far_part,)))
+    assert bus.rejects.counts()[pkey] == 1 and node.core._virtual is None
