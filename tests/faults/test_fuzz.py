@@ -562,18 +562,25 @@ def test_reject_reasons_are_classed() -> None:
     assert c.last_reason("k") == "no reason given"
 
 
-def test_viewer_refuses_parts_whose_colour_meshcat_cannot_send() -> None:
-    """An ``ar/parts`` colour of 2**64 decoded (the schema does not bound it) and made
-    every later frame of the viewer raise in meshcat's encoder: the service died."""
+def _viewer_node(bus: FuzzBus) -> Any:
+    """A viewer node on ``bus`` without its meshcat server: only on_message is tested."""
     from services.viewer.core import ViewerCore, ViewerSettings
     from services.viewer.node import ViewerNode
 
-    bus = FuzzBus("fz")
-    node = ViewerNode.__new__(ViewerNode)  # no meshcat server: only on_message is tested
+    node = ViewerNode.__new__(ViewerNode)
     node.bus = bus
     node.core = ViewerCore(
         load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"), ViewerSettings()
     )
+    return node
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # meshcat's zmq import
+def test_viewer_refuses_parts_whose_colour_meshcat_cannot_send() -> None:
+    """An ``ar/parts`` colour of 2**64 decoded (the schema does not bound it) and made
+    every later frame of the viewer raise in meshcat's encoder: the service died."""
+    bus = FuzzBus("fz")
+    node = _viewer_node(bus)
     parts = seed(ArParts, 1)
     assert isinstance(parts, ArParts)
     bad = msgspec.structs.replace(parts.parts[0], colour_rgb=(2**64, 0, 0))
@@ -584,19 +591,14 @@ def test_viewer_refuses_parts_whose_colour_meshcat_cannot_send() -> None:
     assert node.core._virtual == parts
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # meshcat's zmq import
 def test_viewer_refuses_people_and_parts_too_far_to_draw() -> None:
     """A skeleton joint at 1e200 m (finite, so it decodes) overflowed the viewer's
     drawing arithmetic on every frame after it: found by the fuzz on a fresh clone."""
     from bus.messages.base import MAX_CELL_COORD_M
-    from services.viewer.core import ViewerCore, ViewerSettings
-    from services.viewer.node import ViewerNode
 
     bus = FuzzBus("fz")
-    node = ViewerNode.__new__(ViewerNode)  # no meshcat server: only on_message is tested
-    node.bus = bus
-    node.core = ViewerCore(
-        load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"), ViewerSettings()
-    )
+    node = _viewer_node(bus)
     sk = person(T_TEMPLATE, 0.0)
     assert isinstance(sk, Skeletons)
     j = sk.people[0].joints[0]
