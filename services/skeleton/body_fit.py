@@ -138,43 +138,91 @@ def fit_body(
     """
     nj = len(MODEL_JOINTS)
     x = np.array(x0, dtype=float)
-    x0 = x.copy()
     pts = np.ascontiguousarray(points_m, dtype=float)
     cam = np.ascontiguousarray(camera_m, dtype=float)
-    held = np.asarray(lengths, dtype=float) if lengths is not None else None
+    held = np.asarray(lengths, dtype=float) if lengths is not None else np.zeros(0)
     support = np.zeros(nj)
-    cost = 0.0
-    ref = girdle_directions(s)
     head = math.radians(s.max_head_bend_deg)
     girdle = math.radians(s.max_girdle_deg)
+    cost = _iterate(
+        pts,
+        x,
+        held,
+        cam,
+        iterations,
+        s.max_residual_m,
+        s.huber_m,
+        s.length_weight,
+        s.prior_weight,
+        math.cos(head),
+        math.sin(head),
+        s.max_girdle_deg > 0,
+        girdle_directions(s),
+        math.cos(girdle),
+        math.sin(girdle),
+        support,
+    )
+    return BodyFit(x, support, cost / max(len(pts), 1))
+
+
+@njit(cache=True)
+def _iterate(
+    pts: Array,
+    x: Array,
+    held: Array,
+    cam: Array,
+    iterations: int,
+    max_res: float,
+    huber: float,
+    length_weight: float,
+    prior_weight: float,
+    cos_head: float,
+    sin_head: float,
+    limit_girdle: bool,
+    girdle_ref: Array,
+    cos_girdle: float,
+    sin_girdle: float,
+    support: Array,
+) -> float:  # pragma: no cover - compiled
+    """The Gauss-Newton iterations on ``x`` (in place; ``held`` empty: lengths free);
+    fills ``support`` and returns the last iteration's cost. One compiled loop: the
+    per-iteration Python calls cost as much as the normal equations."""
+    nj = x.shape[0]
+    x0 = x.copy()
     h = np.empty((3 * nj, 3 * nj))
     g = np.empty(3 * nj)
+    cost = 0.0
     for _ in range(iterations):
         h[:] = 0.0
         g[:] = 0.0
         support[:] = 0.0
-        cost = _normal_equations(
-            pts, x, _CAP_A, _CAP_B, _CAP_R, cam, s.max_residual_m, s.huber_m, h, g, support
-        )
-        if held is not None:
-            _length_terms(x, held, PARENT, s.length_weight, h, g)
-        h[np.diag_indices_from(h)] += s.prior_weight
-        g += s.prior_weight * (x - x0).ravel()
-        x -= np.linalg.solve(h, g).reshape(nj, 3)
-        if held is not None:
+        cost = _normal_equations(pts, x, _CAP_A, _CAP_B, _CAP_R, cam, max_res, huber, h, g, support)
+        if held.shape[0] > 0:
+            _length_terms(x, held, PARENT, length_weight, h, g)
+        for i in range(3 * nj):
+            h[i, i] += prior_weight
+        d = x - x0
+        for j in range(nj):
+            for a in range(3):
+                g[3 * j + a] += prior_weight * d[j, a]
+        step = np.linalg.solve(h, g)
+        for j in range(nj):
+            for a in range(3):
+                x[j, a] -= step[3 * j + a]
+        if held.shape[0] > 0:
             enforce_lengths_inplace(x, held, PARENT)
-        limit_head_inplace(x, math.cos(head), math.sin(head))
-        if s.max_girdle_deg > 0:
+        limit_head_inplace(x, cos_head, sin_head)
+        if limit_girdle:
             limit_girdle_inplace(
                 x,
-                ref,
+                girdle_ref,
                 GIRDLE_JOINTS,
                 GIRDLE_PARENTS,
                 GIRDLE_BELOW,
-                math.cos(girdle),
-                math.sin(girdle),
+                cos_girdle,
+                sin_girdle,
             )
-    return BodyFit(x, support, cost / max(len(pts), 1))
+    return cost
 
 
 @njit(cache=True)
