@@ -4,6 +4,7 @@ tracks, the body fit, joint filters, gestures."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -52,6 +53,42 @@ def test_background_detects_nearer_pixels_beyond_the_noise_and_forgets_a_leaver(
     back[0:5, 0:5] = 0.0  # missing depth is never foreground
     fg = bg.foreground(back)
     assert fg[10:30, 20:30].all() and fg.sum() == 200
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), stride=st.integers(2, 4))
+def test_a_background_on_the_stride_grid_is_the_full_model_there(seed: int, stride: int) -> None:
+    # The tracker models only the pixels it reads; each pixel is on its own, so the
+    # grid's must behave exactly as the full model's do, through learning, change
+    # detection, reveals and fills.
+    rng = np.random.default_rng(seed)
+    s = BackgroundSettings(learn_frames=3, reveal_frames=2, fill_frames=3)
+    full, grid = BackgroundModel((48, 64), s), BackgroundModel((48, 64), s, stride)
+    assert grid.grid_shape == (-(-48 // stride), -(-64 // stride))
+    for frame in range(12):
+        depth = rng.uniform(0.5, 4.0, (48, 64))
+        depth[rng.random((48, 64)) < 0.1] = 0.0
+        depth[rng.random((48, 64)) < 0.05] = np.nan
+        if frame < 3:
+            full.learn(depth)
+            grid.learn(depth)
+            continue
+        want = full.foreground(depth)
+        got = grid.foreground(depth)
+        np.testing.assert_array_equal(got, want[::stride, ::stride])
+        protect = rng.random((48, 64)) < 0.2
+        full.update(depth, protect)
+        grid.update(depth, protect[::stride, ::stride].copy())
+        assert full.depth_m is not None and grid.depth_m is not None
+        np.testing.assert_array_equal(grid.depth_m, full.depth_m[::stride, ::stride])
+
+
+def test_a_mask_off_the_stride_grid_is_refused() -> None:
+    depth = np.full((48, 64), 2.0)
+    with pytest.raises(ValueError, match=r"mask is \(48, 64\), the stride-2 grid of 48x64"):
+        foreground_points(depth, np.ones((48, 64), bool), K, np.eye(4), stride=2)
+    with pytest.raises(ValueError, match="depth image is"):
+        BackgroundModel((48, 64), BackgroundSettings(), 2).learn(np.ones((24, 32)))
 
 
 def test_robot_capsules_are_cut_out_of_the_foreground() -> None:

@@ -10,6 +10,10 @@ allows: ``k_sigma`` standard deviations of the noise (``coeff z^2``, seed 000)
 plus two disparity quantisation steps plus a fixed margin. A pixel with no
 background (never valid) is foreground when it has depth now. Missing depth is
 never foreground. A background may also be loaded (:meth:`BackgroundModel.load`).
+
+The model may keep only every ``stride``-th pixel of each row and column (the
+tracker reads no others): pixels are independent, so those it keeps behave exactly
+as in a full model, at a ``stride**2``-th of the cost.
 """
 
 from __future__ import annotations
@@ -112,14 +116,36 @@ def _update(
 
 
 class BackgroundModel:
-    """The background of one camera (depths in metres, 0 or NaN = no data)."""
+    """The background of one camera (depths in metres, 0 or NaN = no data).
 
-    def __init__(self, shape: tuple[int, int], settings: BackgroundSettings) -> None:
+    Args:
+        shape: The camera's image (H, W), pixels.
+        settings: Thresholds and frame counts.
+        stride: Model every ``stride``-th pixel of each row and column only; masks
+            (:meth:`foreground`, the ``protect`` of :meth:`update`) are on that grid,
+            :attr:`grid_shape`. Depth images given to it are always whole.
+    """
+
+    def __init__(
+        self, shape: tuple[int, int], settings: BackgroundSettings, stride: int = 1
+    ) -> None:
+        if stride < 1:
+            raise ValueError(f"background stride = {stride}, must be >= 1")
         self.settings = settings
         self.shape = shape
+        self.stride = stride
+        self.grid_shape = (-(-shape[0] // stride), -(-shape[1] // stride))
         self._learning: list[Array] = []
+        #: The background on the grid (m, 0 = none).
         self.depth_m: Array | None = None
-        self._farther = np.zeros(shape, dtype=np.int32)
+        self._farther = np.zeros(self.grid_shape, dtype=np.int32)
+
+    def _grid(self, depth_m: Array) -> Array:
+        """The grid's pixels of a whole image, contiguous floats (NaN is no data)."""
+        if depth_m.shape != self.shape:
+            raise ValueError(f"depth image is {depth_m.shape}, the camera is {self.shape}")
+        s = self.stride
+        return np.ascontiguousarray(depth_m[::s, ::s], dtype=float)
 
     @property
     def ready(self) -> bool:
@@ -130,17 +156,20 @@ class BackgroundModel:
         """Use ``depth_m`` (H, W) as the background (e.g. an empty-cell capture)."""
         if depth_m.shape != self.shape:
             raise ValueError(f"background is {depth_m.shape}, the camera is {self.shape}")
-        self.depth_m = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, 0.0).astype(float)
+        d = self._grid(depth_m)
+        self.depth_m = np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(float)
 
     def learn(self, depth_m: Array, exclude: Mask | None = None) -> bool:
-        """Add a learning frame (``exclude``: pixels to leave out, such as the robot).
+        """Add a learning frame (``exclude``: pixels of the grid to leave out, such as
+        the robot).
 
         Returns:
             Whether the model is ready (learning is over).
         """
         if self.ready:
             return True
-        d = np.where(np.isfinite(depth_m) & (depth_m > 0), depth_m, np.nan)
+        g = self._grid(depth_m)
+        d = np.where(np.isfinite(g) & (g > 0), g, np.nan)
         if exclude is not None:
             d[exclude] = np.nan
         self._learning.append(d)
@@ -154,12 +183,12 @@ class BackgroundModel:
         return self.ready
 
     def foreground(self, depth_m: Array) -> Mask:
-        """Pixels nearer than the background, (H, W)."""
+        """Pixels of the grid nearer than the background, :attr:`grid_shape`."""
         if self.depth_m is None:
             raise RuntimeError("the background is not learned yet")
         s = self.settings
-        d = np.ascontiguousarray(depth_m, dtype=float)  # NaN is no data to the kernels
-        out = np.empty(self.shape, dtype=np.bool_)
+        d = self._grid(depth_m)
+        out = np.empty(self.grid_shape, dtype=np.bool_)
         _foreground(
             d, self.depth_m, s.k_sigma, s.noise_coeff_per_m, s.quant_coeff_per_m, s.margin_m, out
         )
@@ -168,11 +197,11 @@ class BackgroundModel:
     def update(self, depth_m: Array, protect: Mask) -> None:
         """Move the background back where the scene shows something farther for
         ``reveal_frames`` frames in a row, and fill pixels without one after ``fill_frames``;
-        never under ``protect`` (the people and the robot)."""
+        never under ``protect`` (the people and the robot; on the grid)."""
         if self.depth_m is None:
             return
         s = self.settings
-        d = np.ascontiguousarray(depth_m, dtype=float)  # NaN is no data to the kernels
+        d = self._grid(depth_m)
         _update(
             d,
             self.depth_m,

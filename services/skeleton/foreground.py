@@ -41,14 +41,15 @@ def _points_kernel(
     out: Array,
     pix: NDArray[np.int32],
 ) -> tuple[int, int]:  # pragma: no cover - compiled
-    h, w = depth.shape
+    gh, gw = mask.shape
     n = 0
     robot = 0
     k = p0.shape[0]
-    for i in range(0, h, stride):
-        for j in range(0, w, stride):
+    for gi in range(gh):
+        for gj in range(gw):
+            i, j = gi * stride, gj * stride
             z = depth[i, j]
-            if not mask[i, j] or not 0.0 < z < 1.0e6:  # NaN or 0: no data
+            if not mask[gi, gj] or not 0.0 < z < 1.0e6:  # NaN or 0: no data
                 continue
             xc = (j - cx) * z / fx
             yc = (i - cy) * z / fy
@@ -106,13 +107,19 @@ def foreground_points(
     robot_margin_m: float = 0.08,
     stride: int = 2,
 ) -> ForegroundCloud:
-    """The foreground pixels (``mask``, on a ``stride`` grid) as base-frame points, minus
-    those inside the robot's capsules (``robot_*``: ends (K, 3) and radii (K,), base frame).
+    """The foreground pixels as base-frame points, minus those inside the robot's
+    capsules (``robot_*``: ends (K, 3) and radii (K,), base frame). ``mask`` is on the
+    ``stride`` grid of ``depth_m`` (every ``stride``-th pixel of each row and column, as
+    :class:`~services.skeleton.background.BackgroundModel` gives it).
     """
+    h, w = depth_m.shape
+    want = (-(-h // stride), -(-w // stride))
+    if mask.shape != want:
+        raise ValueError(f"mask is {mask.shape}, the stride-{stride} grid of {h}x{w} is {want}")
     if robot_p0 is None or robot_p1 is None or robot_radius is None:
         robot_p0 = robot_p1 = np.zeros((0, 3))
         robot_radius = np.zeros(0)
-    cap = int(mask[::stride, ::stride].sum())
+    cap = int(mask.sum())
     out = np.empty((cap, 3))
     pix = np.empty((cap, 2), dtype=np.int32)
     d = np.ascontiguousarray(depth_m, dtype=float)  # the kernel skips NaN
