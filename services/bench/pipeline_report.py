@@ -128,7 +128,7 @@ def _stages(
     """Where the time goes: tracker stage, supervisor stage, transit."""
     cams = main.cameras
     tracked = [x for c in cams for x in base.tracker_ms[c]]
-    stages = ", ".join(f"{k} {v:.2f}" for k, v in base.stages_ms.items())
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in base.stages_ms.items() if k != "refine")
     report.add(
         Metric(
             "pipeline.skeleton_latency_p50_ms",
@@ -179,6 +179,10 @@ def _stages(
     report.add(Metric("pipeline.frame_transit_p99_ms", _p(transit_ms, 0.99), "ms"))
 
 
+def _mean(values: list[float]) -> float:
+    return sum(values) / len(values) if values else 0.0
+
+
 def _people_cost(report: BenchReport, base: dict[int, InProcess]) -> None:
     """The tracker's cost per camera frame against the number of people."""
     cams = tuple(c.name for c in CAMERAS)
@@ -186,14 +190,17 @@ def _people_cost(report: BenchReport, base: dict[int, InProcess]) -> None:
     for people in sorted(base):
         t = [x for c in cams for x in base[people].tracker_ms[c]]
         steps[people] = _p(t, 0.5)
-        st = ", ".join(f"{k} {v:.2f}" for k, v in base[people].stages_ms.items())
+        st = ", ".join(f"{k} {v:.2f}" for k, v in base[people].stages_ms.items() if k != "refine")
+        r = [x for c in cams for x in base[people].refine_ms[c]]
         report.add(
             Metric(
                 f"pipeline.tracker_ms_{people}p",
                 steps[people],
                 "ms",
                 note=f"decode + track per camera frame in one process, median (p99 "
-                f"{_p(t, 0.99):.1f}); {base[people].people_seen:.1f} people tracked; ms: {st}",
+                f"{_p(t, 0.99):.1f}); {base[people].people_seen:.1f} people tracked; ms: {st}; "
+                f"after the message, the next frame's hypotheses: mean {_mean(r):.2f}, "
+                f"p99 {_p(r, 0.99):.1f}",
             )
         )
     if 1 in steps and 4 in steps:

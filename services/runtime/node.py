@@ -148,6 +148,11 @@ class Node:
         """``(status, detail)`` for the heartbeat: ``ok`` or ``degraded``."""
         return "ok", ""
 
+    def after_outputs(self) -> None:
+        """Work that can wait until an input's outputs are published (the skeleton
+        tracker's hypotheses for its next frame): called after each input's outputs
+        have gone out. It delays the next input, not this one's outputs."""
+
     def close(self) -> None:
         """Release resources (files, devices)."""
 
@@ -197,6 +202,7 @@ class Node:
                     self.publish_all(self.on_raw(payload))
                 else:
                     self.publish_all(self.on_message(key, payload))
+                self.after_outputs()
         finally:
             for sub in subs:
                 sub.close()

@@ -4,12 +4,20 @@ gesture events, in the robot base frame. Pure: time comes from the stamps.
 Stages per frame (timed in :attr:`SkeletonFrame.stage_s`): background change
 detection, foreground cloud without the robot, voxel + DBSCAN blobs and tracks,
 the body fit per person, per-joint filters, gestures.
+
+The fit tracks each body from its last pose. Now and then other hypotheses are
+tried on the same points (arms re-seeded on the cloud's extremities, the body
+fitted afresh from the template) and kept if they explain the points better. They
+cost several fits, so they are not tried before the frame's skeletons go out:
+:meth:`SkeletonCore.refine` tries them after (the node calls it once it has
+published), and a winner becomes the start of the next frame. A caller that never
+calls ``refine`` gets the same results: ``step`` runs what is pending first.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import msgspec
 import numpy as np
@@ -19,8 +27,6 @@ from safety.arm_geometry import ArmGeometry
 from services.skeleton.background import BackgroundModel, BackgroundSettings
 from services.skeleton.body_fit import BodyFit, fit_body
 from services.skeleton.body_model import (
-    LIMBS,
-    MIRROR,
     MODEL_JOINTS,
     BodySettings,
     enforce_lengths,
@@ -33,6 +39,15 @@ from services.skeleton.foreground import foreground_points
 from services.skeleton.gestures import GestureDetector, GestureEventData, GestureSettings
 from services.skeleton.joint_filter import JointFilter, JointFilterSettings
 from services.skeleton.people import BlobTrack, BlobTracker, PeopleSettings, find_blobs
+from services.skeleton.person import (
+    OUTPUT_JOINTS,
+    PersonEstimate,
+    PersonState,
+    lengths_of,
+    output_joints,
+    symmetric_lengths,
+    unexplained_cost,
+)
 from sim.pinhole import Intrinsics
 
 __all__ = [
@@ -45,23 +60,10 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-#: Joints reported: the tree's, then those placed from it.
-OUTPUT_JOINTS: tuple[str, ...] = (
-    *MODEL_JOINTS,
-    "spine_mid",
-    "neck",
-    "foot_left",
-    "foot_right",
-)
 _J = {n: i for i, n in enumerate(MODEL_JOINTS)}
-_OUT_MIRROR = np.array(
-    [
-        OUTPUT_JOINTS.index(n.replace("left", "@").replace("right", "left").replace("@", "right"))
-        for n in OUTPUT_JOINTS
-    ],
-    dtype=np.int64,
-)
-STAGES = ("background", "foreground", "people", "body", "filter", "gestures")
+#: Timed stages of a frame; ``refine`` is the hypotheses of the frame before when
+#: ``step`` had to run them (the caller had not called :meth:`SkeletonCore.refine`).
+STAGES = ("refine", "background", "foreground", "people", "body", "filter", "gestures")
 
 
 class TrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -88,49 +90,25 @@ class TrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     gestures: GestureSettings = GestureSettings()
 
 
-@dataclass
-class _Person:
-    filter: JointFilter
-    gestures: GestureDetector
-    x: Array
-    lengths: Array | None = None
-    samples: list[Array] = field(default_factory=list)
-    frames: int = 0
-    last_ns: int = 0
-    support: Array = field(default_factory=lambda: np.zeros(len(MODEL_JOINTS)))
-    #: Each limb's joints in the torso frame when last seen.
-    limb_local: dict[str, Array] = field(default_factory=dict)
-    #: Frames each limb has gone unseen.
-    limb_unseen: dict[str, int] = field(default_factory=dict)
-    #: The body's pelvis on the floor minus its blob's centroid (xy, m), last frame.
-    blob_offset_m: Array | None = None
-    #: The body was scaled to a blob wholly in view (else to a cut one: rescaled when
-    #: the whole body comes into view).
-    scaled_in_view: bool = False
-    #: This frame's fit jumped to a new hypothesis (re-seed, re-fit): by this much at
-    #: each output joint.
-    jump_m: Array | None = None
-
-
 @dataclass(frozen=True)
-class PersonEstimate:
-    """One tracked person in one frame (base frame, ``OUTPUT_JOINTS`` order)."""
+class _Hypotheses:
+    """What :meth:`SkeletonCore.refine` is to try for one person of the last frame."""
 
-    track_id: int
-    positions_m: Array
-    velocities_m_s: Array
-    covariances_m2: Array
-    confidence: Array
-
-    def joint(self, name: str) -> Array:
-        """Position of joint ``name``."""
-        p: Array = self.positions_m[OUTPUT_JOINTS.index(name)]
-        return p
+    track: BlobTrack
+    person: PersonState
+    points_m: Array
+    centroid_m: Array
+    lengths: Array
+    #: The frame's tracked fit, which a hypothesis must beat.
+    fit: BodyFit
+    arms: tuple[str, ...]
+    reinit: bool
 
 
 @dataclass
 class SkeletonFrame:
-    """The result of one depth frame."""
+    """The result of one depth frame (``foreground_px``, ``robot_px``: pixels of the
+    stride grid that were foreground, and of those the robot's)."""
 
     stamp_ns: int
     people: list[PersonEstimate]
@@ -165,9 +143,13 @@ class SkeletonCore:
         self.s = settings or TrackerSettings()
         self.arm = arm
         self.q: Array | None = None
-        self.background = BackgroundModel((k.height, k.width), self.s.background)
+        self.background = BackgroundModel((k.height, k.width), self.s.background, self.s.stride)
         self.tracker = BlobTracker(self.s.people)
         self.frames = 0
+        self._pending: list[_Hypotheses] = []
+        #: Hypotheses tried and kept, over the run.
+        self.hypotheses_tried = 0
+        self.hypotheses_kept = 0
 
     def joint_state(self, stamp_ns: int, q_rad: Array) -> None:
         """The robot's latest joint angles (its capsules are taken out of the foreground)."""
@@ -183,8 +165,10 @@ class SkeletonCore:
 
     def step(self, stamp_ns: int, depth_m: Array) -> SkeletonFrame:
         """Track the people in one depth frame (metres, 0 or NaN = no data)."""
-        t = [time.perf_counter()]
         times: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+        if self._pending:
+            times["refine"] = self.refine()
+        t = [time.perf_counter()]
         self.frames += 1
         if not self.background.ready:
             self.background.learn(depth_m)
@@ -221,7 +205,7 @@ class SkeletonCore:
         t.append(time.perf_counter())
         # The background learns only while nobody is tracked.
         self.background.update(depth_m, self._protect(fg))
-        for i, name in enumerate(STAGES):
+        for i, name in enumerate(STAGES[1:]):
             times[name] = t[i + 1] - t[i]
         times["background"] += time.perf_counter() - t[-1]
         return SkeletonFrame(
@@ -235,14 +219,14 @@ class SkeletonCore:
         return fg if self.tracker.tracks else np.zeros_like(fg)
 
     # --- per person ----------------------------------------------------------------
-    def _fit(self, tr: BlobTrack, stamp_ns: int) -> _Person:
+    def _fit(self, tr: BlobTrack, stamp_ns: int) -> PersonState:
         assert tr.blob is not None
         b, pts = self.s.body, tr.blob.points_m
-        person = tr.state if isinstance(tr.state, _Person) else None
+        person = tr.state if isinstance(tr.state, PersonState) else None
         if person is None:
             to_cam = self.camera_m[:2] - tr.blob.centroid_m[:2]
             fit, lengths0 = self._initial_fit(pts, tr.blob.centroid_m, to_cam)  # facing it
-            person = _Person(
+            person = PersonState(
                 JointFilter(len(OUTPUT_JOINTS), self.s.filter),
                 GestureDetector(self.s.gestures),
                 fit.x,
@@ -256,7 +240,7 @@ class SkeletonCore:
             # to it afresh.
             forward = torso_frame(person.x)[1][:2, 0]
             fit, lengths0 = self._initial_fit(pts, tr.blob.centroid_m, forward)
-            person.jump_m = self._outputs(fit.x) - self._outputs(person.x)
+            person.add_jump(self._outputs(fit.x) - self._outputs(person.x))
             person.lengths = None if b.learn_frames > 0 else lengths0
             person.samples.clear()
             person.limb_local.clear()
@@ -267,7 +251,7 @@ class SkeletonCore:
             if person.filter.bank.stamp_ns is not None and 0 < dt < 0.5:
                 seen = person.support >= self.s.filter.min_support
                 x0[seen] += person.filter.velocities[: len(MODEL_JOINTS)][seen] * dt
-            self._reanchor(person, x0, tr.blob.centroid_m)
+            person.reanchor(x0, tr.blob.centroid_m, b.reanchor_m)
             lengths = person.lengths
             if lengths is None:
                 lengths = (
@@ -276,7 +260,6 @@ class SkeletonCore:
                     else tree_lengths(x0)
                 )
             fit = fit_body(pts, x0, lengths, self.camera_m, b, b.iterations)
-            tracked = fit.x
             # Every arm now and then, and an arm unseen a while, is re-seeded on the
             # extremities; now and then the whole body is fitted afresh from the
             # template (a limb caught in a wrong pose that explains its points about as
@@ -288,36 +271,88 @@ class SkeletonCore:
                 for side in ("left", "right")
                 if periodic or person.limb_unseen.get(f"arm_{side}", 0) >= b.reseed_after_frames
             )
-            if arms and b.iterations > 0:
-                seeded = reseed_arms(fit.x, pts, lengths, arms)
-                if not np.array_equal(seeded, fit.x):
-                    again = fit_body(pts, seeded, lengths, self.camera_m, b, b.iterations)
-                    if _worse(again, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
-                        fit = again
-                for side in arms:
-                    person.limb_unseen[f"arm_{side}"] = 0
-            if b.reinit_every_frames > 0 and (turn + 3) % b.reinit_every_frames == 0:
-                forward = torso_frame(fit.x)[1][:2, 0]
-                fresh, _ = self._initial_fit(pts, tr.blob.centroid_m, forward, lengths)
-                if _worse(fresh, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
-                    fit = fresh
-                    person.limb_local.clear()
-            if fit.x is not tracked:
-                # A new hypothesis, not motion: the joint filters jump with the body.
-                person.jump_m = self._outputs(fit.x) - self._outputs(tracked)
+            reinit = b.reinit_every_frames > 0 and (turn + 3) % b.reinit_every_frames == 0
+            if (arms and b.iterations > 0) or reinit:
+                self._pending.append(
+                    _Hypotheses(
+                        tr,
+                        person,
+                        pts,
+                        tr.blob.centroid_m,
+                        lengths,
+                        fit,
+                        arms if b.iterations > 0 else (),
+                        reinit,
+                    )
+                )
+            for side in arms:
+                person.limb_unseen[f"arm_{side}"] = 0
         free = fit_body(pts, fit.x, None, self.camera_m, b, 1) if person.lengths is None else None
         if free is not None:
-            person.samples.append(_symmetric(tree_lengths(free.x)))
+            person.samples.append(symmetric_lengths(tree_lengths(free.x)))
             if len(person.samples) >= b.learn_frames:
                 person.lengths = np.median(np.array(person.samples), axis=0)
                 fit.x = enforce_lengths(fit.x, person.lengths)
-        person.x = self._limbs(person, fit.x, fit.support, lengths_of(person, fit.x))
+        person.x = person.keep_limbs(
+            fit.x, fit.support, lengths_of(person, fit.x), b.limb_min_support
+        )
         person.blob_offset_m = person.x[_J["spine_base"], :2] - tr.blob.centroid_m[:2]
         person.support = fit.support
         person.frames += 1
         person.last_ns = stamp_ns
-        self._face_walk(tr, person)
+        person.face_walk(tr.velocity_m_s, self.s.turn_speed_m_s)
         return person
+
+    @property
+    def pending_hypotheses(self) -> int:
+        """People of the last frame whose other hypotheses :meth:`refine` has yet to try."""
+        return len(self._pending)
+
+    def refine(self) -> float:
+        """Try the hypotheses the last frame scheduled (arms re-seeded, the body
+        fitted afresh) on its points; a better one replaces the body's pose, and the
+        joint filters jump with it at the next frame. Returns the seconds it took."""
+        t0 = time.perf_counter()
+        pending, self._pending = self._pending, []
+        for h in pending:
+            self._try(h)
+        return time.perf_counter() - t0
+
+    def _try(self, h: _Hypotheses) -> None:
+        b, pts, person = self.s.body, h.points_m, h.person
+        best = h.fit
+        if h.arms:
+            seeded = reseed_arms(best.x, pts, h.lengths, h.arms)
+            if not np.array_equal(seeded, best.x):
+                self.hypotheses_tried += 1
+                again = fit_body(pts, seeded, h.lengths, self.camera_m, b, b.iterations)
+                if unexplained_cost(again, pts, b) < (1.0 - b.reseed_gain) * unexplained_cost(
+                    best, pts, b
+                ):
+                    best = again
+        fresh_won = False
+        if h.reinit:
+            self.hypotheses_tried += 1
+            forward = torso_frame(best.x)[1][:2, 0]
+            fresh, _ = self._initial_fit(pts, h.centroid_m, forward, h.lengths)
+            if unexplained_cost(fresh, pts, b) < (1.0 - b.reseed_gain) * unexplained_cost(
+                best, pts, b
+            ):
+                best, fresh_won = fresh, True
+        if best is h.fit:
+            return
+        self.hypotheses_kept += 1
+        if fresh_won:
+            person.limb_local.clear()
+        before = self._outputs(person.x)
+        person.x = person.keep_limbs(
+            best.x, best.support, h.lengths, b.limb_min_support, count_unseen=False
+        )
+        person.support = best.support
+        person.blob_offset_m = person.x[_J["spine_base"], :2] - h.centroid_m[:2]
+        # The filters were turned with the body this frame already, if at all.
+        person.face_walk(h.track.velocity_m_s, self.s.turn_speed_m_s, turn_filter=False)
+        person.add_jump(self._outputs(person.x) - before)
 
     def _initial_fit(
         self, pts: Array, centroid_m: Array, facing_xy: Array, lengths: Array | None = None
@@ -339,83 +374,17 @@ class SkeletonCore:
         seeded = reseed_arms(x0, pts, lengths) if b.init_iterations > 0 else x0
         if not np.array_equal(seeded, x0):
             again = fit_body(pts, seeded, lengths, self.camera_m, b, b.init_iterations)
-            if _worse(again, pts, b) < (1.0 - b.reseed_gain) * _worse(fit, pts, b):
+            if unexplained_cost(again, pts, b) < (1.0 - b.reseed_gain) * unexplained_cost(
+                fit, pts, b
+            ):
                 fit = again
         return fit, lengths
 
-    def _reanchor(self, person: _Person, x0: Array, centroid_m: Array) -> None:
-        """Move the predicted body (in place) onto its blob when the two part by more
-        than ``reanchor_m`` on the floor.
-
-        The fit only sees points within ``max_residual_m`` of the body, so a person who
-        moved farther than that since the last processed frame (frames dropped under
-        load, or a sudden start) would leave the body behind, fitted to nothing, while
-        the blob tracker follows them.
-        """
-        if person.blob_offset_m is None:
-            return
-        want = centroid_m[:2] + person.blob_offset_m
-        shift = want - x0[_J["spine_base"], :2]
-        if float(np.linalg.norm(shift)) > self.s.body.reanchor_m:
-            x0[:, :2] += shift
-
-    def _limbs(self, person: _Person, x: Array, support: Array, lengths: Array) -> Array:
-        """A seen limb's pose is kept in the torso frame; an unseen one is put back
-        there (it turns with the body)."""
-        o, r = torso_frame(x)
-        out = x.copy()
-        for name, idx in LIMBS.items():
-            ix = list(idx)
-            if support[ix].sum() >= self.s.body.limb_min_support:
-                person.limb_local[name] = (x[ix] - o) @ r
-                person.limb_unseen[name] = 0
-            else:
-                person.limb_unseen[name] = person.limb_unseen.get(name, 0) + 1
-                if name in person.limb_local:
-                    out[ix] = o + person.limb_local[name] @ r.T
-        return enforce_lengths(out, lengths)
-
-    def _face_walk(self, tr: BlobTrack, person: _Person) -> None:
-        """A person walking faster than ``turn_speed_m_s`` faces where they walk: if the
-        fit's left and right say otherwise, swap them."""
-        v = tr.velocity_m_s[:2]
-        speed = float(np.linalg.norm(v))
-        if speed < self.s.turn_speed_m_s:
-            return
-        x = person.x
-        across = (x[_J["shoulder_left"]] - x[_J["shoulder_right"]]) + (
-            x[_J["hip_left"]] - x[_J["hip_right"]]
-        )
-        forward = np.array([across[1], -across[0]])  # (left - right) x up, on the floor
-        if float(np.dot(forward, v)) < -0.3 * speed * np.linalg.norm(forward):
-            person.x = x[MIRROR]
-            person.filter.swap(_OUT_MIRROR)
-            flip = np.array([1.0, -1.0, 1.0])
-            person.limb_local = {
-                n.replace("left", "@").replace("right", "left").replace("@", "right"): v * flip
-                for n, v in person.limb_local.items()
-            }
-
     def _outputs(self, x: Array) -> Array:
         """The output joints (``OUTPUT_JOINTS``) of tree pose ``x``."""
-        b = self.s.body
-        sb, ss, hd = x[_J["spine_base"]], x[_J["spine_shoulder"]], x[_J["head"]]
-        across = x[_J["hip_left"]] - x[_J["hip_right"]]
-        fwd = np.array([across[1], -across[0], 0.0])
-        fwd /= np.linalg.norm(fwd) + 1e-12
-        down = np.array([0.0, 0.0, b.foot_down_m])
-        extra = np.array(
-            [
-                sb + b.spine_mid_fraction * (ss - sb),
-                ss + b.neck_fraction * (hd - ss),
-                x[_J["ankle_left"]] + b.foot_forward_m * fwd - down,
-                x[_J["ankle_right"]] + b.foot_forward_m * fwd - down,
-            ]
-        )
-        out: Array = np.vstack([x, extra])
-        return out
+        return output_joints(x, self.s.body)
 
-    def _filter(self, track_id: int, person: _Person, stamp_ns: int) -> PersonEstimate:
+    def _filter(self, track_id: int, person: PersonState, stamp_ns: int) -> PersonEstimate:
         z = self._outputs(person.x)
         if person.jump_m is not None:
             person.filter.shift(person.jump_m)
@@ -433,27 +402,3 @@ class SkeletonCore:
             covariances_m2=f.covariances.copy(),
             confidence=f.confidence(),
         )
-
-
-def _worse(fit: BodyFit, pts: Array, b: BodySettings) -> float:
-    """A fit's total robust cost, points it leaves unexplained (beyond
-    ``max_residual_m``) counted at the Huber cost of that distance: a pose that
-    explains fewer points is not better for it."""
-    n = len(pts)
-    outliers = max(n - float(fit.support.sum()), 0.0)
-    return fit.cost * n + outliers * b.huber_m * b.max_residual_m
-
-
-def lengths_of(person: _Person, x: Array) -> Array:
-    """The person's bone lengths (while they are measured: those of ``x``)."""
-    return person.lengths if person.lengths is not None else tree_lengths(x)
-
-
-def _symmetric(lengths: Array) -> Array:
-    """Left and right bones averaged (people are nearly symmetric; halves the noise)."""
-    out = lengths.copy()
-    for i, n in enumerate(MODEL_JOINTS):
-        if "left" in n:
-            j = MODEL_JOINTS.index(n.replace("left", "right"))
-            out[i] = out[j] = 0.5 * (lengths[i] + lengths[j])
-    return out

@@ -165,6 +165,11 @@ class SkeletonNode(Node):
             self.events += 1
         return out
 
+    def after_outputs(self) -> None:
+        # The skeletons are out: now try the frame's other hypotheses (they seed the
+        # next frame), so they add nothing to this frame's latency.
+        self.core.refine()
+
     def status(self) -> tuple[str, str]:
         now = time.monotonic_ns()
         t = self._last_frame_ns

@@ -1,0 +1,99 @@
+"""The tracker's other hypotheses (arms re-seeded, the body fitted afresh) are tried
+after a frame's skeletons are out: the same skeletons whether the caller runs them
+after publishing (the node) or leaves them to the next ``step``."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bus import InMemoryBus
+from bus.messages import RawImage, Skeletons
+from kinematics import load_robot_config
+from safety.arm_geometry import ArmGeometry
+from services.runtime import ServiceContext
+from services.skeleton.core import SkeletonCore
+from services.skeleton.evaluate import CAMERA, _settings, depth_of, sim_people
+from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
+from sim.engine import CellSim, run
+
+from .conftest import SHARED_DATA, wait_until
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[RawImage]:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"real data folder {SHARED_DATA} is absent")
+    sim = CellSim(_settings(sim_people(SHARED_DATA, 2), 3), CONFIGS)
+    return [
+        o.msg
+        for o in run(sim, 2.5) or []
+        if o.stream == "camera/cam0/depth" and isinstance(o.msg, RawImage)
+    ]
+
+
+def _core() -> SkeletonCore:
+    arm = ArmGeometry(load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"))
+    return SkeletonCore(CAMERA.depth, CAMERA.base_T_depth(), None, arm)
+
+
+def test_refining_after_the_frame_changes_no_skeleton(frames) -> None:  # type: ignore[no-untyped-def]
+    inside, after = _core(), _core()
+    moved_inside = 0
+    for msg in frames:
+        a = inside.step(msg.stamp_ns, depth_of(msg))
+        b = after.step(msg.stamp_ns, depth_of(msg))
+        assert b.stage_s["refine"] == 0.0  # nothing left over for the frame's latency
+        moved_inside += a.stage_s["refine"] > 0
+        after.refine()
+        assert after.pending_hypotheses == 0
+        assert [p.track_id for p in a.people] == [p.track_id for p in b.people]
+        for p, q in zip(a.people, b.people, strict=True):
+            np.testing.assert_array_equal(p.positions_m, q.positions_m)
+            np.testing.assert_array_equal(p.covariances_m2, q.covariances_m2)
+    # The run must have had hypotheses to try, and some must have won, or this
+    # compares nothing.
+    assert moved_inside > 5
+    assert after.hypotheses_tried == inside.hypotheses_tried > 5
+    assert after.hypotheses_kept == inside.hypotheses_kept > 0
+
+
+def test_the_node_tries_the_hypotheses_once_the_skeletons_are_out(frames) -> None:  # type: ignore[no-untyped-def]
+    bus = InMemoryBus("t")
+    ctx = ServiceContext(
+        cell_id="t",
+        instance="skeleton",
+        kind="skeleton",
+        host="h",
+        settings=SkeletonServiceSettings(camera=CAMERA),
+        heartbeat_period_s=0.05,
+        config_dir=CONFIGS,
+    )
+    node = SkeletonNode(ctx, bus)
+    # At each skeleton message, the hypotheses of its frame are still to come.
+    pending_at_publish: list[int] = []
+    bus.subscribe(
+        bus.key("human/skeletons"),
+        Skeletons,
+        lambda _k, _m: pending_at_publish.append(node.core.pending_hypotheses),
+    )
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        for i, msg in enumerate(frames):
+            # One frame at a time: the inbox keeps only the newest few per key.
+            wait_until(lambda n=i: node.core.frames >= n, 10, f"frame {i}")
+            bus.publish(bus.key("camera/cam0/depth"), msg)
+        wait_until(lambda: node.core.frames >= len(frames), 10, "the last frame")
+        wait_until(lambda: node.core.pending_hypotheses == 0, 10, "the last hypotheses")
+    finally:
+        stop.set()
+        thread.join(5)
+    assert any(n > 0 for n in pending_at_publish)
+    assert node.core.hypotheses_tried > 5
