@@ -396,3 +396,65 @@ def test_score_events_counts_right_and_wrong() -> None:
     ]
     s = score_events(ev, [("take", 0.8, 1.5), ("place", 2.0, 3.0)])
     assert (s.true_positive, s.false_positive, s.found, s.labelled) == (1, 1, 1, 2)
+
+
+def _normal_equations_by_hand(
+    pts: np.ndarray, x: np.ndarray, cam: np.ndarray, max_res: float, huber: float
+) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """Every capsule tried for every point, in plain Python (the reference)."""
+    from services.skeleton.body_fit import _CAP_A, _CAP_B, _CAP_R
+
+    nj = len(x)
+    h, g, support = np.zeros((3 * nj, 3 * nj)), np.zeros(3 * nj), np.zeros(nj)
+    cost = 0.0
+    for p in pts:
+        best, pick = np.inf, None
+        for a, b, r in zip(_CAP_A, _CAP_B, _CAP_R, strict=True):
+            d_ab = x[b] - x[a]
+            ll = float(d_ab @ d_ab)
+            t = min(1.0, max(0.0, float((p - x[a]) @ d_ab) / ll)) if ll > 1e-12 else 0.0
+            q = x[a] + t * d_ab
+            e = p - q
+            d = float(np.linalg.norm(e)) + 1e-9
+            sgn = 1.0 if float(e @ (cam - q)) >= 0.0 else -1.0
+            res = sgn * d - r
+            if abs(res) < best:
+                best, pick = abs(res), (a, b, t, res, sgn * e / d)
+        if pick is None or best > max_res:
+            continue
+        a, b, t, res, n = pick
+        w = 1.0 if best <= huber else huber / best
+        cost += w * res * res
+        support[a] += 1.0 - t
+        support[b] += t
+        for j, coef in ((a, -(1.0 - t)), (b, -t)):
+            g[3 * j : 3 * j + 3] += w * coef * n * res
+        for j, cj in ((a, -(1.0 - t)), (b, -t)):
+            for k, ck in ((a, -(1.0 - t)), (b, -t)):
+                h[3 * j : 3 * j + 3, 3 * k : 3 * k + 3] += cj * ck * w * np.outer(n, n)
+    return cost, h, g, support
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), passes=st.integers(1, 3))
+def test_the_normal_equations_skip_only_capsules_that_could_not_win(seed: int, passes: int) -> None:
+    # The kernel tries each point's last capsule first and skips capsules whose
+    # bounding sphere is too far: it must give what trying every capsule gives, on
+    # the first pass (no last capsule) and on later ones (the pose having moved).
+    from services.skeleton.body_fit import _CAP_A, _CAP_B, _CAP_R, _normal_equations
+
+    rng = np.random.default_rng(seed)
+    x = template_pose(1.75, np.zeros(2), np.array([1.0, 0.0]))
+    cam = np.array([-3.0, 0.0, 1.0])
+    pts = x[rng.integers(0, len(x), 120)] + rng.normal(0.0, 0.12, (120, 3))
+    nj = len(x)
+    last = np.full(len(pts), -1, dtype=np.int64)
+    for _ in range(passes):
+        x = x + rng.normal(0.0, 0.02, x.shape)
+        h, g, sup = np.zeros((3 * nj, 3 * nj)), np.zeros(3 * nj), np.zeros(nj)
+        cost = _normal_equations(pts, x, _CAP_A, _CAP_B, _CAP_R, cam, 0.15, 0.03, h, g, sup, last)
+        want = _normal_equations_by_hand(pts, x, cam, 0.15, 0.03)
+        assert cost == pytest.approx(want[0], rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(h, want[1], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(g, want[2], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(sup, want[3], rtol=1e-9, atol=1e-12)

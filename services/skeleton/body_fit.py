@@ -54,11 +54,30 @@ def _normal_equations(
     h: Array,
     g: Array,
     support: Array,
+    last: IntArray,
 ) -> float:  # pragma: no cover - compiled
-    """Accumulate J^T W J and J^T W r of the point-to-surface residuals; returns the cost."""
+    """Accumulate J^T W J and J^T W r of the point-to-surface residuals; returns the cost.
+
+    ``last`` holds each point's capsule of the previous call (or -1) and is updated:
+    that capsule is tried first, so the bound below skips most of the others. A
+    capsule is skipped when even its bounding sphere is farther than the best
+    residual so far (or than ``max_res``): ``|res| >= d - r >= |p - centre| - half
+    length - r``. It could not have been chosen, so the result is the same as
+    trying every capsule.
+    """
     n = pts.shape[0]
     k = cap_a.shape[0]
     cost = 0.0
+    # Each capsule's centre and the reach of its bounding sphere (half length + r).
+    cen = np.empty((k, 3))
+    reach = np.empty(k)
+    for c in range(k):
+        a, b = cap_a[c], cap_b[c]
+        hx = 0.5 * (x[b, 0] - x[a, 0])
+        hy = 0.5 * (x[b, 1] - x[a, 1])
+        hz = 0.5 * (x[b, 2] - x[a, 2])
+        cen[c, 0], cen[c, 1], cen[c, 2] = x[a, 0] + hx, x[a, 1] + hy, x[a, 2] + hz
+        reach[c] = math.sqrt(hx * hx + hy * hy + hz * hz) + cap_r[c]
     for i in range(n):
         px, py, pz = pts[i, 0], pts[i, 1], pts[i, 2]
         best = 1e9
@@ -66,7 +85,20 @@ def _normal_equations(
         bt = 0.0
         bres = 0.0
         bnx = bny = bnz = 0.0
-        for c in range(k):
+        first = last[i]
+        for m in range(-1, k):
+            if m < 0:
+                if first < 0:
+                    continue
+                c = first
+            else:
+                c = m
+                if c == first:
+                    continue
+                bound = min(best, max_res) + reach[c]
+                ox, oy, oz = px - cen[c, 0], py - cen[c, 1], pz - cen[c, 2]
+                if ox * ox + oy * oy + oz * oz > bound * bound:
+                    continue
             a, b = cap_a[c], cap_b[c]
             ax, ay, az = x[a, 0], x[a, 1], x[a, 2]
             dx, dy, dz = x[b, 0] - ax, x[b, 1] - ay, x[b, 2] - az
@@ -86,6 +118,7 @@ def _normal_equations(
                 best = abs(res)
                 bc, bt, bres = c, t, res
                 bnx, bny, bnz = sgn * ex / d, sgn * ey / d, sgn * ez / d
+        last[i] = bc
         if bc < 0 or best > max_res:
             continue
         w = 1.0 if best <= huber else huber / best
@@ -192,11 +225,14 @@ def _iterate(
     h = np.empty((3 * nj, 3 * nj))
     g = np.empty(3 * nj)
     cost = 0.0
+    last = np.full(pts.shape[0], -1, dtype=np.int64)
     for _ in range(iterations):
         h[:] = 0.0
         g[:] = 0.0
         support[:] = 0.0
-        cost = _normal_equations(pts, x, _CAP_A, _CAP_B, _CAP_R, cam, max_res, huber, h, g, support)
+        cost = _normal_equations(
+            pts, x, _CAP_A, _CAP_B, _CAP_R, cam, max_res, huber, h, g, support, last
+        )
         if held.shape[0] > 0:
             _length_terms(x, held, PARENT, length_weight, h, g)
         for i in range(3 * nj):
