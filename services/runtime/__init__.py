@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from services.runtime.frame_guard import FrameGuard, FrameGuardSettings, FrameVerdict
+from services.runtime.idle_worker import IdleWorker
 from services.runtime.inbox import Inbox
 from services.runtime.logs import JsonFormatter, setup_logging
 from services.runtime.node import HeartbeatSource, Node, Outputs, Pacer, ServiceContext
@@ -13,6 +14,7 @@ __all__ = [
     "FrameGuardSettings",
     "FrameVerdict",
     "HeartbeatSource",
+    "IdleWorker",
     "Inbox",
     "JsonFormatter",
     "Node",

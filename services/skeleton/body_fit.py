@@ -198,7 +198,7 @@ def fit_body(
     return BodyFit(x, support, cost / max(len(pts), 1))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _iterate(
     pts: Array,
     x: Array,

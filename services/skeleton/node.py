@@ -14,6 +14,7 @@ stale and the supervisor stops the robot. Rejections are counted in the heartbea
 from __future__ import annotations
 
 import time
+from typing import Annotated
 
 import msgspec
 import numpy as np
@@ -32,6 +33,7 @@ from bus.messages import (
 from kinematics import load_robot_config
 from safety.arm_geometry import ArmGeometry
 from services.runtime.frame_guard import FrameGuard, FrameGuardSettings
+from services.runtime.idle_worker import IdleWorker
 from services.runtime.node import Node, Outputs, ServiceContext
 from services.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
 from sim.scene import CameraSpec
@@ -50,6 +52,10 @@ class SkeletonServiceSettings(
         tracker: Tracker settings (background, people, body, filter, gestures).
         camera_timeout_s: A camera silent this long makes the service degraded.
         frame_guard: Checks of the depth stream (frozen images, stamps).
+        hypotheses_nice: Added to the nice value of the thread that tries each frame's
+            other hypotheses once its skeletons are out (0: the service's priority).
+            Higher lets the other cameras' trackers and the safety supervisor, still
+            on the same frame instant, have the cores first.
     """
 
     camera: CameraSpec
@@ -57,6 +63,7 @@ class SkeletonServiceSettings(
     tracker: TrackerSettings = TrackerSettings()
     camera_timeout_s: float = 1.0
     frame_guard: FrameGuardSettings = FrameGuardSettings()
+    hypotheses_nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 10
 
 
 def skeletons_message(frame: SkeletonFrame, source: str) -> Skeletons:
@@ -100,6 +107,9 @@ class SkeletonNode(Node):
         self._last_guard_ns: int | None = None
         self.published = 0
         self.events = 0
+        self._hypotheses = IdleWorker(
+            self.core.refine, f"{ctx.instance}-hypotheses", self.settings.hypotheses_nice
+        )
 
     def inputs(self) -> dict[str, type[Message]]:
         return {
@@ -142,6 +152,7 @@ class SkeletonNode(Node):
             self._reject(key, f"frame stamped {msg.stamp_ns}: {verdict.problem}")
             return ()
         depth = np.frombuffer(msg.data, "<u2").reshape(msg.height, msg.width) / 1000.0
+        self._hypotheses.wait()  # the last frame's: they seed this one
         frame = self.core.step(msg.stamp_ns, depth)
         out: list[tuple[str, Message]] = []
         if self.core.background.ready:
@@ -167,8 +178,13 @@ class SkeletonNode(Node):
 
     def after_outputs(self) -> None:
         # The skeletons are out: now try the frame's other hypotheses (they seed the
-        # next frame), so they add nothing to this frame's latency.
-        self.core.refine()
+        # next frame), on the low-priority thread, so they add nothing to this
+        # frame's latency nor to the other services' on the same instant.
+        if self.core.pending_hypotheses:
+            self._hypotheses.kick()
+
+    def close(self) -> None:
+        self._hypotheses.close()
 
     def status(self) -> tuple[str, str]:
         now = time.monotonic_ns()
