@@ -128,6 +128,9 @@ class ServiceInstance(msgspec.Struct, frozen=True, kw_only=True):
         safety_critical: The launcher logs why whenever it restarts such a
             service; the robot side stays stopped until it is back.
         settings: The kind's own validated config object.
+        nice: Added to the process's nice value when the launcher starts it (0-19):
+            perception services a little nicer than the safety supervisor give it
+            the cores first when they are all busy on the same frame.
     """
 
     name: str
@@ -135,6 +138,7 @@ class ServiceInstance(msgspec.Struct, frozen=True, kw_only=True):
     restart: RestartPolicy
     safety_critical: bool
     settings: Any
+    nice: int = 0
 
 
 #: The identity of command-line tools (``hricell record``, ``replay``, ``demo``...) in a
@@ -289,7 +293,7 @@ class _FileLayout(_Strict, frozen=True, kw_only=True):
     security: SecurityConfig | None = None
 
 
-_GENERIC_KEYS = ("kind", "restart", "safety_critical")
+_GENERIC_KEYS = ("kind", "restart", "safety_critical", "nice")
 
 
 def router_instance_name(host: str) -> str:
@@ -321,9 +325,19 @@ def _service_instance(
     safety_critical = table.get("safety_critical", kind == "safety_supervisor")
     if not isinstance(safety_critical, bool):
         raise ConfigError(file, f"{field}.safety_critical", "expected true or false")
+    nice = table.get("nice", 0)
+    if isinstance(nice, bool) or not isinstance(nice, int) or not 0 <= nice <= 19:
+        raise ConfigError(
+            file, f"{field}.nice", f"nice = {nice!r}, expected a whole number in 0..19"
+        )
     settings = convert_config(settings_table, config_type_for(kind), file=file, prefix=field)
     return ServiceInstance(
-        name=name, kind=kind, restart=restart, safety_critical=safety_critical, settings=settings
+        name=name,
+        kind=kind,
+        restart=restart,
+        safety_critical=safety_critical,
+        settings=settings,
+        nice=nice,
     )
 
 

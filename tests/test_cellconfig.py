@@ -87,6 +87,16 @@ def test_router_is_implicit_and_first(write_config: Callable[..., Path]) -> None
             "services.mon.restart.policy",
             "Invalid enum value",
         ),
+        (
+            lambda t: t.replace('expect = ["x"]', 'expect = ["x"]\nnice = 25'),
+            "services.mon.nice",
+            "nice = 25, expected a whole number in 0..19",
+        ),
+        (
+            lambda t: t.replace('expect = ["x"]', 'expect = ["x"]\nnice = "low"'),
+            "services.mon.nice",
+            "nice = 'low'",
+        ),
     ],
 )
 def test_mistakes_name_file_field_and_problem(
@@ -113,3 +123,30 @@ def test_unknown_host_lists_the_hosts(write_config: Callable[..., Path]) -> None
     cell = load_cell_config(write_config(GOOD))
     with pytest.raises(ConfigError, match="hosts are: a"):
         cell.host("b")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_the_launcher_starts_a_service_at_its_nice_value(
+    write_config: Callable[..., Path],
+) -> None:
+    import logging
+    import os
+
+    from services.launcher.launcher import Launcher
+
+    cell = load_cell_config(
+        write_config(GOOD.replace('expect = ["x"]', 'expect = ["x"]\nnice = 7'))
+    )
+    assert cell.service("mon").nice == 7
+    launcher = Launcher(cell, [cell.host("a")], logging.getLogger("t"))
+    (child,) = [c for c in launcher.children if c.instance == "mon"]
+    child.argv = ["sleep", "10"]  # the process, not the service, is under test
+    launcher._spawn(child)
+    assert child.proc is not None
+    try:
+        fields = Path(f"/proc/{child.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        mine = os.getpriority(os.PRIO_PROCESS, 0)
+        assert int(fields[16]) == min(19, mine + 7)  # field 19 of stat: nice
+    finally:
+        child.proc.kill()
+        child.proc.wait()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import socket
 import subprocess
@@ -50,6 +51,8 @@ class Child:
     argv: list[str]
     tracker: RestartTracker
     safety_critical: bool
+    #: Added to the process's nice value at start.
+    nice: int = 0
     proc: subprocess.Popen[bytes] | None = None
     started_at: float = 0.0
     restart_at: float | None = None
@@ -109,6 +112,7 @@ class Launcher:
                         argv=argv,
                         tracker=RestartTracker(svc.restart),
                         safety_critical=svc.safety_critical,
+                        nice=svc.nice,
                     )
                 )
 
@@ -119,11 +123,27 @@ class Launcher:
             if child.log_file is None:
                 child.log_file = open(self.log_dir / f"{child.instance}.log", "ab")  # noqa: SIM115
             stderr = child.log_file
-        # Own session: a terminal's Ctrl-C reaches the launcher only, which then
-        # stops the children in order (routers last).
+        # Own process group: a terminal's Ctrl-C reaches the launcher only, which then
+        # stops the children in order (routers last). Not an own session: Linux
+        # schedules each session as a group of its own (autogroup), which would make
+        # every service's nice value (and its threads') count only against itself.
         child.proc = subprocess.Popen(
-            child.argv, stdin=subprocess.DEVNULL, stderr=stderr, start_new_session=True
+            child.argv, stdin=subprocess.DEVNULL, stderr=stderr, process_group=0
         )
+        if child.nice:
+            # After the fork, not in it (preexec_fn is unsafe with threads): the child
+            # is still importing then, and its threads inherit the main one's value.
+            try:
+                mine = os.getpriority(os.PRIO_PROCESS, 0)
+                os.setpriority(os.PRIO_PROCESS, child.proc.pid, min(19, mine + child.nice))
+            except OSError as exc:
+                self.log.warning(
+                    "%s runs at nice 0, not %d: %s",
+                    child.instance,
+                    child.nice,
+                    exc,
+                    extra={"instance": child.instance},
+                )
         child.started_at = time.monotonic()
         child.restart_at = None
         self.log.info(
