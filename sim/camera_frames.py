@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from bus.messages import CameraInfo, FoxgloveTime, Message, RawImage
 from sim.pinhole import Intrinsics
 
-__all__ = ["camera_info_message", "depth_m", "frame_messages", "rgb_pixels"]
+__all__ = ["camera_info_message", "depth_m", "depth_mm", "frame_messages", "rgb_pixels"]
 
 
 def camera_info_message(k: Intrinsics, stamp_ns: int, frame_id: str) -> CameraInfo:
@@ -67,8 +67,9 @@ def frame_messages(
     return out
 
 
-def depth_m(msg: RawImage) -> NDArray[np.float64]:
-    """A ``16UC1`` depth message as metres (H, W), 0 = no data (row padding honoured).
+def depth_mm(msg: RawImage) -> NDArray[np.uint16]:
+    """A ``16UC1`` depth message as millimetres (H, W), 0 = no data (row padding
+    honoured; a read-only view of the message when unpadded).
 
     Raises:
         ValueError: Not a 16UC1 image.
@@ -76,8 +77,17 @@ def depth_m(msg: RawImage) -> NDArray[np.float64]:
     if msg.encoding != "16UC1":
         raise ValueError(f"depth image encoding {msg.encoding!r}, expected '16UC1'")
     rows = np.frombuffer(msg.data, np.uint8).reshape(msg.height, msg.step)[:, : 2 * msg.width]
-    mm = np.ascontiguousarray(rows).view("<u2")
-    out: NDArray[np.float64] = mm / 1000.0
+    mm: NDArray[np.uint16] = np.ascontiguousarray(rows).view("<u2")
+    return mm
+
+
+def depth_m(msg: RawImage) -> NDArray[np.float64]:
+    """A ``16UC1`` depth message as metres (H, W), 0 = no data (row padding honoured).
+
+    Raises:
+        ValueError: Not a 16UC1 image.
+    """
+    out: NDArray[np.float64] = depth_mm(msg) / 1000.0
     return out
 
 

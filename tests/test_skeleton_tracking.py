@@ -208,3 +208,43 @@ def test_bad_frames_are_counted_and_the_node_carries_on() -> None:
     assert node.on_message(bus.key("robot/joint_state"), bad) == ()
     assert bus.rejects.counts() == {key: 1, bus.key("robot/joint_state"): 1}
     assert node.status()[0] == "degraded"
+
+
+def test_a_depth_image_with_padded_rows_is_tracked_like_an_unpadded_one() -> None:
+    # ``step`` may exceed width * 2 (row padding); the node read the bytes as if it
+    # could not, and a padded frame made it raise.
+    bus = InMemoryBus("t")
+    ctx = ServiceContext(
+        cell_id="t",
+        instance="skeleton",
+        kind="skeleton",
+        host="h",
+        settings=SkeletonServiceSettings(camera=CAMERA),
+        config_dir=CONFIGS,
+    )
+    node = SkeletonNode(ctx, bus)
+    k = CAMERA.depth
+    rng = np.random.default_rng(1)
+    mm = rng.integers(500, 4000, (k.height, k.width)).astype("<u2")
+    pad = 6
+    rows = np.zeros((k.height, 2 * k.width + pad), np.uint8)
+    rows[:, : 2 * k.width] = mm.view(np.uint8).reshape(k.height, -1)
+    key = bus.key("camera/cam0/depth")
+    for i in range(12):  # learning the background, then tracking
+        # Off the stride grid, a pixel changes (the frame guard refuses frozen images).
+        rows[1, 2:4] = np.frombuffer(np.uint16(1000 + i).astype("<u2").tobytes(), np.uint8)
+        msg = RawImage(
+            stamp_ns=(i + 1) * 66_000_000,
+            timestamp=FoxgloveTime.from_ns((i + 1) * 66_000_000),
+            width=k.width,
+            height=k.height,
+            encoding="16UC1",
+            step=2 * k.width + pad,
+            data=rows.tobytes(),
+        )
+        node.on_message(key, msg)
+    assert node.core.frames == 12 and node.core.background.ready
+    assert node.core.background.depth_m is not None
+    s = node.core.s.stride
+    np.testing.assert_allclose(node.core.background.depth_m, mm[::s, ::s] / 1000.0)
+    node.close()

@@ -29,8 +29,8 @@ from services.bench.pipeline_cell import tracker_name
 from services.bench.pipeline_frames import FPS, FrameSet
 from services.safety_supervisor.core import SupervisorCore
 from services.skeleton.core import STAGES, SkeletonCore
-from services.skeleton.node import skeletons_message
-from sim.camera_frames import depth_m
+from services.skeleton.node import MM, skeletons_message
+from sim.camera_frames import depth_mm
 
 __all__ = ["InProcess", "frame_transit_ms", "in_process"]
 
@@ -100,9 +100,9 @@ def in_process(frames: FrameSet, cameras: tuple[str, ...], configs: Path, warm: 
         t_frame = time.perf_counter()
         for cam, tracker in trackers.items():
             a = time.perf_counter()
-            depth = depth_m(frames.image(cam, k, stamp, codec))
+            depth = depth_mm(frames.image(cam, k, stamp, codec))
             b = time.perf_counter()
-            result = tracker.step(stamp, depth)
+            result = tracker.step(stamp, depth, MM)  # as the node does
             msg = skeletons_message(result, tracker_name(cam))
             c = time.perf_counter()
             supervisor.on_skeletons(msg, stamp + 1)

@@ -123,7 +123,7 @@ class BackgroundModel:
         settings: Thresholds and frame counts.
         stride: Model every ``stride``-th pixel of each row and column only; masks
             (:meth:`foreground`, the ``protect`` of :meth:`update`) are on that grid,
-            :attr:`grid_shape`. Depth images given to it are always whole.
+            :attr:`grid_shape`. Depth images given to it may be whole or that grid.
     """
 
     def __init__(
@@ -141,11 +141,17 @@ class BackgroundModel:
         self._farther = np.zeros(self.grid_shape, dtype=np.int32)
 
     def _grid(self, depth_m: Array) -> Array:
-        """The grid's pixels of a whole image, contiguous floats (NaN is no data)."""
-        if depth_m.shape != self.shape:
-            raise ValueError(f"depth image is {depth_m.shape}, the camera is {self.shape}")
-        s = self.stride
-        return np.ascontiguousarray(depth_m[::s, ::s], dtype=float)
+        """The grid's pixels of a whole image (or the grid itself), contiguous floats
+        (NaN is no data)."""
+        if depth_m.shape == self.shape:
+            s = self.stride
+            return np.ascontiguousarray(depth_m[::s, ::s], dtype=float)
+        if depth_m.shape == self.grid_shape:
+            return np.ascontiguousarray(depth_m, dtype=float)
+        raise ValueError(
+            f"depth image is {depth_m.shape}, the camera is {self.shape} "
+            f"(its stride-{self.stride} grid {self.grid_shape})"
+        )
 
     @property
     def ready(self) -> bool:

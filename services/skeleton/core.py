@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -163,22 +164,31 @@ class SkeletonCore:
         placed = self.arm.place(self.q)
         return placed.p0, placed.p1, placed.radius
 
-    def step(self, stamp_ns: int, depth_m: Array) -> SkeletonFrame:
-        """Track the people in one depth frame (metres, 0 or NaN = no data)."""
+    def step(self, stamp_ns: int, depth_m: NDArray[Any], scale_m: float = 1.0) -> SkeletonFrame:
+        """Track the people in one depth frame (0 or NaN = no data).
+
+        Args:
+            stamp_ns: The frame's stamp.
+            depth_m: The depth image (H, W), metres times ``1 / scale_m``.
+            scale_m: Metres per unit of ``depth_m`` (0.001 for a 16UC1 image in mm).
+        """
         times: dict[str, float] = dict.fromkeys(STAGES, 0.0)
         if self._pending:
             times["refine"] = self.refine()
         t = [time.perf_counter()]
         self.frames += 1
+        # Only the stride grid is read: convert (and copy) that alone.
+        s = self.s.stride
+        grid: Array = np.multiply(depth_m[::s, ::s], scale_m, dtype=float)
         if not self.background.ready:
-            self.background.learn(depth_m)
+            self.background.learn(grid)
             times["background"] = time.perf_counter() - t[0]
             return SkeletonFrame(stamp_ns, [], [], times)
-        fg = self.background.foreground(depth_m)
+        fg = self.background.foreground(grid)
         t.append(time.perf_counter())
         p0, p1, rad = self._robot()
         cloud = foreground_points(
-            depth_m,
+            grid,
             fg,
             self.k,
             self.base_T_depth,
@@ -204,7 +214,7 @@ class SkeletonCore:
             events += person.gestures.step(stamp_ns, est.track_id, joints, conf)
         t.append(time.perf_counter())
         # The background learns only while nobody is tracked.
-        self.background.update(depth_m, self._protect(fg))
+        self.background.update(grid, self._protect(fg))
         for i, name in enumerate(STAGES[1:]):
             times[name] = t[i + 1] - t[i]
         times["background"] += time.perf_counter() - t[-1]

@@ -29,6 +29,7 @@ def _points_kernel(
     depth: Array,
     mask: NDArray[np.bool_],
     stride: int,
+    depth_stride: int,
     fx: float,
     fy: float,
     cx: float,
@@ -48,7 +49,7 @@ def _points_kernel(
     for gi in range(gh):
         for gj in range(gw):
             i, j = gi * stride, gj * stride
-            z = depth[i, j]
+            z = depth[gi * depth_stride, gj * depth_stride]
             if not mask[gi, gj] or not 0.0 < z < 1.0e6:  # NaN or 0: no data
                 continue
             xc = (j - cx) * z / fx
@@ -109,12 +110,14 @@ def foreground_points(
 ) -> ForegroundCloud:
     """The foreground pixels as base-frame points, minus those inside the robot's
     capsules (``robot_*``: ends (K, 3) and radii (K,), base frame). ``mask`` is on the
-    ``stride`` grid of ``depth_m`` (every ``stride``-th pixel of each row and column, as
-    :class:`~services.skeleton.background.BackgroundModel` gives it).
+    ``stride`` grid of the image (every ``stride``-th pixel of each row and column, as
+    :class:`~services.skeleton.background.BackgroundModel` gives it); ``depth_m`` is
+    the whole image (m) or that grid of it.
     """
     h, w = depth_m.shape
     want = (-(-h // stride), -(-w // stride))
-    if mask.shape != want:
+    on_grid = depth_m.shape == mask.shape
+    if not on_grid and mask.shape != want:
         raise ValueError(f"mask is {mask.shape}, the stride-{stride} grid of {h}x{w} is {want}")
     if robot_p0 is None or robot_p1 is None or robot_radius is None:
         robot_p0 = robot_p1 = np.zeros((0, 3))
@@ -127,6 +130,7 @@ def foreground_points(
         d,
         np.ascontiguousarray(mask),
         stride,
+        1 if on_grid else stride,
         k.fx,
         k.fy,
         k.cx,

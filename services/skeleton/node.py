@@ -36,9 +36,13 @@ from services.runtime.frame_guard import FrameGuard, FrameGuardSettings
 from services.runtime.idle_worker import IdleWorker
 from services.runtime.node import Node, Outputs, ServiceContext
 from services.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
+from sim.camera_frames import depth_mm
 from sim.scene import CameraSpec
 
 __all__ = ["SkeletonNode", "SkeletonServiceSettings", "skeletons_message"]
+
+#: Metres per unit of a 16UC1 depth image.
+MM = 1e-3
 
 
 class SkeletonServiceSettings(
@@ -151,9 +155,8 @@ class SkeletonNode(Node):
             self._last_guard_ns = self._last_frame_ns
             self._reject(key, f"frame stamped {msg.stamp_ns}: {verdict.problem}")
             return ()
-        depth = np.frombuffer(msg.data, "<u2").reshape(msg.height, msg.width) / 1000.0
         self._hypotheses.wait()  # the last frame's: they seed this one
-        frame = self.core.step(msg.stamp_ns, depth)
+        frame = self.core.step(msg.stamp_ns, depth_mm(msg), MM)
         out: list[tuple[str, Message]] = []
         if self.core.background.ready:
             out.append((self._skeletons, skeletons_message(frame, self.ctx.instance)))
