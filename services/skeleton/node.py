@@ -74,13 +74,17 @@ def skeletons_message(frame: SkeletonFrame, source: str) -> Skeletons:
     """The ``human/skeletons`` message of one tracked frame (base frame)."""
     people = []
     for p in frame.people:
+        # Whole arrays to lists at once: per-joint numpy calls cost more than the message.
+        pos, vel = p.positions_m.tolist(), p.velocities_m_s.tolist()
+        cov = p.covariances_m2.reshape(len(OUTPUT_JOINTS), 9).tolist()
+        conf = np.clip(p.confidence, 0.0, 1.0).tolist()
         joints = tuple(
             SkeletonJoint(
                 name=name,  # type: ignore[arg-type]
-                position_m=tuple(p.positions_m[i].tolist()),  # type: ignore[arg-type]
-                velocity_m_s=tuple(p.velocities_m_s[i].tolist()),  # type: ignore[arg-type]
-                confidence=float(np.clip(p.confidence[i], 0.0, 1.0)),
-                covariance_m2=tuple(p.covariances_m2[i].ravel().tolist()),
+                position_m=tuple(pos[i]),  # type: ignore[arg-type]
+                velocity_m_s=tuple(vel[i]),  # type: ignore[arg-type]
+                confidence=conf[i],
+                covariance_m2=tuple(cov[i]),
             )
             for i, name in enumerate(OUTPUT_JOINTS)
         )
