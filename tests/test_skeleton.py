@@ -87,8 +87,14 @@ def test_a_mask_off_the_stride_grid_is_refused() -> None:
     depth = np.full((48, 64), 2.0)
     with pytest.raises(ValueError, match=r"mask is \(48, 64\), the stride-2 grid of 48x64"):
         foreground_points(depth, np.ones((48, 64), bool), K, np.eye(4), stride=2)
-    with pytest.raises(ValueError, match="depth image is"):
-        BackgroundModel((48, 64), BackgroundSettings(), 2).learn(np.ones((24, 32)))
+    grid = np.full((24, 32), 2.0)
+    with pytest.raises(ValueError, match=r"mask is \(48, 64\), the depth grid is \(24, 32\)"):
+        foreground_points(grid, np.ones((48, 64), bool), K, np.eye(4), 2, depth_on_grid=True)
+    # The background takes whole images or their grid, nothing else.
+    model = BackgroundModel((48, 64), BackgroundSettings(learn_frames=1), 2)
+    with pytest.raises(ValueError, match=r"depth image is \(30, 40\), the camera is \(48, 64\)"):
+        model.learn(np.ones((30, 40)))
+    assert model.learn(grid) and model.depth_m is not None and model.depth_m.shape == (24, 32)
 
 
 def test_robot_capsules_are_cut_out_of_the_foreground() -> None:

@@ -97,3 +97,20 @@ def test_the_node_tries_the_hypotheses_once_the_skeletons_are_out(frames) -> Non
         thread.join(5)
     assert any(n > 0 for n in pending_at_publish)
     assert node.core.hypotheses_tried > 5
+
+
+def test_millimetres_with_their_scale_track_as_metres_do(frames) -> None:  # type: ignore[no-untyped-def]
+    # The node hands over the 16UC1 millimetres and 0.001 (only the stride grid is
+    # converted); evaluations hand over metres. The skeletons must not differ.
+    from sim.camera_frames import depth_mm
+
+    metres, mm = _core(), _core()
+    tracked = 0
+    for msg in frames:
+        a = metres.step(msg.stamp_ns, depth_of(msg))
+        b = mm.step(msg.stamp_ns, depth_mm(msg), 1e-3)
+        assert a.foreground_px == b.foreground_px
+        for p, q in zip(a.people, b.people, strict=True):
+            np.testing.assert_allclose(p.positions_m, q.positions_m, rtol=0, atol=1e-12)
+        tracked += len(a.people)
+    assert tracked > 20

@@ -197,6 +197,7 @@ class SkeletonCore:
             rad,
             self.s.robot_margin_m,
             self.s.stride,
+            depth_on_grid=True,
         )
         t.append(time.perf_counter())
         blobs, rejected = find_blobs(cloud.points_m, self.s.people, self.depth_T_base, self.k)

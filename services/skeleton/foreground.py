@@ -107,16 +107,19 @@ def foreground_points(
     robot_radius: Array | None = None,
     robot_margin_m: float = 0.08,
     stride: int = 2,
+    depth_on_grid: bool = False,
 ) -> ForegroundCloud:
     """The foreground pixels as base-frame points, minus those inside the robot's
     capsules (``robot_*``: ends (K, 3) and radii (K,), base frame). ``mask`` is on the
     ``stride`` grid of the image (every ``stride``-th pixel of each row and column, as
     :class:`~services.skeleton.background.BackgroundModel` gives it); ``depth_m`` is
-    the whole image (m) or that grid of it.
+    the whole image (m), or that grid of it if ``depth_on_grid``.
     """
+    on_grid = depth_on_grid
+    if on_grid and depth_m.shape != mask.shape:
+        raise ValueError(f"mask is {mask.shape}, the depth grid is {depth_m.shape}")
     h, w = depth_m.shape
     want = (-(-h // stride), -(-w // stride))
-    on_grid = depth_m.shape == mask.shape
     if not on_grid and mask.shape != want:
         raise ValueError(f"mask is {mask.shape}, the stride-{stride} grid of {h}x{w} is {want}")
     if robot_p0 is None or robot_p1 is None or robot_radius is None:
