@@ -4,19 +4,17 @@ stale) while counting it in the heartbeat."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bus import InMemoryBus
 from bus.messages import FoxgloveTime, RawImage
-from services.runtime import FrameGuard, FrameGuardSettings, ServiceContext
+from services.runtime import FrameGuard, FrameGuardSettings
 from services.skeleton.evaluate import CAMERA
-from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+from .skeleton_node import skeleton_node
+
 MS = 1_000_000
 PERIOD_NS = 33 * MS
 
@@ -85,15 +83,7 @@ def _frame(stamp_ns: int, depth_mm: np.ndarray) -> RawImage:
 
 def test_the_skeleton_node_publishes_nothing_for_refused_frames() -> None:
     bus = InMemoryBus("t")
-    ctx = ServiceContext(
-        cell_id="t",
-        instance="skeleton",
-        kind="skeleton",
-        host="h",
-        settings=SkeletonServiceSettings(camera=CAMERA),
-        config_dir=CONFIGS,
-    )
-    node = SkeletonNode(ctx, bus)
+    node = skeleton_node(bus)
     key = bus.key("camera/cam0/depth")
     rng = np.random.default_rng(0)
     k = CAMERA.depth

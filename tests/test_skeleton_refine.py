@@ -14,13 +14,12 @@ from bus import InMemoryBus
 from bus.messages import RawImage, Skeletons
 from kinematics import load_robot_config
 from safety.arm_geometry import ArmGeometry
-from services.runtime import ServiceContext
 from services.skeleton.core import SkeletonCore
 from services.skeleton.evaluate import CAMERA, _settings, depth_of, sim_people
-from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
 from sim.engine import CellSim, run
 
 from .conftest import SHARED_DATA, wait_until
+from .skeleton_node import skeleton_node
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -65,16 +64,7 @@ def test_refining_after_the_frame_changes_no_skeleton(frames) -> None:  # type: 
 
 def test_the_node_tries_the_hypotheses_once_the_skeletons_are_out(frames) -> None:  # type: ignore[no-untyped-def]
     bus = InMemoryBus("t")
-    ctx = ServiceContext(
-        cell_id="t",
-        instance="skeleton",
-        kind="skeleton",
-        host="h",
-        settings=SkeletonServiceSettings(camera=CAMERA),
-        heartbeat_period_s=0.05,
-        config_dir=CONFIGS,
-    )
-    node = SkeletonNode(ctx, bus)
+    node = skeleton_node(bus, heartbeat_period_s=0.05)
     # At each skeleton message, the hypotheses of its frame are still to come.
     pending_at_publish: list[int] = []
     bus.subscribe(

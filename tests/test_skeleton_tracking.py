@@ -14,7 +14,6 @@ import pytest
 from bus import InMemoryBus
 from bus.codec import Codec
 from bus.messages import FoxgloveTime, GestureEvent, JointState, RawImage, Skeletons
-from services.runtime import ServiceContext
 from services.skeleton.body_model import KINECT_V1
 from services.skeleton.core import TrackerSettings
 from services.skeleton.evaluate import (
@@ -26,11 +25,11 @@ from services.skeleton.evaluate import (
     run_on_sim,
     sim_people,
 )
-from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
 from sim.engine import CellSim, run
 from sim.scene import PersonSpec
 
 from .conftest import SHARED_DATA, wait_until
+from .skeleton_node import skeleton_node
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 needs_data = pytest.mark.skipif(
@@ -135,16 +134,7 @@ def recorded():  # type: ignore[no-untyped-def]
 
 def test_node_tracks_people_through_its_run_loop(recorded) -> None:  # type: ignore[no-untyped-def]
     bus = InMemoryBus("t")
-    ctx = ServiceContext(
-        cell_id="t",
-        instance="skeleton",
-        kind="skeleton",
-        host="h",
-        settings=SkeletonServiceSettings(camera=CAMERA),
-        heartbeat_period_s=0.05,
-        config_dir=CONFIGS,
-    )
-    node = SkeletonNode(ctx, bus)
+    node = skeleton_node(bus, heartbeat_period_s=0.05)
     got: list[Skeletons] = []
     bus.subscribe(bus.key("human/skeletons"), Skeletons, lambda _k, m: got.append(m))
     bus.subscribe(bus.key("human/gestures"), GestureEvent, lambda _k, m: None)
@@ -184,15 +174,7 @@ def test_node_tracks_people_through_its_run_loop(recorded) -> None:  # type: ign
 
 def test_bad_frames_are_counted_and_the_node_carries_on() -> None:
     bus = InMemoryBus("t")
-    ctx = ServiceContext(
-        cell_id="t",
-        instance="skeleton",
-        kind="skeleton",
-        host="h",
-        settings=SkeletonServiceSettings(camera=CAMERA),
-        config_dir=CONFIGS,
-    )
-    node = SkeletonNode(ctx, bus)
+    node = skeleton_node(bus)
     key = bus.key("camera/cam0/depth")
     small = RawImage(
         stamp_ns=1,
@@ -214,15 +196,7 @@ def test_a_depth_image_with_padded_rows_is_tracked_like_an_unpadded_one() -> Non
     # ``step`` may exceed width * 2 (row padding); the node read the bytes as if it
     # could not, and a padded frame made it raise.
     bus = InMemoryBus("t")
-    ctx = ServiceContext(
-        cell_id="t",
-        instance="skeleton",
-        kind="skeleton",
-        host="h",
-        settings=SkeletonServiceSettings(camera=CAMERA),
-        config_dir=CONFIGS,
-    )
-    node = SkeletonNode(ctx, bus)
+    node = skeleton_node(bus)
     k = CAMERA.depth
     rng = np.random.default_rng(1)
     mm = rng.integers(500, 4000, (k.height, k.width)).astype("<u2")
