@@ -353,6 +353,17 @@ def test_camera_streams_are_read_only_but_to_the_camera_services(cell: SecuredCe
             data=bytes(4),
         )
 
+    # New subscriptions take a moment to reach the publishers through the router (a
+    # fresh-clone run under load lost the first images so): count only once the
+    # simulator's images arrive.
+    def routed() -> bool:
+        sim.publish(sim.key("camera/front/depth"), image("warm-up"))
+        return all("warm-up" in sink for sink in got)
+
+    wait_until(routed, 10, "the routes from the simulator to both readers")
+    time.sleep(0.3)
+    for sink in got:
+        sink.clear()
     for _ in range(10):
         sim.publish(sim.key("camera/front/depth"), image("sim"))
         app.publish(app.key("camera/front/depth"), image("assembly"))
