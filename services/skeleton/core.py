@@ -44,10 +44,10 @@ from services.skeleton.person import (
     OUTPUT_JOINTS,
     PersonEstimate,
     PersonState,
+    explains_better,
     lengths_of,
     output_joints,
     symmetric_lengths,
-    unexplained_cost,
 )
 from sim.pinhole import Intrinsics
 
@@ -337,18 +337,14 @@ class SkeletonCore:
             if not np.array_equal(seeded, best.x):
                 self.hypotheses_tried += 1
                 again = fit_body(pts, seeded, h.lengths, self.camera_m, b, b.iterations)
-                if unexplained_cost(again, pts, b) < (1.0 - b.reseed_gain) * unexplained_cost(
-                    best, pts, b
-                ):
+                if explains_better(again, best, pts, b):
                     best = again
         fresh_won = False
         if h.reinit:
             self.hypotheses_tried += 1
             forward = torso_frame(best.x)[1][:2, 0]
             fresh, _ = self._initial_fit(pts, h.centroid_m, forward, h.lengths)
-            if unexplained_cost(fresh, pts, b) < (1.0 - b.reseed_gain) * unexplained_cost(
-                best, pts, b
-            ):
+            if explains_better(fresh, best, pts, b):
                 best, fresh_won = fresh, True
         if best is h.fit:
             return
@@ -385,9 +381,7 @@ class SkeletonCore:
         seeded = reseed_arms(x0, pts, lengths) if b.init_iterations > 0 else x0
         if not np.array_equal(seeded, x0):
             again = fit_body(pts, seeded, lengths, self.camera_m, b, b.init_iterations)
-            if unexplained_cost(again, pts, b) < (1.0 - b.reseed_gain) * unexplained_cost(
-                fit, pts, b
-            ):
+            if explains_better(again, fit, pts, b):
                 fit = again
         return fit, lengths
 

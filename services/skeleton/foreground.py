@@ -115,12 +115,11 @@ def foreground_points(
     :class:`~services.skeleton.background.BackgroundModel` gives it); ``depth_m`` is
     the whole image (m), or that grid of it if ``depth_on_grid``.
     """
-    on_grid = depth_on_grid
-    if on_grid and depth_m.shape != mask.shape:
+    if depth_on_grid and depth_m.shape != mask.shape:
         raise ValueError(f"mask is {mask.shape}, the depth grid is {depth_m.shape}")
     h, w = depth_m.shape
     want = (-(-h // stride), -(-w // stride))
-    if not on_grid and mask.shape != want:
+    if not depth_on_grid and mask.shape != want:
         raise ValueError(f"mask is {mask.shape}, the stride-{stride} grid of {h}x{w} is {want}")
     if robot_p0 is None or robot_p1 is None or robot_radius is None:
         robot_p0 = robot_p1 = np.zeros((0, 3))
@@ -133,7 +132,7 @@ def foreground_points(
         d,
         np.ascontiguousarray(mask),
         stride,
-        1 if on_grid else stride,
+        1 if depth_on_grid else stride,
         k.fx,
         k.fy,
         k.cx,

@@ -31,6 +31,7 @@ __all__ = [
     "OUTPUT_MIRROR",
     "PersonEstimate",
     "PersonState",
+    "explains_better",
     "lengths_of",
     "output_joints",
     "symmetric_lengths",
@@ -195,6 +196,12 @@ def unexplained_cost(fit: BodyFit, pts: Array, b: BodySettings) -> float:
     n = len(pts)
     outliers = max(n - float(fit.support.sum()), 0.0)
     return fit.cost * n + outliers * b.huber_m * b.max_residual_m
+
+
+def explains_better(new: BodyFit, old: BodyFit, pts: Array, b: BodySettings) -> bool:
+    """Whether hypothesis ``new`` lowers ``old``'s :func:`unexplained_cost` on ``pts``
+    by at least ``reseed_gain`` (a hypothesis must clearly win to replace a pose)."""
+    return unexplained_cost(new, pts, b) < (1.0 - b.reseed_gain) * unexplained_cost(old, pts, b)
 
 
 def lengths_of(person: PersonState, x: Array) -> Array:
