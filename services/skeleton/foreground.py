@@ -46,6 +46,19 @@ def _points_kernel(
     n = 0
     robot = 0
     k = p0.shape[0]
+    # A sphere around every grown capsule: a point outside it is in none, so most
+    # points (people away from the arm) skip the capsules.
+    sx = sy = sz = 0.0
+    for c in range(k):
+        sx += 0.5 * (p0[c, 0] + p1[c, 0]) / k
+        sy += 0.5 * (p0[c, 1] + p1[c, 1]) / k
+        sz += 0.5 * (p0[c, 2] + p1[c, 2]) / k
+    reach = 0.0
+    for c in range(k):
+        for e in (p0, p1):
+            d = math.sqrt((e[c, 0] - sx) ** 2 + (e[c, 1] - sy) ** 2 + (e[c, 2] - sz) ** 2)
+            reach = max(reach, d + radius[c] + margin)
+    reach2 = (reach * (1.0 + 1e-9) + 1e-9) ** 2
     for gi in range(gh):
         for gj in range(gw):
             i, j = gi * stride, gj * stride
@@ -61,7 +74,8 @@ def _points_kernel(
             y += base_T_cam[1, 3]
             zz += base_T_cam[2, 3]
             inside = False
-            for c in range(k):
+            near = (x - sx) ** 2 + (y - sy) ** 2 + (zz - sz) ** 2 <= reach2
+            for c in range(k if near else 0):
                 ax, ay, az = p0[c, 0], p0[c, 1], p0[c, 2]
                 dx, dy, dz = p1[c, 0] - ax, p1[c, 1] - ay, p1[c, 2] - az
                 ll = dx * dx + dy * dy + dz * dz

@@ -1,4 +1,5 @@
-"""People from the foreground cloud: voxel downsampling and DBSCAN (open3d), blob
+"""People from the foreground cloud: voxel downsampling and DBSCAN
+(:mod:`services.skeleton.voxel_clusters`, open3d's algorithms compiled), blob
 checks, and tracks with stable ids (association by distance to a Kalman prediction).
 
 Blobs nearer than ``merge_m`` on the floor are one person (the arm, or a gap in
@@ -24,10 +25,10 @@ from dataclasses import dataclass, field
 
 import msgspec
 import numpy as np
-import open3d as o3d
 from numpy.typing import NDArray
 
 from kinematics.kalman_bank import KalmanBank
+from services.skeleton.voxel_clusters import cell_means, dbscan, voxel_down_sample
 from sim.pinhole import Intrinsics, project
 
 __all__ = ["Blob", "BlobTrack", "BlobTracker", "PeopleSettings", "border_margin_px", "find_blobs"]
@@ -134,9 +135,7 @@ def find_blobs(
     fully in view is marked ``full`` (see ``PeopleSettings.confirm_height_m``)."""
     if len(points_m) < s.min_points:
         return [], 0
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
-    down = pcd.voxel_down_sample(s.voxel_m)
-    pts = np.asarray(down.points)
+    pts = voxel_down_sample(points_m, s.voxel_m)
     labels = _clusters(pts, s)
     n = int(labels.max()) + 1 if len(labels) else 0
     groups = [pts[labels == i] for i in range(n)]
@@ -185,21 +184,9 @@ def _clusters(pts: Array, s: PeopleSettings) -> NDArray[np.int64]:
     ``cluster_voxel_m`` when that is set (DBSCAN's neighbour search was the largest
     cost of a frame; each voxel takes its coarse cell's label)."""
     if s.cluster_voxel_m <= s.voxel_m:
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        return np.asarray(pcd.cluster_dbscan(s.dbscan_eps_m, s.dbscan_min_points))
-    cell = np.floor(pts / s.cluster_voxel_m).astype(np.int64)
-    cell -= cell.min(axis=0)
-    span = cell.max(axis=0) + 1
-    _, inv = np.unique(
-        (cell[:, 0] * span[1] + cell[:, 1]) * span[2] + cell[:, 2], return_inverse=True
-    )
-    inv = inv.ravel()
-    count = np.bincount(inv).astype(float)
-    cents = (
-        np.stack([np.bincount(inv, weights=pts[:, a]) for a in range(3)], axis=1) / count[:, None]
-    )
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cents))
-    coarse = np.asarray(pcd.cluster_dbscan(s.dbscan_eps_m, s.coarse_min_points))
+        return dbscan(pts, s.dbscan_eps_m, s.dbscan_min_points)
+    cents, inv = cell_means(pts, s.cluster_voxel_m)
+    coarse = dbscan(cents, s.dbscan_eps_m, s.coarse_min_points)
     out: NDArray[np.int64] = coarse[inv]
     return out
 

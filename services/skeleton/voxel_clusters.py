@@ -1,0 +1,228 @@
+"""Voxel-grid downsampling and DBSCAN of a point cloud, compiled (numba).
+
+They compute what open3d's ``PointCloud.voxel_down_sample`` and
+``PointCloud.cluster_dbscan`` compute, for the tracker's few thousand points, without
+building open3d clouds (two copies in, one out) and without open3d's OpenMP threads,
+which on a 2-core cell PC compete with the other camera's tracker at the same frame
+instant. Together they were 40 % of the tracker's ``people`` stage.
+
+- :func:`voxel_down_sample`: the grid is anchored half a voxel below the cloud's
+  lowest corner, as in open3d; each occupied voxel gives the mean of its points,
+  summed in input order, so the means are open3d's to the bit. The voxels come in the
+  order of their grid index (open3d's is its hash table's).
+- :func:`dbscan`: neighbours closer than ``eps_m`` (strictly, as open3d's radius
+  search), the point itself included in the count; clusters numbered in the order of
+  their first core point, and a border point belongs to the first cluster that
+  reaches it, as in open3d. Noise is -1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+__all__ = ["cell_means", "dbscan", "voxel_down_sample"]
+
+Array = NDArray[np.float64]
+
+
+@njit(cache=True, nogil=True)
+def _grid_keys(
+    points: Array, cell: float, anchored: bool
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    """Each point's cell ``floor((p - origin) / cell)`` as one integer, ordered as the
+    cells' (x, y, z) indices are; the origin is half a cell below the points' lowest
+    corner if ``anchored``, else 0."""
+    n = points.shape[0]
+    origin = np.zeros(3)
+    if anchored:
+        for a in range(3):
+            origin[a] = points[:, a].min() - 0.5 * cell
+    idx = np.empty((n, 3), np.int64)
+    for i in range(n):
+        for a in range(3):
+            idx[i, a] = np.int64(np.floor((points[i, a] - origin[a]) / cell))
+    lo = np.empty(3, np.int64)
+    span = np.empty(3, np.int64)
+    for a in range(3):
+        lo[a] = idx[:, a].min()
+        span[a] = idx[:, a].max() - lo[a] + 1
+    keys = np.empty(n, np.int64)
+    for i in range(n):
+        keys[i] = ((idx[i, 0] - lo[0]) * span[1] + idx[i, 1] - lo[1]) * span[2] + idx[i, 2] - lo[2]
+    return keys
+
+
+@njit(cache=True, nogil=True)
+def _run_means(
+    points: Array, keys: NDArray[np.int64], order: NDArray[np.int64]
+) -> tuple[Array, NDArray[np.int64]]:  # pragma: no cover - compiled
+    """The mean point of each run of equal ``keys`` along ``order``, and each point's run."""
+    n = points.shape[0]
+    out = np.zeros((n, 3))
+    run = np.empty(n, np.int64)
+    m = -1
+    count = 0
+    for r in range(n):
+        i = order[r]
+        if r == 0 or keys[i] != keys[order[r - 1]]:
+            if m >= 0:
+                for a in range(3):
+                    out[m, a] /= count
+            m += 1
+            count = 0
+        for a in range(3):
+            out[m, a] += points[i, a]
+        run[i] = m
+        count += 1
+    for a in range(3):
+        out[m, a] /= count
+    return out[: m + 1].copy(), run
+
+
+def _means(points_m: Array, cell_m: float, anchored: bool) -> tuple[Array, NDArray[np.int64]]:
+    keys = _grid_keys(points_m, cell_m, anchored)
+    # Stable (numpy's is faster than numba's): within a cell the points are summed in
+    # input order, as open3d's voxels and numpy's bincount sum them.
+    order = np.argsort(keys, kind="stable")
+    return _run_means(points_m, keys, order)  # type: ignore[no-any-return]
+
+
+def voxel_down_sample(points_m: Array, voxel_m: float) -> Array:
+    """The mean point of each occupied voxel of side ``voxel_m`` (metres) of
+    ``points_m`` (N, 3, metres); (M, 3), in grid-index order.
+
+    Raises:
+        ValueError: ``voxel_m`` is not positive.
+    """
+    if not voxel_m > 0.0:
+        raise ValueError(f"voxel_m = {voxel_m}, must be > 0")
+    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return np.empty((0, 3))
+    # Anchored half a voxel below the lowest corner, as open3d's grid is.
+    return _means(pts, float(voxel_m), anchored=True)[0]
+
+
+def cell_means(points_m: Array, cell_m: float) -> tuple[Array, NDArray[np.int64]]:
+    """The mean point of each occupied cell of side ``cell_m`` (metres) of the grid at
+    the origin (``floor(p / cell_m)``), in grid-index order, and each point's cell.
+
+    Args:
+        points_m: (N, 3) points, metres.
+        cell_m: Cell side, metres.
+
+    Returns:
+        ``(means (M, 3), cell (N,))``: ``means[cell[i]]`` holds point ``i``.
+
+    Raises:
+        ValueError: ``cell_m`` is not positive.
+    """
+    if not cell_m > 0.0:
+        raise ValueError(f"cell_m = {cell_m}, must be > 0")
+    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return np.empty((0, 3)), np.empty(0, np.int64)
+    return _means(pts, float(cell_m), anchored=False)
+
+
+@njit(cache=True, nogil=True)
+def _neighbours(
+    points: Array, eps: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
+    """CSR lists (start offsets, indices) of each point's neighbours, itself excluded:
+    a sweep along x, so only pairs less than ``eps`` apart in x are measured."""
+    n = points.shape[0]
+    order = np.argsort(points[:, 0], kind="mergesort")
+    eps2 = eps * eps
+    pairs_a = []
+    pairs_b = []
+    for r in range(n):
+        i = order[r]
+        for t in range(r + 1, n):
+            j = order[t]
+            dx = points[j, 0] - points[i, 0]
+            if dx >= eps:
+                break
+            dy = points[j, 1] - points[i, 1]
+            dz = points[j, 2] - points[i, 2]
+            if dx * dx + dy * dy + dz * dz < eps2:
+                pairs_a.append(i)
+                pairs_b.append(j)
+    counts = np.zeros(n + 1, np.int64)
+    for p in range(len(pairs_a)):
+        counts[pairs_a[p] + 1] += 1
+        counts[pairs_b[p] + 1] += 1
+    start = np.cumsum(counts)
+    fill = start[:-1].copy()
+    nbs = np.empty(2 * len(pairs_a), np.int64)
+    for p in range(len(pairs_a)):
+        a, b = pairs_a[p], pairs_b[p]
+        nbs[fill[a]] = b
+        fill[a] += 1
+        nbs[fill[b]] = a
+        fill[b] += 1
+    return start, nbs
+
+
+@njit(cache=True, nogil=True)
+def _dbscan(
+    points: Array, eps: float, min_points: int
+) -> NDArray[np.int64]:  # pragma: no cover - compiled
+    n = points.shape[0]
+    start, nbs = _neighbours(points, eps)
+    undefined = -2
+    labels = np.full(n, undefined, np.int64)
+    # Each point is labelled once and pushes its neighbours once: len(nbs) in all.
+    stack = np.empty(len(nbs) + 1, np.int64)
+    cluster = 0
+    for idx in range(n):
+        if labels[idx] != undefined:
+            continue
+        if start[idx + 1] - start[idx] + 1 < min_points:  # + 1: the point itself
+            labels[idx] = -1
+            continue
+        labels[idx] = cluster
+        top = 0
+        for q in range(start[idx], start[idx + 1]):
+            stack[top] = nbs[q]
+            top += 1
+        while top > 0:
+            top -= 1
+            nb = stack[top]
+            if labels[nb] == -1:
+                labels[nb] = cluster  # noise reached from a core point: a border point
+            if labels[nb] != undefined:
+                continue
+            labels[nb] = cluster
+            if start[nb + 1] - start[nb] + 1 >= min_points:
+                for q in range(start[nb], start[nb + 1]):
+                    if labels[nbs[q]] < 0:  # undefined or noise
+                        stack[top] = nbs[q]
+                        top += 1
+        cluster += 1
+    return labels
+
+
+def dbscan(points_m: Array, eps_m: float, min_points: int) -> NDArray[np.int64]:
+    """DBSCAN cluster labels of ``points_m`` (N, 3, metres), -1 = noise.
+
+    Args:
+        points_m: The points.
+        eps_m: Neighbourhood radius, metres (neighbours are strictly nearer).
+        min_points: Points within ``eps_m`` (the point itself included) that make a
+            core point.
+
+    Raises:
+        ValueError: ``eps_m`` not positive or ``min_points`` below 1.
+    """
+    if not eps_m > 0.0:
+        raise ValueError(f"eps_m = {eps_m}, must be > 0")
+    if min_points < 1:
+        raise ValueError(f"min_points = {min_points}, must be >= 1")
+    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return np.empty(0, np.int64)
+    labels: NDArray[np.int64] = _dbscan(pts, float(eps_m), int(min_points))
+    return labels
