@@ -87,3 +87,17 @@ def test_the_thread_runs_nicer_than_the_process() -> None:
 def test_a_nice_value_out_of_range_is_refused() -> None:
     with pytest.raises(ValueError, match=r"nice = 25, must be in 0\.\.19"):
         IdleWorker(lambda: None, "t", nice=25)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SCHED_IDLE is Linux's")
+def test_the_thread_can_run_under_sched_idle_and_the_callers_keep_their_policy() -> None:
+    seen = []
+    w = IdleWorker(lambda: seen.append(os.sched_getscheduler(0)), "t", nice=0, sched_idle=True)
+    try:
+        w.kick()
+        w.wait()
+        assert w.thread_sched_idle and w.thread_nice is None  # nice 0: left alone
+        assert seen == [os.SCHED_IDLE]
+        assert os.sched_getscheduler(threading.get_native_id()) == os.SCHED_OTHER
+    finally:
+        w.close()

@@ -7,8 +7,14 @@ the safety supervisor) and delayed them. On an :class:`IdleWorker` thread at a
 higher nice value it takes the cores they leave idle, and the node waits for it
 before its next frame, so the results are the same as in the loop.
 
-Linux gives each thread its own nice value; elsewhere (or if refused) the thread
-runs at the process's priority.
+Linux gives each thread its own nice value and scheduling policy; elsewhere (or
+if refused) the thread runs at the process's priority. With ``sched_idle`` the
+thread is also ``SCHED_IDLE``: it runs only on a core nothing else wants, and any
+other thread that wakes takes the core from it at once. At nice +10 alone the
+kernel let it finish its time slice first: on the pipeline benchmark's 2-camera
+instants the supervisor's stage p99 was 4.3-5.0 ms with nice alone and 3.0-4.1 ms
+with ``SCHED_IDLE`` (three interleaved 20 s runs each). A starved thread cannot
+starve the node: the node waits for it before its next input.
 """
 
 from __future__ import annotations
@@ -30,13 +36,17 @@ class IdleWorker:
         work: What to run (no arguments; its result is dropped).
         name: The thread's name.
         nice: Added to the thread's nice value (0: the process's priority).
+        sched_idle: Also run it under ``SCHED_IDLE`` (Linux).
     """
 
-    def __init__(self, work: Callable[[], object], name: str, nice: int = 10) -> None:
+    def __init__(
+        self, work: Callable[[], object], name: str, nice: int = 10, sched_idle: bool = False
+    ) -> None:
         if not 0 <= nice <= 19:
             raise ValueError(f"idle worker nice = {nice}, must be in 0..19")
         self._work = work
         self._nice = nice
+        self._sched_idle = sched_idle
         self._cond = threading.Condition()
         self._kicked = False
         self._busy = False
@@ -46,6 +56,8 @@ class IdleWorker:
         self.runs = 0
         #: The thread's nice value once it runs (None before, or if it could not be set).
         self.thread_nice: int | None = None
+        #: Whether the thread runs under ``SCHED_IDLE`` (once it runs).
+        self.thread_sched_idle = False
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
@@ -94,12 +106,14 @@ class IdleWorker:
                     self._cond.notify_all()
 
     def _lower_priority(self) -> None:
-        if self._nice == 0:
-            return
         try:
             tid = threading.get_native_id()
-            now = os.getpriority(os.PRIO_PROCESS, tid)
-            os.setpriority(os.PRIO_PROCESS, tid, min(19, now + self._nice))
-            self.thread_nice = os.getpriority(os.PRIO_PROCESS, tid)
+            if self._nice:
+                now = os.getpriority(os.PRIO_PROCESS, tid)
+                os.setpriority(os.PRIO_PROCESS, tid, min(19, now + self._nice))
+                self.thread_nice = os.getpriority(os.PRIO_PROCESS, tid)
+            if self._sched_idle:
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                self.thread_sched_idle = os.sched_getscheduler(tid) == os.SCHED_IDLE
         except (OSError, AttributeError) as exc:
             log.warning("idle worker %s runs at normal priority: %s", self._thread.name, exc)

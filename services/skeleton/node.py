@@ -60,6 +60,8 @@ class SkeletonServiceSettings(
             other hypotheses once its skeletons are out (0: the service's priority).
             Higher lets the other cameras' trackers and the safety supervisor, still
             on the same frame instant, have the cores first.
+        hypotheses_sched_idle: Run that thread under ``SCHED_IDLE`` too (Linux): only
+            on a core no other thread wants, given up at once to one that wakes.
     """
 
     camera: CameraSpec
@@ -68,6 +70,7 @@ class SkeletonServiceSettings(
     camera_timeout_s: float = 1.0
     frame_guard: FrameGuardSettings = FrameGuardSettings()
     hypotheses_nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 10
+    hypotheses_sched_idle: bool = True
 
 
 def skeletons_message(frame: SkeletonFrame, source: str) -> Skeletons:
@@ -115,8 +118,12 @@ class SkeletonNode(Node):
         self._last_guard_ns: int | None = None
         self.published = 0
         self.events = 0
-        self._hypotheses = IdleWorker(
-            self.core.refine, f"{ctx.instance}-hypotheses", self.settings.hypotheses_nice
+        #: The thread that tries each frame's other hypotheses after its skeletons are out.
+        self.hypotheses = IdleWorker(
+            self.core.refine,
+            f"{ctx.instance}-hypotheses",
+            self.settings.hypotheses_nice,
+            self.settings.hypotheses_sched_idle,
         )
 
     def inputs(self) -> dict[str, type[Message]]:
@@ -159,7 +166,7 @@ class SkeletonNode(Node):
             self._last_guard_ns = self._last_frame_ns
             self._reject(key, f"frame stamped {msg.stamp_ns}: {verdict.problem}")
             return ()
-        self._hypotheses.wait()  # the last frame's: they seed this one
+        self.hypotheses.wait()  # the last frame's: they seed this one
         frame = self.core.step(msg.stamp_ns, depth_mm(msg), MM)
         out: list[tuple[str, Message]] = []
         if self.core.background.ready:
@@ -188,10 +195,10 @@ class SkeletonNode(Node):
         # next frame), on the low-priority thread, so they add nothing to this
         # frame's latency nor to the other services' on the same instant.
         if self.core.pending_hypotheses:
-            self._hypotheses.kick()
+            self.hypotheses.kick()
 
     def close(self) -> None:
-        self._hypotheses.close()
+        self.hypotheses.close()
 
     def status(self) -> tuple[str, str]:
         now = time.monotonic_ns()
