@@ -38,6 +38,7 @@ from bus.messages import (
     Skeletons,
     SpeedOverride,
     TruthPoints,
+    check_finite,
 )
 
 codec = Codec()
@@ -289,3 +290,44 @@ def test_real_parts_beyond_the_cell_are_refused_at_decode() -> None:
         RealPartPose(position_m=(1e200, 0.0, 0.0), yaw_rad=0.0, size_m=(0.05, 0.05, 0.05), points=3)
     with _pytest.raises(ValueError, match="size_m"):
         RealPartPose(position_m=(0.4, 0.0, 0.1), yaw_rad=0.0, size_m=(1e300, 0.05, 0.05), points=3)
+
+
+_BAD = st.sampled_from([float("nan"), float("inf"), float("-inf")])
+
+
+@given(
+    st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=12),
+    st.integers(0, 12),
+    _BAD,
+)
+def test_check_finite_names_the_first_bad_value_whatever_the_container(
+    values: list[float], at: int, bad: float
+) -> None:
+    # The sum is the fast path; the value-by-value loop names the culprit. Finite values
+    # whose sum overflows (1e308 twice) still pass.
+    check_finite("f", values)
+    check_finite("f", tuple(values))
+    check_finite("f", [1e308, 1e308, -1e308])
+    at = min(at, len(values))
+    with_bad = [*values[:at], bad, *values[at:]]
+    for container in (with_bad, tuple(with_bad), iter(with_bad)):
+        with pytest.raises(ValueError, match=rf"^f\[{at}\] = .* is not finite$"):
+            check_finite("f", container)
+
+
+@pytest.mark.parametrize("field", ["position_m", "velocity_m_s", "covariance_m2"])
+def test_a_joint_names_the_field_that_is_not_finite(field: str) -> None:
+    ok = {
+        "position_m": (1.0, 2.0, 3.0),
+        "velocity_m_s": (0.0, 0.0, 0.0),
+        "covariance_m2": (0.01,) * 9,
+    }
+    SkeletonJoint(name="head", **ok)  # type: ignore[arg-type]
+    SkeletonJoint(name="head", position_m=(1e308, 1e308, 0.0))  # finite, the sum overflows
+    bad = dict(ok)
+    bad[field] = (float("nan"), *ok[field][1:])
+    with pytest.raises(ValueError, match=rf"^head\.{field}\[0\] = nan is not finite$"):
+        SkeletonJoint(name="head", **bad)  # type: ignore[arg-type]
+    # A wrong-length covariance is that, even with a NaN in it (the order of the checks).
+    with pytest.raises(ValueError, match=r"covariance_m2 has 4 entries"):
+        SkeletonJoint(name="head", position_m=(0.0, 0.0, 0.0), covariance_m2=(float("nan"),) * 4)

@@ -30,6 +30,10 @@ Vec3 = tuple[float, float, float]
 
 def check_finite(field: str, values: Iterable[float]) -> None:
     """Raise ``ValueError`` naming ``field`` if any value is NaN or infinite."""
+    # A NaN or an infinity makes the sum non-finite: one C call for the usual case. A
+    # finite sum that overflows falls through to the value-by-value check (it passes).
+    if isinstance(values, tuple | list) and math.isfinite(sum(values)):
+        return
     for i, v in enumerate(values):
         if not math.isfinite(v):
             raise ValueError(f"{field}[{i}] = {v!r} is not finite")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar, Literal, get_args
 
 import msgspec
@@ -62,15 +63,23 @@ class SkeletonJoint(msgspec.Struct, frozen=True, kw_only=True):
     covariance_m2: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        check_finite(f"{self.name}.position_m", self.position_m)
-        check_finite(f"{self.name}.velocity_m_s", self.velocity_m_s)
+        # 21 joints a person, several people a frame, on every decode: one sum for the
+        # usual all-finite joint, and the fields' names only for a bad one (the checks
+        # in the same order as ever, so a bad joint gets the same reason).
+        finite = math.isfinite(
+            sum(self.position_m) + sum(self.velocity_m_s) + sum(self.covariance_m2)
+        )
+        if not finite:
+            check_finite(f"{self.name}.position_m", self.position_m)
+            check_finite(f"{self.name}.velocity_m_s", self.velocity_m_s)
         if self.covariance_m2:
             if len(self.covariance_m2) != 9:
                 raise ValueError(
                     f"{self.name}.covariance_m2 has {len(self.covariance_m2)} entries, "
                     "expected 9 (3x3 row-major) or none"
                 )
-            check_finite(f"{self.name}.covariance_m2", self.covariance_m2)
+            if not finite:
+                check_finite(f"{self.name}.covariance_m2", self.covariance_m2)
 
 
 class Person(msgspec.Struct, frozen=True, kw_only=True):
