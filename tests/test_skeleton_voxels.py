@@ -96,6 +96,19 @@ def test_the_kernels_refuse_bad_sizes_and_take_empty_clouds() -> None:
     assert dbscan(np.zeros((0, 3)), 0.1, 2).shape == (0,)
     means, inv = cell_means(np.zeros((0, 3)), 0.1)
     assert means.shape == (0, 3) and inv.shape == (0,)
+    bad = np.zeros((4, 3))
+    bad[2, 1] = np.nan
+    for f in (lambda p: voxel_down_sample(p, 0.1), lambda p: cell_means(p, 0.1)):
+        with pytest.raises(ValueError, match=r"points_m: a point is not finite"):
+            f(bad)
+    with pytest.raises(ValueError, match=r"points_m: a point is not finite"):
+        dbscan(bad, 0.1, 2)
+    # Cells an int64 key cannot number: refused, not wrapped round.
+    far = np.array([[0.0, 0.0, 0.0], [1e6, 1e6, 1e6]])
+    with pytest.raises(ValueError, match=r"too many cells of 1e-05 m to number"):
+        voxel_down_sample(far, 1e-5)
+    with pytest.raises(ValueError, match=r"too many cells of 1e-05 m to number"):
+        cell_means(far, 1e-5)
     # One point: its own voxel, and noise unless one point makes a core.
     assert np.array_equal(voxel_down_sample(np.ones((1, 3)), 0.1), np.ones((1, 3)))
     assert dbscan(np.ones((1, 3)), 0.1, 2).tolist() == [-1]

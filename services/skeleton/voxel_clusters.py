@@ -27,14 +27,21 @@ __all__ = ["cell_means", "dbscan", "voxel_down_sample"]
 Array = NDArray[np.float64]
 
 
+#: ``_grid_keys`` status: a point is NaN or infinite.
+_NOT_FINITE = 1
+#: ``_grid_keys`` status: the cloud spans more cells than an int64 key can number.
+_TOO_MANY_CELLS = 2
+
+
 @njit(cache=True, nogil=True)
 def _grid_keys(
     points: Array, cell: float, anchored: bool
-) -> NDArray[np.int64]:  # pragma: no cover - compiled
+) -> tuple[NDArray[np.int64], int]:  # pragma: no cover - compiled
     """Each point's cell ``floor((p - origin) / cell)`` as one integer, ordered as the
     cells' (x, y, z) indices are; the origin is half a cell below the points' lowest
-    corner if ``anchored``, else 0."""
+    corner if ``anchored``, else 0. Also a status: 0, or why there are no keys."""
     n = points.shape[0]
+    keys = np.empty(n, np.int64)
     origin = np.zeros(3)
     if anchored:
         for a in range(3):
@@ -42,16 +49,24 @@ def _grid_keys(
     idx = np.empty((n, 3), np.int64)
     for i in range(n):
         for a in range(3):
-            idx[i, a] = np.int64(np.floor((points[i, a] - origin[a]) / cell))
+            f = np.floor((points[i, a] - origin[a]) / cell)
+            if not np.isfinite(f):
+                return keys, _NOT_FINITE
+            if abs(f) > 2.0**40:
+                return keys, _TOO_MANY_CELLS
+            idx[i, a] = np.int64(f)
     lo = np.empty(3, np.int64)
     span = np.empty(3, np.int64)
+    cells = 1.0
     for a in range(3):
         lo[a] = idx[:, a].min()
         span[a] = idx[:, a].max() - lo[a] + 1
-    keys = np.empty(n, np.int64)
+        cells *= span[a]
+    if cells > 2.0**62:
+        return keys, _TOO_MANY_CELLS
     for i in range(n):
         keys[i] = ((idx[i, 0] - lo[0]) * span[1] + idx[i, 1] - lo[1]) * span[2] + idx[i, 2] - lo[2]
-    return keys
+    return keys, 0
 
 
 @njit(cache=True, nogil=True)
@@ -82,7 +97,14 @@ def _run_means(
 
 
 def _means(points_m: Array, cell_m: float, anchored: bool) -> tuple[Array, NDArray[np.int64]]:
-    keys = _grid_keys(points_m, cell_m, anchored)
+    keys, status = _grid_keys(points_m, cell_m, anchored)
+    if status == _NOT_FINITE:
+        raise ValueError("points_m: a point is not finite")
+    if status == _TOO_MANY_CELLS:
+        extent = np.ptp(points_m, axis=0)
+        raise ValueError(
+            f"points_m spans {extent.tolist()} m: too many cells of {cell_m} m to number"
+        )
     # Stable (numpy's is faster than numba's): within a cell the points are summed in
     # input order, as open3d's voxels and numpy's bincount sum them.
     order = np.argsort(keys, kind="stable")
@@ -94,7 +116,8 @@ def voxel_down_sample(points_m: Array, voxel_m: float) -> Array:
     ``points_m`` (N, 3, metres); (M, 3), in grid-index order.
 
     Raises:
-        ValueError: ``voxel_m`` is not positive.
+        ValueError: ``voxel_m`` is not positive, a point is not finite, or the points
+            span more voxels than an int64 numbers.
     """
     if not voxel_m > 0.0:
         raise ValueError(f"voxel_m = {voxel_m}, must be > 0")
@@ -117,7 +140,8 @@ def cell_means(points_m: Array, cell_m: float) -> tuple[Array, NDArray[np.int64]
         ``(means (M, 3), cell (N,))``: ``means[cell[i]]`` holds point ``i``.
 
     Raises:
-        ValueError: ``cell_m`` is not positive.
+        ValueError: ``cell_m`` is not positive, a point is not finite, or the points
+            span more cells than an int64 numbers.
     """
     if not cell_m > 0.0:
         raise ValueError(f"cell_m = {cell_m}, must be > 0")
@@ -215,7 +239,8 @@ def dbscan(points_m: Array, eps_m: float, min_points: int) -> NDArray[np.int64]:
             core point.
 
     Raises:
-        ValueError: ``eps_m`` not positive or ``min_points`` below 1.
+        ValueError: ``eps_m`` not positive, ``min_points`` below 1, or a point not
+            finite.
     """
     if not eps_m > 0.0:
         raise ValueError(f"eps_m = {eps_m}, must be > 0")
@@ -224,5 +249,7 @@ def dbscan(points_m: Array, eps_m: float, min_points: int) -> NDArray[np.int64]:
     pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
         return np.empty(0, np.int64)
+    if not np.isfinite(pts).all():
+        raise ValueError("points_m: a point is not finite")
     labels: NDArray[np.int64] = _dbscan(pts, float(eps_m), int(min_points))
     return labels
