@@ -96,19 +96,28 @@ def _run_means(
     return out[: m + 1].copy(), run
 
 
-def _means(points_m: Array, cell_m: float, anchored: bool) -> tuple[Array, NDArray[np.int64]]:
-    keys, status = _grid_keys(points_m, cell_m, anchored)
+def _means(
+    points_m: Array, cell_m: float, anchored: bool, name: str
+) -> tuple[Array, NDArray[np.int64]]:
+    """The cell means and each point's cell (see :func:`cell_means`); ``name`` is the
+    cell size's, for the error."""
+    if not cell_m > 0.0:
+        raise ValueError(f"{name} = {cell_m}, must be > 0")
+    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        return np.empty((0, 3)), np.empty(0, np.int64)
+    keys, status = _grid_keys(pts, float(cell_m), anchored)
     if status == _NOT_FINITE:
         raise ValueError("points_m: a point is not finite")
     if status == _TOO_MANY_CELLS:
-        extent = np.ptp(points_m, axis=0)
+        extent = np.ptp(pts, axis=0)
         raise ValueError(
             f"points_m spans {extent.tolist()} m: too many cells of {cell_m} m to number"
         )
     # Stable (numpy's is faster than numba's): within a cell the points are summed in
     # input order, as open3d's voxels and numpy's bincount sum them.
     order = np.argsort(keys, kind="stable")
-    return _run_means(points_m, keys, order)  # type: ignore[no-any-return]
+    return _run_means(pts, keys, order)  # type: ignore[no-any-return]
 
 
 def voxel_down_sample(points_m: Array, voxel_m: float) -> Array:
@@ -119,13 +128,8 @@ def voxel_down_sample(points_m: Array, voxel_m: float) -> Array:
         ValueError: ``voxel_m`` is not positive, a point is not finite, or the points
             span more voxels than an int64 numbers.
     """
-    if not voxel_m > 0.0:
-        raise ValueError(f"voxel_m = {voxel_m}, must be > 0")
-    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
-    if len(pts) == 0:
-        return np.empty((0, 3))
     # Anchored half a voxel below the lowest corner, as open3d's grid is.
-    return _means(pts, float(voxel_m), anchored=True)[0]
+    return _means(points_m, voxel_m, True, "voxel_m")[0]
 
 
 def cell_means(points_m: Array, cell_m: float) -> tuple[Array, NDArray[np.int64]]:
@@ -143,12 +147,7 @@ def cell_means(points_m: Array, cell_m: float) -> tuple[Array, NDArray[np.int64]
         ValueError: ``cell_m`` is not positive, a point is not finite, or the points
             span more cells than an int64 numbers.
     """
-    if not cell_m > 0.0:
-        raise ValueError(f"cell_m = {cell_m}, must be > 0")
-    pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
-    if len(pts) == 0:
-        return np.empty((0, 3)), np.empty(0, np.int64)
-    return _means(pts, float(cell_m), anchored=False)
+    return _means(points_m, cell_m, False, "cell_m")
 
 
 @njit(cache=True, nogil=True)
