@@ -2,9 +2,10 @@
 
 They compute what open3d's ``PointCloud.voxel_down_sample`` and
 ``PointCloud.cluster_dbscan`` compute, for the tracker's few thousand points, without
-building open3d clouds (two copies in, one out) and without open3d's OpenMP threads,
-which on a 2-core cell PC compete with the other camera's tracker at the same frame
-instant. Together they were 40 % of the tracker's ``people`` stage.
+building open3d clouds (two copies in, one out). Together the two were about 40 % of
+the tracker's ``people`` stage; compiled, ``find_blobs`` went 1.07 -> 0.81 ms on the
+pipeline benchmark's 2-person frames. (open3d's OpenMP threads were not the cost: the
+services with ``OMP_NUM_THREADS=1`` measured the same.)
 
 - :func:`voxel_down_sample`: the grid is anchored half a voxel below the cloud's
   lowest corner, as in open3d; each occupied voxel gives the mean of its points,
