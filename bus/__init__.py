@@ -9,7 +9,15 @@ from __future__ import annotations
 
 from bus.base_bus import BaseBus, RawSample, Subscription
 from bus.calibration_file import read_calibration, write_calibration
-from bus.codec import Codec, all_json_schemas, encoding_for, json_schema, schema_of_encoding
+from bus.codec import (
+    Codec,
+    all_json_schemas,
+    encoding_for,
+    json_encoding_for,
+    json_schema,
+    message_encoding_of,
+    schema_of_encoding,
+)
 from bus.config import DEFAULT_ROUTER_ENDPOINT, BusConfig, TlsConfig
 from bus.configfile import convert_config, load_toml, read_toml
 from bus.errors import (
@@ -49,8 +57,10 @@ __all__ = [
     "cell_prefix",
     "convert_config",
     "encoding_for",
+    "json_encoding_for",
     "json_schema",
     "load_toml",
+    "message_encoding_of",
     "read_calibration",
     "read_toml",
     "schema_of_encoding",

@@ -107,24 +107,27 @@ class BaseBus(abc.ABC):
         and counted, and delivery goes on.
         """
         handle = self._typed_handler(msg_type, callback)
-        return self.subscribe_raw(
-            key_expr, lambda s: handle(s.key, s.payload, schema_of_encoding(s.encoding))
-        )
+        return self.subscribe_raw(key_expr, lambda s: handle(s.key, s.payload, s.encoding))
 
     def _typed_handler(
         self, msg_type: type[M], callback: MessageCallback[M]
     ) -> Callable[[str, bytes, str], None]:
-        """``handle(key, payload, schema)``: check the schema, decode, validate, deliver;
-        every failure is counted, nothing raises. Shared by every bus implementation."""
+        """``handle(key, payload, encoding)``: check the schema, decode, validate, deliver;
+        every failure is counted, nothing raises. Shared by every bus implementation.
+
+        ``encoding`` is the zenoh encoding string the payload came with ("" for the
+        type's own, which skips parsing it); its MIME type picks the decoder and its
+        schema must be the type's (a payload without a schema is tried as the type)."""
         expected = msg_type.SCHEMA
         decode = self.codec.decode
 
-        def handle(key: str, payload: bytes, schema: str) -> None:
+        def handle(key: str, payload: bytes, encoding: str) -> None:
+            schema = schema_of_encoding(encoding) if encoding else ""
             if schema and schema != expected:
                 self.rejects.reject(key, f"schema {schema!r}, expected {expected!r}")
                 return
             try:
-                msg = decode(payload, msg_type)
+                msg = decode(payload, msg_type, encoding)
             except (msgspec.DecodeError, msgspec.ValidationError) as exc:
                 self.rejects.reject(key, f"{expected}: {exc}")
                 return

@@ -1,38 +1,76 @@
-"""Encoding of messages on the wire and in recordings: JSON with a schema tag.
+"""Encoding of messages on the wire and in recordings: JSON, or protobuf for raw images.
 
-JSON (not a binary format) so that any tool can publish or read the bus and an
-MCAP recording holds exactly the bytes that crossed it. The zenoh encoding is
+Messages are JSON so that any tool can publish or read the bus; an MCAP recording
+holds exactly the bytes that crossed it. The zenoh encoding is
 ``application/json;<schema>``, e.g. ``application/json;hricell.Heartbeat``.
+
+Raw images (``foxglove.RawImage``, the depth frames) are protobuf,
+``application/protobuf;foxglove.RawImage``: as JSON their pixels are base64, a
+third larger and about 0.5 ms to encode and again to decode per frame (see
+:mod:`bus.raw_image_protobuf`). A receiver still takes a JSON raw image (older
+recordings, other tools): the encoding's MIME type says which decoder runs.
 """
 
 from __future__ import annotations
 
 import functools
 import json
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import msgspec
 
 from bus.messages import ALL_MESSAGES, Message
+from bus.raw_image_protobuf import decode_raw_image, encode_raw_image, file_descriptor_set
 
 __all__ = [
     "JSON_ENCODING",
+    "PROTOBUF_ENCODING",
     "Codec",
     "all_json_schemas",
     "encoding_for",
+    "json_encoding_for",
     "json_schema",
+    "message_encoding_of",
+    "protobuf_schema",
     "schema_of_encoding",
 ]
 
 JSON_ENCODING = "application/json"
+PROTOBUF_ENCODING = "application/protobuf"
+
+#: Schemas that travel as protobuf: (encoder, decoder, binary FileDescriptorSet).
+_PROTOBUF: dict[str, tuple[Callable[[Any], bytes], Callable[[bytes], Any], Callable[[], bytes]]]
+_PROTOBUF = {"foxglove.RawImage": (encode_raw_image, decode_raw_image, file_descriptor_set)}
 
 M = TypeVar("M", bound=Message)
 
 
 @functools.cache
 def encoding_for(msg_type: type[Message]) -> str:
-    """The zenoh encoding string for ``msg_type`` (cached: it is used per publish)."""
+    """The zenoh encoding ``msg_type`` is published with (cached: it is used per publish)."""
+    mime = PROTOBUF_ENCODING if msg_type.SCHEMA in _PROTOBUF else JSON_ENCODING
+    return f"{mime};{msg_type.SCHEMA}"
+
+
+def json_encoding_for(msg_type: type[Message]) -> str:
+    """The zenoh encoding of ``msg_type`` as JSON (which every type also decodes from)."""
     return f"{JSON_ENCODING};{msg_type.SCHEMA}"
+
+
+def message_encoding_of(encoding: str) -> str:
+    """The MCAP message encoding (``protobuf`` or ``json``) of a zenoh encoding string.
+
+    Anything not ``application/protobuf`` is taken for JSON, as before raw images
+    were protobuf: a payload that is not JSON then fails to decode and is counted.
+    """
+    return "protobuf" if encoding.partition(";")[0] == PROTOBUF_ENCODING else "json"
+
+
+def protobuf_schema(schema: str) -> bytes | None:
+    """The binary FileDescriptorSet of a protobuf schema, None if ``schema`` is JSON."""
+    entry = _PROTOBUF.get(schema)
+    return entry[2]() if entry else None
 
 
 def schema_of_encoding(encoding: str) -> str:
@@ -46,7 +84,8 @@ class Codec:
 
     Decoders are built once per type and reused; msgspec validates types,
     ranges, array lengths and versions while decoding, and each struct's
-    ``__post_init__`` checks what types cannot say (finite values, sizes).
+    ``__post_init__`` checks what types cannot say (finite values, sizes). The
+    protobuf decoder ends in the same validation.
     """
 
     def __init__(self) -> None:
@@ -54,16 +93,38 @@ class Codec:
         self._decoders: dict[type[Any], msgspec.json.Decoder[Any]] = {}
 
     def encode(self, msg: Message) -> bytes:
-        """Serialise ``msg`` to JSON bytes."""
+        """Serialise ``msg`` in its wire format (:func:`encoding_for` names it)."""
+        entry = _PROTOBUF.get(msg.SCHEMA)
+        return entry[0](msg) if entry else self._encoder.encode(msg)
+
+    def encode_json(self, msg: Message) -> bytes:
+        """Serialise ``msg`` to JSON, whatever its wire format."""
         return self._encoder.encode(msg)
 
-    def decode(self, payload: bytes | memoryview, msg_type: type[M]) -> M:
+    def decode(self, payload: bytes | memoryview, msg_type: type[M], encoding: str = "") -> M:
         """Decode and validate ``payload`` as ``msg_type``.
 
+        Args:
+            payload: The bytes.
+            msg_type: The message type expected.
+            encoding: The zenoh encoding the payload came with; its MIME type picks
+                JSON or protobuf. "" means ``msg_type``'s own wire format.
+
         Raises:
-            msgspec.DecodeError: Not valid JSON.
-            msgspec.ValidationError: Valid JSON that is not a valid ``msg_type``.
+            msgspec.DecodeError: Not valid JSON or protobuf, or protobuf for a type
+                that has no protobuf form.
+            msgspec.ValidationError: Well-formed, but not a valid ``msg_type``.
         """
+        entry = _PROTOBUF.get(msg_type.SCHEMA)
+        wire = message_encoding_of(encoding) if encoding else ("protobuf" if entry else "json")
+        if wire == "protobuf":
+            if entry is None:
+                raise msgspec.DecodeError(
+                    f"{msg_type.SCHEMA} has no protobuf form (got {encoding!r}); "
+                    f"it travels as {JSON_ENCODING}"
+                )
+            result_pb: M = entry[1](bytes(payload))
+            return result_pb
         dec = self._decoders.get(msg_type)
         if dec is None:
             dec = self._decoders[msg_type] = msgspec.json.Decoder(msg_type)

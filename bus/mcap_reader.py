@@ -19,7 +19,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from bus.codec import JSON_ENCODING
+from bus.codec import JSON_ENCODING, PROTOBUF_ENCODING
 from bus.errors import RecordingError
 
 __all__ = ["RecordedMessage", "RecordingReader", "RecordingSummary"]
@@ -104,7 +104,8 @@ class RecordingReader:
         enc = channel.metadata.get("zenoh_encoding")
         if enc:
             return enc
-        return f"{JSON_ENCODING};{schema.name}" if schema and schema.name else JSON_ENCODING
+        mime = PROTOBUF_ENCODING if channel.message_encoding == "protobuf" else JSON_ENCODING
+        return f"{mime};{schema.name}" if schema and schema.name else mime
 
     def messages(self) -> Iterator[RecordedMessage]:
         """Every wanted message, in log-time order if the file is indexed, else file order."""

@@ -1,9 +1,10 @@
 """MCAP writing: raw bus samples -> an MCAP file, one channel per key.
 
-Messages are stored as the exact JSON bytes that crossed the bus (message
-encoding ``json``), each channel with the JSON schema generated from its
-message type. Chunks are closed at least every ``flush_period_s`` so a killed
-writer loses at most that much.
+Messages are stored as the exact bytes that crossed the bus. A JSON channel
+(message encoding ``json``) carries the JSON schema generated from its message
+type; a protobuf channel (raw images) carries the schema's binary
+FileDescriptorSet, so Foxglove decodes both. Chunks are closed at least every
+``flush_period_s`` so a killed writer loses at most that much.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from typing import IO
 from mcap.writer import CompressionType, Writer
 
 from bus.base_bus import RawSample
-from bus.codec import all_json_schemas, schema_of_encoding
+from bus.codec import all_json_schemas, message_encoding_of, protobuf_schema, schema_of_encoding
 from bus.errors import RecordingError
 
 __all__ = ["COMPRESSIONS", "PROFILE", "McapRecorder", "describe_metadata"]
@@ -63,7 +64,7 @@ class McapRecorder:
         if metadata:
             self._writer.add_metadata("hricell", metadata)
         self._known_schemas = all_json_schemas()
-        self._schema_ids: dict[str, int] = {}
+        self._schema_ids: dict[tuple[str, str], int] = {}
         self._channels: dict[tuple[str, str], int] = {}
         self._sequence: dict[int, int] = {}
         self._flush_period_ns = int(flush_period_s * 1e9)
@@ -71,25 +72,32 @@ class McapRecorder:
         self.messages_written = 0
         self._closed = False
 
-    def _schema_id(self, schema: str) -> int:
+    def _schema_id(self, schema: str, message_encoding: str) -> int:
         if not schema:
             return 0  # schemaless JSON
-        sid = self._schema_ids.get(schema)
+        sid = self._schema_ids.get((schema, message_encoding))
         if sid is None:
-            data = self._known_schemas.get(schema, b"")
-            sid = self._writer.register_schema(
-                name=schema, encoding="jsonschema" if data else "", data=data
-            )
-            self._schema_ids[schema] = sid
+            if message_encoding == "protobuf":
+                # A protobuf channel needs its schema; a name without one stays JSON.
+                data, kind = protobuf_schema(schema) or b"", "protobuf"
+            else:
+                data, kind = self._known_schemas.get(schema, b""), "jsonschema"
+            encoding = kind if data else ""
+            sid = self._writer.register_schema(name=schema, encoding=encoding, data=data)
+            self._schema_ids[(schema, message_encoding)] = sid
         return sid
 
     def _channel_id(self, key: str, encoding: str) -> int:
         cid = self._channels.get((key, encoding))
         if cid is None:
+            message_encoding = message_encoding_of(encoding)
+            schema = schema_of_encoding(encoding)
+            if message_encoding == "protobuf" and protobuf_schema(schema) is None:
+                message_encoding = "json"  # no schema to read it by: keep it as it was
             cid = self._writer.register_channel(
                 topic=key,
-                message_encoding="json",
-                schema_id=self._schema_id(schema_of_encoding(encoding)),
+                message_encoding=message_encoding,
+                schema_id=self._schema_id(schema, message_encoding),
                 metadata={"zenoh_encoding": encoding},
             )
             self._channels[(key, encoding)] = cid

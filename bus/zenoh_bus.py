@@ -10,7 +10,7 @@ from typing import Any, TypeVar
 import zenoh
 
 from bus.base_bus import BaseBus, MessageCallback, RawCallback, RawSample, Subscription
-from bus.codec import encoding_for, schema_of_encoding
+from bus.codec import encoding_for
 from bus.config import BusConfig
 from bus.errors import BusError
 from bus.keys import Priority, stream_of
@@ -181,8 +181,7 @@ class ZenohBus(BaseBus):
             if self._too_large(key, len(payload), msg_type.SCHEMA, limit):
                 return
             enc = sample.encoding
-            schema = "" if enc == expected else schema_of_encoding(str(enc))
-            handle(key, payload.to_bytes(), schema)
+            handle(key, payload.to_bytes(), "" if enc == expected else str(enc))
 
         sub = _ZenohSubscription(self.session.declare_subscriber(key_expr, on_sample))
         self._subs.append(sub)

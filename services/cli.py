@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from bus import DEFAULT_ROUTER_ENDPOINT, BusConfig, HricellError, ZenohBus, all_json_schemas
+from bus.codec import protobuf_schema
 from bus.mcap_reader import RecordingReader
 
 __all__ = ["build_parser", "main", "run_module_main"]
@@ -262,9 +263,13 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 def _cmd_schemas(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
-    for name, data in all_json_schemas().items():
+    schemas = all_json_schemas()
+    for name, data in schemas.items():
         (args.out / f"{name}.json").write_bytes(data)
-    print(f"wrote {len(all_json_schemas())} schemas to {args.out}")
+        descriptors = protobuf_schema(name)
+        if descriptors is not None:  # its wire format: the binary FileDescriptorSet
+            (args.out / f"{name}.fds").write_bytes(descriptors)
+    print(f"wrote {len(schemas)} schemas to {args.out}")
     return 0
 
 

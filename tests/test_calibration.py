@@ -305,7 +305,7 @@ def test_rgb_depth_extrinsic_and_registration_gap(board_images) -> None:  # type
 
 def test_intrinsics_from_a_recorded_image_stream(board_images, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """The same procedure on frames read from an MCAP recording (a camera's rgb stream)."""
-    from bus import Codec, RawSample
+    from bus import Codec, RawSample, encoding_for
     from bus.mcap_writer import McapRecorder
     from sim.board_views import BoardViewRenderer, random_board_poses
     from sim.camera_frames import frame_messages
@@ -323,7 +323,7 @@ def test_intrinsics_from_a_recorded_image_stream(board_images, tmp_path: Path) -
                 RawSample(
                     key=f"hricell/c/{stream}",
                     payload=codec.encode(msg),
-                    encoding=f"application/json;{msg.SCHEMA}",
+                    encoding=encoding_for(type(msg)),
                     received_ns=10 + i,
                 )
             )

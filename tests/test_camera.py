@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bus import Codec, InMemoryBus, RawSample
+from bus import Codec, InMemoryBus, RawSample, encoding_for
 from bus.mcap_writer import McapRecorder
 from bus.messages import CameraInfo, RawImage
 from services.camera import CameraSettings, frame_messages
@@ -51,7 +51,7 @@ def test_replay_source_republishes_a_recorded_camera_under_its_name(tmp_path: Pa
                 RawSample(
                     key=f"hricell/old/{stream}",
                     payload=payload,
-                    encoding=f"application/json;{msg.SCHEMA}",
+                    encoding=encoding_for(type(msg)),
                     received_ns=10 + i,
                 )
             )

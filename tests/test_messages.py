@@ -9,7 +9,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bus import Codec, all_json_schemas, encoding_for, json_schema, schema_of_encoding
+from bus import (
+    Codec,
+    all_json_schemas,
+    encoding_for,
+    json_encoding_for,
+    json_schema,
+    schema_of_encoding,
+)
 from bus.messages import (
     ALL_MESSAGES,
     ArCommand,
@@ -252,7 +259,7 @@ BAD_PAYLOADS = {
 def test_bad_payload_is_rejected_with_a_reason(case: str) -> None:
     payload, msg_type, expect = BAD_PAYLOADS[case]
     with pytest.raises((msgspec.DecodeError, msgspec.ValidationError)) as info:
-        codec.decode(payload, msg_type)
+        codec.decode(payload, msg_type, json_encoding_for(msg_type))
     assert expect.lower() in str(info.value).lower()
 
 

@@ -207,7 +207,7 @@ class ArOverlayNode(Node):
             schema = schema_of_encoding(sample.encoding)
             if schema and schema != RawImage.SCHEMA:  # as the typed inputs check it
                 raise ValueError(f"schema {schema!r}, expected {RawImage.SCHEMA!r}")
-            msg = self.bus.codec.decode(sample.payload, RawImage)
+            msg = self.bus.codec.decode(sample.payload, RawImage, sample.encoding)
             want = "16UC1" if sample.key.endswith("/depth") else "rgb8"
             if msg.encoding != want:
                 raise ValueError(f"image encoding {msg.encoding!r}, expected {want!r}")

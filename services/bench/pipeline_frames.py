@@ -3,11 +3,9 @@
 Two Kinect v1-class cameras (realistic depth effects) watch 1, 2 or 4 people
 walking to and fro on their own lanes in front of the robot, which stands at home.
 Every walk has the same period, so the frames of one period play in a loop
-without a jump. The frames are kept encoded as they go on the bus, each with a
-placeholder stamp that :meth:`FrameSet.payload` overwrites in place (``stamp_ns``
-and Foxglove's ``timestamp`` beside it: fixed-width digits, the nanoseconds
-space-padded, which JSON allows), so publishing costs neither rendering nor
-encoding.
+without a jump. The frames are kept as messages; :meth:`FrameSet.payload` stamps
+one and encodes it as a camera does (protobuf, about 0.03 ms for a 614 KB frame),
+so publishing costs no rendering.
 """
 
 from __future__ import annotations
@@ -46,10 +44,6 @@ CAMERAS = (
         fps=FPS,
     ),
 )
-#: Stamps are nanoseconds since 1970: 19 digits (10 of seconds) until the year 2286.
-_PLACEHOLDER = 1_000_000_000_100_000_000
-#: Field, width and how to print it, for each part of the stamp in the JSON.
-_FIELDS = ((b'"stamp_ns":', 19, b"%19d"), (b'"sec":', 10, b"%10d"), (b'"nsec":', 9, b"%9d"))
 
 
 def walkers(n: int, loop_s: float) -> tuple[PersonSpec, ...]:
@@ -84,15 +78,15 @@ class FrameSet:
         cameras: The cameras, as the simulator rendered them.
         joint_names: The robot's joints.
         q_home_rad: Where the robot stands.
-        frames: Per camera name, the encoded ``RawImage`` of every frame in order.
+        frames: Per camera name, the ``RawImage`` of every frame in order.
     """
 
     people: int
     cameras: tuple[CameraSpec, ...]
     joint_names: tuple[str, ...]
     q_home_rad: tuple[float, ...]
-    frames: dict[str, list[bytearray]] = field(default_factory=dict)
-    _at: dict[str, list[tuple[int, int, int]]] = field(default_factory=dict)
+    frames: dict[str, list[RawImage]] = field(default_factory=dict)
+    _codec: Codec = field(default_factory=Codec)
 
     def __len__(self) -> int:
         return min(len(v) for v in self.frames.values())
@@ -100,18 +94,15 @@ class FrameSet:
     @property
     def payload_bytes(self) -> int:
         """Size of one encoded frame."""
-        return len(next(iter(self.frames.values()))[0])
+        return len(self._codec.encode(next(iter(self.frames.values()))[0]))
 
     def payload(self, camera: str, k: int, stamp_ns: int) -> bytes:
-        """Frame ``k`` (modulo the loop) of ``camera``, stamped ``stamp_ns``."""
-        if not 10**18 <= stamp_ns < 10**19:
-            raise ValueError(f"stamp {stamp_ns} ns is not 19 digits")
-        i = k % len(self)
-        buf = self.frames[camera][i]
-        values = (stamp_ns, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
-        for at, (_, width, form), value in zip(self._at[camera][i], _FIELDS, values, strict=True):
-            buf[at : at + width] = form % value
-        return bytes(buf)
+        """Frame ``k`` (modulo the loop) of ``camera``, stamped ``stamp_ns`` and encoded."""
+        msg = self.frames[camera][k % len(self)]
+        stamped = msgspec.structs.replace(
+            msg, stamp_ns=stamp_ns, timestamp=FoxgloveTime.from_ns(stamp_ns)
+        )
+        return self._codec.encode(stamped)
 
     def image(self, camera: str, k: int, stamp_ns: int, codec: Codec) -> RawImage:
         """Frame ``k`` of ``camera`` decoded, as a tracker receives it."""
@@ -129,7 +120,6 @@ def render_frames(
         cycle=False,
     )
     sim = CellSim(settings, configs)
-    codec = Codec()
     out = FrameSet(
         people=people,
         cameras=cameras,
@@ -138,7 +128,6 @@ def render_frames(
     )
     for cam in cameras:
         out.frames[cam.name] = []
-        out._at[cam.name] = []
     n = round(loop_s * FPS)
     for o in run(sim, loop_s) or []:
         msg = o.msg
@@ -147,24 +136,5 @@ def render_frames(
         name = o.stream.split("/")[1]
         if len(out.frames[name]) >= n:
             continue
-        enc = bytearray(codec.encode(_restamped(msg)))
-        # The header precedes the pixels (base64 has no quotes): the first match is it.
-        at = tuple(enc.index(key) + len(key) for key, _, _ in _FIELDS)
-        out.frames[name].append(enc)
-        out._at[name].append(at)  # type: ignore[arg-type]
-    check = T_CHECK_NS
-    for cam in cameras:
-        got = out.image(cam.name, 0, check, codec)
-        if got.stamp_ns != check or got.timestamp.to_ns() != check:
-            raise AssertionError(f"restamping {cam.name}'s frames failed: {got.stamp_ns}")
+        out.frames[name].append(msg)
     return out
-
-
-#: A stamp with a short nanosecond part, to check the space padding.
-T_CHECK_NS = 1_765_000_000_000_000_042
-
-
-def _restamped(msg: RawImage) -> RawImage:
-    return msgspec.structs.replace(
-        msg, stamp_ns=_PLACEHOLDER, timestamp=FoxgloveTime.from_ns(_PLACEHOLDER)
-    )

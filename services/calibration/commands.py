@@ -255,7 +255,7 @@ def _images_from_mcap(
         n += 1
         if (n - 1) % max(every, 1):
             continue
-        img = codec.decode(m.data, RawImage)
+        img = codec.decode(m.data, RawImage, m.encoding)
         name = f"{m.key}@{img.stamp_ns}"
         shape = {
             "mono8": (img.height, img.width),

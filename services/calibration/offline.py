@@ -48,7 +48,7 @@ def feed_recording(proc: Procedure, path: Path, every: int = 1) -> Counter[str]:
             if (images[stream] - 1) % max(every, 1):
                 continue
         try:
-            msg = codec.decode(m.data, msg_type)
+            msg = codec.decode(m.data, msg_type, m.encoding)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             problem = f"not a valid {msg_type.SCHEMA}: {exc}"
             raise CalibrationError(f"{path}:{m.key}: {problem}") from None

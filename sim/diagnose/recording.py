@@ -24,6 +24,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from bus.codec import Codec
 from bus.errors import RecordingError
 from bus.mcap_reader import RecordingReader
 from bus.messages import (
@@ -133,9 +134,9 @@ class _Thinned:
 
     def __init__(self, n: int) -> None:
         self.n, self.stride, self.count = n, 1, 0
-        self.kept: list[tuple[int, bytes]] = []
+        self.kept: list[tuple[int, tuple[bytes, str]]] = []
 
-    def offer(self, index_key: int, data: bytes) -> None:
+    def offer(self, index_key: int, data: tuple[bytes, str]) -> None:
         if self.count % self.stride == 0:
             self.kept.append((index_key, data))
             if len(self.kept) > 2 * self.n:
@@ -143,7 +144,7 @@ class _Thinned:
                 self.stride *= 2
         self.count += 1
 
-    def final(self) -> list[tuple[int, bytes]]:
+    def final(self) -> list[tuple[int, tuple[bytes, str]]]:
         if len(self.kept) <= self.n:
             return self.kept
         pick = np.linspace(0, len(self.kept) - 1, self.n).round().astype(int)
@@ -195,7 +196,8 @@ def read_recording(path: str | Path, max_frames: int = 24) -> RecordedStreams:
         n = seen[m.key] = seen.get(m.key, 0) + 1
         if stream.startswith("camera/") and stream.endswith("/depth"):
             cam = stream.split("/")[1]
-            thin.setdefault(cam, _Thinned(max_frames)).offer(m.log_time_ns, m.data)
+            # Kept with their encoding: frames are protobuf, or JSON in older recordings.
+            thin.setdefault(cam, _Thinned(max_frames)).offer(m.log_time_ns, (m.data, m.encoding))
             continue
         if stream.startswith("camera/") and stream.endswith("/camera_info"):
             cam = stream.split("/")[1]
@@ -301,10 +303,10 @@ def _skeletons(items: list[tuple[int, object]]) -> PointSeries | None:
 
 def _frames(cam: str, th: _Thinned, info: CameraInfo | None, out: RecordedStreams) -> DepthFrames:
     frames = DepthFrames(cam, total=th.count)
-    dec = msgspec.json.Decoder(RawImage)
-    for k, (_, data) in enumerate(th.final()):
+    codec = Codec()
+    for k, (_, (data, encoding)) in enumerate(th.final()):
         try:
-            msg = dec.decode(data)
+            msg = codec.decode(data, RawImage, encoding)
             img = depth_m(msg)
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
             _bad(out, f"hricell/{out.cell}/camera/{cam}/depth", k + 1, exc)

@@ -22,7 +22,7 @@ import msgspec
 import msgspec.inspect as mi
 from hypothesis import strategies as st
 
-from bus.codec import encoding_for
+from bus.codec import Codec, encoding_for, json_encoding_for
 from bus.messages import ALL_MESSAGES, Message
 
 __all__ = ["KINDS", "MUST_REJECT", "Payload", "Site", "bad_payloads", "sites"]
@@ -47,6 +47,7 @@ KINDS = (
 MUST_REJECT = frozenset(KINDS) - {"huge", "wrong_length"}
 
 _NAN_INF = ("NaN", "nan", "Infinity", "-Infinity", "inf", "1e999", "-1e999", "1E400")
+_CODEC = Codec()
 _HUGE_FLOATS = (1e300, -1e300, 1.7976931348623157e308, -1e30, 1e12)
 _HUGE_INTS = (2**63, 2**64, 2**64 + 1, 2**80, 10**30, -(2**63) - 1)
 _JSON_KINDS: dict[str, Any] = {
@@ -249,6 +250,24 @@ def _outside_strings(data: bytes) -> tuple[list[int], list[int]]:
     return [*gaps, len(data)], bytes_
 
 
+_PROTOBUF_KINDS = ("truncated", "random_bytes", "wrong_version")
+
+
+def _protobuf_payload(draw: st.DrawFn, msg: Message, kind: str) -> Payload:
+    """A bad protobuf payload of ``msg`` (every field is written, and the last ones are
+    checked, so any cut is invalid)."""
+    enc = encoding_for(type(msg))
+    valid = _CODEC.encode(msg)
+    if kind == "truncated":
+        cut = draw(st.integers(0, len(valid) - 1))
+        return Payload(kind, f"protobuf byte {cut}", valid[:cut], enc)
+    if kind == "random_bytes":
+        return Payload(kind, "protobuf", draw(st.binary(max_size=64)), enc)
+    version = draw(st.sampled_from([0, 2, 3, 99, 2**32]))
+    bad = _CODEC.encode(msgspec.structs.replace(msg, schema_version=version))  # type: ignore[arg-type]
+    return Payload(kind, "protobuf $.schema_version", bad, enc)
+
+
 @st.composite
 def bad_payloads(
     draw: st.DrawFn,
@@ -257,11 +276,15 @@ def bad_payloads(
 ) -> Payload:
     """One bad payload made from the valid message ``msg``."""
     msg_type = type(msg)
-    enc = encoding_for(msg_type)
+    # The tree's mutations go out as JSON, which every type decodes from; a type that
+    # travels as protobuf (raw images) also gets its own bytes cut and replaced.
+    enc = json_encoding_for(msg_type)
     tree = json.loads(msgspec.json.encode(msg))  # lists, not the tuples to_builtins gives
     valid = _encode(tree)
     everything = sites(mi.type_info(msg_type), tree)
     kind = draw(st.sampled_from(kinds))
+    if encoding_for(msg_type) != enc and kind in _PROTOBUF_KINDS and draw(st.booleans()):
+        return _protobuf_payload(draw, msg, kind)
 
     def pick(pred: Callable[[Site], bool]) -> Site | None:
         cands = [s for s in everything if pred(s)]

@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import faulthandler
 import json
+import re
 import subprocess
 import sys
 import threading
@@ -55,9 +56,9 @@ from ..conftest import REPO_ROOT, copy_robot, launched_cell, wait_until
 
 CELL = "ovl"
 FACTOR = 10
-#: A 50 MB payload on the camera key: a valid depth image, 4330 x 4330 16UC1 (the
-#: JSON of its base64 pixels is just over 50 MB).
-BIG_FRAME_SIDE = 4330
+#: A 50 MB payload on the camera key: a valid depth image, 5000 x 5000 16UC1 (its
+#: protobuf is just over 50,000,000 B, over the 40 MiB limit).
+BIG_FRAME_SIDE = 5000
 BIG_FRAMES = 3
 #: Skeleton messages of this many people (about 12 MB each).
 HUGE_PEOPLE = 5000
@@ -470,7 +471,8 @@ def test_a_flood_and_oversized_payloads_leave_the_safety_path_deciding_on_fresh_
         n = oversized[key][0]
         got = beats[service].rejected.get(full, 0) - rejected_before[service].get(full, 0)
         assert got == n, f"{service}: {got} of {n} oversized payloads on {key} counted"
-    assert "payload 49" in (tmp_path / "logs/skeleton.log").read_text(), "no reason logged"
+    log = (tmp_path / "logs/skeleton.log").read_text()
+    assert re.search(r"payload 5000\d{4} B > 41943040 B", log), "no reason logged"
 
 
 if __name__ == "__main__":

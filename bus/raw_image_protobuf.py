@@ -1,0 +1,269 @@
+"""``foxglove.RawImage`` in protobuf's wire format, so depth frames cross the bus as bytes.
+
+A depth frame is 614 KB of pixels. As JSON it is 819 KB of base64, and encoding
+and decoding it cost about 0.6 ms each per frame, the largest single piece of a
+tracker's work. Protobuf carries the pixels as they are, and Foxglove reads
+protobuf MCAP channels natively: the schema is Foxglove's own ``foxglove.RawImage``
+(``package foxglove``, the same field numbers) plus two hricell fields,
+``stamp_ns`` (16) and ``schema_version`` (17), which Foxglove ignores.
+
+The encoder and decoder are written by hand (ten fields, no protobuf runtime in
+the services); the tests check them against Google's protobuf library, built
+from :func:`file_descriptor_set`. Decoding follows protobuf's rules (fields in any
+order, the last of a repeated scalar wins, unknown fields skipped, absent fields
+zero) and then validates the message exactly as the JSON decoder does.
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+from typing import Any
+
+import msgspec
+
+from bus.messages import RawImage
+
+__all__ = ["FIELDS", "decode_raw_image", "encode_raw_image", "file_descriptor_set"]
+
+# Wire types.
+_VARINT, _I64, _LEN, _I32 = 0, 1, 2, 5
+
+#: Field number -> (name, protobuf type) of the message; 16 and 17 are hricell's.
+FIELDS: dict[int, tuple[str, str]] = {
+    1: ("timestamp", "google.protobuf.Timestamp"),
+    2: ("width", "fixed32"),
+    3: ("height", "fixed32"),
+    4: ("encoding", "string"),
+    5: ("step", "fixed32"),
+    6: ("data", "bytes"),
+    7: ("frame_id", "string"),
+    16: ("stamp_ns", "int64"),
+    17: ("schema_version", "uint32"),
+}
+_WIRE_TYPE = {"fixed32": _I32, "string": _LEN, "bytes": _LEN, "int64": _VARINT, "uint32": _VARINT}
+_WIRE_TYPE["google.protobuf.Timestamp"] = _LEN
+_WIRE_NAMES = {0: "varint", 1: "64-bit", 2: "length-delimited", 3: "group", 4: "group", 5: "32-bit"}
+_FIXED32 = struct.Struct("<I")
+
+
+def _varint(value: int) -> bytes:
+    """Protobuf varint of ``value`` (negative values as 64-bit two's complement)."""
+    if value < 0:
+        value += 1 << 64
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _tag(number: int, wire_type: int) -> bytes:
+    return _varint(number << 3 | wire_type)
+
+
+def _len_field(number: int, payload: bytes) -> bytes:
+    return _tag(number, _LEN) + _varint(len(payload)) + payload
+
+
+def _timestamp(sec: int, nsec: int) -> bytes:
+    out = b""
+    if sec:
+        out += _tag(1, _VARINT) + _varint(sec)
+    if nsec:
+        out += _tag(2, _VARINT) + _varint(nsec)
+    return out
+
+
+def encode_raw_image(msg: RawImage) -> bytes:
+    """Serialise ``msg`` (every field written, the pixels copied once)."""
+    head = b"".join(
+        (
+            _len_field(1, _timestamp(msg.timestamp.sec, msg.timestamp.nsec)),
+            _tag(2, _I32) + _FIXED32.pack(msg.width),
+            _tag(3, _I32) + _FIXED32.pack(msg.height),
+            _len_field(4, msg.encoding.encode()),
+            _tag(5, _I32) + _FIXED32.pack(msg.step),
+            _tag(6, _LEN) + _varint(len(msg.data)),
+        )
+    )
+    tail = b"".join(
+        (
+            _len_field(7, msg.frame_id.encode()),
+            _tag(16, _VARINT) + _varint(msg.stamp_ns),
+            _tag(17, _VARINT) + _varint(msg.schema_version),
+        )
+    )
+    return b"".join((head, msg.data, tail))
+
+
+def _fail(what: str) -> msgspec.DecodeError:
+    return msgspec.DecodeError(f"foxglove.RawImage protobuf: {what}")
+
+
+def _read_varint(buf: bytes, pos: int) -> tuple[int, int]:
+    """(value, next position) of the varint at ``pos``; at most 10 bytes."""
+    value = shift = 0
+    end = len(buf)
+    while True:
+        if pos >= end:
+            raise _fail(f"varint cut off at byte {pos} of {end}")
+        b = buf[pos]
+        pos += 1
+        value |= (b & 0x7F) << shift
+        if b < 0x80:
+            return value & ((1 << 64) - 1), pos
+        shift += 7
+        if shift >= 70:
+            raise _fail(f"varint longer than 10 bytes at byte {pos}")
+
+
+def _signed(value: int, bits: int) -> int:
+    value &= (1 << bits) - 1
+    return value - (1 << bits) if value >> (bits - 1) else value
+
+
+def _fields(buf: bytes, start: int, end: int) -> list[tuple[int, int, Any]]:
+    """(number, wire type, value) of every field in ``buf[start:end]``; a length-delimited
+    value is a (start, end) pair, so the pixels are sliced once, by the caller."""
+    out: list[tuple[int, int, Any]] = []
+    pos = start
+    value: Any
+    while pos < end:
+        key, pos = _read_varint(buf, pos)
+        number, wire_type = key >> 3, key & 7
+        if number == 0:
+            raise _fail(f"field number 0 at byte {pos}")
+        if wire_type == _VARINT:
+            value, pos = _read_varint(buf, pos)
+        elif wire_type == _LEN:
+            n, pos = _read_varint(buf, pos)
+            if n > end - pos:
+                raise _fail(f"field {number} is {n} B long, only {end - pos} B are left")
+            value = (pos, pos + n)
+            pos += n
+        elif wire_type in (_I32, _I64):
+            size = 4 if wire_type == _I32 else 8
+            if size > end - pos:
+                raise _fail(f"field {number} needs {size} B, only {end - pos} B are left")
+            value = int.from_bytes(buf[pos : pos + size], "little")
+            pos += size
+        else:
+            raise _fail(f"field {number} has wire type {wire_type} (groups are not supported)")
+        out.append((number, wire_type, value))
+    if pos != end:
+        raise _fail(f"the last field runs past the end ({pos} > {end})")
+    return out
+
+
+def _text(buf: bytes, span: tuple[int, int], name: str) -> str:
+    try:
+        return buf[span[0] : span[1]].decode()
+    except UnicodeDecodeError as exc:
+        raise _fail(f"{name} is not UTF-8: {exc.reason} at byte {span[0] + exc.start}") from None
+
+
+def decode_raw_image(payload: bytes | memoryview) -> RawImage:
+    """Decode and validate a protobuf ``foxglove.RawImage``.
+
+    Raises:
+        msgspec.DecodeError: Not a well-formed protobuf message of this schema.
+        msgspec.ValidationError: Well-formed, but not a valid :class:`RawImage`
+            (the same checks, and the same messages, as the JSON decoder's).
+    """
+    buf = bytes(payload)
+    sec = nsec = 0
+    values: dict[str, Any] = {"width": 0, "height": 0, "encoding": "", "step": 0}
+    values.update(frame_id="", stamp_ns=0, schema_version=0)
+    data = (0, 0)
+    for number, wire_type, value in _fields(buf, 0, len(buf)):
+        field = FIELDS.get(number)
+        if field is None:
+            continue  # unknown field: skipped, as protobuf does
+        name, kind = field
+        if wire_type != _WIRE_TYPE[kind]:
+            raise _fail(
+                f"field {number} ({name}) is {_WIRE_NAMES[wire_type]}, "
+                f"expected {_WIRE_NAMES[_WIRE_TYPE[kind]]} ({kind})"
+            )
+        if number == 1:
+            # A repeated message field merges, so each occurrence updates the last one.
+            for sub, sub_wire, sub_value in _fields(buf, value[0], value[1]):
+                if sub in (1, 2) and sub_wire != _VARINT:
+                    raise _fail(f"timestamp field {sub} is {_WIRE_NAMES[sub_wire]}, not varint")
+                if sub == 1:
+                    sec = _signed(sub_value, 64)
+                elif sub == 2:
+                    nsec = _signed(sub_value, 32)
+        elif number == 6:
+            data = value
+        elif kind == "string":
+            values[name] = _text(buf, value, name)
+        elif kind == "int64":
+            values[name] = _signed(value, 64)
+        elif kind == "uint32":
+            values[name] = value & 0xFFFFFFFF
+        else:
+            values[name] = value
+    values["timestamp"] = {"sec": sec, "nsec": nsec}
+    values["data"] = buf[data[0] : data[1]]
+    try:
+        return msgspec.convert(values, RawImage)
+    except msgspec.ValidationError:
+        raise
+    except ValueError as exc:  # raised by __post_init__ (sizes, stamps)
+        raise msgspec.ValidationError(str(exc)) from None
+
+
+# --- the schema, as a binary FileDescriptorSet (what MCAP's protobuf channels carry) ---
+
+_TYPE_CODES = {"int64": 3, "int32": 5, "fixed32": 7, "string": 9, "bytes": 12, "uint32": 13}
+_MESSAGE_TYPE, _LABEL_OPTIONAL = 11, 1
+
+
+def _field_descriptor(name: str, number: int, kind: str) -> bytes:
+    out = _len_field(1, name.encode()) + _tag(3, _VARINT) + _varint(number)
+    out += _tag(4, _VARINT) + _varint(_LABEL_OPTIONAL)
+    if kind in _TYPE_CODES:
+        out += _tag(5, _VARINT) + _varint(_TYPE_CODES[kind])
+    else:
+        out += _tag(5, _VARINT) + _varint(_MESSAGE_TYPE) + _len_field(6, f".{kind}".encode())
+    return out + _len_field(10, _json_name(name).encode())
+
+
+def _json_name(name: str) -> str:
+    head, *rest = name.split("_")
+    return head + "".join(part.capitalize() for part in rest)
+
+
+def _file_descriptor(
+    path: str, package: str, message: str, fields: list[tuple[str, int, str]], deps: list[str]
+) -> bytes:
+    body = _len_field(1, message.encode()) + b"".join(
+        _len_field(2, _field_descriptor(*f)) for f in fields
+    )
+    out = _len_field(1, path.encode()) + _len_field(2, package.encode())
+    out += b"".join(_len_field(3, d.encode()) for d in deps)
+    return out + _len_field(4, body) + _len_field(12, b"proto3")
+
+
+@functools.cache
+def file_descriptor_set() -> bytes:
+    """The binary ``FileDescriptorSet`` of ``foxglove.RawImage`` and its one import,
+    as ``protoc --include_imports --descriptor_set_out`` would write it."""
+    timestamp = _file_descriptor(
+        "google/protobuf/timestamp.proto",
+        "google.protobuf",
+        "Timestamp",
+        [("seconds", 1, "int64"), ("nanos", 2, "int32")],
+        [],
+    )
+    image = _file_descriptor(
+        "foxglove/RawImage.proto",
+        "foxglove",
+        "RawImage",
+        [(name, number, kind) for number, (name, kind) in FIELDS.items()],
+        ["google/protobuf/timestamp.proto"],
+    )
+    return _len_field(1, timestamp) + _len_field(1, image)
