@@ -464,3 +464,50 @@ def test_the_normal_equations_skip_only_capsules_that_could_not_win(seed: int, p
         np.testing.assert_allclose(h, want[1], rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(g, want[2], rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(sup, want[3], rtol=1e-9, atol=1e-12)
+
+
+_coords = st.floats(-3.0, 3.0, allow_nan=False)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(_coords, min_size=3 * len(MODEL_JOINTS), max_size=3 * len(MODEL_JOINTS)))
+def test_torso_frame_is_the_cross_product_frame_written_out(flat: list[float]) -> None:
+    from services.skeleton.body_model import torso_frame
+
+    x = np.array(flat).reshape(len(MODEL_JOINTS), 3)
+    j = {n: i for i, n in enumerate(MODEL_JOINTS)}
+    across = x[j["shoulder_left"]] - x[j["shoulder_right"]] + x[j["hip_left"]] - x[j["hip_right"]]
+    left = np.array([across[0], across[1], 0.0])
+    left /= np.linalg.norm(left) + 1e-12
+    up = np.array([0.0, 0.0, 1.0])
+    want = np.stack([np.cross(left, up), left, up], axis=1)
+    o, r = torso_frame(x)
+    np.testing.assert_allclose(r, want, atol=1e-12)
+    np.testing.assert_array_equal(o, x[0])
+    if np.linalg.norm(across[:2]) > 1e-6:
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-9)
+
+
+def test_girdle_directions_are_built_once_and_cannot_be_changed() -> None:
+    a, b = girdle_directions(BodySettings()), girdle_directions(BodySettings())
+    assert a is b
+    with pytest.raises(ValueError, match="read-only"):
+        a[0, 0] = 1.0
+
+
+_vec = st.lists(_coords, min_size=3, max_size=3)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_vec, _vec, _vec)
+def test_elbow_angles_agree_with_numpy(sh: list[float], el: list[float], wr: list[float]) -> None:
+    from services.skeleton.gestures import elbow_angles
+
+    def angle(a: np.ndarray, b: np.ndarray) -> float:
+        c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-12))
+        return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+    s, e, w, up = np.array(sh), np.array(el), np.array(wr), np.array([0.0, 0.0, 1.0])
+    want = (angle(e - s, w - e), angle(e - s, -up), angle(w - e, -up))
+    # arccos is steep at +-1: compare the cosines' angles loosely there.
+    np.testing.assert_allclose(elbow_angles(s, e, w, up), want, atol=1e-5)

@@ -12,6 +12,7 @@ cloud's geodesic extremities.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import msgspec
@@ -280,12 +281,17 @@ for _i, (_j, _) in enumerate(_GIRDLE):
     GIRDLE_BELOW[_i, : len(_below(_j))] = _below(_j)
 
 
+@functools.lru_cache(maxsize=8)
 def girdle_directions(s: BodySettings) -> Array:
     """The template's girdle bones (shoulders from ``spine_shoulder``, hips from
-    ``spine_base``) as unit vectors in the torso frame (forward, left, up), (4, 3)."""
+    ``spine_base``) as unit vectors in the torso frame (forward, left, up), (4, 3).
+
+    Cached per settings, read-only: every fit needs them, and building the template
+    each time was 0.1 ms of a 1 ms fit."""
     x = template_pose(1.0, np.zeros(2), np.array([1.0, 0.0]), s)
     d = np.array([x[j] - x[p] for j, p in _GIRDLE])
     out: Array = d / np.linalg.norm(d, axis=1, keepdims=True)
+    out.flags.writeable = False
     return out
 
 
@@ -384,7 +390,9 @@ def torso_frame(x: Array) -> tuple[Array, Array]:
     across = (x[_J["shoulder_left"]] - x[_J["shoulder_right"]]) + (
         x[_J["hip_left"]] - x[_J["hip_right"]]
     )
-    left = np.array([across[0], across[1], 0.0])
-    left /= np.linalg.norm(left) + 1e-12
-    up = np.array([0.0, 0.0, 1.0])
-    return x[0].copy(), np.stack([np.cross(left, up), left, up], axis=1)
+    n = math.hypot(float(across[0]), float(across[1])) + 1e-12
+    lx, ly = float(across[0]) / n, float(across[1]) / n
+    # Columns forward (= left x up), left, up; written out, as np.cross on 3-vectors
+    # costs more than the rest of the function.
+    rot = np.array([[ly, lx, 0.0], [-lx, ly, 0.0], [0.0, 0.0, 1.0]])
+    return x[0].copy(), rot

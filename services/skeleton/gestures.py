@@ -21,6 +21,7 @@ between frames longer than ``max_gap_s`` starts afresh.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import msgspec
@@ -79,9 +80,14 @@ class GestureEventData:
     elbow_angle_deg: float
 
 
-def _angle(a: Array, b: Array) -> float:
-    c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-12))
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+def _angle(a: list[float], b: list[float]) -> float:
+    # Plain floats: numpy's per-call cost on 3-vectors was most of a gesture step.
+    dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    c = dot / (
+        math.sqrt(a[0] ** 2 + a[1] ** 2 + a[2] ** 2) * math.sqrt(b[0] ** 2 + b[1] ** 2 + b[2] ** 2)
+        + 1e-12
+    )
+    return math.degrees(math.acos(min(max(c, -1.0), 1.0)))
 
 
 def elbow_angles(
@@ -89,8 +95,11 @@ def elbow_angles(
 ) -> tuple[float, float, float]:
     """(elbow bend, upper-arm elevation, forearm elevation) in degrees; elevation is the
     angle from hanging straight down."""
-    upper, fore = elbow - shoulder, wrist - elbow
-    return _angle(upper, fore), _angle(upper, -up), _angle(fore, -up)
+    sh, el, wr, u = (np.asarray(v, dtype=float).tolist() for v in (shoulder, elbow, wrist, up))
+    upper = [el[i] - sh[i] for i in range(3)]
+    fore = [wr[i] - el[i] for i in range(3)]
+    down = [-u[i] for i in range(3)]
+    return _angle(upper, fore), _angle(upper, down), _angle(fore, down)
 
 
 @dataclass

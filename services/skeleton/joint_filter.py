@@ -65,6 +65,8 @@ class JointFilter:
         self.n = n
         self.last_measured_ns = np.full(n, -(10**18), dtype=np.int64)
         self.support = np.zeros(n)
+        self._base_T_cam: Array | None = None
+        self._cam_T_base: Array = np.eye(4)
 
     def update(
         self,
@@ -75,7 +77,11 @@ class JointFilter:
         k: Intrinsics,
     ) -> None:
         """Fuse fitted joints ``z_m`` (n, 3, base frame) with their support (n,)."""
-        cam_T_base = np.linalg.inv(base_T_cam)
+        if self._base_T_cam is None or not np.array_equal(self._base_T_cam, base_T_cam):
+            # The camera rarely moves: invert its pose once, not per frame.
+            self._base_T_cam = np.array(base_T_cam, dtype=float)
+            self._cam_T_base = np.asarray(np.linalg.inv(self._base_T_cam), dtype=float)
+        cam_T_base = self._cam_T_base
         pc = z_m @ cam_T_base[:3, :3].T + cam_T_base[:3, 3]
         zc = np.maximum(pc[:, 2], 0.3)
         u = k.fx * pc[:, 0] / zc + k.cx
