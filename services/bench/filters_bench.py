@@ -4,6 +4,7 @@ for 3, 100 and 10,000 points, plus the whole arm-tracker step."""
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -15,7 +16,9 @@ __all__ = ["run"]
 DT = 1 / 30
 
 
-def _filterpy_us_per_point(n: int, steps: int, z: np.ndarray, r: np.ndarray) -> float:
+def _filterpy_bank(n: int, z: np.ndarray, r: np.ndarray) -> tuple[list[Any], KalmanBank]:
+    """``n`` filterpy filters and a bank of ``n`` points, the same model, both started
+    on ``z[0]`` (the bank compiled)."""
     from filterpy.kalman import KalmanFilter
 
     f = np.eye(6)
@@ -32,23 +35,45 @@ def _filterpy_us_per_point(n: int, steps: int, z: np.ndarray, r: np.ndarray) -> 
         kf.F, kf.Q, kf.R = f, q, r[i]
         kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
         kfs.append(kf)
-    t0 = time.perf_counter()
-    for s in range(steps):
-        for i, kf in enumerate(kfs):
-            kf.predict()
-            kf.update(z[s, i])
-    return (time.perf_counter() - t0) / (steps * n) * 1e6
-
-
-def _bank_us_per_point(n: int, steps: int, z: np.ndarray, r: np.ndarray) -> float:
     bank = KalmanBank(n, 3, sigma_accel=2.0, gate=1e12)
     valid = np.ones(n, dtype=bool)
     bank.update(z[0], r, valid, 0)  # initialise
     bank.update(z[1], r, valid, int(DT * 1e9))  # compile predict and update before timing
-    t0 = time.perf_counter()
-    for s in range(steps):
-        bank.update(z[s], r, valid, int((s + 2) * DT * 1e9))
-    return (time.perf_counter() - t0) / (steps * n) * 1e6
+    return kfs, bank
+
+
+def _us_per_point(
+    n: int, steps: int, fp_steps: int, z: np.ndarray, r: np.ndarray, rounds: int
+) -> tuple[float, float]:
+    """(filterpy, bank) µs per point update, the median block of each: ``rounds``
+    rounds of a block of filterpy steps then a block of bank steps (``fp_steps`` and
+    ``steps`` in all), so both see the machine in the same state."""
+    kfs, bank = _filterpy_bank(n, z, r)
+    valid = np.ones(n, dtype=bool)
+    fp_times: list[float] = []
+    bank_times: list[float] = []
+    fp_block, bank_block = max(1, fp_steps // rounds), max(1, steps // rounds)
+    s_fp = s_bank = 0
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for s in range(s_fp, s_fp + fp_block):
+            for i, kf in enumerate(kfs):
+                kf.predict()
+                kf.update(z[s, i])
+        fp_times.append((time.perf_counter() - t0) / fp_block)
+        s_fp += fp_block
+        t0 = time.perf_counter()
+        for s in range(s_bank, s_bank + bank_block):
+            bank.update(z[s], r, valid, int((s + 2) * DT * 1e9))
+        bank_times.append((time.perf_counter() - t0) / bank_block)
+        s_bank += bank_block
+    return _median_per_point_us(fp_times, n), _median_per_point_us(bank_times, n)
+
+
+def _median_per_point_us(step_times_s: list[float], n: int) -> float:
+    """The median block's time per step and point, µs: a block the machine's other
+    work interrupted counts once, not by its length (one sum over all steps did)."""
+    return float(np.median(step_times_s)) / n * 1e6
 
 
 def run(report: BenchReport, opts: BenchOptions) -> None:
@@ -61,11 +86,16 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
             if n > 3
             else (300 if quick else 3000)
         )
-        fp_steps = max(2, steps // 10) if n == 10_000 else steps
+        # At 10,000 points a bank step is ~4 ms and a filterpy step ~0.25 s: enough of
+        # each for a median of five blocks (three when quick).
+        rounds = 3 if quick else 5
+        if n == 10_000:
+            steps, fp_steps = (9, 3) if quick else (30, 5)
+        else:
+            fp_steps = steps
         z = rng.normal(size=(max(steps, fp_steps) + 1, n, 3))
         r = np.array([np.diag(rng.uniform(1e-6, 1e-4, 3)) for _ in range(n)])
-        fp = _filterpy_us_per_point(n, fp_steps, z, r)
-        bank = _bank_us_per_point(n, steps, z, r)
+        fp, bank = _us_per_point(n, steps, fp_steps, z, r, rounds)
         goal = Goal(50.0, higher_is_better=True) if n == 10_000 else None
         report.add(Metric(f"filters.filterpy_us_per_point_{n}", fp, "us"))
         report.add(
