@@ -233,3 +233,27 @@ def test_recordings_keep_protobuf_frames_readable_by_foxglove_and_by_replay(
     for k in (key, key + "2"):
         assert codec.decode(back[k].data, RawImage, back[k].encoding) == msg
     assert back[key].encoding == "application/protobuf;foxglove.RawImage"
+
+
+def test_protobuf_and_json_images_cross_real_zenoh_sessions(port: int) -> None:
+    from bus import BusConfig, ZenohBus
+
+    from .conftest import wait_until
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    listener = ZenohBus(BusConfig(mode="peer", connect=(), listen=(endpoint,)), "zi")
+    sender = ZenohBus(BusConfig(mode="peer", connect=(endpoint,), listen=()), "zi")
+    try:
+        got: list[RawImage] = []
+        key = listener.key("camera/a/depth")
+        listener.subscribe(key, RawImage, lambda _k, m: got.append(m))
+        assert sender.wait_connected(10.0)
+        msg = image(width=64, height=48)
+        sender.publish(key, msg)  # protobuf, the subscription's own encoding
+        sender.publish_raw(key, codec.encode_json(msg), json_encoding_for(RawImage))
+        sender.publish_raw(key, codec.encode_json(msg), encoding_for(RawImage))  # mislabelled
+        wait_until(lambda: len(got) == 2 and listener.rejects.total() == 1, 10.0, "2 + 1 reject")
+        assert got == [msg, msg]
+    finally:
+        sender.close()
+        listener.close()
