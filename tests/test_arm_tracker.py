@@ -149,3 +149,36 @@ def test_the_aruco_plate_is_tracked_like_the_markers() -> None:
     assert len(result.raw) > 0.5 * result.frames  # the plate is seen in most frame times
     assert result.rms("raw") < 0.015
     assert result.rms("fused") <= 0.5 * result.rms("raw")
+
+
+def _centre_with_numpy(points: np.ndarray, c: float) -> tuple[np.ndarray | None, int]:
+    """What ``measure_markers`` computed before the compiled kernel (the reference)."""
+    z = points[:, 2]
+    zm = float(np.median(z))
+    near = np.abs(z - zm) < max(0.03, 4 * c * zm * zm)
+    if near.sum() < 3:
+        return None, int(near.sum())
+    return np.median(points[near], axis=0), int(near.sum())
+
+
+def test_marker_centre_is_numpys_median_of_the_points_near_the_median_depth() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from services.arm_tracker.marker_kernels import marker_centre
+
+    @settings(max_examples=200, deadline=None)
+    @given(st.integers(1, 80), st.integers(0, 2**32 - 1), st.integers(0, 10))
+    def check(n: int, seed: int, flying: int) -> None:
+        rng = np.random.default_rng(seed)
+        pts = rng.normal([0.1, -0.2, 1.5], [0.02, 0.02, 0.004], (n, 3))
+        pts[: min(flying, n), 2] += rng.uniform(-1.0, 1.0, min(flying, n))  # flying pixels
+        want, n_want = _centre_with_numpy(pts, 1.425e-3)
+        got, n_got = marker_centre(pts, 1.425e-3)
+        assert n_got == n_want
+        if want is None:
+            assert np.isnan(got).all()
+        else:
+            np.testing.assert_array_equal(got, want)  # the same selection: bit for bit
+
+    check()

@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["blob_depth_points", "colour_mask"]
+__all__ = ["blob_depth_points", "colour_mask", "marker_centre"]
 
 Array = NDArray[np.float64]
 
@@ -91,3 +91,23 @@ def blob_depth_points(
                 out[n, 0], out[n, 1], out[n, 2] = x, y, z
                 n += 1
     return out[:n]
+
+
+@njit(cache=True)
+def marker_centre(
+    points_m: Array, noise_coeff_per_m: float
+) -> tuple[Array, int]:  # pragma: no cover - compiled
+    """The per-axis median of a blob's depth points (N, 3) within the depth noise of their
+    median depth (flying pixels at the blob's edge dropped), and how many those are;
+    NaN if fewer than 3. Compiled: numpy's median costs ~20 µs a call on a few points."""
+    out = np.full(3, np.nan)
+    zm = np.median(points_m[:, 2])
+    tol = max(0.03, 4.0 * noise_coeff_per_m * zm * zm)
+    keep = np.abs(points_m[:, 2] - zm) < tol
+    n = int(keep.sum())
+    if n < 3:
+        return out, n
+    picked = points_m[keep]
+    for a in range(3):
+        out[a] = np.median(picked[:, a])
+    return out, n

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.transforms import apply_transform, invert_transform
-from services.arm_tracker.marker_kernels import blob_depth_points, colour_mask
+from services.arm_tracker.marker_kernels import blob_depth_points, colour_mask, marker_centre
 from sim.depth_error import point_covariance
 from sim.pinhole import Intrinsics
 
@@ -84,8 +84,9 @@ def _window(
 ) -> tuple[NDArray[np.uint8], int, int] | None:
     """The crop of ``rgb`` within +-``half_px`` of (u, v), and its corner; None if outside."""
     h, w = rgb.shape[:2]
-    x0, y0 = int(np.clip(u - half_px, 0, w - 1)), int(np.clip(v - half_px, 0, h - 1))
-    x1, y1 = int(np.clip(u + half_px, 1, w)), int(np.clip(v + half_px, 1, h))
+    # Builtin min / max: np.clip on scalars costs more than the crop.
+    x0, y0 = int(min(max(u - half_px, 0), w - 1)), int(min(max(v - half_px, 0), h - 1))
+    x1, y1 = int(min(max(u + half_px, 1), w)), int(min(max(v + half_px, 1), h))
     if x1 <= x0 or y1 <= y0:
         return None
     return rgb[y0:y1, x0:x1], x0, y0
@@ -209,12 +210,9 @@ def measure_markers(
         )
         if len(sel) < 3:
             continue
-        zsel = sel[:, 2]
-        zm = float(np.median(zsel))
-        near = np.abs(zsel - zm) < max(0.03, 4 * noise_coeff_per_m * zm * zm)  # drop flying pixels
-        if near.sum() < 3:
+        centre, n_near = marker_centre(sel, noise_coeff_per_m)  # flying pixels dropped
+        if n_near < 3:
             continue
-        centre = np.median(sel[near], axis=0)
         # The median visible point of a sphere lies r / sqrt(2) in front of its centre.
         centre += centre / np.linalg.norm(centre) * marker_radius_m / np.sqrt(2)
         cov = point_covariance(
@@ -228,7 +226,7 @@ def measure_markers(
         # because real depth noise is correlated between neighbours; plus what averaging
         # cannot remove: the disparity quantisation (step z^2 |c1|, uniform) and the spread
         # of the surface-to-centre offset of a partly seen sphere.
-        cov *= (np.pi / 2) / min(int(near.sum()), 9)
+        cov *= (np.pi / 2) / min(n_near, 9)
         step = centre[2] ** 2 * 0.0030711016
         cov += np.eye(3) * (step**2 / 12 + (marker_radius_m / 4) ** 2)
         pts[i] = rot @ centre + base_T_depth[:3, 3]
