@@ -40,7 +40,9 @@ JSON_ENCODING = "application/json"
 PROTOBUF_ENCODING = "application/protobuf"
 
 #: Schemas that travel as protobuf: (encoder, decoder, binary FileDescriptorSet).
-_PROTOBUF: dict[str, tuple[Callable[[Any], bytes], Callable[[bytes], Any], Callable[[], bytes]]]
+_PROTOBUF: dict[
+    str, tuple[Callable[[Any], bytes], Callable[[bytes | memoryview], Any], Callable[[], bytes]]
+]
 _PROTOBUF = {"foxglove.RawImage": (encode_raw_image, decode_raw_image, file_descriptor_set)}
 
 M = TypeVar("M", bound=Message)
@@ -123,7 +125,7 @@ class Codec:
                     f"{msg_type.SCHEMA} has no protobuf form (got {encoding!r}); "
                     f"it travels as {JSON_ENCODING}"
                 )
-            result_pb: M = entry[1](bytes(payload))
+            result_pb: M = entry[1](payload)
             return result_pb
         dec = self._decoders.get(msg_type)
         if dec is None:

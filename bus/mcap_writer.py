@@ -78,7 +78,7 @@ class McapRecorder:
         sid = self._schema_ids.get((schema, message_encoding))
         if sid is None:
             if message_encoding == "protobuf":
-                # A protobuf channel needs its schema; a name without one stays JSON.
+                # _channel_id makes a channel protobuf only when its schema has one.
                 data, kind = protobuf_schema(schema) or b"", "protobuf"
             else:
                 data, kind = self._known_schemas.get(schema, b""), "jsonschema"

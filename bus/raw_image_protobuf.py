@@ -208,12 +208,9 @@ def decode_raw_image(payload: bytes | memoryview) -> RawImage:
             values[name] = value
     values["timestamp"] = {"sec": sec, "nsec": nsec}
     values["data"] = buf[data[0] : data[1]]
-    try:
-        return msgspec.convert(values, RawImage)
-    except msgspec.ValidationError:
-        raise
-    except ValueError as exc:  # raised by __post_init__ (sizes, stamps)
-        raise msgspec.ValidationError(str(exc)) from None
+    # convert checks types and ranges and runs __post_init__ (sizes, stamps), whose
+    # ValueErrors it raises as ValidationError, as the JSON decoder does.
+    return msgspec.convert(values, RawImage)
 
 
 # --- the schema, as a binary FileDescriptorSet (what MCAP's protobuf channels carry) ---
