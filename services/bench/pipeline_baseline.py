@@ -46,8 +46,9 @@ class InProcess:
             other, and the supervisor cycle on each skeleton message, ms.
         tracker_ms: Per camera, per frame: decode + tracker step + skeleton message, ms.
         supervisor_ms: Per camera, per frame: the supervisor cycle on its message, ms.
-        refine_ms: Per camera, per frame: the tracker's hypotheses for its next frame,
-            tried after the message is out (as the node does), ms.
+        after_ms: Per camera, per frame: what the tracker does after the message is
+            out (as the node does): the frame's gestures and background update, and
+            its hypotheses for the next frame, ms.
         stages_ms: Median per tracker stage (decode, background, ..., gestures), ms.
         people_seen: Mean people tracked per frame.
     """
@@ -55,7 +56,7 @@ class InProcess:
     frame_ms: list[float] = field(default_factory=list)
     tracker_ms: dict[str, list[float]] = field(default_factory=dict)
     supervisor_ms: dict[str, list[float]] = field(default_factory=dict)
-    refine_ms: dict[str, list[float]] = field(default_factory=dict)
+    after_ms: dict[str, list[float]] = field(default_factory=dict)
     stages_ms: dict[str, float] = field(default_factory=dict)
     people_seen: float = 0.0
 
@@ -77,7 +78,7 @@ def in_process(frames: FrameSet, cameras: tuple[str, ...], configs: Path, warm: 
     out = InProcess(
         tracker_ms={c: [] for c in cameras},
         supervisor_ms={c: [] for c in cameras},
-        refine_ms={c: [] for c in cameras},
+        after_ms={c: [] for c in cameras},
     )
     stages: dict[str, list[float]] = {s: [] for s in ("decode", *STAGES)}
     seen: list[int] = []
@@ -102,23 +103,27 @@ def in_process(frames: FrameSet, cameras: tuple[str, ...], configs: Path, warm: 
             a = time.perf_counter()
             depth = depth_mm(frames.image(cam, k, stamp, codec))
             b = time.perf_counter()
-            result = tracker.step(stamp, depth, MM)  # as the node does
+            result = tracker.step(stamp, depth, MM, defer_finish=True)  # as the node does
             msg = skeletons_message(result, tracker_name(cam))
             c = time.perf_counter()
             supervisor.on_skeletons(msg, stamp + 1)
             d = time.perf_counter()
-            refine_s = tracker.refine()  # after the message, as the node does
+            # After the message, as the node does (the stages get the finish's times).
+            after_s = time.perf_counter()
+            tracker.finish(result.stage_s)
+            tracker.refine()
+            after_s = time.perf_counter() - after_s
             if timed:
                 out.tracker_ms[cam].append((c - a) * 1e3)
                 out.supervisor_ms[cam].append((d - c) * 1e3)
-                out.refine_ms[cam].append(refine_s * 1e3)
+                out.after_ms[cam].append(after_s * 1e3)
                 stages["decode"].append((b - a) * 1e3)
                 for s in STAGES:
                     stages[s].append(result.stage_s[s] * 1e3)
                 seen.append(len(result.people))
         if timed:
-            refined = sum(out.refine_ms[c][-1] for c in trackers)
-            out.frame_ms.append((time.perf_counter() - t_frame) * 1e3 - refined)
+            after = sum(out.after_ms[c][-1] for c in trackers)
+            out.frame_ms.append((time.perf_counter() - t_frame) * 1e3 - after)
     out.stages_ms = {s: float(np.median(v)) for s, v in stages.items()}
     out.people_seen = float(np.mean(seen)) if seen else 0.0
     return out

@@ -128,7 +128,9 @@ def _stages(
     """Where the time goes: tracker stage, supervisor stage, transit."""
     cams = main.cameras
     tracked = [x for c in cams for x in base.tracker_ms[c]]
-    stages = ", ".join(f"{k} {v:.2f}" for k, v in base.stages_ms.items() if k != "refine")
+    stages = ", ".join(
+        f"{k} {v:.2f}" for k, v in base.stages_ms.items() if k not in ("refine", "finish")
+    )
     report.add(
         Metric(
             "pipeline.skeleton_latency_p50_ms",
@@ -190,8 +192,12 @@ def _people_cost(report: BenchReport, base: dict[int, InProcess]) -> None:
     for people in sorted(base):
         t = [x for c in cams for x in base[people].tracker_ms[c]]
         steps[people] = _p(t, 0.5)
-        st = ", ".join(f"{k} {v:.2f}" for k, v in base[people].stages_ms.items() if k != "refine")
-        r = [x for c in cams for x in base[people].refine_ms[c]]
+        st = ", ".join(
+            f"{k} {v:.2f}"
+            for k, v in base[people].stages_ms.items()
+            if k not in ("refine", "finish")
+        )
+        r = [x for c in cams for x in base[people].after_ms[c]]
         report.add(
             Metric(
                 f"pipeline.tracker_ms_{people}p",
@@ -199,8 +205,8 @@ def _people_cost(report: BenchReport, base: dict[int, InProcess]) -> None:
                 "ms",
                 note=f"decode + track per camera frame in one process, median (p99 "
                 f"{_p(t, 0.99):.1f}); {base[people].people_seen:.1f} people tracked; ms: {st}; "
-                f"after the message, the next frame's hypotheses: mean {_mean(r):.2f}, "
-                f"p99 {_p(r, 0.99):.1f}",
+                f"after the message (gestures, background update, the next frame's "
+                f"hypotheses): mean {_mean(r):.2f}, p99 {_p(r, 0.99):.1f}",
             )
         )
     if 1 in steps and 4 in steps:

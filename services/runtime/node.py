@@ -148,10 +148,12 @@ class Node:
         """``(status, detail)`` for the heartbeat: ``ok`` or ``degraded``."""
         return "ok", ""
 
-    def after_outputs(self) -> None:
+    def after_outputs(self) -> Outputs:
         """Work that can wait until an input's outputs are published (the skeleton
-        tracker's hypotheses for its next frame): called after each input's outputs
-        have gone out. It delays the next input, not this one's outputs."""
+        tracker's gestures, background update and hypotheses for its next frame):
+        called after each input's outputs have gone out. It delays the next input, not
+        this one's outputs; what it returns is published in turn."""
+        return ()
 
     def close(self) -> None:
         """Release resources (files, devices)."""
@@ -202,7 +204,7 @@ class Node:
                     self.publish_all(self.on_raw(payload))
                 else:
                     self.publish_all(self.on_message(key, payload))
-                self.after_outputs()
+                self.publish_all(self.after_outputs())
         finally:
             for sub in subs:
                 sub.close()

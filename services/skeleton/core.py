@@ -5,6 +5,12 @@ Stages per frame (timed in :attr:`SkeletonFrame.stage_s`): background change
 detection, foreground cloud without the robot, voxel + DBSCAN blobs and tracks,
 the body fit per person, per-joint filters, gestures.
 
+Gestures and the background's update need nothing the frame's skeletons need, so a
+caller that publishes the skeletons first can leave them for after:
+``step(..., defer_finish=True)`` returns the frame without its gesture events, and
+:meth:`SkeletonCore.finish` then runs the two and returns them (``step`` runs an
+unfinished frame's first, so nothing is lost if ``finish`` is never called).
+
 The fit tracks each body from its last pose. Now and then other hypotheses are
 tried on the same points (arms re-seeded on the cloud's extremities, the body
 fitted afresh from the template) and kept if they explain the points better. They
@@ -63,8 +69,19 @@ Array = NDArray[np.float64]
 
 _J = {n: i for i, n in enumerate(MODEL_JOINTS)}
 #: Timed stages of a frame; ``refine`` is the hypotheses of the frame before when
-#: ``step`` had to run them (the caller had not called :meth:`SkeletonCore.refine`).
-STAGES = ("refine", "background", "foreground", "people", "body", "filter", "gestures")
+#: ``step`` had to run them (the caller had not called :meth:`SkeletonCore.refine`);
+#: ``finish`` the gestures and background update of the frame before, likewise.
+#: ``background`` is the change detection, plus the update when not deferred.
+STAGES = (
+    "refine",
+    "finish",
+    "background",
+    "foreground",
+    "people",
+    "body",
+    "filter",
+    "gestures",
+)
 
 
 class TrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -110,6 +127,19 @@ class _Hypotheses:
     reinit: bool
 
 
+@dataclass(frozen=True)
+class _Unfinished:
+    """What :meth:`SkeletonCore.finish` is to do for a frame: its gestures and the
+    background's update."""
+
+    stamp_ns: int
+    #: The depth on the stride grid, metres, and where it was foreground.
+    grid_m: Array
+    foreground: NDArray[np.bool_]
+    #: Each person's filtered estimate with its state (whose gesture detector runs).
+    people: tuple[tuple[PersonEstimate, PersonState], ...]
+
+
 @dataclass
 class SkeletonFrame:
     """The result of one depth frame (``foreground_px``, ``robot_px``: pixels of the
@@ -152,6 +182,7 @@ class SkeletonCore:
         self.tracker = BlobTracker(self.s.people)
         self.frames = 0
         self._pending: list[_Hypotheses] = []
+        self._unfinished: _Unfinished | None = None
         #: Hypotheses tried and kept, over the run.
         self.hypotheses_tried = 0
         self.hypotheses_kept = 0
@@ -168,15 +199,30 @@ class SkeletonCore:
         placed = self.arm.place(self.q)
         return placed.p0, placed.p1, placed.radius
 
-    def step(self, stamp_ns: int, depth_m: NDArray[Any], scale_m: float = 1.0) -> SkeletonFrame:
+    def step(
+        self,
+        stamp_ns: int,
+        depth_m: NDArray[Any],
+        scale_m: float = 1.0,
+        *,
+        defer_finish: bool = False,
+    ) -> SkeletonFrame:
         """Track the people in one depth frame (0 or NaN = no data).
 
         Args:
             stamp_ns: The frame's stamp.
             depth_m: The depth image (H, W), metres times ``1 / scale_m``.
             scale_m: Metres per unit of ``depth_m`` (0.001 for a 16UC1 image in mm).
+            defer_finish: Leave the frame's gestures and background update to
+                :meth:`finish` (the frame's ``events`` are then those of an earlier
+                frame left unfinished, if any).
         """
         times: dict[str, float] = dict.fromkeys(STAGES, 0.0)
+        carried: list[GestureEventData] = []
+        if self._unfinished is not None:
+            t_finish = time.perf_counter()
+            carried = self.finish()
+            times["finish"] = time.perf_counter() - t_finish
         if self._pending:
             times["refine"] = self.refine()
         t = [time.perf_counter()]
@@ -187,7 +233,7 @@ class SkeletonCore:
         if not self.background.ready:
             self.background.learn(grid)
             times["background"] = time.perf_counter() - t[0]
-            return SkeletonFrame(stamp_ns, [], [], times)
+            return SkeletonFrame(stamp_ns, [], carried, times)
         fg = self.background.foreground(grid)
         t.append(time.perf_counter())
         p0, p1, rad = self._robot()
@@ -209,23 +255,45 @@ class SkeletonCore:
         t.append(time.perf_counter())
         fits = [(tr, self._fit(tr, stamp_ns)) for tr in tracks]
         t.append(time.perf_counter())
-        people, events = [], []
-        for tr, person in fits:
-            people.append(self._filter(tr.track_id, person, stamp_ns))
+        people = [self._filter(tr.track_id, person, stamp_ns) for tr, person in fits]
         t.append(time.perf_counter())
-        for est, (_, person) in zip(people, fits, strict=True):
-            joints = {n: est.positions_m[i] for i, n in enumerate(OUTPUT_JOINTS)}
-            conf = {n: float(est.confidence[i]) for i, n in enumerate(OUTPUT_JOINTS)}
-            events += person.gestures.step(stamp_ns, est.track_id, joints, conf)
-        t.append(time.perf_counter())
-        # The background learns only while nobody is tracked.
-        self.background.update(grid, self._protect(fg))
-        for i, name in enumerate(STAGES[1:]):
+        for i, name in enumerate(("background", "foreground", "people", "body", "filter")):
             times[name] = t[i + 1] - t[i]
-        times["background"] += time.perf_counter() - t[-1]
+        self._unfinished = _Unfinished(
+            stamp_ns, grid, fg, tuple(zip(people, (p for _, p in fits), strict=True))
+        )
+        events = carried
+        if not defer_finish:
+            events = carried + self.finish(times)
         return SkeletonFrame(
             stamp_ns, people, events, times, int(fg.sum()), cloud.robot_pixels, rejected
         )
+
+    @property
+    def unfinished(self) -> bool:
+        """Whether the last frame's gestures and background update are yet to run."""
+        return self._unfinished is not None
+
+    def finish(self, times: dict[str, float] | None = None) -> list[GestureEventData]:
+        """Run the last frame's gestures and background update (if ``step`` left them);
+        returns its gesture events. ``times`` (a frame's ``stage_s``) gets the seconds
+        of each added to its ``gestures`` and ``background``."""
+        u, self._unfinished = self._unfinished, None
+        if u is None:
+            return []
+        t0 = time.perf_counter()
+        events: list[GestureEventData] = []
+        for est, person in u.people:
+            joints = {n: est.positions_m[i] for i, n in enumerate(OUTPUT_JOINTS)}
+            conf = {n: float(est.confidence[i]) for i, n in enumerate(OUTPUT_JOINTS)}
+            events += person.gestures.step(u.stamp_ns, est.track_id, joints, conf)
+        t1 = time.perf_counter()
+        # The background learns only while nobody is tracked.
+        self.background.update(u.grid_m, self._protect(u.foreground))
+        if times is not None:
+            times["gestures"] += t1 - t0
+            times["background"] += time.perf_counter() - t1
+        return events
 
     def _protect(self, fg: NDArray[np.bool_]) -> NDArray[np.bool_]:
         # While anyone is tracked the nearer foreground is theirs: it never becomes

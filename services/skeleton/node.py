@@ -36,6 +36,7 @@ from services.runtime.frame_guard import FrameGuard, FrameGuardSettings
 from services.runtime.idle_worker import IdleWorker
 from services.runtime.node import Node, Outputs, ServiceContext
 from services.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
+from services.skeleton.gestures import GestureEventData
 from sim.camera_frames import depth_mm
 from sim.scene import CameraSpec
 
@@ -167,35 +168,42 @@ class SkeletonNode(Node):
             self._reject(key, f"frame stamped {msg.stamp_ns}: {verdict.problem}")
             return ()
         self.hypotheses.wait()  # the last frame's: they seed this one
-        frame = self.core.step(msg.stamp_ns, depth_mm(msg), MM)
+        # The gestures and the background update wait until the skeletons are out.
+        frame = self.core.step(msg.stamp_ns, depth_mm(msg), MM, defer_finish=True)
         out: list[tuple[str, Message]] = []
         if self.core.background.ready:
             out.append((self._skeletons, skeletons_message(frame, self.ctx.instance)))
             self.published += 1
-        for e in frame.events:
-            out.append(
-                (
-                    self._gestures,
-                    GestureEvent(
-                        stamp_ns=e.stamp_ns,
-                        frame_id="base",
-                        track_id=e.track_id,
-                        gesture=e.gesture,  # type: ignore[arg-type]
-                        hand=e.hand,  # type: ignore[arg-type]
-                        position_m=e.position_m,
-                        elbow_angle_deg=e.elbow_angle_deg,
-                    ),
-                )
-            )
-            self.events += 1
+        out += self._gesture_outputs(frame.events)  # an unfinished earlier frame's, if any
         return out
 
-    def after_outputs(self) -> None:
-        # The skeletons are out: now try the frame's other hypotheses (they seed the
-        # next frame), on the low-priority thread, so they add nothing to this
-        # frame's latency nor to the other services' on the same instant.
+    def _gesture_outputs(self, events: list[GestureEventData]) -> list[tuple[str, Message]]:
+        self.events += len(events)
+        return [
+            (
+                self._gestures,
+                GestureEvent(
+                    stamp_ns=e.stamp_ns,
+                    frame_id="base",
+                    track_id=e.track_id,
+                    gesture=e.gesture,  # type: ignore[arg-type]
+                    hand=e.hand,  # type: ignore[arg-type]
+                    position_m=e.position_m,
+                    elbow_angle_deg=e.elbow_angle_deg,
+                ),
+            )
+            for e in events
+        ]
+
+    def after_outputs(self) -> Outputs:
+        # The skeletons are out: the frame's gestures and background update, then its
+        # other hypotheses (they seed the next frame) on the low-priority thread, so
+        # they add nothing to this frame's latency nor to the other services' on the
+        # same instant. The hypotheses start after the rest: the two share the core.
+        out = self._gesture_outputs(self.core.finish()) if self.core.unfinished else []
         if self.core.pending_hypotheses:
             self.hypotheses.kick()
+        return out
 
     def close(self) -> None:
         self.hypotheses.close()

@@ -1,0 +1,126 @@
+"""A frame's gestures and background update can wait until its skeletons are out
+(``step(..., defer_finish=True)`` then ``finish()``, as the node does): the same
+skeletons, the same gesture events with their own stamps, the same background,
+whether they run inside ``step``, after it, or are left to the next ``step``."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bus import InMemoryBus
+from bus.messages import GestureEvent, RawImage, Skeletons
+from kinematics import load_robot_config
+from safety.arm_geometry import ArmGeometry
+from services.skeleton.core import SkeletonCore, SkeletonFrame
+from services.skeleton.evaluate import CAMERA, _settings, depth_of, sim_people
+from services.skeleton.gestures import GestureEventData
+from sim.engine import CellSim, run
+
+from .conftest import SHARED_DATA, wait_until
+from .skeleton_node import skeleton_node
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[RawImage]:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"real data folder {SHARED_DATA} is absent")
+    # Two recorded people; one places at about 4.9 s (seed 3).
+    sim = CellSim(_settings(sim_people(SHARED_DATA, 2), 3), CONFIGS)
+    return [
+        o.msg
+        for o in run(sim, 5.5) or []
+        if o.stream == "camera/cam0/depth" and isinstance(o.msg, RawImage)
+    ]
+
+
+def _core() -> SkeletonCore:
+    arm = ArmGeometry(load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"))
+    return SkeletonCore(CAMERA.depth, CAMERA.base_T_depth(), None, arm)
+
+
+def _key(e: GestureEventData) -> tuple[object, ...]:
+    return (e.stamp_ns, e.track_id, e.gesture, e.hand, e.position_m, e.elbow_angle_deg)
+
+
+def _same_people(a: SkeletonFrame, b: SkeletonFrame) -> None:
+    assert [p.track_id for p in a.people] == [p.track_id for p in b.people]
+    for p, q in zip(a.people, b.people, strict=True):
+        np.testing.assert_array_equal(p.positions_m, q.positions_m)
+        np.testing.assert_array_equal(p.covariances_m2, q.covariances_m2)
+        np.testing.assert_array_equal(p.confidence, q.confidence)
+
+
+def test_finishing_after_the_frame_or_at_the_next_changes_nothing(frames) -> None:  # type: ignore[no-untyped-def]
+    inside, after, next_step = _core(), _core(), _core()
+    events: dict[str, list[tuple[object, ...]]] = {"inside": [], "after": [], "next": []}
+    learned: np.ndarray | None = None
+    for msg in frames:
+        tracking = after.background.ready  # else the frame is one of those it learns on
+        if tracking and learned is None:
+            assert inside.background.depth_m is not None
+            learned = inside.background.depth_m.copy()
+        a = inside.step(msg.stamp_ns, depth_of(msg))
+        b = after.step(msg.stamp_ns, depth_of(msg), defer_finish=True)
+        c = next_step.step(msg.stamp_ns, depth_of(msg), defer_finish=True)
+        assert not inside.unfinished
+        assert b.events == [] and b.stage_s["gestures"] == 0.0
+        assert after.unfinished == tracking
+        events["inside"] += [_key(e) for e in a.events]
+        events["after"] += [_key(e) for e in after.finish()]
+        assert not after.unfinished and after.finish() == []  # once only
+        events["next"] += [_key(e) for e in c.events]  # the frame before's, carried
+        _same_people(a, b)
+        _same_people(a, c)
+        # The background moved the same way (c's by its next step: compared after it).
+        np.testing.assert_array_equal(inside.background.depth_m, after.background.depth_m)
+        after.refine(), inside.refine(), next_step.refine()
+    events["next"] += [_key(e) for e in next_step.finish()]
+    np.testing.assert_array_equal(inside.background.depth_m, next_step.background.depth_m)
+    # The run must hold gestures and background updates, or this compares nothing.
+    assert len(events["inside"]) >= 1
+    assert learned is not None and np.sum(inside.background.depth_m != learned) > 100
+    assert events["after"] == events["inside"] == events["next"]
+
+
+def test_the_node_publishes_a_frames_gestures_after_its_skeletons(frames) -> None:  # type: ignore[no-untyped-def]
+    bus = InMemoryBus("t")
+    node = skeleton_node(bus, heartbeat_period_s=0.05)
+    order: list[tuple[str, int]] = []  # (what, stamp) in publication order
+    lock = threading.Lock()
+
+    def record(what: str, stamp_ns: int) -> None:
+        with lock:
+            order.append((what, stamp_ns))
+
+    bus.subscribe(bus.key("human/skeletons"), Skeletons, lambda _k, m: record("sk", m.stamp_ns))
+    bus.subscribe(
+        bus.key("human/gestures"), GestureEvent, lambda _k, m: record("gesture", m.stamp_ns)
+    )
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        for i, msg in enumerate(frames):
+            # One frame at a time: the inbox keeps only the newest few per key.
+            wait_until(lambda n=i: node.core.frames >= n, 10, f"frame {i}")
+            bus.publish(bus.key("camera/cam0/depth"), msg)
+        wait_until(lambda: node.core.frames >= len(frames), 10, "the last frame")
+        wait_until(lambda: not node.core.unfinished, 10, "the last frame's gestures")
+    finally:
+        stop.set()
+        thread.join(5)
+    reference = _core()
+    expected = [e.stamp_ns for m in frames for e in reference.step(m.stamp_ns, depth_of(m)).events]
+    gestures = [(i, s) for i, (what, s) in enumerate(order) if what == "gesture"]
+    assert [s for _, s in gestures] == expected and expected
+    for i, stamp in gestures:
+        # Right after its own frame's skeletons, before the next frame's.
+        last_skeletons = max(j for j in range(i) if order[j][0] == "sk")
+        assert order[last_skeletons][1] == stamp
+    assert node.events == len(expected)
