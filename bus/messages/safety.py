@@ -75,8 +75,10 @@ class SpeedOverride(Message, frozen=True, kw_only=True):
         limiting_pair: The person, body capsule and robot link that limit ``scale``
             (``None`` with nobody in the cell or on a fault).
         terms: The S_p terms of the limiting pair at ``scale`` (``None`` as above).
-        skeletons_stamp_ns: Stamp of the newest skeleton message this decision used
-            (input age and end-to-end latency are measured from it).
+        skeletons_stamp_ns: Stamp of the skeletons this decision used: with several
+            sources (cameras), the oldest of each source's newest message, so a
+            decision reaches a frame instant only once every camera's skeletons of it
+            are in (input age and end-to-end latency are measured from it).
         joint_state_stamp_ns: Stamp of the newest joint state it used.
     """
 
