@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from services.bench import PARTS, BenchReport, Goal, Metric
 
 from .conftest import REPO_ROOT
@@ -95,3 +97,58 @@ def test_usage_errors_name_the_problem() -> None:
     assert r.returncode == 2 and "unknown part(s) nosuchpart" in r.stderr
     r = _run("bench", "bus", "--profile", "sim")
     assert r.returncode == 2 and "--profile PART runs PART alone" in r.stderr
+
+
+def test_metrics_cross_from_a_part_process_whole() -> None:
+    from services.bench.isolated import metrics_from_json, metrics_to_json
+
+    metrics = [
+        Metric("a.fast_us", 2.0, "us", Goal(5.0), "a note", 8.0),
+        Metric("a.rate", 61.5, "ratio", Goal(50.0, higher_is_better=True)),
+        Metric("a.never_ms", float("inf"), "ms", Goal(15.0), baseline=float("nan")),
+        Metric("a.plain", -0.25, "m"),
+    ]
+    back = metrics_from_json(metrics_to_json(metrics))
+    assert back[:2] + back[3:] == metrics[:2] + metrics[3:]
+    never = back[2]
+    assert never.value == float("inf") and never.baseline is not None
+    assert never.baseline != never.baseline  # NaN
+    assert never.goal == Goal(15.0) and never.status == "MISSED"
+
+
+def test_a_part_that_fails_in_its_process_is_reported_and_the_rest_still_run(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import argparse
+
+    from services.bench import command
+    from services.bench.isolated import BenchPartError, run_isolated
+
+    # The real child, asked for a part it does not know, exits with argparse's 2.
+    with pytest.raises(BenchPartError, match=r"bench part nosuch failed \(exit code 2\)") as e:
+        run_isolated("nosuch", BenchReport(), command.BenchOptions(quick=True))
+    assert e.value.part == "nosuch" and e.value.returncode == 2
+
+    ran: list[str] = []
+
+    def fake(part: str, report: BenchReport, opts: object) -> None:
+        ran.append(part)
+        if part == "sim":
+            raise BenchPartError(part, 1, "Traceback ... boom")
+        report.add(Metric(f"{part}.x", 1.0, "ms", Goal(2.0)))
+
+    monkeypatch.setattr(command, "run_isolated", fake)
+    args = argparse.Namespace(
+        parts=["bus", "sim", "kinematics"],
+        quick=True,
+        long=False,
+        json=None,
+        profile=None,
+        profile_dir=None,
+    )
+    assert command.run(args) == 1
+    out = capsys.readouterr()
+    assert ran == ["bus", "sim", "kinematics"]
+    assert "bench part sim failed (exit code 1): Traceback ... boom" in out.err
+    assert "part(s) failed: sim" in out.err
+    assert "goals: 2 met, 0 MISSED" in out.out

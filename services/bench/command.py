@@ -2,9 +2,12 @@
 
 Runs the parts named (default ``all``: every part in :data:`services.bench.PARTS`),
 prints one table (figure, baseline, ratio, goal, met/MISSED) and the goals, and
-writes the metrics as JSON. ``--profile PART`` runs that part under pyinstrument
-and writes ``<profile-dir>/profile-PART.html``; the pipeline part also records a
-py-spy flame graph of each service process it runs.
+writes the metrics as JSON. Each part runs in a fresh interpreter of its own
+(:mod:`services.bench.isolated`), so none measures in the state another left; a part
+that fails is reported and the others still run (exit code 1). ``--profile PART``
+runs that part in this process under pyinstrument and writes
+``<profile-dir>/profile-PART.html``; the pipeline part also records a py-spy flame
+graph of each service process it runs.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from services.bench import PARTS, BenchOptions, BenchReport, load_part
+from services.bench.isolated import BenchPartError, run_isolated
 
 __all__ = ["add_parser", "run"]
 
@@ -40,7 +44,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the benchmark parts ``args`` names; 0, or 2 on a usage error."""
+    """Run the benchmark parts ``args`` names; 0, 1 if a part failed, 2 on a usage error."""
     parts = list(PARTS) if args.parts == ["all"] else list(args.parts)
     if args.profile:
         if args.parts not in (["all"], [args.profile]):
@@ -63,14 +67,19 @@ def run(args: argparse.Namespace) -> int:
     )
     report = BenchReport()
     profiles: list[Path] = []
+    failed: list[str] = []
     for part in parts:
         print(f"running bench part {part} ...", file=sys.stderr, flush=True)
-        fn = load_part(part)
         t0 = time.monotonic()
         if args.profile:
-            profiles.append(_profiled(part, fn, report, opts, args.profile_dir))
+            profiles.append(_profiled(part, load_part(part), report, opts, args.profile_dir))
         else:
-            fn(report, opts)
+            try:
+                run_isolated(part, report, opts)
+            except BenchPartError as exc:
+                print(f"hricell bench: {exc}", file=sys.stderr, flush=True)
+                failed.append(part)
+                continue
         print(f"bench part {part}: {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
     print(report.table())
     print()
@@ -84,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
         for svg in sorted(args.profile_dir.glob(f"profile-{args.profile}-*.svg")):
             if svg.stat().st_mtime >= report.started:
                 print(f"wrote profile {svg}")
+    if failed:
+        print(f"hricell bench: part(s) failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
     return 0
 
 
