@@ -39,9 +39,16 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
 class _ZenohSubscription:
     def __init__(self, sub: Any) -> None:
         self._sub = sub
+        # A node's loop closes its subscriptions as it ends while the bus's own close()
+        # may be closing them too (a command that stops its node and closes the bus at
+        # once): zenoh's subscriber is borrowed while it undeclares, so a second
+        # undeclare at the same time raised "Already borrowed" and aborted the process.
+        self._lock = threading.Lock()
 
     def close(self) -> None:
-        if self._sub is not None:
+        with self._lock:
+            if self._sub is None:
+                return
             try:
                 self._sub.undeclare()
             except zenoh.ZError:
