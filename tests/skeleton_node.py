@@ -1,13 +1,23 @@
-"""A skeleton node of the evaluation camera on a bus, for the node tests."""
+"""A skeleton node of the evaluation camera on a bus, its core alone, and simulated
+depth frames for it, for the tracker's tests."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from bus import BaseBus
+from bus.messages import RawImage
+from kinematics import load_robot_config
+from safety.arm_geometry import ArmGeometry
 from services.runtime import ServiceContext
-from services.skeleton.evaluate import CAMERA
+from services.skeleton.core import SkeletonCore
+from services.skeleton.evaluate import CAMERA, _settings, sim_people
 from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
+from sim.engine import CellSim, run
+
+from .conftest import SHARED_DATA
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -24,3 +34,22 @@ def skeleton_node(bus: BaseBus, heartbeat_period_s: float = 0.5) -> SkeletonNode
         config_dir=CONFIGS,
     )
     return SkeletonNode(ctx, bus)
+
+
+def tracker_core() -> SkeletonCore:
+    """The tracker core of camera ``cam0``, with the demo robot's capsules."""
+    arm = ArmGeometry(load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"))
+    return SkeletonCore(CAMERA.depth, CAMERA.base_T_depth(), None, arm)
+
+
+def recorded_people_frames(seconds: float) -> list[RawImage]:
+    """``cam0``'s depth frames of two recorded people (seed 3) over ``seconds``; the test
+    is skipped when the real data folder is absent."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"real data folder {SHARED_DATA} is absent")
+    sim = CellSim(_settings(sim_people(SHARED_DATA, 2), 3), CONFIGS)
+    return [
+        o.msg
+        for o in run(sim, seconds) or []
+        if o.stream == "camera/cam0/depth" and isinstance(o.msg, RawImage)
+    ]

@@ -6,42 +6,24 @@ whether they run inside ``step``, after it, or are left to the next ``step``."""
 from __future__ import annotations
 
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bus import InMemoryBus
 from bus.messages import GestureEvent, RawImage, Skeletons
-from kinematics import load_robot_config
-from safety.arm_geometry import ArmGeometry
-from services.skeleton.core import SkeletonCore, SkeletonFrame
-from services.skeleton.evaluate import CAMERA, _settings, depth_of, sim_people
+from services.skeleton.core import SkeletonFrame
+from services.skeleton.evaluate import depth_of
 from services.skeleton.gestures import GestureEventData
-from sim.engine import CellSim, run
 
-from .conftest import SHARED_DATA, wait_until
-from .skeleton_node import skeleton_node
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+from .conftest import wait_until
+from .skeleton_node import recorded_people_frames, skeleton_node, tracker_core
 
 
 @pytest.fixture(scope="module")
 def frames() -> list[RawImage]:
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"real data folder {SHARED_DATA} is absent")
     # Two recorded people; one places at about 4.9 s (seed 3).
-    sim = CellSim(_settings(sim_people(SHARED_DATA, 2), 3), CONFIGS)
-    return [
-        o.msg
-        for o in run(sim, 5.5) or []
-        if o.stream == "camera/cam0/depth" and isinstance(o.msg, RawImage)
-    ]
-
-
-def _core() -> SkeletonCore:
-    arm = ArmGeometry(load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"))
-    return SkeletonCore(CAMERA.depth, CAMERA.base_T_depth(), None, arm)
+    return recorded_people_frames(5.5)
 
 
 def _key(e: GestureEventData) -> tuple[object, ...]:
@@ -57,7 +39,7 @@ def _same_people(a: SkeletonFrame, b: SkeletonFrame) -> None:
 
 
 def test_finishing_after_the_frame_or_at_the_next_changes_nothing(frames) -> None:  # type: ignore[no-untyped-def]
-    inside, after, next_step = _core(), _core(), _core()
+    inside, after, next_step = tracker_core(), tracker_core(), tracker_core()
     events: dict[str, list[tuple[object, ...]]] = {"inside": [], "after": [], "next": []}
     learned: np.ndarray | None = None
     for msg in frames:
@@ -115,7 +97,7 @@ def test_the_node_publishes_a_frames_gestures_after_its_skeletons(frames) -> Non
     finally:
         stop.set()
         thread.join(5)
-    reference = _core()
+    reference = tracker_core()
     expected = [e.stamp_ns for m in frames for e in reference.step(m.stamp_ns, depth_of(m)).events]
     gestures = [(i, s) for i, (what, s) in enumerate(order) if what == "gesture"]
     assert [s for _, s in gestures] == expected and expected

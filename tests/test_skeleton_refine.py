@@ -7,44 +7,25 @@ from __future__ import annotations
 import os
 import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bus import InMemoryBus
 from bus.messages import RawImage, Skeletons
-from kinematics import load_robot_config
-from safety.arm_geometry import ArmGeometry
-from services.skeleton.core import SkeletonCore
-from services.skeleton.evaluate import CAMERA, _settings, depth_of, sim_people
-from sim.engine import CellSim, run
+from services.skeleton.evaluate import depth_of
 
-from .conftest import SHARED_DATA, wait_until
-from .skeleton_node import skeleton_node
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+from .conftest import wait_until
+from .skeleton_node import recorded_people_frames, skeleton_node, tracker_core
 
 
 @pytest.fixture(scope="module")
 def frames() -> list[RawImage]:
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"real data folder {SHARED_DATA} is absent")
-    sim = CellSim(_settings(sim_people(SHARED_DATA, 2), 3), CONFIGS)
-    return [
-        o.msg
-        for o in run(sim, 2.5) or []
-        if o.stream == "camera/cam0/depth" and isinstance(o.msg, RawImage)
-    ]
-
-
-def _core() -> SkeletonCore:
-    arm = ArmGeometry(load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"))
-    return SkeletonCore(CAMERA.depth, CAMERA.base_T_depth(), None, arm)
+    return recorded_people_frames(2.5)
 
 
 def test_refining_after_the_frame_changes_no_skeleton(frames) -> None:  # type: ignore[no-untyped-def]
-    inside, after = _core(), _core()
+    inside, after = tracker_core(), tracker_core()
     moved_inside = 0
     for msg in frames:
         a = inside.step(msg.stamp_ns, depth_of(msg))
@@ -101,7 +82,7 @@ def test_millimetres_with_their_scale_track_as_metres_do(frames) -> None:  # typ
     # converted); evaluations hand over metres. The skeletons must not differ.
     from sim.camera_frames import depth_mm
 
-    metres, mm = _core(), _core()
+    metres, mm = tracker_core(), tracker_core()
     tracked = 0
     for msg in frames:
         a = metres.step(msg.stamp_ns, depth_of(msg))
