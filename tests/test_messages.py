@@ -330,7 +330,8 @@ def test_a_joint_names_the_field_that_is_not_finite(field: str) -> None:
         "covariance_m2": (0.01,) * 9,
     }
     SkeletonJoint(name="head", **ok)  # type: ignore[arg-type]
-    SkeletonJoint(name="head", position_m=(1e308, 1e308, 0.0))  # finite, the sum overflows
+    # Finite, and the sum overflows: not "not finite" (a position so far is refused below).
+    SkeletonJoint(name="head", position_m=(0.0, 0.0, 0.0), velocity_m_s=(1e308, 1e308, 0.0))
     bad = dict(ok)
     bad[field] = (float("nan"), *ok[field][1:])
     with pytest.raises(ValueError, match=rf"^head\.{field}\[0\] = nan is not finite$"):
@@ -338,3 +339,30 @@ def test_a_joint_names_the_field_that_is_not_finite(field: str) -> None:
     # A wrong-length covariance is that, even with a NaN in it (the order of the checks).
     with pytest.raises(ValueError, match=r"covariance_m2 has 4 entries"):
         SkeletonJoint(name="head", position_m=(0.0, 0.0, 0.0), covariance_m2=(float("nan"),) * 4)
+
+
+def test_a_joint_beyond_any_cell_is_refused_with_its_value_and_the_limit() -> None:
+    # 1e300 m is finite, but the AR overlay's hand pose overflowed on it (the fuzz test).
+    SkeletonJoint(name="hand_left", position_m=(1e4, -1e4, 0.0))  # at the limit: accepted
+    for bad in ((2e4, 0.0, 0.0), (0.0, -1e300, 0.0), (0.0, 0.0, 1.7976931348623157e308)):
+        axis = next(i for i, v in enumerate(bad) if v)
+        with pytest.raises(
+            ValueError,
+            match=rf"^hand_left\.position_m\[{axis}\] = .* is beyond 10000 m of the base$",
+        ):
+            SkeletonJoint(name="hand_left", position_m=bad)
+    # Through the decoder: a validation error, counted and logged by the bus.
+    import msgspec
+
+    from bus import Codec
+
+    msg = Skeletons(
+        stamp_ns=1,
+        frame_id="base",
+        people=(
+            Person(track_id=1, joints=(SkeletonJoint(name="head", position_m=(0.0, 0.0, 1.0)),)),
+        ),
+    )
+    raw = Codec().encode(msg).replace(b"[0.0,0.0,1.0]", b"[0.0,0.0,1e300]")
+    with pytest.raises(msgspec.ValidationError, match=r"head\.position_m\[2\] = 1e\+300 is beyond"):
+        Codec().decode(raw, Skeletons)

@@ -7,7 +7,15 @@ from typing import ClassVar, Literal, get_args
 
 import msgspec
 
-from bus.messages.base import Message, NonNegInt, Unit, Vec3, check_finite
+from bus.messages.base import (
+    MAX_CELL_COORD_M,
+    Message,
+    NonNegInt,
+    Unit,
+    Vec3,
+    check_finite,
+    check_within,
+)
 
 __all__ = ["JOINT_NAMES", "GestureEvent", "JointName", "Person", "SkeletonJoint", "Skeletons"]
 
@@ -72,6 +80,12 @@ class SkeletonJoint(msgspec.Struct, frozen=True, kw_only=True):
         if not finite:
             check_finite(f"{self.name}.position_m", self.position_m)
             check_finite(f"{self.name}.velocity_m_s", self.velocity_m_s)
+        # Finite but absurd (1e300) positions overflow the consumers' arithmetic (the AR
+        # overlay's hand pose did): no cell's joint is 10 km from the base.
+        x, y, z = self.position_m
+        lim = MAX_CELL_COORD_M
+        if not (-lim <= x <= lim and -lim <= y <= lim and -lim <= z <= lim):
+            check_within(f"{self.name}.position_m", self.position_m)
         if self.covariance_m2:
             if len(self.covariance_m2) != 9:
                 raise ValueError(
