@@ -593,8 +593,9 @@ def test_viewer_refuses_parts_whose_colour_meshcat_cannot_send() -> None:
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # meshcat's zmq import
 def test_viewer_refuses_people_and_parts_too_far_to_draw() -> None:
-    """A skeleton joint at 1e200 m (finite, so it decodes) overflowed the viewer's
-    drawing arithmetic on every frame after it: found by the fuzz on a fresh clone."""
+    """A skeleton joint at 1e200 m (finite) overflowed the viewer's drawing arithmetic
+    on every frame after it: found by the fuzz on a fresh clone. The decoder refuses
+    such a joint now; the viewer still refuses one that bypassed it."""
     from bus.messages.base import MAX_CELL_COORD_M
 
     bus = FuzzBus("fz")
@@ -602,7 +603,10 @@ def test_viewer_refuses_people_and_parts_too_far_to_draw() -> None:
     sk = person(T_TEMPLATE, 0.0)
     assert isinstance(sk, Skeletons)
     j = sk.people[0].joints[0]
-    far_joint = msgspec.structs.replace(j, position_m=(1e200, 0.0, 0.0))
+    with pytest.raises(ValueError, match=r"position_m\[0\] = 1e\+200 is beyond 10000 m"):
+        msgspec.structs.replace(j, position_m=(1e200, 0.0, 0.0))
+    far_joint = msgspec.structs.replace(j)
+    msgspec.structs.force_setattr(far_joint, "position_m", (1e200, 0.0, 0.0))
     far = msgspec.structs.replace(
         sk,
         people=(
