@@ -120,3 +120,90 @@ def test_covariance_stays_positive_semidefinite(zs: list[float], var: float) -> 
         p = bank.p[0]
         assert np.allclose(p, p.T, atol=1e-12)
         assert np.linalg.eigvalsh(p).min() >= -1e-12
+
+
+class _ReferenceBank:
+    """The bank's rules written plainly, one point at a time with numpy matrices: what
+    the compiled update (bookkeeping included) must agree with."""
+
+    def __init__(self, n: int, d: int, q_acc: float, gate: float, lost_ns: int, again: int):
+        self.d, self.q, self.gate, self.lost_ns, self.again = d, q_acc, gate, lost_ns, again
+        self.x = np.zeros((n, 2 * d))
+        self.p = np.zeros((n, 2 * d, 2 * d))
+        self.init = np.zeros(n, dtype=bool)
+        self.last = np.full(n, -1, dtype=np.int64)
+        self.rejected = np.zeros(n, dtype=np.int64)
+        self.in_row = np.zeros(n, dtype=np.int64)
+        self.reacquired = np.zeros(n, dtype=np.int64)
+        self.stamp: int | None = None
+
+    def update(self, z: np.ndarray, r: np.ndarray, valid: np.ndarray, stamp: int) -> np.ndarray:
+        d, eye = self.d, np.eye(self.d)
+        if self.stamp is not None and stamp > self.stamp:
+            dt = (stamp - self.stamp) / 1e9
+            f = np.block([[eye, dt * eye], [0 * eye, eye]])
+            q = self.q * np.block(
+                [[dt**4 / 4 * eye, dt**3 / 2 * eye], [dt**3 / 2 * eye, dt**2 * eye]]
+            )
+            self.x = self.x @ f.T
+            self.p = f @ self.p @ f.T + q
+        self.stamp = stamp
+        h = np.hstack([eye, 0 * eye])
+        accepted = np.zeros(len(z), dtype=bool)
+        for k in range(len(z)):
+            if not (valid[k] and np.isfinite(z[k]).all()):
+                continue
+            stuck = self.in_row[k] >= self.again
+            lost = not self.init[k] or stamp - self.last[k] > self.lost_ns
+            self.reacquired[k] += bool(self.init[k] and stuck)
+            if lost or stuck:
+                self.x[k] = np.r_[z[k], np.zeros(d)]
+                self.p[k] = np.block([[r[k], 0 * eye], [0 * eye, eye]])
+                self.init[k], accepted[k] = True, True
+            else:
+                y = z[k] - h @ self.x[k]
+                s = h @ self.p[k] @ h.T + r[k]
+                if y @ np.linalg.solve(s, y) <= self.gate:
+                    gain = self.p[k] @ h.T @ np.linalg.inv(s)
+                    self.x[k] = self.x[k] + gain @ y
+                    ikh = np.eye(2 * d) - gain @ h
+                    self.p[k] = ikh @ self.p[k] @ ikh.T + gain @ r[k] @ gain.T
+                    accepted[k] = True
+                else:
+                    self.rejected[k] += 1
+                    self.in_row[k] += 1
+            if accepted[k]:
+                self.in_row[k] = 0
+                self.last[k] = stamp
+        return accepted
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_update_follows_the_plain_rules_with_gaps_outliers_and_nans(dim: int) -> None:
+    """Invalid and non-finite measurements, outliers past the gate, points lost and
+    stuck filters restarting: the same accepted flags, counters and states as the rules
+    written out one point at a time."""
+    rng = np.random.default_rng(10 + dim)
+    n = 25
+    bank = KalmanBank(n, dim, sigma_accel=1.5, gate=9.0, lost_after_s=0.2, reacquire_after=3)
+    ref = _ReferenceBank(n, dim, 1.5**2, 9.0, bank.lost_after_ns, 3)
+    stamp, counts = 0, np.zeros(3, dtype=int)
+    for step in range(150):
+        stamp += int(rng.integers(0, 3)) * 31_250_000 + (125_000_000 if step % 40 == 39 else 0)
+        z = rng.normal(size=(n, dim)) * 0.02 + 0.01 * step
+        z[rng.random(n) < 0.08] += 3.0  # outliers
+        z[rng.random(n) < 0.03, 0] = np.nan
+        a = rng.normal(size=(n, dim, dim)) * 0.02
+        r = a @ np.transpose(a, (0, 2, 1)) + np.eye(dim) * 1e-4
+        valid = rng.random(n) > 0.15
+        got = bank.update(z, r, valid, stamp)
+        want = ref.update(z, r, valid, stamp)
+        assert got.tolist() == want.tolist(), f"step {step}"
+        counts += [int(want.sum()), int((~want & valid).sum()), int(ref.reacquired.sum())]
+    np.testing.assert_allclose(bank.x, ref.x, atol=1e-9)
+    np.testing.assert_allclose(bank.p, ref.p, atol=1e-9)
+    assert bank.rejected.tolist() == ref.rejected.tolist()
+    assert bank.rejected_in_row.tolist() == ref.in_row.tolist()
+    assert bank.reacquired.tolist() == ref.reacquired.tolist()
+    assert bank.last_update_ns.tolist() == ref.last.tolist()
+    assert counts.min() > 0  # every path was taken: accepted, refused, restarted
