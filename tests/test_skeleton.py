@@ -13,6 +13,7 @@ from services.skeleton.background import BackgroundModel, BackgroundSettings
 from services.skeleton.body_fit import fit_body
 from services.skeleton.body_model import (
     MODEL_JOINTS,
+    PARENT,
     BodySettings,
     girdle_directions,
     limit_girdle,
@@ -464,6 +465,48 @@ def test_the_normal_equations_skip_only_capsules_that_could_not_win(seed: int, p
         np.testing.assert_allclose(h, want[1], rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(g, want[2], rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(sup, want[3], rtol=1e-9, atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), prior=st.sampled_from([2.0, 1e-3]))
+def test_the_block_solver_gives_what_a_dense_solve_gives(seed: int, prior: float) -> None:
+    # The fit's system is nonzero only between joints that share a capsule or a bone;
+    # eliminating the joints leaves first must give numpy's dense solution.
+    from services.skeleton.body_fit import _CAP_A, _CAP_B, _NBR, _ORDER, _solve_blocks
+
+    rng = np.random.default_rng(seed)
+    nj = len(MODEL_JOINTS)
+    h = np.eye(3 * nj) * prior
+    pairs = [(j, int(PARENT[j])) for j in range(1, nj)]
+    pairs += list(zip(_CAP_A.tolist(), _CAP_B.tolist(), strict=True))
+    for a, b in pairs:  # each edge adds a positive semi-definite term, as a residual does
+        jac = np.zeros((3, 3 * nj))
+        jac[:, 3 * a : 3 * a + 3] = rng.normal(size=(3, 3))
+        jac[:, 3 * b : 3 * b + 3] = rng.normal(size=(3, 3))
+        h += jac.T @ jac * rng.uniform(0.1, 50.0)
+    g = rng.normal(size=3 * nj)
+    want = np.linalg.solve(h, g)
+    out = np.empty(3 * nj)
+    _solve_blocks(h.copy(), g.copy(), _ORDER, _NBR, out)
+    np.testing.assert_allclose(out, want, rtol=1e-7, atol=1e-9 * np.abs(want).max())
+
+
+def test_the_block_solver_keeps_a_joint_nothing_holds_where_it_is() -> None:
+    # Without a prior, a joint without points or bone lengths has a zero block: it
+    # does not move (a dense solve would call the system singular).
+    from services.skeleton.body_fit import _NBR, _ORDER, _solve_blocks
+
+    nj = len(MODEL_JOINTS)
+    h = np.eye(3 * nj)
+    hand = MODEL_JOINTS.index("hand_left")
+    h[3 * hand : 3 * hand + 3, 3 * hand : 3 * hand + 3] = 0.0
+    g = np.ones(3 * nj)
+    out = np.empty(3 * nj)
+    _solve_blocks(h.copy(), g.copy(), _ORDER, _NBR, out)
+    assert np.all(out[3 * hand : 3 * hand + 3] == 0.0)
+    others = np.ones(3 * nj, dtype=bool)
+    others[3 * hand : 3 * hand + 3] = False
+    np.testing.assert_allclose(out[others], 1.0)
 
 
 _coords = st.floats(-3.0, 3.0, allow_nan=False)

@@ -41,6 +41,40 @@ _CAP_B = np.array([c[1] for c in CAPSULES], dtype=np.int64)
 _CAP_R = np.array([c[2] for c in CAPSULES])
 
 
+def _elimination(parent: IntArray, cap_a: IntArray, cap_b: IntArray) -> tuple[IntArray, IntArray]:
+    """The order in which :func:`_solve_blocks` eliminates the joints (leaves first) and,
+    for each joint, the joints still in the system when it goes (-1 padded; fill-in
+    included, though the body tree with its pelvis capsule has none)."""
+    nj = len(parent)
+    adj = np.zeros((nj, nj), dtype=bool)
+    for a, b in [(j, int(parent[j])) for j in range(nj) if parent[j] >= 0] + list(
+        zip(cap_a.tolist(), cap_b.tolist(), strict=True)
+    ):
+        adj[a, b] = adj[b, a] = True
+    depth = np.zeros(nj, dtype=np.int64)
+    for j in range(nj):
+        k = j
+        while parent[k] >= 0:
+            depth[j] += 1
+            k = int(parent[k])
+    order = np.argsort(-depth, kind="stable")
+    gone = np.zeros(nj, dtype=bool)
+    nbr = np.full((nj, nj), -1, dtype=np.int64)
+    for j in order:
+        left = [int(a) for a in np.flatnonzero(adj[j] & ~gone) if a != j]
+        nbr[j, : len(left)] = left
+        for a in left:  # eliminating j couples its neighbours
+            for b in left:
+                adj[a, b] = True
+        gone[j] = True
+    return order.astype(np.int64), nbr
+
+
+_ORDER, _NBR = _elimination(PARENT, _CAP_A, _CAP_B)
+#: Index into the 6 stored entries of a symmetric 3x3 matrix (xx, xy, xz, yy, yz, zz).
+_SYM = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]], dtype=np.int64)
+
+
 @njit(cache=True)
 def _normal_equations(
     pts: Array,
@@ -68,6 +102,7 @@ def _normal_equations(
     n = pts.shape[0]
     k = cap_a.shape[0]
     cost = 0.0
+    acc = np.zeros((k, 3, 6))
     # Each capsule's centre and the reach of its bounding sphere (half length + r).
     cen = np.empty((k, 3))
     reach = np.empty(k)
@@ -126,19 +161,120 @@ def _normal_equations(
         a, b = cap_a[bc], cap_b[bc]
         support[a] += 1.0 - bt
         support[b] += bt
-        # d res / d x_a = -(1 - t) n, d res / d x_b = -t n.
+        # d res / d x_a = -(1 - t) n, d res / d x_b = -t n: the point adds
+        # (1 - t)^2, t^2 and t (1 - t) times w n n^T to the capsule's (a, a), (b, b) and
+        # (a, b) blocks. Summed per capsule (the 6 entries of the symmetric n n^T) and
+        # put into ``h`` once, after the points.
         ja, jb = -(1.0 - bt), -bt
         nv = (bnx, bny, bnz)
         for p in range(3):
             g[3 * a + p] += w * ja * nv[p] * bres
             g[3 * b + p] += w * jb * nv[p] * bres
-            for q in range(3):
-                nn = w * nv[p] * nv[q]
-                h[3 * a + p, 3 * a + q] += ja * ja * nn
-                h[3 * b + p, 3 * b + q] += jb * jb * nn
-                h[3 * a + p, 3 * b + q] += ja * jb * nn
-                h[3 * b + p, 3 * a + q] += ja * jb * nn
+        m0, m1, m2 = w * bnx * bnx, w * bnx * bny, w * bnx * bnz
+        m3, m4, m5 = w * bny * bny, w * bny * bnz, w * bnz * bnz
+        for blk, f in ((0, ja * ja), (1, jb * jb), (2, ja * jb)):
+            acc[bc, blk, 0] += f * m0
+            acc[bc, blk, 1] += f * m1
+            acc[bc, blk, 2] += f * m2
+            acc[bc, blk, 3] += f * m3
+            acc[bc, blk, 4] += f * m4
+            acc[bc, blk, 5] += f * m5
+    for c in range(k):
+        a, b = cap_a[c], cap_b[c]
+        for blk in range(3):
+            r0, c0 = (
+                (3 * a, 3 * a) if blk == 0 else ((3 * b, 3 * b) if blk == 1 else (3 * a, 3 * b))
+            )
+            for p in range(3):
+                for q in range(3):
+                    v = acc[c, blk, _SYM[p, q]]
+                    h[r0 + p, c0 + q] += v
+                    if blk == 2:
+                        h[c0 + q, r0 + p] += v
     return cost
+
+
+@njit(cache=True)
+def _inverse3(m: Array, out: Array) -> bool:  # pragma: no cover - compiled
+    """``out`` = the inverse of the symmetric 3x3 ``m``; False (``out`` zero) unless it is
+    positive definite enough to invert."""
+    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
+    c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
+    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
+    det = m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02
+    if not (det > 1e-300 and m[0, 0] > 0.0):
+        out[:] = 0.0
+        return False
+    out[0, 0], out[1, 0], out[2, 0] = c00 / det, c01 / det, c02 / det
+    out[0, 1] = (m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]) / det
+    out[1, 1] = (m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]) / det
+    out[2, 1] = (m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]) / det
+    out[0, 2] = (m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]) / det
+    out[1, 2] = (m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]) / det
+    out[2, 2] = (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) / det
+    return True
+
+
+@njit(cache=True)
+def _solve_blocks(
+    h: Array, g: Array, order: IntArray, nbr: IntArray, out: Array
+) -> None:  # pragma: no cover - compiled
+    """``out`` = ``h^-1 g`` for the fit's block-sparse ``h`` (3x3 blocks, nonzero only
+    between joints that share a capsule or a bone), by block elimination in ``order``
+    (leaves first: no fill-in). ``h`` and ``g`` are overwritten. It is what
+    ``np.linalg.solve`` gives, to rounding, at a fraction of the work (51x51 dense:
+    20 µs; this: a few). A joint whose block cannot be inverted (nothing holds it)
+    does not move."""
+    nj = order.shape[0]
+    inv = np.empty((nj, 3, 3))
+    blk = np.empty((3, 3))
+    lm = np.empty((3, 3))
+    for e in range(nj):
+        j = order[e]
+        for p in range(3):
+            for q in range(3):
+                blk[p, q] = h[3 * j + p, 3 * j + q]
+        _inverse3(blk, inv[j])
+        for u in range(nj):
+            a = nbr[j, u]
+            if a < 0:
+                break
+            # lm = H[a, j] inv_j; then H[a, b] -= lm H[j, b] and g[a] -= lm g[j].
+            for p in range(3):
+                for q in range(3):
+                    acc = 0.0
+                    for r in range(3):
+                        acc += h[3 * a + p, 3 * j + r] * inv[j, r, q]
+                    lm[p, q] = acc
+            for v in range(nj):
+                b = nbr[j, v]
+                if b < 0:
+                    break
+                for p in range(3):
+                    for q in range(3):
+                        acc = 0.0
+                        for r in range(3):
+                            acc += lm[p, r] * h[3 * j + r, 3 * b + q]
+                        h[3 * a + p, 3 * b + q] -= acc
+            for p in range(3):
+                acc = 0.0
+                for r in range(3):
+                    acc += lm[p, r] * g[3 * j + r]
+                g[3 * a + p] -= acc
+    for e in range(nj - 1, -1, -1):
+        j = order[e]
+        rhs = np.empty(3)
+        for p in range(3):
+            rhs[p] = g[3 * j + p]
+        for u in range(nj):
+            a = nbr[j, u]
+            if a < 0:
+                break
+            for p in range(3):
+                for q in range(3):
+                    rhs[p] -= h[3 * j + p, 3 * a + q] * out[3 * a + q]
+        for p in range(3):
+            out[3 * j + p] = inv[j, p, 0] * rhs[0] + inv[j, p, 1] * rhs[1] + inv[j, p, 2] * rhs[2]
 
 
 class BodyFit:
@@ -224,6 +360,7 @@ def _iterate(
     x0 = x.copy()
     h = np.empty((3 * nj, 3 * nj))
     g = np.empty(3 * nj)
+    step = np.empty(3 * nj)
     cost = 0.0
     last = np.full(pts.shape[0], -1, dtype=np.int64)
     for _ in range(iterations):
@@ -241,7 +378,7 @@ def _iterate(
         for j in range(nj):
             for a in range(3):
                 g[3 * j + a] += prior_weight * d[j, a]
-        step = np.linalg.solve(h, g)
+        _solve_blocks(h, g, _ORDER, _NBR, step)
         for j in range(nj):
             for a in range(3):
                 x[j, a] -= step[3 * j + a]
