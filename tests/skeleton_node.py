@@ -3,6 +3,8 @@ depth frames for it, for the tracker's tests."""
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -17,7 +19,7 @@ from services.skeleton.evaluate import CAMERA, _settings, sim_people
 from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
 from sim.engine import CellSim, run
 
-from .conftest import SHARED_DATA
+from .conftest import SHARED_DATA, wait_until
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -53,3 +55,27 @@ def recorded_people_frames(seconds: float) -> list[RawImage]:
         for o in run(sim, seconds) or []
         if o.stream == "camera/cam0/depth" and isinstance(o.msg, RawImage)
     ]
+
+
+def run_node_on_frames(
+    node: SkeletonNode,
+    bus: BaseBus,
+    frames: list[RawImage],
+    settled: Callable[[], bool],
+    what: str,
+) -> None:
+    """Run ``node`` on its own thread, publish ``frames`` on ``bus`` one at a time (the
+    inbox keeps only the newest few per key), then wait until ``settled()`` (``what``
+    names it in the timeout's message) and stop the node."""
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        for i, msg in enumerate(frames):
+            wait_until(lambda n=i: node.core.frames >= n, 10, f"frame {i}")
+            bus.publish(bus.key("camera/cam0/depth"), msg)
+        wait_until(lambda: node.core.frames >= len(frames), 10, "the last frame")
+        wait_until(settled, 10, what)
+    finally:
+        stop.set()
+        thread.join(5)

@@ -16,8 +16,12 @@ from services.skeleton.core import SkeletonFrame
 from services.skeleton.evaluate import depth_of
 from services.skeleton.gestures import GestureEventData
 
-from .conftest import wait_until
-from .skeleton_node import recorded_people_frames, skeleton_node, tracker_core
+from .skeleton_node import (
+    recorded_people_frames,
+    run_node_on_frames,
+    skeleton_node,
+    tracker_core,
+)
 
 
 @pytest.fixture(scope="module")
@@ -84,19 +88,9 @@ def test_the_node_publishes_a_frames_gestures_after_its_skeletons(frames) -> Non
     bus.subscribe(
         bus.key("human/gestures"), GestureEvent, lambda _k, m: record("gesture", m.stamp_ns)
     )
-    stop = threading.Event()
-    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
-        for i, msg in enumerate(frames):
-            # One frame at a time: the inbox keeps only the newest few per key.
-            wait_until(lambda n=i: node.core.frames >= n, 10, f"frame {i}")
-            bus.publish(bus.key("camera/cam0/depth"), msg)
-        wait_until(lambda: node.core.frames >= len(frames), 10, "the last frame")
-        wait_until(lambda: not node.core.unfinished, 10, "the last frame's gestures")
-    finally:
-        stop.set()
-        thread.join(5)
+    run_node_on_frames(
+        node, bus, frames, lambda: not node.core.unfinished, "the last frame's gestures"
+    )
     reference = tracker_core()
     expected = [e.stamp_ns for m in frames for e in reference.step(m.stamp_ns, depth_of(m)).events]
     gestures = [(i, s) for i, (what, s) in enumerate(order) if what == "gesture"]

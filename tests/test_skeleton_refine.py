@@ -15,8 +15,12 @@ from bus import InMemoryBus
 from bus.messages import RawImage, Skeletons
 from services.skeleton.evaluate import depth_of
 
-from .conftest import wait_until
-from .skeleton_node import recorded_people_frames, skeleton_node, tracker_core
+from .skeleton_node import (
+    recorded_people_frames,
+    run_node_on_frames,
+    skeleton_node,
+    tracker_core,
+)
 
 
 @pytest.fixture(scope="module")
@@ -55,19 +59,9 @@ def test_the_node_tries_the_hypotheses_once_the_skeletons_are_out(frames) -> Non
         Skeletons,
         lambda _k, _m: pending_at_publish.append(node.core.pending_hypotheses),
     )
-    stop = threading.Event()
-    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
-        for i, msg in enumerate(frames):
-            # One frame at a time: the inbox keeps only the newest few per key.
-            wait_until(lambda n=i: node.core.frames >= n, 10, f"frame {i}")
-            bus.publish(bus.key("camera/cam0/depth"), msg)
-        wait_until(lambda: node.core.frames >= len(frames), 10, "the last frame")
-        wait_until(lambda: node.core.pending_hypotheses == 0, 10, "the last hypotheses")
-    finally:
-        stop.set()
-        thread.join(5)
+    run_node_on_frames(
+        node, bus, frames, lambda: node.core.pending_hypotheses == 0, "the last hypotheses"
+    )
     assert any(n > 0 for n in pending_at_publish)
     assert node.core.hypotheses_tried > 5
     # They ran on the thread of the service's settings: nice +10 and SCHED_IDLE (Linux).
