@@ -61,8 +61,12 @@ class InProcess:
     people_seen: float = 0.0
 
 
-def in_process(frames: FrameSet, cameras: tuple[str, ...], configs: Path, warm: int) -> InProcess:
-    """Run ``warm`` frame instants (not timed: background, compilation) then one loop."""
+def in_process(
+    frames: FrameSet, cameras: tuple[str, ...], configs: Path, warm: int, paced: bool = False
+) -> InProcess:
+    """Run ``warm`` frame instants (not timed: background, compilation) then one loop;
+    back to back, or ``paced`` at the camera rate (each instant a frame period after the
+    one before, the process idle in between, as the services are between frames)."""
     robot = load_robot_config(configs / "robots/lrmate200ib_opw.toml")
     arm = ArmGeometry(robot)
     specs = {c.name: c for c in frames.cameras}
@@ -84,7 +88,10 @@ def in_process(frames: FrameSet, cameras: tuple[str, ...], configs: Path, warm: 
     seen: list[int] = []
     q = np.asarray(frames.q_home_rad)
     period_ns = round(1e9 / FPS)
+    start = time.perf_counter()
     for k in range(warm + len(frames)):
+        if paced:
+            time.sleep(max(0.0, start + k / FPS - time.perf_counter()))
         stamp = T0_NS + k * period_ns
         for tracker in trackers.values():
             tracker.joint_state(stamp, q)

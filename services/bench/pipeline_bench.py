@@ -194,9 +194,14 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
         base[people] = in_process(
             sets[people], tuple(c.name for c in CAMERAS), CONFIGS, round(plan.warm_s * FPS)
         )
+    # The same at the camera's pace: what the trackers' work costs with the process idle
+    # between frames, as in the services (a shared host gives an idle core back cold).
+    paced = in_process(
+        sets[MAIN[0]], tuple(c.name for c in CAMERAS), CONFIGS, round(plan.warm_s * FPS), True
+    )
     measured = PipelineRun()
     for cams in sorted({c for _, c in plan.points}):
         _cell_points(cams, plan, sets, opts, measured)
-    report_pipeline(report, plan.points, MAIN, sets, base, measured)
+    report_pipeline(report, plan.points, MAIN, sets, base, measured, paced)
     if measured.long is not None:
         report_long(report, MAIN, *measured.long)

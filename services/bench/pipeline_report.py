@@ -40,8 +40,10 @@ def report_pipeline(
     sets: dict[int, FrameSet],
     base: dict[int, InProcess],
     run: PipelineRun,
+    paced: InProcess | None = None,
 ) -> None:
-    """Add every metric of the (non-long) run to ``report``."""
+    """Add every metric of the (non-long) run to ``report`` (``paced``: the in-process
+    run of the main point's frames at the camera rate, if made)."""
     main = run.results[main_point]
     _goal_point(report, main, base[main_point[0]], sets[main_point[0]])
     _stages(report, main, base[main_point[0]], run.transit_ms, sets[main_point[0]])
@@ -61,6 +63,8 @@ def report_pipeline(
         )
         report.add(Metric(f"pipeline.frames_dropped_{people}p_{n}c", float(r.dropped), "frames"))
     _people_cost(report, base)
+    if paced is not None:
+        _paced(report, main_point[0], base[main_point[0]], paced)
     _memory(report, run.memory)
 
 
@@ -183,6 +187,23 @@ def _stages(
 
 def _mean(values: list[float]) -> float:
     return sum(values) / len(values) if values else 0.0
+
+
+def _paced(report: BenchReport, people: int, back_to_back: InProcess, paced: InProcess) -> None:
+    """The tracker's cost per frame at the camera's pace against back to back."""
+    cams = tuple(c.name for c in CAMERAS)
+    t = [x for c in cams for x in paced.tracker_ms[c]]
+    b = [x for c in cams for x in back_to_back.tracker_ms[c]]
+    report.add(
+        Metric(
+            f"pipeline.tracker_ms_{people}p_paced",
+            _p(t, 0.5),
+            "ms",
+            baseline=_p(b, 0.5),
+            note=f"the same frames in one process at the camera rate, idle between "
+            f"instants as the services are (p99 {_p(t, 0.99):.1f}); baseline back to back",
+        )
+    )
 
 
 def _people_cost(report: BenchReport, base: dict[int, InProcess]) -> None:
