@@ -8,7 +8,6 @@ import json
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -153,58 +152,3 @@ def test_a_part_that_fails_in_its_process_is_reported_and_the_rest_still_run(
     assert "bench part sim failed (exit code 1): Traceback ... boom" in out.err
     assert "part(s) failed: sim" in out.err
     assert "goals: 2 met, 0 MISSED" in out.out
-
-
-def test_the_slowdown_is_each_window_against_the_fastest_sample_of_the_run() -> None:
-    from services.bench.machine_gauge import GaugeSample, slowdown_over
-
-    samples = [GaugeSample(t, c) for t, c in [(0.0, 2.0), (1.0, 1.0), (2.0, 3.0), (3.0, 4.0)]]
-    sd = slowdown_over(samples, 1.5, 3.5)  # the fastest (1.0) is outside the window
-    assert sd is not None
-    assert (sd.p50, sd.worst, sd.samples) == (3.5, 4.0, 2)
-    assert slowdown_over(samples, 10.0, 11.0) is None
-
-
-def test_the_machine_gauge_samples_a_fixed_work_while_open() -> None:
-    from services.bench.machine_gauge import MachineGauge, gauge_work
-
-    assert gauge_work(1000) == gauge_work(1000)  # the same work each time
-    with pytest.raises(ValueError, match="period_s = 0"):
-        MachineGauge(period_s=0)
-    with MachineGauge(period_s=0.01, turns=2000) as gauge:
-        deadline = time.monotonic() + 10
-        while len(gauge.samples) < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
-    got = gauge.samples
-    assert len(got) >= 3
-    assert all(s.cost_s > 0 for s in got)
-    assert [s.at_s for s in got] == sorted(s.at_s for s in got)
-    time.sleep(0.05)
-    assert len(gauge.samples) == len(got)  # closed: no more samples
-
-
-def test_the_command_reports_the_machine_slowdown_of_each_part(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    import argparse
-
-    from services.bench import command
-    from services.bench.machine_gauge import MachineGauge
-
-    # A gauge sampling fast enough to see parts that take 0.1 s.
-    monkeypatch.setattr(command, "MachineGauge", lambda: MachineGauge(period_s=0.01))
-
-    def fake(part: str, report: BenchReport, opts: object) -> None:
-        time.sleep(0.1)
-        report.add(Metric(f"{part}.x", 1.0, "ms"))
-
-    monkeypatch.setattr(command, "run_isolated", fake)
-    args = argparse.Namespace(
-        parts=["bus", "sim"], quick=True, long=False, json=None, profile=None, profile_dir=None
-    )
-    assert command.run(args) == 0
-    out = capsys.readouterr().out
-    for part in ("bus", "sim"):
-        row = next(line for line in out.splitlines() if line.startswith(f"machine.slowdown_{part}"))
-        assert float(row.split()[1]) >= 1.0
-        assert f"median while {part} ran; worst" in row

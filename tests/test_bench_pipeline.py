@@ -53,7 +53,6 @@ def test_the_documented_metrics_exist_with_units_goals_and_baselines(quick_run) 
         "pipeline.tracker_ms_2p",
         "pipeline.tracker_ms_2p_paced",
         "pipeline.rss_growth_mb",
-        "machine.slowdown_pipeline",
     ):
         assert name in m and m[name]["unit"], name
     assert m["pipeline.latency_p99_ms"]["goal"] == "<= 15"
@@ -79,7 +78,6 @@ def test_the_figures_hang_together(quick_run) -> None:
     # The paced run's baseline is the back-to-back run's median.
     paced = doc["metrics"]["pipeline.tracker_ms_2p_paced"]
     assert paced["value"] > 0 and paced["baseline"] == _value(doc, "pipeline.tracker_ms_2p")
-    assert _value(doc, "machine.slowdown_pipeline") >= 1.0
     assert math.isfinite(_value(doc, "pipeline.rss_growth_mb"))
 
 

@@ -4,10 +4,7 @@ Runs the parts named (default ``all``: every part in :data:`services.bench.PARTS
 prints one table (figure, baseline, ratio, goal, met/MISSED) and the goals, and
 writes the metrics as JSON. Each part runs in a fresh interpreter of its own
 (:mod:`services.bench.isolated`), so none measures in the state another left; a part
-that fails is reported and the others still run (exit code 1). While they run, a
-thread of this process times a fixed piece of Python work once a second
-(:mod:`services.bench.machine_gauge`): ``machine.slowdown_<part>`` says how much slower
-than at its fastest in the run the machine was while that part ran. ``--profile PART``
+that fails is reported and the others still run (exit code 1). ``--profile PART``
 runs that part in this process under pyinstrument and writes
 ``<profile-dir>/profile-PART.html``; the pipeline part also records a py-spy flame
 graph of each service process it runs.
@@ -22,9 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from services.bench import PARTS, BenchOptions, BenchReport, load_part
-from services.bench.framework import Metric
 from services.bench.isolated import BenchPartError, run_isolated
-from services.bench.machine_gauge import MachineGauge, slowdown_over
 
 __all__ = ["add_parser", "run"]
 
@@ -73,23 +68,19 @@ def run(args: argparse.Namespace) -> int:
     report = BenchReport()
     profiles: list[Path] = []
     failed: list[str] = []
-    windows: dict[str, tuple[float, float]] = {}
-    with MachineGauge() as gauge:
-        for part in parts:
-            print(f"running bench part {part} ...", file=sys.stderr, flush=True)
-            t0 = time.monotonic()
-            if args.profile:
-                profiles.append(_profiled(part, load_part(part), report, opts, args.profile_dir))
-            else:
-                try:
-                    run_isolated(part, report, opts)
-                except BenchPartError as exc:
-                    print(f"hricell bench: {exc}", file=sys.stderr, flush=True)
-                    failed.append(part)
-                    continue
-            windows[part] = (t0, time.monotonic())
-            print(f"bench part {part}: {windows[part][1] - t0:.0f} s", file=sys.stderr, flush=True)
-    _add_slowdowns(report, gauge, windows)
+    for part in parts:
+        print(f"running bench part {part} ...", file=sys.stderr, flush=True)
+        t0 = time.monotonic()
+        if args.profile:
+            profiles.append(_profiled(part, load_part(part), report, opts, args.profile_dir))
+        else:
+            try:
+                run_isolated(part, report, opts)
+            except BenchPartError as exc:
+                print(f"hricell bench: {exc}", file=sys.stderr, flush=True)
+                failed.append(part)
+                continue
+        print(f"bench part {part}: {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
     print(report.table())
     print()
     print(report.goals())
@@ -106,33 +97,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"hricell bench: part(s) failed: {', '.join(failed)}", file=sys.stderr)
         return 1
     return 0
-
-
-def _add_slowdowns(
-    report: BenchReport, gauge: MachineGauge, windows: dict[str, tuple[float, float]]
-) -> None:
-    """Each part's ``machine.slowdown_<part>``: how much slower than at its fastest the
-    machine ran a fixed piece of work while the part ran (context, not a goal)."""
-    samples = gauge.samples
-    if not samples:
-        return
-    fastest_ms = min(s.cost_s for s in samples) * 1e3
-    for part, (t0, t1) in windows.items():
-        sd = slowdown_over(samples, t0, t1)
-        if sd is None:
-            continue
-        report.add(
-            Metric(
-                f"machine.slowdown_{part}",
-                sd.p50,
-                "ratio",
-                note=(
-                    f"median while {part} ran; worst {sd.worst:.2f}, {sd.samples} samples: "
-                    f"the same Python work once a second over its fastest ({fastest_ms:.2f} "
-                    "ms CPU) in this run"
-                ),
-            )
-        )
 
 
 def _profiled(part: str, fn: Any, report: BenchReport, opts: BenchOptions, folder: Path) -> Path:
