@@ -41,6 +41,7 @@ if TYPE_CHECKING:  # the real imports, for type checkers
         RobotConfig,
         load_robot_config,
     )
+    from kinematics.sym3 import inverse3
     from kinematics.three_points import ThreePointPose, frame_from_points
     from kinematics.transforms import (
         apply_transform,
@@ -78,6 +79,7 @@ _WHERE = {
     "closest_pair": "kinematics.capsules",
     "dh_matrix": "kinematics.dh",
     "frame_from_points": "kinematics.three_points",
+    "inverse3": "kinematics.sym3",
     "invert_transform": "kinematics.transforms",
     "load_robot_config": "kinematics.robot_config",
     "make_transform": "kinematics.transforms",
@@ -115,6 +117,7 @@ __all__ = [
     "closest_pair",
     "dh_matrix",
     "frame_from_points",
+    "inverse3",
     "invert_transform",
     "load_robot_config",
     "make_transform",

@@ -18,6 +18,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.sym3 import inverse3
+
 __all__ = ["CHI2_99", "KalmanBank"]
 
 Array = NDArray[np.float64]
@@ -71,18 +73,8 @@ def _inverse(s: Array, d: int, out: Array) -> None:  # pragma: no cover - compil
         det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
         out[0, 0], out[1, 1] = s[1, 1] / det, s[0, 0] / det
         out[0, 1], out[1, 0] = -s[0, 1] / det, -s[1, 0] / det
-    else:
-        c00 = s[1, 1] * s[2, 2] - s[1, 2] * s[2, 1]
-        c01 = s[1, 2] * s[2, 0] - s[1, 0] * s[2, 2]
-        c02 = s[1, 0] * s[2, 1] - s[1, 1] * s[2, 0]
-        det = s[0, 0] * c00 + s[0, 1] * c01 + s[0, 2] * c02
-        out[0, 0], out[1, 0], out[2, 0] = c00 / det, c01 / det, c02 / det
-        out[0, 1] = (s[0, 2] * s[2, 1] - s[0, 1] * s[2, 2]) / det
-        out[1, 1] = (s[0, 0] * s[2, 2] - s[0, 2] * s[2, 0]) / det
-        out[2, 1] = (s[0, 1] * s[2, 0] - s[0, 0] * s[2, 1]) / det
-        out[0, 2] = (s[0, 1] * s[1, 2] - s[0, 2] * s[1, 1]) / det
-        out[1, 2] = (s[0, 2] * s[1, 0] - s[0, 0] * s[1, 2]) / det
-        out[2, 2] = (s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]) / det
+    elif inverse3(s, out) == 0.0:
+        raise ZeroDivisionError("the innovation covariance is singular")
 
 
 @njit(inline="always", fastmath=_FAST)

@@ -207,3 +207,19 @@ def test_update_follows_the_plain_rules_with_gaps_outliers_and_nans(dim: int) ->
     assert bank.reacquired.tolist() == ref.reacquired.tolist()
     assert bank.last_update_ns.tolist() == ref.last.tolist()
     assert counts.min() > 0  # every path was taken: accepted, refused, restarted
+
+
+def test_inverse3_is_the_inverse_and_leaves_out_alone_for_a_singular_matrix() -> None:
+    from kinematics import inverse3
+
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        m = rng.normal(size=(3, 3))
+        out = np.empty((3, 3))
+        det = inverse3(m, out)
+        assert det == pytest.approx(np.linalg.det(m), rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(out @ m, np.eye(3), atol=1e-8)
+    singular = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]])
+    out = np.full((3, 3), 7.0)
+    assert inverse3(singular, out) == 0.0
+    assert np.all(out == 7.0)

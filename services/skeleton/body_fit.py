@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.sym3 import inverse3
 from services.skeleton.body_model import (
     CAPSULES,
     GIRDLE_BELOW,
@@ -198,20 +199,10 @@ def _normal_equations(
 def _inverse3(m: Array, out: Array) -> bool:  # pragma: no cover - compiled
     """``out`` = the inverse of the symmetric 3x3 ``m``; False (``out`` zero) unless it is
     positive definite enough to invert."""
-    c00 = m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]
-    c01 = m[1, 2] * m[2, 0] - m[1, 0] * m[2, 2]
-    c02 = m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]
-    det = m[0, 0] * c00 + m[0, 1] * c01 + m[0, 2] * c02
+    det = inverse3(m, out)
     if not (det > 1e-300 and m[0, 0] > 0.0):
         out[:] = 0.0
         return False
-    out[0, 0], out[1, 0], out[2, 0] = c00 / det, c01 / det, c02 / det
-    out[0, 1] = (m[0, 2] * m[2, 1] - m[0, 1] * m[2, 2]) / det
-    out[1, 1] = (m[0, 0] * m[2, 2] - m[0, 2] * m[2, 0]) / det
-    out[2, 1] = (m[0, 1] * m[2, 0] - m[0, 0] * m[2, 1]) / det
-    out[0, 2] = (m[0, 1] * m[1, 2] - m[0, 2] * m[1, 1]) / det
-    out[1, 2] = (m[0, 2] * m[1, 0] - m[0, 0] * m[1, 2]) / det
-    out[2, 2] = (m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) / det
     return True
 
 
@@ -261,9 +252,9 @@ def _solve_blocks(
                 for r in range(3):
                     acc += lm[p, r] * g[3 * j + r]
                 g[3 * a + p] -= acc
+    rhs = np.empty(3)
     for e in range(nj - 1, -1, -1):
         j = order[e]
-        rhs = np.empty(3)
         for p in range(3):
             rhs[p] = g[3 * j + p]
         for u in range(nj):
