@@ -316,7 +316,8 @@ class KalmanBank:
         r = np.ascontiguousarray(r, dtype=float).reshape(self.n, self.dim, self.dim)
         valid = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (self.n,)))
         # One compiled call for the bookkeeping too: at the few points of a tracker the
-        # numpy calls around the filters cost more than the filters (41 -> 16 µs at 17).
+        # numpy calls around the filters cost more than the filters (`hricell bench
+        # filters`: filters.bank_us_per_point_3 10.6 -> 3.9-4.8 µs).
         self.last_nis = np.full(self.n, np.nan)
         book: _Book = (
             self.initialised,
