@@ -85,8 +85,17 @@ class HeadlessChromium:
             self.proc.wait(10)
         except subprocess.TimeoutExpired:
             self.proc.kill()
+            self.proc.wait(10)
         self._loop.close()
-        self._profile.cleanup()
+        # Chromium's helper processes can outlive the browser by a moment and still write
+        # into the profile ("Directory not empty" on removal): try again, then let it go.
+        for _ in range(10):
+            try:
+                self._profile.cleanup()
+                return
+            except OSError:
+                time.sleep(0.2)
+        shutil.rmtree(self._profile.name, ignore_errors=True)
 
     def call(self, method: str, **params: Any) -> dict[str, Any]:
         """One DevTools command; its result."""
