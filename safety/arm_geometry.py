@@ -13,8 +13,8 @@ building it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
@@ -25,6 +25,22 @@ __all__ = ["ArmGeometry", "PlacedArm"]
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+
+
+@njit(cache=True, inline="always")
+def _compose(frames: Array, i: int, m: Array, out: int) -> None:  # pragma: no cover
+    """``frames[out] = frames[i] @ m`` for homogeneous 4x4 transforms, written out:
+    numba's ``@`` calls BLAS and allocates, several times the arithmetic here."""
+    for r in range(3):
+        f0, f1, f2, f3 = frames[i, r, 0], frames[i, r, 1], frames[i, r, 2], frames[i, r, 3]
+        for c in range(4):
+            frames[out, r, c] = f0 * m[0, c] + f1 * m[1, c] + f2 * m[2, c] + f3 * m[3, c]
+    frames[out, 3, 0], frames[out, 3, 1], frames[out, 3, 2], frames[out, 3, 3] = (
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+    )
 
 
 @njit(cache=True)
@@ -55,9 +71,9 @@ def _place_kernel(
         link[1, 0], link[1, 1], link[1, 2], link[1, 3] = st, ct * ca, -ct * sa, a[i] * st
         link[2, 0], link[2, 1], link[2, 2], link[2, 3] = 0.0, sa, ca, d[i]
         link[3, 0], link[3, 1], link[3, 2], link[3, 3] = 0.0, 0.0, 0.0, 1.0
-        frames[i + 1] = frames[i] @ link
-    frames[n + 1] = frames[n] @ flange
-    frames[n + 2] = frames[n + 1] @ tool
+        _compose(frames, i, link, i + 1)
+    _compose(frames, n, flange, n + 1)
+    _compose(frames, n + 1, tool, n + 2)
     for k in range(frame_index.shape[0]):
         f = frames[frame_index[k]]
         for r in range(3):
@@ -69,8 +85,7 @@ def _place_kernel(
             ) + f[r, 3]
 
 
-@dataclass(frozen=True)
-class PlacedArm:
+class PlacedArm(msgspec.Struct, frozen=True):
     """The arm at one configuration, in the base frame.
 
     Attributes:

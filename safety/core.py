@@ -16,8 +16,8 @@ own. The override published is never above what the freshest valid inputs allow
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -44,16 +44,14 @@ Array = NDArray[np.float64]
 JOINT_LIMIT_TOLERANCE_RAD = 0.05
 
 
-@dataclass(frozen=True)
-class _Robot:
+class _Robot(msgspec.Struct, frozen=True):
     stamp_ns: int
     q_rad: Array
     qd_rad_s: Array | None
     speed_fraction: float
 
 
-@dataclass(frozen=True)
-class SafetyStatus:
+class SafetyStatus(msgspec.Struct, frozen=True):
     """What the last ``step`` saw, beyond the published override (for tools and tests).
 
     Attributes:
@@ -144,23 +142,28 @@ class SafetyCore:
             order = tuple(msg.names.index(n) for n in names)
             self._order[msg.names] = order
         pos = msg.position_rad
-        # Plain-Python checks: for six joints faster than numpy, and NaN fails them too.
-        if not all(
-            lo <= pos[k] <= hi
-            for k, lo, hi in zip(order, self._lower_l, self._upper_l, strict=True)
-        ):
-            raise SafetyInputError(
-                "joint_state", f"position_rad {list(pos)} non-finite or outside the joint limits"
-            )
-        q = np.array([pos[k] for k in order])
+        # Plain-Python loops: for six joints faster than numpy, and NaN fails them too.
+        q_l = [pos[k] for k in order]
+        for v, lo, hi in zip(q_l, self._lower_l, self._upper_l, strict=True):
+            if not lo <= v <= hi:
+                raise SafetyInputError(
+                    "joint_state",
+                    f"position_rad {list(pos)} non-finite or outside the joint limits",
+                )
+        q = np.array(q_l)
         qd: Array | None = None
         phi = self.config.ssm.max_program_speed_fraction
         vel = msg.velocity_rad_s
         if vel:
-            if len(vel) != len(order) or not all(math.isfinite(v) for v in vel):
+            if len(vel) != len(order):
                 raise SafetyInputError("joint_state", f"bad velocity_rad_s {list(vel)}")
-            qd = np.array([vel[k] for k in order])
-            phi = max(abs(vel[k]) / vm for k, vm in zip(order, self._vmax_l, strict=True))
+            qd_l = [vel[k] for k in order]
+            phi = 0.0
+            for v, vm in zip(qd_l, self._vmax_l, strict=True):
+                if not math.isfinite(v):
+                    raise SafetyInputError("joint_state", f"bad velocity_rad_s {list(vel)}")
+                phi = max(phi, abs(v) / vm)
+            qd = np.array(qd_l)
         return _Robot(msg.stamp_ns, q, qd, phi)
 
     # --- the cycle ----------------------------------------------------------------------

@@ -27,8 +27,8 @@ speed perpendicular to ``u``), so the axis point stands for the surface.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
@@ -47,7 +47,7 @@ BoolArray = NDArray[np.bool_]
 _MIN_SEP, _O, _O_MARGIN, _V_H, _Z_D, _V_REF, _V_M, _LIM_SEP, _V_A = range(9)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _pair_params(
     i: int,
     j: int,
@@ -108,11 +108,10 @@ def _pair_params(
         else:
             v_h = max(v_h, v_h_default)
         if jcov_known[jj]:
-            c = jcov[jj]
             quad = (
-                u0 * (c[0, 0] * u0 + c[0, 1] * u1 + c[0, 2] * u2)
-                + u1 * (c[1, 0] * u0 + c[1, 1] * u1 + c[1, 2] * u2)
-                + u2 * (c[2, 0] * u0 + c[2, 1] * u1 + c[2, 2] * u2)
+                u0 * (jcov[jj, 0, 0] * u0 + jcov[jj, 0, 1] * u1 + jcov[jj, 0, 2] * u2)
+                + u1 * (jcov[jj, 1, 0] * u0 + jcov[jj, 1, 1] * u1 + jcov[jj, 1, 2] * u2)
+                + u2 * (jcov[jj, 2, 0] * u0 + jcov[jj, 2, 1] * u1 + jcov[jj, 2, 2] * u2)
             )
             z_d = max(z_d, k_sigma * math.sqrt(quad) if quad >= 0.0 else z_unknown)
         else:
@@ -286,8 +285,7 @@ def _pairs_kernel(
     out_f[_V_H], out_f[_Z_D], out_f[_V_REF], out_f[_V_M], out_f[_V_A] = v_h, z_d, v_ref, v_m, v_a
 
 
-@dataclass(frozen=True)
-class PairsResult:
+class PairsResult(msgspec.Struct, frozen=True):
     """The outcome of one all-pairs pass.
 
     Attributes:

@@ -118,6 +118,30 @@ def _crossing(
     return lo + min(max(x, 0.0), 1.0) * h
 
 
+@njit(cache=True, inline="always")
+def _next_breakpoint(
+    lo: float, v_ref: float, v_m: float, v_a: float, phi_m: float, f: float, phis: Array
+) -> float:  # pragma: no cover - compiled
+    """The smallest breakpoint above ``lo``: ``v_m / v_ref``, ``v_a / v_ref``,
+    ``phi_m / f``, a table row ``phi_i / f``, or 1."""
+    nxt = 1.0
+    if v_ref > 0.0:
+        for v in (v_m, v_a):
+            b = v / v_ref
+            if lo < b < nxt:
+                nxt = b
+    b = phi_m / f
+    if lo < b < nxt:
+        nxt = b
+    for i in range(phis.shape[0]):  # increasing: the first above lo is the smallest
+        b = phis[i] / f
+        if b > lo:
+            if b < nxt:
+                nxt = b
+            break
+    return nxt
+
+
 @njit(cache=True)
 def _solve_one(
     s: float,
@@ -140,29 +164,11 @@ def _solve_one(
     s1 = sp_total(1.0, v_h, extra_m, v_ref, v_m, v_a, phi_m, f, t_r, phis, times_s, dists_m, which)
     if s1 <= s:
         return 1.0
-    bps = np.empty(phis.shape[0] + 4)
-    n = 0
-    bps[n] = 1.0
-    n += 1
-    if v_ref > 0.0:
-        for v in (v_m, v_a):
-            if 0.0 < v / v_ref < 1.0:
-                bps[n] = v / v_ref
-                n += 1
-    if 0.0 < phi_m / f < 1.0:
-        bps[n] = phi_m / f
-        n += 1
-    for i in range(phis.shape[0]):
-        b = phis[i] / f
-        if 0.0 < b < 1.0:
-            bps[n] = b
-            n += 1
-    bps_sorted = np.sort(bps[:n])
+    # The breakpoints are walked upwards without a buffer (this runs for many pairs
+    # a cycle; an array and a sort per call cost more than the pieces).
     lo, s_lo = 0.0, s0
-    for k in range(n):
-        hi = bps_sorted[k]
-        if hi <= lo:
-            continue
+    while lo < 1.0:
+        hi = _next_breakpoint(lo, v_ref, v_m, v_a, phi_m, f, phis)
         s_hi = sp_total(
             hi, v_h, extra_m, v_ref, v_m, v_a, phi_m, f, t_r, phis, times_s, dists_m, which
         )
