@@ -6,7 +6,6 @@ import abc
 import logging
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Protocol, TypeVar
 
 import msgspec
@@ -21,9 +20,12 @@ __all__ = ["BaseBus", "MessageCallback", "RawCallback", "RawSample", "Subscripti
 M = TypeVar("M", bound=Message)
 
 
-@dataclass(frozen=True, slots=True)
-class RawSample:
+class RawSample(msgspec.Struct, frozen=True):
     """A payload as it crossed the bus.
+
+    A msgspec struct rather than a dataclass: one is built per delivered payload, on
+    the transport's thread, where a frozen dataclass took about 4 µs to build and the
+    struct 0.9 µs (docs/bench.md, "Bus").
 
     Attributes:
         key: The concrete key it was published on.
@@ -120,14 +122,18 @@ class BaseBus(abc.ABC):
         schema must be the type's (a payload without a schema is tried as the type)."""
         expected = msg_type.SCHEMA
         decode = self.codec.decode
+        decode_own = self.codec.decoder_of(msg_type)
 
         def handle(key: str, payload: bytes, encoding: str) -> None:
-            schema = schema_of_encoding(encoding) if encoding else ""
-            if schema and schema != expected:
-                self.rejects.reject(key, f"schema {schema!r}, expected {expected!r}")
-                return
             try:
-                msg = decode(payload, msg_type, encoding)
+                if not encoding:  # the type's own wire format, the common case
+                    msg = decode_own(payload)
+                else:
+                    schema = schema_of_encoding(encoding)
+                    if schema and schema != expected:
+                        self.rejects.reject(key, f"schema {schema!r}, expected {expected!r}")
+                        return
+                    msg = decode(payload, msg_type, encoding)
             except (msgspec.DecodeError, msgspec.ValidationError) as exc:
                 self.rejects.reject(key, f"{expected}: {exc}")
                 return

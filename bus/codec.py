@@ -127,11 +127,23 @@ class Codec:
                 )
             result_pb: M = entry[1](payload)
             return result_pb
+        result: M = self._json_decoder(msg_type).decode(payload)
+        return result
+
+    def decoder_of(self, msg_type: type[M]) -> Callable[[bytes | memoryview], M]:
+        """``decode(payload, msg_type)`` in the type's own wire format, looked up once:
+        a subscription keeps it rather than finding it again per payload."""
+        entry = _PROTOBUF.get(msg_type.SCHEMA)
+        if entry is not None:
+            decode_pb: Callable[[bytes | memoryview], M] = entry[1]
+            return decode_pb
+        return self._json_decoder(msg_type).decode
+
+    def _json_decoder(self, msg_type: type[M]) -> msgspec.json.Decoder[M]:
         dec = self._decoders.get(msg_type)
         if dec is None:
             dec = self._decoders[msg_type] = msgspec.json.Decoder(msg_type)
-        result: M = dec.decode(payload)
-        return result
+        return dec
 
 
 def json_schema(msg_type: type[Message]) -> dict[str, Any]:

@@ -36,6 +36,15 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     return zc
 
 
+def _only_key(key_expr: str) -> str:
+    """The one key a subscription to ``key_expr`` can deliver, "" for a wildcard.
+
+    Taking it from here rather than from each sample saves converting the sample's
+    key to text, about 2.6 µs inside a zenoh callback (docs/bench.md, "Bus").
+    """
+    return "" if "*" in key_expr else str(zenoh.KeyExpr(key_expr))
+
+
 class _ZenohSubscription:
     def __init__(self, sub: Any) -> None:
         self._sub = sub
@@ -86,22 +95,20 @@ class ZenohBus(BaseBus):
         self._use_lock = threading.Lock()
         self._closed = False
 
-    def _publisher(self, key: str, encoding: str) -> tuple[Any, str]:
-        entry = self._publishers.get(key)
-        if entry is None:
-            with self._pub_lock:
-                entry = self._publishers.get(key)
-                if entry is None:
-                    spec = stream_of(key)
-                    priority: Priority = spec.priority if spec else "data"
-                    pub = self.session.declare_publisher(
-                        key,
-                        encoding=zenoh.Encoding(encoding),
-                        priority=_PRIORITY[priority],
-                        express=priority == "real_time",
-                        congestion_control=zenoh.CongestionControl.DROP,
-                    )
-                    entry = self._publishers[key] = (pub, encoding)
+    def _declare_publisher(self, key: str, encoding: str) -> tuple[Any, str]:
+        with self._pub_lock:
+            entry = self._publishers.get(key)
+            if entry is None:
+                spec = stream_of(key)
+                priority: Priority = spec.priority if spec else "data"
+                pub = self.session.declare_publisher(
+                    key,
+                    encoding=zenoh.Encoding(encoding),
+                    priority=_PRIORITY[priority],
+                    express=priority == "real_time",
+                    congestion_control=zenoh.CongestionControl.DROP,
+                )
+                entry = self._publishers[key] = (pub, encoding)
         return entry
 
     def publish_raw(self, key: str, payload: bytes, encoding: str) -> None:
@@ -111,18 +118,15 @@ class ZenohBus(BaseBus):
         with self._use_lock:
             if self._closed:
                 raise BusError(f"publish on {key} after the bus was closed")
-            pub, declared = self._publisher(key, encoding)
-            if declared == encoding:
-                pub.put(payload)
+            entry = self._publishers.get(key) or self._declare_publisher(key, encoding)
+            if entry[1] == encoding:
+                entry[0].put(payload)
             else:  # replay or a bridge publishing several schemas on one key
-                pub.put(payload, encoding=zenoh.Encoding(encoding))
+                entry[0].put(payload, encoding=zenoh.Encoding(encoding))
 
-    def _too_large(self, key: str, size: int, schema: str, limit: int) -> bool:
-        """Refuse (and count) a payload over ``limit`` bytes before anything decodes it."""
-        if size <= limit:
-            return False
+    def _refuse_large(self, key: str, size: int, schema: str, limit: int) -> None:
+        """Count a payload of ``size`` bytes, over ``limit``, refused before it is copied."""
         self.rejects.reject(key, f"payload {size} B > {limit} B, the limit for {schema}")
-        return True
 
     def subscribe_raw(self, key_expr: str, callback: RawCallback) -> Subscription:
         """Deliver every payload on keys matching ``key_expr`` (up to the size limit of
@@ -130,24 +134,20 @@ class ZenohBus(BaseBus):
         if self._closed:
             raise BusError(f"subscribe to {key_expr} after the bus was closed")
         limits: dict[str, tuple[str, int]] = {}
+        fixed = _only_key(key_expr)
 
         def on_sample(sample: zenoh.Sample) -> None:
-            key = str(sample.key_expr)
+            key = fixed or str(sample.key_expr)
             limit = limits.get(key)
             if limit is None:
                 spec = stream_of(key)
                 schema = spec.msg_type.SCHEMA if spec is not None else "*"
                 limit = limits[key] = (schema, self.config.payload_limit_bytes(schema))
-            if self._too_large(key, len(sample.payload), *limit):
+            payload = sample.payload
+            if len(payload) > limit[1]:
+                self._refuse_large(key, len(payload), *limit)
                 return
-            callback(
-                RawSample(
-                    key=key,
-                    payload=sample.payload.to_bytes(),
-                    encoding=str(sample.encoding),
-                    received_ns=time.time_ns(),
-                )
-            )
+            callback(RawSample(key, payload.to_bytes(), str(sample.encoding), time.time_ns()))
 
         sub = _ZenohSubscription(self.session.declare_subscriber(key_expr, on_sample))
         self._subs.append(sub)
@@ -180,12 +180,15 @@ class ZenohBus(BaseBus):
             raise BusError(f"subscribe to {key_expr} after the bus was closed")
         handle = self._typed_handler(msg_type, callback)
         expected = zenoh.Encoding(encoding_for(msg_type))
-        limit = self.config.payload_limit_bytes(msg_type.SCHEMA)
+        schema = msg_type.SCHEMA
+        limit = self.config.payload_limit_bytes(schema)
+        fixed = _only_key(key_expr)
 
         def on_sample(sample: zenoh.Sample) -> None:
+            key = fixed or str(sample.key_expr)
             payload = sample.payload
-            key = str(sample.key_expr)
-            if self._too_large(key, len(payload), msg_type.SCHEMA, limit):
+            if len(payload) > limit:
+                self._refuse_large(key, len(payload), schema, limit)
                 return
             enc = sample.encoding
             handle(key, payload.to_bytes(), "" if enc == expected else str(enc))

@@ -370,7 +370,7 @@ def test_payloads_over_their_type_limit_are_refused_before_decoding_and_counted(
             ("robot/joint_state", zenoh.Priority.INTERACTIVE_HIGH),
             (DEPTH, zenoh.Priority.DATA),
         ):
-            declared, _ = pub._publisher(pub.key(stream), "application/json")
+            declared, _ = pub._declare_publisher(pub.key(stream), "application/json")
             assert declared.priority == priority, stream
             assert declared.congestion_control == zenoh.CongestionControl.DROP, stream
     finally:
