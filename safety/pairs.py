@@ -47,6 +47,8 @@ BoolArray = NDArray[np.bool_]
 _MIN_SEP, _O, _O_MARGIN, _V_H, _Z_D, _V_REF, _V_M, _LIM_SEP, _V_A = range(9)
 
 
+# Inlined into the kernel: as a compiled call, its 15 array arguments paid reference
+# counting on every pair (the kernel for two people took 48.7 µs, 32.6 µs inlined).
 @njit(cache=True, inline="always")
 def _pair_params(
     i: int,
