@@ -13,6 +13,7 @@ from bus import RejectCounter
 from services.cellconfig import RestartPolicy
 from services.launcher import RestartTracker
 from services.runtime import Inbox
+from services.runtime.inbox import MAX_LANES_PER_KEY
 
 
 def test_backoff_grows_caps_and_resets() -> None:
@@ -44,6 +45,32 @@ def test_inbox_drops_oldest_per_key_and_keeps_arrival_order() -> None:
     assert box.get(0.01) is None
 
 
+def test_inbox_lanes_of_a_key_never_push_each_other_out() -> None:
+    box = Inbox(depth=2)
+    box.put("skel", "cam1 @ t0", lane="cam1")
+    for i in range(5):  # a burst from one source
+        box.put("skel", f"cam0 @ t{i}", lane="cam0")
+    box.put("skel", "unnamed")
+    assert box.dropped() == {"skel [cam0]": 3}
+    # Delivered under the key itself, in arrival order across the lanes.
+    assert [box.get(0) for _ in range(4)] == [
+        ("skel", "cam1 @ t0"),
+        ("skel", "cam0 @ t3"),
+        ("skel", "cam0 @ t4"),
+        ("skel", "unnamed"),
+    ]
+
+
+def test_inbox_lanes_past_the_limit_share_the_keys_queue() -> None:
+    box = Inbox(depth=1)
+    for i in range(MAX_LANES_PER_KEY + 5):  # a sender inventing sources
+        box.put("skel", i, lane=f"s{i}")
+    box.put("other", "o", lane="s0")  # the limit is per key
+    assert len(box) == MAX_LANES_PER_KEY + 1 + 1
+    assert box.dropped() == {"skel": 4}
+    assert box.get(0) == ("skel", 0)
+
+
 def test_inbox_wakes_a_waiting_reader() -> None:
     box = Inbox(depth=1)
     threading.Timer(0.05, box.put, ("k", 1)).start()
@@ -56,10 +83,14 @@ def test_inbox_wakes_a_waiting_reader() -> None:
 )
 def test_inbox_bounded_and_counts_every_drop(items: list[tuple[str, int]], depth: int) -> None:
     box = Inbox(depth)
-    for k, v in items:
-        box.put(k, v)
-    assert len(box) <= 3 * depth
+    for i, (k, v) in enumerate(items):  # "c" in three lanes
+        box.put(k, (i, k), lane=str(v % 3) if k == "c" else "")
+    assert len(box) <= 5 * depth
     assert len(box) + sum(box.dropped().values()) == len(items)
+    got = [box.get(0) for _ in range(len(box))]
+    assert all(g is not None and g[0] == g[1][1] for g in got)  # under its own key
+    order = [g[1][0] for g in got if g is not None]
+    assert order == sorted(order)  # in arrival order
 
 
 def test_reject_counter_logs_once_per_interval(caplog: pytest.LogCaptureFixture) -> None:

@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -19,6 +20,7 @@ from bus import InMemoryBus, ZenohBus
 from bus.messages import (
     Heartbeat,
     JointState,
+    Message,
     Person,
     RobotStatus,
     SkeletonJoint,
@@ -28,6 +30,7 @@ from bus.messages import (
 from kinematics import load_robot_config
 from safety import load_safety_config
 from services.runtime import ServiceContext
+from services.runtime.node import Outputs
 from services.safety_supervisor import SupervisorCore, SupervisorSettings
 from services.safety_supervisor.node import SupervisorNode
 from sim.people import standing_pose
@@ -112,6 +115,53 @@ def test_node_publishes_per_input_and_at_its_rate(tmp_path: Path) -> None:
         # 0.3 s at 100 Hz, give or take the machine's load.
         assert len(got) - n >= 10
     finally:
+        stop.set()
+        thread.join(5)
+
+
+def test_a_burst_from_one_tracker_does_not_drop_the_others_message() -> None:
+    """The inbox keeps a lane per skeleton source: with a depth of 2, five messages of
+    one tracker queued behind a busy loop still leave the other tracker's one."""
+    bus = InMemoryBus("t")
+    ctx = ServiceContext(
+        cell_id="t",
+        instance="safety",
+        kind="safety_supervisor",
+        host="h",
+        settings=SupervisorSettings(config="safety.toml", robot="robots/lrmate200ib_opw.toml"),
+        heartbeat_period_s=0.05,
+        config_dir=CONFIGS,
+        queue_depth=2,
+    )
+    node = SupervisorNode(ctx, bus)
+    key = bus.key("human/skeletons")
+    assert node.inbox_lane(key, _joints(T0)) == ""
+    busy, seen = threading.Event(), []
+    handle = node.on_message
+
+    def on_message(k: str, msg: Message) -> Outputs:
+        if isinstance(msg, Skeletons):
+            seen.append((msg.source, msg.stamp_ns))
+            busy.wait(5)  # the loop is busy while the burst comes in
+        return handle(k, msg)
+
+    node.on_message = on_message  # type: ignore[method-assign]
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        now = time.time_ns()
+        bus.publish(key, msgspec.structs.replace(_person_at(now, 4.0), source="cam0"))
+        wait_until(lambda: bool(seen), 5, "the first message in the loop")
+        for i in range(1, 6):
+            bus.publish(key, msgspec.structs.replace(_person_at(now + i, 4.0), source="cam0"))
+        bus.publish(key, msgspec.structs.replace(_person_at(now + 3, 4.0), source="cam1"))
+        busy.set()
+        wait_until(lambda: len(seen) >= 4, 5, "the queued messages")
+        time.sleep(0.1)
+        assert seen == [("cam0", now), ("cam0", now + 4), ("cam0", now + 5), ("cam1", now + 3)]
+    finally:
+        busy.set()
         stop.set()
         thread.join(5)
 

@@ -28,7 +28,8 @@ class Heartbeat(Message, frozen=True, kw_only=True):
         detail: Human-readable reason for a non-ok status.
         rejected: Payloads dropped per key because they failed to decode.
         dropped_stale: Messages dropped per key because a fresher one arrived
-            before the service could handle it.
+            before the service could handle it (``<key> [<lane>]`` for a lane of a key:
+            the safety supervisor's skeletons, one lane per source).
     """
 
     SCHEMA: ClassVar[str] = "hricell.Heartbeat"

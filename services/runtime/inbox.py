@@ -1,9 +1,10 @@
 """A bounded, per-key inbox that drops the oldest message rather than queueing.
 
 Services want the freshest data: when a key floods, its oldest entries are
-dropped (and counted) while other keys keep their place. Entries are also bounded
-in bytes (the payload of raw samples and images), so a deep inbox of large frames
-cannot take the process's memory.
+dropped (and counted) while other keys keep their place. A key may be split into
+lanes (the safety supervisor's: one per skeleton source, so one tracker's burst never
+drops another's message). Entries are also bounded in bytes (the payload of raw
+samples and images), so a deep inbox of large frames cannot take the process's memory.
 """
 
 from __future__ import annotations
@@ -14,7 +15,11 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["Inbox", "payload_size"]
+__all__ = ["MAX_LANES_PER_KEY", "Inbox", "payload_size"]
+
+#: Lanes a key may have; entries of further lanes share the key's own queue, so a
+#: sender inventing lanes cannot grow the inbox without bound.
+MAX_LANES_PER_KEY = 16
 
 
 def payload_size(item: Any) -> int:
@@ -27,13 +32,13 @@ def payload_size(item: Any) -> int:
 
 
 class Inbox:
-    """Per-key bounded FIFO with arrival order across keys.
+    """Per-key (and per-lane) bounded FIFO with arrival order across keys.
 
     Args:
-        depth: Entries kept per key; older ones are dropped.
+        depth: Entries kept per key (per lane of a key); older ones are dropped.
         max_bytes: Bytes kept over all keys (as ``size_of`` counts them); past it the
             oldest entries are dropped, whatever their key, but never the newest of a
-            key. ``None``: no byte bound.
+            queue. ``None``: no byte bound.
         size_of: The bytes of one entry.
     """
 
@@ -51,26 +56,37 @@ class Inbox:
         self._max_bytes = max_bytes
         self._size_of = size_of
         self._bytes = 0
-        self._queues: dict[str, deque[tuple[int, int, Any]]] = {}
+        # Queue name ("key" or "key [lane]") -> (seq, bytes, key, item) entries.
+        self._queues: dict[str, deque[tuple[int, int, str, Any]]] = {}
+        self._lanes: dict[str, int] = {}
         self._dropped: dict[str, int] = {}
         self._seq = itertools.count()
         self._cond = threading.Condition()
 
-    def put(self, key: str, item: Any) -> None:
-        """Add ``item`` under ``key``, dropping that key's oldest entry if full (and the
-        oldest entries of any key while over the byte bound)."""
+    def put(self, key: str, item: Any, lane: str = "") -> None:
+        """Add ``item`` under ``key`` (in ``lane`` of it, if given), dropping that queue's
+        oldest entry if full (and the oldest entries of any queue while over the byte
+        bound). A key's first :data:`MAX_LANES_PER_KEY` lanes get queues of their own."""
         size = self._size_of(item) if self._max_bytes is not None else 0
+        name = f"{key} [{lane}]" if lane else key
         with self._cond:
-            q = self._queues.get(key)
+            q = self._queues.get(name)
             if q is None:
-                q = self._queues[key] = deque()
+                if lane:
+                    lanes = self._lanes.get(key, 0)
+                    if lanes >= MAX_LANES_PER_KEY:
+                        name, q = key, self._queues.get(key)
+                    else:
+                        self._lanes[key] = lanes + 1
+                if q is None:
+                    q = self._queues[name] = deque()
             if len(q) >= self._depth:
-                self._drop(key, q)
-            q.append((next(self._seq), size, item))
+                self._drop(name, q)
+            q.append((next(self._seq), size, key, item))
             self._bytes += size
             if self._max_bytes is not None:
                 while self._bytes > self._max_bytes:
-                    # The oldest entry that is not the newest of its key.
+                    # The oldest entry that is not the newest of its queue.
                     older = [(k, d) for k, d in self._queues.items() if len(d) > 1]
                     if not older:
                         break
@@ -78,10 +94,10 @@ class Inbox:
                     self._drop(k, d)
             self._cond.notify()
 
-    def _drop(self, key: str, q: deque[tuple[int, int, Any]]) -> None:
-        _, size, _ = q.popleft()
+    def _drop(self, name: str, q: deque[tuple[int, int, str, Any]]) -> None:
+        _, size, _, _ = q.popleft()
         self._bytes -= size
-        self._dropped[key] = self._dropped.get(key, 0) + 1
+        self._dropped[name] = self._dropped.get(name, 0) + 1
 
     def get(self, timeout_s: float) -> tuple[str, Any] | None:
         """The oldest entry over all keys, waiting up to ``timeout_s``; ``None`` on timeout."""
@@ -90,10 +106,10 @@ class Inbox:
                 self._cond.wait(max(0.0, timeout_s))
                 if not self._any():
                     return None
-            key = min(
+            name = min(
                 (k for k, q in self._queues.items() if q), key=lambda k: self._queues[k][0][0]
             )
-            _, size, item = self._queues[key].popleft()
+            _, size, key, item = self._queues[name].popleft()
             self._bytes -= size
             return key, item
 
@@ -101,7 +117,8 @@ class Inbox:
         return any(self._queues.values())
 
     def dropped(self) -> dict[str, int]:
-        """Entries dropped per key because the key's queue (or the byte bound) was full."""
+        """Entries dropped per queue (``key``, or ``key [lane]``) because it (or the byte
+        bound) was full."""
         with self._cond:
             return dict(self._dropped)
 

@@ -126,6 +126,15 @@ class Node:
         """Key expressions whose payloads the node wants undecoded."""
         return ()
 
+    def inbox_lane(self, key: str, msg: Message) -> str:
+        """The lane of ``key``'s inbox queue that ``msg`` waits in ("" for the key's own).
+
+        Runs on the bus's delivery thread, so it must be quick. Lanes keep their own
+        depth: messages of one lane never push out another's (the safety supervisor
+        gives each skeleton source its own, so a burst from one tracker does not drop
+        the other's message for the same instant)."""
+        return ""
+
     def on_message(self, key: str, msg: Message) -> Outputs:
         """Handle one decoded input."""
         return ()
@@ -168,7 +177,7 @@ class Node:
         """Deliver inputs, ticks and heartbeats until ``stop`` is set."""
         inbox = Inbox(self.ctx.queue_depth, max_bytes=self.ctx.inbox_max_bytes)
         subs = [
-            self.bus.subscribe(expr, t, lambda k, m: inbox.put(k, m))
+            self.bus.subscribe(expr, t, lambda k, m: inbox.put(k, m, self.inbox_lane(k, m)))
             for expr, t in self.inputs().items()
         ]
         subs += [

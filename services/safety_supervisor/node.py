@@ -43,6 +43,12 @@ class SupervisorNode(Node):
     def inputs(self) -> dict[str, type[Message]]:
         return {self._skeletons: Skeletons, self._joints: JointState}
 
+    def inbox_lane(self, key: str, msg: Message) -> str:
+        # One lane per tracker: both cameras' messages for an instant arrive together,
+        # and with one queue a burst from one could drop the other's, delaying that
+        # instant's decision by a frame.
+        return msg.source if isinstance(msg, Skeletons) else ""
+
     def on_message(self, key: str, msg: Message) -> Outputs:
         now = time.time_ns()
         ahead_s = (msg.stamp_ns - now) / 1e9
