@@ -26,6 +26,7 @@ from services.skeleton.foreground import foreground_points
 from services.skeleton.gestures import GestureDetector, GestureSettings
 from services.skeleton.joint_filter import JointFilter, JointFilterSettings
 from services.skeleton.people import BlobTracker, PeopleSettings, border_margin_px, find_blobs
+from sim.depth_error import point_covariance
 from sim.people import Walk, standing_pose
 from sim.pinhole import Intrinsics
 from sim.scene import CameraSpec
@@ -375,6 +376,55 @@ def test_joint_filter_gives_velocities_and_unseen_joints_lose_confidence() -> No
     f.shift(np.array([[0.0, 0.3, 0.0], [0.0, 0.0, 0.0]]))
     np.testing.assert_allclose(f.positions - x, [[0.0, 0.3, 0.0], [0.0, 0.0, 0.0]])
     np.testing.assert_array_equal(f.velocities, v)
+
+
+def _numpy_measurement_covariances(
+    z_m: np.ndarray, support: np.ndarray, base_T_cam: np.ndarray, k: Intrinsics
+) -> np.ndarray:
+    """The joint filter's measurement covariances as numpy expressions (its code before
+    the compiled kernel): the reference the kernel is held to."""
+    s = JointFilterSettings()
+    cam_T_base = np.linalg.inv(base_T_cam)
+    pc = z_m @ cam_T_base[:3, :3].T + cam_T_base[:3, 3]
+    zc = np.maximum(pc[:, 2], 0.3)
+    u = k.fx * pc[:, 0] / zc + k.cx
+    v = k.fy * pc[:, 1] / zc + k.cy
+    cov_cam = point_covariance(k, u, v, zc, s.noise_coeff_per_m)
+    rot = base_T_cam[:3, :3]
+    cov = rot @ cov_cam @ rot.T / np.maximum(support, 1.0)[:, None, None]
+    cov += np.eye(3) * s.model_sigma_m**2
+    cov[~(support >= s.min_support)] = np.eye(3) * s.unseen_sigma_m**2
+    return cov
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.floats(-np.pi, np.pi),
+    st.floats(0.5, 6.0),
+)
+def test_joint_filter_covariances_are_the_depth_models(seed: int, yaw: float, dist: float) -> None:
+    rng = np.random.default_rng(seed)
+    n = 21
+    c, s_ = np.cos(yaw), np.sin(yaw)
+    base_T_cam = np.eye(4)
+    # A camera looking along its +z, turned about the base's z, ``dist`` from the origin.
+    base_T_cam[:3, :3] = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]) @ np.array(
+        [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    )
+    base_T_cam[:3, 3] = (-dist * s_, -dist * c, 1.2)
+    k = Intrinsics(width=640, height=480, fx=580.0, fy=575.0, cx=319.5, cy=241.0)
+    z = rng.normal(size=(n, 3)) * (1.0, 1.0, 0.6) + (0.0, 0.0, 1.0)
+    support = rng.choice([0.0, 1.0, 2.5, 3.0, 7.0, 40.0, np.nan], size=n)
+    f = JointFilter(n, JointFilterSettings())
+    f.update(10**9, z, support, base_T_cam, k)
+    np.testing.assert_allclose(
+        f.bank.p[:, :3, :3],
+        # The first update starts each filter at its measurement, with this covariance.
+        _numpy_measurement_covariances(z, support, base_T_cam, k),
+        rtol=1e-12,
+        atol=1e-18,
+    )
 
 
 def test_gestures_on_a_scripted_sequence_and_none_from_walking() -> None:

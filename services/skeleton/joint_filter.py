@@ -15,11 +15,14 @@ from __future__ import annotations
 
 import msgspec
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from kinematics.kalman_bank import KalmanBank
-from sim.depth_error import point_covariance
 from sim.pinhole import Intrinsics
+
+#: Pixel position error of a fitted joint's projection (``sim.depth_error``'s default).
+SIGMA_PX = 0.5
 
 __all__ = ["JointFilter", "JointFilterSettings"]
 
@@ -48,6 +51,71 @@ class JointFilterSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkn
     lost_after_s: float = 2.0
     unseen_sigma_m: float = 0.15
     full_support: float = 10.0
+
+
+@njit(cache=True)
+def _measurement_covariances(
+    z_m: Array,
+    support: Array,
+    cam_T_base: Array,
+    base_T_cam: Array,
+    intrinsics: tuple[float, float, float, float],
+    noise_coeff_per_m: float,
+    model_sigma_m: float,
+    unseen_sigma_m: float,
+    min_support: float,
+) -> Array:  # pragma: no cover - compiled
+    """(n, 3, 3) base-frame covariances of fitted joints ``z_m`` (n, 3): the depth error
+    model's covariance at each joint (``sim.depth_error.point_covariance``, written out
+    for a 3x3 Jacobian), rotated to the base, divided by the joint's support, plus the
+    model's own error; a joint under ``min_support`` gets ``unseen_sigma_m``."""
+    fx, fy, cx, cy = intrinsics
+    n = z_m.shape[0]
+    out = np.zeros((n, 3, 3))
+    c = np.empty((3, 3))
+    rc = np.empty((3, 3))
+    sp2 = SIGMA_PX * SIGMA_PX
+    model2, unseen2 = model_sigma_m * model_sigma_m, unseen_sigma_m * unseen_sigma_m
+    for i in range(n):
+        if not support[i] >= min_support:
+            for a in range(3):
+                out[i, a, a] = unseen2
+            continue
+        p = np.empty(3)
+        for a in range(3):
+            p[a] = (
+                z_m[i, 0] * cam_T_base[a, 0]
+                + z_m[i, 1] * cam_T_base[a, 1]
+                + z_m[i, 2] * cam_T_base[a, 2]
+                + cam_T_base[a, 3]
+            )
+        zc = max(p[2], 0.3)
+        # Through the pixel, as point_covariance takes it: the same numbers as numpy's.
+        xn = (fx * p[0] / zc + cx - cx) / fx
+        yn = (fy * p[1] / zc + cy - cy) / fy
+        sz = noise_coeff_per_m * (zc * zc)
+        sz2 = sz * sz
+        jx, jy = zc / fx, zc / fy
+        c[0, 0] = jx * jx * sp2 + xn * xn * sz2
+        c[1, 1] = jy * jy * sp2 + yn * yn * sz2
+        c[2, 2] = sz2
+        c[0, 1] = c[1, 0] = xn * yn * sz2
+        c[0, 2] = c[2, 0] = xn * sz2
+        c[1, 2] = c[2, 1] = yn * sz2
+        w = max(support[i], 1.0)
+        for a in range(3):  # base_R_cam c
+            for b in range(3):
+                rc[a, b] = (
+                    base_T_cam[a, 0] * c[0, b]
+                    + base_T_cam[a, 1] * c[1, b]
+                    + base_T_cam[a, 2] * c[2, b]
+                )
+        for a in range(3):  # (base_R_cam c) base_R_cam^T / support + model
+            for b in range(3):
+                v = rc[a, 0] * base_T_cam[b, 0] + rc[a, 1] * base_T_cam[b, 1]
+                v += rc[a, 2] * base_T_cam[b, 2]
+                out[i, a, b] = v / w + (model2 if a == b else 0.0)
+    return out
 
 
 class JointFilter:
@@ -81,19 +149,20 @@ class JointFilter:
             # The camera rarely moves: invert its pose once, not per frame.
             self._base_T_cam = np.array(base_T_cam, dtype=float)
             self._cam_T_base = np.asarray(np.linalg.inv(self._base_T_cam), dtype=float)
-        cam_T_base = self._cam_T_base
-        pc = z_m @ cam_T_base[:3, :3].T + cam_T_base[:3, 3]
-        zc = np.maximum(pc[:, 2], 0.3)
-        u = k.fx * pc[:, 0] / zc + k.cx
-        v = k.fy * pc[:, 1] / zc + k.cy
-        cov_cam = point_covariance(k, u, v, zc, self.s.noise_coeff_per_m)
-        rot = base_T_cam[:3, :3]
-        cov = rot @ cov_cam @ rot.T / np.maximum(support, 1.0)[:, None, None]
-        cov += np.eye(3) * self.s.model_sigma_m**2
         measured = support >= self.s.min_support
-        # An unseen joint follows the tree (held at its bones' lengths from the seen ones)
-        # with a loose covariance, rather than coasting away on its last velocity.
-        cov[~measured] = np.eye(3) * self.s.unseen_sigma_m**2
+        # One compiled pass: at a person's 21 joints the numpy calls of the same sums
+        # cost 80 µs (ad hoc, in process), the kernel a few.
+        cov = _measurement_covariances(
+            np.ascontiguousarray(z_m, dtype=float),
+            np.ascontiguousarray(support, dtype=float),
+            self._cam_T_base,
+            self._base_T_cam,
+            (k.fx, k.fy, k.cx, k.cy),
+            self.s.noise_coeff_per_m,
+            self.s.model_sigma_m,
+            self.s.unseen_sigma_m,
+            self.s.min_support,
+        )
         self.bank.update(z_m, cov, np.ones(self.n, dtype=bool), stamp_ns)
         self.last_measured_ns[measured] = stamp_ns
         self.support = np.asarray(support, dtype=float).copy()
