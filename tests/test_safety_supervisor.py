@@ -5,6 +5,7 @@ stops it too."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import threading
@@ -74,8 +75,9 @@ def test_every_input_is_decided_at_once_and_a_silent_input_stops_at_the_next_tic
     assert status == "degraded" and "skeletons stale" in detail
 
 
-def test_node_publishes_per_input_and_at_its_rate(tmp_path: Path) -> None:
-    bus = InMemoryBus("t")
+def _node(bus: InMemoryBus, queue_depth: int | None = None) -> SupervisorNode:
+    """The supervisor node on ``bus`` with the repository's configs (and the runtime's
+    inbox depth unless ``queue_depth`` is given)."""
     ctx = ServiceContext(
         cell_id="t",
         instance="safety",
@@ -85,7 +87,14 @@ def test_node_publishes_per_input_and_at_its_rate(tmp_path: Path) -> None:
         heartbeat_period_s=0.05,
         config_dir=CONFIGS,
     )
-    node = SupervisorNode(ctx, bus)
+    if queue_depth is not None:
+        ctx = dataclasses.replace(ctx, queue_depth=queue_depth)
+    return SupervisorNode(ctx, bus)
+
+
+def test_node_publishes_per_input_and_at_its_rate(tmp_path: Path) -> None:
+    bus = InMemoryBus("t")
+    node = _node(bus)
     got: list[SpeedOverride] = []
     bus.subscribe(bus.key("safety/speed_override"), SpeedOverride, lambda _k, m: got.append(m))
     stop = threading.Event()
@@ -123,17 +132,7 @@ def test_a_burst_from_one_tracker_does_not_drop_the_others_message() -> None:
     """The inbox keeps a lane per skeleton source: with a depth of 2, five messages of
     one tracker queued behind a busy loop still leave the other tracker's one."""
     bus = InMemoryBus("t")
-    ctx = ServiceContext(
-        cell_id="t",
-        instance="safety",
-        kind="safety_supervisor",
-        host="h",
-        settings=SupervisorSettings(config="safety.toml", robot="robots/lrmate200ib_opw.toml"),
-        heartbeat_period_s=0.05,
-        config_dir=CONFIGS,
-        queue_depth=2,
-    )
-    node = SupervisorNode(ctx, bus)
+    node = _node(bus, queue_depth=2)
     key = bus.key("human/skeletons")
     assert node.inbox_lane(key, _joints(T0)) == ""
     busy, seen = threading.Event(), []
