@@ -234,13 +234,18 @@ def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervis
         wait_until(lambda: status[-1][1].speed_scale > 0.2, 10, "the robot moving again")
         # Kill the supervisor: the controller's watchdog stops the robot on its own.
         killed_at = time.monotonic()
-        allowed = overrides[-1].scale  # what the last decision before the kill allowed
+        before = len(overrides)
         os.kill(pids["safety"], signal.SIGKILL)
         wait_until(
             lambda: status[-1][0] > killed_at and status[-1][1].speed_scale == 0.0,
             5,
             "the robot stopped after its supervisor died",
         )
+        # What the supervisor's last decisions allowed: the last one received before the
+        # kill, or one still in flight then, which the controller may have followed (read
+        # before the kill alone, a resume ramping 0.505 -> 0.510 failed a CI run). By now
+        # all have arrived: the controller waited 0.1 s for one before braking.
+        allowed = max(m.scale for m in overrides[before - 1 :])
         stopped_at = next(t for t, m in status if t > killed_at and m.speed_scale == 0.0)
         # Override timeout 0.1 s, then braking: well within a second.
         assert stopped_at - killed_at < 1.0, stopped_at - killed_at

@@ -392,15 +392,23 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
             # The person walks from 4 m to 0.6 m of the robot and back every 4 s.
             walk = math.cos(2 * math.pi * phase / 4.0)
             sk = person(now, 2.3 + 1.7 * walk)
-            js = seed(JointState, now, phase)
+            arm = data.draw(st.floats(0.0, 2 * math.pi))
+            js = seed(JointState, now, arm)
             for key, msg in ((js_key, js), (sk_key, sk)):
                 b = CODEC.encode(msg)
                 valid.add(b)
                 h.send(key, Payload("valid", "", b, encoding_for(type(msg))), valid=True)
             # Bad payloads are made from templates (hypothesis needs the same message for
-            # the same draws), then stamped now like the valid ones.
-            x = data.draw(st.floats(0.5, 2.5))
-            templates = [(sk_key, person(T_TEMPLATE, x)), (js_key, seed(JointState, T_TEMPLATE, x))]
+            # the same draws), then stamped now like the valid ones. A mutation that still
+            # decodes and validates (a huge track id, a huge effort) is a valid input the
+            # twin never sees, which the supervisor rightly uses: so the templates never
+            # allow more than this cycle's valid inputs. The arm stands where the valid
+            # joint state puts it (the same drawn pose), the person nearer than the valid
+            # one ever is when bad payloads go out (0.6 m at the closest).
+            templates = [
+                (sk_key, person(T_TEMPLATE, 0.5)),
+                (js_key, seed(JointState, T_TEMPLATE, arm)),
+            ]
             # A bad payload that decodes (a huge joint angle) rightly stops the robot
             # and restarts its 0.5 s resume hold; at several a second it would never
             # move and the comparison would prove nothing. So none are sent for the
