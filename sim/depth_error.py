@@ -17,9 +17,12 @@ from numpy.typing import NDArray
 
 from sim.pinhole import Intrinsics
 
-__all__ = ["depth_sigma_m", "point_covariance"]
+__all__ = ["PIXEL_SIGMA_PX", "depth_sigma_m", "point_covariance"]
 
 Array = NDArray[np.float64]
+
+#: A point's pixel position error (detection, quantisation) when no other is given.
+PIXEL_SIGMA_PX = 0.5
 
 
 def depth_sigma_m(z_m: Array, coeff_per_m: float = 1.425e-3) -> Array:
@@ -34,7 +37,7 @@ def point_covariance(
     v: Array,
     z_m: Array,
     coeff_per_m: float = 1.425e-3,
-    sigma_px: float = 0.5,
+    sigma_px: float = PIXEL_SIGMA_PX,
 ) -> Array:
     """Covariance (N, 3, 3) in m² of the camera-frame points back-projected from pixels.
 

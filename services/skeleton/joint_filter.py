@@ -19,10 +19,8 @@ from numba import njit
 from numpy.typing import NDArray
 
 from kinematics.kalman_bank import KalmanBank
+from sim.depth_error import PIXEL_SIGMA_PX
 from sim.pinhole import Intrinsics
-
-#: Pixel position error of a fitted joint's projection (``sim.depth_error``'s default).
-SIGMA_PX = 0.5
 
 __all__ = ["JointFilter", "JointFilterSettings"]
 
@@ -60,6 +58,7 @@ def _measurement_covariances(
     cam_T_base: Array,
     base_T_cam: Array,
     intrinsics: tuple[float, float, float, float],
+    sigma_px: float,
     noise_coeff_per_m: float,
     model_sigma_m: float,
     unseen_sigma_m: float,
@@ -72,16 +71,18 @@ def _measurement_covariances(
     fx, fy, cx, cy = intrinsics
     n = z_m.shape[0]
     out = np.zeros((n, 3, 3))
+    p = np.empty(3)
     c = np.empty((3, 3))
     rc = np.empty((3, 3))
-    sp2 = SIGMA_PX * SIGMA_PX
+    sp2 = sigma_px * sigma_px
     model2, unseen2 = model_sigma_m * model_sigma_m, unseen_sigma_m * unseen_sigma_m
     for i in range(n):
         if not support[i] >= min_support:
+            # An unseen joint follows the tree (held at its bones' lengths from the seen
+            # ones) with a loose covariance, rather than coasting on its last velocity.
             for a in range(3):
                 out[i, a, a] = unseen2
             continue
-        p = np.empty(3)
         for a in range(3):
             p[a] = (
                 z_m[i, 0] * cam_T_base[a, 0]
@@ -158,6 +159,7 @@ class JointFilter:
             self._cam_T_base,
             self._base_T_cam,
             (k.fx, k.fy, k.cx, k.cy),
+            PIXEL_SIGMA_PX,  # an argument: numba's cache would keep an imported global
             self.s.noise_coeff_per_m,
             self.s.model_sigma_m,
             self.s.unseen_sigma_m,
