@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from kinematics.body import BONES
 from services.skeleton.background import BackgroundModel, BackgroundSettings
+from services.skeleton.blob_kernels import footprint_margin_px
 from services.skeleton.body_fit import fit_body
 from services.skeleton.body_model import (
     MODEL_JOINTS,
@@ -25,7 +26,7 @@ from services.skeleton.extremities import geodesic_extremities, reseed_arms
 from services.skeleton.foreground import foreground_points
 from services.skeleton.gestures import GestureDetector, GestureSettings
 from services.skeleton.joint_filter import JointFilter, JointFilterSettings
-from services.skeleton.people import BlobTracker, PeopleSettings, border_margin_px, find_blobs
+from services.skeleton.people import BlobTracker, PeopleSettings, find_blobs
 from sim.depth_error import point_covariance
 from sim.people import Walk, standing_pose
 from sim.pinhole import Intrinsics
@@ -302,18 +303,18 @@ def test_a_body_is_fully_in_view_only_whole_clear_of_the_edges_and_standing() ->
     s = PeopleSettings()
     whole = find_blobs(body(2.0, 0.0), s, *VIEW)[0]
     assert [b.full for b in whole] == [True]
-    assert border_margin_px(whole[0].points_m, depth_T_base, VIEW[1]) > 8
+    assert footprint_margin_px(whole[0].points_m, depth_T_base, VIEW[1]) > 8
     # Cut by the image's side, its feet unseen (legs behind a table), too short, or no
     # camera to tell: tracked from the second frame only.
     side = find_blobs(body(2.0, 2.75), s, *VIEW)[0]
-    assert len(side) == 1 and border_margin_px(side[0].points_m, *VIEW) < 0
+    assert len(side) == 1 and footprint_margin_px(side[0].points_m, *VIEW) < 0
     assert not side[0].full
     assert not find_blobs(body(2.0, 0.0, z0=0.6), s, *VIEW)[0][0].full
     assert not find_blobs(body(2.0, 0.0, top=1.1), s, *VIEW)[0][0].full
     assert not find_blobs(body(2.0, 0.0), s)[0][0].full
     assert not find_blobs(body(2.0, 0.0), PeopleSettings(confirm_height_m=0.0), *VIEW)[0][0].full
     behind = np.array([[-4.0, 0.0, 1.0]])
-    assert border_margin_px(behind, *VIEW) == -np.inf
+    assert footprint_margin_px(behind, *VIEW) == -np.inf
 
 
 def test_a_person_who_steps_out_of_view_and_back_keeps_their_id() -> None:

@@ -20,6 +20,7 @@ stepped out of view and came back).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -28,10 +29,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.kalman_bank import KalmanBank
+from services.skeleton.blob_kernels import blob_extent, footprint_margin_px
 from services.skeleton.voxel_clusters import cell_means, dbscan, voxel_down_sample
-from sim.pinhole import Intrinsics, project
+from sim.pinhole import Intrinsics
 
-__all__ = ["Blob", "BlobTrack", "BlobTracker", "PeopleSettings", "border_margin_px", "find_blobs"]
+__all__ = ["Blob", "BlobTrack", "BlobTracker", "PeopleSettings", "find_blobs"]
 
 Array = NDArray[np.float64]
 
@@ -112,18 +114,6 @@ class Blob:
     full: bool = False
 
 
-def border_margin_px(points_m: Array, depth_T_base: Array, k: Intrinsics) -> float:
-    """How far (pixels) the image footprint of base-frame ``points_m`` (N, 3) stays
-    from the image's edges (negative: beyond one; -inf: a point behind the camera)."""
-    cam = points_m @ depth_T_base[:3, :3].T + depth_T_base[:3, 3]
-    if len(cam) == 0 or float(cam[:, 2].min()) <= 1e-6:
-        return -math.inf
-    u, v = project(k, cam)
-    return float(
-        min(u.min() + 0.5, v.min() + 0.5, k.width - 0.5 - u.max(), k.height - 0.5 - v.max())
-    )
-
-
 def find_blobs(
     points_m: Array,
     s: PeopleSettings,
@@ -138,36 +128,38 @@ def find_blobs(
     pts = voxel_down_sample(points_m, s.voxel_m)
     labels = _clusters(pts, s)
     n = int(labels.max()) + 1 if len(labels) else 0
-    groups = [pts[labels == i] for i in range(n)]
-    groups = [g for g in groups if len(g) >= 5]
+    # Each cluster's voxels in their order (as ``pts[labels == i]``), by one stable sort.
+    order = np.argsort(labels, kind="stable")
+    ends = np.searchsorted(labels[order], np.arange(n + 1)).tolist()
+    groups = [pts[order[a:b]] for a, b in itertools.pairwise(ends) if b - a >= 5]
     # Merge clusters standing on the same spot of floor (a body cut in two).
     merged: list[Array] = []
     cents: list[Array] = []
     for g in sorted(groups, key=len, reverse=True):
-        c = g[:, :2].mean(axis=0)
+        c = blob_extent(g)[2][:2]
         for m, ck in enumerate(cents):
-            if np.linalg.norm(c - ck) < s.merge_m:
+            if math.hypot(*(c - ck)) < s.merge_m:
                 merged[m] = np.vstack([merged[m], g])
-                cents[m] = merged[m][:, :2].mean(axis=0)
+                cents[m] = blob_extent(merged[m])[2][:2]
                 break
         else:
             merged.append(g)
             cents.append(c)
     blobs, rejected = [], 0
     for g in merged:
-        lo, hi = g.min(axis=0), g.max(axis=0)
-        width = float(np.linalg.norm(hi[:2] - lo[:2]))
+        lo, hi, mean = blob_extent(g)
+        width = math.hypot(*(hi[:2] - lo[:2]))
         tall, narrow = hi[2] - lo[2] >= s.min_height_m, width <= s.max_width_m
         if len(g) < s.min_points or not tall or not narrow:
             rejected += 1
             if tall and narrow and len(g) >= s.weak_points_fraction * s.min_points:
-                blobs.append(Blob(points_m=g, centroid_m=g.mean(axis=0), weak=True))
+                blobs.append(Blob(points_m=g, centroid_m=mean, weak=True))
             continue
         in_view = (
             depth_T_base is not None
             and k is not None
             and lo[2] <= s.confirm_floor_m
-            and border_margin_px(g, depth_T_base, k) >= s.confirm_border_px
+            and footprint_margin_px(g, depth_T_base, k) >= s.confirm_border_px
         )
         full = (
             in_view
@@ -175,7 +167,7 @@ def find_blobs(
             and len(g) >= 2 * s.min_points
             and hi[2] - lo[2] >= s.confirm_height_m
         )
-        blobs.append(Blob(g, g.mean(axis=0), in_view=in_view, full=full))
+        blobs.append(Blob(g, mean, in_view=in_view, full=full))
     return blobs, rejected
 
 

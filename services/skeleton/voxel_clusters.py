@@ -5,7 +5,10 @@ They compute what open3d's ``PointCloud.voxel_down_sample`` and
 building open3d clouds (two copies in, one out). Together the two were about 40 % of
 the tracker's ``people`` stage; compiled, ``find_blobs`` went 1.07 -> 0.81 ms on the
 pipeline benchmark's 2-person frames. (open3d's OpenMP threads were not the cost: the
-services with ``OMP_NUM_THREADS=1`` measured the same.)
+services with ``OMP_NUM_THREADS=1`` measured the same.) Later, the voxel means by a
+hash table instead of sorting every point (0.15 -> 0.11 ms on those frames' clouds)
+and the neighbour sweep along the axis with the fewest pairs (DBSCAN 0.093 -> 0.079
+ms).
 
 - :func:`voxel_down_sample`: the grid is anchored half a voxel below the cloud's
   lowest corner, as in open3d; each occupied voxel gives the mean of its points,
@@ -71,30 +74,55 @@ def _grid_keys(
 
 
 @njit(cache=True, nogil=True)
-def _run_means(
-    points: Array, keys: NDArray[np.int64], order: NDArray[np.int64]
+def _cell_means(
+    points: Array, keys: NDArray[np.int64]
 ) -> tuple[Array, NDArray[np.int64]]:  # pragma: no cover - compiled
-    """The mean point of each run of equal ``keys`` along ``order``, and each point's run."""
+    """The mean point of each distinct key, in key order, and each point's mean.
+
+    The keys go into an open-addressed hash table in input order, so each cell's
+    points are summed in input order (as a stable sort's runs would sum them); only
+    the distinct keys are sorted after. A cloud has a few thousand points in a few
+    hundred cells: sorting every point's key was most of the cost."""
     n = points.shape[0]
-    out = np.zeros((n, 3))
-    run = np.empty(n, np.int64)
-    m = -1
-    count = 0
-    for r in range(n):
-        i = order[r]
-        if r == 0 or keys[i] != keys[order[r - 1]]:
-            if m >= 0:
-                for a in range(3):
-                    out[m, a] /= count
+    size = 16
+    while size < 2 * n:
+        size *= 2
+    shift = np.uint64(64 - int(np.log2(size)))
+    slot_key = np.empty(size, np.int64)
+    slot_cell = np.full(size, -1, np.int64)
+    sums = np.zeros((n, 3))
+    count = np.zeros(n, np.int64)
+    first = np.empty(n, np.int64)  # each cell's key, by first appearance
+    cell = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        k = keys[i]
+        # Fibonacci hashing: the high bits of k * 2**64 / phi.
+        h = np.int64((np.uint64(k) * np.uint64(11400714819323198485)) >> shift)
+        while slot_cell[h] >= 0 and slot_key[h] != k:
+            h = (h + 1) & (size - 1)
+        c = slot_cell[h]
+        if c < 0:
+            c = m
+            slot_key[h] = k
+            slot_cell[h] = c
+            first[c] = k
             m += 1
-            count = 0
         for a in range(3):
-            out[m, a] += points[i, a]
-        run[i] = m
-        count += 1
-    for a in range(3):
-        out[m, a] /= count
-    return out[: m + 1].copy(), run
+            sums[c, a] += points[i, a]
+        count[c] += 1
+        cell[i] = c
+    order = np.argsort(first[:m])
+    rank = np.empty(m, np.int64)
+    out = np.empty((m, 3))
+    for r in range(m):
+        c = order[r]
+        rank[c] = r
+        for a in range(3):
+            out[r, a] = sums[c, a] / count[c]
+    for i in range(n):
+        cell[i] = rank[cell[i]]
+    return out, cell
 
 
 def _means(
@@ -115,10 +143,9 @@ def _means(
         raise ValueError(
             f"points_m spans {extent.tolist()} m: too many cells of {cell_m} m to number"
         )
-    # Stable (numpy's is faster than numba's): within a cell the points are summed in
-    # input order, as open3d's voxels and numpy's bincount sum them.
-    order = np.argsort(keys, kind="stable")
-    return _run_means(pts, keys, order)  # type: ignore[no-any-return]
+    # Within a cell the points are summed in input order, as open3d's voxels and
+    # numpy's bincount sum them.
+    return _cell_means(pts, keys)  # type: ignore[no-any-return]
 
 
 def voxel_down_sample(points_m: Array, voxel_m: float) -> Array:
@@ -152,13 +179,37 @@ def cell_means(points_m: Array, cell_m: float) -> tuple[Array, NDArray[np.int64]
 
 
 @njit(cache=True, nogil=True)
+def _sweep_axis(points: Array, eps: float) -> int:  # pragma: no cover - compiled
+    """The axis along which the fewest pairs of ``points`` are within ``eps``, as
+    slabs ``eps`` thick estimate it (the sum of their squared counts)."""
+    best, best_pairs = 0, np.inf
+    for a in range(3):
+        lo = points[:, a].min()
+        bins = min(int((points[:, a].max() - lo) / eps) + 1, 1 << 16)
+        counts = np.zeros(bins, np.int64)
+        for i in range(points.shape[0]):
+            counts[min(int((points[i, a] - lo) / eps), bins - 1)] += 1
+        pairs = 0.0
+        for b in range(bins):
+            pairs += counts[b] * counts[b]
+        if pairs < best_pairs:
+            best, best_pairs = a, pairs
+    return best
+
+
+@njit(cache=True, nogil=True)
 def _neighbours(
     points: Array, eps: float
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:  # pragma: no cover - compiled
     """CSR lists (start offsets, indices) of each point's neighbours, itself excluded:
-    a sweep along x, so only pairs less than ``eps`` apart in x are measured."""
+    a sweep along one axis, so only pairs less than ``eps`` apart along it are
+    measured. The axis is the one with the fewest such pairs, as slabs ``eps`` thick
+    count them (two people side by side: z, a third of x's pairs). DBSCAN's labels do
+    not depend on the order of a point's neighbours."""
     n = points.shape[0]
-    order = np.argsort(points[:, 0], kind="mergesort")
+    s = _sweep_axis(points, eps)
+    o1, o2 = (s + 1) % 3, (s + 2) % 3
+    order = np.argsort(points[:, s], kind="mergesort")
     eps2 = eps * eps
     pairs_a = []
     pairs_b = []
@@ -166,12 +217,12 @@ def _neighbours(
         i = order[r]
         for t in range(r + 1, n):
             j = order[t]
-            dx = points[j, 0] - points[i, 0]
-            if dx >= eps:
+            d0 = points[j, s] - points[i, s]
+            if d0 >= eps:
                 break
-            dy = points[j, 1] - points[i, 1]
-            dz = points[j, 2] - points[i, 2]
-            if dx * dx + dy * dy + dz * dz < eps2:
+            d1 = points[j, o1] - points[i, o1]
+            d2 = points[j, o2] - points[i, o2]
+            if d0 * d0 + d1 * d1 + d2 * d2 < eps2:
                 pairs_a.append(i)
                 pairs_b.append(j)
     counts = np.zeros(n + 1, np.int64)
