@@ -49,6 +49,8 @@ OUTPUT_JOINTS: tuple[str, ...] = (
     "foot_right",
 )
 _J = {n: i for i, n in enumerate(MODEL_JOINTS)}
+#: Each limb's joints as an index array (fancy indexing with a list converts it each time).
+_LIMB_IX = {name: (idx, np.array(idx, dtype=np.int64)) for name, idx in LIMBS.items()}
 
 
 def _mirror_name(name: str) -> str:
@@ -119,9 +121,9 @@ class PersonState:
         frame."""
         o, r = torso_frame(x)
         out = x.copy()
-        for name, idx in LIMBS.items():
-            ix = list(idx)
-            if support[ix].sum() >= min_support:
+        sup = support.tolist()
+        for name, (idx, ix) in _LIMB_IX.items():
+            if sum(sup[i] for i in idx) >= min_support:
                 self.limb_local[name] = (x[ix] - o) @ r
                 self.limb_unseen[name] = 0
             else:
@@ -177,15 +179,13 @@ def output_joints(x: Array, b: BodySettings) -> Array:
     fwd = np.array([across[1], -across[0], 0.0])
     fwd /= np.linalg.norm(fwd) + 1e-12
     down = np.array([0.0, 0.0, b.foot_down_m])
-    extra = np.array(
-        [
-            sb + b.spine_mid_fraction * (ss - sb),
-            ss + b.neck_fraction * (hd - ss),
-            x[_J["ankle_left"]] + b.foot_forward_m * fwd - down,
-            x[_J["ankle_right"]] + b.foot_forward_m * fwd - down,
-        ]
-    )
-    out: Array = np.vstack([x, extra])
+    nj = len(x)
+    out: Array = np.empty((nj + 4, 3))
+    out[:nj] = x
+    out[nj] = sb + b.spine_mid_fraction * (ss - sb)
+    out[nj + 1] = ss + b.neck_fraction * (hd - ss)
+    out[nj + 2] = x[_J["ankle_left"]] + b.foot_forward_m * fwd - down
+    out[nj + 3] = x[_J["ankle_right"]] + b.foot_forward_m * fwd - down
     return out
 
 
