@@ -37,6 +37,11 @@ __all__ = ["Blob", "BlobTrack", "BlobTracker", "PeopleSettings", "find_blobs"]
 
 Array = NDArray[np.float64]
 
+#: A blob centroid's measurement covariance (1, 3, 3), m²: 5 cm each way.
+_CENTROID_R = np.eye(3)[None] * 0.05**2
+_ONE_VALID = np.array([True])
+_CENTROID_R.flags.writeable = _ONE_VALID.flags.writeable = False  # shared by every track
+
 
 class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """``[services.<name>.tracker.people]``.
@@ -253,7 +258,7 @@ class BlobTracker:
 
     def step(self, blobs: list[Blob], stamp_ns: int) -> list[BlobTrack]:
         """Assign this frame's blobs to tracks; returns the confirmed tracks seen now."""
-        r = np.eye(3) * 0.05**2
+        r = _CENTROID_R
         for t in self.tracks:
             t.filter.predict(stamp_ns)
             t.blob = None
@@ -266,7 +271,7 @@ class BlobTracker:
         if len(preds) and len(cents):
             cost = np.linalg.norm(preds[:, None, :2] - cents[None, :, :2], axis=2)
             # A weak blob goes only to a confirmed track, after the full blobs.
-            cost[np.ix_(~confirmed, weak)] = np.inf
+            cost[~confirmed[:, None] & weak[None, :]] = np.inf
             cost[:, weak] += 1e3
             # Greedy by distance: optimal for the few, well-separated people of a cell.
             for flat in np.argsort(cost, axis=None):
@@ -276,13 +281,13 @@ class BlobTracker:
                 taken.add(ti)
                 used.add(bi)
                 t = self.tracks[ti]
-                t.filter.update(cents[bi][None], r[None], np.array([True]), stamp_ns)
+                t.filter.update(cents[bi][None], r, _ONE_VALID, stamp_ns)
                 t.see(blobs[bi], stamp_ns)
         for bi, b in enumerate(blobs):
             if bi in used or b.weak:
                 continue
             f = self._new_filter()
-            f.update(b.centroid_m[None], r[None], np.array([True]), stamp_ns)
+            f.update(b.centroid_m[None], r, _ONE_VALID, stamp_ns)
             t = BlobTrack(self._next_id, f, hits=0, last_seen_ns=stamp_ns)
             t.see(b, stamp_ns)
             t.hits = self.s.confirm_frames if b.full else 1
