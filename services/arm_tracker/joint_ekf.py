@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics import ArmModel
+from services.arm_tracker.ekf_kernels import ACCEPTED, GATED, fuse_marker
 
 __all__ = ["EkfSettings", "FusedEstimate", "JointSpaceEKF"]
 
@@ -194,32 +195,29 @@ class JointSpaceEKF:
         q_enc = np.asarray(q_encoder_rad, dtype=float)
         s = self._block(camera)
         accepted = rejected = 0
-        dim = len(self.x)
+        gate = float(self.settings.gate_chi2)
         for i in np.nonzero(valid)[0]:
             # Relinearise at the current estimate: each accepted marker moves it.
-            _, pts, jacs = self.markers_at(q_enc + self.x[: self.n])
-            h = np.zeros((3, dim))
-            h[:, : self.n] = jacs[i]
-            r = pts[i] - self.origins[camera]
-            h[:, s] = np.hstack(
-                [np.eye(3), [[0.0, r[2], -r[1]], [-r[2], 0.0, r[0]], [r[1], -r[0], 0.0]]]
+            q = q_enc + self.x[: self.n]
+            tool = self.arm.fk(q)
+            p = self.markers_tool[i] @ tool[:3, :3].T + tool[:3, 3]
+            innov = points_m[i] - self.seen_by(camera, p)
+            verdict = fuse_marker(
+                self.x,
+                self.P,
+                np.ascontiguousarray(self.arm.jacobian(q), dtype=float),
+                self.n,
+                s.start,
+                p - tool[:3, 3],
+                p - self.origins[camera],
+                np.ascontiguousarray(innov, dtype=float),
+                np.ascontiguousarray(covariances_m2[i], dtype=float),
+                gate,
             )
-            innov = points_m[i] - self.seen_by(camera, pts[i])
-            ph = self.P @ h.T
-            cov_s = h @ ph + covariances_m2[i]
-            try:
-                s_inv = np.linalg.inv(cov_s)
-            except np.linalg.LinAlgError:
-                continue
-            if float(innov @ s_inv @ innov) > self.settings.gate_chi2:
+            if verdict == ACCEPTED:
+                accepted += 1
+            elif verdict == GATED:
                 rejected += 1
-                continue
-            gain = ph @ s_inv
-            self.x = self.x + gain @ innov
-            ikh = np.eye(dim) - gain @ h
-            # Joseph form: stays symmetric positive semi-definite.
-            self.P = ikh @ self.P @ ikh.T + gain @ covariances_m2[i] @ gain.T
-            accepted += 1
         self.rejected_total += rejected
         if rejected and not accepted:
             self._all_rejected[camera] += 1
