@@ -160,18 +160,6 @@ class JointSpaceEKF:
         if self.stamp_ns is None or stamp_ns > self.stamp_ns:
             self.stamp_ns = stamp_ns
 
-    def markers_at(self, q_rad: Array) -> tuple[Array, Array, list[Array]]:
-        """Tool pose, markers (M, 3) and each marker's 3 x n position Jacobian at ``q_rad``."""
-        tool = self.arm.fk(q_rad)
-        jac = self.arm.jacobian(q_rad)
-        pts = self.markers_tool @ tool[:3, :3].T + tool[:3, 3]
-        jacs = []
-        for p in pts:
-            r = p - tool[:3, 3]
-            skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
-            jacs.append(jac[:3] - skew @ jac[3:])
-        return tool, pts, jacs
-
     def update(
         self,
         camera: int,
