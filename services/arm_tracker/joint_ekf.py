@@ -139,16 +139,12 @@ class JointSpaceEKF:
         s = self._block(c)
         b, theta = self.x[s][:3], self.x[s][3:]
         r = points_m - self.origins[c]
-        # theta x r written out: np.cross costs more than the whole update on 3-vectors.
-        turn = np.stack(
-            [
-                theta[1] * r[..., 2] - theta[2] * r[..., 1],
-                theta[2] * r[..., 0] - theta[0] * r[..., 2],
-                theta[0] * r[..., 1] - theta[1] * r[..., 0],
-            ],
-            axis=-1,
-        )
-        seen: Array = points_m + b + turn
+        # theta x r written out (np.cross costs more than the whole update on 3-vectors),
+        # into one array (np.stack of the three cost as much again).
+        seen: Array = points_m + b
+        seen[..., 0] += theta[1] * r[..., 2] - theta[2] * r[..., 1]
+        seen[..., 1] += theta[2] * r[..., 0] - theta[0] * r[..., 2]
+        seen[..., 2] += theta[0] * r[..., 1] - theta[1] * r[..., 0]
         return seen
 
     def predict(self, stamp_ns: int) -> None:

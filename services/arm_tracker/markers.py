@@ -184,6 +184,7 @@ def measure_markers(
     dist = np.zeros(5)
     dist[: len(k_rgb.dist)] = k_rgb.dist
     rot = base_T_depth[:3, :3]
+    found: list[tuple[int, Array, int]] = []
     for i, blob in enumerate(blobs):
         if blob is None:
             continue
@@ -215,13 +216,19 @@ def measure_markers(
             continue
         # The median visible point of a sphere lies r / sqrt(2) in front of its centre.
         centre += centre / np.linalg.norm(centre) * marker_radius_m / np.sqrt(2)
-        cov = point_covariance(
-            k_depth,
-            np.array([centre[0] / centre[2] * kd[0] + kd[2]]),
-            np.array([centre[1] / centre[2] * kd[1] + kd[3]]),
-            np.array([centre[2]]),
-            noise_coeff_per_m,
-        )[0]
+        found.append((i, centre, n_near))
+    if not found:
+        return MarkerMeasurement(pts, covs, valid)
+    centres = np.array([c for _, c, _ in found])
+    # One call for every marker found: its per-call cost is most of what it costs.
+    cov_all = point_covariance(
+        k_depth,
+        centres[:, 0] / centres[:, 2] * kd[0] + kd[2],
+        centres[:, 1] / centres[:, 2] * kd[1] + kd[3],
+        centres[:, 2],
+        noise_coeff_per_m,
+    )
+    for (i, centre, n_near), cov in zip(found, cov_all, strict=True):
         # The median of N independent pixels: variance ~ (pi / 2) / N, capped at 9 pixels
         # because real depth noise is correlated between neighbours; plus what averaging
         # cannot remove: the disparity quantisation (step z^2 |c1|, uniform) and the spread
