@@ -58,14 +58,10 @@ def frame_from_points(p1: Array, p2: Array, p3: Array) -> Array:
 
 def _cross(a: Array, b: Array) -> Array:
     """``a x b`` over the last axis (np.cross's axis handling costs ~10 us a call)."""
-    c: Array = np.stack(
-        [
-            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
-            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
-        ],
-        axis=-1,
-    )
+    c: Array = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    c[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    c[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    c[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
     return c
 
 
@@ -80,6 +76,20 @@ def _frames_batch(p: Array) -> Array:
     t[:, :3, 0], t[:, :3, 1], t[:, :3, 2], t[:, :3, 3] = x, y, z, p[:, 0]
     t[:, 3, 3] = 1.0
     return t
+
+
+def _unit_steps() -> Array:
+    """(18, 3, 3): each coordinate of the three points moved by +1 then -1."""
+    steps = np.zeros((18, 3, 3))
+    for k in range(9):
+        i, axis = divmod(k, 3)
+        steps[2 * k, i, axis] = 1.0
+        steps[2 * k + 1, i, axis] = -1.0
+    steps.flags.writeable = False
+    return steps
+
+
+_STEPS = _unit_steps()
 
 
 class ThreePointPose:
@@ -109,12 +119,7 @@ class ThreePointPose:
         """
         pose = self.tool_pose(points)
         # All 18 perturbed point sets at once (one batched frame construction).
-        steps = np.zeros((18, 3, 3))
-        for k in range(9):
-            i, axis = divmod(k, 3)
-            steps[2 * k, i, axis] = step_m
-            steps[2 * k + 1, i, axis] = -step_m
-        frames = _frames_batch(points[None] + steps) @ self.markers_T_tool
+        frames = _frames_batch(points[None] + _STEPS * step_m) @ self.markers_T_tool
         rel = frames[:, :3, :3] @ pose[:3, :3].T  # rotation relative to the estimate
         # For the small rotations of a finite difference, log(R) = vee(R - R^T) / 2 to
         # O(step^2), below the difference's own error.
