@@ -1,6 +1,6 @@
 """The inverse of a 3x3 matrix by its cofactors, compiled for use inside kernels (the
-filter bank's innovation covariance, the body fit's 3x3 blocks): no LAPACK call for a
-matrix this small."""
+filter bank's innovation covariance, the body fit's 3x3 blocks, the arm tracker's EKF
+correction): no LAPACK call for a matrix this small."""
 
 from __future__ import annotations
 

@@ -17,6 +17,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.sym3 import inverse3
+
 __all__ = ["ACCEPTED", "GATED", "SINGULAR", "fuse_marker"]
 
 Array = NDArray[np.float64]
@@ -72,21 +74,11 @@ def fuse_marker(
     h[2, block + 3], h[2, block + 4] = ry, -rx
     ph = p @ h.T
     s = h @ ph + cov_m2
-    # The inverse by cofactors; an exactly singular S is refused, as numpy's inv does.
-    c00 = s[1, 1] * s[2, 2] - s[1, 2] * s[2, 1]
-    c01 = s[1, 2] * s[2, 0] - s[1, 0] * s[2, 2]
-    c02 = s[1, 0] * s[2, 1] - s[1, 1] * s[2, 0]
-    det = s[0, 0] * c00 + s[0, 1] * c01 + s[0, 2] * c02
+    s_inv = np.empty((3, 3))
+    # An exactly singular S is refused, as numpy's inv does; a non-finite one too.
+    det = inverse3(s, s_inv)
     if det == 0.0 or not np.isfinite(det):
         return SINGULAR
-    s_inv = np.empty((3, 3))
-    s_inv[0, 0], s_inv[1, 0], s_inv[2, 0] = c00 / det, c01 / det, c02 / det
-    s_inv[0, 1] = (s[0, 2] * s[2, 1] - s[0, 1] * s[2, 2]) / det
-    s_inv[1, 1] = (s[0, 0] * s[2, 2] - s[0, 2] * s[2, 0]) / det
-    s_inv[2, 1] = (s[0, 1] * s[2, 0] - s[0, 0] * s[2, 1]) / det
-    s_inv[0, 2] = (s[0, 1] * s[1, 2] - s[0, 2] * s[1, 1]) / det
-    s_inv[1, 2] = (s[0, 2] * s[1, 0] - s[0, 0] * s[1, 2]) / det
-    s_inv[2, 2] = (s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]) / det
     chi2 = innov_m @ (s_inv @ innov_m)
     if chi2 > gate_chi2:
         return GATED
