@@ -7,7 +7,7 @@ the tracker's ``people`` stage; compiled, ``find_blobs`` went 1.07 -> 0.81 ms on
 pipeline benchmark's 2-person frames. (open3d's OpenMP threads were not the cost: the
 services with ``OMP_NUM_THREADS=1`` measured the same.) Later, the voxel means by a
 hash table instead of sorting every point (0.15 -> 0.11 ms on those frames' clouds)
-and the neighbour sweep along the axis with the fewest pairs (DBSCAN 0.093 -> 0.079
+and the neighbour sweep along the axis with the fewest pairs (DBSCAN 0.099 -> 0.079
 ms).
 
 - :func:`voxel_down_sample`: the grid is anchored half a voxel below the cloud's
