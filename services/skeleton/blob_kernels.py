@@ -21,11 +21,14 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from sim.pinhole import Intrinsics
+from sim.pinhole import Intrinsics, distort
 
 __all__ = ["blob_extent", "footprint_margin_px"]
 
 Array = NDArray[np.float64]
+
+#: The lens model's plumb bob (``sim.pinhole.distort``) compiled for scalars.
+_distort = njit(cache=True, inline="always")(distort)
 
 
 @njit(cache=True, nogil=True)
@@ -66,13 +69,12 @@ def _margin(
     points: Array,
     depth_T_base: Array,
     f: Array,
-    dist: Array,
+    dist: tuple[float, float, float, float, float],
     distorted: bool,
     width: float,
     height: float,
 ) -> float:  # pragma: no cover - compiled
     fx, fy, cx, cy = f[0], f[1], f[2], f[3]
-    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     u_lo = v_lo = math.inf
     u_hi = v_hi = -math.inf
     for i in range(points.shape[0]):
@@ -85,12 +87,7 @@ def _margin(
             return -math.inf
         xn, yn = cx_ / cz_, cy_ / cz_
         if distorted:
-            r2 = xn * xn + yn * yn
-            radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
-            xn, yn = (
-                xn * radial + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn),
-                yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn,
-            )
+            xn, yn = _distort(xn, yn, dist)
         u, v = fx * xn + cx, fy * yn + cy
         u_lo, u_hi = min(u_lo, u), max(u_hi, u)
         v_lo, v_hi = min(v_lo, v), max(v_hi, v)
@@ -104,12 +101,13 @@ def footprint_margin_px(points_m: Array, depth_T_base: Array, k: Intrinsics) -> 
     pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
         return -math.inf
+    d = k.dist  # floats for the compiled lens: ints would compile it again
     return float(
         _margin(
             pts,
             np.ascontiguousarray(depth_T_base, dtype=np.float64),
             np.array([k.fx, k.fy, k.cx, k.cy]),
-            np.asarray(k.dist, dtype=np.float64),
+            (float(d[0]), float(d[1]), float(d[2]), float(d[3]), float(d[4])),
             k.distorted,
             float(k.width),
             float(k.height),
