@@ -138,21 +138,19 @@ def find_blobs(
     ends = np.searchsorted(labels[order], np.arange(n + 1)).tolist()
     groups = [pts[order[a:b]] for a, b in itertools.pairwise(ends) if b - a >= 5]
     # Merge clusters standing on the same spot of floor (a body cut in two).
-    merged: list[Array] = []
-    cents: list[Array] = []
+    # Each merged group with its extent (lowest, highest corner, mean), kept for below.
+    merged: list[tuple[Array, tuple[Array, Array, Array]]] = []
     for g in sorted(groups, key=len, reverse=True):
-        c = blob_extent(g)[2][:2]
-        for m, ck in enumerate(cents):
-            if math.hypot(*(c - ck)) < s.merge_m:
-                merged[m] = np.vstack([merged[m], g])
-                cents[m] = blob_extent(merged[m])[2][:2]
+        ext = blob_extent(g)
+        for m, (mg, mext) in enumerate(merged):
+            if math.hypot(*(ext[2][:2] - mext[2][:2])) < s.merge_m:
+                both = np.vstack([mg, g])
+                merged[m] = (both, blob_extent(both))
                 break
         else:
-            merged.append(g)
-            cents.append(c)
+            merged.append((g, ext))
     blobs, rejected = [], 0
-    for g in merged:
-        lo, hi, mean = blob_extent(g)
+    for g, (lo, hi, mean) in merged:
         width = math.hypot(*(hi[:2] - lo[:2]))
         tall, narrow = hi[2] - lo[2] >= s.min_height_m, width <= s.max_width_m
         if len(g) < s.min_points or not tall or not narrow:
