@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -86,3 +87,43 @@ def test_millimetres_with_their_scale_track_as_metres_do(frames) -> None:  # typ
             np.testing.assert_allclose(p.positions_m, q.positions_m, rtol=0, atol=1e-12)
         tracked += len(a.people)
     assert tracked > 20
+
+
+def test_a_starved_hypotheses_thread_holds_neither_the_frames_nor_the_stop(frames) -> None:  # type: ignore[no-untyped-def]
+    # A busy machine can starve the SCHED_IDLE thread for as long as it stays busy: a
+    # job that never ends stands in for it. The node must go on publishing skeletons
+    # (each frame waits its bound, then starts from the tracked fit) and stop at once.
+    bus = InMemoryBus("t")
+    node = skeleton_node(bus, heartbeat_period_s=0.05)
+    never = threading.Event()
+    tried = node.core.try_hypotheses
+    calls: list[int] = []
+
+    def starved(batch):  # type: ignore[no-untyped-def]
+        calls.append(len(batch))
+        if len(calls) == 1:
+            never.wait(60)
+        return tried(batch)
+
+    node.core.try_hypotheses = starved  # type: ignore[method-assign]
+    published: list[int] = []
+    bus.subscribe(bus.key("human/skeletons"), Skeletons, lambda _k, m: published.append(m.stamp_ns))
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        for i, msg in enumerate(frames):
+            bus.publish(bus.key("camera/cam0/depth"), msg)
+            deadline = time.monotonic() + 10
+            while node.core.frames < i + 1 and time.monotonic() < deadline:
+                time.sleep(0.005)
+            assert node.core.frames == i + 1, f"frame {i} was not tracked: the node is held"
+    finally:
+        stop.set()
+        thread.join(10)
+        never.set()
+    assert not thread.is_alive(), "the node did not stop while its hypotheses thread was held"
+    assert calls[:1] and node.hypotheses.abandoned >= 1
+    assert node.hypotheses_skipped > 0  # later frames' batches were refused, not queued
+    # Every frame from the one that completes the background's learning was published.
+    assert len(published) == len(frames) - node.core.background.settings.learn_frames + 1

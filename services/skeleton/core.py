@@ -125,6 +125,24 @@ class _Hypotheses:
     fit: BodyFit
     arms: tuple[str, ...]
     reinit: bool
+    #: The person's frame count once this frame's fit is in (``PersonState.frames``):
+    #: an outcome is applied only to the pose it was tried against.
+    frames: int
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    """What :meth:`SkeletonCore.try_hypotheses` found for one person."""
+
+    hypotheses: _Hypotheses
+    person: PersonState
+    frames: int
+    #: Hypotheses fitted.
+    tried: int
+    #: The pose that explains the points better than the tracked fit, or None.
+    best: BodyFit | None
+    #: Whether the winner is the body fitted afresh from the template.
+    fresh_won: bool
 
 
 @dataclass(frozen=True)
@@ -366,6 +384,7 @@ class SkeletonCore:
                         fit,
                         arms if b.iterations > 0 else (),
                         reinit,
+                        person.frames + 1,  # counted at the end of this fit
                     )
                 )
             for side in arms:
@@ -396,32 +415,63 @@ class SkeletonCore:
         fitted afresh) on its points; a better one replaces the body's pose, and the
         joint filters jump with it at the next frame. Returns the seconds it took."""
         t0 = time.perf_counter()
-        pending, self._pending = self._pending, []
-        for h in pending:
-            self._try(h)
+        self.apply_hypotheses(self.try_hypotheses(self.take_hypotheses()))
         return time.perf_counter() - t0
 
-    def _try(self, h: _Hypotheses) -> None:
-        b, pts, person = self.s.body, h.points_m, h.person
-        best = h.fit
+    def take_hypotheses(self) -> list[_Hypotheses]:
+        """The hypotheses the last frame scheduled, taken out of the core: hand them to
+        :meth:`try_hypotheses` (on any thread), its result to :meth:`apply_hypotheses`
+        (on the core's), or drop them (the next frame then starts from the tracked fit)."""
+        pending, self._pending = self._pending, []
+        return pending
+
+    def try_hypotheses(self, batch: list[_Hypotheses]) -> list[_Outcome]:
+        """Fit each hypothesis of ``batch``; the better pose per person, where one won.
+
+        Reads only what the batch holds and the core's fixed settings, so it may run on
+        another thread while :meth:`step` runs the next frame; nothing is changed until
+        :meth:`apply_hypotheses`."""
+        return [self._try(h) for h in batch]
+
+    def apply_hypotheses(self, outcomes: list[_Outcome]) -> int:
+        """Put the winning hypotheses of :meth:`try_hypotheses` into the people's
+        state; returns how many were applied. An outcome whose person has been
+        tracked on a newer frame since (its pose moved on) is dropped."""
+        applied = 0
+        for o in outcomes:
+            self.hypotheses_tried += o.tried
+            if o.best is None or o.person.frames != o.frames:
+                continue
+            self.hypotheses_kept += 1
+            applied += 1
+            self._apply(o)
+        return applied
+
+    def _try(self, h: _Hypotheses) -> _Outcome:
+        b, pts = self.s.body, h.points_m
+        best, tried = h.fit, 0
         if h.arms:
             seeded = reseed_arms(best.x, pts, h.lengths, h.arms)
             if not np.array_equal(seeded, best.x):
-                self.hypotheses_tried += 1
+                tried += 1
                 again = fit_body(pts, seeded, h.lengths, self.camera_m, b, b.iterations)
                 if explains_better(again, best, pts, b):
                     best = again
         fresh_won = False
         if h.reinit:
-            self.hypotheses_tried += 1
+            tried += 1
             forward = torso_frame(best.x)[1][:2, 0]
             fresh, _ = self._initial_fit(pts, h.centroid_m, forward, h.lengths)
             if explains_better(fresh, best, pts, b):
                 best, fresh_won = fresh, True
-        if best is h.fit:
-            return
-        self.hypotheses_kept += 1
-        if fresh_won:
+        won = None if best is h.fit else best
+        return _Outcome(h, h.person, h.frames, tried, won, fresh_won)
+
+    def _apply(self, o: _Outcome) -> None:
+        h, person, best = o.hypotheses, o.person, o.best
+        assert best is not None
+        b = self.s.body
+        if o.fresh_won:
             person.limb_local.clear()
         before = self._outputs(person.x)
         person.x = person.keep_limbs(

@@ -14,7 +14,8 @@ stale and the supervisor stops the robot. Rejections are counted in the heartbea
 from __future__ import annotations
 
 import time
-from typing import Annotated
+from functools import partial
+from typing import Annotated, Any
 
 import msgspec
 import numpy as np
@@ -63,6 +64,9 @@ class SkeletonServiceSettings(
             on the same frame instant, have the cores first.
         hypotheses_sched_idle: Run that thread under ``SCHED_IDLE`` too (Linux): only
             on a core no other thread wants, given up at once to one that wakes.
+        hypotheses_wait_s: When the next frame comes, how long it waits at most for the
+            last frame's hypotheses to end; they are dropped past it (a busy machine
+            starves that thread), and the frame starts from its tracked fit.
     """
 
     camera: CameraSpec
@@ -72,6 +76,7 @@ class SkeletonServiceSettings(
     frame_guard: FrameGuardSettings = FrameGuardSettings()
     hypotheses_nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 10
     hypotheses_sched_idle: bool = True
+    hypotheses_wait_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.02
 
 
 def skeletons_message(frame: SkeletonFrame, source: str) -> Skeletons:
@@ -119,9 +124,10 @@ class SkeletonNode(Node):
         self._last_guard_ns: int | None = None
         self.published = 0
         self.events = 0
+        #: Frames whose hypotheses were not tried: the thread was still busy.
+        self.hypotheses_skipped = 0
         #: The thread that tries each frame's other hypotheses after its skeletons are out.
-        self.hypotheses = IdleWorker(
-            self.core.refine,
+        self.hypotheses: IdleWorker[list[Any]] = IdleWorker(
             f"{ctx.instance}-hypotheses",
             self.settings.hypotheses_nice,
             self.settings.hypotheses_sched_idle,
@@ -167,7 +173,7 @@ class SkeletonNode(Node):
             self._last_guard_ns = self._last_frame_ns
             self._reject(key, f"frame stamped {msg.stamp_ns}: {verdict.problem}")
             return ()
-        self.hypotheses.wait()  # the last frame's: they seed this one
+        self._collect_hypotheses()  # the last frame's: they seed this one
         # The gestures and the background update wait until the skeletons are out.
         frame = self.core.step(msg.stamp_ns, depth_mm(msg), MM, defer_finish=True)
         out: list[tuple[str, Message]] = []
@@ -202,21 +208,34 @@ class SkeletonNode(Node):
         # same instant. The hypotheses start after the rest: the two share the core.
         out = self._gesture_outputs(self.core.finish()) if self.core.unfinished else []
         if self.core.pending_hypotheses:
-            self.hypotheses.kick()
+            batch = self.core.take_hypotheses()
+            if not self.hypotheses.submit(partial(self.core.try_hypotheses, batch)):
+                self.hypotheses_skipped += 1  # an abandoned batch still holds the thread
         return out
 
+    def _collect_hypotheses(self) -> None:
+        done, outcomes = self.hypotheses.collect(self.settings.hypotheses_wait_s)
+        if done and outcomes:
+            self.core.apply_hypotheses(outcomes)
+
     def close(self) -> None:
-        self.hypotheses.close()
+        if not self.hypotheses.close():
+            self.log.warning("the hypotheses thread was still running at stop (starved)")
 
     def status(self) -> tuple[str, str]:
         now = time.monotonic_ns()
         t = self._last_frame_ns
+        cam = self.settings.camera.name
+        if self.core.frames == 0:
+            return "starting", f"waiting for the first depth frame from {cam}"
         if t is None or now - t > self.settings.camera_timeout_s * 1e9:
-            return "degraded", f"no depth frames from {self.settings.camera.name}"
+            return "degraded", f"no depth frames from {cam}"
         if not self.core.background.ready:
-            return "degraded", "learning the background"
+            return "starting", "learning the background"
         g = self.guard
         if self._last_guard_ns is not None and now - self._last_guard_ns < 1e9:
-            return "degraded", f"{self.settings.camera.name}: frames refused {g.rejected}"
+            return "degraded", f"{cam}: frames refused {g.rejected}"
         dropped = f", {g.dropped} dropped" if g.dropped else ""
-        return "ok", f"{self.published} frames, {self.events} gestures{dropped}"
+        h = self.hypotheses.abandoned + self.hypotheses_skipped
+        late = f", hypotheses of {h} frames dropped (machine busy)" if h else ""
+        return "ok", f"{self.published} frames, {self.events} gestures{dropped}{late}"
