@@ -23,13 +23,17 @@ class Heartbeat(Message, frozen=True, kw_only=True):
         uptime_s: Seconds since the process started.
         period_s: The heartbeat period; a monitor calls the service dead after
             a few missed periods.
-        status: ``ok``, ``degraded`` (running but an input is missing or bad)
-            or ``stopping``.
+        status: ``starting`` (running, not ready yet: compiled kernels loading, first
+            inputs not yet through its core), ``ok``, ``degraded`` (running but an input
+            is missing or bad) or ``stopping``. Only ``ok`` counts as healthy.
         detail: Human-readable reason for a non-ok status.
         rejected: Payloads dropped per key because they failed to decode.
         dropped_stale: Messages dropped per key because a fresher one arrived
             before the service could handle it (``<key> [<lane>]`` for a lane of a key:
             the safety supervisor's skeletons, one lane per source).
+        cpu_s: CPU seconds (user + system, every thread) the process has used since
+            it started; a monitor's CPU share is its difference over the uptime's.
+        rss_bytes: The process's resident set size now, bytes (0 where unknown).
     """
 
     SCHEMA: ClassVar[str] = "hricell.Heartbeat"
@@ -41,10 +45,12 @@ class Heartbeat(Message, frozen=True, kw_only=True):
     seq: NonNegInt
     uptime_s: float
     period_s: float
-    status: Literal["ok", "degraded", "stopping"] = "ok"
+    status: Literal["starting", "ok", "degraded", "stopping"] = "ok"
     detail: str = ""
     rejected: dict[str, NonNegInt] = msgspec.field(default_factory=dict)
     dropped_stale: dict[str, NonNegInt] = msgspec.field(default_factory=dict)
+    cpu_s: float = 0.0
+    rss_bytes: NonNegInt = 0
 
 
 class ServiceHealth(msgspec.Struct, frozen=True, kw_only=True):

@@ -57,6 +57,15 @@ class ServiceContext:
         return p if p.is_absolute() else (self.config_dir / p)
 
 
+def _rss_bytes() -> int:
+    """The process's resident set now (Linux ``/proc``); 0 where it cannot be read."""
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
 class HeartbeatSource:
     """Builds a node's heartbeats (``health/<instance>``)."""
 
@@ -91,6 +100,8 @@ class HeartbeatSource:
             detail=detail,
             rejected=self._bus.rejects.counts(),
             dropped_stale=self._inbox.dropped() if self._inbox else {},
+            cpu_s=time.process_time(),
+            rss_bytes=_rss_bytes(),
         )
         self._seq += 1
         self._bus.publish(self.key, hb)
