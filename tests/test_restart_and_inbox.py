@@ -45,6 +45,23 @@ def test_inbox_drops_oldest_per_key_and_keeps_arrival_order() -> None:
     assert box.get(0.01) is None
 
 
+def test_inbox_keeps_only_the_newest_of_a_key_given_depth_one() -> None:
+    # A tracker's camera key: a busy tracker starts on the newest frame, not a backlog.
+    box = Inbox(depth=4, depths={"camera/front/depth": 1})
+    for i in range(3):
+        box.put("camera/front/depth", i)
+        box.put("robot/joint_state", i)
+    assert box.dropped() == {"camera/front/depth": 2}
+    assert [box.get(0) for _ in range(4)] == [
+        ("robot/joint_state", 0),
+        ("robot/joint_state", 1),
+        ("camera/front/depth", 2),
+        ("robot/joint_state", 2),
+    ]
+    with pytest.raises(ValueError, match="depth of k = 0, must be >= 1"):
+        Inbox(depth=4, depths={"k": 0})
+
+
 def test_inbox_lanes_of_a_key_never_push_each_other_out() -> None:
     box = Inbox(depth=2)
     box.put("skel", "cam1 @ t0", lane="cam1")

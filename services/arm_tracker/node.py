@@ -151,6 +151,11 @@ class ArmTrackerNode(Node):
         keys[self._joint_key] = JointState
         return keys
 
+    def queue_depths(self) -> dict[str, int]:
+        # Only each camera's newest rgb and depth: a busy tracker skips stale frames
+        # (the pair it works on is the newest) instead of working through a backlog.
+        return dict.fromkeys(self._frame_keys, 1)
+
     def _reject(self, key: str, problem: str) -> None:
         self.rejected[key] = self.rejected.get(key, 0) + 1
         if self.rejected[key] == 1 or self.rejected[key] % 100 == 0:

@@ -40,6 +40,9 @@ class Inbox:
             oldest entries are dropped, whatever their key, but never the newest of a
             queue. ``None``: no byte bound.
         size_of: The bytes of one entry.
+        depths: Keys whose queues keep another number of entries than ``depth`` (a
+            tracker keeps only its camera's newest frame: a frame it could not start
+            in time is stale, and working through a backlog would add latency).
     """
 
     def __init__(
@@ -47,9 +50,14 @@ class Inbox:
         depth: int,
         max_bytes: int | None = None,
         size_of: Callable[[Any], int] = payload_size,
+        depths: dict[str, int] | None = None,
     ) -> None:
         if depth < 1:
             raise ValueError(f"inbox depth = {depth}, must be >= 1")
+        for key, d in (depths or {}).items():
+            if d < 1:
+                raise ValueError(f"inbox depth of {key} = {d}, must be >= 1")
+        self._depths = dict(depths or {})
         if max_bytes is not None and max_bytes < 1:
             raise ValueError(f"inbox max_bytes = {max_bytes}, must be >= 1")
         self._depth = depth
@@ -80,7 +88,7 @@ class Inbox:
                         self._lanes[key] = lanes + 1
                 if q is None:
                     q = self._queues[name] = deque()
-            if len(q) >= self._depth:
+            if len(q) >= self._depths.get(key, self._depth):
                 self._drop(name, q)
             q.append((next(self._seq), size, key, item))
             self._bytes += size

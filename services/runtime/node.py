@@ -137,6 +137,11 @@ class Node:
         """Key expressions whose payloads the node wants undecoded."""
         return ()
 
+    def queue_depths(self) -> dict[str, int]:
+        """Input keys whose inbox queue keeps another number of messages than the
+        cell's ``queue_depth`` (1: only the newest, for a camera's frames)."""
+        return {}
+
     def inbox_lane(self, key: str, msg: Message) -> str:
         """The lane of ``key``'s inbox queue that ``msg`` waits in ("" for the key's own).
 
@@ -186,7 +191,9 @@ class Node:
 
     def run(self, stop: threading.Event) -> None:
         """Deliver inputs, ticks and heartbeats until ``stop`` is set."""
-        inbox = Inbox(self.ctx.queue_depth, max_bytes=self.ctx.inbox_max_bytes)
+        inbox = Inbox(
+            self.ctx.queue_depth, max_bytes=self.ctx.inbox_max_bytes, depths=self.queue_depths()
+        )
         subs = [
             self.bus.subscribe(expr, t, lambda k, m: inbox.put(k, m, self.inbox_lane(k, m)))
             for expr, t in self.inputs().items()

@@ -140,6 +140,11 @@ class SkeletonNode(Node):
             self._joint_key: JointState,
         }
 
+    def queue_depths(self) -> dict[str, int]:
+        # Only the newest depth frame: a busy tracker skips the stale ones (counted as
+        # dropped in the heartbeat) instead of queueing them and adding latency.
+        return {self._depth_key: 1}
+
     def _reject(self, key: str, problem: str) -> None:
         self.bus.rejects.reject(key, problem)  # counted in the heartbeat, logged rate-limited
 
