@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import json
 from collections import defaultdict
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,7 @@ from bus.mcap_reader import RecordingReader
 from bus.messages import (
     ArEvent,
     ArmEstimate,
+    CameraInfo,
     CompressedImage,
     HealthSummary,
     Heartbeat,
@@ -45,6 +46,9 @@ from bus.messages import (
 from kinematics import ThreePointPose
 from kinematics.robot_config import RobotConfig
 from safety import SafetyConfig
+from services.demo_cost import ServiceCost
+from services.demo_latency import FrameLatency, summary_ms
+from services.demo_plots import cost_table, latency_png, picture_png, plot_png
 from services.safety_check.core import Checker
 
 __all__ = ["DemoFigures", "analyse", "write_report"]
@@ -129,9 +133,25 @@ def analyse(
     fixture_center_m: tuple[float, float, float],
     fixture_half_m: float,
     overlay_camera: str,
+    tracker_cameras: Mapping[str, str] | None = None,
 ) -> DemoFigures:
-    """Read ``recording`` once and compute the report's figures."""
+    """Read ``recording`` once and compute the report's figures.
+
+    Args:
+        recording: The run's MCAP file.
+        safety: The safety configuration the cell ran.
+        robot: The robot description.
+        fixture_center_m: Centre of the fixture real parts are placed in, metres.
+        fixture_half_m: Half its width, metres.
+        overlay_camera: The camera whose AR overlay is shown.
+        tracker_cameras: Skeleton tracker instance -> its camera
+            (:func:`services.demo_latency.tracker_cameras` of the cell config's
+            ``[services]``), naming the depth frame -> override latency per camera; a
+            tracker not listed is named by its instance.
+    """
     codec = Codec()
+    frame_latency = FrameLatency(dict(tracker_cameras or {}))
+    cost = ServiceCost()
     checker = Checker(safety, robot)
     fig = DemoFigures()
     t0: int | None = None
@@ -175,6 +195,8 @@ def analyse(
                 msg = codec.decode(m.data, HealthSummary)
             elif stream.startswith("health/"):
                 msg = codec.decode(m.data, Heartbeat)
+            elif stream.startswith("camera/") and stream.endswith("/camera_info"):
+                msg = codec.decode(m.data, CameraInfo)
             elif stream == f"camera/{overlay_camera}/overlay_jpeg":
                 msg = codec.decode(m.data, CompressedImage)
             elif stream == "tracking/arm":
@@ -193,6 +215,7 @@ def analyse(
         if sensor_ns and stream in ("human/skeletons", "tracking/arm", "human/gestures"):
             fig.latency_ms[f"{stream} (sensor -> recorder)"].append((stamp - sensor_ns) / 1e6)
         if isinstance(msg, SpeedOverride):
+            frame_latency.on_override(msg.skeletons_stamp_ns, stamp)
             prev_ov, override = override, msg
             person_near = people_seen_t is not None and t - people_seen_t < 1.0
             fail_safe = "stale" in msg.reason or "no " in msg.reason[:25]
@@ -226,6 +249,7 @@ def analyse(
                     (msg.stamp_ns - msg.skeletons_stamp_ns) / 1e6
                 )
         elif isinstance(msg, Skeletons) and stream == "human/skeletons":
+            frame_latency.on_skeletons(msg.source, msg.stamp_ns, stamp)
             if msg.people:
                 people_seen_t = t
             true = _nearest(truth_people, msg.stamp_ns)
@@ -276,12 +300,15 @@ def analyse(
         elif isinstance(msg, HealthSummary):
             last_health = msg
         elif isinstance(msg, Heartbeat):
-            pass
+            cost.on_heartbeat(msg)
+        elif isinstance(msg, CameraInfo):
+            frame_latency.on_camera_info(stream.split("/")[1], msg.stamp_ns, stamp)
         elif isinstance(msg, CompressedImage):
             for label in sorted(want_snap):
                 fig.snapshots.append((t, label, msg.data))
             want_snap.clear()
             fig.report["last_overlay"] = msg.data
+    fig.latency_ms.update(frame_latency.report_entries())
     picked = [n for n in first_parts if np.linalg.norm(last_parts[n] - first_parts[n]) > 0.05]
     fixture = np.asarray(fixture_center_m)
     in_fixture = [
@@ -314,85 +341,18 @@ def analyse(
             },
             "services": services,
             "duration_s": round(fig.t_s[-1] if fig.t_s else 0.0, 2),
-            "latency_ms": {
-                k: {
-                    "p50": round(float(np.percentile(v, 50)), 2),
-                    "p99": round(float(np.percentile(v, 99)), 2),
-                }
-                for k, v in fig.latency_ms.items()
-                if v
-            },
+            "latency_ms": {k: summary_ms(v) for k, v in fig.latency_ms.items() if v},
+            "services_cost": cost.report(),
         }
     )
     return fig
-
-
-def _plot_png(fig: DemoFigures) -> bytes:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t = np.asarray(fig.t_s)
-    f, (a, b, c) = plt.subplots(3, 1, figsize=(9, 6.5), sharex=True)
-    a.plot(t, fig.separation, label="separation (m)", lw=1.2)
-    a.plot(t, fig.sp, label="S_p at the allowed speed (m)", lw=1.2)
-    a.set_ylabel("m")
-    a.legend(loc="upper right", fontsize=8)
-    a.grid(alpha=0.3)
-    b.plot(t, fig.scale, color="tab:green", lw=1.2)
-    b.set_ylabel("speed override")
-    b.set_ylim(-0.05, 1.05)
-    b.grid(alpha=0.3)
-    for te, label in fig.events:
-        if label.startswith("virtual part") and ("placed" in label or "created" in label):
-            b.axvline(te, color="tab:purple", lw=0.8, ls="--")
-    if fig.tracking_error_m:
-        times, errs = zip(*fig.tracking_error_m, strict=True)
-        c.plot(
-            times, np.asarray(errs) * 100, ".", ms=2, color="tab:red", label="skeleton MPJPE (cm)"
-        )
-        c.legend(loc="upper right", fontsize=8)
-    c.set_ylabel("cm")
-    c.grid(alpha=0.3)
-    c.set_xlabel("time (s)")
-    f.tight_layout()
-    buf = io.BytesIO()
-    f.savefig(buf, format="png", dpi=90)
-    plt.close(f)
-    return buf.getvalue()
-
-
-def _latency_png(fig: DemoFigures) -> bytes:
-    """Per-service latency: p50 and p99 of each stream's age on arrival, as bars."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = sorted(k for k, v in fig.latency_ms.items() if v)
-    f, ax = plt.subplots(figsize=(9, 0.6 + 0.5 * max(len(names), 1)))
-    y = np.arange(len(names))
-    p50 = [float(np.percentile(fig.latency_ms[n], 50)) for n in names]
-    p99 = [float(np.percentile(fig.latency_ms[n], 99)) for n in names]
-    ax.barh(y + 0.2, p99, height=0.4, color="tab:orange", label="p99")
-    ax.barh(y - 0.2, p50, height=0.4, color="tab:blue", label="p50")
-    ax.set_yticks(y, names, fontsize=8)
-    ax.set_xlabel("ms")
-    ax.legend(loc="lower right", fontsize=8)
-    ax.grid(alpha=0.3, axis="x")
-    f.tight_layout()
-    buf = io.BytesIO()
-    f.savefig(buf, format="png", dpi=90)
-    plt.close(f)
-    return buf.getvalue()
 
 
 def write_report(fig: DemoFigures, out_dir: Path, picture: Path | None = None) -> Path:
     """``report.json``, ``report.html`` (self-contained) and ``demo.png``; the HTML's path."""
     report = {k: v for k, v in fig.report.items() if k != "last_overlay"}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-    plot = _plot_png(fig)
+    plot = plot_png(fig)
     snaps = "".join(
         f'<figure><img src="data:image/jpeg;base64,{base64.b64encode(d).decode()}" width="480">'
         f"<figcaption>{html.escape(label)} at {t:.1f} s</figcaption></figure>"
@@ -401,7 +361,8 @@ def write_report(fig: DemoFigures, out_dir: Path, picture: Path | None = None) -
     events = "".join(f"<li>{t:6.1f} s: {html.escape(e)}</li>" for t, e in fig.events[:200])
     body = f"""<!doctype html><html><head><meta charset="utf-8"><title>hricell demo report</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}}
-figure{{display:inline-block;margin:4px}} pre{{background:#f4f4f4;padding:1em}}</style>
+figure{{display:inline-block;margin:4px}} pre{{background:#f4f4f4;padding:1em}}
+td,th{{padding:2px 10px;text-align:right}} td:first-child,th:first-child{{text-align:left}}</style>
 </head><body>
 <h1>hricell demo</h1>
 <p>Every figure below comes from this run's recording (<code>recording.mcap</code>) and the
@@ -409,31 +370,18 @@ simulator's ground truth in it.</p>
 <h2>Figures</h2><pre>{html.escape(json.dumps(report, indent=2))}</pre>
 <h2>Separation, S_p and the speed override</h2>
 <img src="data:image/png;base64,{base64.b64encode(plot).decode()}" width="900">
-<h2>Latency per service (sensor stamp to arrival; the skeleton each override used)</h2>
-<img src="data:image/png;base64,{base64.b64encode(_latency_png(fig)).decode()}" width="900">
+<h2>Latency (to the recorder's receipt: each tracker's output from its sensor stamp; each
+override from the skeletons it used; each depth frame to its first override, from the
+frame's stamp and from its publication)</h2>
+<img src="data:image/png;base64,{base64.b64encode(latency_png(fig)).decode()}" width="900">
+<h2>Cost per service (from its heartbeats: CPU seconds per second, resident set)</h2>
+{cost_table(fig)}
 <h2>The AR overlay at key moments</h2>{snaps or "<p>(no overlay frames recorded)</p>"}
 <h2>Events</h2><ul>{events}</ul></body></html>"""
     path = out_dir / "report.html"
     path.write_text(body)
-    _picture(fig, plot, out_dir / "demo.png")
+    picture_png(fig, plot, out_dir / "demo.png")
     if picture is not None:
         picture.parent.mkdir(parents=True, exist_ok=True)
         picture.write_bytes((out_dir / "demo.png").read_bytes())
     return path
-
-
-def _picture(fig: DemoFigures, plot_png: bytes, path: Path) -> None:
-    """One picture for the README: the overlay at the moment a part was placed (or the
-    last overlay) above the separation / override plot."""
-    import cv2
-
-    chosen = next((d for _, label, d in fig.snapshots if label == "placed"), None)
-    chosen = chosen or fig.report.get("last_overlay")
-    plot = cv2.imdecode(np.frombuffer(plot_png, np.uint8), cv2.IMREAD_COLOR)
-    if chosen is None:
-        cv2.imwrite(str(path), plot)
-        return
-    snap = cv2.imdecode(np.frombuffer(chosen, np.uint8), cv2.IMREAD_COLOR)
-    w = plot.shape[1]
-    snap = cv2.resize(snap, (w, int(snap.shape[0] * w / snap.shape[1])))
-    cv2.imwrite(str(path), np.vstack([snap, plot]))

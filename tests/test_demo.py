@@ -13,18 +13,21 @@ import pytest
 
 from bus import Codec
 from bus.mcap_reader import RecordingReader
-from bus.messages import ArEvent
+from bus.messages import ArEvent, Heartbeat, Skeletons, SpeedOverride
 
 from .conftest import REPO_ROOT, SHARED_DATA
 
 DURATION_S = 45
 
 
-@pytest.mark.timeout(420)
-def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def demo_run(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[subprocess.CompletedProcess[str], Path]:
+    """One short demo for the module's tests: its process and output folder."""
     if not SHARED_DATA.is_dir():
         pytest.skip(f"{SHARED_DATA} is absent (the demo's configs point into it)")
-    out = tmp_path / "demo"
+    out = tmp_path_factory.mktemp("demo") / "demo"
     proc = subprocess.run(
         [
             sys.executable,
@@ -41,6 +44,12 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(tmp_pat
         text=True,
         timeout=400,
     )
+    return proc, out
+
+
+@pytest.mark.timeout(420)
+def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(demo_run) -> None:
+    proc, out = demo_run
     report = json.loads((out / "report.json").read_text())
     assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-2000:], report)
     # Every service of the cell was its own process and healthy at the end.
@@ -68,3 +77,47 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(tmp_pat
     assert report["tracking"]["skeleton_frames"] > 0 and report["tracking"]["arm_estimates"] > 0
     assert (out / "report.html").read_text().count("data:image/png;base64") == 2  # 2 plots
     assert (out / "demo.png").stat().st_size > 10_000
+
+
+def test_the_cells_latency_and_each_services_cost_come_from_the_recording(demo_run) -> None:
+    _, out = demo_run
+    report = json.loads((out / "report.json").read_text())
+    codec = Codec()
+    frames: list[int] = []
+    overrides: list[tuple[int, int | None]] = []
+    beats: dict[str, list[Heartbeat]] = {}
+    for m in RecordingReader(out / "recording.mcap").messages():
+        if m.key.endswith("/human/skeletons"):
+            frames.append(codec.decode(m.data, Skeletons).stamp_ns)
+        elif m.key.endswith("/safety/speed_override"):
+            overrides.append(
+                (m.log_time_ns, codec.decode(m.data, SpeedOverride).skeletons_stamp_ns)
+            )
+        elif "/health/" in m.key:
+            hb = codec.decode(m.data, Heartbeat)
+            if hb.status != "stopping":
+                beats.setdefault(hb.service, []).append(hb)
+    # Each depth frame (its skeletons' stamp) to the first override that reached it.
+    got = []
+    pending, i, reached = sorted(frames), 0, -1
+    for recv, used in overrides:
+        reached = max(reached, used or -1)
+        while i < len(pending) and pending[i] <= reached:
+            got.append((recv - pending[i]) / 1e6)
+            i += 1
+    lat = report["latency_ms"]["depth frame -> override, front (sensor stamp -> recorder)"]
+    assert lat["n"] == len(got) > 0
+    assert lat["max"] == round(max(got), 2)
+    assert lat["p50"] <= lat["p95"] <= lat["p99"] <= lat["max"]
+    published = report["latency_ms"]["depth frame -> override, front (published -> recorder)"]
+    assert 0 < published["n"] <= lat["n"] and published["p50"] < lat["p50"]
+    # Every service's cost, from its own heartbeats.
+    cost = report["services_cost"]
+    for name in ("sim", "skeleton", "arm_tracker", "safety", "robot", "ar", "recorder"):
+        hb = beats[name]
+        assert cost[name]["heartbeats"] == len(hb), name
+        assert cost[name]["rss_peak_mb"] == round(max(b.rss_bytes for b in hb) / 1e6, 1)
+        if len({b.pid for b in hb}) == 1:
+            share = (hb[-1].cpu_s - hb[0].cpu_s) / (hb[-1].uptime_s - hb[0].uptime_s)
+            assert cost[name]["cpu_s_per_s"] == pytest.approx(share, abs=6e-4), name
+    assert "<table>" in (out / "report.html").read_text()  # the cost table
