@@ -62,11 +62,18 @@ class InProcess:
 
 
 def in_process(
-    frames: FrameSet, cameras: tuple[str, ...], configs: Path, warm: int, paced: bool = False
+    frames: FrameSet,
+    cameras: tuple[str, ...],
+    configs: Path,
+    warm: int,
+    paced: bool = False,
+    fps: float = FPS,
+    safety: Path | None = None,
 ) -> InProcess:
     """Run ``warm`` frame instants (not timed: background, compilation) then one loop;
-    back to back, or ``paced`` at the camera rate (each instant a frame period after the
-    one before, the process idle in between, as the services are between frames)."""
+    back to back, or ``paced`` at the camera rate ``fps`` (each instant a frame period
+    after the one before, the process idle in between, as the services are between
+    frames). The supervisor runs ``safety`` (default ``configs/safety.toml``)."""
     robot = load_robot_config(configs / "robots/lrmate200ib_opw.toml")
     arm = ArmGeometry(robot)
     specs = {c.name: c for c in frames.cameras}
@@ -74,7 +81,7 @@ def in_process(
         c: SkeletonCore(specs[c].depth, specs[c].base_T_depth(), None, arm) for c in cameras
     }
     supervisor = SupervisorCore(
-        load_safety_config(configs / "safety.toml"),
+        load_safety_config(safety or configs / "safety.toml"),
         robot,
         tuple(tracker_name(c) for c in cameras),
     )
@@ -87,11 +94,11 @@ def in_process(
     stages: dict[str, list[float]] = {s: [] for s in ("decode", *STAGES)}
     seen: list[int] = []
     q = np.asarray(frames.q_home_rad)
-    period_ns = round(1e9 / FPS)
+    period_ns = round(1e9 / fps)
     start = time.perf_counter()
     for k in range(warm + len(frames)):
         if paced:
-            time.sleep(max(0.0, start + k / FPS - time.perf_counter()))
+            time.sleep(max(0.0, start + k / fps - time.perf_counter()))
         stamp = T0_NS + k * period_ns
         for tracker in trackers.values():
             tracker.joint_state(stamp, q)

@@ -12,6 +12,10 @@ router. Each camera count runs in a cell of its own (the supervisor holds every
 skeleton source it has seen for good), primed with a few seconds of frames before
 its first point so that first-use costs are not measured. Memory: the services'
 resident sets over the run (``--long``: 10 minutes at 2 cameras and 2 people).
+Last, the demo's whole cell (:mod:`services.bench.pipeline_demo`): every service of
+``configs/demo.toml`` at the demo's camera rates, its depth frame -> override latency
+per camera from its own recording (not with ``--quick``); the part first prints how
+its own cell differs from the demo's.
 """
 
 from __future__ import annotations
@@ -33,6 +37,13 @@ from services.bench.pipeline_cell import (
     tracker_name,
     wait_profiles,
     write_cell_config,
+)
+from services.bench.pipeline_demo import (
+    DEMO_PLAN,
+    demo_baseline,
+    differences_text,
+    measure_demo_cell,
+    report_demo_cell,
 )
 from services.bench.pipeline_frames import CAMERAS, FPS, FrameSet, render_frames
 from services.bench.pipeline_memory import MemoryWatch, cpu_s
@@ -182,6 +193,7 @@ def _say(text: str) -> None:
 
 def run(report: BenchReport, opts: BenchOptions) -> None:
     """Add the pipeline metrics to ``report``."""
+    print(differences_text(), file=sys.stderr, flush=True)
     plan = plan_for(opts)  # both plans hold MAIN, where the --long run goes
     counts = sorted({p for p, _ in plan.points})
     sets: dict[int, FrameSet] = {}
@@ -199,9 +211,16 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
     paced = in_process(
         sets[MAIN[0]], tuple(c.name for c in CAMERAS), CONFIGS, round(plan.warm_s * FPS), True
     )
+    demo_base = None
+    if not opts.quick:  # the demo's cell takes minutes to come up: not a smoke test's
+        _say(f"the demo's frames: {DEMO_PLAN.frames_s:.0f} s of its scenario, cores in process")
+        demo_base = demo_baseline(DEMO_PLAN)
     measured = PipelineRun()
     for cams in sorted({c for _, c in plan.points}):
         _cell_points(cams, plan, sets, opts, measured)
+    demo_cell = None if demo_base is None else measure_demo_cell(DEMO_PLAN)
     report_pipeline(report, plan.points, MAIN, sets, base, measured, paced)
+    if demo_cell is not None and demo_base is not None:
+        report_demo_cell(report, demo_cell, demo_base)
     if measured.long is not None:
         report_long(report, MAIN, *measured.long)

@@ -90,11 +90,19 @@ class PipelineCell:
     Args:
         config: The cell config.
         log_dir: Where the services log.
+        host: The host of the config to launch.
+        warm_up: Compile the cell's kernels before starting it (the launcher's
+            default); the pipeline's own cell needs not, its cores ran in this
+            process first.
     """
 
-    def __init__(self, config: Path, log_dir: Path) -> None:
+    def __init__(
+        self, config: Path, log_dir: Path, host: str = HOST, warm_up: bool = False
+    ) -> None:
         self.config = config
         self.log_dir = log_dir
+        self.host = host
+        self.warm_up = warm_up
         self.process: subprocess.Popen[bytes] | None = None
 
     def __enter__(self) -> PipelineCell:
@@ -107,12 +115,10 @@ class PipelineCell:
                 "--config",
                 str(self.config),
                 "--host",
-                HOST,
+                self.host,
                 "--log-dir",
                 str(self.log_dir),
-                # The benchmark ran the same cores in its own process first: the
-                # kernels are compiled and cached.
-                "--no-warm-up",
+                *(() if self.warm_up else ("--no-warm-up",)),
             ],
             stderr=subprocess.DEVNULL,
         )
@@ -135,14 +141,16 @@ class PipelineCell:
             p.wait(timeout=10)
 
 
-def connect(config: BusConfig, endpoint: str, timeout_s: float) -> ZenohBus:
+def connect(
+    config: BusConfig, endpoint: str, timeout_s: float, cell_id: str = BENCH_CELL
+) -> ZenohBus:
     """A session of the cell (as its services join it), once the router listens."""
     if not wait_for_endpoint(endpoint, timeout_s):
         raise RuntimeError(f"the bench cell's router did not listen on {endpoint}")
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return ZenohBus(config, BENCH_CELL)
+            return ZenohBus(config, cell_id)
         except BusError:
             if time.monotonic() > deadline:
                 raise
