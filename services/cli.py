@@ -51,6 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip compiling the services' kernels before they start",
     )
 
+    p = sub.add_parser(
+        "warm-up",
+        help="compile every kernel a cell's services call, so none compiles while they run",
+    )
+    p.add_argument("--config", required=True, help="cell config (TOML)")
+    p.add_argument("--host", default="all", help="host name from the config, or 'all'")
+
     p = sub.add_parser("run", help="run one service in this process")
     p.add_argument("service", help="service instance name from the config")
     p.add_argument("--config", required=True, help="cell config (TOML)")
@@ -200,6 +207,18 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     stop = threading.Event()
     install_stop_handlers(stop)
     return Launcher(cell, hosts, logger, log_dir=args.log_dir).run(stop, args.duration)
+
+
+def _cmd_warm_up(args: argparse.Namespace) -> int:
+    from services.cellconfig import load_cell_config
+    from services.warm_up import warm_up
+
+    cell = load_cell_config(args.config)
+    hosts = list(cell.hosts) if args.host == "all" else [cell.host(args.host)]
+    names = [n for h in hosts for n in h.services]
+    seconds = warm_up(cell, Path(args.config).parent, names)
+    print(f"hricell warm-up: {len(names)} services' kernels ready in {seconds:.1f} s")
+    return 0
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
@@ -356,6 +375,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 _COMMANDS = {
     "launch": _cmd_launch,
+    "warm-up": _cmd_warm_up,
     "run": _cmd_run,
     "view": _cmd_view,
     "record": _cmd_record,

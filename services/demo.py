@@ -9,10 +9,13 @@ recording: ``report.json``, ``report.html`` and ``demo.png`` in the output folde
 
 from __future__ import annotations
 
+import shutil
+import tempfile
 import threading
 import time
 import tomllib
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 from rich.live import Live
@@ -22,14 +25,14 @@ from bus import ConfigError, ZenohBus
 from bus.messages import ArEvent, GestureEvent, HealthSummary, RobotStatus, Skeletons, SpeedOverride
 from kinematics import load_robot_config
 from safety import load_safety_config
-from services.cellconfig import load_cell_config
+from services.cellconfig import CellConfig, load_cell_config
 from services.demo_config import SCENARIOS, demo_config
 from services.demo_report import analyse, write_report
 from services.launcher import Launcher
 from services.runtime import install_stop_handlers, setup_logging
 from services.warm_up import warm_up
 
-__all__ = ["run_demo"]
+__all__ = ["RUN_OUTPUTS", "run_demo"]
 
 
 class _Watch:
@@ -42,13 +45,25 @@ class _Watch:
         self.people = 0
         self.events: list[str] = []
         self.lock = threading.Lock()
+        #: When (monotonic s) the first summary found every service healthy.
+        self.ready_at: float | None = None
+
+    def on_health(self, h: HealthSummary) -> None:
+        self.health = h
+        if self.ready_at is None and h.all_healthy:
+            self.ready_at = time.monotonic()
 
     def event(self, text: str) -> None:
         with self.lock:
             self.events = [*self.events[-5:], text]
 
-    def table(self, elapsed: float, duration: float) -> Table:
-        t = Table(title=f"hricell demo  {elapsed:5.1f} / {duration:.0f} s", show_header=False)
+    def table(self, elapsed: float | None, duration: float) -> Table:
+        title = (
+            "hricell demo  waiting for the cell to be ready"
+            if elapsed is None
+            else f"hricell demo  {elapsed:5.1f} / {duration:.0f} s"
+        )
+        t = Table(title=title, show_header=False)
         ov, st, h = self.override, self.status, self.health
         scale = "-" if ov is None else f"{ov.scale:.2f}" + (" STOP" if ov.stop else "")
         sep = "-" if ov is None or ov.separation_m is None else f"{ov.separation_m:.2f} m"
@@ -64,10 +79,76 @@ class _Watch:
         if h is not None:
             ok = sum(s.healthy for s in h.services)
             t.add_row("services healthy", f"{ok}/{len(h.services)}")
+            if elapsed is None:
+                t.add_row("not ready", _not_ready(h))
         with self.lock:
             for e in self.events:
                 t.add_row("event", e)
         return t
+
+
+#: The files of a run in its folder; the previous run's are moved to ``previous/``.
+RUN_OUTPUTS = (
+    "recording.mcap",
+    "ar_session.json",
+    "report.json",
+    "report.html",
+    "demo.png",
+    "cell.toml",
+    "logs",
+)
+
+
+def _keep_previous_run(out_dir: Path) -> None:
+    """Move the last run's outputs into ``out_dir/previous/`` (replacing an older one)."""
+    old = [out_dir / n for n in RUN_OUTPUTS if (out_dir / n).exists()]
+    if not old:
+        return
+    previous = out_dir / "previous"
+    if previous.exists():
+        shutil.rmtree(previous)
+    previous.mkdir()
+    for path in old:
+        path.rename(previous / path.name)
+
+
+def _prepare(config: Path, out_dir: Path, viewer: bool) -> tuple[Path, CellConfig]:
+    """Check the run's cell config before anything in ``out_dir`` is touched; then keep
+    the last run beside the new one and write the config into ``out_dir``."""
+    with tempfile.TemporaryDirectory(prefix="hricell-demo-") as tmp:
+        candidate = demo_config(config, out_dir, viewer, Path(tmp) / "cell.toml")
+        try:
+            load_cell_config(candidate)
+        except ConfigError as exc:
+            if exc.file != str(candidate):
+                raise
+            # The written file keeps the fields of the one the person wrote: name theirs.
+            raise ConfigError(str(config), exc.field, exc.problem) from None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _keep_previous_run(out_dir)
+    cell_path = demo_config(config, out_dir, viewer)
+    return cell_path, load_cell_config(cell_path)
+
+
+def _not_ready(h: HealthSummary | None) -> str:
+    if h is None:
+        return "no health summary yet"
+    rows = [s for s in h.services if not s.healthy]
+    return ", ".join(f"{s.service} ({s.status})" for s in rows) or "-"
+
+
+def _story_missing(r: dict[str, Any]) -> list[str]:
+    """What of the demo's story did not happen in the run (empty: all of it did)."""
+    missing = []
+    if not r["tracking"]["skeleton_frames"]:
+        missing.append("nobody was tracked")
+    if r["safety"]["slowdowns"] + r["safety"]["stops"] == 0:
+        missing.append("the robot never slowed down or stopped for the person")
+    if r["assembly"]["virtual_parts_placed"] == 0:
+        missing.append("no virtual part was placed by gesture")
+    if r["assembly"]["real_parts_placed"] == 0:
+        missing.append("no real part was placed in the fixture")
+    return missing
 
 
 def run_demo(
@@ -77,36 +158,32 @@ def run_demo(
     scenario: str | None = None,
     viewer: bool = False,
     picture: Path | None = None,
+    ready_timeout_s: float = 180.0,
 ) -> int:
-    """Run the demo cell for ``duration_s`` and write its report into ``out_dir``.
+    """Run the demo cell for ``duration_s`` of cell time and write its report into
+    ``out_dir`` (the last run there is kept in ``out_dir/previous/``).
 
     Args:
         config: The cell config (``configs/demo.toml``); ``scenario`` picks another one
             of :data:`SCENARIOS` from the same folder.
-        duration_s: Cell time to run, seconds.
+        duration_s: Cell time to run, seconds, counted from the moment the cell is
+            ready (every service healthy: the trackers' first frames are through);
+            the scenario starts then too.
         out_dir: Output folder (recording, report, logs).
         scenario: A scenario name.
         viewer: Also run the 3D viewer.
         picture: Also write the report's picture here (the README's, docs/demo.png).
+        ready_timeout_s: How long the cell may take to become ready.
 
     Returns:
-        0 if every service was healthy at the end and the safety check found no
-        violation, else 1.
+        0 if the cell became ready, the story happened (people tracked, the robot
+        slowed or stopped for them, a virtual and a real part placed), every service
+        was healthy at the end and the safety check found no violation, else 1.
     """
     if scenario is not None:
         config = config.parent / SCENARIOS[scenario]
     logger = setup_logging("demo", "all")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for old in ("recording.mcap", "ar_session.json", "report.json", "report.html"):
-        (out_dir / old).unlink(missing_ok=True)
-    cell_path = demo_config(config, out_dir, viewer)
-    try:
-        cell = load_cell_config(cell_path)
-    except ConfigError as exc:
-        if exc.file != str(cell_path):
-            raise
-        # The written file keeps the fields of the one the person wrote: name theirs.
-        raise ConfigError(str(config), exc.field, exc.problem) from None
+    cell_path, cell = _prepare(config, out_dir, viewer)
     raw = tomllib.loads(cell_path.read_text())["services"]
     console = Console()
     launcher = Launcher(cell, list(cell.hosts), logger, log_dir=out_dir / "logs")
@@ -118,9 +195,7 @@ def run_demo(
         bus.key("safety/speed_override"), SpeedOverride, lambda _k, m: setattr(watch, "override", m)
     )
     bus.subscribe(bus.key("robot/status"), RobotStatus, lambda _k, m: setattr(watch, "status", m))
-    bus.subscribe(
-        bus.key("monitor/health"), HealthSummary, lambda _k, m: setattr(watch, "health", m)
-    )
+    bus.subscribe(bus.key("monitor/health"), HealthSummary, lambda _k, m: watch.on_health(m))
     bus.subscribe(
         bus.key("human/skeletons"), Skeletons, lambda _k, m: setattr(watch, "people", len(m.people))
     )
@@ -137,20 +212,36 @@ def run_demo(
     console.print(f"hricell demo: {config.name}, {duration_s:.0f} s of cell time, output {out_dir}")
     # Compiled kernels are compiled once here, not by every service at once at start.
     console.print(f"compiled kernels ready in {warm_up(cell, cell_path.parent):.1f} s")
-    t0 = time.monotonic()
+    failure: str | None = None
     try:
+        t_launch = time.monotonic()
         launcher.start()
-        with Live(watch.table(0.0, duration_s), console=console, refresh_per_second=2) as live:
+        with Live(watch.table(None, duration_s), console=console, refresh_per_second=2) as live:
             while not stop.is_set():
-                elapsed = time.monotonic() - t0
-                if elapsed >= duration_s:
-                    break
                 launcher.poll()
+                ready = watch.ready_at
+                if ready is None and time.monotonic() - t_launch > ready_timeout_s:
+                    failure = (
+                        f"the cell was not ready {ready_timeout_s:.0f} s after it started: "
+                        f"not healthy: {_not_ready(watch.health)}"
+                    )
+                    break
+                elapsed = None if ready is None else time.monotonic() - ready
+                if elapsed is not None and elapsed >= duration_s:
+                    break
                 live.update(watch.table(elapsed, duration_s))
                 stop.wait(0.25)
+        if watch.ready_at is not None:
+            console.print(f"the cell was ready {watch.ready_at - t_launch:.1f} s after it started")
     finally:
         launcher.stop()
         bus.close()
+    if failure is not None:
+        console.print(f"demo failed: {failure}")
+        return 1
+    if stop.is_set():
+        console.print("demo stopped before its end: no report")
+        return 1
     assembly = raw.get("assembly", {})
     safety_file = raw["safety"]["config"]
     fig = analyse(
@@ -168,7 +259,6 @@ def run_demo(
             s.service: {"healthy": s.healthy, "status": s.status, "restarts": s.restarts}
             for s in final.services
         }
-    fig.report["duration_s"] = round(min(time.monotonic() - t0, duration_s), 2)
     html_path = write_report(fig, out_dir, picture)
     r = fig.report
     console.print(
@@ -183,9 +273,12 @@ def run_demo(
     healthy = [n for n, s in r["services"].items() if s["healthy"]]
     console.print(f"services healthy at the end: {len(healthy)}/{len(r['services'])}")
     console.print(f"report: {html_path} (and {out_dir / 'report.json'})")
-    ok = (
-        bool(r["services"])
-        and len(healthy) == len(r["services"])
-        and r["safety"]["violations"] == 0
-    )
-    return 0 if ok else 1
+    problems = _story_missing(r)
+    if not r["services"] or len(healthy) != len(r["services"]):
+        problems.append(f"not healthy at the end: {_not_ready(final)}")
+    if r["safety"]["violations"]:
+        problems.append(f"{r['safety']['violations']} safety violations")
+    if problems:
+        console.print("demo failed: " + "; ".join(problems))
+        return 1
+    return 0

@@ -33,8 +33,16 @@ def _absolute(table: dict[str, Any], base: Path) -> None:
                     _absolute(item, base)
 
 
-def demo_config(config: Path, out_dir: Path, viewer: bool) -> Path:
-    """Write ``out_dir/cell.toml`` for one run of ``config``; its path.
+def demo_config(config: Path, out_dir: Path, viewer: bool, path: Path | None = None) -> Path:
+    """Write the cell config of one run of ``config`` whose outputs go into ``out_dir``;
+    its path.
+
+    Args:
+        config: The scenario's config.
+        out_dir: The run's folder (the recording, the AR session).
+        viewer: Also run the 3D viewer.
+        path: Where to write it (default ``out_dir/cell.toml``; the demo writes it
+            elsewhere first, so that a config it refuses leaves the last run alone).
 
     Raises:
         ConfigError: ``config`` is missing or not TOML.
@@ -62,7 +70,7 @@ def demo_config(config: Path, out_dir: Path, viewer: bool) -> Path:
             hosts[0]["services"].append("viewer")
     elif "viewer" in services and not any("viewer" in h.get("services", []) for h in hosts):
         del services["viewer"]  # not run: not configured
-    path = out / "cell.toml"
+    path = out / "cell.toml" if path is None else path
     path.write_text(
         f"# Written by hricell demo from {config} for the run in this folder.\n" + to_toml(doc)
     )

@@ -2,10 +2,18 @@
 
 The kernels are compiled on first use and cached on disk (``cache=True``). On a
 fresh machine every service would compile its own at start, all at once on two
-cores, and a supervisor busy compiling for half a minute misses its deadlines. So
-``hricell demo`` and ``hricell launch`` first run one step of each core here, in one
-process, with the cell's own settings; the services then load the cached machine code
-in a moment.
+cores, and a tracker busy compiling for half a minute publishes nothing. So
+``hricell demo``, ``hricell launch`` and ``hricell warm-up`` (which ``make``'s set-up
+runs) first drive each core here, in one process, with the cell's own settings,
+through every path a running service takes: the trackers see their cameras'
+empty scene until their background is learnt, then a person walking in view
+(blobs, body fits, the other hypotheses, joint filters, gestures); the arm
+tracker fuses several frames of each of its cameras with the encoders; the
+safety supervisor decides on people and on nobody. The services then load the
+cached machine code in a moment.
+
+``tests/test_warm_up.py`` holds this to every cached kernel a service node can
+reach (found from the sources, not listed by hand), on an empty cache.
 """
 
 from __future__ import annotations
@@ -18,101 +26,205 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from bus.messages import JointState, Person, SkeletonJoint, Skeletons
+from bus.messages import JointState, Person, RawImage, SkeletonJoint, Skeletons
 from kinematics import load_robot_config
 from safety import SafetyCore, load_safety_config
 from services.cellconfig import CellConfig
-from sim.camera_frames import depth_m, rgb_pixels
+from sim.camera_frames import depth_m, depth_mm, rgb_pixels
 from sim.engine import CellSim, run
 from sim.people import standing_pose
+from sim.scene import CameraSpec, PersonSpec, SimSettings
 
 __all__ = ["warm_up"]
 
+#: Metres per unit of a 16UC1 depth image.
+MM = 1e-3
+#: Seconds of the walking person the trackers are warmed on.
+PERSON_S = 2.0
+
+#: One camera's frame: (stamp_ns, its depth message, rgb image or None).
+Frame = tuple[int, RawImage, np.ndarray | None]
+
+
+def _cell_sim(cell: CellConfig) -> SimSettings | None:
+    for svc in cell.services.values():
+        if svc.kind == "sim":
+            settings: SimSettings = svc.settings
+            return settings
+    return None
+
+
+def _in_view(cam: CameraSpec) -> PersonSpec:
+    """A person walking towards ``cam`` from 3.4 to 2.2 m in front of it."""
+    t = cam.base_T_depth()
+    eye, forward = t[:3, 3], t[:3, 2]
+    f = forward[:2] / (np.linalg.norm(forward[:2]) + 1e-12)
+    start, end = eye[:2] + 3.4 * f, eye[:2] + 2.2 * f
+    return PersonSpec(
+        start_xy_m=(float(start[0]), float(start[1])),
+        end_xy_m=(float(end[0]), float(end[1])),
+        speed_m_s=1.0,
+        pause_s=10.0,
+        track_id=1,
+    )
+
+
+def _frames(
+    base: SimSettings, cameras: list[CameraSpec], config_dir: Path, empty_s: float
+) -> tuple[dict[str, list[Frame]], list[tuple[int, np.ndarray]]]:
+    """Each camera's frames, ``empty_s`` of the scene without people, then
+    :data:`PERSON_S` of one person walking in the first camera's view; and the joint
+    states (stamp_ns, angles) over both."""
+    st = msgspec.structs.replace(
+        base,
+        cameras=tuple(cameras),
+        gestures=(),
+        command_source="cycle",
+        script_start="at_start",
+        controller=msgspec.structs.replace(base.controller, require_override=False),
+    )
+    out: dict[str, list[Frame]] = {c.name: [] for c in cameras}
+    joints: list[tuple[int, np.ndarray]] = []
+    t0 = 0
+    for people, seconds in (((), empty_s), ((_in_view(cameras[0]),), PERSON_S)):
+        rgb: dict[str, np.ndarray] = {}
+        phase = CellSim(msgspec.structs.replace(st, people=people), config_dir)
+        for o in run(phase, seconds) or []:
+            msg: Any = o.msg
+            parts = o.stream.split("/")
+            if o.stream == "robot/joint_state":
+                joints.append((t0 + msg.stamp_ns, np.asarray(msg.position_rad)))
+            elif len(parts) != 3 or parts[0] != "camera" or not isinstance(msg, RawImage):
+                continue
+            elif parts[2] == "rgb":
+                rgb[parts[1]] = rgb_pixels(msg)
+            elif parts[2] == "depth" and parts[1] in out:
+                out[parts[1]].append((t0 + msg.stamp_ns, msg, rgb.get(parts[1])))
+        t0 += int(seconds * 1e9) + 1
+    return out, joints
+
 
 def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = None) -> float:
-    """Run one step of the simulator, trackers and safety core; the seconds it took.
+    """Drive every core of the cell's services once through its paths; the seconds it took.
 
     Args:
         cell: The cell.
         config_dir: Folder the cell's relative paths resolve against.
-        only: Warm the services of these instance names (default: all); the simulator,
-            if the cell has one, still renders the frames the trackers are warmed on.
+        only: Warm the services of these instance names (default: all).
     """
     t0 = time.monotonic()
-    wanted = set(cell.services) if only is None else set(only)
-    frames: dict[str, tuple[int, np.ndarray, np.ndarray | None]] = {}
-    joints: list[tuple[int, np.ndarray]] = []
-    if "sim" in cell.services:
-        st = cell.service("sim").settings
-        # A short run of the cell's own simulation: rendering, depth effects, IK.
-        st = msgspec.structs.replace(
-            st,
-            command_source="cycle",
-            controller=msgspec.structs.replace(st.controller, require_override=False),
-        )
-        for o in run(CellSim(st, config_dir), 0.3) or []:
-            msg: Any = o.msg
-            if o.stream == "robot/joint_state":
-                joints.append((msg.stamp_ns, np.asarray(msg.position_rad)))
-            elif o.stream.endswith("/depth") and o.stream.count("/") == 2:
-                cam = o.stream.split("/")[1]
-                d = depth_m(msg)
-                frames[cam] = (msg.stamp_ns, d, None)
-            elif o.stream.endswith("/rgb") and o.stream.count("/") == 2:
-                cam = o.stream.split("/")[1]
-                if cam in frames:
-                    image = rgb_pixels(msg)
-                    frames[cam] = (frames[cam][0], frames[cam][1], image)
-    for name, svc in cell.services.items():
-        if name not in wanted:
-            continue
+    wanted = [
+        (name, svc) for name, svc in cell.services.items() if only is None or name in set(only)
+    ]
+    kinds = {svc.kind for _, svc in wanted}
+    sim = _cell_sim(cell)
+    cameras: dict[str, CameraSpec] = {}
+    learn = 2
+    for _, svc in wanted:
         s = svc.settings
-        if svc.kind == "safety_supervisor":
-            robot = load_robot_config(config_dir / s.robot)
-            core = SafetyCore(load_safety_config(config_dir / s.config), robot)
-            t = 10**18
-            person = Person(
-                track_id=1,
-                joints=tuple(
-                    SkeletonJoint(name=n, position_m=(float(p[0] + 1.5), float(p[1]), float(p[2])))  # type: ignore[arg-type]
-                    for n, p in standing_pose().items()
-                ),
-            )
-            names = tuple(j.name for j in robot.joints)
-            js = JointState(stamp_ns=t, names=names, position_rad=(0.0,) * len(names))
-            core.step(
-                t,
-                skeletons=Skeletons(stamp_ns=t, frame_id="base", people=(person,)),
-                joint_state=js,
-            )
-        elif svc.kind == "skeleton" and s.camera.name in frames:
-            from safety.arm_geometry import ArmGeometry
-            from services.skeleton.core import SkeletonCore
-
-            arm = ArmGeometry(load_robot_config(config_dir / s.robot)) if s.robot else None
-            sk = SkeletonCore(s.camera.depth, s.camera.base_T_depth(), s.tracker, arm)
-            stamp, depth, _ = frames[s.camera.name]
-            for tj, q in joints[:1]:
-                sk.joint_state(tj, q)
-            for k in range(40):  # past the background's learning, into tracking
-                sk.step(stamp + k * 66_000_000, depth)
+        if svc.kind == "skeleton":
+            cameras.setdefault(s.camera.name, s.camera)
+            learn = max(learn, s.tracker.background.learn_frames)
         elif svc.kind == "arm_tracker":
-            from kinematics import ArmModel
-            from services.arm_tracker.cameras import tracker_camera
-            from services.arm_tracker.core import ArmTrackerCore
-
-            arm_model = ArmModel.from_config(load_robot_config(config_dir / s.robot))
-            cams = [c for c in s.cameras if c.name in frames and frames[c.name][2] is not None]
-            if cams:
-                at = ArmTrackerCore(
-                    arm_model,
-                    [tracker_camera(c) for c in cams],
-                    np.asarray(s.q_start_rad),
-                    s.tracker,
-                )
-                for tj, q in joints:
-                    at.joint_state(tj, q)
-                stamp, depth, colour = frames[cams[0].name]
-                assert colour is not None
-                at.step(cams[0].name, stamp, colour, depth)
+            for c in s.cameras:
+                cameras.setdefault(c.name, c)
+    if sim is not None:
+        # The simulator's own cameras (their effects) where it has the tracker's camera.
+        own = {c.name: c for c in sim.cameras}
+        cameras = {n: own.get(n, c) for n, c in cameras.items()}
+        if "sim" in kinds or not cameras:
+            cameras = {**own, **cameras}
+    frames: dict[str, list[Frame]] = {}
+    joints: list[tuple[int, np.ndarray]] = []
+    if cameras or "sim" in kinds:
+        base = sim if sim is not None else SimSettings(cameras=tuple(cameras.values()))
+        cams = list(cameras.values()) or list(base.cameras)
+        slowest = min(c.fps for c in cams)
+        frames, joints = _frames(base, cams, config_dir, (learn + 2) / slowest)
+    for _, svc in wanted:
+        if svc.kind == "safety_supervisor":
+            _warm_safety(svc.settings, config_dir)
+        elif svc.kind == "skeleton":
+            seen = frames.get(svc.settings.camera.name, [])
+            _warm_skeleton(svc.settings, config_dir, seen, joints)
+        elif svc.kind == "arm_tracker":
+            _warm_arm_tracker(svc.settings, config_dir, frames, joints)
     return time.monotonic() - t0
+
+
+def _warm_safety(s: Any, config_dir: Path) -> None:
+    robot = load_robot_config(config_dir / s.robot)
+    core = SafetyCore(load_safety_config(config_dir / s.config), robot)
+    names = tuple(j.name for j in robot.joints)
+    t = 10**18
+    for k in range(6):
+        stamp = t + k * 33_000_000
+        person = Person(
+            track_id=1,
+            joints=tuple(
+                SkeletonJoint(
+                    name=n,  # type: ignore[arg-type]
+                    position_m=(float(p[0] + 1.5 - 0.03 * k), float(p[1]), float(p[2])),
+                )
+                for n, p in standing_pose().items()
+            ),
+        )
+        q = (0.01 * k,) * len(names)
+        core.step(
+            stamp,
+            skeletons=Skeletons(stamp_ns=stamp, frame_id="base", people=(person,) if k < 5 else ()),
+            joint_state=JointState(stamp_ns=stamp, names=names, position_rad=q),
+        )
+
+
+def _warm_skeleton(
+    s: Any, config_dir: Path, frames: list[Frame], joints: list[tuple[int, np.ndarray]]
+) -> None:
+    from safety.arm_geometry import ArmGeometry
+    from services.skeleton.core import SkeletonCore
+
+    if not frames:
+        return
+    # Every path on the few frames there are: the other hypotheses tried each frame.
+    body = msgspec.structs.replace(s.tracker.body, reseed_every_frames=2, reinit_every_frames=3)
+    tracker = msgspec.structs.replace(s.tracker, body=body)
+    robot = load_robot_config(config_dir / s.robot) if s.robot else None
+    arm = ArmGeometry(robot) if robot is not None else None
+    core = SkeletonCore(s.camera.depth, s.camera.base_T_depth(), tracker, arm)
+    for stamp, q in joints[:1] if robot is not None else []:
+        core.joint_state(stamp, q)
+    for stamp, msg, _ in frames:
+        core.step(stamp, depth_mm(msg), MM, defer_finish=True)  # as the node runs it
+        core.finish()
+        core.apply_hypotheses(core.try_hypotheses(core.take_hypotheses()))
+
+
+def _warm_arm_tracker(
+    s: Any,
+    config_dir: Path,
+    frames: dict[str, list[Frame]],
+    joints: list[tuple[int, np.ndarray]],
+) -> None:
+    from kinematics import ArmModel
+    from services.arm_tracker.cameras import tracker_camera
+    from services.arm_tracker.core import ArmTrackerCore
+
+    cams = [c for c in s.cameras if any(f[2] is not None for f in frames.get(c.name, []))]
+    if not cams:
+        return
+    arm_model = ArmModel.from_config(load_robot_config(config_dir / s.robot))
+    at = ArmTrackerCore(
+        arm_model, [tracker_camera(c) for c in cams], np.asarray(s.q_start_rad), s.tracker
+    )
+    shots = sorted(
+        (stamp, c.name, msg, colour)
+        for c in cams
+        for stamp, msg, colour in frames[c.name][-6:]
+        if colour is not None
+    )
+    fed = 0
+    for stamp, name, msg, colour in shots:
+        while fed < len(joints) and joints[fed][0] <= stamp:
+            at.joint_state(*joints[fed])
+            fed += 1
+        at.step(name, stamp, colour, depth_m(msg))  # as the node runs it

@@ -269,6 +269,11 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
             cell where the software robot applies it.
         tool_targets: What the tool carries for the cameras: the robot config's
             coloured ``colour_markers`` and/or its ``aruco_plate``.
+        script_start: When the scenario's clock (people, scripted gestures, occlusions,
+            camera faults) starts: ``at_start`` of the simulator, or ``cell_ready``, at
+            the first ``monitor/health`` summary that finds every service healthy (the
+            demo: a scenario that starts while the trackers are still loading would
+            play its first visit to nobody). Until then it is held at its time 0.
     """
 
     robot: str = "robots/lrmate200ib_opw.toml"
@@ -293,6 +298,7 @@ class SimSettings(_Strict, frozen=True, kw_only=True):
     command_source: Literal["cycle", "bus"] = "cycle"
     override_stream: str = "safety/speed_override"
     tool_targets: tuple[Literal["colour_markers", "aruco_plate"], ...] = ("colour_markers",)
+    script_start: Literal["at_start", "cell_ready"] = "at_start"
 
 
 #: Object ids in the rendered buffers.

@@ -18,6 +18,52 @@ from bus import BusConfig, ZenohBus
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
+_CHECKOUT = pytest.StashKey[dict[str, tuple[int, int]]]()
+
+
+def _checkout_state() -> dict[str, tuple[int, int]]:
+    """What the suite must not change in the checkout: every file under ``out/`` (a
+    user's demo results, bench tables) and every file git sees as changed or new
+    (anything a test wrote beside the sources), with its size and mtime."""
+    paths: set[Path] = set()
+    out = REPO_ROOT / "out"
+    if out.is_dir():
+        paths.update(p for p in out.rglob("*") if p.is_file())
+    try:
+        listed = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=all", "-z"],
+            cwd=REPO_ROOT, capture_output=True, text=True, timeout=30, check=True,
+        ).stdout  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        listed = ""  # not a git checkout: out/ alone is watched
+    for entry in listed.split("\0"):
+        if len(entry) > 3:
+            paths.add(REPO_ROOT / entry[3:])
+    state = {}
+    for p in paths:
+        with contextlib.suppress(OSError):
+            st = p.stat()
+            state[str(p.relative_to(REPO_ROOT))] = (st.st_size, st.st_mtime_ns)
+    return state
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    session.config.stash[_CHECKOUT] = _checkout_state()
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    before = session.config.stash.get(_CHECKOUT, None)
+    if before is None or session.config.option.collectonly:
+        return
+    after = _checkout_state()
+    changed = sorted(k for k in before.keys() | after.keys() if before.get(k) != after.get(k))
+    if changed:
+        print(
+            f"\nthe test suite changed the checkout (tests write only into their temporary "
+            f"folders): {', '.join(changed[:20])}",
+            file=sys.stderr,
+        )
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:

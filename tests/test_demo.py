@@ -1,9 +1,11 @@
-"""A shortened demo (the main job) through the real launcher: every service its own
-process, the report's facts checked against its own recording."""
+"""A shortened demo (the main job) through the real launcher, as on a fresh machine: an
+empty numba cache, every service its own process, the report's facts checked against
+its own recording, and no kernel compiled once the services run."""
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from collections import Counter
@@ -16,6 +18,7 @@ from bus.mcap_reader import RecordingReader
 from bus.messages import ArEvent, Heartbeat, Skeletons, SpeedOverride
 
 from .conftest import REPO_ROOT, SHARED_DATA
+from .kernels import cache_index, service_kernels
 
 DURATION_S = 45
 
@@ -28,6 +31,8 @@ def demo_run(
     if not SHARED_DATA.is_dir():
         pytest.skip(f"{SHARED_DATA} is absent (the demo's configs point into it)")
     out = tmp_path_factory.mktemp("demo") / "demo"
+    # Cold, as a new user's first run: nothing the earlier tests compiled is there.
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(out.parent / "numba")}
     proc = subprocess.run(
         [
             sys.executable,
@@ -42,14 +47,16 @@ def demo_run(
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,
-        timeout=400,
+        timeout=700,
+        env=env,
     )
     return proc, out
 
 
-@pytest.mark.timeout(420)
+@pytest.mark.timeout(720)  # with the module's demo, compiled from an empty cache
 def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(demo_run) -> None:
     proc, out = demo_run
+    cache = out.parent / "numba"
     report = json.loads((out / "report.json").read_text())
     assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-2000:], report)
     # Every service of the cell was its own process and healthy at the end.
@@ -61,12 +68,26 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(demo_ru
     # The figures come from the recording: count its events again here.
     counts: Counter[str] = Counter()
     placed = 0
+    compiled: dict[str, int] = {}
     codec = Codec()
     for m in RecordingReader(out / "recording.mcap").messages():
-        counts[m.key.split("/", 2)[2]] += 1
+        stream = m.key.split("/", 2)[2]
+        counts[stream] += 1
         if m.key.endswith("ar/events") and codec.decode(m.data, ArEvent).kind == "placed":
             placed += 1
-    assert report["assembly"]["virtual_parts_placed"] == placed
+        if stream.startswith("health/"):
+            hb = codec.decode(m.data, Heartbeat)
+            compiled[hb.service] = max(compiled.get(hb.service, 0), hb.kernels_compiled)
+    assert report["assembly"]["virtual_parts_placed"] == placed >= 1
+    assert report["assembly"]["real_parts_placed"] >= 1
+    # The warm-up compiled every kernel the services call: none was compiled while they
+    # ran (each process counts numba's cache misses in its heartbeat) ...
+    assert expected <= set(compiled), compiled
+    assert not {n: c for n, c in compiled.items() if c}, compiled
+    # ... and every cached kernel a service can reach is in the cache the warm-up filled,
+    # so a kernel added without its warm-up fails here even if this run never called it.
+    missing = {k: f for k, f in service_kernels().items() if k not in cache_index(cache)}
+    assert not missing, f"kernels the warm-up does not compile: {missing}"
     for stream in (
         "human/skeletons", "tracking/arm", "safety/speed_override", "robot/status",
         "ar/real_parts", "camera/front/overlay_jpeg", "sim/truth/skeletons",

@@ -1,7 +1,7 @@
 """The 3D viewer in a real browser: a short simulated run (router, simulator and viewer
 as processes over zenoh), headless Chromium opens the viewer's page, the scene holds the
-robot's and a person's meshes, and a screenshot shows both (written under
-out/test-artifacts/ for a human to look at)."""
+robot's and a person's meshes, and a screenshot shows both (written into the test's
+temporary folder, which pytest keeps for the last runs, for a human to look at)."""
 
 from __future__ import annotations
 
@@ -19,9 +19,8 @@ from bus import ZenohBus
 from bus.messages import Heartbeat
 
 from .browser import CHROMIUM, HeadlessChromium
-from .conftest import REPO_ROOT, copy_robot, free_port, launched_cell, wait_until
+from .conftest import copy_robot, free_port, launched_cell, wait_until
 
-ARTIFACTS = REPO_ROOT / "out" / "test-artifacts"
 SCENE = """(() => {
   const count = (name) => {
     const root = viewer.scene.getObjectByName(name);
@@ -92,7 +91,8 @@ def test_the_viewer_shows_the_robot_and_a_person_in_a_real_browser(
 
             wait_until(scene_ready, 60, "the robot and a person in the browser's scene")
             time.sleep(1.0)  # a few more frames rendered
-            png = browser.screenshot(ARTIFACTS / "viewer.png")
+            # In the test's own folder (pytest keeps the last runs' for a human to look at).
+            png = browser.screenshot(tmp_path / "viewer.png")
         image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
         hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
         h, s = hsv[..., 0].astype(int), hsv[..., 1].astype(int)

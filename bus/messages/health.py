@@ -34,6 +34,8 @@ class Heartbeat(Message, frozen=True, kw_only=True):
         cpu_s: CPU seconds (user + system, every thread) the process has used since
             it started; a monitor's CPU share is its difference over the uptime's.
         rss_bytes: The process's resident set size now, bytes (0 where unknown).
+        kernels_compiled: numba kernels the process compiled while running (each a
+            cache miss the warm-up should have filled; 0 in a cell that was warmed up).
     """
 
     SCHEMA: ClassVar[str] = "hricell.Heartbeat"
@@ -51,6 +53,7 @@ class Heartbeat(Message, frozen=True, kw_only=True):
     dropped_stale: dict[str, NonNegInt] = msgspec.field(default_factory=dict)
     cpu_s: float = 0.0
     rss_bytes: NonNegInt = 0
+    kernels_compiled: NonNegInt = 0
 
 
 class ServiceHealth(msgspec.Struct, frozen=True, kw_only=True):

@@ -13,6 +13,7 @@ from typing import Any
 
 from bus import BaseBus, RawSample
 from bus.messages import Heartbeat, Message
+from services.runtime.compile_watch import process_compile_watch
 from services.runtime.inbox import Inbox
 
 __all__ = ["HeartbeatSource", "Node", "Outputs", "Pacer", "ServiceContext"]
@@ -77,6 +78,8 @@ class HeartbeatSource:
         self._start = time.monotonic()
         self._next = self._start
         self.key = bus.key(f"health/{ctx.instance}")
+        # Created with the node's loop, once its cores (and their kernels) are imported.
+        self.compiles = process_compile_watch()
 
     def maybe_beat(self, status: str = "ok", detail: str = "") -> None:
         """Publish a heartbeat if a period has passed since the last one."""
@@ -102,6 +105,7 @@ class HeartbeatSource:
             dropped_stale=self._inbox.dropped() if self._inbox else {},
             cpu_s=time.process_time(),
             rss_bytes=_rss_bytes(),
+            kernels_compiled=self.compiles.count,
         )
         self._seq += 1
         self._bus.publish(self.key, hb)

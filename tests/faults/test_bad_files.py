@@ -194,7 +194,10 @@ def test_demo_refuses_a_broken_config_and_starts_nothing(
 
 
 def test_missing_config_files_are_one_line(tmp_path: Path) -> None:
-    for command in (["launch", "--host", "a"], ["demo", "--duration", "1"]):
+    for command in (
+        ["launch", "--host", "a"],
+        ["demo", "--duration", "1", "--out", str(tmp_path / "demo")],
+    ):
         r = subprocess.run(
             [sys.executable, "-m", "services.cli", command[0], "--config",
              str(tmp_path / "absent.toml"), *command[1:]],
