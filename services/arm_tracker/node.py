@@ -198,6 +198,11 @@ class ArmTrackerNode(Node):
 
     def status(self) -> tuple[str, str]:
         now = time.monotonic_ns()
+        if self.published == 0:
+            waiting = [n for n, t in self._last_frame_ns.items() if t is None]
+            if waiting:
+                return "starting", f"waiting for the first frames from {', '.join(waiting)}"
+            return "starting", "waiting for the first estimate"
         silent = [
             name
             for name, t in self._last_frame_ns.items()
