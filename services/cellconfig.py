@@ -111,11 +111,30 @@ class LauncherConfig(_Strict, frozen=True, kw_only=True):
         restart: Default restart policy.
         heartbeat_period_s: How often services publish ``health/<name>``.
         stop_timeout_s: Grace time after SIGTERM before SIGKILL.
+        heartbeat_timeout_s: A service whose process runs but whose heartbeat has
+            been missing this long is hung: the launcher stops it (SIGTERM, SIGKILL
+            after ``stop_timeout_s``) and restarts it by its policy. At least 3
+            heartbeat periods; 0 turns the check off (a service paused in a debugger
+            is then left alone). Unset: 10 heartbeat periods, at least 5 s (a
+            short period for quick health reports does not shorten it); see
+            :meth:`heartbeat_limit_s`.
+        start_timeout_s: The same for a service that has sent no heartbeat yet, or
+            only ``starting`` ones (start-up can take long on a cold machine), or
+            whose loop thread keeps using CPU while silent (compiling, or starved on
+            a loaded machine): at least the heartbeat timeout; 0 turns it off.
     """
 
     restart: RestartPolicy = RestartPolicy()
     heartbeat_period_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5
     stop_timeout_s: PositiveFloat = 5.0
+    heartbeat_timeout_s: Annotated[float, msgspec.Meta(ge=0.0)] | None = None
+    start_timeout_s: Annotated[float, msgspec.Meta(ge=0.0)] = 120.0
+
+    def heartbeat_limit_s(self) -> float:
+        """The heartbeat timeout in force, seconds (0: off)."""
+        if self.heartbeat_timeout_s is None:
+            return max(5.0, 10 * self.heartbeat_period_s)
+        return self.heartbeat_timeout_s
 
 
 class ServiceInstance(msgspec.Struct, frozen=True, kw_only=True):
@@ -341,9 +360,31 @@ def _service_instance(
     )
 
 
+def _check_launcher(launcher: LauncherConfig, file: str) -> None:
+    """The hung-service timeouts leave room for late heartbeats and slow starts."""
+    timeout, period = launcher.heartbeat_limit_s(), launcher.heartbeat_period_s
+    if 0 < timeout < 3 * period:
+        raise ConfigError(
+            file,
+            "launcher.heartbeat_timeout_s",
+            f"{timeout:g} s is less than 3 heartbeat periods (3 x {period:g} s): a service "
+            "would be killed for a heartbeat or two that came late; make it larger, or 0 "
+            "to turn the hung-service check off",
+        )
+    start = launcher.start_timeout_s
+    if 0 < start < timeout:
+        raise ConfigError(
+            file,
+            "launcher.start_timeout_s",
+            f"{start:g} s is less than the heartbeat timeout ({timeout:g} s); a starting "
+            "service gets at least as long as a running one (or 0: no start timeout)",
+        )
+
+
 def cell_config_from_data(data: dict[str, Any], file: str) -> CellConfig:
     """Validate parsed TOML into a :class:`CellConfig` (see :func:`load_cell_config`)."""
     layout = convert_config(data, _FileLayout, file=file)
+    _check_launcher(layout.launcher, file)
     services = {
         name: _service_instance(name, table, layout.launcher, file)
         for name, table in layout.services.items()

@@ -15,9 +15,32 @@ from pathlib import Path
 from typing import IO
 
 from services.cellconfig import CellConfig, HostConfig
+from services.launcher.heartbeat_feed import HeartbeatFeed
+from services.launcher.liveness import Liveness
 from services.launcher.restart import RestartTracker
 
 __all__ = ["Child", "Launcher", "wait_for_endpoint"]
+
+#: How long to wait for a process to be gone after SIGKILL. A process in
+#: uninterruptible sleep (a hung disk or device driver) outlives it; it is then
+#: logged and left rather than holding up the stop.
+KILL_WAIT_S = 5.0
+
+#: How long the launcher's own bus session may take to close.
+BUS_CLOSE_S = 5.0
+
+_CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
+
+
+def loop_thread_cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system) the main thread of ``pid`` has used, which runs a
+    service's loop; None where unknown (not Linux, or the process is gone)."""
+    try:
+        with open(f"/proc/{pid}/task/{pid}/stat", "rb") as f:
+            fields = f.read().rpartition(b")")[2].split()
+        return (int(fields[11]) + int(fields[12])) * _CLOCK_TICK_S
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def wait_for_endpoint(endpoint: str, timeout_s: float) -> bool:
@@ -58,6 +81,12 @@ class Child:
     restart_at: float | None = None
     log_file: IO[bytes] | None = None
     exits: list[int] = field(default_factory=list)
+    #: Why the launcher is stopping it while it runs (its heartbeat stopped), if it is.
+    hung: str | None = None
+    #: When it gets SIGKILL if it has not exited after that SIGTERM (monotonic s).
+    kill_at: float | None = None
+    #: Times it was stopped because its heartbeat stopped while its process ran.
+    hangs: int = 0
 
 
 class Launcher:
@@ -66,7 +95,11 @@ class Launcher:
     Routers start first (and are waited for), services after; on stop the
     services get SIGTERM first and routers last, then SIGKILL after the grace
     time. A child that exits is restarted per its policy with backoff; a
-    safety-critical child is only restarted with a logged reason.
+    safety-critical child is only restarted with a logged reason. A service whose
+    process runs but whose heartbeat stopped (``[launcher] heartbeat_timeout_s``,
+    ``start_timeout_s``; see :mod:`services.launcher.liveness`) is stopped the same way
+    and restarted per its policy; the launcher watches heartbeats on a bus session of
+    its own (of the first host), and supervises processes only until that is up.
 
     Args:
         cell: The validated cell config.
@@ -90,6 +123,12 @@ class Launcher:
         self.log_dir = log_dir
         self.children: list[Child] = []
         self._stopping = False
+        lc = cell.launcher
+        self._liveness = Liveness(lc.heartbeat_limit_s(), lc.start_timeout_s)
+        self._feed: HeartbeatFeed | None = None
+        # CPU samples often enough to cover a heartbeat timeout with about 20.
+        self._cpu_period_s = max(0.25, lc.heartbeat_limit_s() / 20)
+        self._next_cpu = 0.0
         for host in hosts:
             for name in cell.host_services(host):
                 svc = cell.service(name)
@@ -146,6 +185,10 @@ class Launcher:
                 )
         child.started_at = time.monotonic()
         child.restart_at = None
+        if child.kind != "router":  # a router has no loop of its own to hang
+            self._liveness.watch(child.instance, child.proc.pid, time.monotonic_ns())
+            if self._feed is not None:
+                self._feed.want(frozenset(self._liveness.watched()))
         self.log.info(
             "started %s", child.instance, extra={"instance": child.instance, "pid": child.proc.pid}
         )
@@ -160,24 +203,86 @@ class Launcher:
                 for endpoint in host.router.listen:
                     if not wait_for_endpoint(endpoint, timeout_s=10.0):
                         self.log.warning("router of %s not listening on %s", host.name, endpoint)
+        lc = self.cell.launcher
+        watched = any(c.kind != "router" for c in self.children)
+        if watched and (lc.heartbeat_limit_s() > 0 or lc.start_timeout_s > 0):
+            self._feed = HeartbeatFeed(self.cell, self.hosts[0], self.log)
+            self._feed.start()
         for child in self.children:
             if child.kind != "router":
                 self._spawn(child)
 
+    def _terminate(self, child: Child) -> None:
+        """SIGTERM, and SIGCONT: a stopped process (SIGSTOP, a debugger) handles its
+        SIGTERM only once it runs again."""
+        assert child.proc is not None
+        child.proc.send_signal(signal.SIGTERM)
+        child.proc.send_signal(signal.SIGCONT)
+
+    def _stop_hung(self, now: float) -> None:
+        """Take the heartbeats received since the last poll; SIGTERM the hung children."""
+        if self._feed is None:
+            return
+        for hb, received_ns in self._feed.drain():
+            self._liveness.step(hb, received_ns)
+        self._feed.want(frozenset(self._liveness.watched()))
+        if now >= self._next_cpu:
+            self._next_cpu = now + self._cpu_period_s
+            at_ns = time.monotonic_ns()
+            for instance, pid in self._liveness.watched():
+                cpu_s = loop_thread_cpu_s(pid)
+                if cpu_s is not None:
+                    self._liveness.cpu(instance, pid, cpu_s, at_ns)
+        for hung in self._liveness.due(time.monotonic_ns()):
+            child = next(
+                (
+                    c
+                    for c in self.children
+                    if c.instance == hung.instance and c.proc is not None and c.proc.pid == hung.pid
+                ),
+                None,
+            )
+            if child is None or child.proc is None or child.proc.poll() is not None:
+                continue  # it exited meanwhile: reaped below as any exit
+            child.hung = hung.reason
+            child.hangs += 1
+            child.kill_at = now + self.cell.launcher.stop_timeout_s
+            self.log.warning(
+                "%s: %s while its process %d runs; stopping it (hang %d)",
+                child.instance,
+                hung.reason,
+                hung.pid,
+                child.hangs,
+                extra={"instance": child.instance, "pid": hung.pid},
+            )
+            self._terminate(child)
+
     def poll(self) -> None:
-        """Reap exited children and start the ones whose restart is due."""
+        """Stop hung children, reap exited ones and start those whose restart is due."""
         now = time.monotonic()
+        if not self._stopping:
+            self._stop_hung(now)
         for child in self.children:
             if child.proc is not None:
                 code = child.proc.poll()
                 if code is None:
+                    if child.kill_at is not None and now >= child.kill_at:
+                        self.log.warning(
+                            "%s ignored SIGTERM; killing it",
+                            child.instance,
+                            extra={"instance": child.instance},
+                        )
+                        child.proc.kill()
+                        child.kill_at = None
                     continue
                 child.exits.append(code)
                 ran = now - child.started_at
+                self._liveness.forget(child.instance, child.proc.pid)
                 child.proc = None
+                hung, child.hung, child.kill_at = child.hung, None, None
                 if self._stopping:
                     continue
-                decision = child.tracker.on_exit(code, ran)
+                decision = child.tracker.on_exit(code, ran, hung)
                 if decision.restart and child.safety_critical:
                     self.log.warning(
                         "restarting safety-critical %s: %s; the robot side stays stopped "
@@ -187,7 +292,7 @@ class Launcher:
                         extra={"instance": child.instance, "exit_code": code},
                     )
                 else:
-                    level = logging.WARNING if code != 0 else logging.INFO
+                    level = logging.WARNING if code != 0 or hung else logging.INFO
                     self.log.log(
                         level,
                         "%s exited: %s",
@@ -204,23 +309,41 @@ class Launcher:
         """Process id of each running child."""
         return {c.instance: c.proc.pid for c in self.children if c.proc is not None}
 
+    def hangs(self) -> dict[str, int]:
+        """Per instance, the times it was stopped because its heartbeat stopped while its
+        process ran (0 for none)."""
+        out: dict[str, int] = {}
+        for c in self.children:
+            out[c.instance] = out.get(c.instance, 0) + c.hangs
+        return out
+
     def running(self) -> bool:
         """True while any child is alive or due to restart."""
         return any(c.proc is not None or c.restart_at is not None for c in self.children)
 
     def stop(self, grace_s: float | None = None) -> None:
-        """SIGTERM the services, then the routers; SIGKILL what outlives the grace time."""
+        """SIGTERM the services, then the routers; SIGKILL what outlives the grace time.
+
+        Bounded: at most the grace time per group, :data:`KILL_WAIT_S` per group after
+        SIGKILL and :data:`BUS_CLOSE_S` for the launcher's bus session (which closes
+        first: the services' last heartbeats need no judging).
+        """
         self._stopping = True
         grace = self.cell.launcher.stop_timeout_s if grace_s is None else grace_s
+        if self._feed is not None:
+            self._feed.close(BUS_CLOSE_S)
+            self._feed = None
         for group in (
             [c for c in self.children if c.kind != "router"],
             [c for c in self.children if c.kind == "router"],
         ):
             for child in group:
                 child.restart_at = None
+                child.kill_at = None
                 if child.proc is not None and child.proc.poll() is None:
-                    child.proc.send_signal(signal.SIGTERM)
+                    self._terminate(child)
             deadline = time.monotonic() + grace
+            killed: list[Child] = []
             for child in group:
                 if child.proc is None:
                     continue
@@ -229,7 +352,25 @@ class Launcher:
                 except subprocess.TimeoutExpired:
                     self.log.warning("%s ignored SIGTERM; killing it", child.instance)
                     child.proc.kill()
-                    child.proc.wait()
+                    killed.append(child)
+                    continue
+                child.exits.append(child.proc.returncode)
+                child.proc = None
+            deadline = time.monotonic() + KILL_WAIT_S
+            for child in killed:
+                assert child.proc is not None
+                try:
+                    child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    self.log.error(
+                        "%s (pid %d) outlived SIGKILL by %.0f s (uninterruptible sleep?); "
+                        "leaving it",
+                        child.instance,
+                        child.proc.pid,
+                        KILL_WAIT_S,
+                    )
+                    child.proc = None
+                    continue
                 child.exits.append(child.proc.returncode)
                 child.proc = None
         for child in self.children:

@@ -36,18 +36,23 @@ class RestartTracker:
         self.restarts = 0
         self._next_delay = policy.backoff_initial_s
 
-    def on_exit(self, exit_code: int, ran_for_s: float) -> RestartDecision:
+    def on_exit(self, exit_code: int, ran_for_s: float, hung: str | None = None) -> RestartDecision:
         """Decide after the child exited with ``exit_code`` having run ``ran_for_s`` seconds.
 
-        ``exit_code`` is negative for a signal (as ``subprocess`` reports it).
+        ``exit_code`` is negative for a signal (as ``subprocess`` reports it). ``hung``
+        says why the launcher stopped it (``heartbeat lost for 5.2 s``): that is a
+        failure whatever the exit code (a hung service may still exit cleanly on
+        SIGTERM).
         """
         p = self.policy
         how = f"exit code {exit_code}" if exit_code >= 0 else f"killed by signal {-exit_code}"
+        if hung is not None:
+            how = f"{hung}, stopped: {how}"
         if p.policy == "never":
             return RestartDecision(False, 0.0, f"{how}; restart policy is 'never'")
-        if p.policy == "on-failure" and exit_code == 0:
+        if p.policy == "on-failure" and exit_code == 0 and hung is None:
             return RestartDecision(False, 0.0, "exited cleanly; restart policy is 'on-failure'")
-        if exit_code == 2 and p.policy == "on-failure":
+        if exit_code == 2 and p.policy == "on-failure" and hung is None:
             # 2 is a configuration error: restarting cannot fix it.
             return RestartDecision(False, 0.0, f"{how} (configuration error); not restarting")
         if ran_for_s >= p.reset_after_s:
