@@ -27,6 +27,8 @@ from kinematics import load_robot_config
 from safety import load_safety_config
 from services.cellconfig import CellConfig, load_cell_config
 from services.demo_config import SCENARIOS, demo_config
+from services.demo_cost import COST_COLUMNS, cost_rows
+from services.demo_latency import tracker_cameras
 from services.demo_report import analyse, write_report
 from services.launcher import Launcher
 from services.runtime import install_stop_handlers, setup_logging
@@ -251,6 +253,7 @@ def run_demo(
         tuple(assembly.get("fixture_center_m", (0.45, -0.25, 0.12))),  # type: ignore[arg-type]
         float(assembly.get("fixture_half_m", 0.07)),
         raw["ar"]["camera"]["name"],
+        tracker_cameras=tracker_cameras(raw),
     )
     # The health at the end of the run, before the services were told to stop.
     final = watch.health
@@ -272,6 +275,13 @@ def run_demo(
     )
     healthy = [n for n, s in r["services"].items() if s["healthy"]]
     console.print(f"services healthy at the end: {len(healthy)}/{len(r['services'])}")
+    cost = Table(*COST_COLUMNS, title="what each service cost")
+    for row in cost_rows(r.get("services_cost", {})):
+        cost.add_row(*row)
+    console.print(cost)
+    for name, lat in r.get("latency_ms", {}).items():
+        if name.startswith("depth frame -> override"):
+            console.print(f"latency {name}: p50 {lat['p50']} ms, p99 {lat['p99']} ms")
     console.print(f"report: {html_path} (and {out_dir / 'report.json'})")
     problems = _story_missing(r)
     if not r["services"] or len(healthy) != len(r["services"]):
