@@ -115,9 +115,11 @@ class LauncherConfig(_Strict, frozen=True, kw_only=True):
             been missing this long is hung: the launcher stops it (SIGTERM, SIGKILL
             after ``stop_timeout_s``) and restarts it by its policy. At least 3
             heartbeat periods; 0 turns the check off (a service paused in a debugger
-            is then left alone). Unset: 10 heartbeat periods, at least 5 s (a
-            short period for quick health reports does not shorten it); see
-            :meth:`heartbeat_limit_s`.
+            is then left alone). Unset: 20 heartbeat periods, at least 20 s (a
+            short period for quick health reports does not shorten it; the safety
+            path does not wait for it, a stale input stops the robot within its own
+            deadline, while a service killed on a loaded machine costs seconds of
+            start-up and adds to the load); see :meth:`heartbeat_limit_s`.
         start_timeout_s: The same for a service that has sent no heartbeat yet, or
             only ``starting`` ones (start-up can take long on a cold machine), or
             whose loop thread keeps using CPU while silent (compiling, or starved on
@@ -133,7 +135,7 @@ class LauncherConfig(_Strict, frozen=True, kw_only=True):
     def heartbeat_limit_s(self) -> float:
         """The heartbeat timeout in force, seconds (0: off)."""
         if self.heartbeat_timeout_s is None:
-            return max(5.0, 10 * self.heartbeat_period_s)
+            return max(20.0, 20 * self.heartbeat_period_s)
         return self.heartbeat_timeout_s
 
 

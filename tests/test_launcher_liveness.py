@@ -305,13 +305,13 @@ kind = "health_monitor"
 
 def test_the_timeouts_have_documented_defaults(write_config: Callable[..., Path]) -> None:
     cell = load_cell_config(write_config(CELL.format(launcher="", endpoint="tcp/127.0.0.1:1")))
-    assert cell.launcher.heartbeat_limit_s() == 5.0  # the period here is 0.1 s
+    assert cell.launcher.heartbeat_limit_s() == 20.0  # the period here is 0.1 s
     assert cell.launcher.start_timeout_s >= cell.launcher.heartbeat_limit_s()
     # Unset, the timeout follows a long period, so changing the period alone stays valid.
     slow = CELL.format(launcher="", endpoint="tcp/127.0.0.1:1").replace(
         "heartbeat_period_s = 0.1", "heartbeat_period_s = 2.0"
     )
-    assert load_cell_config(write_config(slow)).launcher.heartbeat_limit_s() == 20.0
+    assert load_cell_config(write_config(slow)).launcher.heartbeat_limit_s() == 40.0
 
 
 @pytest.mark.parametrize(
