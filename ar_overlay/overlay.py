@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from ar_overlay.geometry import Box
 from kinematics.body import BONES
 from kinematics.transforms import apply_transform
-from sim.pinhole import Intrinsics, pixel_rays, project
+from sim.pinhole import Intrinsics, distort, pixel_rays, project
 
 __all__ = ["DrawnPart", "OverlayRenderer"]
 
@@ -72,25 +72,41 @@ class OverlayRenderer:
         rays = pixel_rays(k_rgb)
         self.rays_z1 = rays / rays[..., 2:3]  # z = 1: t along them is the depth
         d = pixel_rays(k_depth)
-        self._depth_rays_z1 = d / d[..., 2:3]
+        depth_rays_z1 = d / d[..., 2:3]
+        # A depth pixel at depth z lands at z * (R ray) + t in the colour camera: the
+        # rotated rays are the same every frame, kept flat, one array per coordinate.
+        rotated = (depth_rays_z1 @ rgb_T_depth[:3, :3].T).reshape(-1, 3)
+        self._ray_x, self._ray_y, self._ray_z = (np.ascontiguousarray(c) for c in rotated.T)
+        self._window = np.ones((2, 2), np.uint8)
 
     def depth_in_rgb(self, depth_m: Array) -> Array:
         """The measured depth seen from the colour camera (inf where none), (H, W)."""
-        valid = depth_m > 0
-        pts = self._depth_rays_z1[valid] * depth_m[valid][:, None]
-        pts = apply_transform(self.rgb_T_depth, pts)
-        front = pts[:, 2] > 0
-        pts = pts[front]
-        u, v = project(self.k_rgb, pts)
-        h, w = self.k_rgb.height, self.k_rgb.width
-        iu, iv = np.round(u).astype(int), np.round(v).astype(int)
+        k = self.k_rgb
+        h, w = k.height, k.width
+        t = self.rgb_T_depth[:3, 3]
+        d = np.ravel(depth_m)
+        z = d * self._ray_z + t[2]
+        i = np.flatnonzero((d > 0) & (z > 0))
+        d, z = d[i], z[i]
+        xn, yn = (self._ray_x[i] * d + t[0]) / z, (self._ray_y[i] * d + t[1]) / z
+        if k.distorted:
+            xn, yn = distort(xn, yn, k.dist)
+        iu, iv = np.round(k.fx * xn + k.cx), np.round(k.fy * yn + k.cy)
         ok = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
-        out = np.full((h, w), np.inf)
-        # The nearest depth pixel landing on each colour pixel wins; its neighbours too,
-        # so the coarser depth grid leaves no holes in the occluder.
-        for du, dv in ((0, 0), (1, 0), (0, 1), (1, 1)):
-            ju, jv = np.clip(iu[ok] + du, 0, w - 1), np.clip(iv[ok] + dv, 0, h - 1)
-            np.minimum.at(out, (jv, ju), pts[ok, 2])
+        landed = np.full(h * w, np.inf)
+        # The nearest depth pixel landing on each colour pixel wins (a flat index takes
+        # numpy's fast path of ufunc.at, a pair of index arrays does not) ...
+        np.minimum.at(landed, (iv[ok] * w + iu[ok]).astype(np.intp), z[ok])
+        # ... and so it does on the pixels right of and below it (a 2x2 minimum filter,
+        # the border counting as far), so the coarser depth grid leaves no holes in the
+        # occluder.
+        out: Array = cv2.erode(
+            landed.reshape(h, w),
+            self._window,
+            anchor=(1, 1),
+            borderType=cv2.BORDER_CONSTANT,
+            borderValue=np.inf,
+        )
         return out
 
     def draw_parts(
@@ -98,37 +114,56 @@ class OverlayRenderer:
     ) -> NDArray[np.bool_]:
         """Draw ``parts`` into ``rgb`` (in place); returns the mask of pixels drawn."""
         h, w = rgb.shape[:2]
-        zbuf = np.full((h, w), np.inf)
-        colour = np.zeros((h, w, 3))
+        drawn: NDArray[np.bool_] = np.zeros((h, w), bool)
+        seen = []
         for part in parts:
             corners_cam = apply_transform(self.rgb_T_base, part.box.corners())
             if (corners_cam[:, 2] <= 0.05).any():
                 continue  # at or behind the lens
             u, v = project(self.k_rgb, corners_cam)
+            # Corners in 1/16 pixel, as fillPoly takes them.
+            seen.append(
+                (part, corners_cam, np.round(np.stack([u, v], axis=1) * 16).astype(np.int32))
+            )
+        if not seen:
+            return drawn
+        # Everything happens inside the box around the parts' corners (one pixel more on
+        # each side), not over the whole image: the pixels and their order are the same.
+        fixed = np.concatenate([c for _, _, c in seen])
+        x0, y0 = np.maximum((fixed.min(axis=0) >> 4) - 1, 0)
+        x1, y1 = np.minimum((fixed.max(axis=0) >> 4) + 2, (w, h))
+        if x0 >= x1 or y0 >= y1:
+            return drawn
+        zbuf = np.full((y1 - y0, x1 - x0), np.inf)
+        colour = np.zeros((y1 - y0, x1 - x0, 3))
+        rays = self.rays_z1[y0:y1, x0:x1]
+        offset = np.array([x0, y0], np.int32) * 16
+        for part, corners_cam, corners_px in seen:
             base = np.array([255, 40, 40]) if part.refused else np.asarray(part.colour_rgb)
             for face in _FACES:
                 quad = corners_cam[list(face)]
                 normal = np.cross(quad[1] - quad[0], quad[3] - quad[0])
                 if normal @ quad[0] >= 0:
                     continue  # facing away
-                mask = np.zeros((h, w), np.uint8)
-                poly = np.stack([u[list(face)], v[list(face)]], axis=1)
-                cv2.fillPoly(mask, [np.round(poly * 16).astype(np.int32)], 1, shift=4)
+                mask = np.zeros(zbuf.shape, np.uint8)
+                cv2.fillPoly(mask, [corners_px[list(face)] - offset], 1, shift=4)
                 vv, uu = np.nonzero(mask)
                 if not len(vv):
                     continue
                 n = normal / np.linalg.norm(normal)
                 # Depth of the face's plane along each pixel's ray (z = 1 rays).
-                z = (n @ quad[0]) / (self.rays_z1[vv, uu] @ n)
+                z = (n @ quad[0]) / (rays[vv, uu] @ n)
                 nearer = z < zbuf[vv, uu]
                 vv, uu, z = vv[nearer], uu[nearer], z[nearer]
                 zbuf[vv, uu] = z
                 shade = 0.55 + 0.45 * abs(float(n[2]))
                 colour[vv, uu] = base * shade
-        drawn: NDArray[np.bool_] = np.isfinite(zbuf)
+        inside = np.isfinite(zbuf)
         if measured_z is not None:
-            drawn &= ~(measured_z < zbuf - self.tol)  # something real is in front
-        rgb[drawn] = (0.25 * rgb[drawn] + 0.75 * colour[drawn]).astype(np.uint8)
+            inside &= ~(measured_z[y0:y1, x0:x1] < zbuf - self.tol)  # something real is in front
+        drawn[y0:y1, x0:x1] = inside
+        roi = rgb[y0:y1, x0:x1]
+        roi[inside] = (0.25 * roi[inside] + 0.75 * colour[inside]).astype(np.uint8)
         return drawn
 
     def draw_skeletons(

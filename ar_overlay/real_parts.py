@@ -77,6 +77,17 @@ class RealPartDetector:
         self.top_band = top_band_m
         c, s = np.cos(table.yaw_rad), np.sin(table.yaw_rad)
         self._table_R = np.array([[c, -s], [s, c]])
+        # A pixel at depth z lies at z * ray + t in the base frame, and at
+        # z * (ray's xy in the table's frame) + offset over the table: the rays in
+        # those frames are the same every frame, one (H, W) plane per coordinate.
+        r, t = base_T_depth[:3, :3], base_T_depth[:3, 3]
+        self._t = t
+        self._ray_base = np.ascontiguousarray(self.rays_z1 @ r.T)
+        self._ray_z = np.ascontiguousarray(self._ray_base[..., 2])
+        ray_local = self._ray_base[..., :2] @ self._table_R
+        self._ray_lx = np.ascontiguousarray(ray_local[..., 0])
+        self._ray_ly = np.ascontiguousarray(ray_local[..., 1])
+        self._local0 = (t[:2] - np.asarray(table.center_m[:2])) @ self._table_R
 
     def detect(
         self,
@@ -87,22 +98,32 @@ class RealPartDetector:
     ) -> list[RealPart]:
         """The parts in one depth frame (metres, 0 = no data), robot capsules excluded."""
         valid = depth_m > 0
-        pts = self.rays_z1 * depth_m[..., None]
-        r, t = self.base_T_depth[:3, :3], self.base_T_depth[:3, 3]
-        base = pts @ r.T + t
-        h = base[..., 2] - self.top_z
-        local = (base[..., :2] - np.asarray(self.table.center_m[:2])) @ self._table_R
+        h = depth_m * self._ray_z + (self._t[2] - self.top_z)
         half = np.asarray(self.table.size_m[:2]) / 2
         on = valid & (h > self.min_h) & (h < self.max_h)
-        on &= (np.abs(local[..., 0]) < half[0]) & (np.abs(local[..., 1]) < half[1])
+        on &= np.abs(depth_m * self._ray_lx + self._local0[0]) < half[0]
+        on &= np.abs(depth_m * self._ray_ly + self._local0[1]) < half[1]
         if robot_p0 is not None and robot_p1 is not None and robot_radius is not None:
-            on &= ~_inside_capsules(base, on, robot_p0, robot_p1, robot_radius + 0.01)
-        n, labels = cv2.connectedComponents(on.astype(np.uint8), connectivity=8)
+            rows, cols = np.nonzero(on)
+            pts = self._ray_base[rows, cols] * depth_m[rows, cols][:, None] + self._t
+            inside = _inside_capsules(pts, robot_p0, robot_p1, robot_radius + 0.01)
+            on[rows[inside], cols[inside]] = False
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(on.astype(np.uint8), connectivity=8)
+        # Depth noise over the table makes hundreds of specks: the groups are cut out of
+        # one sort of the labelled pixels, and only those big enough, instead of one
+        # full-image comparison per label. Within a group the pixels keep their row-major
+        # order (a stable sort of row-major pixels), as a boolean mask would give them.
+        big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= self.min_points]
+        if not big:
+            return []
+        rows, cols = np.nonzero(labels)
+        order = np.argsort(labels[rows, cols], kind="stable")
+        rows, cols = rows[order], cols[order]
+        pixels = self._ray_base[rows, cols] * depth_m[rows, cols][:, None] + self._t
+        ends = np.cumsum(stats[:, cv2.CC_STAT_AREA])  # label k's pixels end at ends[k] - ends[0]
         parts = []
-        for k in range(1, n):
-            group = base[labels == k]
-            if len(group) < self.min_points:
-                continue
+        for k in big:
+            group = pixels[ends[k - 1] - ends[0] : ends[k] - ends[0]]
             top = group[:, 2].max()
             face = group[group[:, 2] > top - self.top_band]
             if len(face) < max(8, self.min_points // 4):
@@ -122,13 +143,8 @@ class RealPartDetector:
         return parts
 
 
-def _inside_capsules(
-    base: Array, mask: NDArray[np.bool_], p0: Array, p1: Array, radius: Array
-) -> NDArray[np.bool_]:
-    """Which masked points lie inside any capsule."""
-    out = np.zeros(mask.shape, dtype=bool)
-    idx = np.nonzero(mask)
-    pts = base[idx]
+def _inside_capsules(pts: Array, p0: Array, p1: Array, radius: Array) -> NDArray[np.bool_]:
+    """Which points (N, 3) lie inside any capsule."""
     inside = np.zeros(len(pts), dtype=bool)
     for a, b, rad in zip(p0, p1, radius, strict=True):
         ab = b - a
@@ -136,5 +152,4 @@ def _inside_capsules(
         s = np.clip(((pts - a) @ ab) / denom, 0, 1) if denom > 0 else np.zeros(len(pts))
         d = np.linalg.norm(pts - (a + s[:, None] * ab), axis=1)
         inside |= d < rad
-    out[idx] = inside
-    return out
+    return inside

@@ -163,7 +163,13 @@ class ArOverlayNode(Node):
         self._people: dict[int, dict[str, np.ndarray]] = {}
         self._override: SpeedOverride | None = None
         self._robot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # The newest joint angles; their capsules are placed when something uses them
+        # (an overlay, a detection, a placement), not at each of the 125 joint states a
+        # second.
+        self._q: np.ndarray | None = None
+        self._robot_q: np.ndarray | None = None
         self._depth: RawImage | None = None
+        self._depth_sample: RawSample | None = None
         self._last_overlay_ns = 0
         self._last_real_ns = 0
         self._last_parts_ns = 0
@@ -180,7 +186,7 @@ class ArOverlayNode(Node):
         key, now = sample.key, sample.received_ns
         out: list[tuple[str, Message]] = []
         if key == self._overlay_depth_key:
-            self._raw_depth = sample  # decoded when an overlay is drawn
+            self._raw_depth = sample  # decoded when an overlay needs it
         periods = {
             self._parts_depth_key: self.settings.real_parts_period_s,
             self._overlay_rgb_key: 1.0 / self.settings.overlay_rate_hz,
@@ -188,19 +194,31 @@ class ArOverlayNode(Node):
         period = periods.get(key)
         if period is None or now < self._next_decode_ns.get(key, 0):
             return ()
-        self._next_decode_ns[key] = now + int(period * 1e9)
+        # The next one is due a period after this one was (so the rate is at most the
+        # configured one), but no sooner than half a period from now: frames that come
+        # at the configured rate with jitter are all taken, not every other one (a gate
+        # of a period from this arrival would drop each that comes a little early).
+        period_ns = int(period * 1e9)
+        due = self._next_decode_ns.get(key, now - period_ns // 2)
+        self._next_decode_ns[key] = max(due + period_ns, now + period_ns // 2)
         msg = self._decode(sample)
         if msg is None:
             return ()
         if key == self._parts_depth_key:
             out += self._real_parts(msg, force=True)
         if key == self._overlay_rgb_key:
-            if self._raw_depth is not None:
-                depth = self._decode(self._raw_depth)
-                if depth is not None:
-                    self._depth = depth
             out += self._overlay(msg, force=True)
         return out
+
+    def _overlay_depth(self) -> RawImage | None:
+        """The newest depth frame of the overlay's camera, decoded once."""
+        raw = self._raw_depth
+        if raw is not None and raw is not self._depth_sample:
+            self._depth_sample = raw
+            depth = self._decode(raw)
+            if depth is not None:
+                self._depth = depth
+        return self._depth
 
     def _decode(self, sample: RawSample) -> RawImage | None:
         try:
@@ -237,9 +255,7 @@ class ArOverlayNode(Node):
                         )
             return self._changed(msg.stamp_ns, self.session.expire(msg.stamp_ns), force=False)
         if isinstance(msg, JointState):
-            caps = self.capsules.at(np.asarray(msg.position_rad, dtype=float))
-            self._robot = (caps.p0, caps.p1, caps.radius)
-            self.session.set_robot(caps.p0, caps.p1, caps.radius, caps.names)
+            self._q = np.asarray(msg.position_rad, dtype=float)
             return ()
         if isinstance(msg, SpeedOverride):
             self._override = msg
@@ -265,6 +281,7 @@ class ArOverlayNode(Node):
                 )
             ]
         joints = self._people.get(g.track_id, {})
+        self._place_robot()
         if g.gesture == "take":
             events = self.session.take(
                 g.stamp_ns,
@@ -288,6 +305,16 @@ class ArOverlayNode(Node):
                 (self._events_key, self._rejected(c.stamp_ns, f"no part {c.part_id} to remove"))
             ]
         return self._changed(c.stamp_ns, events, force=True)
+
+    def _place_robot(self) -> None:
+        """The robot's capsules at the newest joint angles, for the session and drawing."""
+        q = self._q
+        if q is None or q is self._robot_q:
+            return
+        caps = self.capsules.at(q)
+        self._robot = (caps.p0, caps.p1, caps.radius)
+        self.session.set_robot(caps.p0, caps.p1, caps.radius, caps.names)
+        self._robot_q = q
 
     def _rejected(self, stamp_ns: int, reason: str) -> ArEvent:
         return ArEvent(
@@ -333,6 +360,7 @@ class ArOverlayNode(Node):
             return ()
         self._last_real_ns = depth_msg.stamp_ns
         depth = depth_m(depth_msg)
+        self._place_robot()
         robot = self._robot or (None, None, None)
         found = self.detector.detect(depth, *robot)
         assert self.parts_cam is not None
@@ -383,9 +411,7 @@ class ArOverlayNode(Node):
         assert self.renderer is not None
         r = self.renderer
         image = rgb_pixels(rgb_msg).copy()
-        measured = None
-        if self._depth is not None and abs(self._depth.stamp_ns - rgb_msg.stamp_ns) < 50_000_000:
-            measured = r.depth_in_rgb(depth_m(self._depth))
+        self._place_robot()
         parts = [
             DrawnPart(
                 p.box(),
@@ -394,6 +420,11 @@ class ArOverlayNode(Node):
             )
             for p in self.session.parts.values()
         ]
+        measured = None
+        # The measured depth only hides parts: without one to draw it is not needed.
+        depth = self._overlay_depth() if parts else None
+        if depth is not None and abs(depth.stamp_ns - rgb_msg.stamp_ns) < 50_000_000:
+            measured = r.depth_in_rgb(depth_m(depth))
         r.draw_parts(image, parts, measured)
         r.draw_skeletons(image, list(self._people.values()), (80, 200, 255))
         ov = self._override
