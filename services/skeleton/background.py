@@ -18,12 +18,17 @@ as in a full model, at a ``stride**2``-th of the cost.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import msgspec
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["BackgroundModel", "BackgroundSettings"]
+from sim.pinhole import Intrinsics
+
+__all__ = ["BackgroundFrame", "BackgroundModel", "BackgroundSettings"]
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
@@ -113,6 +118,138 @@ def _update(
                     farther[i, j] = 0
             else:
                 farther[i, j] = 0
+
+
+@njit(cache=True, nogil=True)
+def _hidden_next_to(
+    points: Array,
+    depth_T_base: Array,
+    base_T_depth: Array,
+    f: Array,
+    stride: int,
+    grid: Array,
+    fg: Mask,
+    radius_m: float,
+    above_m: float,
+    k_sigma: float,
+    noise: float,
+    quant: float,
+    margin: float,
+) -> int:  # pragma: no cover - compiled
+    fx, fy, cx, cy = f[0], f[1], f[2], f[3]
+    gh, gw = grid.shape
+    m, b = depth_T_base, base_T_depth
+    n = points.shape[0]
+    # Each point's box of the grid (rows i0:i1, columns j0:j1) and how deep a surface
+    # beside it may be and go unseen; and the boxes' bounds.
+    box = np.zeros((n, 4), dtype=np.int64)
+    hides = np.zeros(n)
+    bi0, bj0, bi1, bj1 = gh, gw, 0, 0
+    for p in range(n):
+        px, py, pz = points[p, 0], points[p, 1], points[p, 2]
+        xc = m[0, 0] * px + m[0, 1] * py + m[0, 2] * pz + m[0, 3]
+        yc = m[1, 0] * px + m[1, 1] * py + m[1, 2] * pz + m[1, 3]
+        zc = m[2, 0] * px + m[2, 1] * py + m[2, 2] * pz + m[2, 3]
+        if not zc > 1e-6:
+            continue
+        # The grid pixel the point came from (the foreground's back-projection, inverted).
+        gi = round((fy * yc / zc + cy) / stride)
+        gj = round((fx * xc / zc + cx) / stride)
+        r = math.ceil(radius_m * min(fx, fy) / (zc * stride))
+        i0, i1 = max(gi - r, 0), min(gi + r + 1, gh)
+        j0, j1 = max(gj - r, 0), min(gj + r + 1, gw)
+        if i0 >= i1 or j0 >= j1:
+            continue
+        box[p, 0], box[p, 1], box[p, 2], box[p, 3] = i0, i1, j0, j1
+        hides[p] = zc + _threshold(zc, k_sigma, noise, quant, margin)
+        bi0, bi1, bj0, bj1 = min(bi0, i0), max(bi1, i1), min(bj0, j0), max(bj1, j1)
+    if bi0 >= bi1 or bj0 >= bj1:
+        return 0
+    # Within those bounds, the pixels that could hide a body (depth, not foreground,
+    # above the floor: the floor meets the feet at their depth) and their running sums.
+    h, w = bi1 - bi0, bj1 - bj0
+    hider = np.zeros((h, w), dtype=np.bool_)
+    sums = np.zeros((h + 1, w + 1), dtype=np.int32)
+    for i in range(h):
+        row = 0
+        for j in range(w):
+            gi, gj = bi0 + i, bj0 + j
+            z = grid[gi, gj]
+            if not fg[gi, gj] and 0.0 < z < _FAR_M:
+                x_, y_ = (gj * stride - cx) * z / fx, (gi * stride - cy) * z / fy
+                if b[2, 0] * x_ + b[2, 1] * y_ + b[2, 2] * z + b[2, 3] > above_m:
+                    hider[i, j] = True
+                    row += 1
+            sums[i + 1, j + 1] = sums[i, j + 1] + row
+    count = 0
+    for p in range(n):
+        i0, i1 = box[p, 0] - bi0, box[p, 1] - bi0
+        j0, j1 = box[p, 2] - bj0, box[p, 3] - bj0
+        # Most of a body's points have none near (inside it): four reads say so.
+        if i0 >= i1 or sums[i1, j1] - sums[i0, j1] - sums[i1, j0] + sums[i0, j0] == 0:
+            continue
+        found = False
+        for i in range(i0, i1):
+            for j in range(j0, j1):
+                if hider[i, j] and grid[bi0 + i, bj0 + j] <= hides[p]:
+                    found = True
+                    break
+            if found:
+                break
+        count += found
+    return count
+
+
+@dataclass(frozen=True)
+class BackgroundFrame:
+    """One frame as the background model classified it: where a body could go unseen.
+
+    Attributes:
+        grid_m: The frame's depth on the model's grid (m; 0 or NaN: no data).
+        foreground: Its foreground pixels (the model's :meth:`BackgroundModel.foreground`).
+        settings: The model's thresholds.
+        stride: The grid's step (pixels).
+        k: The depth camera's intrinsics.
+        base_T_depth: The camera's pose in the base frame (z up from the floor).
+    """
+
+    grid_m: Array
+    foreground: Mask
+    settings: BackgroundSettings
+    stride: int
+    k: Intrinsics
+    base_T_depth: Array
+
+    def hidden_next_to(
+        self, points_m: Array, depth_T_base: Array, radius_m: float, above_m: float
+    ) -> int:
+        """How many of ``points_m`` (N, 3, base frame: a blob's voxels) lie within
+        ``radius_m`` of a background pixel that could hide a body's surface at their
+        depth: valid depth, not foreground, no farther than the point plus the change
+        threshold (a surface there would not be told from the background), more than
+        ``above_m`` above the floor. Such pixels next to a blob cut it as the image's
+        edge does: something static at its depth or in front of it, or the model of
+        someone who stood there while the background was learned.
+        """
+        pts = np.ascontiguousarray(points_m, dtype=np.float64).reshape(-1, 3)
+        s, k = self.settings, self.k
+        return int(
+            _hidden_next_to(
+                pts,
+                np.ascontiguousarray(depth_T_base, dtype=np.float64),
+                np.ascontiguousarray(self.base_T_depth, dtype=np.float64),
+                np.array([k.fx, k.fy, k.cx, k.cy]),
+                self.stride,
+                np.ascontiguousarray(self.grid_m, dtype=np.float64),
+                np.ascontiguousarray(self.foreground),
+                radius_m,
+                above_m,
+                s.k_sigma,
+                s.noise_coeff_per_m,
+                s.quant_coeff_per_m,
+                s.margin_m,
+            )
+        )
 
 
 class BackgroundModel:

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safety.arm_geometry import ArmGeometry
-from services.skeleton.background import BackgroundModel, BackgroundSettings
+from services.skeleton.background import BackgroundFrame, BackgroundModel, BackgroundSettings
 from services.skeleton.body_fit import BodyFit, fit_body
 from services.skeleton.body_model import (
     MODEL_JOINTS,
@@ -268,7 +268,10 @@ class SkeletonCore:
             depth_on_grid=True,
         )
         t.append(time.perf_counter())
-        blobs, rejected = find_blobs(cloud.points_m, self.s.people, self.depth_T_base, self.k)
+        seen = BackgroundFrame(
+            grid, fg, self.s.background, self.s.stride, self.k, self.base_T_depth
+        )
+        blobs, rejected = find_blobs(cloud.points_m, self.s.people, self.depth_T_base, self.k, seen)
         tracks = self.tracker.step(blobs, stamp_ns)
         t.append(time.perf_counter())
         fits = [(tr, self._fit(tr, stamp_ns)) for tr in tracks]
@@ -332,13 +335,14 @@ class SkeletonCore:
                 GestureDetector(self.s.gestures),
                 fit.x,
                 lengths=None if b.learn_frames > 0 else lengths0,
-                scaled_in_view=tr.blob.in_view,
+                scaled_in_view=tr.blob.whole,
             )
             tr.state = person
-        elif not person.scaled_in_view and tr.blob.in_view:
+        elif not person.scaled_in_view and tr.blob.whole:
             # Started on a body cut by the image (walking in from its side, the first
-            # columns seen are a shoulder's): now that all of it is seen, scale the body
-            # to it afresh.
+            # columns seen are a shoulder's) or by the background (coming back to where
+            # they stood while it was learned, only what sticks out of that is seen):
+            # now that all of it is seen, scale the body to it afresh.
             forward = torso_frame(person.x)[1][:2, 0]
             fit, lengths0 = self._initial_fit(pts, tr.blob.centroid_m, forward)
             person.add_jump(self._outputs(fit.x) - self._outputs(person.x))

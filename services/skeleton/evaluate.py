@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -31,7 +32,16 @@ from sim.kinect_recordings import load_skeleton_recording
 from sim.pinhole import Intrinsics
 from sim.scene import CameraSpec, PersonSpec, SimSettings
 
-__all__ = ["HANDS", "SimAccuracy", "depth_of", "empty_background", "run_on_sim", "sim_people"]
+__all__ = [
+    "HANDS",
+    "SimAccuracy",
+    "TwoVisits",
+    "depth_of",
+    "empty_background",
+    "run_on_sim",
+    "sim_people",
+    "sim_two_visits",
+]
 
 Array = NDArray[np.float64]
 HANDS = ("hand_left", "hand_right")
@@ -64,11 +74,43 @@ def sim_people(data: Path, n: int = 1, seconds: float = 10.0) -> tuple[PersonSpe
     return tuple(out)
 
 
-def _settings(people: tuple[PersonSpec, ...], seed: int) -> SimSettings:
+@dataclass(frozen=True)
+class TwoVisits:
+    """One person who comes in twice (:func:`sim_two_visits`): the walk, how long it
+    takes, and when the first visit ends (the middle of the pause at the far end)."""
+
+    people: tuple[PersonSpec, ...]
+    seconds: float
+    split_s: float
+
+
+def sim_two_visits(pause_s: float = 2.0, wait_s: float = 1.0) -> TwoVisits:
+    """The demo's person (configs/demo.toml: the built-in standing body, 4.2 m to
+    1.85 m from :data:`CAMERA` at 0.9 m/s) coming in twice: standing at the far end
+    for ``wait_s`` (a background learned from the first frames takes them in, and the
+    wall behind them is beyond the camera's range, so it keeps them), in, back out to
+    where they stood (where that model hides them: the track is dropped), and in
+    again; ``pause_s`` at each end, turning round over the last second of it."""
+    person = PersonSpec(
+        recording="",
+        start_xy_m=(3.4, 0.1),
+        end_xy_m=(1.05, 0.1),
+        speed_m_s=0.9,
+        pause_s=pause_s,
+        start_s=wait_s,
+        track_id=1,
+    )
+    leg = float(np.linalg.norm(np.subtract(person.end_xy_m, person.start_xy_m))) / 0.9
+    return TwoVisits((person,), wait_s + 3 * (leg + pause_s), wait_s + 2 * leg + 1.5 * pause_s)
+
+
+def _settings(
+    people: tuple[PersonSpec, ...], seed: int, camera: CameraSpec = CAMERA
+) -> SimSettings:
     return SimSettings(
         seed=seed,
         controller=ControllerSettings(require_override=False),
-        cameras=(CAMERA,),
+        cameras=(camera,),
         people=people,
     )
 
@@ -107,15 +149,50 @@ class SimAccuracy:
     matched: int = 0
     expected: int = 0
     results: list[SkeletonFrame] = field(default_factory=list)
+    #: Each matched person's errors (m per joint) by the frame's stamp (ns).
+    samples: list[tuple[int, dict[str, float]]] = field(default_factory=list)
 
     def per_joint(self) -> dict[str, float]:
         """Mean error per joint."""
         return {n: float(np.mean(v)) for n, v in self.errors.items() if v}
 
-    def mpjpe(self, joints: tuple[str, ...] | None = None) -> float:
-        """Mean per-joint position error over ``joints`` (default: all compared)."""
-        vals = [e for n, v in self.errors.items() if joints is None or n in joints for e in v]
+    def mpjpe(
+        self,
+        joints: tuple[str, ...] | None = None,
+        from_s: float = -np.inf,
+        to_s: float = np.inf,
+    ) -> float:
+        """Mean per-joint position error over ``joints`` (default: all compared), of the
+        frames stamped from ``from_s`` up to ``to_s`` (default: all)."""
+        if from_s == -np.inf and to_s == np.inf:
+            vals = [e for n, v in self.errors.items() if joints is None or n in joints for e in v]
+        else:
+            vals = [
+                e
+                for t, errs in self.samples
+                if from_s * 1e9 <= t < to_s * 1e9
+                for n, e in errs.items()
+                if joints is None or n in joints
+            ]
         return float(np.mean(vals)) if vals else float("nan")
+
+    def count(self, from_s: float = -np.inf, to_s: float = np.inf) -> int:
+        """Matched people in the frames stamped from ``from_s`` up to ``to_s``."""
+        return sum(from_s * 1e9 <= t < to_s * 1e9 for t, _ in self.samples)
+
+    @classmethod
+    def pooled(cls, *runs: SimAccuracy) -> SimAccuracy:
+        """The errors and counts of several runs as one (their frames are not kept;
+        the stamps of their samples are each run's own)."""
+        out = cls()
+        for r in runs:
+            for n, v in r.errors.items():
+                out.errors.setdefault(n, []).extend(v)
+            out.frames += r.frames
+            out.matched += r.matched
+            out.expected += r.expected
+            out.samples += r.samples
+        return out
 
 
 def run_on_sim(
@@ -128,12 +205,15 @@ def run_on_sim(
     keep_frames: bool = False,
     drop_fraction: float = 0.0,
     learn_background: bool = False,
+    fps: float | None = None,
 ) -> SimAccuracy:
     """Track ``people`` for ``seconds`` of simulated time and score against the truth
     (``drop_fraction``: skip that fraction of the frames at random, seeded by ``seed``,
     as a tracker that falls behind under load does; ``learn_background``: learn it from
-    the first frames, people in view, instead of loading the empty cell)."""
-    sim = CellSim(_settings(people, seed), config_dir)
+    the first frames, people in view, instead of loading the empty cell; ``fps``: the
+    camera's frame rate, if not :data:`CAMERA`'s)."""
+    camera = CAMERA if fps is None else msgspec.structs.replace(CAMERA, fps=fps)
+    sim = CellSim(_settings(people, seed, camera), config_dir)
     core = SkeletonCore(CAMERA.depth, CAMERA.base_T_depth(), settings, ArmGeometry(sim.arm.config))
     if not learn_background:
         core.background.load(empty_background(config_dir, seed=seed))
@@ -180,10 +260,13 @@ def _score(acc: SimAccuracy, frame: SkeletonFrame, gt: Skeletons, cam: Array) ->
         if best is None or np.linalg.norm(best.joint("spine_base") - joints["spine_base"]) > 0.4:
             continue
         acc.matched += 1
+        errs: dict[str, float] = {}
         for i, name in enumerate(OUTPUT_JOINTS):
             if name in joints:
                 err = float(np.linalg.norm(best.positions_m[i] - joints[name]))
                 acc.errors.setdefault(name, []).append(err)
+                errs[name] = err
+        acc.samples.append((frame.stamp_ns, errs))
 
 
 # --- gestures ---------------------------------------------------------------------

@@ -10,7 +10,9 @@ assigned to the tracks' predictions, nearest pair first, within ``gate_m``.
 A new blob starts a tentative track, reported once seen ``confirm_frames`` times,
 or at once when the whole body is in view (``confirm_height_m`` tall from the
 floor up, twice ``min_points``, clear of the image's edges: a noise blob or a body
-cut by the frame is none of these). A confirmed track also takes a *weak* blob near its
+cut by the frame is none of these). A blob in view is also *whole* when none of it
+borders background that could hide more of the body (at its depth or nearer): only a
+whole blob's top is the person's height. A confirmed track also takes a *weak* blob near its
 prediction (tall and narrow, ``weak_points_fraction`` of ``min_points``), which
 never starts a track. A track unseen for ``lost_after_s`` is dropped (the person
 left); for ``reid_s`` after, a new track confirmed within ``reid_m`` of where it was
@@ -29,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.kalman_bank import KalmanBank
+from services.skeleton.background import BackgroundFrame
 from services.skeleton.blob_kernels import blob_extent, footprint_margin_px
 from services.skeleton.voxel_clusters import cell_means, dbscan, voxel_down_sample
 from sim.pinhole import Intrinsics
@@ -68,6 +71,14 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
             (not cut by the frame); 0: off.
         confirm_floor_m: See ``confirm_height_m`` (also: the whole body is in view).
         confirm_border_px: See ``confirm_height_m`` (also: the whole body is in view).
+        max_hidden_points: A blob wholly in view is also *whole* (all of the body is
+            seen: its top is the person's height, its bones are scaled to it) unless
+            this many of its voxels lie next to background pixels that could hide more
+            of the body (at its depth or nearer, above ``confirm_floor_m``; see
+            :meth:`~services.skeleton.background.BackgroundFrame.hidden_next_to`):
+            something static it stands against or behind, or the background's model
+            of someone who stood there while it was learned; 0: every blob wholly in
+            view is whole.
         weak_points_fraction: A confirmed track takes a blob of this fraction of
             ``min_points`` near its prediction (a person at the far end of the range
             whose torso is as deep as the wall behind).
@@ -96,6 +107,7 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     confirm_height_m: float = 1.2
     confirm_floor_m: float = 0.3
     confirm_border_px: float = 8.0
+    max_hidden_points: int = 3
     weak_points_fraction: float = 0.5
     lost_after_s: float = 0.5
     reid_s: float = 8.0
@@ -112,11 +124,16 @@ class Blob:
     centroid_m: Array
     #: Too few points for a new person, kept for a confirmed track near it.
     weak: bool = False
-    #: The whole body in the image: the feet at the floor, clear of the image's edges
-    #: (its height is the person's).
+    #: The whole body in the image: the feet at the floor, clear of the image's edges.
     in_view: bool = False
     #: In view, tall and full: a person from its first frame.
     full: bool = False
+    #: Its voxels next to background that could hide more of the body (counted only
+    #: for a blob in view).
+    hidden_points: int = 0
+    #: In view and none of it hidden by the background (see
+    #: ``PeopleSettings.max_hidden_points``): its height is the person's.
+    whole: bool = False
 
 
 def find_blobs(
@@ -124,10 +141,13 @@ def find_blobs(
     s: PeopleSettings,
     depth_T_base: Array | None = None,
     k: Intrinsics | None = None,
+    background: BackgroundFrame | None = None,
 ) -> tuple[list[Blob], int]:
     """Person blobs in a foreground cloud (N, 3, base frame, z up from the floor); also
     the number of clusters rejected. With the camera (``depth_T_base``, ``k``) a blob
-    fully in view is marked ``full`` (see ``PeopleSettings.confirm_height_m``)."""
+    fully in view is marked ``full`` (see ``PeopleSettings.confirm_height_m``); with the
+    frame's ``background`` too, a blob in view that it hides none of is ``whole`` (see
+    ``PeopleSettings.max_hidden_points``; without it every blob in view is)."""
     if len(points_m) < s.min_points:
         return [], 0
     pts = voxel_down_sample(points_m, s.voxel_m)
@@ -164,13 +184,18 @@ def find_blobs(
             and lo[2] <= s.confirm_floor_m
             and footprint_margin_px(g, depth_T_base, k) >= s.confirm_border_px
         )
+        hidden = 0
+        if in_view and background is not None and s.max_hidden_points > 0:
+            assert depth_T_base is not None
+            hidden = background.hidden_next_to(g, depth_T_base, s.voxel_m, s.confirm_floor_m)
+        whole = in_view and (s.max_hidden_points <= 0 or hidden < s.max_hidden_points)
         full = (
             in_view
             and s.confirm_height_m > 0
             and len(g) >= 2 * s.min_points
             and hi[2] - lo[2] >= s.confirm_height_m
         )
-        blobs.append(Blob(g, mean, in_view=in_view, full=full))
+        blobs.append(Blob(g, mean, in_view=in_view, full=full, hidden_points=hidden, whole=whole))
     return blobs, rejected
 
 
@@ -197,8 +222,8 @@ class BlobTrack:
         last_seen_ns: Stamp of the last blob.
         blob: The blob of the current frame (None if unseen this frame).
         state: Whatever the caller keeps per person (the body fit).
-        height_m: The person's height (the tops of the blobs wholly in view, smoothed;
-            0 until one is).
+        height_m: The person's height (the tops of the whole blobs, smoothed; 0 until
+            one is).
         confirmed: Reported (seen ``confirm_frames`` times or fully in view at once).
         reidentified_from_ns: If the track took back a departed track's id: when that
             one was last seen.
@@ -220,7 +245,7 @@ class BlobTrack:
         self._height(blob)
 
     def _height(self, blob: Blob) -> None:
-        if blob.weak or not blob.in_view:  # the top of a cut body need not be the head's
+        if blob.weak or not blob.whole:  # the top of a cut body need not be the head's
             return
         top = float(blob.points_m[:, 2].max())
         self.height_m = top if self.height_m == 0.0 else 0.8 * self.height_m + 0.2 * top

@@ -79,8 +79,8 @@ class PersonState:
     limb_unseen: dict[str, int] = field(default_factory=dict)
     #: The body's pelvis on the floor minus its blob's centroid (xy, m), last frame.
     blob_offset_m: Array | None = None
-    #: The body was scaled to a blob wholly in view (else to a cut one: rescaled when
-    #: the whole body comes into view).
+    #: The body was scaled to a whole blob (wholly in view, none of it hidden by the
+    #: background; else to a cut one: rescaled when the whole body is seen).
     scaled_in_view: bool = False
     #: The body jumped to a new hypothesis (re-seed, re-fit) since the filters last
     #: saw it: by this much at each output joint (m).
