@@ -1,7 +1,12 @@
 """``hricell bench skeleton``: accuracy against the simulator's truth, detection on real
 depth, gesture precision/recall, and frames per second on one core with the per-stage
 breakdown, for 1 and 3 people. Baseline in the same run: the body template placed on
-the blob without the fit (what the fit adds)."""
+the blob without the fit (what the fit adds).
+
+One person's accuracy covers two walks: an MSRC-12 recording walking slowly in, and
+the demo's person coming in twice (``evaluate.sim_two_visits``: the background learned
+while they stand at the far end, which keeps them there; a returning person is found
+again on what sticks out of that model), scored on both visits."""
 
 from __future__ import annotations
 
@@ -21,6 +26,7 @@ from services.skeleton.evaluate import (
     run_on_real,
     run_on_sim,
     sim_people,
+    sim_two_visits,
 )
 from services.skeleton.people import PeopleSettings
 
@@ -47,12 +53,37 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
         return
     seconds = 4.0 if quick else 8.0
     one = run_on_sim(CONFIGS, sim_people(DATA, 1), seconds, V1, keep_frames=True)
+    # The demo's person (its body, walk and camera rate: its default body settings, not
+    # Kinect v1's), the background learned with them in view: two visits.
+    visits = sim_two_visits()
+
+    def demo(settings: TrackerSettings) -> SimAccuracy:
+        return run_on_sim(
+            CONFIGS, visits.people, visits.seconds, settings, learn_background=True, fps=15.0
+        )
+
+    again = demo(TrackerSettings())
+    both = SimAccuracy.pooled(one, again)
+    first_m, second_m = again.mpjpe(to_s=visits.split_s), again.mpjpe(from_s=visits.split_s)
     per_joint = ", ".join(f"{k} {v * 100:.1f}" for k, v in one.per_joint().items())
-    note = f"1 person, {one.matched}/{one.expected} frames at 1.5-3.5 m matched; cm: {per_joint}"
-    mpjpe = one.mpjpe()
-    report.add(
-        Metric("skeleton.mpjpe_hands_m", one.mpjpe(HANDS), "m", goal=Goal(0.10), note="hands")
+    note = (
+        f"1 person: an MSRC-12 walk ({one.matched}/{one.expected} frames at 1.5-3.5 m "
+        f"matched, MPJPE {one.mpjpe():.4f} m, cm: {per_joint}) and the demo's two visits "
+        f"({again.matched}/{again.expected} matched, first {first_m:.4f} m, second "
+        f"{second_m:.4f} m), pooled"
     )
+    report.add(
+        Metric(
+            "skeleton.mpjpe_hands_m",
+            both.mpjpe(HANDS),
+            "m",
+            goal=Goal(0.10),
+            note=f"hands (MSRC-12 walk {one.mpjpe(HANDS):.4f} m, two visits "
+            f"{again.mpjpe(HANDS):.4f} m)",
+        )
+    )
+    # On the MSRC-12 walk only: without the fit the template does not keep up with the
+    # demo's walker (it is matched in few of its frames).
     base = run_on_sim(
         CONFIGS,
         sim_people(DATA, 1),
@@ -62,11 +93,22 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
     report.add(
         Metric(
             "skeleton.mpjpe_m",
-            mpjpe,
+            both.mpjpe(),
             "m",
             goal=Goal(0.05),
-            note=note + "; baseline the template without the fit",
+            note=note + "; baseline the template without the fit (the MSRC-12 walk)",
             baseline=base.mpjpe(),
+        )
+    )
+    report.add(
+        Metric(
+            "skeleton.mpjpe_second_visit_m",
+            second_m,
+            "m",
+            goal=Goal(0.05),
+            note=f"the demo's person back for a second visit ({again.count(visits.split_s)} "
+            f"frames); baseline their first visit ({again.count(to_s=visits.split_s)})",
+            baseline=first_m,
         )
     )
     report.add(
