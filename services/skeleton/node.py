@@ -124,6 +124,8 @@ class SkeletonNode(Node):
         self._last_guard_ns: int | None = None
         self.published = 0
         self.events = 0
+        #: Depth frames of the wrong size or encoding.
+        self.frames_refused = 0
         #: Frames whose hypotheses were not tried: the thread was still busy.
         self.hypotheses_skipped = 0
         #: The thread that tries each frame's other hypotheses after its skeletons are out.
@@ -171,6 +173,7 @@ class SkeletonNode(Node):
                 f"image {msg.width}x{msg.height} {msg.encoding}, expected "
                 f"{k.width}x{k.height} 16UC1",
             )
+            self.frames_refused += 1
             return ()
         self._last_frame_ns = time.monotonic_ns()
         verdict = self.guard.check(msg.stamp_ns, msg.data)
@@ -232,6 +235,9 @@ class SkeletonNode(Node):
         t = self._last_frame_ns
         cam = self.settings.camera.name
         if self.core.frames == 0:
+            refused = self.frames_refused + sum(self.guard.rejected.values())
+            if refused:
+                return "degraded", f"{cam}: {refused} frames refused, none tracked yet"
             return "starting", f"waiting for the first depth frame from {cam}"
         if t is None or now - t > self.settings.camera_timeout_s * 1e9:
             return "degraded", f"no depth frames from {cam}"
