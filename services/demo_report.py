@@ -175,6 +175,10 @@ def analyse(
     tool_from_markers = ThreePointPose(robot.markers)
     arm_err: list[float] = []
     skel_err: list[float] = []
+    #: Frames each camera sent (its camera_info, one per depth frame), and skeleton
+    #: messages each tracker published.
+    sent: dict[str, int] = {}
+    tracked: dict[str, int] = {}
     for m in RecordingReader(recording).messages():
         stream = m.key.split("/", 2)[2] if m.key.count("/") >= 2 else m.key
         msg: Any
@@ -250,6 +254,7 @@ def analyse(
                 )
         elif isinstance(msg, Skeletons) and stream == "human/skeletons":
             frame_latency.on_skeletons(msg.source, msg.stamp_ns, stamp)
+            tracked[msg.source] = tracked.get(msg.source, 0) + 1
             if msg.people:
                 people_seen_t = t
             true = _nearest(truth_people, msg.stamp_ns)
@@ -303,6 +308,7 @@ def analyse(
             cost.on_heartbeat(msg)
         elif isinstance(msg, CameraInfo):
             frame_latency.on_camera_info(stream.split("/")[1], msg.stamp_ns, stamp)
+            sent[stream.split("/")[1]] = sent.get(stream.split("/")[1], 0) + 1
         elif isinstance(msg, CompressedImage):
             for label in sorted(want_snap):
                 fig.snapshots.append((t, label, msg.data))
@@ -338,6 +344,16 @@ def analyse(
                 "arm_estimates": len(arm_err),
                 "skeleton_mpjpe_m": _rms(skel_err, mean=True),
                 "skeleton_frames": len(skel_err),
+                "frames": {
+                    camera: {
+                        "sent": sent.get(camera, 0),
+                        "tracked": tracked.get(tracker, 0),
+                        "tracked_share": round(tracked.get(tracker, 0) / sent[camera], 3)
+                        if sent.get(camera)
+                        else None,
+                    }
+                    for tracker, camera in (tracker_cameras or {}).items()
+                },
             },
             "services": services,
             "duration_s": round(fig.t_s[-1] if fig.t_s else 0.0, 2),
