@@ -18,6 +18,7 @@ reach (found from the sources, not listed by hand), on an empty cache.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Collection
 from pathlib import Path
@@ -36,6 +37,8 @@ from sim.people import standing_pose
 from sim.scene import CameraSpec, PersonSpec, SimSettings
 
 __all__ = ["warm_up"]
+
+log = logging.getLogger(__name__)
 
 #: Metres per unit of a 16UC1 depth image.
 MM = 1e-3
@@ -86,7 +89,10 @@ def _frames(
     out: dict[str, list[Frame]] = {c.name: [] for c in cameras}
     joints: list[tuple[int, np.ndarray]] = []
     t0 = 0
-    for people, seconds in (((), empty_s), ((_in_view(cameras[0]),), PERSON_S)):
+    phases: list[tuple[tuple[PersonSpec, ...], float]] = [((), empty_s)]
+    if cameras:
+        phases.append(((_in_view(cameras[0]),), PERSON_S))
+    for people, seconds in phases:
         rgb: dict[str, np.ndarray] = {}
         phase = CellSim(msgspec.structs.replace(st, people=people), config_dir)
         for o in run(phase, seconds) or []:
@@ -120,14 +126,17 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
     sim = _cell_sim(cell)
     cameras: dict[str, CameraSpec] = {}
     learn = 2
+    robot: str | None = None  # for a scene of the trackers' cameras when no simulator
     for _, svc in wanted:
         s = svc.settings
         if svc.kind == "skeleton":
             cameras.setdefault(s.camera.name, s.camera)
             learn = max(learn, s.tracker.background.learn_frames)
+            robot = robot or s.robot or None
         elif svc.kind == "arm_tracker":
             for c in s.cameras:
                 cameras.setdefault(c.name, c)
+            robot = robot or s.robot
     if sim is not None:
         # The simulator's own cameras (their effects) where it has the tracker's camera.
         own = {c.name: c for c in sim.cameras}
@@ -136,19 +145,30 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
             cameras = {**own, **cameras}
     frames: dict[str, list[Frame]] = {}
     joints: list[tuple[int, np.ndarray]] = []
-    if cameras or "sim" in kinds:
-        base = sim if sim is not None else SimSettings(cameras=tuple(cameras.values()))
-        cams = list(cameras.values()) or list(base.cameras)
-        slowest = min(c.fps for c in cams)
-        frames, joints = _frames(base, cams, config_dir, (learn + 2) / slowest)
-    for _, svc in wanted:
-        if svc.kind == "safety_supervisor":
-            _warm_safety(svc.settings, config_dir)
-        elif svc.kind == "skeleton":
-            seen = frames.get(svc.settings.camera.name, [])
-            _warm_skeleton(svc.settings, config_dir, seen, joints)
-        elif svc.kind == "arm_tracker":
-            _warm_arm_tracker(svc.settings, config_dir, frames, joints)
+    # What cannot be warmed is logged, never a reason not to start: a service then
+    # compiles what it needs itself (and counts it in its heartbeat).
+    try:
+        if sim is not None or (cameras and robot is not None):
+            base = sim or SimSettings(cameras=tuple(cameras.values()), robot=robot or "")
+            cams = list(cameras.values()) or list(base.cameras)
+            if cams:
+                slowest = min(c.fps for c in cams)
+                frames, joints = _frames(base, cams, config_dir, (learn + 2) / slowest)
+            else:  # a simulator without cameras: its controller and kinematics alone
+                _frames(base, [], config_dir, 0.3)
+    except Exception as exc:  # logged: the services still start
+        log.warning("warm-up: the cameras' frames could not be rendered: %s", exc)
+    for name, svc in wanted:
+        try:
+            if svc.kind == "safety_supervisor":
+                _warm_safety(svc.settings, config_dir)
+            elif svc.kind == "skeleton":
+                seen = frames.get(svc.settings.camera.name, [])
+                _warm_skeleton(svc.settings, config_dir, seen, joints)
+            elif svc.kind == "arm_tracker":
+                _warm_arm_tracker(svc.settings, config_dir, frames, joints)
+        except Exception as exc:  # logged: the service still starts
+            log.warning("warm-up of %s failed, it will compile its own kernels: %s", name, exc)
     return time.monotonic() - t0
 
 
