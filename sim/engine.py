@@ -112,6 +112,10 @@ class CellSim:
             frame and no ``sim/truth/*`` of frames: the diagnosis re-simulates a
             recording this way and renders only the frames it compares
             (:meth:`moving_solids`).
+        script_started: False holds the scenario (people, scripted gestures, occlusions
+            and camera faults) at its time 0 until :meth:`start_script`; the robot
+            and the cameras run meanwhile (a cell that is still starting sees the
+            scenario's first instant, not a person who walked past unseen).
     """
 
     def __init__(
@@ -120,6 +124,7 @@ class CellSim:
         config_dir: Path,
         start_ns: int = 0,
         render_frames: bool = True,
+        script_started: bool = True,
     ) -> None:
         self.settings = settings
         self.render_frames = render_frames
@@ -172,6 +177,8 @@ class CellSim:
         self.cameras = [self._make_camera(c, start_ns) for c in settings.cameras]
         self.now_ns = start_ns
         self.start_ns = start_ns
+        #: When the scenario's time 0 is (None: held at 0, not started yet), ns.
+        self.script_start_ns: int | None = start_ns if script_started else None
         self._js_period_ns = int(1e9 / settings.joint_state_rate_hz)
         self._next_js_ns = start_ns
         self._pending: list[SimOutput] = []
@@ -398,6 +405,17 @@ class CellSim:
             )
         return np.stack(rows), skeletons
 
+    def start_script(self, t_ns: int) -> None:
+        """Start the scenario's clock at ``t_ns`` (if it was held); later calls do nothing."""
+        if self.script_start_ns is None:
+            self.script_start_ns = t_ns
+
+    def scenario_s(self, t_ns: int) -> float:
+        """The scenario's time at ``t_ns``, seconds (0 while it is held)."""
+        if self.script_start_ns is None:
+            return 0.0
+        return max(0.0, (t_ns - self.script_start_ns) / 1e9)
+
     def step_to(self, t_ns: int) -> None:
         """Step the robot and the world to ``t_ns`` without publishing, as a camera
         frame at ``t_ns`` does: a re-simulation steps at the instants the recorded run
@@ -412,7 +430,7 @@ class CellSim:
         """The solids that move (the arm, its markers or plate, the parts, the people)
         as the world is at :attr:`now_ns`, and each person's skeleton (track id ->
         joint names, positions); :attr:`static` holds the rest of the room."""
-        return self._dynamic_solids((self.now_ns - self.start_ns) / 1e9)
+        return self._dynamic_solids(self.scenario_s(self.now_ns))
 
     def marker_positions(self, base_T_tool: Array) -> Array:
         """The three markers' true positions in the base frame, (3, 3)."""
@@ -424,7 +442,7 @@ class CellSim:
     def _render_frame(self, cam: _Camera, t_ns: int) -> None:
         spec = cam.spec
         timing = spec.timing
-        t_s = (t_ns - self.start_ns) / 1e9
+        t_s = self.scenario_s(t_ns)
         solids, skeletons = self._dynamic_solids(t_s)
         if spec.occluded_at(t_s):
             # A hand over the lens: a sphere wider than the view, its surface 0.1 m away.

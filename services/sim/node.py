@@ -16,7 +16,7 @@ import threading
 import time
 
 from bus import BaseBus
-from bus.messages import DriverCommand, SpeedOverride
+from bus.messages import DriverCommand, HealthSummary, SpeedOverride
 from services.runtime.node import HeartbeatSource, Node, ServiceContext
 from sim.engine import CellSim
 from sim.scene import SimSettings
@@ -35,7 +35,14 @@ class SimNode(Node):
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
         self.settings: SimSettings = ctx.settings
-        self.sim = CellSim(self.settings, ctx.config_dir, start_ns=time.time_ns())
+        self.sim = CellSim(
+            self.settings,
+            ctx.config_dir,
+            start_ns=time.time_ns(),
+            script_started=self.settings.script_start == "at_start",
+        )
+        #: Set on the first all-healthy summary (``script_start = "cell_ready"``).
+        self.cell_ready = threading.Event()
         self.published = 0
         self.behind_s = 0.0
         self.commands: queue.SimpleQueue[DriverCommand] = queue.SimpleQueue()
@@ -59,9 +66,20 @@ class SimNode(Node):
                     lambda _k, m: self.commands.put(m),
                 )
             )
+        if self.settings.script_start == "cell_ready":
+            subs.append(
+                self.bus.subscribe(
+                    self.bus.key("monitor/health"),
+                    HealthSummary,
+                    lambda _k, m: self.cell_ready.set() if m.all_healthy else None,
+                )
+            )
         keys: dict[str, str] = {}
         try:
             while not stop.is_set():
+                if self.sim.script_start_ns is None and self.cell_ready.is_set():
+                    self.sim.start_script(time.time_ns())
+                    self.log.info("the cell is ready: the scenario starts")
                 self._apply_commands()
                 now = time.time_ns()
                 for out in self.sim.advance(now, max_frame_lag_ns=MAX_FRAME_LAG_NS):
@@ -72,6 +90,8 @@ class SimNode(Node):
                     self.published += 1
                 self.behind_s = max(0.0, (time.time_ns() - now) / 1e9 - STEP_S)
                 status, detail = ("ok", "")
+                if self.sim.script_start_ns is None:
+                    detail = "scenario held until every service is healthy"
                 if self.behind_s > 0.1:
                     status, detail = (
                         "degraded",
