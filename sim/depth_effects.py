@@ -87,6 +87,11 @@ REALISTIC_DEPTH = DepthEffects(
 )
 
 
+#: Uniforms drawn at a time for the pixels that need one (a frame's depth steps and
+#: dark surfaces take a few thousand).
+_UNIFORM_CHUNK = 16384
+
+
 def depth_std_m(z_m: Array, effects: DepthEffects) -> Array:
     """The noise model's depth standard deviation at depth ``z_m``."""
     return effects.noise_coeff_per_m * np.square(z_m)
@@ -102,8 +107,14 @@ def _effects_kernel(
     flags: NDArray[np.bool_],
     gauss: NDArray[np.float32],
     uni: NDArray[np.float32],
+    pos: int,
+    start: int,
     out: NDArray[np.float64],
-) -> None:  # pragma: no cover - compiled
+) -> tuple[int, int]:  # pragma: no cover - compiled
+    """The effects from pixel ``start`` (row-major index) on; the uniforms are taken from
+    ``uni`` at ``pos`` on, in pixel order, by the pixels that need them. Returns (-1, the
+    next unused uniform) when done, or (the pixel to go on from, the next unused uniform)
+    when fewer than a pixel's three are left."""
     scale, offset, coeff, c1, c0 = params[0], params[1], params[2], params[3], params[4]
     zmin, zmax, cos_max, dark_p, fly_p, jump = (
         params[5],
@@ -122,24 +133,32 @@ def _effects_kernel(
         flags[5],
     )
     height, width = depth.shape
-    for v in range(height):
-        for u in range(width):
+    for v in range(start // width, height):
+        for u in range(start % width if v == start // width else 0, width):
+            if len(uni) - pos < 3:
+                return v * width + u, pos
             z = depth[v, u]
             if not np.isfinite(z):
                 out[v, u] = 0.0
                 continue
             z = z * scale + offset
             if f_fly:
-                # A pixel beside a big depth step mixes both sides (correlation window).
+                # A pixel beside a big depth step mixes both sides (correlation window):
+                # whether it flies and its mix are the pixel's two uniforms, drawn at
+                # its first step.
+                fly, w = -1.0, 0.0
                 for dv, du in ((0, 1), (1, 0)):
                     vv, uu = v + dv, u + du
                     if vv < height and uu < width:
                         nb = depth[vv, uu]
                         if np.isfinite(nb):
                             nb = nb * scale + offset
-                            if abs(nb - z) > jump and uni[0, v, u] < fly_p:
-                                w = uni[1, v, u]
-                                z = w * z + (1.0 - w) * nb
+                            if abs(nb - z) > jump:
+                                if fly < 0.0:
+                                    fly, w = uni[pos], uni[pos + 1]
+                                    pos += 2
+                                if fly < fly_p:
+                                    z = w * z + (1.0 - w) * nb
             if f_range and (z < 0.9 * zmin or z > 1.1 * zmax):
                 out[v, u] = 0.0  # far outside the range whatever the noise: skip the rest
                 continue
@@ -156,17 +175,21 @@ def _effects_kernel(
                 drop = True
             if f_dark:
                 m = material[v, u]
-                if 0 <= m < dark.shape[0] and dark[m] and uni[2, v, u] < dark_p:
-                    drop = True
+                if 0 <= m < dark.shape[0] and dark[m]:
+                    drop = drop or uni[pos] < dark_p
+                    pos += 1
             out[v, u] = 0.0 if drop or z <= 0.0 else z
+    return -1, pos
 
 
 def apply_depth_effects(buf: Buffers, effects: DepthEffects, rng: np.random.Generator) -> Array:
     """Measured depth in metres from perfect buffers (0 = no data), float64 (H, W).
 
     One compiled pass over the image; its random numbers are drawn from ``rng``
-    in bulk beforehand (numpy's ziggurat is faster than per-pixel draws), so the
-    run stays repeatable.
+    in bulk (numpy's ziggurat is faster than per-pixel draws), so the run stays
+    repeatable: a normal for every pixel beforehand, and uniforms in chunks, taken in
+    pixel order only by the pixels that use them (those on a depth step, those of a
+    dark material), instead of three for every pixel.
     """
     e = effects
     dark = np.zeros(max((*e.dark_materials, 0)) + 1, dtype=np.bool_)
@@ -202,17 +225,28 @@ def apply_depth_effects(buf: Buffers, effects: DepthEffects, rng: np.random.Gene
         rng.standard_normal(shape, dtype=np.float32) if e.noise else np.zeros((1, 1), np.float32)
     )
     needs_uniform = e.flying_pixels or (e.dark_dropout and bool(e.dark_materials))
-    uni = (
-        rng.random((3, *shape), dtype=np.float32)
-        if needs_uniform
-        else np.ones((3, 1, 1), np.float32)
-    )
     if not needs_uniform:
         flags[4] = flags[5] = False
-    _effects_kernel(
-        buf.depth_m, buf.cos_incidence, buf.material, dark, params, flags, gauss, uni, out
-    )
-    return out
+    uni = rng.random(_UNIFORM_CHUNK, dtype=np.float32) if needs_uniform else np.ones(3, np.float32)
+    start, pos = 0, 0
+    while True:
+        start, pos = _effects_kernel(
+            buf.depth_m,
+            buf.cos_incidence,
+            buf.material,
+            dark,
+            params,
+            flags,
+            gauss,
+            uni,
+            pos,
+            start,
+            out,
+        )
+        if start < 0:
+            return out
+        uni = np.concatenate([uni[pos:], rng.random(_UNIFORM_CHUNK, dtype=np.float32)])
+        pos = 0
 
 
 def to_depth_mm(z_m: Array) -> NDArray[np.uint16]:

@@ -439,11 +439,15 @@ class CellSim:
             return np.zeros((0, 3))
         return apply_transform(base_T_tool, np.array([m.p1_m, m.p2_m, m.p3_m]))
 
-    def _render_frame(self, cam: _Camera, t_ns: int) -> None:
+    def _render_frame(
+        self, cam: _Camera, t_ns: int, moving: tuple[Array, dict[int, tuple[Array, Array]]]
+    ) -> None:
+        """Render and queue one frame of ``cam`` at ``t_ns``; ``moving`` is
+        :meth:`_dynamic_solids` at that instant (shared by the cameras due then)."""
         spec = cam.spec
         timing = spec.timing
         t_s = self.scenario_s(t_ns)
-        solids, skeletons = self._dynamic_solids(t_s)
+        solids, skeletons = moving
         if spec.occluded_at(t_s):
             # A hand over the lens: a sphere wider than the view, its surface 0.1 m away.
             centre = apply_transform(invert_transform(cam.depth_T_base), np.array([0, 0, 0.3]))
@@ -532,6 +536,16 @@ class CellSim:
             self.plate.paint(rgb, buf, cam.rgb_rc.rays, cam.rgb_T_base @ self._base_T_plate)
         return rgb
 
+    def next_due_ns(self) -> int:
+        """When :meth:`advance` next has work: the next joint-state sample or camera
+        frame, or the publication of the next pending message (cell time, ns)."""
+        due = self._next_js_ns
+        for cam in self.cameras:
+            due = min(due, cam.next_frame_ns)
+        if self._pending:
+            due = min(due, self._pending[0].publish_ns)
+        return due
+
     def advance(self, until_ns: int, max_frame_lag_ns: int | None = None) -> list[SimOutput]:
         """Simulate up to ``until_ns``; return the messages due by then, in publication order.
 
@@ -558,9 +572,12 @@ class CellSim:
             if t != self.controller.last_ns:
                 # The world moves between joint-state samples: a frame sees it at its time.
                 self._step_robot(t, publish=False)
+            moving = None  # the world at t, placed once for every camera whose frame is due
             for cam in self.cameras:
                 if cam.next_frame_ns == t:
-                    self._render_frame(cam, t)
+                    if moving is None:
+                        moving = self._dynamic_solids(self.scenario_s(t))
+                    self._render_frame(cam, t, moving)
                     cam.frame += 1
                     cam.next_frame_ns = self.start_ns + int(cam.frame * 1e9 / cam.spec.fps)
             self.now_ns = t

@@ -23,8 +23,9 @@ from sim.scene import SimSettings
 
 __all__ = ["SimNode"]
 
-#: Granularity of the real-time loop.
-STEP_S = 0.002
+#: Longest sleep of the real-time loop (heartbeats, stop, the scenario's start): it
+#: otherwise sleeps until the simulator's next joint state, frame or publication is due.
+MAX_WAIT_S = 0.05
 #: Frames later than this are skipped, not rendered late.
 MAX_FRAME_LAG_NS = 50_000_000
 
@@ -75,11 +76,14 @@ class SimNode(Node):
                 )
             )
         keys: dict[str, str] = {}
+        due_ns = time.time_ns()
         try:
             while not stop.is_set():
                 if self.sim.script_start_ns is None and self.cell_ready.is_set():
                     self.sim.start_script(time.time_ns())
                     self.log.info("the cell is ready: the scenario starts")
+                # Commands only queue on the controller, which acts on them at its next
+                # step: applying them when that step is due changes nothing.
                 self._apply_commands()
                 now = time.time_ns()
                 for out in self.sim.advance(now, max_frame_lag_ns=MAX_FRAME_LAG_NS):
@@ -88,7 +92,8 @@ class SimNode(Node):
                         key = keys[out.stream] = self.bus.key(out.stream)
                     self.bus.publish(key, out.msg)
                     self.published += 1
-                self.behind_s = max(0.0, (time.time_ns() - now) / 1e9 - STEP_S)
+                # How late the last of this work went out: its due time to now.
+                self.behind_s = max(0.0, (time.time_ns() - min(due_ns, now)) / 1e9)
                 status, detail = ("ok", "")
                 if self.sim.script_start_ns is None:
                     detail = "scenario held until every service is healthy"
@@ -102,7 +107,8 @@ class SimNode(Node):
                 elif self.sim.frames_skipped:
                     detail = f"{self.sim.frames_skipped} camera frames skipped to keep real time"
                 heart.maybe_beat(status, detail)
-                stop.wait(STEP_S)
+                due_ns = self.sim.next_due_ns()
+                stop.wait(min(max(0.0, (due_ns - time.time_ns()) / 1e9), MAX_WAIT_S))
         finally:
             for sub in subs:
                 sub.close()
