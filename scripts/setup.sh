@@ -32,6 +32,6 @@ fi
 .venv/bin/python -m pip install -q -c constraints.txt -e '.[dev]'
 # The demo cell's compiled kernels, so that the first `make demo` (and every service
 # after) loads machine code instead of compiling for a minute inside the running cell.
-echo "setup: compiling the cell's kernels (once; about a minute on a fresh machine)"
+echo "setup: compiling the cell's kernels (once; a few minutes on a fresh machine)"
 .venv/bin/hricell warm-up --config configs/demo.toml
 echo "setup: ready ($(.venv/bin/python --version), hricell $(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("hricell"))'))"
