@@ -117,6 +117,8 @@ def estimate_message(est: TrackerEstimate, core: ArmTrackerCore) -> ArmEstimate:
 class ArmTrackerNode(Node):
     """Runs :class:`ArmTrackerCore` on the bus."""
 
+    kernel_modules = ("services.arm_tracker.", "kinematics.")
+
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
         self.settings: ArmTrackerServiceSettings = ctx.settings

@@ -126,6 +126,10 @@ class Node:
 
     #: Period of :meth:`on_tick` in seconds, or ``None`` for no ticks.
     tick_period_s: float | None = None
+    #: Module name prefixes whose cached numba kernels the process loads before its
+    #: loop starts (``services.runtime.kernel_cache``), so a first use mid-run (a
+    #: tracker's first person) does not hold a frame while they load.
+    kernel_modules: tuple[str, ...] = ()
 
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         self.ctx = ctx

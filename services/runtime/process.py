@@ -6,12 +6,14 @@ import logging
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 from types import FrameType
 
 from bus import BusConfig, HricellError, ZenohBus
 from services.cellconfig import CellConfig, HostConfig, load_cell_config
 from services.registry import KINDS, node_class_for
+from services.runtime.kernel_cache import preload_cached_kernels
 from services.runtime.logs import setup_logging
 from services.runtime.node import Node, ServiceContext
 
@@ -100,6 +102,10 @@ def run_service(config_path: str, instance: str, host_name: str | None = None) -
         log.exception("service failed to start")
         bus.close()
         return 1
+    if node.kernel_modules:
+        t0 = time.monotonic()
+        n = preload_cached_kernels(node.kernel_modules)
+        log.info(f"loaded {n} cached kernels in {time.monotonic() - t0:.2f} s")
     try:
         log.info("started", extra={"kind": svc.kind})
         node.run(stop)

@@ -27,6 +27,8 @@ MAX_AHEAD_S = 1.0
 class SupervisorNode(Node):
     """Runs :class:`SupervisorCore` on the bus."""
 
+    kernel_modules = ("safety.", "kinematics.")
+
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
         self.settings: SupervisorSettings = ctx.settings

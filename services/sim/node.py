@@ -33,6 +33,8 @@ MAX_FRAME_LAG_NS = 50_000_000
 class SimNode(Node):
     """Steps :class:`sim.engine.CellSim` against the wall clock."""
 
+    kernel_modules = ("sim.", "kinematics.")
+
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
         self.settings: SimSettings = ctx.settings

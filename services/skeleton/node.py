@@ -104,6 +104,8 @@ def skeletons_message(frame: SkeletonFrame, source: str) -> Skeletons:
 class SkeletonNode(Node):
     """Runs :class:`SkeletonCore` on the bus."""
 
+    kernel_modules = ("services.skeleton.", "kinematics.", "safety.arm_geometry", "sim.pinhole")
+
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
         self.settings: SkeletonServiceSettings = ctx.settings
