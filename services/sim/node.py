@@ -79,6 +79,8 @@ class SimNode(Node):
             )
         keys: dict[str, str] = {}
         due_ns = time.time_ns()
+        next_beat = time.monotonic()
+        least_behind_s = float("inf")
         try:
             while not stop.is_set():
                 if self.sim.script_start_ns is None and self.cell_ready.is_set():
@@ -96,19 +98,28 @@ class SimNode(Node):
                     self.published += 1
                 # How late the last of this work went out: its due time to now.
                 self.behind_s = max(0.0, (time.time_ns() - min(due_ns, now)) / 1e9)
-                status, detail = ("ok", "")
-                if self.sim.script_start_ns is None:
-                    detail = "scenario held until every service is healthy"
-                if self.behind_s > 0.1:
-                    status, detail = (
-                        "degraded",
-                        f"simulation {self.behind_s:.2f} s behind real time",
-                    )
-                elif self.bad_commands:
-                    detail = f"{self.bad_commands} driver commands refused"
-                elif self.sim.frames_skipped:
-                    detail = f"{self.sim.frames_skipped} camera frames skipped to keep real time"
-                heart.maybe_beat(status, detail)
+                # Degraded when it was behind for a whole heartbeat period, not for one
+                # late step (a busy moment on the machine), so the status means it.
+                least_behind_s = min(least_behind_s, self.behind_s)
+                if time.monotonic() >= next_beat:
+                    status, detail = ("ok", "")
+                    if self.sim.script_start_ns is None:
+                        detail = "scenario held until every service is healthy"
+                    if least_behind_s > 0.1:
+                        status, detail = (
+                            "degraded",
+                            f"simulation at least {least_behind_s:.2f} s behind real time "
+                            f"for {self.ctx.heartbeat_period_s:.1f} s",
+                        )
+                    elif self.bad_commands:
+                        detail = f"{self.bad_commands} driver commands refused"
+                    elif self.sim.frames_skipped:
+                        detail = (
+                            f"{self.sim.frames_skipped} camera frames skipped to keep real time"
+                        )
+                    heart.beat(status, detail)
+                    next_beat = time.monotonic() + self.ctx.heartbeat_period_s
+                    least_behind_s = float("inf")
                 due_ns = self.sim.next_due_ns()
                 stop.wait(min(max(0.0, (due_ns - time.time_ns()) / 1e9), MAX_WAIT_S))
         finally:
