@@ -49,11 +49,36 @@ class _Watch:
         self.lock = threading.Lock()
         #: When (monotonic s) the first summary found every service healthy.
         self.ready_at: float | None = None
+        #: The health summaries from then on.
+        self.summaries: list[HealthSummary] = []
 
     def on_health(self, h: HealthSummary) -> None:
         self.health = h
         if self.ready_at is None and h.all_healthy:
             self.ready_at = time.monotonic()
+        if self.ready_at is not None:
+            with self.lock:
+                self.summaries.append(h)
+
+    def health_rows(self) -> dict[str, dict[str, Any]]:
+        """Each service's health over the run from the moment the cell was ready: its
+        share of healthy summaries, and whether it was healthy at the end, which is
+        the majority of the last :data:`END_SUMMARIES` summaries (one summary catches
+        one instant: a single late step on a busy machine is not how a run ended)."""
+        with self.lock:
+            summaries = list(self.summaries)
+        rows: dict[str, dict[str, Any]] = {}
+        last = summaries[-END_SUMMARIES:]
+        for name in sorted({s.service for h in summaries for s in h.services}):
+            seen = [s for h in summaries for s in h.services if s.service == name]
+            at_end = [s for h in last for s in h.services if s.service == name]
+            rows[name] = {
+                "healthy": 2 * sum(s.healthy for s in at_end) > len(at_end),
+                "status": seen[-1].status,
+                "restarts": seen[-1].restarts,
+                "healthy_share": round(sum(s.healthy for s in seen) / len(seen), 3),
+            }
+        return rows
 
     def event(self, text: str) -> None:
         with self.lock:
@@ -88,6 +113,9 @@ class _Watch:
                 t.add_row("event", e)
         return t
 
+
+#: Health summaries (1 s apart by default) whose majority says how a service ended.
+END_SUMMARIES = 5
 
 #: The files of a run in its folder; the previous run's are moved to ``previous/``.
 RUN_OUTPUTS = (
@@ -256,12 +284,8 @@ def run_demo(
         tracker_cameras=tracker_cameras(raw),
     )
     # The health at the end of the run, before the services were told to stop.
-    final = watch.health
-    if final is not None:
-        fig.report["services"] = {
-            s.service: {"healthy": s.healthy, "status": s.status, "restarts": s.restarts}
-            for s in final.services
-        }
+    # The health over the run, before the services were told to stop.
+    fig.report["services"] = watch.health_rows()
     html_path = write_report(fig, out_dir, picture)
     r = fig.report
     console.print(
@@ -285,7 +309,8 @@ def run_demo(
     console.print(f"report: {html_path} (and {out_dir / 'report.json'})")
     problems = _story_missing(r)
     if not r["services"] or len(healthy) != len(r["services"]):
-        problems.append(f"not healthy at the end: {_not_ready(final)}")
+        sick = [f"{n} ({s['status']})" for n, s in r["services"].items() if not s["healthy"]]
+        problems.append(f"not healthy at the end: {', '.join(sick)}")
     if r["safety"]["violations"]:
         problems.append(f"{r['safety']['violations']} safety violations")
     if problems:
