@@ -124,6 +124,9 @@ def test_a_starved_hypotheses_thread_holds_neither_the_frames_nor_the_stop(frame
         never.set()
     assert not thread.is_alive(), "the node did not stop while its hypotheses thread was held"
     assert calls[:1] and node.hypotheses.abandoned >= 1
-    assert node.hypotheses_skipped > 0  # later frames' batches were refused, not queued
+    # While the starved batch holds the thread, later batches are tried on the node's
+    # own thread instead (not queued, not lost): their hypotheses keep the arms right.
+    assert node.hypotheses_inline > 0
+    assert node.core.hypotheses_tried > 5
     # Every frame from the one that completes the background's learning was published.
     assert len(published) == len(frames) - node.core.background.settings.learn_frames + 1

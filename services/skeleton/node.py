@@ -128,8 +128,9 @@ class SkeletonNode(Node):
         self.events = 0
         #: Depth frames of the wrong size or encoding.
         self.frames_refused = 0
-        #: Frames whose hypotheses were not tried: the thread was still busy.
-        self.hypotheses_skipped = 0
+        #: Frames whose hypotheses were tried on the node's thread: the idle thread
+        #: was still held by a starved batch.
+        self.hypotheses_inline = 0
         #: The thread that tries each frame's other hypotheses after its skeletons are out.
         self.hypotheses: IdleWorker[list[Any]] = IdleWorker(
             f"{ctx.instance}-hypotheses",
@@ -220,7 +221,13 @@ class SkeletonNode(Node):
         if self.core.pending_hypotheses:
             batch = self.core.take_hypotheses()
             if not self.hypotheses.submit(partial(self.core.try_hypotheses, batch)):
-                self.hypotheses_skipped += 1  # an abandoned batch still holds the thread
+                # A starved batch still holds the thread (the machine is busy): try
+                # these here, at the node's priority, as the loop did before the
+                # thread. The next frame waits for them, not this one's skeletons;
+                # without them a busy machine's arms are not re-seeded, and tracking
+                # (and the gestures) degrade.
+                self.core.apply_hypotheses(self.core.try_hypotheses(batch))
+                self.hypotheses_inline += 1
         return out
 
     def _collect_hypotheses(self) -> None:
@@ -249,6 +256,10 @@ class SkeletonNode(Node):
         if self._last_guard_ns is not None and now - self._last_guard_ns < 1e9:
             return "degraded", f"{cam}: frames refused {g.rejected}"
         dropped = f", {g.dropped} dropped" if g.dropped else ""
-        h = self.hypotheses.abandoned + self.hypotheses_skipped
-        late = f", hypotheses of {h} frames dropped (machine busy)" if h else ""
+        late = ""
+        if self.hypotheses.abandoned or self.hypotheses_inline:
+            late = (
+                f", machine busy: hypotheses of {self.hypotheses.abandoned} frames dropped, "
+                f"{self.hypotheses_inline} tried inline"
+            )
         return "ok", f"{self.published} frames, {self.events} gestures{dropped}{late}"
