@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 #: Metres per unit of a 16UC1 depth image.
 MM = 1e-3
 #: Seconds of the walking person the trackers are warmed on.
-PERSON_S = 2.0
+PERSON_S = 1.2
 
 #: One camera's frame: (stamp_ns, its depth message, rgb image or None).
 Frame = tuple[int, RawImage, np.ndarray | None]
@@ -126,12 +126,14 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
     sim = _cell_sim(cell)
     cameras: dict[str, CameraSpec] = {}
     learn = 2
+    learn_fps = float("inf")  # the slowest camera whose tracker learns a background
     robot: str | None = None  # for a scene of the trackers' cameras when no simulator
     for _, svc in wanted:
         s = svc.settings
         if svc.kind == "skeleton":
             cameras.setdefault(s.camera.name, s.camera)
             learn = max(learn, s.tracker.background.learn_frames)
+            learn_fps = min(learn_fps, s.camera.fps)
             robot = robot or s.robot or None
         elif svc.kind == "arm_tracker":
             for c in s.cameras:
@@ -152,8 +154,8 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
             base = sim or SimSettings(cameras=tuple(cameras.values()), robot=robot or "")
             cams = list(cameras.values()) or list(base.cameras)
             if cams:
-                slowest = min(c.fps for c in cams)
-                frames, joints = _frames(base, cams, config_dir, (learn + 2) / slowest)
+                empty_s = (learn + 2) / learn_fps if learn_fps < float("inf") else 0.3
+                frames, joints = _frames(base, cams, config_dir, empty_s)
             else:  # a simulator without cameras: its controller and kinematics alone
                 _frames(base, [], config_dir, 0.3)
     except Exception as exc:  # logged: the services still start

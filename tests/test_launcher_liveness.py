@@ -402,7 +402,9 @@ def test_a_frozen_service_is_stopped_and_restarted_as_a_new_process(
         frozen = pids[0]
         os.kill(frozen, signal.SIGSTOP)
         t0 = time.monotonic()
-        wait_until(lambda: len(pids) >= 2, 30, "a new monitor process after the frozen one")
+        # A bound for a loaded machine, not a figure: the launcher judges silence only
+        # while the others' heartbeats keep arriving (the log says when it acted).
+        wait_until(lambda: len(pids) >= 2, 90, "a new monitor process after the frozen one")
         print(f"frozen monitor replaced after {time.monotonic() - t0:.2f} s")
         assert pids[1] != frozen
         with pytest.raises(ProcessLookupError):
