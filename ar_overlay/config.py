@@ -30,7 +30,7 @@ class TargetPose(_Strict, frozen=True, kw_only=True):
 
 
 class PartSpec(_Strict, frozen=True, kw_only=True):
-    """A kind of virtual part (seed 002 sections 5 and 6.2).
+    """A kind of virtual part ([HRI-3D] sections 5 and 6.2).
 
     Attributes:
         name: Its name (``bracket``, ``cover``, ...).

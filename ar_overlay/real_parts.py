@@ -1,4 +1,4 @@
-"""Real parts on the table, from one depth camera (seed 002 section 6.1).
+"""Real parts on the table, from one depth camera ([HRI-3D] section 6.1).
 
 The depth image is back-projected into the base frame; the points over the table's
 top (higher than ``min_height_m``, lower than ``max_height_m``) and not inside the

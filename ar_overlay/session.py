@@ -1,4 +1,4 @@
-"""The AR session: virtual parts taken, carried and placed by gesture (seed 002 §5, §6.2).
+"""The AR session: virtual parts taken, carried and placed by gesture ([HRI-3D] §5, §6.2).
 
 A "take" creates the next part of the sequence in that hand; it follows the hand
 (its centre ``hand_offset_m`` beyond the hand along the forearm, turned with the

@@ -3,7 +3,7 @@
 Each filter tracks one point (dimension d = 1 for a depth, 3 for a position):
 state ``[p, v]`` (2d), ``F = [[I, dt I], [0, I]]``, ``H = [I, 0]``, white-noise
 acceleration ``Q = sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] (x) I``.
-These are seed 002's eqs. 13-17 (one filter per end-effector point), with the
+These are [HRI-3D]'s eqs. 13-17 (one filter per end-effector point), with the
 covariance update in Joseph form (as filterpy does) so it stays symmetric and
 positive semi-definite. Measurements whose normalised innovation squared
 exceeds a chi-square gate are rejected (counted, the filter only predicts);
@@ -249,7 +249,7 @@ class KalmanBank:
         reacquire_after: After this many gated-out measurements in a row the filter,
             not the sensor, is taken to be wrong: the point restarts at the next
             measurement (counted in ``reacquired``). A short burst of wrong depths
-            (seed 002 Fig. 8) is rejected; a track that lost the target recovers.
+            ([HRI-3D] Fig. 8) is rejected; a track that lost the target recovers.
     """
 
     def __init__(

@@ -102,7 +102,7 @@ class CapsuleSpec(_Strict, frozen=True, kw_only=True):
 
 
 class MarkerSpec(_Strict, frozen=True, kw_only=True):
-    """The three end-effector markers, in the tool frame (seed 002 tracks three points)."""
+    """The three end-effector markers, in the tool frame ([HRI-3D] tracks three points)."""
 
     p1_m: tuple[float, float, float]
     p2_m: tuple[float, float, float]
@@ -110,7 +110,7 @@ class MarkerSpec(_Strict, frozen=True, kw_only=True):
 
 
 class ArucoPlateSpec(_Strict, frozen=True, kw_only=True):
-    """A flat ArUco marker on the tool (seed 001 tracks ArUco markers).
+    """A flat ArUco marker on the tool ([EKF-MARKERS] tracks ArUco markers).
 
     The plate frame has its origin at the marker's centre, x along the marker
     image's columns, y along its rows and z into the plate: the printed face is

@@ -1,6 +1,6 @@
 """Tool pose from three marker points, with its covariance propagated from the points'.
 
-The frame is built as in seed 000: origin at marker 1, x towards marker 2,
+The frame is built as in [KINECT-ERR]: origin at marker 1, x towards marker 2,
 z normal to the markers' plane, y = z x x. The tool pose is the observed marker
 frame composed with the inverse of the same frame built from the markers'
 known positions on the tool, so it is exact for exact points.

@@ -1,4 +1,4 @@
-"""Scripted arm gestures over a played person (seed 002 section 5's take and place).
+"""Scripted arm gestures over a played person ([HRI-3D] section 5's take and place).
 
 A recorded body walks as recorded; during a scripted gesture one arm is posed
 instead, blended in and out over ``blend_s`` so the tracker sees a movement, not

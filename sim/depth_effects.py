@@ -32,7 +32,7 @@ class DepthEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     """Depth sensor effects.
 
     Attributes:
-        noise: Gaussian depth noise with std ``noise_coeff_per_m * z^2`` (seed 000 eqs 8-12).
+        noise: Gaussian depth noise with std ``noise_coeff_per_m * z^2`` ([KINECT-ERR] eqs 8-12).
         noise_coeff_per_m: 1.425e-3 /m (= 1.425e-6 /mm: sigma 5.7 mm at 2 m).
         quantize: Round through the integer raw disparity (step ``z^2 |c1|``).
         disparity_c1: Inverse-linear disparity model slope.

@@ -1,4 +1,4 @@
-"""The depth error model of a structured-light camera (seed 000, eqs. 8-12).
+"""The depth error model of a structured-light camera ([KINECT-ERR], eqs. 8-12).
 
 Depth comes from disparity, ``z = f b / d`` in the ideal form, so a disparity
 error ``sigma_d`` gives ``sigma_z = z^2 sigma_d / (f b)``: it grows with z^2.

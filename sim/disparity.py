@@ -2,7 +2,7 @@
 
 Two published models, both for the 11-bit raw value ``d`` (2047 = no data):
 
-- seed 002 eq. 8 (Magnenat's fit): ``z = 0.1236 * tan(d / 2842.5 + 1.1863)`` m;
+- [HRI-3D] eq. 8 (Magnenat's fit): ``z = 0.1236 * tan(d / 2842.5 + 1.1863)`` m;
 - the inverse-linear form (Burrus' fit): ``z = 1 / (c1 * d + c0)`` m with
   ``c1 = -0.0030711016``, ``c0 = 3.3309495161``.
 
@@ -47,7 +47,7 @@ def disparity_from_depth_linear(z_m: Array, c1: float = C1, c0: float = C0) -> A
 
 
 def depth_from_disparity_tan(d: Array) -> Array:
-    """Depth in metres from raw disparity, seed 002 eq. 8; NaN where d = 2047."""
+    """Depth in metres from raw disparity, [HRI-3D] eq. 8; NaN where d = 2047."""
     d = np.asarray(d, dtype=float)
     z = 0.1236 * np.tan(d / 2842.5 + 1.1863)
     return np.where((d >= NO_DATA) | (z <= 0), np.nan, z)

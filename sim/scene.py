@@ -208,7 +208,7 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
         return REALISTIC_DEPTH if self.effects == "realistic" else IDEAL_DEPTH
 
     def rgb_from_depth(self) -> Placement:
-        """``rgb_T_depth``, defaulting to seed 002 eq. 5 (projected onto a rotation)."""
+        """``rgb_T_depth``, defaulting to [HRI-3D] eq. 5 (projected onto a rotation)."""
         return self.rgb_T_depth or _placement_of(SEED_RGB_T_DEPTH_MATRIX)
 
 
@@ -236,7 +236,7 @@ class PersonSpec(_Strict, frozen=True, kw_only=True):
 
 def _default_cameras() -> tuple[CameraSpec, ...]:
     # Two Kinects on stands 1.8 m high behind the robot, left and right, looking over
-    # it at the shared workspace and the approach from +x (seed 002 uses two).
+    # it at the shared workspace and the approach from +x ([HRI-3D] uses two).
     return (
         CameraSpec(name="kinect_a", look_from_m=(-0.8, 1.0, 1.8), look_at_m=(1.5, 0.0, 0.6)),
         CameraSpec(name="kinect_b", look_from_m=(-0.8, -1.0, 1.8), look_at_m=(1.5, 0.0, 0.6)),

@@ -91,7 +91,7 @@ def test_a_wrong_measurement_is_gated_out_and_flagged() -> None:
     ekf = _run(np.zeros(3), np.zeros(3), np.zeros(6), frames=60)
     q = np.array([0.1, 0.2, 0.2, 0.4, -1.2, 0.0])
     z = _seen(q, np.zeros(3), np.zeros(3))
-    z[1] += [0.0, 0.0, 0.25]  # IR not reflected: a depth 25 cm off (seed 002 Fig. 8)
+    z[1] += [0.0, 0.0, 0.25]  # IR not reflected: a depth 25 cm off ([HRI-3D] Fig. 8)
     before = ekf.x.copy()
     est = ekf.update(
         0, 61 * 33_000_000, q, z, np.tile(np.eye(3) * 4e-6, (3, 1, 1)), np.ones(3, bool)

@@ -1,4 +1,4 @@
-"""The filter bank: same numbers as filterpy, gating of wrong depths (seed 002 Fig. 8),
+"""The filter bank: same numbers as filterpy, gating of wrong depths ([HRI-3D] Fig. 8),
 lost points, reacquisition, and a positive semi-definite covariance."""
 
 from __future__ import annotations

@@ -126,7 +126,7 @@ class Skeletons(Message, frozen=True, kw_only=True):
 
 
 class GestureEvent(Message, frozen=True, kw_only=True):
-    """A take or place gesture (``human/gestures``, seed 002 section 5).
+    """A take or place gesture (``human/gestures``, [HRI-3D] section 5).
 
     Attributes:
         track_id: The person (their ``human/skeletons`` track id).

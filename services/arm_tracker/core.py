@@ -3,13 +3,13 @@ and the joint-space EKF with the encoders.
 
 Per camera frame: find the three coloured markers, measure them in 3D with their
 depth-error covariances, fuse each into its own constant-velocity Kalman filter
-(seed 002 eqs. 13-17; innovations outside a chi-square gate are rejected and
-counted: seed 002 Fig. 8's wrong depths), build the tool pose and its 6x6
-covariance from the three filtered points (seed 000), and solve the joints by
+([HRI-3D] eqs. 13-17; innovations outside a chi-square gate are rejected and
+counted: [HRI-3D] Fig. 8's wrong depths), build the tool pose and its 6x6
+covariance from the three filtered points ([KINECT-ERR]), and solve the joints by
 closed-form IK nearest the last estimate. A point without an accepted
 measurement for ``lost_after_s`` is lost: no pose is reported rather than an
 extrapolation. Several cameras feed the same filters, each measurement weighted
-by its own covariance (seed 004's loose fusion), so when one camera is hidden
+by its own covariance ([LCNS-VIO]'s loose fusion), so when one camera is hidden
 the others carry on.
 
 With the controller's joint states the tracker also runs the joint-space EKF

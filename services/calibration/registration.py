@@ -1,4 +1,4 @@
-"""RGB <-> depth registration (seed 002 section 3.1): the transform between the two sensors
+"""RGB <-> depth registration ([HRI-3D] section 3.1): the transform between the two sensors
 from board views both see, and the mapping of depth pixels into the colour image.
 
 The seed's procedure (eqs. 1-7) back-projects a pixel to a ray at Z = 1, moves

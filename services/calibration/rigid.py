@@ -1,4 +1,4 @@
-"""Camera <-> robot base from points known in both frames (seed 002 section 3.2).
+"""Camera <-> robot base from points known in both frames ([HRI-3D] section 3.2).
 
 Two fits side by side: the seed's linear least squares for a general 3x4 affine
 ``M`` (eqs. 9-12), and a proper rigid fit (Kabsch/Umeyama, optionally with scale)

@@ -6,7 +6,7 @@ shows something farther for ``reveal_frames`` frames in a row. A person standing
 in view while it learns is therefore forgotten as soon as they step away, and a
 person standing still never becomes background. A pixel is foreground when its
 depth is valid and nearer than the background by more than the depth error model
-allows: ``k_sigma`` standard deviations of the noise (``coeff z^2``, seed 000)
+allows: ``k_sigma`` standard deviations of the noise (``coeff z^2``, [KINECT-ERR])
 plus two disparity quantisation steps plus a fixed margin. A pixel with no
 background (never valid) is foreground when it has depth now. Missing depth is
 never foreground. A background may also be loaded (:meth:`BackgroundModel.load`).

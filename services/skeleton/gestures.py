@@ -1,4 +1,4 @@
-"""Take and place gestures (seed 002 section 5), from a person's arm joints.
+"""Take and place gestures ([HRI-3D] section 5), from a person's arm joints.
 
 "The act of creating a virtual object is performed by placing the arm and forearm
 in an angle of 90 degrees ... the gesture for placing the piece ... consists on

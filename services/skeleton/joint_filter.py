@@ -2,7 +2,7 @@
 supervisor's human speed), on the compiled ``kinematics.kalman_bank``.
 
 A fitted joint's measurement noise is the depth error model's covariance of a point
-at the joint (seed 000: depth sigma growing with z^2, ``sim.depth_error``) divided
+at the joint ([KINECT-ERR]: depth sigma growing with z^2, ``sim.depth_error``) divided
 by the number of points supporting it, plus the body model's own error
 (``model_sigma_m``). A joint with too little support is not measured: the filter
 predicts it, its covariance grows, and its confidence falls with the time since it

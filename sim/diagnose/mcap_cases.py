@@ -46,7 +46,7 @@ __all__ = [
 
 ROBOTS_DIR = Path(__file__).resolve().parents[2] / "configs"
 CELL = "diag"
-BASE_NOISE = 1.425e-3  # the configured noise coefficient (Kinect v1, seed 000)
+BASE_NOISE = 1.425e-3  # the configured noise coefficient (Kinect v1, [KINECT-ERR])
 
 #: Magnitude bands: low = barely above the noise of ~12k held-out samples.
 CAMERA_BANDS: dict[str, dict[str, tuple[float, float]]] = {
