@@ -73,10 +73,15 @@ def _in_view(cam: CameraSpec) -> PersonSpec:
 
 
 def _frames(
-    base: SimSettings, cameras: list[CameraSpec], config_dir: Path, empty_s: float
+    base: SimSettings,
+    cameras: list[CameraSpec],
+    config_dir: Path,
+    empty_s: float,
+    facing: CameraSpec | None = None,
 ) -> tuple[dict[str, list[Frame]], list[tuple[int, np.ndarray]]]:
     """Each camera's frames, ``empty_s`` of the scene without people, then
-    :data:`PERSON_S` of one person walking in the first camera's view; and the joint
+    :data:`PERSON_S` of one person walking in the view of ``facing`` (default: the
+    first camera); and the joint
     states (stamp_ns, angles) over both."""
     st = msgspec.structs.replace(
         base,
@@ -91,7 +96,7 @@ def _frames(
     t0 = 0
     phases: list[tuple[tuple[PersonSpec, ...], float]] = [((), empty_s)]
     if cameras:
-        phases.append(((_in_view(cameras[0]),), PERSON_S))
+        phases.append(((_in_view(facing or cameras[0]),), PERSON_S))
     for people, seconds in phases:
         rgb: dict[str, np.ndarray] = {}
         phase = CellSim(msgspec.structs.replace(st, people=people), config_dir)
@@ -127,6 +132,7 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
     cameras: dict[str, CameraSpec] = {}
     learn = 2
     learn_fps = float("inf")  # the slowest camera whose tracker learns a background
+    facing: CameraSpec | None = None  # the person walks in front of a skeleton camera
     robot: str | None = None  # for a scene of the trackers' cameras when no simulator
     for _, svc in wanted:
         s = svc.settings
@@ -134,6 +140,7 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
             cameras.setdefault(s.camera.name, s.camera)
             learn = max(learn, s.tracker.background.learn_frames)
             learn_fps = min(learn_fps, s.camera.fps)
+            facing = facing or s.camera
             robot = robot or s.robot or None
         elif svc.kind == "arm_tracker":
             for c in s.cameras:
@@ -155,7 +162,9 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
             cams = list(cameras.values()) or list(base.cameras)
             if cams:
                 empty_s = (learn + 2) / learn_fps if learn_fps < float("inf") else 0.3
-                frames, joints = _frames(base, cams, config_dir, empty_s)
+                # The simulator's own spec of that camera, where it has one.
+                walk_to = cameras.get(facing.name) if facing is not None else None
+                frames, joints = _frames(base, cams, config_dir, empty_s, walk_to)
             else:  # a simulator without cameras: its controller and kinematics alone
                 _frames(base, [], config_dir, 0.3)
     except Exception as exc:  # logged: the services still start
