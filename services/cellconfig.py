@@ -148,7 +148,8 @@ class ServiceInstance(msgspec.Struct, frozen=True, kw_only=True):
         restart: Its restart policy (the launcher's default if not given).
         safety_critical: The launcher logs why whenever it restarts such a
             service; the robot side stays stopped until it is back.
-        settings: The kind's own validated config object.
+        settings: The kind's own validated config object; ``None`` when the file
+            was loaded for another instance only (``load_cell_config(only=...)``).
         nice: Added to the process's nice value when the launcher starts it (0-19):
             perception services a little nicer than the safety supervisor give it
             the cores first when they are all busy on the same frame.
@@ -323,7 +324,7 @@ def router_instance_name(host: str) -> str:
 
 
 def _service_instance(
-    name: str, table: dict[str, Any], launcher: LauncherConfig, file: str
+    name: str, table: dict[str, Any], launcher: LauncherConfig, file: str, typed: bool = True
 ) -> ServiceInstance:
     field = f"services.{name}"
     try:
@@ -351,7 +352,11 @@ def _service_instance(
         raise ConfigError(
             file, f"{field}.nice", f"nice = {nice!r}, expected a whole number in 0..19"
         )
-    settings = convert_config(settings_table, config_type_for(kind), file=file, prefix=field)
+    settings = (
+        convert_config(settings_table, config_type_for(kind), file=file, prefix=field)
+        if typed
+        else None
+    )
     return ServiceInstance(
         name=name,
         kind=kind,
@@ -383,12 +388,12 @@ def _check_launcher(launcher: LauncherConfig, file: str) -> None:
         )
 
 
-def cell_config_from_data(data: dict[str, Any], file: str) -> CellConfig:
+def cell_config_from_data(data: dict[str, Any], file: str, only: str | None = None) -> CellConfig:
     """Validate parsed TOML into a :class:`CellConfig` (see :func:`load_cell_config`)."""
     layout = convert_config(data, _FileLayout, file=file)
     _check_launcher(layout.launcher, file)
     services = {
-        name: _service_instance(name, table, layout.launcher, file)
+        name: _service_instance(name, table, layout.launcher, file, only in (None, name))
         for name, table in layout.services.items()
     }
     if not layout.hosts:
@@ -414,7 +419,7 @@ def cell_config_from_data(data: dict[str, Any], file: str) -> CellConfig:
                 kind="router",
                 restart=RestartPolicy(policy="always"),
                 safety_critical=False,
-                settings=config_type_for("router")(),
+                settings=config_type_for("router")() if only in (None, name) else None,
             )
     if layout.security is not None and layout.security.enabled:
         _check_security(layout, services, file)
@@ -469,11 +474,19 @@ def _check_security(layout: _FileLayout, services: dict[str, ServiceInstance], f
             tls_only("bus.connect", layout.bus.connect)
 
 
-def load_cell_config(path: str | Path) -> CellConfig:
+def load_cell_config(path: str | Path, only: str | None = None) -> CellConfig:
     """Load and validate a cell config file.
+
+    Args:
+        path: The cell's TOML file.
+        only: Convert just this service instance's settings; every other instance
+            keeps ``settings=None`` (its kind, restart policy and host are still
+            checked). A service process passes its own name: it then imports its
+            own kind's settings module only, not every kind's libraries (the
+            launcher has validated the whole file before starting it).
 
     Raises:
         ConfigError: Anything is missing, unknown or invalid; the message is
             ``file:field: problem``.
     """
-    return cell_config_from_data(read_toml(path), str(path))
+    return cell_config_from_data(read_toml(path), str(path), only)

@@ -150,3 +150,40 @@ def test_the_launcher_starts_a_service_at_its_nice_value(
     finally:
         child.proc.kill()
         child.proc.wait()
+
+
+def test_a_service_process_loads_its_own_settings_and_none_of_the_others(
+    repo_root: Path,
+) -> None:
+    import subprocess
+    import sys
+
+    demo = repo_root / "configs" / "demo.toml"
+    cell = load_cell_config(demo, only="health_monitor")
+    assert cell.service("health_monitor").settings is not None
+    assert all(s.settings is None for n, s in cell.services.items() if n != "health_monitor")
+    # Every kind and host is still checked, and the full load agrees on them.
+    full = load_cell_config(demo)
+    assert {n: s.kind for n, s in cell.services.items()} == {
+        n: s.kind for n, s in full.services.items()
+    }
+    assert cell.service("health_monitor").settings == full.service("health_monitor").settings
+    # A light service does not import the trackers' libraries to read its config.
+    code = (
+        "import sys\n"
+        "from services.cellconfig import load_cell_config\n"
+        f"load_cell_config({str(demo)!r}, only='health_monitor')\n"
+        "print(sorted(m for m in ('numba', 'cv2', 'scipy', 'pinocchio') if m in sys.modules))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=repo_root
+    )
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_a_mistake_in_another_service_is_still_found_when_loading_one(
+    write_config: Callable[..., Path],
+) -> None:
+    bad = GOOD + '\n[services.other]\nkind = "no_such_kind"\n'
+    with pytest.raises(ConfigError, match="unknown service kind"):
+        load_cell_config(write_config(bad), only="mon")

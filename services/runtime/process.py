@@ -79,7 +79,7 @@ def run_service(config_path: str, instance: str, host_name: str | None = None) -
     setup_logging(instance, host_name or "-")
     log = logging.getLogger(f"hricell.{instance}")
     try:
-        cell = load_cell_config(config_path)
+        cell = load_cell_config(config_path, only=instance)
         host = resolve_host(cell, instance, host_name)
         setup_logging(instance, host.name)
         svc = cell.service(instance)
