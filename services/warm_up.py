@@ -12,6 +12,11 @@ tracker fuses several frames of each of its cameras with the encoders; the
 safety supervisor decides on people and on nobody. The services then load the
 cached machine code in a moment.
 
+When every kernel the cell's nodes load already has a signature in the cache for its
+current source (a warm machine: the last warm-up ran on these sources), the warm-up
+returns at once; an edited source file invalidates its kernels' cache, and the next
+launch warms again.
+
 ``tests/test_warm_up.py`` holds this to every cached kernel a service node can
 reach (found from the sources, not listed by hand), on an empty cache.
 """
@@ -31,6 +36,8 @@ from bus.messages import JointState, Person, RawImage, SkeletonJoint, Skeletons
 from kinematics import load_robot_config
 from safety import SafetyCore, load_safety_config
 from services.cellconfig import CellConfig
+from services.registry import node_class_for
+from services.runtime.kernel_cache import uncached_kernels
 from sim.camera_frames import depth_m, depth_mm, rgb_pixels
 from sim.engine import CellSim, run
 from sim.people import standing_pose
@@ -128,6 +135,11 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
         (name, svc) for name, svc in cell.services.items() if only is None or name in set(only)
     ]
     kinds = {svc.kind for _, svc in wanted}
+    missing = _uncached(kinds)
+    if not missing:
+        log.info("warm-up: every kernel of these services is in the cache already")
+        return time.monotonic() - t0
+    log.info(f"warm-up: {len(missing)} kernels to compile, e.g. {missing[0]}")
     sim = _cell_sim(cell)
     cameras: dict[str, CameraSpec] = {}
     learn = 2
@@ -181,6 +193,15 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
         except Exception as exc:  # logged: the service still starts
             log.warning("warm-up of %s failed, it will compile its own kernels: %s", name, exc)
     return time.monotonic() - t0
+
+
+def _uncached(kinds: set[str]) -> list[str]:
+    """The kernels the nodes of ``kinds`` load that are not in the cache yet (all of
+    them on a fresh machine, none once a warm-up ran for the current sources)."""
+    prefixes: tuple[str, ...] = ()
+    for k in sorted(kinds):
+        prefixes += node_class_for(k).kernel_modules
+    return uncached_kernels(prefixes)
 
 
 def _warm_safety(s: Any, config_dir: Path) -> None:

@@ -51,3 +51,21 @@ def test_a_new_process_loads_the_cached_kernels_before_it_calls_them(tmp_path: P
 def test_nothing_is_loaded_or_compiled_from_an_empty_cache(tmp_path: Path) -> None:
     got = json.loads(_run(_SECOND, tmp_path / "empty").strip().splitlines()[-1])
     assert got == {"before": 0, "after": 0, "loaded": 0, "compiled": 0}
+
+
+_UNCACHED = """
+import json
+import kinematics.capsules
+from services.runtime.kernel_cache import uncached_kernels
+print(json.dumps(uncached_kernels(("kinematics.capsules",))))
+"""
+
+
+def test_the_kernels_left_to_compile_are_those_not_in_the_cache(tmp_path: Path) -> None:
+    cache = tmp_path / "numba"
+    cold = json.loads(_run(_UNCACHED, cache).strip().splitlines()[-1])
+    assert "kinematics.capsules._segments_kernel" in cold, cold
+    _run(_FIRST, cache)  # segment_distances compiles (and caches) _segments_kernel
+    warm = json.loads(_run(_UNCACHED, cache).strip().splitlines()[-1])
+    assert "kinematics.capsules._segments_kernel" not in warm, warm
+    assert set(warm) < set(cold)  # what was not called is still to compile

@@ -19,7 +19,7 @@ import sys
 from collections.abc import Iterable
 from typing import Any
 
-__all__ = ["preload_cached_kernels"]
+__all__ = ["preload_cached_kernels", "uncached_kernels"]
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +35,33 @@ def _dispatchers(prefixes: tuple[str, ...]) -> Iterable[Any]:
             if isinstance(value, Dispatcher) and id(value) not in seen:
                 seen.add(id(value))
                 yield value
+
+
+def uncached_kernels(prefixes: tuple[str, ...]) -> list[str]:
+    """The cached kernels (``cache=True``, not inlined) defined at module level in the
+    loaded modules whose names start with ``prefixes`` that have no signature in their
+    cache index for their current source: what a service would still compile.
+
+    A kernel whose index cannot be read counts as uncached (the caller then warms it
+    up). Kernels made inside a function are not seen; they are compiled by the same
+    warm-up as their module's others.
+    """
+    if "numba" not in sys.modules:
+        return []
+    missing: list[str] = []
+    for disp in _dispatchers(prefixes):
+        if disp.targetoptions.get("inline") == "always":
+            continue
+        cache = disp._cache
+        if type(cache).__name__ == "NullCache":  # not cache=True: compiled in the process
+            continue
+        try:
+            if cache._cache_file._load_index():
+                continue
+        except Exception as exc:  # numba's internals moved: assume it needs compiling
+            log.debug("cache index of %s unreadable: %r", disp.py_func.__qualname__, exc)
+        missing.append(f"{disp.py_func.__module__}.{disp.py_func.__qualname__}")
+    return missing
 
 
 def preload_cached_kernels(prefixes: tuple[str, ...]) -> int:
