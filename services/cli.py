@@ -57,6 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", required=True, help="cell config (TOML)")
     p.add_argument("--host", default="all", help="host name from the config, or 'all'")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="processes to compile in (default: one per usable CPU, at most 2)",
+    )
 
     p = sub.add_parser("run", help="run one service in this process")
     p.add_argument("service", help="service instance name from the config")
@@ -216,7 +222,7 @@ def _cmd_warm_up(args: argparse.Namespace) -> int:
     cell = load_cell_config(args.config)
     hosts = list(cell.hosts) if args.host == "all" else [cell.host(args.host)]
     names = [n for h in hosts for n in h.services]
-    seconds = warm_up(cell, Path(args.config).parent, names)
+    seconds = warm_up(cell, Path(args.config).parent, names, workers=args.workers)
     print(f"hricell warm-up: {len(names)} services' kernels ready in {seconds:.1f} s")
     return 0
 

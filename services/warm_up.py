@@ -24,8 +24,11 @@ reach (found from the sources, not listed by hand), on an empty cache.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Collection
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -122,24 +125,80 @@ def _frames(
     return out, joints
 
 
-def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = None) -> float:
+def warm_up(
+    cell: CellConfig, config_dir: Path, only: Collection[str] | None = None, workers: int = 0
+) -> float:
     """Drive every core of the cell's services once through its paths; the seconds it took.
 
     Args:
         cell: The cell.
         config_dir: Folder the cell's relative paths resolve against.
         only: Warm the services of these instance names (default: all).
+        workers: Processes to compile in (0: one per CPU this process may use). The
+            skeleton trackers, the largest share, compile in one, the other
+            services in another; numba writes each cache file whole, so the two
+            can share the cache.
     """
     t0 = time.monotonic()
     wanted = [
         (name, svc) for name, svc in cell.services.items() if only is None or name in set(only)
     ]
-    kinds = {svc.kind for _, svc in wanted}
-    missing = _uncached(kinds)
+    missing = _uncached({svc.kind for _, svc in wanted})
     if not missing:
         log.info("warm-up: every kernel of these services is in the cache already")
         return time.monotonic() - t0
     log.info(f"warm-up: {len(missing)} kernels to compile, e.g. {missing[0]}")
+    groups = [
+        g
+        for g in (
+            [n for n, svc in wanted if svc.kind == "skeleton"],
+            [n for n, svc in wanted if svc.kind != "skeleton"],
+        )
+        if g
+    ]
+    workers = workers or len(os.sched_getaffinity(0))
+    if workers < 2 or len(groups) < 2:
+        _warm(cell, config_dir, [n for n, _ in wanted])
+        return time.monotonic() - t0
+    with ProcessPoolExecutor(len(groups), mp_context=get_context("spawn")) as pool:
+        jobs = [pool.submit(_warm_group, cell, config_dir, g) for g in groups]
+        for job in jobs:
+            try:
+                problems = job.result()
+            except Exception as exc:  # a broken worker: its services compile their own
+                problems = [f"warm-up process failed: {exc!r}"]
+            for problem in problems:
+                log.warning("%s", problem)
+    return time.monotonic() - t0
+
+
+class _Problems(logging.Handler):
+    """Keeps the warnings of a warm-up process for its parent to log."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def _warm_group(cell: CellConfig, config_dir: Path, names: list[str]) -> list[str]:
+    """Warm the services ``names`` (in a process of its own); the warnings logged."""
+    problems = _Problems()
+    log.addHandler(problems)
+    log.propagate = False  # the parent logs them, in its own format
+    try:
+        _warm(cell, config_dir, names)
+    finally:
+        log.removeHandler(problems)
+    return problems.messages
+
+
+def _warm(cell: CellConfig, config_dir: Path, names: list[str]) -> None:
+    """Render the frames the services ``names`` need and drive their cores on them."""
+    wanted = [(n, cell.services[n]) for n in names]
+    kinds = {svc.kind for _, svc in wanted}
     sim = _cell_sim(cell)
     cameras: dict[str, CameraSpec] = {}
     learn = 2
@@ -192,7 +251,6 @@ def warm_up(cell: CellConfig, config_dir: Path, only: Collection[str] | None = N
                 _warm_arm_tracker(svc.settings, config_dir, frames, joints)
         except Exception as exc:  # logged: the service still starts
             log.warning("warm-up of %s failed, it will compile its own kernels: %s", name, exc)
-    return time.monotonic() - t0
 
 
 def _uncached(kinds: set[str]) -> list[str]:
