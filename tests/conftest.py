@@ -47,8 +47,13 @@ def _checkout_state() -> dict[str, tuple[int, int]]:
     return state
 
 
+def _is_xdist_worker(config: pytest.Config) -> bool:
+    return hasattr(config, "workerinput")  # the controller watches for all of them
+
+
 def pytest_sessionstart(session: pytest.Session) -> None:
-    session.config.stash[_CHECKOUT] = _checkout_state()
+    if not _is_xdist_worker(session.config):
+        session.config.stash[_CHECKOUT] = _checkout_state()
 
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:

@@ -20,6 +20,9 @@ from bus.messages import ArEvent, Heartbeat, Skeletons, SpeedOverride
 from .conftest import REPO_ROOT, SHARED_DATA
 from .kernels import cache_index, service_kernels
 
+# A whole cell judged on its story or timing: not beside other tests (make test).
+pytestmark = pytest.mark.alone
+
 DURATION_S = 45
 
 

@@ -22,6 +22,9 @@ from bus.messages import Heartbeat, Skeletons, SpeedOverride
 
 from ..conftest import copy_robot, launched_cell, wait_until
 
+# A whole cell judged on its story or timing: not beside other tests (make test).
+pytestmark = pytest.mark.alone
+
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 MAX_AGE_S = 0.3  # freshness.skeletons_max_age_s of the test's safety config
 

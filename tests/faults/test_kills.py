@@ -28,6 +28,9 @@ import pytest
 
 from .demo_faults import demo_cell, judge_faults, verdict_lines
 
+# A whole cell judged on its story or timing: not beside other tests (make test).
+pytestmark = pytest.mark.alone
+
 
 @pytest.mark.timeout(420)
 def test_killed_services_stop_the_robot_are_restarted_and_the_cell_resumes(

@@ -54,6 +54,9 @@ from sim.pinhole import Intrinsics
 
 from ..conftest import REPO_ROOT, copy_robot, launched_cell, wait_until
 
+# A whole cell judged on its story or timing: not beside other tests (make test).
+pytestmark = pytest.mark.alone
+
 CELL = "ovl"
 FACTOR = 10
 #: A 50 MB payload on the camera key: a valid depth image, 5000 x 5000 16UC1 (its

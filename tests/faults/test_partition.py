@@ -49,6 +49,9 @@ from services.robot import RobotSettings
 from ..conftest import REPO_ROOT, copy_robot, free_port, stop_launchers, wait_until
 from .tcp_link import TcpLink
 
+# A whole cell judged on its story or timing: not beside other tests (make test).
+pytestmark = pytest.mark.alone
+
 CELL = "part"
 MS = 1_000_000
 #: Back and forth, slowly, so a move is in progress whenever the link is cut.
