@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import threading
 from collections.abc import Sequence
@@ -194,25 +195,27 @@ def _run_standalone(
 def _cmd_launch(args: argparse.Namespace) -> int:
     from services.cellconfig import load_cell_config
     from services.launcher import Launcher
+    from services.launcher.host_claim import claim_hosts, default_run_dir
+    from services.preflight import preflight
     from services.runtime import install_stop_handlers, setup_logging
 
     logger = setup_logging("launcher", args.host)
     cell = load_cell_config(args.config)
     hosts = list(cell.hosts) if args.host == "all" else [cell.host(args.host)]
     names = [n for h in hosts for n in h.services]
-    from services.preflight import preflight
+    # Refused before anything starts: this cell running here already, a router port taken.
+    with claim_hosts(cell, hosts, default_run_dir(dict(os.environ))):
+        preflight(cell, Path(args.config).parent, names)  # broken files: nothing starts
+        if not args.no_warm_up:
+            from services.warm_up import warm_up
 
-    preflight(cell, Path(args.config).parent, names)  # broken files: nothing starts
-    if not args.no_warm_up:
-        from services.warm_up import warm_up
-
-        # Compiled once here, not by every service at once as they start (they
-        # would miss their deadlines on a fresh machine for half a minute).
-        seconds = warm_up(cell, Path(args.config).parent, names)
-        logger.info(f"compiled kernels ready in {seconds:.1f} s")
-    stop = threading.Event()
-    install_stop_handlers(stop)
-    return Launcher(cell, hosts, logger, log_dir=args.log_dir).run(stop, args.duration)
+            # Compiled once here, not by every service at once as they start (they
+            # would miss their deadlines on a fresh machine for half a minute).
+            seconds = warm_up(cell, Path(args.config).parent, names)
+            logger.info(f"compiled kernels ready in {seconds:.1f} s")
+        stop = threading.Event()
+        install_stop_handlers(stop)
+        return Launcher(cell, hosts, logger, log_dir=args.log_dir).run(stop, args.duration)
 
 
 def _cmd_warm_up(args: argparse.Namespace) -> int:
@@ -316,9 +319,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from services.demo import run_demo
+    from services.launcher.host_claim import default_run_dir
 
     return run_demo(
-        Path(args.config), args.duration, args.out, args.scenario, args.viewer, args.picture
+        Path(args.config),
+        args.duration,
+        args.out,
+        args.scenario,
+        args.viewer,
+        args.picture,
+        run_dir=default_run_dir(dict(os.environ)),
     )
 
 

@@ -9,6 +9,7 @@ recording: ``report.json``, ``report.html`` and ``demo.png`` in the output folde
 
 from __future__ import annotations
 
+import logging
 import shutil
 import tempfile
 import threading
@@ -31,6 +32,7 @@ from services.demo_cost import COST_COLUMNS, cost_rows
 from services.demo_latency import tracker_cameras
 from services.demo_report import analyse, write_report
 from services.launcher import Launcher
+from services.launcher.host_claim import HostClaim, claim_hosts
 from services.runtime import install_stop_handlers, setup_logging
 from services.warm_up import warm_up
 
@@ -142,22 +144,32 @@ def _keep_previous_run(out_dir: Path) -> None:
         path.rename(previous / path.name)
 
 
-def _prepare(config: Path, out_dir: Path, viewer: bool) -> tuple[Path, CellConfig]:
-    """Check the run's cell config before anything in ``out_dir`` is touched; then keep
-    the last run beside the new one and write the config into ``out_dir``."""
+def _prepare(
+    config: Path, out_dir: Path, viewer: bool, run_dir: Path | None = None
+) -> tuple[Path, CellConfig, HostClaim]:
+    """Check the run's cell config and claim its hosts (``run_dir``: see
+    :func:`run_demo`; None: no lock) before anything in ``out_dir`` is touched; then
+    keep the last run beside the new one and write the config into ``out_dir``."""
     with tempfile.TemporaryDirectory(prefix="hricell-demo-") as tmp:
         candidate = demo_config(config, out_dir, viewer, Path(tmp) / "cell.toml")
         try:
-            load_cell_config(candidate)
+            checked = load_cell_config(candidate)
         except ConfigError as exc:
             if exc.file != str(candidate):
                 raise
             # The written file keeps the fields of the one the person wrote: name theirs.
             raise ConfigError(str(config), exc.field, exc.problem) from None
-    out_dir.mkdir(parents=True, exist_ok=True)
-    _keep_previous_run(out_dir)
-    cell_path = demo_config(config, out_dir, viewer)
-    return cell_path, load_cell_config(cell_path)
+    claim = (
+        claim_hosts(checked, list(checked.hosts), run_dir) if run_dir is not None else HostClaim()
+    )
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        _keep_previous_run(out_dir)
+        cell_path = demo_config(config, out_dir, viewer)
+        return cell_path, load_cell_config(cell_path), claim
+    except BaseException:
+        claim.release()
+        raise
 
 
 def _not_ready(h: HealthSummary | None) -> str:
@@ -189,6 +201,7 @@ def run_demo(
     viewer: bool = False,
     picture: Path | None = None,
     ready_timeout_s: float = 180.0,
+    run_dir: Path | None = None,
 ) -> int:
     """Run the demo cell for ``duration_s`` of cell time and write its report into
     ``out_dir`` (the last run there is kept in ``out_dir/previous/``).
@@ -204,6 +217,10 @@ def run_demo(
         viewer: Also run the 3D viewer.
         picture: Also write the report's picture here (the README's, docs/demo.png).
         ready_timeout_s: How long the cell may take to become ready.
+        run_dir: Where launchers keep their host locks
+            (:func:`services.launcher.host_claim.default_run_dir`); a cell already
+            running on this machine, or a router port taken, is refused before
+            anything in ``out_dir`` is touched.
 
     Returns:
         0 if the cell became ready, the story happened (people tracked, the robot
@@ -213,7 +230,25 @@ def run_demo(
     if scenario is not None:
         config = config.parent / SCENARIOS[scenario]
     logger = setup_logging("demo", "all")
-    cell_path, cell = _prepare(config, out_dir, viewer)
+    cell_path, cell, claim = _prepare(config, out_dir, viewer, run_dir)
+    with claim:
+        return _run_cell(
+            config, cell_path, cell, duration_s, out_dir, picture, ready_timeout_s, logger
+        )
+
+
+def _run_cell(
+    config: Path,
+    cell_path: Path,
+    cell: CellConfig,
+    duration_s: float,
+    out_dir: Path,
+    picture: Path | None,
+    ready_timeout_s: float,
+    logger: logging.Logger,
+) -> int:
+    """Launch the prepared cell, wait for it to be ready, run it, report (see
+    :func:`run_demo`)."""
     raw = tomllib.loads(cell_path.read_text())["services"]
     console = Console()
     launcher = Launcher(cell, list(cell.hosts), logger, log_dir=out_dir / "logs")

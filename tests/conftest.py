@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from collections.abc import Callable, Iterator
@@ -49,6 +52,14 @@ def _checkout_state() -> dict[str, tuple[int, int]]:
 
 def _is_xdist_worker(config: pytest.Config) -> bool:
     return hasattr(config, "workerinput")  # the controller watches for all of them
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # The launchers' host locks (services/launcher/host_claim.py) of this test process:
+    # a cell launched by a test never meets one the person runs, or another worker's.
+    run_dir = tempfile.mkdtemp(prefix="hricell-test-run-")
+    os.environ["HRICELL_RUN_DIR"] = run_dir
+    config.add_cleanup(lambda: shutil.rmtree(run_dir, ignore_errors=True))
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:

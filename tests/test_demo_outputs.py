@@ -47,7 +47,7 @@ def test_a_config_the_demo_refuses_leaves_the_last_run_alone(tmp_path: Path) -> 
 def test_a_run_that_starts_keeps_the_last_one_beside_it(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     files = _last_run(out)
-    cell_path, cell = _prepare(DEMO, out, viewer=False)
+    cell_path, cell, _claim = _prepare(DEMO, out, viewer=False)
     assert cell_path == out / "cell.toml" and cell.path == str(cell_path)
     previous = out / "previous"
     for name, data in files.items():
