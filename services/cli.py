@@ -214,8 +214,9 @@ def _cmd_launch(args: argparse.Namespace) -> int:
             seconds = warm_up(cell, Path(args.config).parent, names)
             logger.info(f"compiled kernels ready in {seconds:.1f} s")
         stop = threading.Event()
-        install_stop_handlers(stop)
-        return Launcher(cell, hosts, logger, log_dir=args.log_dir).run(stop, args.duration)
+        launcher = Launcher(cell, hosts, logger, log_dir=args.log_dir)
+        install_stop_handlers(stop, hurry=launcher.hurry)
+        return launcher.run(stop, args.duration)
 
 
 def _cmd_warm_up(args: argparse.Namespace) -> int:
@@ -386,7 +387,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from services.runtime import run_service
 
-    return run_service(args.config, args.service, args.host)
+    pid = os.environ.get("HRICELL_LAUNCHER_PID", "")
+    return run_service(args.config, args.service, args.host, int(pid) if pid.isdigit() else None)
 
 
 _COMMANDS = {

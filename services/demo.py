@@ -253,7 +253,7 @@ def _run_cell(
     console = Console()
     launcher = Launcher(cell, list(cell.hosts), logger, log_dir=out_dir / "logs")
     stop = threading.Event()
-    install_stop_handlers(stop)
+    install_stop_handlers(stop, hurry=launcher.hurry)
     watch = _Watch()
     bus = ZenohBus(cell.bus_for(cell.hosts[0]), cell.cell.id, logger=logger)
     bus.subscribe(

@@ -123,6 +123,8 @@ class Launcher:
         self.log_dir = log_dir
         self.children: list[Child] = []
         self._stopping = False
+        #: Set (by a second Ctrl-C) to stop the children now, without their grace time.
+        self.hurry = threading.Event()
         lc = cell.launcher
         self._liveness = Liveness(lc.heartbeat_limit_s(), lc.start_timeout_s)
         self._feed: HeartbeatFeed | None = None
@@ -166,8 +168,12 @@ class Launcher:
         # stops the children in order (routers last). Not an own session: Linux
         # schedules each session as a group of its own (autogroup), which would make
         # every service's nice value (and its threads') count only against itself.
+        # The child asks the kernel for SIGTERM when this process ends (killed outright
+        # too), if it still is this process's child when it starts; see
+        # services.runtime.process.die_with_launcher.
+        env = {**os.environ, "HRICELL_LAUNCHER_PID": str(os.getpid())}
         child.proc = subprocess.Popen(
-            child.argv, stdin=subprocess.DEVNULL, stderr=stderr, process_group=0
+            child.argv, stdin=subprocess.DEVNULL, stderr=stderr, process_group=0, env=env
         )
         if child.nice:
             # After the fork, not in it (preexec_fn is unsafe with threads): the child
@@ -347,10 +353,11 @@ class Launcher:
             for child in group:
                 if child.proc is None:
                     continue
-                try:
-                    child.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    self.log.warning("%s ignored SIGTERM; killing it", child.instance)
+                if not self._wait_exit(child.proc, deadline):
+                    if self.hurry.is_set():
+                        self.log.warning("stopping at once: killing %s", child.instance)
+                    else:
+                        self.log.warning("%s ignored SIGTERM; killing it", child.instance)
                     child.proc.kill()
                     killed.append(child)
                     continue
@@ -377,6 +384,19 @@ class Launcher:
             if child.log_file is not None:
                 child.log_file.close()
                 child.log_file = None
+
+    def _wait_exit(self, proc: subprocess.Popen[bytes], deadline: float) -> bool:
+        """Wait for ``proc`` to exit until ``deadline`` (monotonic s) or :attr:`hurry`;
+        True if it exited."""
+        while proc.poll() is None:
+            left = deadline - time.monotonic()
+            if left <= 0 or self.hurry.is_set():
+                return False
+            try:
+                proc.wait(timeout=min(left, 0.1))
+            except subprocess.TimeoutExpired:
+                continue
+        return True
 
     def run(self, stop: threading.Event, duration_s: float | None = None) -> int:
         """Start, supervise until ``stop`` is set (or ``duration_s`` passes), then stop all.

@@ -7,7 +7,7 @@ from services.runtime.idle_worker import IdleWorker
 from services.runtime.inbox import Inbox
 from services.runtime.logs import JsonFormatter, setup_logging
 from services.runtime.node import HeartbeatSource, Node, Outputs, Pacer, ServiceContext
-from services.runtime.process import install_stop_handlers, run_service
+from services.runtime.process import die_with_launcher, install_stop_handlers, run_service
 
 __all__ = [
     "FrameGuard",
@@ -21,6 +21,7 @@ __all__ = [
     "Outputs",
     "Pacer",
     "ServiceContext",
+    "die_with_launcher",
     "install_stop_handlers",
     "run_service",
     "setup_logging",

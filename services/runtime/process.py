@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import signal
 import sys
 import threading
@@ -17,19 +18,53 @@ from services.runtime.kernel_cache import preload_cached_kernels
 from services.runtime.logs import setup_logging
 from services.runtime.node import Node, ServiceContext
 
-__all__ = ["install_stop_handlers", "resolve_host", "run_service"]
+__all__ = ["die_with_launcher", "install_stop_handlers", "resolve_host", "run_service"]
 
 
-def install_stop_handlers(stop: threading.Event) -> None:
-    """Set ``stop`` on SIGINT and SIGTERM (a second signal exits at once)."""
+def install_stop_handlers(stop: threading.Event, hurry: threading.Event | None = None) -> None:
+    """Set ``stop`` on SIGINT, SIGTERM and SIGHUP (its terminal closed).
+
+    A second signal exits at once, unless ``hurry`` is given: a launcher then must
+    not leave its children behind half-stopped, so the second signal sets ``hurry``
+    (stop the children now, without their grace time) and the launcher exits once
+    they are gone.
+    """
 
     def handler(signum: int, frame: FrameType | None) -> None:
         if stop.is_set():
-            sys.exit(128 + signum)
+            if hurry is None:
+                sys.exit(128 + signum)
+            hurry.set()
         stop.set()
 
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, handler)
+
+
+#: ``prctl`` option: the signal this process gets when its parent thread ends.
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_launcher(launcher_pid: int | None) -> bool:
+    """Ask the kernel for SIGTERM when the launcher that started this process ends
+    (Linux ``PR_SET_PDEATHSIG``), so a launcher killed outright leaves no service
+    running unsupervised; False if the launcher is gone already (the caller exits).
+
+    Args:
+        launcher_pid: The launcher's pid (``HRICELL_LAUNCHER_PID``, set by it for
+            its children); None: started by hand, nothing to die with.
+    """
+    if launcher_pid is None:
+        return True
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the launcher's stop still reaches it
+        return True
+    # Set after the fork: a launcher that died before it is not signalled for.
+    return os.getppid() == launcher_pid
 
 
 def resolve_host(cell: CellConfig, instance: str, host: str | None) -> HostConfig:
@@ -69,8 +104,11 @@ def build_node(cell: CellConfig, instance: str, host: HostConfig, bus: ZenohBus)
     return node
 
 
-def run_service(config_path: str, instance: str, host_name: str | None = None) -> int:
-    """Run ``instance`` from the cell config until SIGINT/SIGTERM.
+def run_service(
+    config_path: str, instance: str, host_name: str | None = None, launcher_pid: int | None = None
+) -> int:
+    """Run ``instance`` from the cell config until SIGINT/SIGTERM (or its launcher
+    ``launcher_pid``, if given, ends: :func:`die_with_launcher`).
 
     Returns:
         The process exit code: 0 on a clean stop, 2 on a config error, 1 if
@@ -78,6 +116,9 @@ def run_service(config_path: str, instance: str, host_name: str | None = None) -
     """
     setup_logging(instance, host_name or "-")
     log = logging.getLogger(f"hricell.{instance}")
+    if not die_with_launcher(launcher_pid):
+        log.error("its launcher (pid %d) ended before it started; not starting", launcher_pid)
+        return 1
     try:
         cell = load_cell_config(config_path, only=instance)
         host = resolve_host(cell, instance, host_name)
