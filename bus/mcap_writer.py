@@ -9,6 +9,7 @@ FileDescriptorSet, so Foxglove decodes both. Chunks are closed at least every
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 from pathlib import Path
@@ -56,9 +57,21 @@ class McapRecorder:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            # Not truncated before it is ours: another recorder may be writing it.
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            self._file: IO[bytes] = os.fdopen(fd, "wb")
         except OSError as exc:
             raise RecordingError(str(self.path), f"cannot create: {exc.strerror}") from None
+        try:
+            fcntl.flock(self._file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._file.close()
+            raise RecordingError(
+                str(self.path),
+                "another recorder is writing this file (two recorders never write one "
+                "file); give this one another `out`",
+            ) from None
+        self._file.truncate(0)
         self._writer = Writer(self._file, compression=COMPRESSIONS[compression])
         self._writer.start(profile=PROFILE, library="hricell")
         if metadata:

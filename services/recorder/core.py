@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated
 
 import msgspec
 
+from bus.errors import RecordingError
 from bus.mcap_writer import COMPRESSIONS
 
 __all__ = ["RecorderSettings", "free_path"]
@@ -41,12 +43,23 @@ class RecorderSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
 
 
 def free_path(path: Path, overwrite: bool) -> Path:
-    """``path``, or ``stem.N.suffix`` with the smallest free N if it exists and must be kept."""
-    if overwrite or not path.exists():
+    """``path``, or ``stem.N.suffix`` with the smallest free N if it exists and must be
+    kept. The path returned is created (empty) here, atomically: two recorders
+    starting at once never get the same one."""
+    if overwrite:
         return path
-    n = 1
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecordingError(str(path), f"cannot create: {exc.strerror}") from None
+    n = 0
     while True:
-        candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
-        if not candidate.exists():
-            return candidate
-        n += 1
+        candidate = path if n == 0 else path.with_name(f"{path.stem}.{n}{path.suffix}")
+        try:
+            os.close(os.open(candidate, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+        except FileExistsError:
+            n += 1
+            continue
+        except OSError as exc:
+            raise RecordingError(str(candidate), f"cannot create: {exc.strerror}") from None
+        return candidate
