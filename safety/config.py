@@ -41,7 +41,8 @@ class SsmConfig(_Strict, frozen=True, kw_only=True):
         reaction_time_s: ``T_r``: sensing, tracking, supervisor cycle and transport up
             to the stop command reaching the robot controller.
         default_human_speed_m_s: Human speed toward the robot where it is not
-            measured (ISO 13855 walking speed, 1.6 m/s).
+            measured (ISO 13855 walking speed, 1.6 m/s). Above 0: 0 would take an
+            unmeasured person as standing still.
         human_speed_source: ``tracked`` uses the skeleton velocities (the default
             where a joint has none); ``standard`` always uses the default.
         min_human_speed_m_s: Floor under a tracked human speed toward the robot.
@@ -66,7 +67,7 @@ class SsmConfig(_Strict, frozen=True, kw_only=True):
     """
 
     reaction_time_s: NonNeg = 0.15
-    default_human_speed_m_s: NonNeg = 1.6
+    default_human_speed_m_s: Annotated[float, msgspec.Meta(gt=0.0)] = 1.6
     human_speed_source: Literal["tracked", "standard"] = "tracked"
     min_human_speed_m_s: NonNeg = 0.0
     human_accel_m_s2: NonNeg = 0.0

@@ -51,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip compiling the services' kernels before they start",
     )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="validate the config and every file it refers to, start nothing, exit 0 if good",
+    )
 
     p = sub.add_parser(
         "warm-up",
@@ -203,6 +208,10 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     cell = load_cell_config(args.config)
     hosts = list(cell.hosts) if args.host == "all" else [cell.host(args.host)]
     names = [n for h in hosts for n in h.services]
+    if args.check:  # while the cell runs too: no claim, nothing started
+        preflight(cell, Path(args.config).parent, names)
+        print(f"hricell launch: {args.config}: good ({len(names)} services on {len(hosts)} hosts)")
+        return 0
     # Refused before anything starts: this cell running here already, a router port taken.
     with claim_hosts(cell, hosts, default_run_dir(dict(os.environ))):
         preflight(cell, Path(args.config).parent, names)  # broken files: nothing starts

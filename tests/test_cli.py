@@ -215,3 +215,27 @@ def test_python_dash_m_service_runs_and_stops_cleanly(
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
                 p.wait(timeout=20)
+
+
+def test_launch_check_validates_everything_and_starts_nothing(
+    tmp_path: Path, write_config: Callable[..., Path]
+) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "services.cli", "launch", "--config", "configs/cell.toml",
+         "--host", "all", "--check"],
+        cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 0 and "good" in r.stdout, r.stderr
+    assert "started" not in r.stderr  # no service was started
+    # A file the config refers to is broken: named, exit 2.
+    cfg = write_config(
+        '[cell]\nid = "k"\n[[hosts]]\nname = "a"\nservices = ["safety"]\n'
+        '[services.safety]\nkind = "safety_supervisor"\nrobot = "absent.toml"\n'
+        'config = "absent_safety.toml"\n'
+    )
+    r = subprocess.run(
+        [sys.executable, "-m", "services.cli", "launch", "--config", str(cfg), "--host", "a",
+         "--check"],
+        cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2 and "absent" in r.stderr, r.stderr

@@ -43,6 +43,11 @@ def test_the_shipped_config_loads() -> None:
         (("stopping_time_s = 0.2167", "stopping_time_s = 0.1"), "braking[5].stopping_time_s"),
         (("\nspeed_fraction = 1.0", "\nspeed_fraction = 0.9"), "braking[5].speed_fraction"),
         (("max_rise_per_s = 0.5", "max_rise_per_s = 0.5\nbogus_s = 1"), "hysteresis"),
+        # 0 would take a person whose speed is not measured as standing still.
+        (
+            ("default_human_speed_m_s = 1.6", "default_human_speed_m_s = 0"),
+            "ssm.default_human_speed_m_s",
+        ),
     ],
 )
 def test_a_bad_field_is_named(tmp_path: Path, edit: tuple[str, str], field: str) -> None:
