@@ -239,3 +239,23 @@ def test_launch_check_validates_everything_and_starts_nothing(
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert r.returncode == 2 and "absent" in r.stderr, r.stderr
+
+
+def test_output_read_by_a_reader_that_leaves_early_is_no_error(tmp_path: Path) -> None:
+    from bus import RawSample
+
+    path = tmp_path / "r.mcap"
+    rec = McapRecorder(path)
+    for i in range(20):
+        rec.write(RawSample(f"hricell/x/s{i}/joint_state", b"{}", "application/json;x", i + 1))
+    rec.close()
+    p = subprocess.Popen(
+        [sys.executable, "-m", "services.cli", "info", str(path)],
+        cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    assert p.stdout is not None and p.stderr is not None
+    p.stdout.close()  # as `| head` does once it has its lines
+    err = p.stderr.read().decode()
+    p.stderr.close()
+    assert p.wait(60) in (0, 141), err
+    assert "Traceback" not in err and "BrokenPipe" not in err, err
