@@ -233,6 +233,9 @@ def _check_messages(got: list[RawSample], cell: str) -> None:
         assert dist_got == pytest.approx(k.dist, abs=1e-6)
 
 
+# Every frame must arrive: the camera starts playing as soon as its session is open, and
+# on a busy machine its first frames go out before the listener's subscription reached it.
+@pytest.mark.alone
 def test_camera_service_process_publishes_the_recording_over_zenoh(
     recording: Recording, port: int
 ) -> None:
