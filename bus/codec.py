@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import json
+import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -92,7 +93,7 @@ class Codec:
 
     def __init__(self) -> None:
         self._encoder = msgspec.json.Encoder()
-        self._decoders: dict[type[Any], msgspec.json.Decoder[Any]] = {}
+        self._decoders: dict[type[Any], Callable[[bytes | memoryview], Any]] = {}
 
     def encode(self, msg: Message) -> bytes:
         """Serialise ``msg`` in its wire format (:func:`encoding_for` names it)."""
@@ -127,8 +128,7 @@ class Codec:
                 )
             result_pb: M = entry[1](payload)
             return result_pb
-        result: M = self._json_decoder(msg_type).decode(payload)
-        return result
+        return self._json_decode(msg_type)(payload)
 
     def decoder_of(self, msg_type: type[M]) -> Callable[[bytes | memoryview], M]:
         """``decode(payload, msg_type)`` in the type's own wire format, looked up once:
@@ -137,13 +137,28 @@ class Codec:
         if entry is not None:
             decode_pb: Callable[[bytes | memoryview], M] = entry[1]
             return decode_pb
-        return self._json_decoder(msg_type).decode
+        return self._json_decode(msg_type)
 
-    def _json_decoder(self, msg_type: type[M]) -> msgspec.json.Decoder[M]:
-        dec = self._decoders.get(msg_type)
-        if dec is None:
-            dec = self._decoders[msg_type] = msgspec.json.Decoder(msg_type)
-        return dec
+    def _json_decode(self, msg_type: type[M]) -> Callable[[bytes | memoryview], M]:
+        found = self._decoders.get(msg_type)
+        if found is not None:
+            known: Callable[[bytes | memoryview], M] = found
+            return known
+        raw = msgspec.json.Decoder(msg_type).decode
+
+        def decode(payload: bytes | memoryview) -> M:
+            try:
+                return raw(payload)
+            except RecursionError:
+                # msgspec recurses into nested arrays and objects (also into a field it
+                # skips): a payload nested ~1000 deep is refused as malformed, not
+                # left to kill the subscriber's thread.
+                raise msgspec.DecodeError(
+                    f"nested deeper than {sys.getrecursionlimit()} levels"
+                ) from None
+
+        self._decoders[msg_type] = decode
+        return decode
 
 
 def json_schema(msg_type: type[Message]) -> dict[str, Any]:

@@ -285,6 +285,19 @@ def test_the_node_answers_malformed_payloads_and_counts_them() -> None:
     assert bus.rejects.counts()[key] == 5
     assert [f.goal_rad for f in forwarded] == [HOME]
     assert node.core.counters.malformed == 5
+    # Nested 200,000 deep, at the top and inside a field msgspec would skip: answered
+    # as malformed (the stdlib's json.loads raised RecursionError and killed the node).
+    deep = b"[" * 200_000 + b"]" * 200_000
+    bus.publish_raw(key, deep, enc)
+    bus.publish_raw(key, b'{"request_id": "d", "x": ' + deep + b"}", enc)
+    assert [r.status for r in got[6:]] == ["rejected"] * 2
+    assert "nested deeper than" in got[7].reason, got[7].reason
+    assert node.core.counters.malformed == 7
+    # A sender that is no plain key chunk has no key to be answered on: counted, no reply.
+    for odd in ("commands/*", "commands/**", "commands/a/b"):
+        bus.publish_raw(bus.key(odd), b"{}", enc)
+    assert len(got) == 8
+    assert bus.rejects.counts()[bus.key("commands/*")] == 1, bus.rejects.counts()
 
 
 SENDERS = ("safety", "operator", "assembly", "ar")

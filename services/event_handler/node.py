@@ -9,13 +9,13 @@ when the payload has a readable one).
 
 from __future__ import annotations
 
-import json
 import time
 
 import msgspec
 
 from bus import BaseBus, RawSample
 from bus.codec import schema_of_encoding
+from bus.keys import validate_name
 from bus.messages import CommandResult, JointState, Message, RobotCommand
 from kinematics import load_robot_config
 from services.event_handler.core import EventHandlerCore, EventHandlerSettings, Output
@@ -48,6 +48,14 @@ class EventHandlerNode(Node):
     def on_raw(self, sample: RawSample) -> Outputs:
         now = time.time_ns()
         sender = sample.key[len(self._prefix) :]
+        try:
+            # Its reply goes to commands/<sender>/result: a sender that is not one plain
+            # key chunk ('', '*', '**', 'a/b') has no key to answer on, and an answer on
+            # a wildcard would reach every application.
+            validate_name("sender", sender)
+        except ValueError as exc:
+            self.bus.rejects.reject(sample.key, f"{RobotCommand.SCHEMA}: {exc}")
+            return ()
         schema = schema_of_encoding(sample.encoding)
         try:
             if schema and schema != RobotCommand.SCHEMA:
@@ -83,8 +91,14 @@ class EventHandlerNode(Node):
 def _request_id(payload: bytes) -> str:
     """The request id of a payload that did not decode, if it has a readable one."""
     try:
-        data = json.loads(payload)
-    except (ValueError, UnicodeDecodeError):
-        return ""
-    rid = data.get("request_id") if isinstance(data, dict) else None
-    return rid if isinstance(rid, str) else ""
+        return _REQUEST_ID.decode(payload).request_id
+    except (msgspec.DecodeError, msgspec.ValidationError, RecursionError):
+        return ""  # not JSON, no string request_id, or nested too deep to read
+
+
+class _RequestId(msgspec.Struct):
+    request_id: str = ""
+
+
+#: Reads only ``request_id`` (the stdlib's ``json.loads`` recursed into anything).
+_REQUEST_ID = msgspec.json.Decoder(_RequestId)
