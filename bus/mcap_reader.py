@@ -1,28 +1,37 @@
 """Reading hricell (and compatible) MCAP recordings, including damaged ones.
 
-A complete file is read through its index in log-time order. A file without a
-summary (a killed recorder) or with damage (cut mid-chunk, flipped bytes) is
-read linearly; everything before the damage is returned and the damage is
-described in :attr:`RecordingReader.damage`.
+A complete file is read through its index in log-time order, chunk by chunk: a
+chunk whose CRC or compression fails (bytes flipped on a failing disk) is skipped,
+named with its byte offset and the time range it held in
+:attr:`RecordingReader.damage`, and every other chunk is read. A file without a
+summary (a killed recorder, a file cut short) is read linearly; everything before
+the damage is returned (``hricell record --recover`` reads past it).
 """
 
 from __future__ import annotations
 
+import heapq
 import io
+import struct
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, ChunkIndex, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 
 from bus.codec import JSON_ENCODING, PROTOBUF_ENCODING
 from bus.errors import RecordingError
+from bus.mcap_recover import chunk_records
 
 __all__ = ["RecordedMessage", "RecordingReader", "RecordingSummary"]
+
+_RECORD_HEADER = struct.Struct("<BQ")  # opcode, content length
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,30 +128,83 @@ class RecordingReader:
                 summary = None
             if summary is not None and summary.chunk_indexes:
                 self.indexed = True
-                for meta in reader.iter_metadata():
-                    self.metadata[meta.name] = dict(meta.metadata)
-                f.seek(0, io.SEEK_SET)
-                count = 0
                 try:
-                    for schema, channel, msg in reader.iter_messages(log_time_order=True):
-                        if self._wanted(channel.topic, cache):
-                            count += 1
-                            yield RecordedMessage(
-                                key=channel.topic,
-                                schema=schema.name if schema else "",
-                                encoding=self._encoding(channel, schema),
-                                log_time_ns=msg.log_time,
-                                data=bytes(msg.data),
-                            )
-                    return
-                except Exception as exc:  # damage inside an indexed file
-                    self.damage = (
-                        f"damaged chunk after {count} messages: {type(exc).__name__}: {exc}"
-                    )
-                    return
+                    for meta in reader.iter_metadata():
+                        self.metadata[meta.name] = dict(meta.metadata)
+                except Exception as exc:  # a damaged metadata record: the messages still read
+                    self.damage = f"metadata unreadable: {type(exc).__name__}: {exc}"
+                yield from self._indexed(f, summary, cache)
+                return
             self.indexed = False
             f.seek(0, io.SEEK_SET)
             yield from self._linear(f, cache)
+
+    def _indexed(
+        self, f: io.BufferedReader, summary: Summary, cache: dict[str, bool]
+    ) -> Iterator[RecordedMessage]:
+        """The messages of every readable chunk, merged in log-time order (file order
+        for equal times). Chunks are taken in order of their first message; one is
+        read only when nothing pending is older than its first message, so no more
+        chunks are held at once than overlap in time."""
+        damage = [self.damage] if self.damage else []
+        chunks = sorted(
+            summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)
+        )
+        t0 = chunks[0].message_start_time
+        pending: list[tuple[int, int, RecordedMessage]] = []
+        seq = 0
+        i = 0
+        while i < len(chunks) or pending:
+            while i < len(chunks) and (
+                not pending or chunks[i].message_start_time <= pending[0][0]
+            ):
+                index = chunks[i]
+                i += 1
+                try:
+                    records = self._chunk(f, index)
+                except Exception as exc:  # CRC, compression, framing: this chunk only
+                    damage.append(
+                        f"chunk at byte {index.chunk_start_offset} unreadable "
+                        f"({type(exc).__name__}: {exc}): its messages logged "
+                        f"{(index.message_start_time - t0) / 1e9:.3f}-"
+                        f"{(index.message_end_time - t0) / 1e9:.3f} s into the recording "
+                        "are lost, the rest was read"
+                    )
+                    continue
+                for rec in records:
+                    if not isinstance(rec, Message):
+                        continue
+                    channel = summary.channels.get(rec.channel_id)
+                    if channel is None or not self._wanted(channel.topic, cache):
+                        continue
+                    schema = summary.schemas.get(channel.schema_id)
+                    msg = RecordedMessage(
+                        key=channel.topic,
+                        schema=schema.name if schema else "",
+                        encoding=self._encoding(channel, schema),
+                        log_time_ns=rec.log_time,
+                        data=bytes(rec.data),
+                    )
+                    heapq.heappush(pending, (rec.log_time, seq, msg))
+                    seq += 1
+            if pending:
+                yield heapq.heappop(pending)[2]
+        self.damage = "; ".join(damage) or None
+
+    @staticmethod
+    def _chunk(f: io.BufferedReader, index: ChunkIndex) -> list[McapRecord]:
+        """The records of the chunk ``index`` points at; raises if it is damaged."""
+        f.seek(index.chunk_start_offset)
+        head = f.read(_RECORD_HEADER.size)
+        if len(head) != _RECORD_HEADER.size:
+            raise McapError("file ends before the chunk")
+        op, n = _RECORD_HEADER.unpack(head)
+        if op != Opcode.CHUNK or _RECORD_HEADER.size + n != index.chunk_length:
+            raise McapError(f"no chunk record of {index.chunk_length} bytes at its offset")
+        body = f.read(n)
+        if len(body) != n:
+            raise McapError("file ends inside the chunk")
+        return chunk_records(body)
 
     def _linear(self, f: io.BufferedReader, cache: dict[str, bool]) -> Iterator[RecordedMessage]:
         schemas: dict[int, Schema] = {}

@@ -28,7 +28,7 @@ from mcap.writer import CompressionType, Writer
 
 from bus.errors import RecordingError
 
-__all__ = ["Damage", "RecoveryReport", "recover"]
+__all__ = ["Damage", "RecoveryReport", "chunk_records", "recover"]
 
 MAGIC = b"\x89MCAP0\r\n"
 _HEADER = struct.Struct("<BQ")  # opcode, content length
@@ -136,7 +136,7 @@ def _parse(op: int, body: bytes) -> McapRecord | None:
     return rec
 
 
-def _chunk_records(body: bytes) -> list[McapRecord]:
+def chunk_records(body: bytes) -> list[McapRecord]:
     """The records of a chunk record's content; raises if its CRC or compression fails."""
     chunk = _parse(Opcode.CHUNK, body)
     assert isinstance(chunk, Chunk)
@@ -176,7 +176,7 @@ def _resync(data: bytes, start: int) -> int | None:
         end = i + _HEADER.size + n
         if end <= len(data):
             try:
-                _chunk_records(data[i + _HEADER.size : end])
+                chunk_records(data[i + _HEADER.size : end])
                 return i
             except Exception:  # not a chunk after all: look further
                 pass
@@ -308,7 +308,7 @@ def _walk(data: bytes, copier: _Copier, report: RecoveryReport) -> None:
         body = data[at + _HEADER.size : end]
         try:
             if op == Opcode.CHUNK:
-                records = _chunk_records(body)
+                records = chunk_records(body)
                 report.chunks_read += 1
             else:
                 rec = _parse(op, body)

@@ -117,7 +117,13 @@ def test_bytes_flipped_in_a_chunk_lose_that_chunk_only(tmp_path: Path, compressi
     start, length, _ = rec.chunks[2]
     data = rec.path.read_bytes()
     bad = _damaged(tmp_path, rec, _flip(_flip(data, start + length - 40), start + length - 7))
-    assert RecordingReader(bad).summarize().damage is not None  # `hricell info` sees it
+    # Readers (`hricell info`, safety-check, diagnose) read past the damaged chunk and
+    # name it: every message of the other chunks, in log-time order.
+    reader = RecordingReader(bad)
+    read = [(m.key, m.log_time_ns, m.data) for m in reader.messages()]
+    assert read == sorted(_expect(rec, [0, 1, 3, 4, 5]), key=lambda m: m[1])
+    assert reader.damage is not None and f"chunk at byte {start} unreadable" in reader.damage
+    assert "s into the recording are lost, the rest was read" in reader.damage
     report = recover(bad, tmp_path / "out.mcap")
     assert _read_with_mcap(tmp_path / "out.mcap") == _expect(rec, [0, 1, 3, 4, 5])
     assert [d.offset for d in report.damage] == [start]
