@@ -145,3 +145,15 @@ def test_franka_panda_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert first["heldout_rms_after"] < 0.5 * first["heldout_rms_before"]
     assert (out / "expected.csv").is_file() and (out / "measured.csv").is_file()
     assert "held-out error" in text
+
+
+def test_an_out_that_is_a_file_is_refused_and_left_alone(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "report.txt"
+    out.write_text("the user's own file")
+    e, m = _good(tmp_path, "e.csv"), _good(tmp_path, "m.csv")
+    code = main(["diagnose", "--expected", str(e), "--measured", str(m), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and f"--out {out}: exists and is not a folder" in err[0]
+    assert out.read_text() == "the user's own file"

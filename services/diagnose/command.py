@@ -85,6 +85,13 @@ def run(args: argparse.Namespace) -> int:
     from sim.diagnose.report import write_report
     from sim.diagnose.table import TableError, read_table, write_table
 
+    if args.out.exists() and not args.out.is_dir():
+        print(
+            f"hricell diagnose: --out {args.out}: exists and is not a folder; give a folder "
+            "for the report's files (the file is left as it is)",
+            file=sys.stderr,
+        )
+        return 2
     if args.recording is not None:
         return _run_mcap(args)
     try:
