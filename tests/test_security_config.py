@@ -291,6 +291,11 @@ def test_certs_are_made_kept_and_completed(write_config: Callable[..., Path]) ->
     status = {o.identity.name: o.status for o in make_cell_certs(bigger, out, NOW)}
     assert status.pop("router_vision") == "new" and status.pop("cam") == "new"
     assert set(status.values()) == {"kept"}
+    # A service no host runs gets no key (row 11 of issue 26).
+    unrun = load_cell_config(
+        write_config(text.replace('services = ["cam"]', "services = []"), "unrun.toml")
+    )
+    assert "cam" not in {o.identity.name for o in make_cell_certs(unrun, out, NOW)}
     # Close to expiry: renewed; --force: everything renewed, the CA kept.
     later = NOW + dt.timedelta(days=340)
     assert all(

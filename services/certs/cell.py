@@ -77,7 +77,8 @@ def router_names(cell: CellConfig, host: str, security: SecurityConfig) -> tuple
 
 
 def cell_identities(cell: CellConfig) -> tuple[Identity, ...]:
-    """Every identity of ``cell``: routers first, then services, then the operator."""
+    """Every identity of ``cell``: routers first, then the services some host runs, then
+    the operator."""
     sec = cell.security or SecurityConfig()
     cid = cell.cell.id
     out: list[Identity] = []
@@ -91,6 +92,8 @@ def cell_identities(cell: CellConfig) -> tuple[Identity, ...]:
         if svc.kind == "router":
             continue
         host = next((h.name for h in cell.hosts if name in h.services), "")
+        if not host:
+            continue  # a service no host runs needs no key: one less secret lying about
         out.append(Identity(name, sec.common_name(cid, name), host))
     out.append(Identity(OPERATOR_IDENTITY, sec.common_name(cid, OPERATOR_IDENTITY), ""))
     return tuple(out)
