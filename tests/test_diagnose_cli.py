@@ -37,6 +37,7 @@ def _good(tmp_path: Path, name: str) -> Path:
         ("t_s,q1_rad\n0,1\n0,1\n", ":3:1:", "does not increase"),
         ("t_s,q1_rad,q3_rad\n0,1,2\n", ":1:1:", "missing q2_rad"),
         ("t_s,q1_rad\n0,nan\n", ":2:2:", "not a finite number"),
+        ("t_s,q1_rad\n0,1\n0.1,1e308\n", ":3:2:", "1e308 is out of range for a position"),
     ],
 )
 def test_malformed_table_exits_2_with_file_line_column(

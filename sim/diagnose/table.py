@@ -109,6 +109,11 @@ def _parse_header(path: Path, header: str) -> tuple[list[int], list[str], list[s
     return keep, names, warnings
 
 
+#: Largest magnitude of a channel value (rad or m) and of a time stamp (s) a table holds.
+MAX_VALUE = 1e6
+MAX_TIME_S = 1e10
+
+
 def read_table(path: str | Path) -> JointTable:
     """Read and check one table file.
 
@@ -143,6 +148,13 @@ def read_table(path: str | Path) -> JointTable:
                 raise TableError(p, ln, ci + 1, f"not a number: {raw!r}") from None
             if not math.isfinite(v):
                 raise TableError(p, ln, ci + 1, f"not a finite number: {raw!r}")
+            limit = MAX_TIME_S if ci == 0 else MAX_VALUE
+            if abs(v) > limit:
+                # Finite, but the fits would overflow on it and fail far from the file.
+                what = "a time" if ci == 0 else "a position (rad or m)"
+                raise TableError(
+                    p, ln, ci + 1, f"{raw} is out of range for {what}: |value| <= {limit:g}"
+                )
             values.append(v)
         if times and values[0] <= times[-1]:
             raise TableError(
