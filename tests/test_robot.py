@@ -17,6 +17,7 @@ from bus import InMemoryBus
 from bus.messages import DriverCommand, RobotCommand, RobotStatus, SpeedOverride
 from kinematics import load_robot_config
 from services.robot import DriverFeedback, DriverMove, RobotCore, RobotDriver, RobotSettings
+from services.robot.core import MAX_WINDOW
 from services.robot.node import RobotNode
 from services.runtime import ServiceContext
 from sim.controller import ControllerSettings
@@ -146,16 +147,30 @@ def test_pause_resume_cancel_and_stop_reach_the_driver() -> None:
     assert d.calls[-1] == "cancel" and core.current is None and not core.queue
 
 
-def test_the_freshest_override_is_applied_and_a_late_one_ignored() -> None:
-    core, d = _core()
+def test_the_most_restrictive_fresh_override_is_applied_and_a_late_stop_at_once() -> None:
+    core, d = _core()  # deadline 0.1 s
     core.on_override(_ov(T0, 0.6), T0 + MS)
     assert d.overrides[-1] == (0.6, False, T0)
-    core.on_override(_ov(T0 - 5 * MS, 1.0), T0 + 2 * MS)  # late: stamped before the held one
-    assert d.overrides[-1] == (0.6, False, T0)
-    core.on_override(_ov(T0 + 10 * MS, 0.0, stop=True), T0 + 11 * MS)
-    assert d.overrides[-1] == (0.0, True, T0 + 10 * MS)
+    core.on_override(_ov(T0 + 5 * MS, 1.0), T0 + 6 * MS)  # faster, newer: 0.6 still fresh
+    assert d.overrides[-1] == (0.6, False, T0 + 5 * MS)
+    # A stop stamped before what is held, arriving late (issue 26, row 1): at once.
+    core.on_override(_ov(T0 + 2 * MS, 0.0, stop=True), T0 + 7 * MS)
+    assert d.overrides[-1] == (0.0, True, T0 + 5 * MS)
+    core.tick(T0 + 101 * MS)  # the 0.6 is stale, the stop is not: still stopped
+    assert d.overrides[-1][:2] == (0.0, True)
+    core.tick(T0 + 103 * MS)  # the stop is stale too: the 1.0 (stamped 5 ms) alone
+    assert d.overrides[-1] == (1.0, False, T0 + 5 * MS)
     core.on_override(_ov(T0 + 10 * MS + int(1e9), 1.0), T0 + 12 * MS)  # 1 s in the future
-    assert core.refused_overrides == 1 and d.overrides[-1][1]
+    assert core.refused_overrides == 1
+    core.on_override(_ov(T0 - int(1e9), 1.0), T0 + 12 * MS)  # stale on arrival
+    assert len(core.window) == 1
+
+
+def test_a_flood_of_overrides_is_a_stop() -> None:
+    core, d = _core()
+    for k in range(MAX_WINDOW + 1):
+        core.on_override(_ov(T0 + k * 100, 1.0), T0 + k * 100)
+    assert d.overrides[-1][:2] == (0.0, True)
 
 
 def test_override_silence_is_a_protective_stop_within_the_deadline() -> None:
@@ -186,42 +201,78 @@ def test_without_a_supervisor_full_speed_until_the_first_override_then_required(
     assert d.overrides[-1][:2] == (0.0, True)  # overrides seen once: now required
 
 
-@settings(max_examples=60, deadline=None)
-@given(
-    st.lists(
-        st.tuples(
-            st.booleans(),  # an override (True) or a tick
-            st.integers(min_value=0, max_value=60),  # ms since the previous event
-            st.integers(min_value=-80, max_value=5),  # the override's stamp relative to now, ms
-            st.floats(min_value=0.0, max_value=1.0),
-            st.booleans(),
-        ),
-        min_size=1,
-        max_size=60,
-    )
+#: One override event: ms since the previous event, its stamp relative to now (ms,
+#: late or a little ahead), scale, stop.
+_EVENT = st.tuples(
+    st.integers(min_value=0, max_value=60),
+    st.integers(min_value=-150, max_value=15),
+    st.floats(min_value=0.0, max_value=1.0),
+    st.booleans(),
 )
-def test_never_faster_than_the_freshest_override(events: list[tuple]) -> None:  # type: ignore[type-arg]
-    core, d = _core(override_deadline_s=0.1)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.tuples(st.booleans(), _EVENT), min_size=1, max_size=60))
+def test_never_faster_than_the_most_restrictive_fresh_override(events: list[tuple]) -> None:  # type: ignore[type-arg]
+    core, d = _core(override_deadline_s=0.1, max_future_s=0.01)
     t = T0
-    freshest: SpeedOverride | None = None
-    for is_override, gap, rel, scale, stop in events:
+    taken: list[SpeedOverride] = []
+    for is_override, (gap, rel, scale, stop) in events:
         t += gap * MS
         n = len(d.overrides)
         if is_override:
             msg = _ov(t + rel * MS, scale, stop)
-            if freshest is None or msg.stamp_ns >= freshest.stamp_ns:
-                freshest = msg
+            if rel <= 10:
+                taken.append(msg)
             core.on_override(msg, t)
         else:
             core.tick(t)
+        fresh = [o for o in taken if t - o.stamp_ns <= 100 * MS]
         for applied_scale, applied_stop, _ in d.overrides[n:]:
-            fresh = freshest is not None and (t - freshest.stamp_ns) <= 100 * MS
             if not fresh:
                 assert applied_stop and applied_scale == 0.0
             else:
-                assert freshest is not None
-                assert applied_scale <= freshest.scale
-                assert applied_stop or not freshest.stop
+                assert applied_scale <= min(o.scale for o in fresh)
+                assert applied_stop or not any(o.stop for o in fresh)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(_EVENT, min_size=1, max_size=40),
+    st.lists(st.tuples(st.booleans(), _EVENT), max_size=40),
+)
+def test_a_forged_or_delayed_stream_never_speeds_the_robot_past_the_supervisors(
+    supervisor: list[tuple],
+    others: list[tuple],  # type: ignore[type-arg]
+) -> None:
+    """Issue 26, row 1: the supervisor's stream alone, against the same stream with any
+    other (forged, delayed, ahead-stamped) interleaved: never faster, at any tick the
+    supervisor's stream is fresh. (Without it, the robot alone stops and the mixed one
+    runs on whatever else it gets: only identities tell a forger from a supervisor,
+    docs/security.md.)"""
+    own, d_own = _core(override_deadline_s=0.1, max_future_s=0.01)
+    mixed, d_mixed = _core(override_deadline_s=0.1, max_future_s=0.01)
+    timeline: list[tuple[int, str, SpeedOverride | None]] = []
+    t = T0
+    for gap, rel, scale, stop in supervisor:
+        t += gap * MS
+        timeline.append((t, "supervisor", _ov(t + min(rel, 0) * MS, scale, stop)))
+    t = T0
+    for is_override, (gap, rel, scale, stop) in others:
+        t += gap * MS
+        timeline.append((t, "forger", _ov(t + rel * MS, scale, stop) if is_override else None))
+    for t, who, msg in sorted(timeline, key=lambda e: (e[0], e[1])):
+        if msg is not None:
+            if who == "supervisor":
+                own.on_override(msg, t)
+            mixed.on_override(msg, t)
+        own.tick(t)
+        mixed.tick(t)
+        if own.held(t) is None:
+            continue
+        scale_own = 0.0 if d_own.overrides[-1][1] else d_own.overrides[-1][0]
+        scale_mixed = 0.0 if d_mixed.overrides[-1][1] else d_mixed.overrides[-1][0]
+        assert scale_mixed <= scale_own + 1e-12, (t, who, msg)
 
 
 def _bus_sim(**controller: object) -> CellSim:

@@ -2,11 +2,14 @@
 
 It executes ``robot/command`` (from the event handler, already prioritised) in
 the order received: one move at a time on the driver, the next when the driver
-reports the previous one reached its goal. It applies the freshest speed
-override through the driver (a late override, stamped before the one held, is
-ignored; the driver never gets a value faster than the freshest), and with no
-fresh override within ``override_deadline_s`` it commands a protective stop
-through the driver at every tick. Time comes from the caller; nothing here
+reports the previous one reached its goal. It applies the most restrictive of the
+speed overrides it received whose stamps lie within the freshness window
+(``override_deadline_s`` back from now): a stop takes effect the moment it
+arrives, even stamped before one it holds, and no override, forged or delayed,
+can lift a restriction another fresh one asks for; one stamped further ahead than
+``max_future_s`` is refused and counted (a clock ahead of ours would never go
+stale). With no fresh override it commands a protective stop through the driver
+at every tick. Time comes from the caller; nothing here
 reads a clock.
 """
 
@@ -58,6 +61,11 @@ class RobotSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     max_speed_fraction: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0
 
 
+#: Fresh overrides the window holds at most: a supervisor at 1 kHz sends 100 within the
+#: default 0.1 s deadline; more is a flood, and the robot stops while it lasts.
+MAX_WINDOW = 256
+
+
 class RobotCore:
     """The software robot.
 
@@ -77,8 +85,10 @@ class RobotCore:
         self.current: RobotCommand | None = None
         self.current_move_id = ""
         self.paused = False
-        self.override: SpeedOverride | None = None
+        #: The fresh overrides received: (stamp_ns, scale, stop), pruned by age.
+        self.window: list[tuple[int, float, bool]] = []
         self.override_required = settings.require_override
+        self._had_override = False
         self.stopped_for = ""  # why the last tick stopped the robot ("" = it did not)
         self.refused_overrides = 0
         self.done = 0
@@ -190,37 +200,55 @@ class RobotCore:
 
     # --- the speed override ---------------------------------------------------------
     def on_override(self, msg: SpeedOverride, now_ns: int) -> None:
-        """Take an override received at ``now_ns`` and apply it through the driver."""
+        """Take an override received at ``now_ns`` and apply the window's through the driver."""
         if msg.stamp_ns > now_ns + int(self.settings.max_future_s * 1e9):
             self.refused_overrides += 1  # a clock ahead of ours could never go stale
             return
-        held = self.override
-        if held is not None and msg.stamp_ns < held.stamp_ns:
-            return  # late: never replaces (or undercuts the freshness of) a newer one
-        self.override = msg
         self.override_required = True
-        if self._fresh(now_ns):
+        self._had_override = True
+        if now_ns - msg.stamp_ns > int(self.settings.override_deadline_s * 1e9):
+            return  # stale on arrival: it restricts nothing any more
+        self.window.append((msg.stamp_ns, 0.0 if msg.stop else msg.scale, msg.stop))
+        held = self.held(now_ns)
+        if held is not None:
             self.stopped_for = ""
-            self.driver.set_speed_override(msg.scale, msg.stop, msg.stamp_ns)
+            self.driver.set_speed_override(*held)
 
-    def _fresh(self, now_ns: int) -> bool:
-        held = self.override
-        return (
-            held is not None and (now_ns - held.stamp_ns) / 1e9 <= self.settings.override_deadline_s
-        )
+    def held(self, now_ns: int) -> tuple[float, bool, int] | None:
+        """The override to apply at ``now_ns``: (scale, stop, stamp_ns) of the most
+        restrictive fresh one (its scale and stop, the newest stamp); None if none is
+        fresh. More than :data:`MAX_WINDOW` fresh overrides (no supervisor sends that
+        many) is a flood: a stop."""
+        cutoff = now_ns - int(self.settings.override_deadline_s * 1e9)
+        self.window = [w for w in self.window if w[0] >= cutoff]
+        if not self.window:
+            return None
+        newest = max(w[0] for w in self.window)
+        if len(self.window) > MAX_WINDOW:
+            self.window = self.window[-MAX_WINDOW:]
+            return 0.0, True, newest
+        return min(w[1] for w in self.window), any(w[2] for w in self.window), newest
+
+    def expires_ns(self) -> int | None:
+        """When the newest fresh override goes stale (the robot stops then), if any."""
+        if not self.window:
+            return None
+        return max(w[0] for w in self.window) + int(self.settings.override_deadline_s * 1e9)
 
     def tick(self, now_ns: int) -> list[CommandResult]:
         """The fixed-rate cycle: feed the driver's watchdog or stop, and poll."""
         self._clear_driver_once()
-        held = self.override
-        if held is not None and self._fresh(now_ns):
+        held = self.held(now_ns)
+        if held is not None:
             self.stopped_for = ""
-            self.driver.set_speed_override(held.scale, held.stop, held.stamp_ns)
+            self.driver.set_speed_override(*held)
         elif not self.override_required:
             self.stopped_for = ""
             self.driver.set_speed_override(1.0, False, now_ns)
         else:
-            self.stopped_for = "no speed override yet" if held is None else "speed override stale"
+            self.stopped_for = (
+                "speed override stale" if self._had_override else "no speed override yet"
+            )
             self.driver.protective_stop(now_ns)
         return self.poll(now_ns)
 

@@ -79,10 +79,10 @@ class RobotNode(Node):
 
     def tick_due_ns(self) -> int | None:
         # Stop the instant the held override goes stale, not up to a cycle later.
-        held = self.core.override
-        if held is None or self.core.stopped_for:
+        expires = self.core.expires_ns()
+        if expires is None or self.core.stopped_for:
             return None  # nothing to expire, or already stopped
-        return held.stamp_ns + int(self.settings.override_deadline_s * 1e9) + 1
+        return expires + 1
 
     def _out(self, results: list[CommandResult]) -> Outputs:
         return [(self._result, r) for r in results]
