@@ -38,6 +38,9 @@ class ControllerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
         require_override: Without a fresh override the robot does not move
             (fail closed). Off only for standalone simulations without a supervisor.
         override_timeout_s: An override older than this counts as missing.
+        override_max_future_s: An override stamped further ahead of the controller's
+            clock than this counts as missing too (a stamp an hour ahead would keep
+            the watchdog fed for the hour).
     """
 
     override_rate_per_s: Annotated[float, msgspec.Meta(gt=0.0)] = 4.0
@@ -45,6 +48,7 @@ class ControllerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     brake_decel_factor: Annotated[float, msgspec.Meta(gt=0.0)] = 1.5
     require_override: bool = True
     override_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.1
+    override_max_future_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.01
 
 
 class RobotEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -233,9 +237,14 @@ class RobotController:
         if self.paused or self._cancelling:
             return 0.0
         if self.settings.require_override:
+            age_s = (
+                None if self.override_stamp_ns is None else (now_ns - self.override_stamp_ns) / 1e9
+            )
             fresh = (
-                self.override_stamp_ns is not None
-                and (now_ns - self.override_stamp_ns) / 1e9 <= self.settings.override_timeout_s
+                age_s is not None
+                and -self.settings.override_max_future_s
+                <= age_s
+                <= self.settings.override_timeout_s
             )
             if not fresh:
                 return 0.0

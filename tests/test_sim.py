@@ -178,6 +178,22 @@ def test_no_fresh_override_means_no_motion() -> None:
     assert c.s == 0.0
 
 
+def test_an_override_stamped_ahead_of_the_controller_does_not_feed_its_watchdog() -> None:
+    """Issue 26, row 2: one driver override stamped an hour ahead kept the arm going."""
+    c = RobotController(q0=np.zeros(6), vmax=np.full(6, 2.0), amax=np.full(6, 8.0))
+    c.command(Move(goal_rad=np.ones(6)))
+    c.set_override(1.0, False, 3600 * 10**9)
+    t = 0
+    for _ in range(500):
+        c.step(t)
+        t += 2_000_000
+    assert np.all(c.q_cmd == 0)
+    c.set_override(1.0, False, t + 5_000_000)  # 5 ms ahead: within the clock skew allowed
+    c.step(t)
+    c.step(t + 4_000_000)
+    assert np.any(c.q_cmd != 0)
+
+
 def _small_sim(seed: int, people: bool = True) -> CellSim:
     cam = CameraSpec(
         name="cam",
