@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bus import InMemoryBus
-from bus.messages import DriverCommand, RobotCommand, RobotStatus, SpeedOverride
+from bus.messages import DriverCommand, JointState, RobotCommand, RobotStatus, SpeedOverride
 from kinematics import load_robot_config
 from services.robot import DriverFeedback, DriverMove, RobotCore, RobotDriver, RobotSettings
 from services.robot.core import MAX_WINDOW
@@ -372,3 +372,22 @@ def test_the_node_relays_overrides_to_the_driver_and_stops_when_they_end() -> No
     finally:
         stop.set()
         thread.join(5)
+
+
+def test_a_controller_state_stamped_ahead_is_refused_and_the_real_ones_kept() -> None:
+    """Issue 26, row 4: one robot/status stamped an hour ahead hid every real one."""
+    from services.robot.driver import SimBusDriver
+
+    d = SimBusDriver(lambda _k, _m: None, "c", "o", max_future_s=0.01)
+
+    def status(stamp: int, done: str) -> RobotStatus:
+        return RobotStatus(stamp_ns=stamp, speed_scale=0.0, moving=False, protective_stop=False,
+                           done_id=done)  # fmt: skip
+
+    d.on_status(status(T0 + 3600 * 10**9, "forged"), T0)
+    d.on_joint_state(JointState(stamp_ns=T0 + 3600 * 10**9, names=(), position_rad=()), T0)
+    d.on_status(status(T0 + 5 * MS, "a"), T0)  # 5 ms ahead: within the skew allowed
+    d.on_status(status(T0 + 10 * MS, "b"), T0 + 10 * MS)
+    fb = d.feedback()
+    assert fb is not None and (fb.stamp_ns, fb.done_id) == (T0 + 10 * MS, "b")
+    assert d.refused_ahead == 2

@@ -137,6 +137,9 @@ class SimBusDriver(RobotDriver):
         command_key: Full key of ``robot/driver/command``.
         override_key: Full key of ``robot/driver/override``.
         watchdog_s: The simulated controller's ``override_timeout_s``.
+        max_future_s: A status or joint state stamped further ahead of the receiver's
+            clock is refused and counted (:attr:`refused_ahead`): one stamped an hour
+            ahead would hide every real one for the hour.
     """
 
     def __init__(
@@ -145,11 +148,14 @@ class SimBusDriver(RobotDriver):
         command_key: str,
         override_key: str,
         watchdog_s: float = 0.1,
+        max_future_s: float = 0.01,
     ) -> None:
         self._publish = publish
         self._command_key = command_key
         self._override_key = override_key
         self.watchdog_s = watchdog_s
+        self.max_future_ns = int(max_future_s * 1e9)
+        self.refused_ahead = 0
         self._seq = 0
         self._status: RobotStatus | None = None
         self._joints: JointState | None = None
@@ -191,14 +197,18 @@ class SimBusDriver(RobotDriver):
         self.set_speed_override(0.0, True, stamp_ns)
 
     # --- feedback -------------------------------------------------------------------
-    def on_status(self, msg: RobotStatus) -> None:
-        """The controller's ``robot/status``."""
-        if self._status is None or msg.stamp_ns >= self._status.stamp_ns:
+    def on_status(self, msg: RobotStatus, now_ns: int) -> None:
+        """The controller's ``robot/status``, received at ``now_ns``."""
+        if msg.stamp_ns > now_ns + self.max_future_ns:
+            self.refused_ahead += 1
+        elif self._status is None or msg.stamp_ns >= self._status.stamp_ns:
             self._status = msg
 
-    def on_joint_state(self, msg: JointState) -> None:
-        """The controller's ``robot/joint_state``."""
-        if self._joints is None or msg.stamp_ns >= self._joints.stamp_ns:
+    def on_joint_state(self, msg: JointState, now_ns: int) -> None:
+        """The controller's ``robot/joint_state``, received at ``now_ns``."""
+        if msg.stamp_ns > now_ns + self.max_future_ns:
+            self.refused_ahead += 1
+        elif self._joints is None or msg.stamp_ns >= self._joints.stamp_ns:
             self._joints = msg
 
     def feedback(self) -> DriverFeedback | None:

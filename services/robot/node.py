@@ -41,6 +41,7 @@ class RobotNode(Node):
             bus.key("robot/driver/command"),
             bus.key("robot/driver/override"),
             watchdog_s=self.settings.driver_watchdog_s,
+            max_future_s=self.settings.max_future_s,
         )
         self.core = RobotCore(
             self.settings, load_robot_config(ctx.resolve(self.settings.robot)), self.driver
@@ -66,10 +67,10 @@ class RobotNode(Node):
             self.core.on_override(msg, now)
             return ()
         if isinstance(msg, RobotStatus):
-            self.driver.on_status(msg)
+            self.driver.on_status(msg, now)
             return self._out(self.core.poll(now))
         if isinstance(msg, JointState):
-            self.driver.on_joint_state(msg)
+            self.driver.on_joint_state(msg, now)
             return ()
         assert isinstance(msg, RobotCommand)
         return self._out(self.core.on_command(msg, now))
@@ -88,7 +89,12 @@ class RobotNode(Node):
         return [(self._result, r) for r in results]
 
     def status(self) -> tuple[str, str]:
-        return self.core.status(time.time_ns())
+        state, detail = self.core.status(time.time_ns())
+        if self.driver.refused_ahead:
+            # Someone publishes the controller's state with a clock ahead of ours.
+            detail += f"; {self.driver.refused_ahead} controller states stamped ahead refused"
+            state = "degraded"
+        return state, detail
 
     def close(self) -> None:
         self.driver.close()
