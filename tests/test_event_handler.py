@@ -101,6 +101,22 @@ def test_moves_go_one_at_a_time_highest_class_first() -> None:
     assert c.core.active is None and c.core.queued() == 0
 
 
+def test_a_restarted_robot_fails_the_lost_move_and_gets_the_next() -> None:
+    """Issue 26, row 9: after the robot's SIGKILL the handler waited for ever."""
+    c = Cell()
+    c.take(c.core.on_robot_heartbeat(100, T0))  # the robot as first seen
+    c.send("assembly", "p1")
+    c.send("assembly", "p2")
+    c.take(c.core.on_robot_heartbeat(100, T0))  # the same process: nothing happens
+    assert c.moves() == ["p1"] and c.results[("assembly", "p1")] == ["accepted"]
+    c.take(c.core.on_robot_heartbeat(200, T0))  # a new process: p1 died with the old one
+    assert c.results[("assembly", "p1")] == ["accepted", "rejected"]
+    assert "restarted (process 100 -> 200)" in c.reasons[("assembly", "p1")]
+    assert c.moves() == ["p1", "p2"] and c.core.counters.lost == 1
+    c.robot_reports("done")
+    assert c.results[("assembly", "p2")] == ["accepted", "done"]
+
+
 def test_a_program_cannot_resume_what_the_operator_paused() -> None:
     c = Cell()
     c.send("assembly", "p1")

@@ -65,6 +65,8 @@ class EventHandlerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unk
         joint_margin_rad: Goals must stay this far inside the joint limits.
         quaternion_tolerance: How far from unit length a pose's quaternion may be.
         max_pending_per_sender: Queued and running requests a sender may have.
+        robot_instance: The software robot's service instance: its heartbeat's
+            process id changing means it restarted, and the move it ran is lost.
     """
 
     robot: str = "robots/lrmate200ib_opw.toml"
@@ -74,6 +76,7 @@ class EventHandlerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unk
     joint_margin_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     quaternion_tolerance: Annotated[float, msgspec.Meta(gt=0.0, le=0.5)] = 1e-3
     max_pending_per_sender: Annotated[int, msgspec.Meta(ge=1)] = 64
+    robot_instance: str = "robot"
 
     def __post_init__(self) -> None:
         if not self.classes or len(set(self.classes)) != len(self.classes):
@@ -116,6 +119,7 @@ class _Counters:
     done: int = 0
     preempted: int = 0
     cancelled: int = 0
+    lost: int = 0
 
 
 class EventHandlerCore:
@@ -145,6 +149,7 @@ class EventHandlerCore:
         self._pending: dict[str, set[str]] = {}  # sender -> its queued or running request ids
         self._n = 0
         self.counters = _Counters()
+        self.robot_pid: int | None = None
 
     # --- inputs ---------------------------------------------------------------------
     def on_joint_state(self, msg: JointState) -> None:
@@ -197,6 +202,27 @@ class EventHandlerCore:
             del self._controls[res.request_id]
             out.append(self._reply_to(ctl, res.status, res.reason, now_ns))
         return out  # cancellations of what we aborted, acceptances: nothing to tell
+
+    def on_robot_heartbeat(self, pid: int, now_ns: int) -> list[Output]:
+        """The software robot's process id, from its heartbeat. A new one means it
+        restarted: the move and the controls it held are gone with the old process
+        (it cancels what the controller still had), so they are answered ``rejected``
+        with the reason, and the next move goes to the new robot."""
+        old, self.robot_pid = self.robot_pid, pid
+        if old is None or pid == old:
+            return []
+        why = f"the software robot restarted (process {old} -> {pid}): not completed"
+        out: list[Output] = []
+        active = self.active
+        if active is not None:
+            self.active = None
+            self._finish(active)
+            self.counters.lost += 1
+            out.append(self._reply_to(active, "rejected", why, now_ns))
+        for rid, ctl in list(self._controls.items()):
+            del self._controls[rid]
+            out.append(self._reply_to(ctl, "rejected", why, now_ns))
+        return out + self._forward(now_ns)
 
     # --- checks ---------------------------------------------------------------------
     def _check_common(self, sender: str, cmd: RobotCommand) -> str:

@@ -16,7 +16,7 @@ import msgspec
 from bus import BaseBus, RawSample
 from bus.codec import schema_of_encoding
 from bus.keys import validate_name
-from bus.messages import CommandResult, JointState, Message, RobotCommand
+from bus.messages import CommandResult, Heartbeat, JointState, Message, RobotCommand
 from kinematics import load_robot_config
 from services.event_handler.core import EventHandlerCore, EventHandlerSettings, Output
 from services.runtime.node import Node, Outputs, ServiceContext
@@ -37,13 +37,18 @@ class EventHandlerNode(Node):
         self._prefix = bus.key("commands/")
         self._results = bus.key("robot/result")
         self._joints = bus.key(self.settings.joint_state_stream)
+        self._robot_health = bus.key(f"health/{self.settings.robot_instance}")
         self._keys: dict[str, str] = {}
 
     def raw_inputs(self) -> tuple[str, ...]:
         return (self._commands,)
 
     def inputs(self) -> dict[str, type[Message]]:
-        return {self._results: CommandResult, self._joints: JointState}
+        return {
+            self._results: CommandResult,
+            self._joints: JointState,
+            self._robot_health: Heartbeat,
+        }
 
     def on_raw(self, sample: RawSample) -> Outputs:
         now = time.time_ns()
@@ -72,6 +77,8 @@ class EventHandlerNode(Node):
         if isinstance(msg, JointState):
             self.core.on_joint_state(msg)
             return ()
+        if isinstance(msg, Heartbeat):
+            return self._out(self.core.on_robot_heartbeat(msg.pid, time.time_ns()))
         assert isinstance(msg, CommandResult)
         return self._out(self.core.on_robot_result(msg, time.time_ns()))
 
