@@ -40,12 +40,14 @@ CAMERA_KINDS = ("camera", "sim", "replay")
 #: summary), so a member cannot hand out a part or finish a move that never
 #: happened. A replay stands in for any recorded producer. Left open: applications'
 #: commands (``commands/<sender>``; the event handler validates them) and the AR
-#: session's ``ar/command`` (operator tools), heartbeats and ``robot/status``.
+#: session's ``ar/command`` (operator tools) and heartbeats. ``robot/status`` is the
+#: controller's (the simulator's): the software robot finishes moves by it.
 PROTECTED: dict[str, tuple[str, ...]] = {
     "safety/speed_override": ("safety_supervisor",),
     "human/skeletons": ("skeleton", "skeleton_player", "replay"),
     "sim/truth/skeletons": ("sim", "replay"),
     "robot/joint_state": ("sim", "robot", "replay"),
+    "robot/status": ("sim", "replay"),
     "tracking/arm": ("arm_tracker", "replay"),
     "human/gestures": ("skeleton", "replay"),
     "ar/parts": ("ar_overlay", "replay"),
