@@ -24,11 +24,12 @@ lint: setup
 typecheck: setup
 	$(BIN)/mypy
 
-# Two passes: the tests that need no machine to themselves on TEST_WORKERS processes,
-# then, one at a time, those that judge a whole cell's story or timing (marker `alone`).
+# Two passes: the tests that need no machine to themselves on TEST_WORKERS processes
+# (a file's tests on one worker, so a module's fixture is made once), then, one at a
+# time, those that judge a whole cell's story or timing (marker `alone`).
 TEST_WORKERS ?= 2
 unit: setup
-	$(BIN)/pytest -m "not soak and not alone" -n $(TEST_WORKERS) --durations=25
+	$(BIN)/pytest -m "not soak and not alone" -n $(TEST_WORKERS) --dist loadfile --durations=25
 	$(BIN)/pytest -m "alone and not soak" --durations=10
 
 test: lint typecheck unit
