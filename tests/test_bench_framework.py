@@ -83,6 +83,8 @@ def test_every_part_is_registered_and_importable() -> None:
         assert callable(load_part(name))
 
 
+# Thousands of profiled round trips: beside another test they take minutes, alone seconds.
+@pytest.mark.alone
 def test_profile_writes_a_pyinstrument_page_and_says_where(tmp_path: Path) -> None:
     r = _run("bench", "--profile", "bus", "--quick", "--profile-dir", str(tmp_path))
     assert r.returncode == 0, r.stderr

@@ -52,7 +52,15 @@ services = ["robot"]
 [hosts.router]
 listen = ["{endpoint}"]
 
-# Only the router and the robot run; the others are identities the tests take on.
+# Only cellpc's router and robot run. The services of host "tests" are identities the
+# tests take on (certificates are issued only for services some host runs).
+[[hosts]]
+name = "tests"
+services = ["safety", "events", "sim", "assembly"]
+
+[hosts.bus]
+connect = ["{endpoint}"]
+
 [services.robot]
 kind = "robot"
 robot = "{robot}"
