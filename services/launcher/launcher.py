@@ -137,8 +137,7 @@ class Launcher:
                 argv = [
                     python,
                     "-m",
-                    "services.cli",
-                    "run",
+                    "services.runtime",  # `hricell run` without the whole command line
                     name,
                     "--config",
                     str(Path(cell.path).resolve()),

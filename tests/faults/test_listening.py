@@ -86,7 +86,7 @@ class Socket:
 
 def _process_name(p: psutil.Process) -> str:
     cmd = p.cmdline()
-    for flag in ("run", "-m"):
+    for flag in ("run", "services.runtime", "-m"):
         if flag in cmd and cmd.index(flag) + 1 < len(cmd):
             return cmd[cmd.index(flag) + 1]
     return " ".join(cmd[:3])
