@@ -165,6 +165,10 @@ def test_a_burst_from_one_tracker_does_not_drop_the_others_message() -> None:
         thread.join(5)
 
 
+#: Within this surface distance of the arm, it must have stopped (metres).
+NEAR_M = 0.25
+
+
 @pytest.mark.timeout(300)
 def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervisor(
     tmp_path: Path,
@@ -218,19 +222,35 @@ def test_a_real_cell_slows_and_stops_for_a_person_and_stops_without_its_supervis
             RobotStatus,
             lambda _k, m: status.append((time.monotonic(), m)),
         )
-        bus.subscribe(
-            bus.key("safety/speed_override"), SpeedOverride, lambda _k, m: overrides.append(m)
-        )
+        near_at: list[float] = []  # when an override with the person within NEAR_M came
+
+        def on_override(_k: str, m: SpeedOverride) -> None:
+            overrides.append(m)
+            if m.separation_m is not None and m.separation_m <= NEAR_M:
+                near_at.append(time.monotonic())
+
+        bus.subscribe(bus.key("safety/speed_override"), SpeedOverride, on_override)
         wait_until(lambda: {"sim", "safety"} <= set(pids), 150, "sim and supervisor up")
         # The person walks in (1 m/s from 3.5 m): the robot slows, then stops.
         wait_until(lambda: any(0 < m.scale < 0.9 for m in overrides), 30, "a slow-down")
         wait_until(lambda: any(m.stop for m in overrides[-50:]), 30, "a protective stop")
         wait_until(lambda: status and status[-1][1].speed_scale == 0.0, 10, "the robot stopped")
-        assert all(
-            m.separation_m is None or m.separation_m > 0 for m in overrides
-        )  # never in contact
         # ... and the person walks back: the robot resumes.
         wait_until(lambda: any(m.scale > 0.5 for m in overrides[-20:]), 30, "a resume")
+        # The person walks up to 0.6 m from the base, into the table the robot works
+        # over: they may touch the arm, and the arm must have stopped before. Checked
+        # after the visit: at the first stop the person may or may not have arrived.
+        assert near_at, "the person never came within NEAR_M of the arm"
+        near = [m for m in overrides if m.separation_m is not None and m.separation_m <= NEAR_M]
+        assert all(m.stop and m.scale == 0.0 for m in near), [m.reason for m in near]
+        # The robot stops at S_p at its slowest speed (~0.5 m here) and brakes in 0.1 s
+        # while the person walks 1 m/s: stopped well before they are within NEAR_M.
+        last_before = [m.speed_scale for t, m in status if t < near_at[0]][-1]
+        while_near = [m.speed_scale for t, m in status if near_at[0] <= t <= near_at[-1]]
+        assert last_before == 0.0 and max(while_near, default=0.0) == 0.0, (
+            last_before,
+            max(while_near, default=0.0),
+        )
         wait_until(lambda: status[-1][1].speed_scale > 0.2, 10, "the robot moving again")
         # Kill the supervisor: the controller's watchdog stops the robot on its own.
         killed_at = time.monotonic()
