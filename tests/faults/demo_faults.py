@@ -51,8 +51,8 @@ SAFETY_VICTIMS = ("skeleton", "safety", "sim")
 OTHER_VICTIMS = ("arm_tracker",)
 #: The split cell's hosts (see the module's docstring).
 VISION_SERVICES = ("skeleton", "arm_tracker", "ar")
-#: How long after a kill an override above 0 counts against it: the victim's
-#: replacement (a new process, warm kernels) cannot be deciding before then.
+#: How long after a kill an override above 0 counts against it, unless the victim's
+#: replacement has made an input before.
 RESTART_S = 2.0
 
 
@@ -243,9 +243,9 @@ class FaultVerdict:
             safety input).
         decided_s: Deadline to the supervisor's stop (None: none; 0: already stopped).
         commanded_s: Deadline to the stop sent to the controller.
-        faster_after_deadline: Overrides above 0 published after the deadline and
-            before the fault ended (the victim's replacement could have caught up, or
-            the link was back): must be 0.
+        faster_after_deadline: Overrides above 0 published 50 ms after the deadline
+            and before the fault ended (the link was back, or :data:`RESTART_S` passed)
+            or a new input was made (the victim's replacement): must be 0.
     """
 
     fault: Fault
@@ -285,11 +285,17 @@ def judge_faults(rec: Path, faults: list[Fault]) -> tuple[list[FaultVerdict], in
             # and the supervisor had it (a 15 fps frame early, once in a 10-minute soak).
             last = max(m.stamp_ns for _, m in streams[suffix] if m.stamp_ns <= k.at_ns)
             deadline = last + int(max_age * 1e9)
+            # Until the fault ended or the replacement's first input was made, whichever
+            # came first: a fresh input may move the robot again (a restart can be
+            # quicker than RESTART_S).
+            until = min(
+                [k.until_ns, *(m.stamp_ns for _, m in streams[suffix] if m.stamp_ns > k.at_ns)]
+            )
             faster = sum(
                 1
                 for _, o in decided
                 if isinstance(o, SpeedOverride)
-                and deadline + 50 * MS <= o.stamp_ns <= k.until_ns
+                and deadline + 50 * MS <= o.stamp_ns <= until
                 and o.scale > 0.0
             )
             out.append(
