@@ -6,7 +6,7 @@ randomness comes from the generator passed in, so a seed repeats a run.
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 import msgspec
 import numpy as np
@@ -20,12 +20,15 @@ __all__ = [
     "IDEAL_DEPTH",
     "REALISTIC_DEPTH",
     "DepthEffects",
+    "NoisePool",
     "apply_depth_effects",
     "depth_std_m",
+    "measured_depth_mm",
     "to_depth_mm",
 ]
 
 Array = NDArray[np.float64]
+_Out = TypeVar("_Out", NDArray[np.float64], NDArray[np.uint16])
 
 
 class DepthEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -97,6 +100,37 @@ def depth_std_m(z_m: Array, effects: DepthEffects) -> Array:
     return effects.noise_coeff_per_m * np.square(z_m)
 
 
+class NoisePool:
+    """Standard normals drawn once; each frame's noise field is a window of them at a
+    random offset.
+
+    Drawing a 640x480 frame's normals takes longer than all the other effects together
+    (docs/bench.md, ``sim.depth_effects_ms_per_frame``). Every pixel of every frame
+    still gets an exact N(0, 1) value, and a pixel's values in two frames differ unless
+    their offsets coincide (probability ``1 / (pool - pixels)``); what a window shares
+    with another frame's is the same field moved by a random number of pixels, which
+    no consumer of one camera's frames can tell from fresh noise.
+
+    Args:
+        rng: Where the pool and each frame's offset come from (a seed repeats a run).
+        pixels: The largest frame's pixel count.
+        frames: Pool size in frames.
+    """
+
+    def __init__(self, rng: np.random.Generator, pixels: int, frames: int = 8) -> None:
+        if pixels <= 0 or frames < 2:
+            raise ValueError(f"NoisePool needs pixels > 0 and frames >= 2, got {pixels}, {frames}")
+        self.values = rng.standard_normal(pixels * frames, dtype=np.float32)
+
+    def field(self, shape: tuple[int, int], rng: np.random.Generator) -> NDArray[np.float32]:
+        """A (H, W) window of the pool at an offset drawn from ``rng``."""
+        n = shape[0] * shape[1]
+        if n > len(self.values):
+            raise ValueError(f"a {shape} frame needs {n} normals, the pool has {len(self.values)}")
+        o = int(rng.integers(0, len(self.values) - n + 1))
+        return self.values[o : o + n].reshape(shape)
+
+
 @njit(cache=True)
 def _effects_kernel(
     depth: NDArray[np.float64],
@@ -109,12 +143,14 @@ def _effects_kernel(
     uni: NDArray[np.float32],
     pos: int,
     start: int,
-    out: NDArray[np.float64],
+    out: NDArray[np.float64] | NDArray[np.uint16],
+    in_mm: bool,
 ) -> tuple[int, int]:  # pragma: no cover - compiled
     """The effects from pixel ``start`` (row-major index) on; the uniforms are taken from
     ``uni`` at ``pos`` on, in pixel order, by the pixels that need them. Returns (-1, the
     next unused uniform) when done, or (the pixel to go on from, the next unused uniform)
-    when fewer than a pixel's three are left."""
+    when fewer than a pixel's three are left. ``out`` is metres (float64) or, with
+    ``in_mm``, millimetres rounded as :func:`to_depth_mm` does (uint16)."""
     scale, offset, coeff, c1, c0 = params[0], params[1], params[2], params[3], params[4]
     zmin, zmax, cos_max, dark_p, fly_p, jump = (
         params[5],
@@ -178,20 +214,50 @@ def _effects_kernel(
                 if 0 <= m < dark.shape[0] and dark[m]:
                     drop = drop or uni[pos] < dark_p
                     pos += 1
-            out[v, u] = 0.0 if drop or z <= 0.0 else z
+            z = 0.0 if drop or z <= 0.0 else z
+            if in_mm:
+                out[v, u] = min(np.rint(z * 1000.0), 65535.0)
+            else:
+                out[v, u] = z
     return -1, pos
 
 
-def apply_depth_effects(buf: Buffers, effects: DepthEffects, rng: np.random.Generator) -> Array:
+def apply_depth_effects(
+    buf: Buffers,
+    effects: DepthEffects,
+    rng: np.random.Generator,
+    pool: NoisePool | None = None,
+) -> Array:
     """Measured depth in metres from perfect buffers (0 = no data), float64 (H, W).
 
     One compiled pass over the image; its random numbers are drawn from ``rng``
     in bulk (numpy's ziggurat is faster than per-pixel draws), so the run stays
-    repeatable: a normal for every pixel beforehand, and uniforms in chunks, taken in
-    pixel order only by the pixels that use them (those on a depth step, those of a
-    dark material), instead of three for every pixel.
+    repeatable: a normal for every pixel beforehand (or a window of ``pool``), and
+    uniforms in chunks, taken in pixel order only by the pixels that use them (those
+    on a depth step, those of a dark material), instead of three for every pixel.
     """
-    e = effects
+    return _run_effects(buf, effects, rng, pool, np.empty_like(buf.depth_m))
+
+
+def measured_depth_mm(
+    buf: Buffers,
+    effects: DepthEffects,
+    rng: np.random.Generator,
+    pool: NoisePool | None = None,
+) -> NDArray[np.uint16]:
+    """:func:`apply_depth_effects` then :func:`to_depth_mm`, in the same one pass: the
+    uint16 millimetre image the bus carries."""
+    return _run_effects(buf, effects, rng, pool, np.empty(buf.depth_m.shape, np.uint16))
+
+
+def _run_effects(
+    buf: Buffers,
+    effects: DepthEffects,
+    rng: np.random.Generator,
+    pool: NoisePool | None,
+    out: _Out,
+) -> _Out:
+    e: DepthEffects = effects
     dark = np.zeros(max((*e.dark_materials, 0)) + 1, dtype=np.bool_)
     dark[list(e.dark_materials)] = True
     params = np.array(
@@ -219,11 +285,13 @@ def apply_depth_effects(buf: Buffers, effects: DepthEffects, rng: np.random.Gene
             e.flying_pixels,
         ]
     )
-    out = np.empty_like(buf.depth_m)
     shape = buf.depth_m.shape
-    gauss = (
-        rng.standard_normal(shape, dtype=np.float32) if e.noise else np.zeros((1, 1), np.float32)
-    )
+    if not e.noise:
+        gauss = np.zeros((1, 1), np.float32)
+    elif pool is not None:
+        gauss = pool.field(shape, rng)
+    else:
+        gauss = rng.standard_normal(shape, dtype=np.float32)
     needs_uniform = e.flying_pixels or (e.dark_dropout and bool(e.dark_materials))
     if not needs_uniform:
         flags[4] = flags[5] = False
@@ -242,6 +310,7 @@ def apply_depth_effects(buf: Buffers, effects: DepthEffects, rng: np.random.Gene
             pos,
             start,
             out,
+            out.dtype == np.uint16,
         )
         if start < 0:
             return out

@@ -36,7 +36,7 @@ from sim.arm_gestures import pose_arm
 from sim.aruco_plate import PlateArtist
 from sim.camera_frames import frame_messages
 from sim.controller import Move, RobotController
-from sim.depth_effects import apply_depth_effects, to_depth_mm
+from sim.depth_effects import NoisePool, measured_depth_mm
 from sim.kinect_recordings import load_skeleton_recording
 from sim.people import PersonPlayer, Walk, body_capsules
 from sim.pinhole import pixel_rays
@@ -175,6 +175,12 @@ class CellSim:
             for spec in settings.people
         ]
         self.cameras = [self._make_camera(c, start_ns) for c in settings.cameras]
+        pixels = max((c.depth.width * c.depth.height for c in settings.cameras), default=0)
+        self.noise_pool = (
+            NoisePool(self.rng, pixels)
+            if any(c.depth_effects().noise for c in settings.cameras)
+            else None
+        )
         self.now_ns = start_ns
         self.start_ns = start_ns
         #: When the scenario's time 0 is (None: held at 0, not started yet), ns.
@@ -461,7 +467,7 @@ class CellSim:
         )
         self.render_s += time.perf_counter() - t0
         self.frames_rendered += 1
-        depth = to_depth_mm(apply_depth_effects(buf, spec.depth_effects(), self.rng))
+        depth = measured_depth_mm(buf, spec.depth_effects(), self.rng, self.noise_pool)
         if timing.frozen_at(t_s) and cam.last_depth_mm is not None:
             depth = cam.last_depth_mm
         stamp = int(

@@ -12,7 +12,15 @@ import pytest
 
 from bus import Codec
 from sim.controller import ControllerSettings, Move, RobotController
-from sim.depth_effects import IDEAL_DEPTH, DepthEffects, apply_depth_effects, to_depth_mm
+from sim.depth_effects import (
+    IDEAL_DEPTH,
+    REALISTIC_DEPTH,
+    DepthEffects,
+    NoisePool,
+    apply_depth_effects,
+    measured_depth_mm,
+    to_depth_mm,
+)
 from sim.engine import CellSim, run
 from sim.pinhole import Intrinsics, pixel_rays
 from sim.raycast import BOX, CAPSULE, SPHERE, Raycaster, pack
@@ -77,6 +85,39 @@ def test_noise_std_matches_the_model(caster: Raycaster, z_m: float) -> None:
     centre = z[100:380, 120:520]  # near the axis, where depth is z_m exactly
     expected = effects.noise_coeff_per_m * z_m**2
     assert np.std(centre - z_m) == pytest.approx(expected, rel=0.10)
+
+
+def test_pooled_noise_has_the_model_std_and_is_new_each_frame(caster: Raycaster) -> None:
+    wall = pack(BOX, 1, 1, np.array([0, 0, 2.05]), np.array([5.0, 5.0, 0.05]))
+    buf = caster.render(np.stack([wall]), np.eye(4))
+    effects = DepthEffects(noise=True)
+    rng = np.random.default_rng(4)
+    pool = NoisePool(rng, K.width * K.height)
+    frames = [apply_depth_effects(buf, effects, rng, pool)[100:380, 120:520] for _ in range(6)]
+    expected = effects.noise_coeff_per_m * 2.0**2
+    for z in frames:
+        assert np.std(z - 2.0) == pytest.approx(expected, rel=0.10)
+    # A pixel's noise in one frame says nothing of the next one's.
+    a, b = (np.stack(frames[:-1]) - 2.0).ravel(), (np.stack(frames[1:]) - 2.0).ravel()
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.01
+
+
+def test_millimetre_image_is_the_rounded_metres_in_one_pass(caster: Raycaster) -> None:
+    far = pack(BOX, 1, 1, np.array([0, 0, 3.05]), np.array([9.0, 9.0, 0.05]))
+    near = pack(SPHERE, 2, 9, np.array([0.1, 0.0, 1.5]), radius=0.3)
+    buf = caster.render(np.stack([far, near]), np.eye(4))
+    pool = NoisePool(np.random.default_rng(0), K.width * K.height)
+    metres = apply_depth_effects(buf, REALISTIC_DEPTH, np.random.default_rng(7), pool)
+    mm = measured_depth_mm(buf, REALISTIC_DEPTH, np.random.default_rng(7), pool)
+    assert mm.dtype == np.uint16
+    assert np.array_equal(mm, to_depth_mm(metres))
+    assert (mm == 0).any() and (mm > 0).mean() > 0.5  # dropouts and data both
+
+
+def test_a_noise_pool_refuses_a_frame_larger_than_it() -> None:
+    pool = NoisePool(np.random.default_rng(0), 100, frames=2)
+    with pytest.raises(ValueError, match="pool has 200"):
+        pool.field((20, 20), np.random.default_rng(0))
 
 
 def test_realistic_effects_drop_out_of_range_and_grazing(caster: Raycaster) -> None:

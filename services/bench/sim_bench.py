@@ -8,6 +8,7 @@ from pathlib import Path
 
 from services.bench.framework import BenchOptions, BenchReport, Goal, Metric
 from sim.controller import ControllerSettings
+from sim.depth_effects import apply_depth_effects, measured_depth_mm, to_depth_mm
 from sim.engine import CellSim
 from sim.scene import CameraSpec, PersonSpec, SimSettings
 
@@ -32,9 +33,10 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
     cam = sim.cameras[0]
     frames = 60 if quick else 300
     sim.advance(sim.start_ns + int(1.5e9))  # people walk in; kernels compile
-    culled = full = effects = 0.0
+    culled = full = effects = fresh = 0.0
     t_s = 1.5
-    from sim.depth_effects import apply_depth_effects
+    # The baseline's metres kernel is not the simulator's: compiled (or loaded) first.
+    apply_depth_effects(cam.depth_rc.empty(), cam.spec.depth_effects(), sim.rng)
 
     for i in range(frames):
         t_s += 1 / 30
@@ -44,10 +46,14 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
             solids, cam.depth_T_base, onto=cam.static_depth.copy_into(cam.scratch_depth)
         )
         t1 = time.perf_counter()
-        apply_depth_effects(buf, cam.spec.depth_effects(), sim.rng)
+        measured_depth_mm(buf, cam.spec.depth_effects(), sim.rng, sim.noise_pool)
         t2 = time.perf_counter()
         culled += t1 - t0
         effects += t2 - t1
+        # Baseline: a fresh draw of the frame's normals, then the metres -> mm pass.
+        t0 = time.perf_counter()
+        to_depth_mm(apply_depth_effects(buf, cam.spec.depth_effects(), sim.rng))
+        fresh += time.perf_counter() - t0
         if i % 10 == 0:  # the baseline is slow: sample it
             t0 = time.perf_counter()
             cam.depth_rc.render(
@@ -79,6 +85,8 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
             "sim.depth_effects_ms_per_frame",
             effects / frames * 1e3,
             "ms",
-            note="realistic depth model, one pass",
+            note="realistic depth model to the uint16 mm image, one pass, pooled normals; "
+            "baseline fresh normals each frame, then metres -> mm",
+            baseline=fresh / frames * 1e3,
         )
     )
