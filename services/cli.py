@@ -374,7 +374,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
 
 def _cmd_view(args: argparse.Namespace) -> int:
     from services.cellconfig import load_cell_config
-    from services.runtime import run_service
+    from services.runtime.process import run_service
 
     name = args.name
     if name is None:
@@ -394,10 +394,9 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from services.runtime import run_service
+    from services.runtime.process import launcher_pid, run_service
 
-    pid = os.environ.get("HRICELL_LAUNCHER_PID", "")
-    return run_service(args.config, args.service, args.host, int(pid) if pid.isdigit() else None)
+    return run_service(args.config, args.service, args.host, launcher_pid(os.environ))
 
 
 _COMMANDS = {
@@ -440,7 +439,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run_module_main(kind: str, argv: Sequence[str] | None = None) -> int:
     """``python -m services.<kind> --config FILE [--name INSTANCE] [--host HOST]``."""
-    from services.runtime import run_service
+    from services.runtime.process import run_service
 
     parser = argparse.ArgumentParser(prog=f"python -m services.{kind}")
     parser.add_argument("--config", required=True)

@@ -129,3 +129,12 @@ def test_a_launcher_killed_outright_takes_its_services_with_it(cfg: Path) -> Non
         if launcher.poll() is None:
             launcher.kill()
     _none_left(cfg)
+
+
+def test_a_service_reads_its_launchers_pid_from_the_environment() -> None:
+    from services.runtime.process import launcher_pid
+
+    assert launcher_pid({"HRICELL_LAUNCHER_PID": "4242"}) == 4242
+    assert launcher_pid({}) is None  # started by hand
+    assert launcher_pid({"HRICELL_LAUNCHER_PID": "-1"}) is None
+    assert launcher_pid({"HRICELL_LAUNCHER_PID": "12x"}) is None

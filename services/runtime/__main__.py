@@ -13,7 +13,7 @@ import argparse
 import os
 from collections.abc import Sequence
 
-from services.runtime.process import run_service
+from services.runtime.process import launcher_pid, run_service
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -23,8 +23,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--config", required=True, help="cell config (TOML)")
     p.add_argument("--host", help="host name (default: the host that lists the service)")
     args = p.parse_args(argv)
-    pid = os.environ.get("HRICELL_LAUNCHER_PID", "")
-    return run_service(args.config, args.service, args.host, int(pid) if pid.isdigit() else None)
+    return run_service(args.config, args.service, args.host, launcher_pid(os.environ))
 
 
 if __name__ == "__main__":

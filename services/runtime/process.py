@@ -8,6 +8,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from types import FrameType
 
@@ -18,7 +19,13 @@ from services.runtime.kernel_cache import preload_cached_kernels
 from services.runtime.logs import setup_logging
 from services.runtime.node import Node, ServiceContext
 
-__all__ = ["die_with_launcher", "install_stop_handlers", "resolve_host", "run_service"]
+__all__ = [
+    "die_with_launcher",
+    "install_stop_handlers",
+    "launcher_pid",
+    "resolve_host",
+    "run_service",
+]
 
 
 def install_stop_handlers(stop: threading.Event, hurry: threading.Event | None = None) -> None:
@@ -39,6 +46,13 @@ def install_stop_handlers(stop: threading.Event, hurry: threading.Event | None =
 
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, handler)
+
+
+def launcher_pid(environ: Mapping[str, str]) -> int | None:
+    """The pid of the launcher that started this process (``HRICELL_LAUNCHER_PID``, set
+    by it in its children's environment); None when started by hand."""
+    pid = environ.get("HRICELL_LAUNCHER_PID", "")
+    return int(pid) if pid.isdigit() else None
 
 
 #: ``prctl`` option: the signal this process gets when its parent thread ends.
