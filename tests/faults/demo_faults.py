@@ -32,7 +32,7 @@ import psutil
 from bus import BusConfig, ZenohBus
 from bus.codec import Codec
 from bus.mcap_reader import RecordingReader
-from bus.messages import Heartbeat, JointState, Message, Skeletons, SpeedOverride
+from bus.messages import Heartbeat, JointState, Message, RobotStatus, Skeletons, SpeedOverride
 from safety import load_safety_config
 from services.cellconfig import load_cell_config
 from services.demo_config import demo_config, to_toml
@@ -46,9 +46,12 @@ ROOT = Path(__file__).resolve().parents[2]
 MS = 1_000_000
 #: The robot service's override deadline (services/robot: ``override_deadline_s``).
 ROBOT_OVERRIDE_DEADLINE_S = 0.1
+#: The simulated controller's override timeout (sim ``ControllerSettings``): the software
+#: robot dead, its driver overrides stop and the controller stops on its own.
+SIM_OVERRIDE_TIMEOUT_S = 0.1
 #: Services whose death must stop the robot, and those whose death must not.
-SAFETY_VICTIMS = ("skeleton", "safety", "sim")
-OTHER_VICTIMS = ("arm_tracker",)
+SAFETY_VICTIMS = ("skeleton", "safety", "sim", "robot")
+OTHER_VICTIMS = ("arm_tracker", "events")
 #: The split cell's hosts (see the module's docstring).
 VISION_SERVICES = ("skeleton", "arm_tracker", "ar")
 #: How long after a kill an override above 0 counts against it, unless the victim's
@@ -75,6 +78,7 @@ class RunningCell:
     bus: ZenohBus
     pids: dict[str, int] = field(default_factory=dict)
     overrides: list[SpeedOverride] = field(default_factory=list)
+    statuses: list[RobotStatus] = field(default_factory=list)
     faults: list[Fault] = field(default_factory=list)
     link: TcpLink | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -120,9 +124,15 @@ class RunningCell:
         return f
 
     def _resumed(self, f: Fault, timeout_s: float) -> None:
-        n = len(self.overrides)
+        n, m = len(self.overrides), len(self.statuses)
+        # The robot's death leaves the supervisor deciding: the controller moving again
+        # is what shows that the robot's replacement drives it.
         wait_until(
-            lambda: len(self.overrides) > n and self.moving(),
+            lambda: (
+                len(self.overrides) > n
+                and self.moving()
+                and (f.victim != "robot" or any(s.speed_scale > 0 for s in self.statuses[m:]))
+            ),
             timeout_s,
             f"the cell resumed after the {f.victim} fault",
         )
@@ -192,6 +202,7 @@ def demo_cell(tmp_path: Path, port: int, split: bool = False) -> Iterator[Runnin
             SpeedOverride,
             lambda _k, m: cell.overrides.append(m),
         )
+        bus.subscribe(bus.key("robot/status"), RobotStatus, lambda _k, m: cell.statuses.append(m))
         want = {"sim", "skeleton", "safety", "robot", "arm_tracker", "recorder"}
         wait_until(lambda: want <= set(cell.pids), 90, "the demo cell's services up")
         wait_until(cell.moving, 90, "the robot allowed to move")
@@ -211,6 +222,7 @@ def _read(rec: Path) -> dict[str, list[tuple[int, Message]]]:
         "/robot/driver/override": SpeedOverride,
         "/human/skeletons": Skeletons,
         "/robot/joint_state": JointState,
+        "/robot/status": RobotStatus,
     }
     out: dict[str, list[tuple[int, Message]]] = {k: [] for k in types}
     for m in RecordingReader(rec).messages():
@@ -243,9 +255,12 @@ class FaultVerdict:
             safety input).
         decided_s: Deadline to the supervisor's stop (None: none; 0: already stopped).
         commanded_s: Deadline to the stop sent to the controller.
+        stopped_s: Deadline to the controller at speed 0 (the robot's death: the
+            controller's own override timeout is the deadline).
         faster_after_deadline: Overrides above 0 published 50 ms after the deadline
             and before the fault ended (the link was back, or :data:`RESTART_S` passed)
-            or a new input was made (the victim's replacement): must be 0.
+            or a new input was made (the victim's replacement): must be 0. For the
+            robot's death, the controller's statuses that sped up after it stopped.
     """
 
     fault: Fault
@@ -253,6 +268,7 @@ class FaultVerdict:
     decided_s: float | None
     commanded_s: float | None
     faster_after_deadline: int
+    stopped_s: float | None = None
 
 
 def judge_faults(rec: Path, faults: list[Fault]) -> tuple[list[FaultVerdict], int, int]:
@@ -277,6 +293,21 @@ def judge_faults(rec: Path, faults: list[Fault]) -> tuple[list[FaultVerdict], in
             stamps = [o.stamp_ns for _, o in decided if o.stamp_ns <= k.at_ns]
             deadline = max(stamps) + int(ROBOT_OVERRIDE_DEADLINE_S * 1e9)
             out.append(FaultVerdict(k, deadline, None, stop_latency_s(commanded, deadline), 0))
+        elif k.victim == "robot":
+            # The driver overrides it sent: the last one made before the kill feeds the
+            # controller's watchdog until its timeout.
+            driver = [o.stamp_ns for _, o in commanded]
+            deadline = max(t for t in driver if t <= k.at_ns) + int(SIM_OVERRIDE_TIMEOUT_S * 1e9)
+            until = min([k.until_ns, *(t for t in driver if t > k.at_ns)])
+            status = sorted(
+                (m for _, m in streams["/robot/status"] if isinstance(m, RobotStatus)),
+                key=lambda m: m.stamp_ns,
+            )
+            stop = next((m for m in status if m.stamp_ns >= deadline and m.speed_scale == 0), None)
+            stopped = None if stop is None else max(0, stop.stamp_ns - deadline) / 1e9
+            after = [m.speed_scale for m in status if stop and stop.stamp_ns <= m.stamp_ns <= until]
+            faster = int(np.sum(np.diff(after) > 0)) if len(after) > 1 else 0
+            out.append(FaultVerdict(k, deadline, None, None, faster, stopped))
         elif k.victim in limits:
             suffix, max_age = limits[k.victim]
             # The newest input made before the fault (stamps are capture times: the
@@ -325,7 +356,11 @@ def verdict_lines(verdicts: list[FaultVerdict]) -> list[str]:
 
     return [
         f"{'cut' if v.fault.victim == 'partition' else 'kill'} {v.fault.victim:12s} "
-        f"stop decided {ms(v.decided_s)} ms, "
-        f"commanded {ms(v.commanded_s)} ms after the deadline"
+        + (
+            f"controller stopped {ms(v.stopped_s)} ms after its override timeout"
+            if v.fault.victim == "robot"
+            else f"stop decided {ms(v.decided_s)} ms, "
+            f"commanded {ms(v.commanded_s)} ms after the deadline"
+        )
         for v in verdicts
     ]

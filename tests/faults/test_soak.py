@@ -49,7 +49,14 @@ def test_soak_demo_with_random_kills_and_partitions(
     verdicts, missing, recorded = judge_faults(tmp_path / "demo" / "recording.mcap", cell.faults)
     print("\n" + "\n".join(verdict_lines(verdicts)))
     safety = [v for v in verdicts if v.fault.victim in (*SAFETY_VICTIMS, "partition")]
-    lat = [v.commanded_s if v.fault.victim == "safety" else v.decided_s for v in safety]
+    lat = [
+        v.commanded_s
+        if v.fault.victim == "safety"
+        else v.stopped_s
+        if v.fault.victim == "robot"
+        else v.decided_s
+        for v in safety
+    ]
     within = sum(1 for x in lat if x is not None and x <= GOAL_S)
     worst = max((x for x in lat if x is not None), default=float("nan"))
     cuts = sum(1 for f in cell.faults if f.victim == "partition")
