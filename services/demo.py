@@ -51,8 +51,9 @@ class _Watch:
         self.lock = threading.Lock()
         #: When (monotonic s) the first summary found every service healthy.
         self.ready_at: float | None = None
-        #: The health summaries from then on.
+        #: The health summaries from then on, until the run ended.
         self.summaries: list[HealthSummary] = []
+        self.ended = False
 
     def on_health(self, h: HealthSummary) -> None:
         self.health = h
@@ -60,7 +61,13 @@ class _Watch:
             self.ready_at = time.monotonic()
         if self.ready_at is not None:
             with self.lock:
-                self.summaries.append(h)
+                if not self.ended:
+                    self.summaries.append(h)
+
+    def end(self) -> None:
+        """The run is over: summaries from now on (services stopping) are not its."""
+        with self.lock:
+            self.ended = True
 
     def health_rows(self) -> dict[str, dict[str, Any]]:
         """Each service's health over the run from the moment the cell was ready: its
@@ -299,6 +306,7 @@ def _run_cell(
         if watch.ready_at is not None:
             console.print(f"the cell was ready {watch.ready_at - t_launch:.1f} s after it started")
     finally:
+        watch.end()
         launcher.stop()
         bus.close()
     if failure is not None:
@@ -318,8 +326,7 @@ def _run_cell(
         raw["ar"]["camera"]["name"],
         tracker_cameras=tracker_cameras(raw),
     )
-    # The health at the end of the run, before the services were told to stop.
-    # The health over the run, before the services were told to stop.
+    # The health over the run and at its end, before the services were told to stop.
     fig.report["services"] = watch.health_rows()
     html_path = write_report(fig, out_dir, picture)
     r = fig.report

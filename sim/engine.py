@@ -226,7 +226,7 @@ class CellSim:
             else rgb_rc.empty(),
             scratch_depth=depth_rc.empty(),
             scratch_rgb=rgb_rc.empty(),
-            next_frame_ns=start_ns,
+            next_frame_ns=start_ns + int(spec.phase_s * 1e9),
         )
 
     def _tool_down(self, xyz: Array) -> Array:
@@ -542,6 +542,10 @@ class CellSim:
             self.plate.paint(rgb, buf, cam.rgb_rc.rays, cam.rgb_T_base @ self._base_T_plate)
         return rgb
 
+    def _frame_ns(self, cam: _Camera) -> int:
+        """When ``cam``'s frame number ``cam.frame`` is exposed (cell time, ns)."""
+        return self.start_ns + int(cam.spec.phase_s * 1e9) + int(cam.frame * 1e9 / cam.spec.fps)
+
     def next_due_ns(self) -> int:
         """When :meth:`advance` next has work: the next joint-state sample or camera
         frame, or the publication of the next pending message (cell time, ns)."""
@@ -565,7 +569,7 @@ class CellSim:
             for cam in self.cameras:
                 while cam.next_frame_ns < until_ns - max_frame_lag_ns:
                     cam.frame += 1
-                    cam.next_frame_ns = self.start_ns + int(cam.frame * 1e9 / cam.spec.fps)
+                    cam.next_frame_ns = self._frame_ns(cam)
                     self.frames_skipped += 1
         while True:
             next_frame = min((c.next_frame_ns for c in self.cameras), default=None)
@@ -585,7 +589,7 @@ class CellSim:
                         moving = self._dynamic_solids(self.scenario_s(t))
                     self._render_frame(cam, t, moving)
                     cam.frame += 1
-                    cam.next_frame_ns = self.start_ns + int(cam.frame * 1e9 / cam.spec.fps)
+                    cam.next_frame_ns = self._frame_ns(cam)
             self.now_ns = t
         out = []
         while self._pending and self._pending[0].publish_ns <= until_ns:

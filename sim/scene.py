@@ -143,6 +143,9 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
         rgb: RGB camera intrinsics.
         rgb_T_depth: Depth camera pose in the RGB camera frame.
         fps: Frame rate.
+        phase_s: The first frame's time after the simulator's start: cameras in one
+            cell are not synchronised, and two rendered at the same instant delay
+            each other's frames by a whole render.
         effects: ``ideal`` or ``realistic``, or the effects spelled out.
         timing: Stream timing effects.
         render_rgb: Also render the colour image.
@@ -165,6 +168,7 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
     rgb: Intrinsics = KINECT_V1_RGB
     rgb_T_depth: Placement | None = None
     fps: Annotated[float, msgspec.Meta(gt=0.0, le=120.0)] = 30.0
+    phase_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     effects: Literal["ideal", "realistic"] | DepthEffects = "ideal"
     timing: CameraTiming = CameraTiming()
     render_rgb: bool = True

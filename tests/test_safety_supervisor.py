@@ -75,6 +75,28 @@ def test_every_input_is_decided_at_once_and_a_silent_input_stops_at_the_next_tic
     assert status == "degraded" and "skeletons stale" in detail
 
 
+def test_one_stale_cycle_is_counted_in_the_heartbeat_and_a_stale_stream_degrades_it() -> None:
+    core = SupervisorCore(load_safety_config(CONFIGS / "safety.toml"), ROBOT)
+    ms = 1_000_000
+    t = T0
+    core.on_joint_state(_joints(t), t)
+    core.on_skeletons(_person_at(t, 4.0), t + ms)
+    for _ in range(20):  # fresh inputs at 100 Hz
+        t += 10 * ms
+        core.on_joint_state(_joints(t), t)
+        core.on_skeletons(_person_at(t, 4.0), t + ms)
+        core.tick(t + 2 * ms)
+    assert core.tick(t + 200 * ms).stop  # one late tick: the skeletons are stale
+    status, detail = core.status()
+    assert status == "ok" and "1/42 cycles stopped on: skeletons stale" in detail, detail
+    for _ in range(10):  # the skeletons stay away
+        t += 10 * ms
+        core.on_joint_state(_joints(t), t)
+        assert core.tick(t + ms).stop
+    status, detail = core.status()
+    assert status == "degraded" and "skeletons stale" in detail, detail
+
+
 def _node(bus: InMemoryBus, queue_depth: int | None = None) -> SupervisorNode:
     """The supervisor node on ``bus`` with the repository's configs (and the runtime's
     inbox depth unless ``queue_depth`` is given)."""

@@ -66,6 +66,11 @@ class SupervisorCore:
         self.last: SpeedOverride | None = None
         self.cycles = 0
         self.changes = 0
+        # Since the last status report: cycles, and those stopped on an input fault
+        # (with the latest such faults).
+        self._period_cycles = 0
+        self._period_faulted = 0
+        self._period_faults: tuple[str, ...] = ()
 
     def on_skeletons(self, msg: Skeletons, now_ns: int) -> SpeedOverride:
         """Take a skeleton message received at ``now_ns`` and decide."""
@@ -86,6 +91,10 @@ class SupervisorCore:
 
     def _decide(self, out: SpeedOverride) -> SpeedOverride:
         self.cycles += 1
+        self._period_cycles += 1
+        if self.safety.status.faults:
+            self._period_faulted += 1
+            self._period_faults = self.safety.status.faults
         last = self.last
         if last is None or (last.scale, last.stop) != (out.scale, out.stop):
             self.changes += 1
@@ -93,10 +102,22 @@ class SupervisorCore:
         return out
 
     def status(self) -> tuple[str, str]:
-        """``ok`` while the inputs are usable, else ``degraded`` with the faults."""
-        faults = self.safety.status.faults if self.last is not None else ("no cycle yet",)
-        if faults:
-            return "degraded", "; ".join(faults)[:200]
+        """``degraded`` with the faults while the inputs were unusable (missing, stale,
+        invalid) in most cycles since the last report, else ``ok``.
+
+        One stale skeleton on a busy machine stops the robot for that cycle (every
+        override says why) but is not how the service is doing: the heartbeat counts
+        such cycles in its detail instead.
+        """
+        cycles, faulted, faults = self._period_cycles, self._period_faulted, self._period_faults
+        self._period_cycles = self._period_faulted = 0
+        self._period_faults = ()
         last = self.last
-        assert last is not None
-        return "ok", f"scale {last.scale:.2f}{' stop' if last.stop else ''}"
+        if last is None:
+            return "degraded", "no cycle yet"
+        if 2 * faulted > cycles:
+            return "degraded", "; ".join(faults)[:200]
+        detail = f"scale {last.scale:.2f}{' stop' if last.stop else ''}"
+        if faulted:
+            detail += f"; {faulted}/{cycles} cycles stopped on: " + "; ".join(faults)
+        return "ok", detail[:200]
