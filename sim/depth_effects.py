@@ -131,7 +131,7 @@ class NoisePool:
         return self.values[o : o + n].reshape(shape)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # drawn on the simulator's render thread
 def _effects_kernel(
     depth: NDArray[np.float64],
     cosi: NDArray[np.float64],

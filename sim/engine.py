@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import threading
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -95,6 +97,9 @@ class _Camera:
     scratch_depth: Buffers
     scratch_rgb: Buffers
     next_frame_ns: int
+    #: The depth noise's and dropouts' random numbers (its own: a render thread draws
+    #: them while the simulator's go on).
+    rng: np.random.Generator
     frame: int = 0
     #: The last depth image sent (mm), repeated while the camera is frozen.
     last_depth_mm: NDArray[np.uint16] | None = None
@@ -116,6 +121,13 @@ class CellSim:
             and camera faults) at its time 0 until :meth:`start_script`; the robot
             and the cameras run meanwhile (a cell that is still starting sees the
             scenario's first instant, not a person who walked past unseen).
+        render_thread: Render frames on a thread of their own (the real-time node):
+            the world at a frame's instant is taken at once, and the joint states go
+            on at their rate while it is drawn, as a camera and a controller are two
+            devices (the compiled kernels release the interpreter). At most one frame
+            waits behind the one drawn; later ones are skipped (``frames_skipped``).
+            Off, :meth:`advance` draws each frame before it returns (repeatable runs).
+            Either way the same seed gives the same images. Call :meth:`close`.
     """
 
     def __init__(
@@ -125,6 +137,7 @@ class CellSim:
         start_ns: int = 0,
         render_frames: bool = True,
         script_started: bool = True,
+        render_thread: bool = False,
     ) -> None:
         self.settings = settings
         self.render_frames = render_frames
@@ -174,7 +187,10 @@ class CellSim:
             )
             for spec in settings.people
         ]
-        self.cameras = [self._make_camera(c, start_ns) for c in settings.cameras]
+        self.cameras = [
+            self._make_camera(c, start_ns, np.random.default_rng([settings.seed, 1 + i]))
+            for i, c in enumerate(settings.cameras)
+        ]
         pixels = max((c.depth.width * c.depth.height for c in settings.cameras), default=0)
         self.noise_pool = (
             NoisePool(self.rng, pixels)
@@ -189,6 +205,14 @@ class CellSim:
         self._next_js_ns = start_ns
         self._pending: list[SimOutput] = []
         self._seq = itertools.count()
+        self._lock = threading.Lock()  # _pending, _in_flight: shared with the render thread
+        self._renderer = (
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-render")
+            if render_thread
+            else None
+        )
+        self._in_flight = 0
+        self._render_error: BaseException | None = None
         self.render_s = 0.0
         self.frames_rendered = 0
         self.frames_skipped = 0
@@ -201,7 +225,7 @@ class CellSim:
         self._last_tag = ""
 
     # --- setup -----------------------------------------------------------------------
-    def _make_camera(self, spec: CameraSpec, start_ns: int) -> _Camera:
+    def _make_camera(self, spec: CameraSpec, start_ns: int, rng: np.random.Generator) -> _Camera:
         base_T_depth = spec.rendered_base_T_depth()
         depth_T_base = invert_transform(base_T_depth)
         rgb_T_base = spec.rgb_from_depth().matrix() @ depth_T_base
@@ -227,6 +251,7 @@ class CellSim:
             scratch_depth=depth_rc.empty(),
             scratch_rgb=rgb_rc.empty(),
             next_frame_ns=start_ns + int(spec.phase_s * 1e9),
+            rng=rng,
         )
 
     def _tool_down(self, xyz: Array) -> Array:
@@ -304,7 +329,13 @@ class CellSim:
 
     # --- stepping ---------------------------------------------------------------------
     def _emit(self, publish_ns: int, stream: str, msg: Message) -> None:
-        heapq.heappush(self._pending, SimOutput(publish_ns, next(self._seq), stream, msg))
+        with self._lock:
+            heapq.heappush(self._pending, SimOutput(publish_ns, next(self._seq), stream, msg))
+
+    def close(self) -> None:
+        """Stop the render thread (the frame it draws is finished, queued ones are not)."""
+        if self._renderer is not None:
+            self._renderer.shutdown(wait=True, cancel_futures=True)
 
     def _step_robot(self, t_ns: int, publish: bool = True) -> None:
         """Advance the robot to ``t_ns``; publish its joint state and status if asked."""
@@ -461,15 +492,6 @@ class CellSim:
             solids = np.vstack([solids, hand[None, :]])
         if not self.render_frames:
             return  # the world has moved to t_ns; nothing is rendered or published
-        t0 = time.perf_counter()
-        buf = cam.depth_rc.render(
-            solids, cam.depth_T_base, onto=cam.static_depth.copy_into(cam.scratch_depth)
-        )
-        self.render_s += time.perf_counter() - t0
-        self.frames_rendered += 1
-        depth = measured_depth_mm(buf, spec.depth_effects(), self.rng, self.noise_pool)
-        if timing.frozen_at(t_s) and cam.last_depth_mm is not None:
-            depth = cam.last_depth_mm
         stamp = int(
             t_ns
             + timing.clock_offset_s * 1e9
@@ -485,12 +507,18 @@ class CellSim:
         publish = t_ns + int(delay * 1e9)
         dropped = timing.drop_prob > 0 and self.rng.random() < timing.drop_prob
         dropped = dropped or timing.blackout_at(t_s)
-        if not dropped:
-            cam.last_depth_mm = depth
-            colour = spec.render_rgb and cam.frame % spec.rgb_every == 0
-            rgb = self._render_rgb(cam, solids) if colour else None
-            for stream, msg in frame_messages(spec.name, stamp, depth, spec.depth, rgb, spec.rgb):
-                self._emit(publish, stream, msg)
+        colour = spec.render_rgb and cam.frame % spec.rgb_every == 0
+        base_T_plate = None if self._base_T_plate is None else self._base_T_plate.copy()
+        frame = (cam, t_s, stamp, publish, dropped, colour, solids, base_T_plate)
+        if self._renderer is None:
+            self._draw_frame(*frame)
+        else:
+            with self._lock:
+                if self._in_flight >= 2:  # one drawn, one waiting: a camera does not queue
+                    self.frames_skipped += 1
+                    return
+                self._in_flight += 1
+            self._renderer.submit(self._draw_frame, *frame).add_done_callback(self._drawn)
         # Ground truth at the true exposure time, once per frame of the first camera.
         if cam is self.cameras[0]:
             tool = self.arm.fk(self.controller.link_angles())
@@ -533,13 +561,50 @@ class CellSim:
                     ),
                 )
 
-    def _render_rgb(self, cam: _Camera, solids: Array) -> NDArray[np.uint8]:
+    def _draw_frame(
+        self,
+        cam: _Camera,
+        t_s: float,
+        stamp: int,
+        publish: int,
+        dropped: bool,
+        colour: bool,
+        solids: Array,
+        base_T_plate: Array | None,
+    ) -> None:
+        """Draw one frame of the world as it was taken, and queue its messages."""
+        spec = cam.spec
+        t0 = time.perf_counter()
+        buf = cam.depth_rc.render(
+            solids, cam.depth_T_base, onto=cam.static_depth.copy_into(cam.scratch_depth)
+        )
+        self.render_s += time.perf_counter() - t0
+        self.frames_rendered += 1
+        depth = measured_depth_mm(buf, spec.depth_effects(), cam.rng, self.noise_pool)
+        if spec.timing.frozen_at(t_s) and cam.last_depth_mm is not None:
+            depth = cam.last_depth_mm
+        if dropped:
+            return
+        cam.last_depth_mm = depth
+        rgb = self._render_rgb(cam, solids, base_T_plate) if colour else None
+        for stream, msg in frame_messages(spec.name, stamp, depth, spec.depth, rgb, spec.rgb):
+            self._emit(publish, stream, msg)
+
+    def _drawn(self, done: Future[None]) -> None:
+        with self._lock:
+            self._in_flight -= 1
+            if done.exception() is not None and self._render_error is None:
+                self._render_error = done.exception()
+
+    def _render_rgb(
+        self, cam: _Camera, solids: Array, base_T_plate: Array | None
+    ) -> NDArray[np.uint8]:
         buf = cam.rgb_rc.render(
             solids, cam.rgb_T_base, onto=cam.static_rgb.copy_into(cam.scratch_rgb)
         )
         rgb = shade_rgb(buf, _COLOURS)
-        if self.plate is not None and self._base_T_plate is not None:
-            self.plate.paint(rgb, buf, cam.rgb_rc.rays, cam.rgb_T_base @ self._base_T_plate)
+        if self.plate is not None and base_T_plate is not None:
+            self.plate.paint(rgb, buf, cam.rgb_rc.rays, cam.rgb_T_base @ base_T_plate)
         return rgb
 
     def _frame_ns(self, cam: _Camera) -> int:
@@ -552,8 +617,9 @@ class CellSim:
         due = self._next_js_ns
         for cam in self.cameras:
             due = min(due, cam.next_frame_ns)
-        if self._pending:
-            due = min(due, self._pending[0].publish_ns)
+        with self._lock:
+            if self._pending:
+                due = min(due, self._pending[0].publish_ns)
         return due
 
     def advance(self, until_ns: int, max_frame_lag_ns: int | None = None) -> list[SimOutput]:
@@ -592,8 +658,11 @@ class CellSim:
                     cam.next_frame_ns = self._frame_ns(cam)
             self.now_ns = t
         out = []
-        while self._pending and self._pending[0].publish_ns <= until_ns:
-            out.append(heapq.heappop(self._pending))
+        with self._lock:
+            if self._render_error is not None:
+                raise self._render_error
+            while self._pending and self._pending[0].publish_ns <= until_ns:
+                out.append(heapq.heappop(self._pending))
         return out
 
 

@@ -270,7 +270,7 @@ def _project_radius(x: float, y: float, z: float, r: float, f: float) -> float: 
     return f * r / (z - r) * (1.0 + (x * x + y * y) / (z * z))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # drawn on the simulator's render thread
 def _render(
     rays: NDArray[np.float64],
     solids: NDArray[np.float64],
@@ -441,7 +441,7 @@ class Raycaster:
         return buf
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)  # drawn on the simulator's render thread
 def _shade(
     material: NDArray[np.int32],
     cosi: NDArray[np.float64],

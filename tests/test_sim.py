@@ -4,6 +4,7 @@ braking, determinism, culling, ground truth."""
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import msgspec
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from bus import Codec
+from bus.messages import RawImage
 from sim.controller import ControllerSettings, Move, RobotController
 from sim.depth_effects import (
     IDEAL_DEPTH,
@@ -534,3 +536,42 @@ def test_frames_turn_back_into_arrays_with_row_padding_and_encoding_checked() ->
     np.testing.assert_array_equal(depth_m(msg), np.array([[1, 2, 3], [4, 5, 6]]) / 1000.0)
     with pytest.raises(ValueError, match="expected 'rgb8'"):
         rgb_pixels(msg)
+
+
+def test_frames_drawn_on_the_render_thread_are_those_drawn_in_line() -> None:
+    """The node's render thread changes when frames are drawn, not what they show."""
+    settings = SimSettings(
+        seed=3,
+        cameras=(
+            CameraSpec(name="a", fps=10.0, effects="realistic", rgb_every=2),
+            CameraSpec(name="b", fps=5.0, phase_s=0.05, render_rgb=False),
+        ),
+        people=(PersonSpec(start_xy_m=(2.5, 0.3), end_xy_m=(1.0, 0.3), speed_m_s=1.0),),
+    )
+
+    def frames(render_thread: bool) -> dict[tuple[str, int], bytes]:
+        sim = CellSim(settings, CONFIGS, render_thread=render_thread)
+        out: dict[tuple[str, int], bytes] = {}
+        try:
+            t = sim.start_ns
+            while t < sim.start_ns + int(1.5e9):
+                t += 10_000_000
+                # In line the outputs are due at once; from the thread, once drawn.
+                deadline = time.monotonic() + 10.0
+                while True:
+                    got = sim.advance(t)
+                    for o in got:
+                        if isinstance(o.msg, RawImage):
+                            out[(o.stream, o.msg.stamp_ns)] = bytes(o.msg.data)
+                    if not render_thread or not sim._in_flight or time.monotonic() > deadline:
+                        break
+                    time.sleep(0.002)
+        finally:
+            sim.close()
+        # Frames made well before the end (one in flight then is only later).
+        return {k: v for k, v in out.items() if k[1] <= sim.start_ns + int(1.2e9)}
+
+    inline, threaded = frames(False), frames(True)
+    assert len(inline) > 20 and {s for s, _ in inline} >= {"camera/a/depth", "camera/b/depth"}
+    assert inline.keys() == threaded.keys()
+    assert all(inline[k] == threaded[k] for k in inline)

@@ -65,11 +65,12 @@ def test_the_node_tries_the_hypotheses_once_the_skeletons_are_out(frames) -> Non
     )
     assert any(n > 0 for n in pending_at_publish)
     assert node.core.hypotheses_tried > 5
-    # They ran on the thread of the service's settings: nice +10 and SCHED_IDLE (Linux).
+    # They ran on the thread of the service's settings: nice +10, not SCHED_IDLE (Linux;
+    # a starved SCHED_IDLE thread holding the interpreter lock stalls the tracker).
     if sys.platform.startswith("linux"):
         base = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
         assert node.hypotheses.thread_nice == min(19, base + node.settings.hypotheses_nice)
-        assert node.hypotheses.thread_sched_idle is node.settings.hypotheses_sched_idle is True
+        assert node.hypotheses.thread_sched_idle is node.settings.hypotheses_sched_idle is False
 
 
 def test_millimetres_with_their_scale_track_as_metres_do(frames) -> None:  # type: ignore[no-untyped-def]

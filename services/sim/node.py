@@ -43,6 +43,7 @@ class SimNode(Node):
             ctx.config_dir,
             start_ns=time.time_ns(),
             script_started=self.settings.script_start == "at_start",
+            render_thread=True,
         )
         #: Set on the first all-healthy summary (``script_start = "cell_ready"``).
         self.cell_ready = threading.Event()
@@ -125,6 +126,7 @@ class SimNode(Node):
         finally:
             for sub in subs:
                 sub.close()
+            self.sim.close()
             heart.beat("stopping", "")
 
     def _apply_commands(self) -> None:

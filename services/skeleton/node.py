@@ -63,7 +63,11 @@ class SkeletonServiceSettings(
             Higher lets the other cameras' trackers and the safety supervisor, still
             on the same frame instant, have the cores first.
         hypotheses_sched_idle: Run that thread under ``SCHED_IDLE`` too (Linux): only
-            on a core no other thread wants, given up at once to one that wakes.
+            on a core no other thread wants, given up at once to one that wakes. Off
+            by default: the thread holds the interpreter's lock while it runs, and
+            on a machine whose cores are busy (another program at normal priority)
+            it is not scheduled for seconds while holding it: the tracker's own
+            thread waits as long, and no skeletons come (priority inversion).
         hypotheses_wait_s: When the next frame comes, how long it waits at most for the
             last frame's hypotheses to end; they are dropped past it (a busy machine
             starves that thread), and the frame starts from its tracked fit.
@@ -75,7 +79,7 @@ class SkeletonServiceSettings(
     camera_timeout_s: float = 1.0
     frame_guard: FrameGuardSettings = FrameGuardSettings()
     hypotheses_nice: Annotated[int, msgspec.Meta(ge=0, le=19)] = 10
-    hypotheses_sched_idle: bool = True
+    hypotheses_sched_idle: bool = False
     hypotheses_wait_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.02
 
 
