@@ -61,7 +61,8 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(demo_ru
     proc, out = demo_run
     cache = out.parent / "numba"
     report = json.loads((out / "report.json").read_text())
-    assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-2000:], report)
+    failed = [line for line in proc.stdout.splitlines() if line.startswith("demo failed")]
+    assert proc.returncode == 0, (failed, report["assembly"], report["safety"], proc.stderr[-1500:])
     # Every service of the cell was its own process and healthy at the end.
     services = report["services"]
     expected = {"sim", "skeleton", "arm_tracker", "safety", "robot", "events", "assembly", "ar"}
