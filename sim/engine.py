@@ -332,6 +332,18 @@ class CellSim:
         with self._lock:
             heapq.heappush(self._pending, SimOutput(publish_ns, next(self._seq), stream, msg))
 
+    def __getstate__(self) -> dict[str, object]:
+        # A copy (the diagnosis forks a simulation to try a change) draws in line.
+        with self._lock:
+            state = self.__dict__.copy()
+        del state["_lock"]
+        state["_renderer"], state["_in_flight"] = None, 0
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
     def close(self) -> None:
         """Stop the render thread (the frame it draws is finished, queued ones are not)."""
         if self._renderer is not None:

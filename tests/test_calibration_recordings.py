@@ -275,6 +275,13 @@ def test_handeye_board_on_robot_from_a_recording(
 # --- camera <-> robot: the tool's markers in a simulated session ------------------------
 
 
+#: How far the camera-robot fit of :func:`_record_marker_session` may be off: 16 still
+#: poses under the depth noise model gave 0.9-3.6 mm (0.04-0.16 deg) over seeds 0-5, and
+#: 0.9-2.6 mm before the simulator's noise came from a pool (same statistics, other
+#: draws): a bound at the seed's own error fails on the next change of random numbers.
+MARKER_SESSION_DT_M = 0.005
+
+
 def _record_marker_session(
     path: Path, poses: int = 16, outlier_every: int = 4, seed: int = 3, hold_s: float = 0.85
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], set[int]]:
@@ -352,7 +359,7 @@ def test_camera_robot_from_a_recording_rejects_wrong_detections(marker_session) 
     assert 0.04 < bad.mean() < 0.15, bad.mean()  # about 5 % of the points are wrong
     fit = np.array(sol.result["base_T_camera"])
     dt, dr = _pose_error(fit, base_T_depth)
-    assert dt < 0.002 and dr < 0.1, (dt, dr)
+    assert dt < MARKER_SESSION_DT_M and dr < 0.2, (dt, dr)
     residuals = np.array(sol.result["rigid_residuals_m"])
     assert np.all(residuals[bad] > 0.01)  # every wrong detection rejected
     assert sol.result["inliers"] == len(cam) - int(bad.sum())
@@ -385,7 +392,7 @@ def test_camera_robot_cli_with_a_registration_file(marker_session, tmp_path: Pat
     doc = json.loads((tmp_path / "cr.json").read_text())
     assert doc["kind"] == "camera-robot"
     dt, dr = _pose_error(np.array(doc["result"]["base_T_camera"]), base_T_depth)
-    assert dt < 0.002 and dr < 0.1, (dt, dr)
+    assert dt < MARKER_SESSION_DT_M and dr < 0.2, (dt, dr)
 
 
 # --- bad input: one line, exit code 2, never a matrix -------------------------------------
@@ -581,7 +588,8 @@ def test_online_camera_robot_node(marker_session, tmp_path: Path) -> None:  # ty
     assert node.core.done, node.status()
     doc = json.loads((tmp_path / "cal.json").read_text())
     dt, dr = _pose_error(np.array(doc["result"]["base_T_camera"]), base_T_depth)
-    assert dt < 0.003 and dr < 0.15, (dt, dr)  # from the first 120 points only
+    # From the first 120 points only.
+    assert dt < 1.5 * MARKER_SESSION_DT_M and dr < 0.3, (dt, dr)
 
 
 def test_online_node_reports_bad_input(tmp_path: Path) -> None:

@@ -85,7 +85,9 @@ def test_millimetres_with_their_scale_track_as_metres_do(frames) -> None:  # typ
         b = mm.step(msg.stamp_ns, depth_mm(msg), 1e-3)
         assert a.foreground_px == b.foreground_px
         for p, q in zip(a.people, b.people, strict=True):
-            np.testing.assert_allclose(p.positions_m, q.positions_m, rtol=0, atol=1e-12)
+            # mm / 1000 (metres) and mm * 0.001 (the node's) differ in a depth's last
+            # bit, which the fit's iterations carry to ~1e-11 m on some frames.
+            np.testing.assert_allclose(p.positions_m, q.positions_m, rtol=0, atol=1e-9)
         tracked += len(a.people)
     assert tracked > 20
 
