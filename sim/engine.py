@@ -213,6 +213,7 @@ class CellSim:
         )
         self._in_flight = 0
         self._render_error: BaseException | None = None
+        self._truth_ns: int | None = None  # the last instant ground truth was given for
         self.render_s = 0.0
         self.frames_rendered = 0
         self.frames_skipped = 0
@@ -531,8 +532,10 @@ class CellSim:
                     return
                 self._in_flight += 1
             self._renderer.submit(self._draw_frame, *frame).add_done_callback(self._drawn)
-        # Ground truth at the true exposure time, once per frame of the first camera.
-        if cam is self.cameras[0]:
+        # Ground truth at the true exposure time, once per instant some camera exposes
+        # (cameras out of phase each get theirs: a tracker is judged at its frames).
+        if t_ns != self._truth_ns:
+            self._truth_ns = t_ns
             tool = self.arm.fk(self.controller.link_angles())
             m = self.marker_positions(tool)
             self._emit(
