@@ -276,9 +276,8 @@ def test_handeye_board_on_robot_from_a_recording(
 
 
 #: How far the camera-robot fit of :func:`_record_marker_session` may be off: 16 still
-#: poses under the depth noise model gave 0.9-3.6 mm (0.04-0.16 deg) over seeds 0-5, and
-#: 0.9-2.6 mm before the simulator's noise came from a pool (same statistics, other
-#: draws): a bound at the seed's own error fails on the next change of random numbers.
+#: poses under the depth noise model gave 0.9-3.6 mm (0.04-0.16 deg) over seeds 0-5: a
+#: bound at one seed's own error fails on the next change of random numbers.
 MARKER_SESSION_DT_M = 0.005
 
 
