@@ -16,6 +16,7 @@ from bus import InMemoryBus
 from bus.messages import RawImage, Skeletons
 from services.skeleton.evaluate import depth_of
 
+from .conftest import wait_until
 from .skeleton_node import (
     recorded_people_frames,
     run_node_on_frames,
@@ -60,11 +61,36 @@ def test_the_node_tries_the_hypotheses_once_the_skeletons_are_out(frames) -> Non
         Skeletons,
         lambda _k, _m: pending_at_publish.append(node.core.pending_hypotheses),
     )
+    # Count what was taken and what was fitted, on whichever thread: on a busy machine
+    # a batch that ends after the next frame's bound is fitted but its result dropped
+    # (the core's ``hypotheses_tried`` counts only results applied), so that count
+    # depends on the machine's load, and what is fitted does not.
+    take, tried = node.core.take_hypotheses, node.core.try_hypotheses
+    taken: list[int] = []
+    fitted: list[tuple[int, int]] = []
+
+    def counted_take():  # type: ignore[no-untyped-def]
+        batch = take()
+        taken.append(len(batch))
+        return batch
+
+    def counted_try(batch):  # type: ignore[no-untyped-def]
+        outcomes = tried(batch)
+        fitted.append((len(batch), sum(o.tried for o in outcomes)))
+        return outcomes
+
+    node.core.take_hypotheses = counted_take  # type: ignore[method-assign]
+    node.core.try_hypotheses = counted_try  # type: ignore[method-assign]
     run_node_on_frames(
         node, bus, frames, lambda: node.core.pending_hypotheses == 0, "the last hypotheses"
     )
+    wait_until(lambda: not node.hypotheses.busy, 10, "the hypotheses thread to end its job")
     assert any(n > 0 for n in pending_at_publish)
-    assert node.core.hypotheses_tried > 5
+    # Every person's hypotheses the frames scheduled were fitted, and enough of them
+    # to have run the fits (the same frames fit 9-10 in line).
+    assert sum(taken) == sum(n for n, _ in fitted) > 5
+    assert sum(f for _, f in fitted) > 5
+    assert node.core.hypotheses_tried <= sum(f for _, f in fitted)
     # They ran on the thread of the service's settings: nice +10, not SCHED_IDLE (Linux;
     # a starved SCHED_IDLE thread holding the interpreter lock stalls the tracker).
     if sys.platform.startswith("linux"):
