@@ -24,17 +24,29 @@ lint: setup
 typecheck: setup
 	$(BIN)/mypy
 
+# The tests' numba caches, kept in .venv between runs (never the checkout's own):
+# WARM_CACHE holds only what `hricell warm-up` compiles, so tests/test_demo.py starts
+# its cell on exactly what the warm-up leaves on a fresh machine, without compiling
+# it all a second time; the tests themselves compile into TEST_CACHE, seeded from it.
+WARM_CACHE := $(CURDIR)/$(VENV)/numba-warm-up
+TEST_CACHE := $(CURDIR)/$(VENV)/numba-tests
+
 # Two passes: the tests that need no machine to themselves on TEST_WORKERS processes
 # (a file's tests on one worker, so a module's fixture is made once), then, one at a
 # time, those that judge a whole cell's story or timing (marker `alone`).
 TEST_WORKERS ?= 2
 unit: setup
-	$(BIN)/pytest -m "not soak and not alone" -n $(TEST_WORKERS) --dist loadfile --durations=25
-	$(BIN)/pytest -m "alone and not soak" --durations=10
+	NUMBA_CACHE_DIR=$(WARM_CACHE) $(BIN)/hricell warm-up --config configs/demo.toml
+	mkdir -p $(TEST_CACHE) && cp -a -u $(WARM_CACHE)/. $(TEST_CACHE)/
+	NUMBA_CACHE_DIR=$(TEST_CACHE) HRICELL_TEST_WARM_CACHE=$(WARM_CACHE) \
+	  $(BIN)/pytest -m "not soak and not alone" -n $(TEST_WORKERS) --dist loadfile --durations=25
+	NUMBA_CACHE_DIR=$(TEST_CACHE) HRICELL_TEST_WARM_CACHE=$(WARM_CACHE) \
+	  $(BIN)/pytest -m "alone and not soak" --durations=10
 
 test: lint typecheck unit
 
 bench: setup
+	$(BIN)/hricell warm-up --config configs/demo.toml
 	$(BIN)/hricell bench all --json out/bench.json
 
 soak: setup

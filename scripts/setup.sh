@@ -30,8 +30,6 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -c constraints.txt -e '.[dev]'
-# The demo cell's compiled kernels, so that the first `make demo` (and every service
-# after) loads machine code instead of compiling for a minute inside the running cell.
-echo "setup: compiling the cell's kernels (once; a few minutes on a fresh machine)"
-.venv/bin/hricell warm-up --config configs/demo.toml
+# The compiled kernels are not made here: `hricell demo` and `hricell launch` compile
+# theirs before any service starts (the warm-up), `make test` into a cache of its own.
 echo "setup: ready ($(.venv/bin/python --version), hricell $(.venv/bin/python -c 'import importlib.metadata as m; print(m.version("hricell"))'))"

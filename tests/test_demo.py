@@ -1,11 +1,13 @@
-"""A shortened demo (the main job) through the real launcher, as on a fresh machine: an
-empty numba cache, every service its own process, the report's facts checked against
-its own recording, and no kernel compiled once the services run."""
+"""A shortened demo (the main job) through the real launcher, as on a fresh machine:
+a numba cache holding only what the warm-up compiles into an empty one, every service
+its own process, the report's facts checked against its own recording, and no kernel
+compiled once the services run."""
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from collections import Counter
@@ -34,8 +36,15 @@ def demo_run(
     if not SHARED_DATA.is_dir():
         pytest.skip(f"{SHARED_DATA} is absent (the demo's configs point into it)")
     out = tmp_path_factory.mktemp("demo") / "demo"
-    # Cold, as a new user's first run: nothing the earlier tests compiled is there.
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(out.parent / "numba")}
+    cache = out.parent / "numba"
+    # As a new user's first run: nothing the earlier tests compiled is there. `make
+    # test` warms its own cache once from empty (HRICELL_TEST_WARM_CACHE, written by the
+    # warm-up alone), so the demo starts on a copy of it; run alone, the demo's own
+    # warm-up compiles everything from an empty folder.
+    warm = os.environ.get("HRICELL_TEST_WARM_CACHE")
+    if warm and Path(warm).is_dir():
+        shutil.copytree(warm, cache)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
     proc = subprocess.run(
         [
             sys.executable,
