@@ -184,11 +184,19 @@ class SecurityConfig(_Strict, frozen=True, kw_only=True):
         router_names: Per host, further DNS names or IP addresses other hosts dial
             its router by (the router's certificate must name them; its listen
             addresses are included already).
+        users: Per identity (a service instance, or a host's router
+            ``router_<host>``), the OS user (name or uid) the launcher runs it as;
+            ``hricell certs`` gives the identity's key to that user alone. The others
+            run as the launcher's user. The launcher must then run as root.
+        group: The OS group (name or gid) of every process run as a user of its
+            own: they share the cell's kernel cache through it. Needed with ``users``.
     """
 
     enabled: bool = True
     certs: str = "certs"
     router_names: dict[str, tuple[str, ...]] = {}
+    users: dict[str, str | int] = {}
+    group: str | int | None = None
 
     def common_name(self, cell_id: str, identity: str) -> str:
         """The certificate common name of ``identity`` (what access control matches)."""
@@ -464,6 +472,27 @@ def _check_security(layout: _FileLayout, services: dict[str, ServiceInstance], f
                 f"no host {name!r} with a [hosts.router]; hosts with routers: "
                 f"{', '.join(sorted(routed)) or '(none)'}",
             )
+    for identity, user in layout.security.users.items():
+        if identity not in services:
+            raise ConfigError(
+                file,
+                f"security.users.{identity}",
+                f"no service or router {identity!r} in the cell; identities: "
+                f"{', '.join(sorted(services))}",
+            )
+        if user == "" or (isinstance(user, int) and user < 0):
+            raise ConfigError(
+                file, f"security.users.{identity}", f"{user!r} is no user name or uid >= 0"
+            )
+    group = layout.security.group
+    bad_group = group is None or group == "" or (isinstance(group, int) and group < 0)
+    if layout.security.users and bad_group:
+        raise ConfigError(
+            file,
+            "security.group",
+            f"{group!r}: with security.users, the group (a name or gid >= 0) the processes "
+            "run as their own users share the cell's kernel cache through",
+        )
     for i, host in enumerate(layout.hosts):
         if host.router is not None:
             tls_only(f"hosts[{i}].router.listen", host.router.listen)

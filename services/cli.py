@@ -198,8 +198,8 @@ def _run_standalone(
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
-    from services.cellconfig import load_cell_config
-    from services.launcher import Launcher
+    from services.cellconfig import load_cell_config, router_instance_name
+    from services.launcher import Launcher, check_keys, check_run_as, resolve_users, share_cache
     from services.launcher.host_claim import claim_hosts, default_run_dir
     from services.preflight import preflight
     from services.runtime import install_stop_handlers, setup_logging
@@ -215,6 +215,12 @@ def _cmd_launch(args: argparse.Namespace) -> int:
     # Refused before anything starts: this cell running here already, a router port taken.
     with claim_hosts(cell, hosts, default_run_dir(dict(os.environ))):
         preflight(cell, Path(args.config).parent, names)  # broken files: nothing starts
+        processes = names + [router_instance_name(h.name) for h in hosts if h.router]
+        run_as = resolve_users(cell, processes)
+        numba_cache = os.environ.get("NUMBA_CACHE_DIR")
+        check_run_as(cell, run_as, os.geteuid(), numba_cache)
+        if cell.secured:
+            check_keys(cell, run_as, processes)
         if not args.no_warm_up:
             from services.warm_up import warm_up
 
@@ -222,8 +228,10 @@ def _cmd_launch(args: argparse.Namespace) -> int:
             # would miss their deadlines on a fresh machine for half a minute).
             seconds = warm_up(cell, Path(args.config).parent, names)
             logger.info(f"compiled kernels ready in {seconds:.1f} s")
+        if run_as and numba_cache:
+            share_cache(Path(numba_cache), next(iter(run_as.values())).gid)
         stop = threading.Event()
-        launcher = Launcher(cell, hosts, logger, log_dir=args.log_dir)
+        launcher = Launcher(cell, hosts, logger, log_dir=args.log_dir, run_as=run_as)
         install_stop_handlers(stop, hurry=launcher.hurry)
         return launcher.run(stop, args.duration)
 

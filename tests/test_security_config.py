@@ -23,8 +23,11 @@ from services.cellconfig import OPERATOR_IDENTITY, CellConfig, load_cell_config
 from services.certs import CertError
 from services.certs.cell import cell_identities, make_cell_certs
 from services.cli import main
+from services.registry import KINDS
 from services.router.acl import PROTECTED, cell_access_control, publishers_of
 from services.router.session import router_bus_config
+
+from .conftest import REPO_ROOT
 
 SECURED = """
 [cell]
@@ -241,6 +244,25 @@ def test_an_open_cell_is_unchanged(write_config: Callable[..., Path]) -> None:
             "no host",
         ),
         (lambda t: t.replace('certs = "certs"', "certz = 1"), "security", "unknown field"),
+        (
+            lambda t: t.replace(
+                'certs = "certs"', 'certs = "certs"\ngroup = 5\nusers = {nobody = 7}'
+            ),
+            "security.users.nobody",
+            "no service or router 'nobody'",
+        ),
+        (
+            lambda t: t.replace('certs = "certs"', 'certs = "certs"\nusers = {safety = 7}'),
+            "security.group",
+            "with security.users",
+        ),
+        (
+            lambda t: t.replace(
+                'certs = "certs"', 'certs = "certs"\ngroup = 5\nusers = {safety = -1}'
+            ),
+            "security.users.safety",
+            "no user name or uid",
+        ),
     ],
 )
 def test_security_mistakes_name_the_field(
@@ -330,3 +352,25 @@ def test_hricell_certs_command(
     assert {p.name for p in cell.certs_dir().iterdir()} == {"ca.pem", "ca.key"} | {
         f"{i.name}.{ext}" for i in cell_identities(cell) for ext in ("pem", "key")
     }
+
+
+def test_the_docs_table_of_what_each_identity_may_publish_is_the_access_controls() -> None:
+    """docs/security.md "What each identity can do" lists, per kind, exactly the
+    protected streams ``publishers_of`` gives it (which the access control enforces,
+    checked above for every identity and stream)."""
+    text = (REPO_ROOT / "docs" / "security.md").read_text()
+    section = text.split("## What each identity can do", 1)[1].split("\n## ", 1)[0]
+    protected = {s.pattern for s in STREAMS if publishers_of(s.pattern) is not None}
+    rows: dict[str, set[str]] = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 3 or not re.fullmatch(r"`[a-z_]+`", cells[0]):
+            continue
+        named = set(re.findall(r"`([^`]+)`", cells[1]))
+        but = cells[1].startswith("every protected stream but")
+        rows[cells[0].strip("`")] = protected - named if but else named
+    kinds = {*KINDS, OPERATOR_IDENTITY} - {"router"}  # the router's is prose below it
+    assert set(rows) == kinds, set(rows) ^ kinds
+    for kind, listed in rows.items():
+        allowed = {p for p in protected if kind in (publishers_of(p) or ())}
+        assert listed == allowed, (kind, listed ^ allowed)

@@ -18,6 +18,7 @@ from typing import Literal
 from cryptography import x509
 from cryptography.exceptions import InvalidSignature
 
+from bus import ConfigError
 from services.cellconfig import OPERATOR_IDENTITY, CellConfig, SecurityConfig
 from services.certs.core import (
     CertificateAuthority,
@@ -29,7 +30,14 @@ from services.certs.core import (
 )
 from services.certs.errors import CertError
 
-__all__ = ["CertOutcome", "Identity", "cell_identities", "make_cell_certs", "router_names"]
+__all__ = [
+    "CertOutcome",
+    "Identity",
+    "cell_identities",
+    "give_keys",
+    "make_cell_certs",
+    "router_names",
+]
 
 #: A certificate expiring sooner than this is renewed by ``hricell certs``.
 RENEW_BEFORE = dt.timedelta(days=30)
@@ -223,3 +231,40 @@ def make_cell_certs(
         status: Literal["new", "renewed"] = "renewed" if existed else "new"
         outcomes.append(CertOutcome(ident, status, issued.cert.not_valid_after_utc, files))
     return outcomes
+
+
+def give_keys(cell: CellConfig, out: Path) -> list[str]:
+    """Give each key of an identity with an OS user of its own (``[security] users``)
+    to that user, readable by it alone (mode 0600); the others stay this user's.
+
+    Returns:
+        What could not be done here (a user this machine does not know: its key is to
+        be given on its host), one line each.
+
+    Raises:
+        CertError: Giving a key to another user needs root.
+    """
+    from services.launcher.run_as import resolve_users
+
+    sec = cell.security
+    if sec is None or not sec.users:
+        return []
+    notes: list[str] = []
+    for identity, user in sec.users.items():
+        key = out / f"{identity}.key"
+        if not key.exists():
+            continue
+        try:
+            uid = resolve_users(cell, [identity])[identity].uid
+        except ConfigError as exc:
+            notes.append(f"{key.name}: {exc.problem}; on its host: chown {user} {key.name}")
+            continue
+        if uid != os.geteuid() and os.geteuid() != 0:
+            raise CertError(
+                str(key),
+                f"giving it to uid {uid} (security.users.{identity}) needs root; run "
+                "`hricell certs` as root",
+            )
+        os.chown(key, uid, -1)
+        os.chmod(key, 0o600)
+    return notes

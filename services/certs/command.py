@@ -13,7 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from services.cellconfig import OPERATOR_IDENTITY, load_cell_config
-from services.certs.cell import CertOutcome, make_cell_certs
+from services.certs.cell import CertOutcome, give_keys, make_cell_certs
 
 __all__ = ["add_parser", "host_files", "run", "table"]
 
@@ -86,8 +86,11 @@ def run(args: argparse.Namespace) -> int:
         force=args.force,
         fresh_ca=args.new_ca,
     )
+    notes = give_keys(cell, out)
     console = Console(width=120)
     console.print(table(outcomes, out))
+    for note in notes:
+        console.print(f"note: {note}", soft_wrap=True)
     for host, files in host_files(outcomes).items():
         console.print(f"{host}: {' '.join(files)}", soft_wrap=True)
     if out.resolve() != cell.certs_dir():

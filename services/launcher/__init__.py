@@ -1,8 +1,10 @@
-"""The per-host launcher, its restart policy and its hung-service detection."""
+"""The per-host launcher, its restart policy, its hung-service detection and the OS
+users it runs services as."""
 
 from services.launcher.launcher import Child, Launcher, wait_for_endpoint
 from services.launcher.liveness import Hung, Liveness
 from services.launcher.restart import RestartDecision, RestartTracker
+from services.launcher.run_as import RunAs, check_keys, check_run_as, resolve_users, share_cache
 
 __all__ = [
     "Child",
@@ -11,5 +13,10 @@ __all__ = [
     "Liveness",
     "RestartDecision",
     "RestartTracker",
+    "RunAs",
+    "check_keys",
+    "check_run_as",
+    "resolve_users",
+    "share_cache",
     "wait_for_endpoint",
 ]

@@ -18,6 +18,7 @@ from services.cellconfig import CellConfig, HostConfig
 from services.launcher.heartbeat_feed import HeartbeatFeed
 from services.launcher.liveness import Liveness
 from services.launcher.restart import RestartTracker
+from services.launcher.run_as import RunAs
 
 __all__ = ["Child", "Launcher", "wait_for_endpoint"]
 
@@ -87,6 +88,8 @@ class Child:
     kill_at: float | None = None
     #: Times it was stopped because its heartbeat stopped while its process ran.
     hangs: int = 0
+    #: The OS user it runs as, if not the launcher's (``[security] users``).
+    run_as: RunAs | None = None
 
 
 class Launcher:
@@ -107,6 +110,8 @@ class Launcher:
         log: The launcher's logger.
         log_dir: If given, each child's stderr goes to ``log_dir/<instance>.log``.
         python: Interpreter for the children.
+        run_as: The instances that run as an OS user of their own
+            (:func:`services.launcher.run_as.resolve_users`, checked by the caller).
     """
 
     def __init__(
@@ -116,6 +121,7 @@ class Launcher:
         log: logging.Logger,
         log_dir: Path | None = None,
         python: str = sys.executable,
+        run_as: dict[str, RunAs] | None = None,
     ) -> None:
         self.cell = cell
         self.hosts = hosts
@@ -153,6 +159,7 @@ class Launcher:
                         tracker=RestartTracker(svc.restart),
                         safety_critical=svc.safety_critical,
                         nice=svc.nice,
+                        run_as=(run_as or {}).get(name),
                     )
                 )
 
@@ -171,8 +178,19 @@ class Launcher:
         # too), if it still is this process's child when it starts; see
         # services.runtime.process.die_with_launcher.
         env = {**os.environ, "HRICELL_LAUNCHER_PID": str(os.getpid())}
+        # As its own user if it has one: the cell's group only, and what it writes
+        # (kernel cache files) stays writable by the group.
+        ra = child.run_as
         child.proc = subprocess.Popen(
-            child.argv, stdin=subprocess.DEVNULL, stderr=stderr, process_group=0, env=env
+            child.argv,
+            stdin=subprocess.DEVNULL,
+            stderr=stderr,
+            process_group=0,
+            env=env,
+            user=None if ra is None else ra.uid,
+            group=None if ra is None else ra.gid,
+            extra_groups=None if ra is None else [],
+            umask=-1 if ra is None else 0o007,
         )
         if child.nice:
             # After the fork, not in it (preexec_fn is unsafe with threads): the child
