@@ -399,6 +399,16 @@ def test_a_frozen_service_is_stopped_and_restarted_as_a_new_process(
 
         bus.subscribe(bus.key("health/*"), Heartbeat, on_beat)
         wait_until(lambda: len(pids) >= 1, 30, "the monitor's first heartbeat")
+        # The launcher's own session may link later than ours (TLS on a busy machine): a
+        # service it never heard from is judged by the start timeout (120 s) instead.
+        wait_until(
+            lambda: any(
+                "watching heartbeats" in str(r.get("msg", "")) for r in _launcher_log(log_path)
+            ),
+            30,
+            "the launcher watching heartbeats",
+        )
+        time.sleep(0.5)  # a few of the monitor's heartbeats reach it
         frozen = pids[0]
         os.kill(frozen, signal.SIGSTOP)
         t0 = time.monotonic()

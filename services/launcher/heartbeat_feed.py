@@ -118,8 +118,9 @@ class HeartbeatFeed:
                     self._bus = bus
             if not keep:
                 bus.close()  # the launcher stopped while it was opening
-            elif failed:
-                self._log.info("launcher joined the bus; watching heartbeats")
+            else:  # from here on a hung service is found (tests wait for this line)
+                joined = "launcher joined the bus; " if failed else ""
+                self._log.info(f"{joined}watching heartbeats on {self._host.name}")
             return
 
     def close(self, timeout_s: float) -> None:
