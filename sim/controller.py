@@ -26,6 +26,10 @@ __all__ = ["ControllerSettings", "ControllerState", "Move", "RobotController", "
 
 Array = NDArray[np.float64]
 
+#: Overrides kept within the freshness window at most; more (no supervisor sends that
+#: many between two controller steps) is a flood, taken as a stop.
+_MAX_WINDOW = 256
+
 
 class ControllerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Controller behaviour.
@@ -37,9 +41,12 @@ class ControllerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
             acceleration limit.
         require_override: Without a fresh override the robot does not move
             (fail closed). Off only for standalone simulations without a supervisor.
-        override_timeout_s: An override older than this counts as missing.
+        override_timeout_s: An override older than this counts as missing. The
+            controller applies the most restrictive of the overrides of this window,
+            never simply the newest stamp: a forged faster one cannot lift a stop or
+            a slower scale received within it.
         override_max_future_s: An override stamped further ahead of the controller's
-            clock than this counts as missing too (a stamp an hour ahead would keep
+            clock than this is refused and counted (a stamp an hour ahead would keep
             the watchdog fed for the hour).
     """
 
@@ -185,6 +192,10 @@ class RobotController:
         self.s = 0.0
         self.override = 1.0
         self.override_stamp_ns: int | None = None
+        #: The overrides received within the freshness window: (stamp_ns, scale, stop).
+        self._window: list[tuple[int, float, bool]] = []
+        #: Overrides refused for a stamp ahead of the controller's clock.
+        self.refused_ahead = 0
         self.stop_requested = False
         self._stop_since_ns: int | None = None
         self._brake_rate = 0.0
@@ -216,16 +227,47 @@ class RobotController:
         if self.profile is not None:
             self._cancelling = True
 
-    def set_override(self, scale: float, stop: bool, stamp_ns: int) -> None:
-        """The latest speed override (from the safety supervisor)."""
-        self.override = min(max(scale, 0.0), 1.0)
-        self.override_stamp_ns = stamp_ns
+    def set_override(
+        self, scale: float, stop: bool, stamp_ns: int, received_ns: int | None = None
+    ) -> None:
+        """Take a speed override (from the safety supervisor, or the software robot).
+
+        A stop takes effect on arrival; ``stop=False`` clears it only once no stop of
+        the freshness window remains. One stamped ahead of the controller's clock by
+        more than ``override_max_future_s`` is refused and counted.
+
+        Args:
+            scale: Speed scale, clipped to [0, 1].
+            stop: A protective stop.
+            stamp_ns: Its stamp (the controller's clock).
+            received_ns: When it arrived, same clock (default: the last step's time).
+        """
+        now = received_ns if received_ns is not None else self.last_ns
+        if now is not None and stamp_ns > now + int(self.settings.override_max_future_s * 1e9):
+            self.refused_ahead += 1
+            return
+        scale = min(max(scale, 0.0), 1.0)
+        self.override = scale
+        self.override_stamp_ns = max(stamp_ns, self.override_stamp_ns or stamp_ns)
+        self._window.append((stamp_ns, 0.0 if stop else scale, stop))
+        self._prune(now if now is not None else stamp_ns)
         if stop and not self.stop_requested:
             self.stop_requested = True
             self._stop_since_ns = stamp_ns
-        elif not stop:
+        elif not stop and not any(w[2] for w in self._window):
             self.stop_requested = False
             self._stop_since_ns = None
+
+    def _prune(self, now_ns: int) -> None:
+        """Forget the overrides older than the freshness window at ``now_ns``. Only
+        :meth:`set_override` changes the window (a bus callback may call it while
+        another thread steps, which only reads it)."""
+        cutoff = now_ns - int(self.settings.override_timeout_s * 1e9)
+        if any(w[0] < cutoff for w in self._window):
+            self._window = [w for w in self._window if w[0] >= cutoff]
+        if len(self._window) > _MAX_WINDOW:  # a flood between two steps: a stop
+            newest = max(w[0] for w in self._window)
+            self._window = [*self._window[-_MAX_WINDOW:], (newest, 0.0, True)]
 
     def protective_stop(self, stamp_ns: int) -> None:
         """Stop now (reaction delay, then braking); ``set_override(.., stop=False)`` clears it."""
@@ -234,21 +276,18 @@ class RobotController:
 
     # --- dynamics ---------------------------------------------------------------------
     def _target_scale(self, now_ns: int) -> float:
+        """The most restrictive fresh override's scale (0 without one, if required)."""
         if self.paused or self._cancelling:
             return 0.0
-        if self.settings.require_override:
-            age_s = (
-                None if self.override_stamp_ns is None else (now_ns - self.override_stamp_ns) / 1e9
-            )
-            fresh = (
-                age_s is not None
-                and -self.settings.override_max_future_s
-                <= age_s
-                <= self.settings.override_timeout_s
-            )
-            if not fresh:
-                return 0.0
-        return self.override
+        st = self.settings
+        cutoff, ahead = (
+            now_ns - int(st.override_timeout_s * 1e9),
+            now_ns + int(st.override_max_future_s * 1e9),
+        )
+        fresh = [w[1] for w in list(self._window) if cutoff <= w[0] <= ahead]
+        if fresh:
+            return min(fresh)
+        return 0.0 if self.settings.require_override else self.override
 
     def braking_distance(self, qd: Array) -> Array:
         """The braking model's stopping distance per joint from joint speeds ``qd``, rad."""

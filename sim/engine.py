@@ -296,9 +296,12 @@ class CellSim:
         return moves
 
     # --- inputs -----------------------------------------------------------------------
-    def set_override(self, scale: float, stop: bool, stamp_ns: int) -> None:
-        """Feed the safety supervisor's override to the controller."""
-        self.controller.set_override(scale, stop, stamp_ns)
+    def set_override(
+        self, scale: float, stop: bool, stamp_ns: int, received_ns: int | None = None
+    ) -> None:
+        """Feed the safety supervisor's override to the controller (received at
+        ``received_ns``, the simulation's clock; default: its last step)."""
+        self.controller.set_override(scale, stop, stamp_ns, received_ns)
 
     def command(self, cmd: DriverCommand) -> None:
         """A command for the controller (``command_source = "bus"``: the software robot's

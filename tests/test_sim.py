@@ -225,7 +225,9 @@ def test_an_override_stamped_ahead_of_the_controller_does_not_feed_its_watchdog(
     """Issue 26, row 2: one driver override stamped an hour ahead kept the arm going."""
     c = RobotController(q0=np.zeros(6), vmax=np.full(6, 2.0), amax=np.full(6, 8.0))
     c.command(Move(goal_rad=np.ones(6)))
-    c.set_override(1.0, False, 3600 * 10**9)
+    c.set_override(1.0, False, 3600 * 10**9)  # before its first step: judged when applied
+    c.set_override(1.0, False, 3600 * 10**9, received_ns=0)  # refused on arrival
+    assert c.refused_ahead == 1
     t = 0
     for _ in range(500):
         c.step(t)
@@ -235,6 +237,28 @@ def test_an_override_stamped_ahead_of_the_controller_does_not_feed_its_watchdog(
     c.step(t)
     c.step(t + 4_000_000)
     assert np.any(c.q_cmd != 0)
+
+
+@pytest.mark.parametrize(("scale", "stop"), [(0.0, True), (0.3, False)])
+def test_a_forged_faster_override_never_lifts_the_supervisors_within_its_window(
+    scale: float, stop: bool
+) -> None:
+    """Issue 26, row 2: the controller applied the override that arrived last, so a
+    forged 1.0 at 100 Hz between the supervisor's stops (or its 0.3) moved the arm."""
+    c = RobotController(q0=np.zeros(6), vmax=np.full(6, 2.0), amax=np.full(6, 8.0))
+    c.command(Move(goal_rad=np.ones(6)))
+    t, fastest = 0, 0.0
+    for i in range(400):  # 2 s at 200 Hz: the supervisor every 10 ms, a forger between
+        if i % 2 == 0:
+            c.set_override(scale, stop, t, received_ns=t)
+        else:  # stamped newer than the supervisor's, up to the clock skew allowed
+            c.set_override(1.0, False, t + 9_000_000, received_ns=t)
+        c.step(t)
+        fastest = max(fastest, c.s)
+        t += 5_000_000
+    assert fastest <= scale + 1e-12
+    if stop:
+        assert np.all(c.q_cmd == 0) and c.stop_requested
 
 
 def _small_sim(seed: int, people: bool = True) -> CellSim:

@@ -59,7 +59,7 @@ class SimNode(Node):
             self.bus.subscribe(
                 self.bus.key(self.settings.override_stream),
                 SpeedOverride,
-                lambda _k, m: self.sim.set_override(m.scale, m.stop, m.stamp_ns),
+                lambda _k, m: self.sim.set_override(m.scale, m.stop, m.stamp_ns, time.time_ns()),
             )
         ]
         if self.settings.command_source == "bus":
@@ -112,8 +112,12 @@ class SimNode(Node):
                             f"simulation at least {least_behind_s:.2f} s behind real time "
                             f"for {self.ctx.heartbeat_period_s:.1f} s",
                         )
-                    elif self.bad_commands:
-                        detail = f"{self.bad_commands} driver commands refused"
+                    elif self.bad_commands or self.sim.controller.refused_ahead:
+                        detail = (
+                            f"{self.bad_commands} driver commands refused, "
+                            f"{self.sim.controller.refused_ahead} overrides stamped ahead "
+                            "refused"
+                        )
                     elif self.sim.frames_skipped:
                         detail = (
                             f"{self.sim.frames_skipped} camera frames skipped to keep real time"
