@@ -162,8 +162,13 @@ def test_the_most_restrictive_fresh_override_is_applied_and_a_late_stop_at_once(
     assert d.overrides[-1] == (1.0, False, T0 + 5 * MS)
     core.on_override(_ov(T0 + 10 * MS + int(1e9), 1.0), T0 + 12 * MS)  # 1 s in the future
     assert core.refused_overrides == 1
-    core.on_override(_ov(T0 - int(1e9), 1.0), T0 + 12 * MS)  # stale on arrival
-    assert len(core.window) == 1
+    core.on_override(_ov(T0 - int(1e9), 1.0), T0 + 12 * MS)  # stale on arrival: nothing
+    assert len(core.window) == 1 and d.overrides[-1] == (1.0, False, T0 + 5 * MS)
+    # A stop stale on arrival still stops, at once and for one deadline from its arrival.
+    core.on_override(_ov(T0 - int(1e9), 0.0, stop=True), T0 + 20 * MS)
+    assert d.overrides[-1][:2] == (0.0, True) and core.late_stops == 1
+    core.tick(T0 + 119 * MS)
+    assert d.overrides[-1][:2] == (0.0, True)
 
 
 def test_a_flood_of_overrides_is_a_stop() -> None:

@@ -91,6 +91,8 @@ class RobotCore:
         self._had_override = False
         self.stopped_for = ""  # why the last tick stopped the robot ("" = it did not)
         self.refused_overrides = 0
+        #: Stops that arrived older than the deadline (each held one deadline from then).
+        self.late_stops = 0
         self.done = 0
         self._moves = 0
         self._cleared = False
@@ -206,9 +208,14 @@ class RobotCore:
             return
         self.override_required = True
         self._had_override = True
-        if now_ns - msg.stamp_ns > int(self.settings.override_deadline_s * 1e9):
-            return  # stale on arrival: it restricts nothing any more
-        self.window.append((msg.stamp_ns, 0.0 if msg.stop else msg.scale, msg.stop))
+        stamp_ns = msg.stamp_ns
+        if now_ns - stamp_ns > int(self.settings.override_deadline_s * 1e9):
+            if not msg.stop:
+                return  # stale on arrival: it restricts nothing any more
+            # A stop takes effect on arrival however late: held one deadline from now.
+            self.late_stops += 1
+            stamp_ns = now_ns
+        self.window.append((stamp_ns, 0.0 if msg.stop else msg.scale, msg.stop))
         held = self.held(now_ns)
         if held is not None:
             self.stopped_for = ""

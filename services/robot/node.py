@@ -94,6 +94,12 @@ class RobotNode(Node):
             # Someone publishes the controller's state with a clock ahead of ours.
             detail += f"; {self.driver.refused_ahead} controller states stamped ahead refused"
             state = "degraded"
+        if self.core.refused_overrides:
+            # Someone's clock (or a forger's) is ahead of ours on the override stream.
+            detail += f"; {self.core.refused_overrides} speed overrides stamped ahead refused"
+            state = "degraded"
+        if self.core.late_stops:
+            detail += f"; {self.core.late_stops} stops arrived late (applied)"
         return state, detail
 
     def close(self) -> None:
