@@ -117,6 +117,26 @@ def test_a_restarted_robot_fails_the_lost_move_and_gets_the_next() -> None:
     assert c.results[("assembly", "p2")] == ["accepted", "done"]
 
 
+def test_a_silent_robot_fails_the_move_in_flight_and_gets_the_next_once_heard() -> None:
+    """Issue 26, row 9: a robot killed and never restarted left its move accepted for ever."""
+    c = Cell()
+    c.take(c.core.on_robot_heartbeat(100, T0))
+    c.send("assembly", "p1")
+    c.send("assembly", "p2")
+    c.take(c.core.on_tick(T0 + int(4.9e9)))  # within robot_silence_s (5 s): nothing
+    assert c.results[("assembly", "p1")] == ["accepted"]
+    c.take(c.core.on_tick(T0 + int(5.1e9)))
+    assert c.results[("assembly", "p1")] == ["accepted", "rejected"]
+    assert "silent (no heartbeat for 5.1 s)" in c.reasons[("assembly", "p1")]
+    assert c.moves() == ["p1"] and c.core.status()[0] == "degraded"  # p2 waits
+    c.take(c.core.on_tick(T0 + int(9e9)))  # answered once
+    assert c.results[("assembly", "p1")] == ["accepted", "rejected"]
+    c.take(c.core.on_robot_heartbeat(100, T0 + int(9e9)))  # heard again: p2 goes to it
+    assert c.moves() == ["p1", "p2"] and c.core.status()[0] == "ok"
+    c.robot_reports("done")
+    assert c.results[("assembly", "p2")] == ["accepted", "done"]
+
+
 def test_a_program_cannot_resume_what_the_operator_paused() -> None:
     c = Cell()
     c.send("assembly", "p1")

@@ -141,6 +141,13 @@ def test_only_the_listed_kinds_may_publish_protected_streams(
     assert not may_publish(acl, "stranger.sc.hricell", "hricell/sc/human/skeletons")
     # The router forwards everything of the cell (other hosts' routers trust it).
     assert may_publish(acl, cn["router_cellpc"], "hricell/sc/safety/speed_override")
+    # A heartbeat only in one's own name (a forged one told the event handler its robot
+    # restarted, or kept a hung service from being restarted).
+    assert may_publish(acl, cn["robot"], "hricell/sc/health/robot")
+    assert may_publish(acl, cn["safety"], "hricell/sc/health/safety")
+    assert not may_publish(acl, cn["safety"], "hricell/sc/health/robot")
+    assert not may_publish(acl, cn[OPERATOR_IDENTITY], "hricell/sc/health/robot")
+    assert not may_publish(acl, cn["assembly"], "hricell/sc/health/*")
 
 
 def test_every_protected_pattern_is_a_stream() -> None:

@@ -67,6 +67,9 @@ class EventHandlerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unk
         max_pending_per_sender: Queued and running requests a sender may have.
         robot_instance: The software robot's service instance: its heartbeat's
             process id changing means it restarted, and the move it ran is lost.
+        robot_silence_s: A move in flight while the software robot's heartbeat has
+            been silent this long (after it was heard) is answered ``rejected``, and
+            no further move is sent until it is heard again.
     """
 
     robot: str = "robots/lrmate200ib_opw.toml"
@@ -77,6 +80,7 @@ class EventHandlerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unk
     quaternion_tolerance: Annotated[float, msgspec.Meta(gt=0.0, le=0.5)] = 1e-3
     max_pending_per_sender: Annotated[int, msgspec.Meta(ge=1)] = 64
     robot_instance: str = "robot"
+    robot_silence_s: Annotated[float, msgspec.Meta(gt=0.0)] = 5.0
 
     def __post_init__(self) -> None:
         if not self.classes or len(set(self.classes)) != len(self.classes):
@@ -150,6 +154,10 @@ class EventHandlerCore:
         self._n = 0
         self.counters = _Counters()
         self.robot_pid: int | None = None
+        #: When the software robot's heartbeat was last heard (ns), and whether it has
+        #: been silent for longer than ``robot_silence_s`` since.
+        self.robot_heard_ns: int | None = None
+        self.robot_silent = False
 
     # --- inputs ---------------------------------------------------------------------
     def on_joint_state(self, msg: JointState) -> None:
@@ -209,9 +217,31 @@ class EventHandlerCore:
         (it cancels what the controller still had), so they are answered ``rejected``
         with the reason, and the next move goes to the new robot."""
         old, self.robot_pid = self.robot_pid, pid
+        self.robot_heard_ns = now_ns
+        if self.robot_silent:  # heard again: what waited goes to it
+            self.robot_silent = False
+            if old is None or pid == old:
+                return self._forward(now_ns)
         if old is None or pid == old:
             return []
-        why = f"the software robot restarted (process {old} -> {pid}): not completed"
+        return self._lose(f"the software robot restarted (process {old} -> {pid})", now_ns)
+
+    def on_tick(self, now_ns: int) -> list[Output]:
+        """The periodic check: a robot silent for ``robot_silence_s`` lost its move."""
+        heard = self.robot_heard_ns
+        limit_ns = int(self.settings.robot_silence_s * 1e9)
+        if self.robot_silent or heard is None or now_ns - heard <= limit_ns:
+            return []
+        self.robot_silent = True
+        silent_s = (now_ns - heard) / 1e9
+        return self._lose(
+            f"the software robot is silent (no heartbeat for {silent_s:.1f} s)", now_ns
+        )
+
+    def _lose(self, cause: str, now_ns: int) -> list[Output]:
+        """The move and the controls the robot held are gone: answer them ``rejected``
+        with ``cause``, and send the next move unless the robot is silent."""
+        why = f"{cause}: not completed"
         out: list[Output] = []
         active = self.active
         if active is not None:
@@ -401,9 +431,10 @@ class EventHandlerCore:
         return out, len(victims)
 
     def _forward(self, now_ns: int) -> list[Output]:
-        """Send the next move, highest class first, once the robot has none."""
+        """Send the next move, highest class first, once the robot has none (and is
+        not silent)."""
         out: list[Output] = []
-        while self.active is None:
+        while self.active is None and not self.robot_silent:
             req = next((q.popleft() for q in self.queues if q), None)
             if req is None:
                 break
@@ -466,7 +497,9 @@ class EventHandlerCore:
         paused = ""
         if self.paused_by is not None:
             paused = f", paused by {self.settings.classes[self.paused_by]}"
-        return "ok", (
+        if self.robot_silent:
+            paused += ", the software robot silent"
+        return "degraded" if self.robot_silent else "ok", (
             f"{'moving' if self.active else 'idle'}{paused}, {self.queued()} queued; "
             f"{c.accepted} accepted, {c.rejected} rejected ({c.malformed} malformed), "
             f"{c.done} done, {c.preempted} preempted, {c.cancelled} cancelled"

@@ -27,6 +27,9 @@ __all__ = ["EventHandlerNode"]
 class EventHandlerNode(Node):
     """Runs :class:`EventHandlerCore` on the bus."""
 
+    #: How often it checks that the software robot is still heard (s).
+    tick_period_s = 0.5
+
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
         self.settings: EventHandlerSettings = ctx.settings
@@ -81,6 +84,9 @@ class EventHandlerNode(Node):
             return self._out(self.core.on_robot_heartbeat(msg.pid, time.time_ns()))
         assert isinstance(msg, CommandResult)
         return self._out(self.core.on_robot_result(msg, time.time_ns()))
+
+    def on_tick(self, now_ns: int) -> Outputs:
+        return self._out(self.core.on_tick(now_ns))
 
     def _out(self, outputs: list[Output]) -> Outputs:
         res = []

@@ -11,6 +11,9 @@ supervisor" cannot be written as a deny next to an allow. So:
   protected (a key outside the scheme is refused);
 - a protected stream (:data:`PROTECTED`) may be published only by the instances of
   the kinds listed for it;
+- a stream keyed by its publisher's name (:data:`OWN_NAME`: the heartbeats) may be
+  published by each instance on its own name only (and by the kinds listed for it
+  in :data:`PROTECTED`, under any name);
 - other hosts' routers may forward anything in the cell (each router enforces the
   policy for its own clients: routers trust each other);
 - a remote that matches no subject (a certificate of the cell CA with an unknown
@@ -25,7 +28,7 @@ from bus.config import AccessControl, AclMessage, AclPolicy, AclRule, AclSubject
 from bus.keys import STREAMS, cell_prefix
 from services.cellconfig import OPERATOR_IDENTITY, CellConfig
 
-__all__ = ["CAMERA_KINDS", "PROTECTED", "cell_access_control", "publishers_of"]
+__all__ = ["CAMERA_KINDS", "OWN_NAME", "PROTECTED", "cell_access_control", "publishers_of"]
 
 #: Kinds that produce camera images: real cameras, the simulator, a replay standing in.
 CAMERA_KINDS = ("camera", "sim", "replay")
@@ -68,7 +71,15 @@ PROTECTED: dict[str, tuple[str, ...]] = {
     "camera/{camera}/camera_info": CAMERA_KINDS,
     # The overlay is drawn by the AR node into the camera's namespace.
     "camera/{camera}/overlay_jpeg": ("ar_overlay",),
+    # Each instance its own (OWN_NAME); a replay any recorded one.
+    "health/{service}": ("replay",),
 }
+
+#: Streams whose name chunk is the publisher's own instance name: each instance may
+#: publish its own only. A heartbeat in another's name could keep a hung service from
+#: being restarted, or tell the event handler its robot restarted (it answers the move
+#: in flight as lost).
+OWN_NAME = ("health/{service}",)
 
 _PUB: tuple[AclMessage, ...] = ("put", "delete")
 
@@ -164,6 +175,17 @@ def cell_access_control(cell: CellConfig) -> AccessControl:
         policies.append(
             AclPolicy(id=f"kind_{kind}", rules=(f"publish_as_{kind}",), subjects=(f"kind_{kind}",))
         )
+    for pattern in OWN_NAME:
+        for name in sorted(cell.services):
+            own = _key_expr(prefix, re.sub(r"\{[a-z_]+\}", name, pattern))
+            rid = f"own_{name}_{pattern.split('/')[0]}"
+            rules.append(
+                AclRule(
+                    id=rid, permission="allow", messages=_PUB, flows=("ingress",), key_exprs=(own,)
+                )
+            )
+            subjects.append(AclSubject(id=rid, cert_common_names=(cn(name),)))
+            policies.append(AclPolicy(id=rid, rules=(rid,), subjects=(rid,)))
     return AccessControl(
         default_permission="deny",
         rules=tuple(rules),
