@@ -215,3 +215,23 @@ def test_hricell_record_recover_reports_the_damage(tmp_path: Path) -> None:
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert again.returncode == 2 and "never overwrites" in again.stderr
+
+
+def test_hricell_info_counts_every_message_past_a_flipped_chunk(tmp_path: Path) -> None:
+    """Issue 26, row 10: `info` (and safety-check, diagnose, through the same reader)
+    stopped at a flipped chunk and hid every message after it."""
+    rec = _record(tmp_path / "rec.mcap")
+    start, length, _ = rec.chunks[2]
+    bad = _damaged(tmp_path, rec, _flip(rec.path.read_bytes(), start + length - 40))
+    info = subprocess.run(
+        [sys.executable, "-m", "services.cli", "info", str(bad)],
+        cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert info.returncode == 1 and "DAMAGED" in info.stdout, info.stdout
+    assert f"chunk at byte {start} unreadable" in info.stdout
+    kept = _expect(rec, [0, 1, 3, 4, 5])
+    for topic in sorted({m[0] for m in kept}):
+        n = sum(m[0] == topic for m in kept)
+        assert any(topic in line and str(n) in line.split() for line in info.stdout.splitlines()), (
+            topic, n, info.stdout,
+        )  # fmt: skip
