@@ -132,3 +132,68 @@ def test_array_lengths_and_nan_rejected_across_sessions(
         assert "length 3" in (server.rejects.last_reason(sk) or "")
     finally:
         server.close()
+
+
+def test_wildcard_and_deep_commands_leave_the_event_handler_answering(
+    write_config: Callable[..., Path], port: int, client_bus: Callable[[str, str], ZenohBus]
+) -> None:
+    """Issue 26, row 5 on real sessions: a put on ``commands/*``, ``commands/**`` or the
+    whole cell (``**``) and a command nested 200,000 deep are refused and counted; no
+    answer goes to a wildcard; a good command after them is answered."""
+    from bus.messages import CommandResult, RobotCommand
+
+    from .conftest import copy_robot
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    cfg = write_config(f"""
+        [cell]
+        id = "fz"
+        [launcher]
+        heartbeat_period_s = 0.1
+        [[hosts]]
+        name = "a"
+        services = ["events"]
+        [hosts.router]
+        listen = ["{endpoint}"]
+        [services.events]
+        kind = "event_handler"
+        robot = "robots/arm.toml"
+    """)
+    copy_robot(cfg.parent)
+    launcher = hricell(
+        "launch", "--config", str(cfg), "--host", "a", "--no-warm-up", stderr=subprocess.DEVNULL
+    )
+    try:
+        bus = client_bus("fz", endpoint)
+        beats: list[Heartbeat] = []
+        answers: list[tuple[str, CommandResult]] = []
+        bus.subscribe(bus.key("health/events"), Heartbeat, lambda _k, m: beats.append(m))
+        bus.subscribe(bus.key("commands/**"), CommandResult, lambda k, m: answers.append((k, m)))
+        wait_until(lambda: bool(beats), 30, "the event handler's heartbeat")
+        enc = "application/json;hricell.RobotCommand"
+        cmd = RobotCommand(stamp_ns=time.time_ns(), request_id="r1", sender="operator", kind="stop")
+        good = bus.codec.encode(cmd)
+        deep = b'{"request_id":' + b"[" * 200_000 + b"]" * 200_000 + b"}"
+        for key in ("commands/*", "commands/**", "**"):
+            bus.publish_raw(bus.key(key), good, enc)
+        bus.publish_raw(bus.key("commands/operator"), deep, enc)
+        bus.publish_raw(bus.key("commands/operator"), b"[" * 200_000, enc)
+        want = {bus.key(k): n for k, n in (("commands/*", 1), ("commands/**", 1), ("**", 1))}
+        want[bus.key("commands/operator")] = 2
+        # The put on `**` reaches every subscription of the handler: each refuses it.
+        wait_until(
+            lambda: all(beats[-1].rejected.get(k) == n for k, n in want.items()),
+            10,
+            f"the refusals counted: {want}",
+        )
+        bus.publish(bus.key("commands/operator"), cmd)
+        wait_until(
+            lambda: any(m.request_id == "r1" and m.status == "done" for _k, m in answers),
+            10,
+            "the good command answered",
+        )
+        assert all("*" not in k for k, _m in answers), answers  # nothing to a wildcard
+        assert launcher.poll() is None
+    finally:
+        launcher.send_signal(signal.SIGINT)
+        assert launcher.wait(timeout=30) == 0
