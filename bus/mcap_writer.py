@@ -21,10 +21,23 @@ from bus.base_bus import RawSample
 from bus.codec import all_json_schemas, message_encoding_of, protobuf_schema, schema_of_encoding
 from bus.errors import RecordingError
 
-__all__ = ["COMPRESSIONS", "PROFILE", "McapRecorder", "describe_metadata"]
+__all__ = [
+    "COMPRESSIONS",
+    "MAX_CHANNELS",
+    "PROFILE",
+    "ChannelLimitError",
+    "McapRecorder",
+    "describe_metadata",
+]
 
 #: MCAP profile string of hricell recordings.
 PROFILE = "hricell"
+
+#: Channels (key and encoding pairs) one recording holds. MCAP numbers channels and
+#: schemas with 16 bits: the 65,536th key (or schema named in an encoding) raised
+#: ``struct.error`` in the writer, and the recorder of ``hricell/<cell>/**`` stopped,
+#: for a sender that put on that many keys. A cell has a few hundred keys.
+MAX_CHANNELS = 4096
 
 #: Chunk compressions by name.
 COMPRESSIONS = {
@@ -32,6 +45,10 @@ COMPRESSIONS = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
+
+
+class ChannelLimitError(RecordingError):
+    """A sample that would open a channel past the recording's ``max_channels``."""
 
 
 class McapRecorder:
@@ -42,6 +59,8 @@ class McapRecorder:
         flush_period_s: Longest time between chunk flushes, seconds.
         metadata: Stored as the ``hricell`` metadata record.
         compression: ``zstd``, ``lz4`` or ``none``.
+        max_channels: Channels (key and encoding pairs) at most; samples that would
+            open another are refused (:class:`ChannelLimitError`).
 
     Raises:
         RecordingError: The file cannot be created.
@@ -53,7 +72,11 @@ class McapRecorder:
         flush_period_s: float = 0.5,
         metadata: dict[str, str] | None = None,
         compression: str = "zstd",
+        max_channels: int = MAX_CHANNELS,
     ) -> None:
+        if not 1 <= max_channels <= MAX_CHANNELS:
+            raise ValueError(f"max_channels = {max_channels}, must be in [1, {MAX_CHANNELS}]")
+        self.max_channels = max_channels
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -103,6 +126,12 @@ class McapRecorder:
     def _channel_id(self, key: str, encoding: str) -> int:
         cid = self._channels.get((key, encoding))
         if cid is None:
+            if len(self._channels) >= self.max_channels:
+                raise ChannelLimitError(
+                    str(self.path),
+                    f"{len(self._channels)} channels already, the most one recording "
+                    f"holds: a sample on {key[:200]!r} ({encoding[:200]!r}) is not recorded",
+                )
             message_encoding = message_encoding_of(encoding)
             schema = schema_of_encoding(encoding)
             if message_encoding == "protobuf" and protobuf_schema(schema) is None:
@@ -118,7 +147,12 @@ class McapRecorder:
         return cid
 
     def write(self, sample: RawSample) -> None:
-        """Append one sample; ``log_time`` is its receive time."""
+        """Append one sample; ``log_time`` is its receive time.
+
+        Raises:
+            ChannelLimitError: Its key and encoding would be channel ``max_channels + 1``
+                (nothing is written; the recording goes on).
+        """
         cid = self._channel_id(sample.key, sample.encoding)
         seq = self._sequence[cid]
         self._sequence[cid] = seq + 1

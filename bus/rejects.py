@@ -8,7 +8,29 @@ import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["REASON_CLASSES", "RejectCounter", "reason_class"]
+__all__ = [
+    "MAX_KEYS",
+    "MAX_KEY_CHARS",
+    "MAX_REASON_CHARS",
+    "OTHER_KEYS",
+    "REASON_CLASSES",
+    "RejectCounter",
+    "reason_class",
+]
+
+#: Keys counted one by one. Keys are the sender's to choose (a subscription to
+#: ``health/*`` takes ``health/<anything>``), and every heartbeat carries the counts:
+#: 120 bad payloads on distinct 10,000-character keys made a heartbeat of 1.2 MB, over
+#: the 1 MiB every receiver allows one, and the launcher stops a service whose
+#: heartbeats it no longer receives. Rejections on further keys are counted together.
+MAX_KEYS = 128
+#: Rejections on keys not counted one by one (past :data:`MAX_KEYS`).
+OTHER_KEYS = "(other keys)"
+#: A longer key is counted (and logged) under its first this many characters.
+MAX_KEY_CHARS = 200
+#: A longer reason (one that quotes a key, or a 10,000-character sender name) is kept
+#: and logged cut to this many characters.
+MAX_REASON_CHARS = 500
 
 #: Classes of rejection reasons, in the order they are tried; ``invalid value`` is
 #: the rest (a message's own consistency checks, a service's checks of its input).
@@ -65,11 +87,19 @@ class RejectCounter:
 
     def reject(self, key: str, reason: str) -> None:
         """Count one rejected payload on ``key`` for ``reason`` (which must say what is
-        wrong: an empty reason is counted as ``no reason given``)."""
+        wrong: an empty reason is counted as ``no reason given``).
+
+        A key longer than :data:`MAX_KEY_CHARS` is counted under its beginning, and
+        keys past the first :data:`MAX_KEYS` under :data:`OTHER_KEYS`."""
         reason = reason or "no reason given"
         cls = reason_class(reason)
+        if len(reason) > MAX_REASON_CHARS:
+            reason = f"{reason[:MAX_REASON_CHARS]}... ({len(reason)} characters)"
         now = self._clock()
+        key = _shortened(key)
         with self._lock:
+            if key not in self._counts and len(self._counts) >= MAX_KEYS:
+                key = OTHER_KEYS
             self._counts[key] = self._counts.get(key, 0) + 1
             per = self._by_reason.setdefault(key, {})
             per[cls] = per.get(cls, 0) + 1
@@ -108,4 +138,11 @@ class RejectCounter:
     def last_reason(self, key: str) -> str | None:
         """The reason the latest payload on ``key`` was rejected, if any was."""
         with self._lock:
-            return self._last_reason.get(key)
+            return self._last_reason.get(_shortened(key))
+
+
+def _shortened(key: str) -> str:
+    """``key``, or its first :data:`MAX_KEY_CHARS` characters and its length."""
+    if len(key) <= MAX_KEY_CHARS:
+        return key
+    return f"{key[:MAX_KEY_CHARS]}... ({len(key)} characters)"

@@ -124,3 +124,38 @@ def test_reject_counter_logs_once_per_interval(caplog: pytest.LogCaptureFixture)
     lines = [r.getMessage() for r in caplog.records]
     assert len(lines) == 3
     assert "+99 more" in lines[2]
+
+
+def test_inbox_forgets_the_keys_it_has_emptied() -> None:
+    """Keys are the senders' (commands/* takes any chunk): an emptied queue was kept for
+    each key ever seen, and every get() scanned them all. Lanes keep their queues."""
+    box = Inbox(4)
+    for i in range(10_000):
+        box.put(f"commands/k{i}", i)
+        assert box.get(0) == (f"commands/k{i}", i)
+    box.put("skeletons", "a", lane="tracker")
+    assert box.get(0) == ("skeletons", "a")
+    assert list(box._queues) == ["skeletons [tracker]"]
+
+
+def test_reject_counter_stays_small_whatever_the_keys(caplog: pytest.LogCaptureFixture) -> None:
+    """Every heartbeat carries the counts: 120 rejections on distinct 10,000-character
+    keys made one of 1.2 MB, which receivers refuse (1 MiB), and the launcher stops a
+    service whose heartbeats it does not receive. Long keys are counted under their
+    beginning, keys past MAX_KEYS together."""
+    from bus.rejects import MAX_KEY_CHARS, MAX_KEYS, MAX_REASON_CHARS, OTHER_KEYS
+
+    counter = RejectCounter(logging.getLogger("t"))
+    with caplog.at_level(logging.WARNING):
+        for i in range(3 * MAX_KEYS):
+            counter.reject(f"hricell/c/health/K{i}" + "x" * 1_000, "bad")
+    counts = counter.counts()
+    assert len(counts) == MAX_KEYS + 1 and counts[OTHER_KEYS] == 2 * MAX_KEYS
+    assert sum(counts.values()) == counter.total() == 3 * MAX_KEYS
+    assert max(len(k) for k in counts) < MAX_KEY_CHARS + 30
+    assert "(1019 characters)" in next(iter(counts))
+    assert counter.last_reason("hricell/c/health/K0" + "x" * 1_000) == "bad"
+    assert max(len(r.getMessage()) for r in caplog.records) < MAX_KEY_CHARS + 100
+    assert len(caplog.records) == MAX_KEYS + 1  # the rest within a second, under OTHER_KEYS
+    counter.reject("k", "sender 'é" + "x" * 10_000 + "' must be lower-case")  # quotes a key
+    assert len(counter.last_reason("k") or "") < MAX_REASON_CHARS + 30

@@ -20,8 +20,11 @@ __all__ = [
     "check_within",
 ]
 
-#: An integer that is never negative (stamps, counters, sizes).
-NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
+#: An integer that is never negative (stamps, counters, sizes), and fits in an int64 (the
+#: raw images' protobuf stamp, numpy's integers): JSON integers of a thousand digits
+#: decoded, and the first service to make a float of one (the safety supervisor's clock
+#: check) raised OverflowError and stopped.
+NonNegInt = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 #: A float in [0, 1] (scales, confidences).
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 #: A 3-vector in metres (or m/s); exactly three numbers.

@@ -154,6 +154,16 @@ class ArOverlayNode(Node):
                 if k
             }
         )
+        # The frames the renderer and the detector were built for, per key (width,
+        # height, encoding): a depth frame 0 pixels wide decoded, and the detector's
+        # arithmetic with the camera's rays raised a broadcast error.
+        self._frames: dict[str, tuple[int, int, str]] = {}
+        if cam is not None:
+            self._frames[self._overlay_rgb_key] = (cam.rgb.width, cam.rgb.height, "rgb8")
+            self._frames[self._overlay_depth_key] = (cam.depth.width, cam.depth.height, "16UC1")
+        if self.parts_cam is not None:
+            pd = self.parts_cam.depth
+            self._frames[self._parts_depth_key] = (pd.width, pd.height, "16UC1")
         self._raw_depth: RawSample | None = None
         self._next_decode_ns: dict[str, int] = {}
         self.undecodable = 0
@@ -226,9 +236,14 @@ class ArOverlayNode(Node):
             if schema and schema != RawImage.SCHEMA:  # as the typed inputs check it
                 raise ValueError(f"schema {schema!r}, expected {RawImage.SCHEMA!r}")
             msg = self.bus.codec.decode(sample.payload, RawImage, sample.encoding)
-            want = "16UC1" if sample.key.endswith("/depth") else "rgb8"
-            if msg.encoding != want:
-                raise ValueError(f"image encoding {msg.encoding!r}, expected {want!r}")
+            frame = self._frames.get(sample.key)
+            if frame is None:  # zenoh delivers on the subscribed keys only
+                raise ValueError(f"no camera frame is expected on {sample.key[:200]!r}")
+            w, h, want = frame
+            if (msg.width, msg.height, msg.encoding) != (w, h, want):
+                raise ValueError(
+                    f"image {msg.width}x{msg.height} {msg.encoding}, expected {w}x{h} {want}"
+                )
             return msg
         except (ValueError, TypeError) as exc:
             self.undecodable += 1

@@ -55,11 +55,14 @@ class EventHandlerNode(Node):
 
     def on_raw(self, sample: RawSample) -> Outputs:
         now = time.time_ns()
-        sender = sample.key[len(self._prefix) :]
+        # A put on a wildcard key reaches commands/* too: hricell/<cell>/*/abcdefgprogram
+        # was taken for sender 'program' (what follows the length of the prefix). A key
+        # outside commands/ is no sender's.
+        sender = sample.key.removeprefix(self._prefix)
         try:
             # Its reply goes to commands/<sender>/result: a sender that is not one plain
-            # key chunk ('', '*', '**', 'a/b') has no key to answer on, and an answer on
-            # a wildcard would reach every application.
+            # key chunk ('', '*', '**', 'a/b', a key outside commands/) has no key to
+            # answer on, and an answer on a wildcard would reach every application.
             validate_name("sender", sender)
         except ValueError as exc:
             self.bus.rejects.reject(sample.key, f"{RobotCommand.SCHEMA}: {exc}")

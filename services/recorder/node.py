@@ -6,7 +6,7 @@ import dataclasses
 import time
 
 from bus import BaseBus, RawSample, cell_prefix
-from bus.mcap_writer import McapRecorder, describe_metadata
+from bus.mcap_writer import ChannelLimitError, McapRecorder, describe_metadata
 from services.recorder.core import RecorderSettings, free_path
 from services.runtime.node import Node, Outputs, ServiceContext
 
@@ -46,7 +46,10 @@ class RecorderNode(Node):
         return self.keys
 
     def on_raw(self, sample: RawSample) -> Outputs:
-        self.recorder.write(sample)
+        try:
+            self.recorder.write(sample)
+        except ChannelLimitError as exc:
+            self.bus.rejects.reject(sample.key, exc.problem)
         self.recorder.maybe_flush(time.time_ns())
         return ()
 

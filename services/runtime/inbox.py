@@ -117,8 +117,14 @@ class Inbox:
             name = min(
                 (k for k, q in self._queues.items() if q), key=lambda k: self._queues[k][0][0]
             )
-            _, size, key, item = self._queues[name].popleft()
+            q = self._queues[name]
+            _, size, key, item = q.popleft()
             self._bytes -= size
+            if not q and name == key:
+                # Keys are the senders' to choose (a subscription to commands/* takes
+                # any chunk): an empty queue kept for each would make every get() scan
+                # all the keys ever seen. Lanes keep theirs (their number is bounded).
+                del self._queues[name]
             return key, item
 
     def _any(self) -> bool:
