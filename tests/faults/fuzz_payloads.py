@@ -6,9 +6,13 @@ its site accepts and can break exactly that: a required field dropped, a value o
 type the field does not take, NaN/inf tokens, numbers far out of range or across a
 declared bound, a fixed-length or length-coupled array one too long or short, an
 unknown schema version, the bytes cut short or structurally broken, random bytes,
-and a payload of another schema. Every mutation is meant to be invalid: a correct
-subscriber drops it (only ``huge`` numbers on fields without a declared range may
-decode, and then the receiving core has to cope with them).
+and a payload of another schema. Structural JSON: arrays and objects nested 200,000
+deep (the whole payload, or one field's value) or 1,000 deep in a field, integers of
+thousands of digits, floats of 1e308 where an integer is expected, ``-0``, and a field
+given twice (a valid and an invalid value, in either order). Every mutation is meant to
+be invalid: a correct subscriber drops it (only ``huge`` numbers on fields without a
+declared range, integers of a thousand digits, ``-0`` and nesting inside a field the
+schema does not have may decode, and then the receiving core has to cope with them).
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from hypothesis import strategies as st
 from bus.codec import Codec, encoding_for, json_encoding_for
 from bus.messages import ALL_MESSAGES, Message
 
-__all__ = ["KINDS", "MUST_REJECT", "Payload", "Site", "bad_payloads", "sites"]
+__all__ = ["KINDS", "MUST_REJECT", "STRUCTURAL", "Payload", "Site", "bad_payloads", "sites"]
 
 #: Every mutation kind, in the order reports list them.
 KINDS = (
@@ -40,16 +44,45 @@ KINDS = (
     "malformed",
     "random_bytes",
     "wrong_schema",
+    "deep_nesting",
+    "deep_extra",
+    "long_integer",
+    "float_for_int",
+    "negative_zero",
+    "duplicate_key",
 )
+#: The structural JSON kinds (listed apart in the fuzz report).
+STRUCTURAL = KINDS[KINDS.index("deep_nesting") :]
 #: Kinds no schema can accept: a typed subscriber must reject every one. Huge numbers
 #: on fields without a declared range, and arrays one joint too long or short (the
 #: schema does not know the robot), decode: the service receiving them has to cope.
-MUST_REJECT = frozenset(KINDS) - {"huge", "wrong_length"}
+#: So do ``-0`` (0, or -0.0 in a float); an integer of up to 4,300 digits in an integer
+#: field (msgspec hands it to Python's ``int``, which refuses more; a float field refuses
+#: anything past 1.8e308); and a field the schema does not have nested 1,000 deep
+#: (msgspec skips unknown fields, but recursively, and refuses the payload only when the
+#: skip reaches the interpreter's recursion limit, 1,000 frames counted from wherever
+#: the receiving thread's stack already is).
+MUST_REJECT = frozenset(KINDS) - {
+    "huge",
+    "wrong_length",
+    "negative_zero",
+    "deep_extra",
+    "long_integer",
+}
 
 _NAN_INF = ("NaN", "nan", "Infinity", "-Infinity", "inf", "1e999", "-1e999", "1E400")
 _CODEC = Codec()
 _HUGE_FLOATS = (1e300, -1e300, 1.7976931348623157e308, -1e30, 1e12)
 _HUGE_INTS = (2**63, 2**64, 2**64 + 1, 2**80, 10**30, -(2**63) - 1)
+#: How deep the nesting kinds go: far past any recursion limit, and a moderate depth
+#: that a parser without a limit of its own handles but that no schema takes.
+_DEEP, _MODERATE = 200_000, 1_000
+#: Integers of thousands of digits (Python's ``int()`` refuses more than 4,300).
+_LONG_DIGITS = (1_000, 4_301, 20_000)
+#: Floats where an integer is expected: 1e308-scale, beyond int64, and integral ones.
+_FLOATS_FOR_INT = ("1e308", "-1e308", "1.7976931348623157e308", "9.3e18", "1.0", "-0.0", "1E2")
+_NEGATIVE_ZEROS_INT = ("-0",)
+_NEGATIVE_ZEROS_FLOAT = ("-0", "-0.0", "-0e0", "-0.0E-5", "-1e-400")
 _JSON_KINDS: dict[str, Any] = {
     "int": 7,
     "float": 2.5,
@@ -250,6 +283,22 @@ def _outside_strings(data: bytes) -> tuple[list[int], list[int]]:
     return [*gaps, len(data)], bytes_
 
 
+def _nested(depth: int, kind: str) -> str:
+    """JSON nested ``depth`` deep: arrays, or objects keyed ``""``."""
+    if kind == "array":
+        return "[" * depth + "]" * depth
+    return '{"":' * depth + "0" + "}" * depth
+
+
+def _is_int(s: Site) -> bool:
+    return isinstance(s.info, mi.IntType) and _kind_of(s.value) == "int"
+
+
+def _object_text(members: list[tuple[str, str]]) -> str:
+    """A JSON object of raw ``(key, value text)`` members, repeated keys kept."""
+    return "{" + ",".join(f"{json.dumps(k)}:{v}" for k, v in members) + "}"
+
+
 _PROTOBUF_KINDS = ("truncated", "random_bytes", "wrong_version")
 
 
@@ -364,6 +413,72 @@ def bad_payloads(
             )
         )
         return Payload(kind, "", data, enc)
+    if kind == "deep_nesting":
+        shape = draw(st.sampled_from(["array", "object"]))
+        s = pick(lambda s: s.path != ())
+        where = draw(st.sampled_from(["whole", "field", "moderate", "extra"]))
+        if where == "whole" or s is None:
+            return Payload(kind, f"$ {shape} {_DEEP} deep", _nested(_DEEP, shape).encode(), enc)
+        if where == "extra":  # a field the schema does not have: skipped, recursively
+            data = valid[:-1] + b',"fuzz_extra":' + _nested(_DEEP, shape).encode() + b"}"
+            return Payload(kind, f"$.fuzz_extra {shape} {_DEEP} deep", data, enc)
+        depth = _DEEP if where == "field" else _MODERATE
+        data = _encode(_set(tree, s.path, _TOKEN), _nested(depth, shape))
+        return Payload(kind, f"{s.name} {shape} {depth} deep", data, enc)
+    if kind == "deep_extra":
+        shape = draw(st.sampled_from(["array", "object"]))
+        data = valid[:-1] + b',"fuzz_extra":' + _nested(_MODERATE, shape).encode() + b"}"
+        return Payload(kind, f"$.fuzz_extra {shape} {_MODERATE} deep", data, enc)
+    if kind == "long_integer":
+        s = pick(_numeric)
+        if s is None:
+            return fallback()
+        digits = draw(st.sampled_from(_LONG_DIGITS))
+        tok = draw(st.sampled_from(["", "-"])) + "9" * digits
+        data = _encode(_set(tree, s.path, _TOKEN), tok)
+        return Payload(kind, f"{s.name} {len(tok)} chars", data, enc)
+    if kind == "float_for_int":
+        s = pick(_is_int)
+        if s is None:
+            return fallback()
+        tok = draw(st.sampled_from(_FLOATS_FOR_INT))
+        return Payload(kind, f"{s.name} = {tok}", _encode(_set(tree, s.path, _TOKEN), tok), enc)
+    if kind == "negative_zero":
+        s = pick(_numeric)
+        if s is None:
+            return fallback()
+        pool = _NEGATIVE_ZEROS_INT if isinstance(s.info, mi.IntType) else _NEGATIVE_ZEROS_FLOAT
+        tok = draw(st.sampled_from(pool))
+        return Payload(kind, f"{s.name} = {tok}", _encode(_set(tree, s.path, _TOKEN), tok), enc)
+    if kind == "duplicate_key":
+        # A field of an object given twice, its valid value and one of a type it does
+        # not take, in either order: a parser that keeps the first or the last would
+        # see a valid message.
+        s = pick(
+            lambda s: (
+                len(s.path) > 0
+                and isinstance(s.path[-1], str)
+                and _accepted(s.info) != set(_JSON_KINDS)
+            )
+        )
+        if s is None:
+            return fallback()
+        name = s.path[-1]
+        assert isinstance(name, str)
+        parent = _get(tree, s.path[:-1])
+        wrong = draw(st.sampled_from(sorted(set(_JSON_KINDS) - _accepted(s.info))))
+        bad_value = json.dumps(_JSON_KINDS[wrong])
+        first_valid = draw(st.booleans())
+        members: list[tuple[str, str]] = []
+        for k, v in parent.items():
+            if k != name:
+                members.append((k, json.dumps(v, separators=(",", ":"))))
+                continue
+            good = (k, json.dumps(v, separators=(",", ":")))
+            members += [good, (k, bad_value)] if first_valid else [(k, bad_value), good]
+        order = f"valid then {wrong}" if first_valid else f"{wrong} then valid"
+        data = _encode(_set(tree, s.path[:-1], _TOKEN), _object_text(members))
+        return Payload(kind, f"{s.name} twice: {order}", data, enc)
     assert kind == "wrong_schema"
     other = draw(st.sampled_from(sorted(set(ALL_MESSAGES) - {msg_type.SCHEMA})))
     tag = draw(st.sampled_from(["mismatch", "untagged", "tag-only"]))

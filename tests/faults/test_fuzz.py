@@ -3,8 +3,14 @@ is accounted for (rejected with a reason, or handled), payloads no schema accept
 all rejected, the heartbeat carries the counts, and the safety supervisor never
 publishes a speed override above what the valid inputs alone allow.
 
+Then valid and bad payloads on odd keys that match each subscription (wildcards in a
+name or the stream, 10,000-character, non-ASCII and control-character chunks, extra and
+empty chunks) and on many distinct keys: nothing crashes, every delivery is rejected
+with a reason or handled, nothing is published on a wildcard key or in answer to an
+input on one, and the heartbeat stays small however many keys were rejected.
+
 ``make test`` runs a few thousand payloads; ``make soak`` runs more than 100 000 and
-prints the counts per service, mutation kind and rejection reason.
+prints the counts per service, mutation kind, rejection reason and subscription.
 """
 
 from __future__ import annotations
@@ -26,10 +32,11 @@ import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from bus import Codec
-from bus.codec import encoding_for
+from bus import BusConfig, Codec
+from bus.codec import encoding_for, json_encoding_for
 from bus.mcap_writer import McapRecorder
-from bus.messages import ArParts, JointState, Message, Skeletons, SpeedOverride
+from bus.messages import ArParts, Heartbeat, JointState, Message, Skeletons, SpeedOverride
+from bus.rejects import MAX_KEYS, OTHER_KEYS
 from kinematics import load_robot_config
 from safety import load_safety_config
 from services.registry import KINDS, node_class_for
@@ -37,19 +44,28 @@ from services.runtime import ServiceContext
 from services.safety_supervisor import SupervisorCore, SupervisorSettings
 
 from ..conftest import write_kinect_v1
-from .fuzz_harness import FuzzBus, Harness, concrete, type_of
-from .fuzz_payloads import MUST_REJECT, Payload, bad_payloads
+from .fuzz_harness import FuzzBus, Harness, concrete, distinct_keys, odd_keys, type_of, wild
+from .fuzz_payloads import KINDS as MUTATIONS
+from .fuzz_payloads import MUST_REJECT, STRUCTURAL, Payload, bad_payloads
 from .fuzz_seeds import CAMERA, CONFIGS, T_TEMPLATE, fresh_stamp, person, restamp, seed
 
 CODEC = Codec()
-#: Payloads per service, in batches of a valid message and bad ones made from it.
-FAST, SOAK = 250, 8_000
+#: Payloads per service, in batches of a valid message and bad ones made from it (400:
+#: one round of 20 batches; 250 ran two rounds of 12, 480 payloads, before the odd keys
+#: were added, which take about the time of the 80 fewer).
+FAST, SOAK = 400, 8_000
 BATCH = 20
 #: The supervisor's, in 100 Hz cycles of a valid skeleton and joint state and bad ones
 #: (its overrides move only after 0.5 s of good inputs, so its run must last seconds).
 SUPERVISOR_FAST = 2_500
 #: Kinds that subscribe to nothing (they only publish), checked as such.
 PUBLISH_ONLY = ("camera", "replay", "skeleton_player", "router")
+#: Distinct keys each wildcard subscription gets bad payloads on (the first
+#: LONG_KEYS of them 10,000 characters long): past the keys a reject counter counts
+#: one by one, and in the soak past the 65,535 channels an MCAP recording can number.
+DISTINCT_FAST, DISTINCT_SOAK, LONG_KEYS = MAX_KEYS + 22, 70_000, MAX_KEYS + 22
+#: A heartbeat must stay well inside what every receiver accepts of one.
+HEARTBEAT_MAX_B = BusConfig().payload_limit_bytes(Heartbeat.SCHEMA) // 8
 
 
 def _settings(kind: str, tmp: Path) -> Any:
@@ -142,25 +158,31 @@ def _build(kind: str, tmp: Path) -> Harness:
 
 @dataclass
 class Report:
-    """What one service made of its payloads."""
+    """What one service made of its payloads, and of the odd keys per subscription."""
 
     kind: str
     sent: Counter[str] = field(default_factory=Counter)
     accepted: Counter[str] = field(default_factory=Counter)
     reasons: Counter[str] = field(default_factory=Counter)
     keys: int = 0
+    keyspace: list[str] = field(default_factory=list)
 
     def line(self) -> str:
         bad = sum(v for k, v in self.sent.items() if k != "valid")
-        return (
-            f"{self.kind:<18} {sum(self.sent.values()):>7} payloads on {self.keys} keys, "
-            f"{bad} bad, {sum(self.reasons.values())} rejected: "
-            + ", ".join(f"{r} {n}" for r, n in self.reasons.most_common())
-            + (
-                f"; bad but decodable: {dict(self.accepted)}"
-                if any(k != "valid" for k in self.accepted)
-                else ""
-            )
+        structural = ", ".join(f"{k} {self.sent[k]}/{self.accepted[k]}" for k in STRUCTURAL)
+        return "\n".join(
+            [
+                f"{self.kind:<18} {sum(self.sent.values()):>7} payloads on {self.keys} keys, "
+                f"{bad} bad, {sum(self.reasons.values())} rejected: "
+                + ", ".join(f"{r} {n}" for r, n in self.reasons.most_common())
+                + (
+                    f"; bad but decodable: {dict(self.accepted)}"
+                    if any(k != "valid" for k in self.accepted)
+                    else ""
+                ),
+                f"{'':<18} structural (sent/decoded): {structural}",
+                *(f"{'':<18} {line}" for line in self.keyspace),
+            ]
         )
 
 
@@ -205,14 +227,106 @@ def _feed(h: Harness, targets: list[tuple[str, type[Message], bool]], n: int) ->
         batch()
 
 
+def _subscriptions(h: Harness) -> list[tuple[str, type[Message]]]:
+    """(key expression, message type) of every subscription the node made."""
+    out = list(h.bus.typed)
+    for expr in h.bus.raw:
+        mt = type_of(concrete(expr), None)
+        assert mt is not None
+        out.append((expr, mt))
+    return out
+
+
+def _feed_keys(
+    h: Harness,
+    distinct: int,
+    valid_of: Callable[[type[Message], int], Message] | None = None,
+    on_valid: Callable[[bytes], None] = lambda _b: None,
+) -> None:
+    """A valid and a bad payload on every odd key of every subscription of the node, then
+    a bad one on each of ``distinct`` distinct keys of every wildcard subscription.
+
+    ``valid_of(type, stamp)`` makes the valid messages (default: the seeds);
+    ``on_valid`` is told each one's bytes."""
+    subs = _subscriptions(h)
+    h.bus.phase = "keys"
+    h.handled.clear()
+    h.received_before = Counter(h.bus.received)
+
+    @settings(
+        max_examples=1,
+        deadline=None,
+        database=None,
+        phases=[Phase.generate],
+        suppress_health_check=list(HealthCheck),
+    )
+    @given(st.data())
+    def cases(data: st.DataObject) -> None:
+        n = 0
+        for expr, mt in subs:
+            template = seed(mt, T_TEMPLATE)
+            for label, key in odd_keys(expr):
+                now = fresh_stamp()
+                msg = valid_of(mt, now) if valid_of is not None else seed(mt, now)
+                b = CODEC.encode(msg)
+                on_valid(b)
+                h.send_key(expr, label, key, Payload("valid", "", b, encoding_for(mt)))
+                # Each kind in turn (one example: hypothesis would draw its simplest).
+                n += 1
+                bad = data.draw(bad_payloads(template, (MUTATIONS[n % len(MUTATIONS)],)))
+                h.send_key(expr, label, key, dataclasses.replace(bad, data=restamp(bad.data, now)))
+            h.drain()
+
+    cases()
+    for expr, mt in subs:
+        if not wild(expr):
+            continue
+        bad = Payload("missing_field", "$", b"{}", json_encoding_for(mt))
+        for i, key in enumerate(distinct_keys(expr, distinct, LONG_KEYS)):
+            h.send_key(expr, "distinct keys", key, bad)
+            if i % 1000 == 999:
+                h.drain()
+    h.drain()
+    h.bus.phase = ""
+
+
+def _keyspace_lines(h: Harness) -> list[str]:
+    """The report's lines on the odd keys, one per subscription."""
+    bus = h.bus
+    lines = []
+    for expr, mt in _subscriptions(h):
+        k = h.keyspace.get(expr)
+        if k is None:
+            continue
+        how = "raw" if expr in bus.raw else "typed"
+        stream = expr.split("/", 2)[2]
+        rejected = bus.rejected.get(expr, Counter())
+        n_keys = sum(len(v) for v in k.keys.values())
+        lines.append(
+            f"{stream} ({how} {mt.SCHEMA}): {n_keys} odd keys, {k.sent} payloads "
+            f"({k.refused} refused by zenoh, {k.unmatched} matched nothing); received "
+            f"{bus.received[expr] - h.received_before.get(expr, 0)}, handled {h.handled[expr]}, "
+            f"rejected {sum(rejected.values())}"
+            + (": " + ", ".join(f"{r} {n}" for r, n in rejected.most_common()) if rejected else "")
+        )
+    return lines
+
+
 def _check(h: Harness, targets: list[tuple[str, type[Message], bool]]) -> Report:
     bus = h.bus
     kind = h.node.ctx.kind
     assert not bus.crashes, f"{kind} crashed:\n" + "\n".join(
-        f"{c.key} {c.payload}\n{c.error}" for c in bus.crashes[:3]
+        f"{c.key[:200]} {str(c.payload)[:500]}\n{c.error}" for c in bus.crashes[:3]
     )
     assert bus.callback_errors == 0
-    report = Report(kind, keys=len(targets))
+    assert not bus.violations, f"{kind}: {bus.violations[:5]}"
+    for expr, _mt in _subscriptions(h):
+        if expr in h.keyspace and expr not in bus.direct:
+            # Every odd-key delivery was rejected (at decode or by the node) or handled.
+            got = bus.received[expr] - h.received_before.get(expr, 0)
+            done = h.handled[expr] + sum(bus.rejected.get(expr, Counter()).values())
+            assert done >= got, (kind, expr, got, h.handled[expr], bus.rejected.get(expr))
+    report = Report(kind, keys=len(targets), keyspace=_keyspace_lines(h))
     counts, by_reason = bus.rejects.counts(), bus.rejects.by_reason()
     for key, _mt, typed in targets:
         accepted = h.accepted_kinds.get(key, Counter())
@@ -233,6 +347,8 @@ def _check(h: Harness, targets: list[tuple[str, type[Message], bool]]) -> Report
         report.sent[k] += v
     beat = h.heartbeat_after(0.06)
     assert beat.rejected == bus.rejects.counts(), "the heartbeat carries the reject counts"
+    size = len(CODEC.encode(beat))
+    assert size <= HEARTBEAT_MAX_B, f"{kind}: heartbeat of {size} B, {len(beat.rejected)} keys"
     return report
 
 
@@ -253,13 +369,14 @@ def test_publish_only_services_subscribe_to_nothing(kind: str, tmp_path: Path) -
         h.stop()
 
 
-def _fuzz(kind: str, n: int, tmp: Path) -> Report:
+def _fuzz(kind: str, n: int, tmp: Path, distinct: int = DISTINCT_FAST) -> Report:
     h = _build(kind, tmp)
     h.start()
     try:
         targets = _targets(h)
         assert targets, f"{kind} subscribes to nothing"
         _feed(h, targets, n)
+        _feed_keys(h, distinct)
         return _check(h, targets)
     finally:
         h.stop()
@@ -425,6 +542,13 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
 
         while sum(h.sent.values()) < n:
             batch()
+
+        # The odd keys, with valid inputs the twin sees too (the person far, the arm where
+        # the seeds put it) and bad ones made from the nearer seeds.
+        def valid_of(mt: type[Message], now: int) -> Message:
+            return person(now, 3.0) if mt is Skeletons else seed(JointState, now, 0.0)
+
+        _feed_keys(h, 0, valid_of, valid.add)
         report = _check(h, targets)
     finally:
         h.stop()
@@ -457,14 +581,17 @@ def test_soak_over_100000_payloads_to_every_subscriber(soak_tmp: Path) -> None:
     total = 0
     for kind in SUBSCRIBERS:
         (soak_tmp / kind).mkdir()
-        r = _fuzz(kind, n, soak_tmp / kind)
+        r = _fuzz(kind, n, soak_tmp / kind, DISTINCT_SOAK if n >= SOAK else DISTINCT_FAST)
         total += sum(r.sent.values())
         lines.append(r.line())
     r, (compared, moving, top) = _fuzz_supervisor(4 * n, 10)
     total += sum(r.sent.values())
     lines.append(r.line())
     lines.append(f"  supervisor: {compared} overrides vs the twin, {moving} moving, max {top:.3f}")
-    print("\nfuzzed payloads per service (all survived, every rejection counted):")
+    print(
+        "\nfuzzed payloads per service, structural kinds sent/decoded, and per subscription "
+        "the odd keys (all survived, every rejection counted):"
+    )
     print("\n".join(lines))
     print(f"total: {total} payloads")
     assert moving > 0
@@ -521,6 +648,30 @@ def test_ar_overlay_counts_undecodable_camera_frames_in_the_heartbeat(tmp_path: 
     assert bus.rejects.by_reason() == {key: {"truncated": 1, "wrong schema": 1}}
 
 
+def test_ar_overlay_refuses_camera_frames_of_another_size(tmp_path: Path) -> None:
+    """A depth frame 0 pixels wide (``"width": -0``, consistent with its step and data)
+    decoded, and the real-part detector's arithmetic with the camera's rays raised
+    ValueError (shapes (24,0) and (24,32)): the service died. Found by the soak."""
+    from bus import RawSample
+    from bus.messages import RawImage
+
+    h = _build("ar_overlay", tmp_path)
+    node, bus = h.node, h.bus
+    frame = seed(RawImage, T_TEMPLATE)
+    assert isinstance(frame, RawImage) and frame.encoding == "16UC1"
+    thin = msgspec.structs.replace(frame, width=0)
+    key = bus.key("camera/c/depth")
+    assert (
+        list(node.on_raw(RawSample(key, CODEC.encode(thin), encoding_for(RawImage), 10**9))) == []
+    )
+    assert bus.rejects.counts() == {key: 1}
+    assert "image 0x24 16UC1, expected 32x24 16UC1" in (bus.rejects.last_reason(key) or "")
+    [(_, parts)] = node.on_raw(
+        RawSample(key, CODEC.encode(frame), encoding_for(RawImage), 2 * 10**9)
+    )
+    assert parts.camera == "c"
+
+
 def test_sim_counts_refused_driver_commands_in_the_heartbeat(tmp_path: Path) -> None:
     from bus.messages import DriverCommand
 
@@ -531,6 +682,67 @@ def test_sim_counts_refused_driver_commands_in_the_heartbeat(tmp_path: Path) -> 
     key = bus.key("robot/driver/command")
     assert node.bad_commands == 1 and bus.rejects.counts() == {key: 1}
     assert "goal_rad has 2 values" in (bus.rejects.last_reason(key) or "")
+
+
+def test_integers_of_a_thousand_digits_are_refused_at_decode() -> None:
+    """A joint state stamped with a 1,000-digit integer decoded (msgspec hands integers
+    of up to 4,300 digits to Python's int), and the supervisor's clock check raised
+    OverflowError making a float of it: the service died. Integers past int64 are now
+    refused at decode, in every schema."""
+    valid = CODEC.encode(seed(JointState, T_TEMPLATE))
+    huge = valid.replace(str(T_TEMPLATE).encode(), b"9" * 1000)
+    with pytest.raises(msgspec.ValidationError, match=r"Expected `int` <= 9223372036854775807"):
+        CODEC.decode(huge, JointState)
+    assert CODEC.decode(
+        valid.replace(str(T_TEMPLATE).encode(), str(2**63 - 1).encode()), JointState
+    )
+    people = CODEC.encode(person(T_TEMPLATE, 1.0)).replace(
+        b'"track_id":1', b'"track_id":' + b"9" * 1000
+    )
+    with pytest.raises(msgspec.ValidationError, match=r"<= 9223372036854775807 - at `\$.people"):
+        CODEC.decode(people, Skeletons)
+
+
+def test_event_handler_takes_no_sender_from_a_key_outside_commands(tmp_path: Path) -> None:
+    """A put on hricell/<cell>/*/abcdefgprogram reaches commands/* (zenoh delivers it
+    under that key); the sender was taken from the key's characters after the length of
+    'hricell/<cell>/commands/', 'program', and its stop was obeyed and answered."""
+    from bus import RawSample
+    from bus.messages import RobotCommand
+
+    h = _build("event_handler", tmp_path)
+    node, bus = h.node, h.bus
+    cmd = RobotCommand(stamp_ns=time.time_ns(), request_id="r1", sender="program", kind="stop")
+    for key in ("hricell/fz/*/abcdefgprogram", "hricell/*/commands/xprogram", "hricell/fz/**"):
+        out = list(node.on_raw(RawSample(key, CODEC.encode(cmd), encoding_for(RobotCommand), 1)))
+        assert out == [], (key, out)
+        assert "must be lower-case letters" in (bus.rejects.last_reason(key) or ""), key
+    assert sum(bus.rejects.counts().values()) == 3
+    [(reply_key, reply)] = node.on_raw(
+        RawSample(bus.key("commands/program"), CODEC.encode(cmd), encoding_for(RobotCommand), 1)
+    )
+    assert reply_key == bus.key("commands/program/result") and reply.status == "done"
+
+
+def test_recorder_survives_more_keys_than_a_recording_has_channels(tmp_path: Path) -> None:
+    """MCAP numbers channels with 16 bits: the 65,536th distinct key raised struct.error
+    in the writer and the recorder of hricell/<cell>/** died. Keys past the recording's
+    channel limit are refused and counted; the recording goes on and closes readable."""
+    from bus import RawSample
+    from bus.mcap_reader import RecordingReader
+    from bus.mcap_writer import MAX_CHANNELS
+
+    h = _build("recorder", tmp_path)
+    node, bus = h.node, h.bus
+    n = 2**16 + 10
+    for i in range(n):
+        node.on_raw(RawSample(f"hricell/fz/commands/k{i}", b"{}", "application/json", i + 1))
+    assert bus.rejects.total() == n - MAX_CHANNELS
+    assert "channels already" in (bus.rejects.last_reason(OTHER_KEYS) or "")  # past MAX_KEYS
+    ok = CODEC.encode(seed(JointState, T_TEMPLATE))
+    node.on_raw(RawSample(bus.key("commands/k0"), ok, "application/json", n + 1))  # known
+    node.close()
+    assert sum(1 for _ in RecordingReader(node.out_path).messages()) == MAX_CHANNELS + 1
 
 
 def test_reject_reasons_are_classed() -> None:
