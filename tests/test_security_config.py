@@ -139,8 +139,14 @@ def test_only_the_listed_kinds_may_publish_protected_streams(
     assert not may_publish(acl, cn["safety"], "hricell/sc/not/a/stream")
     assert not may_publish(acl, cn["safety"], "hricell/other/safety/speed_override")
     assert not may_publish(acl, "stranger.sc.hricell", "hricell/sc/human/skeletons")
-    # The router forwards everything of the cell (other hosts' routers trust it).
+    # The router forwards everything of the cell (other hosts' routers trust it) ...
     assert may_publish(acl, cn["router_cellpc"], "hricell/sc/safety/speed_override")
+    # ... but a router does not take its own certificate as a router's: in this cell of
+    # one router, a session holding router_cellpc.key may publish what anyone may.
+    own = cell_access_control(cell, "cellpc")
+    assert not any(s.id == "routers" for s in own.subjects)
+    assert not may_publish(own, cn["router_cellpc"], "hricell/sc/safety/speed_override")
+    assert may_publish(own, cn["router_cellpc"], "hricell/sc/ar/command")
     # A heartbeat only in one's own name (a forged one told the event handler its robot
     # restarted, or kept a hung service from being restarted).
     assert may_publish(acl, cn["robot"], "hricell/sc/health/robot")

@@ -15,7 +15,8 @@ supervisor" cannot be written as a deny next to an allow. So:
   published by each instance on its own name only (and by the kinds listed for it
   in :data:`PROTECTED`, under any name);
 - other hosts' routers may forward anything in the cell (each router enforces the
-  policy for its own clients: routers trust each other);
+  policy for its own clients: routers trust each other); a router does not accept its
+  own certificate as a router's, so a cell of one router has no forwarding subject;
 - a remote that matches no subject (a certificate of the cell CA with an unknown
   name) may do nothing.
 """
@@ -26,7 +27,7 @@ import re
 
 from bus.config import AccessControl, AclMessage, AclPolicy, AclRule, AclSubject
 from bus.keys import STREAMS, cell_prefix
-from services.cellconfig import OPERATOR_IDENTITY, CellConfig
+from services.cellconfig import OPERATOR_IDENTITY, CellConfig, router_instance_name
 
 __all__ = ["CAMERA_KINDS", "OWN_NAME", "PROTECTED", "cell_access_control", "publishers_of"]
 
@@ -101,8 +102,20 @@ def _key_expr(prefix: str, pattern: str) -> str:
     return f"{prefix}/" + re.sub(r"\{[a-z_]+\}", "*", pattern)
 
 
-def cell_access_control(cell: CellConfig) -> AccessControl:
-    """The access control every router of ``cell`` enforces (see the module docs)."""
+def cell_access_control(cell: CellConfig, host: str | None = None) -> AccessControl:
+    """The access control the router of ``host`` enforces (see the module docs).
+
+    The routers it accepts forwarding from are the *other* hosts' (none in a cell of
+    one router): zenoh cannot tell a router's link from a client session holding the
+    same certificate, so a process that reads this host's router key must not be able
+    to publish as a router here. With several hosts, another host's router still
+    takes it (give the router an OS user of its own: ``[security] users``).
+
+    Args:
+        cell: The cell.
+        host: The host whose router enforces it; ``None``: every router's forwarding
+            accepted (what the cell's routers accept between them, for checks).
+    """
     assert cell.security is not None, "cell_access_control needs a [security] section"
     sec, cell_id = cell.security, cell.cell.id
     prefix = cell_prefix(cell_id)
@@ -111,7 +124,10 @@ def cell_access_control(cell: CellConfig) -> AccessControl:
         return sec.common_name(cell_id, identity)
 
     everyone = (*(cn(n) for n in sorted(cell.services)), cn(OPERATOR_IDENTITY))
-    routers = tuple(cn(n) for n, s in sorted(cell.services.items()) if s.kind == "router")
+    own = None if host is None else router_instance_name(host)
+    routers = tuple(
+        cn(n) for n, s in sorted(cell.services.items()) if s.kind == "router" and n != own
+    )
     open_streams = tuple(
         _key_expr(prefix, s.pattern) for s in STREAMS if publishers_of(s.pattern) is None
     )

@@ -42,5 +42,5 @@ def router_bus_config(cell: CellConfig, host: HostConfig) -> BusConfig:
         enable_mtls=True,
     )
     return msgspec.structs.replace(
-        bus, multicast_scouting=False, tls=tls, access_control=cell_access_control(cell)
+        bus, multicast_scouting=False, tls=tls, access_control=cell_access_control(cell, host.name)
     )

@@ -217,6 +217,30 @@ def test_the_robot_applies_only_the_supervisors_override(cell: SecuredCell) -> N
         t.join()
 
 
+def test_a_client_holding_the_routers_key_cannot_drive_the_robot(cell: SecuredCell) -> None:
+    """Issue 26, row 3: a client session using ``router_<host>.key`` published as a
+    router (which may forward anything): 500 forged overrides reached the robot. A
+    router no longer takes its own certificate as a router's."""
+    controller = cell.bus_as("sim")
+    driver: list[SpeedOverride] = []
+    controller.subscribe(
+        controller.key("robot/driver/override"), SpeedOverride, lambda _k, m: driver.append(m)
+    )
+    wait_until(lambda: len(driver) > 10, 20, "the robot's protective stops on its driver stream")
+    intruder = cell.bus_as("router_cellpc")
+    start = len(driver)
+    heard: list[ArCommand] = []
+    controller.subscribe(controller.key("ar/command"), ArCommand, lambda _k, m: heard.append(m))
+    for key in ("safety/speed_override", "robot/driver/override"):
+        _publish_for(intruder, intruder.key(key), lambda i: _override(1.0, i, "intruder"), 0.75)
+    intruder.publish(intruder.key("ar/command"), ArCommand(stamp_ns=time.time_ns(), action="list"))
+    time.sleep(0.3)
+    during = driver[start:]
+    assert len(during) > 50 and all(m.stop and m.scale == 0.0 for m in during)
+    assert not any(m.reason == "intruder" for m in driver)
+    assert heard, "the intruder is linked (its publication on an open stream arrives)"
+
+
 def test_the_robot_subscriber_sees_the_supervisor_and_no_one_else(cell: SecuredCell) -> None:
     robot = cell.bus_as("robot")
     got: list[SpeedOverride] = []
