@@ -138,3 +138,45 @@ def test_a_service_reads_its_launchers_pid_from_the_environment() -> None:
     assert launcher_pid({}) is None  # started by hand
     assert launcher_pid({"HRICELL_LAUNCHER_PID": "-1"}) is None
     assert launcher_pid({"HRICELL_LAUNCHER_PID": "12x"}) is None
+
+
+_WAITER = """
+import threading
+from services.runtime.process import install_stop_handlers
+stop = threading.Event()
+install_stop_handlers(stop)
+print("ready", flush=True)
+while not stop.is_set():
+    stop.wait(0)  # inside the event's lock most of the time, as a service's loop is
+"""
+
+
+def test_a_stop_signal_is_never_lost_in_a_loop_waiting_on_the_stop_event() -> None:
+    """Setting the event in the signal handler itself could wait for ever on the lock the
+    interrupted ``stop.wait`` held, and the process never stopped."""
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", _WAITER], cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True
+        )
+        for _ in range(8)
+    ]
+    try:
+        for p in procs:
+            assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+        time.sleep(0.05)
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        hung = 0
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                hung += 1
+        assert hung == 0, f"{hung} of {len(procs)} processes did not stop on SIGINT"
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+            if p.stdout is not None:
+                p.stdout.close()

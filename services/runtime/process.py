@@ -37,12 +37,32 @@ def install_stop_handlers(stop: threading.Event, hurry: threading.Event | None =
     they are gone.
     """
 
+    # The handler runs in the main thread between two of its bytecodes, perhaps while
+    # that thread holds the lock of ``stop`` (inside ``stop.wait``): ``Event.set`` there
+    # would wait for ever on it. So the handler only writes a byte, and a thread of its
+    # own sets the events.
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+    signals = [0]
+
+    def relay() -> None:
+        seen = 0
+        while os.read(read_fd, 1):
+            seen += 1
+            if seen > 1 and hurry is not None:
+                hurry.set()
+            stop.set()
+
+    threading.Thread(target=relay, name="stop-signals", daemon=True).start()
+
     def handler(signum: int, frame: FrameType | None) -> None:
-        if stop.is_set():
-            if hurry is None:
-                sys.exit(128 + signum)
-            hurry.set()
-        stop.set()
+        signals[0] += 1
+        if signals[0] > 1 and hurry is None:
+            sys.exit(128 + signum)
+        try:
+            os.write(write_fd, b"\0")
+        except BlockingIOError:
+            pass  # the pipe is full: the relay has many signals to read already
 
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, handler)
