@@ -34,9 +34,9 @@ __all__ = [
 PROFILE = "hricell"
 
 #: Channels (key and encoding pairs) one recording holds. MCAP numbers channels and
-#: schemas with 16 bits: the 65,536th key (or schema named in an encoding) raised
-#: ``struct.error`` in the writer, and the recorder of ``hricell/<cell>/**`` stopped,
-#: for a sender that put on that many keys. A cell has a few hundred keys.
+#: schemas with 16 bits, and keys are the senders' to choose (a recorder of
+#: ``hricell/<cell>/**`` takes every one): a sender putting on ever new keys must not
+#: exhaust them. A cell has a few hundred keys.
 MAX_CHANNELS = 4096
 
 #: Chunk compressions by name.

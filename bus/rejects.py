@@ -20,9 +20,9 @@ __all__ = [
 
 #: Keys counted one by one. Keys are the sender's to choose (a subscription to
 #: ``health/*`` takes ``health/<anything>``), and every heartbeat carries the counts:
-#: 120 bad payloads on distinct 10,000-character keys made a heartbeat of 1.2 MB, over
-#: the 1 MiB every receiver allows one, and the launcher stops a service whose
-#: heartbeats it no longer receives. Rejections on further keys are counted together.
+#: unbounded, bad payloads on many long keys would make a heartbeat over the 1 MiB a
+#: receiver allows one, and the launcher stops a service whose heartbeats it no longer
+#: receives. Rejections on further keys are counted together.
 MAX_KEYS = 128
 #: Rejections on keys not counted one by one (past :data:`MAX_KEYS`).
 OTHER_KEYS = "(other keys)"

@@ -20,10 +20,9 @@ __all__ = [
     "check_within",
 ]
 
-#: An integer that is never negative (stamps, counters, sizes), and fits in an int64 (the
-#: raw images' protobuf stamp, numpy's integers): JSON integers of a thousand digits
-#: decoded, and the first service to make a float of one (the safety supervisor's clock
-#: check) raised OverflowError and stopped.
+#: An integer that is never negative (stamps, counters, sizes), and fits in an int64, as
+#: the raw images' protobuf stamps and numpy's integers do: JSON integers have no size,
+#: and one of a thousand digits overflows the first float or array made of it.
 NonNegInt = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 #: A float in [0, 1] (scales, confidences).
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]

@@ -155,8 +155,8 @@ class ArOverlayNode(Node):
             }
         )
         # The frames the renderer and the detector were built for, per key (width,
-        # height, encoding): a depth frame 0 pixels wide decoded, and the detector's
-        # arithmetic with the camera's rays raised a broadcast error.
+        # height, encoding): their arithmetic is with the camera's own rays, so a frame
+        # of another size (0 pixels wide decodes) is refused, not drawn.
         self._frames: dict[str, tuple[int, int, str]] = {}
         if cam is not None:
             self._frames[self._overlay_rgb_key] = (cam.rgb.width, cam.rgb.height, "rgb8")

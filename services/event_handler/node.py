@@ -55,9 +55,9 @@ class EventHandlerNode(Node):
 
     def on_raw(self, sample: RawSample) -> Outputs:
         now = time.time_ns()
-        # A put on a wildcard key reaches commands/* too: hricell/<cell>/*/abcdefgprogram
-        # was taken for sender 'program' (what follows the length of the prefix). A key
-        # outside commands/ is no sender's.
+        # A put on a wildcard key (hricell/<cell>/*/x) reaches commands/* too, under its
+        # own key: only what follows commands/ names a sender, and a key outside it is
+        # no sender's.
         sender = sample.key.removeprefix(self._prefix)
         try:
             # Its reply goes to commands/<sender>/result: a sender that is not one plain

@@ -51,8 +51,7 @@ from .fuzz_seeds import CAMERA, CONFIGS, T_TEMPLATE, fresh_stamp, person, restam
 
 CODEC = Codec()
 #: Payloads per service, in batches of a valid message and bad ones made from it (400:
-#: one round of 20 batches; 250 ran two rounds of 12, 480 payloads, before the odd keys
-#: were added, which take about the time of the 80 fewer).
+#: one hypothesis round of 20 batches).
 FAST, SOAK = 400, 8_000
 BATCH = 20
 #: The supervisor's, in 100 Hz cycles of a valid skeleton and joint state and bad ones
