@@ -191,7 +191,6 @@ class RobotController:
         self.tau = 0.0
         self.s = 0.0
         self.override = 1.0
-        self.override_stamp_ns: int | None = None
         #: The overrides received within the freshness window: (stamp_ns, scale, stop).
         self._window: list[tuple[int, float, bool]] = []
         #: Overrides refused for a stamp ahead of the controller's clock.
@@ -248,7 +247,6 @@ class RobotController:
             return
         scale = min(max(scale, 0.0), 1.0)
         self.override = scale
-        self.override_stamp_ns = max(stamp_ns, self.override_stamp_ns or stamp_ns)
         self._window.append((stamp_ns, 0.0 if stop else scale, stop))
         self._prune(now if now is not None else stamp_ns)
         if stop and not self.stop_requested:

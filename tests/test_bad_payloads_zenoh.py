@@ -10,9 +10,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from bus import ZenohBus
-from bus.messages import Heartbeat, JointState, Skeletons
+from bus.messages import CommandResult, Heartbeat, JointState, RobotCommand, Skeletons
 
-from .conftest import hricell, wait_until
+from .conftest import copy_robot, hricell, wait_until
 
 BAD_HEARTBEATS: dict[str, bytes] = {
     "malformed": b"{this is not json",
@@ -27,24 +27,22 @@ BAD_HEARTBEATS: dict[str, bytes] = {
 }
 
 
+def _one_service_cell(endpoint: str, name: str, table: str) -> str:
+    """A cell of one host: its router on ``endpoint`` and the service ``name``."""
+    return (
+        f'[cell]\nid = "fz"\n[launcher]\nheartbeat_period_s = 0.1\n'
+        f'[[hosts]]\nname = "a"\nservices = ["{name}"]\n'
+        f'[hosts.router]\nlisten = ["{endpoint}"]\n[services.{name}]\n{table}\n'
+    )
+
+
 def test_service_process_counts_bad_payloads_and_keeps_running(
     write_config: Callable[..., Path], port: int, client_bus: Callable[[str, str], ZenohBus]
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
-    cfg = write_config(f"""
-        [cell]
-        id = "fz"
-        [launcher]
-        heartbeat_period_s = 0.1
-        [[hosts]]
-        name = "a"
-        services = ["mon"]
-        [hosts.router]
-        listen = ["{endpoint}"]
-        [services.mon]
-        kind = "health_monitor"
-        publish_period_s = 0.1
-    """)
+    cfg = write_config(
+        _one_service_cell(endpoint, "mon", 'kind = "health_monitor"\npublish_period_s = 0.1')
+    )
     launcher = hricell("launch", "--config", str(cfg), "--host", "a", stderr=subprocess.DEVNULL)
     try:
         bus = client_bus("fz", endpoint)
@@ -140,25 +138,10 @@ def test_wildcard_and_deep_commands_leave_the_event_handler_answering(
     """Issue 26, row 5 on real sessions: a put on ``commands/*``, ``commands/**`` or the
     whole cell (``**``) and a command nested 200,000 deep are refused and counted; no
     answer goes to a wildcard; a good command after them is answered."""
-    from bus.messages import CommandResult, RobotCommand
-
-    from .conftest import copy_robot
-
     endpoint = f"tcp/127.0.0.1:{port}"
-    cfg = write_config(f"""
-        [cell]
-        id = "fz"
-        [launcher]
-        heartbeat_period_s = 0.1
-        [[hosts]]
-        name = "a"
-        services = ["events"]
-        [hosts.router]
-        listen = ["{endpoint}"]
-        [services.events]
-        kind = "event_handler"
-        robot = "robots/arm.toml"
-    """)
+    cfg = write_config(
+        _one_service_cell(endpoint, "events", 'kind = "event_handler"\nrobot = "robots/arm.toml"')
+    )
     copy_robot(cfg.parent)
     launcher = hricell(
         "launch", "--config", str(cfg), "--host", "a", "--no-warm-up", stderr=subprocess.DEVNULL

@@ -218,13 +218,10 @@ class EventHandlerCore:
         with the reason, and the next move goes to the new robot."""
         old, self.robot_pid = self.robot_pid, pid
         self.robot_heard_ns = now_ns
-        if self.robot_silent:  # heard again: what waited goes to it
-            self.robot_silent = False
-            if old is None or pid == old:
-                return self._forward(now_ns)
-        if old is None or pid == old:
-            return []
-        return self._lose(f"the software robot restarted (process {old} -> {pid})", now_ns)
+        was_silent, self.robot_silent = self.robot_silent, False
+        if old is not None and pid != old:
+            return self._lose(f"the software robot restarted (process {old} -> {pid})", now_ns)
+        return self._forward(now_ns) if was_silent else []  # heard again: what waited goes
 
     def on_tick(self, now_ns: int) -> list[Output]:
         """The periodic check: a robot silent for ``robot_silence_s`` lost its move."""

@@ -193,11 +193,11 @@ def cell_access_control(cell: CellConfig, host: str | None = None) -> AccessCont
         )
     for pattern in OWN_NAME:
         for name in sorted(cell.services):
-            own = _key_expr(prefix, re.sub(r"\{[a-z_]+\}", name, pattern))
+            key = _key_expr(prefix, re.sub(r"\{[a-z_]+\}", name, pattern))
             rid = f"own_{name}_{pattern.split('/')[0]}"
             rules.append(
                 AclRule(
-                    id=rid, permission="allow", messages=_PUB, flows=("ingress",), key_exprs=(own,)
+                    id=rid, permission="allow", messages=_PUB, flows=("ingress",), key_exprs=(key,)
                 )
             )
             subjects.append(AclSubject(id=rid, cert_common_names=(cn(name),)))
