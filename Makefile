@@ -17,9 +17,13 @@ setup: $(STAMP)
 demo: setup
 	$(BIN)/hricell demo --config configs/demo.toml --duration $(DEMO_DURATION) --out out/demo
 
+# ruff; the import layers (pyproject's [tool.importlinter], docs/architecture.md); the
+# declared dependencies against what the packages import ([tool.deptry]).
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
+	$(BIN)/deptry .
 
 typecheck: setup
 	$(BIN)/mypy

@@ -6,16 +6,14 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from bus.configfile import StrictConfig
+
 __all__ = ["ArSettings", "FixedBox", "PartSpec", "TargetPose"]
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 
 
-class _Strict(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    pass
-
-
-class TargetPose(_Strict, frozen=True, kw_only=True):
+class TargetPose(StrictConfig, frozen=True, kw_only=True):
     """Where a part belongs in the assembly (base frame).
 
     Attributes:
@@ -29,7 +27,7 @@ class TargetPose(_Strict, frozen=True, kw_only=True):
     tolerance_m: Positive = 0.03
 
 
-class PartSpec(_Strict, frozen=True, kw_only=True):
+class PartSpec(StrictConfig, frozen=True, kw_only=True):
     """A kind of virtual part ([HRI-3D] sections 5 and 6.2).
 
     Attributes:
@@ -47,7 +45,7 @@ class PartSpec(_Strict, frozen=True, kw_only=True):
     target: TargetPose | None = None
 
 
-class FixedBox(_Strict, frozen=True, kw_only=True):
+class FixedBox(StrictConfig, frozen=True, kw_only=True):
     """A fixed obstacle of the cell (the table), axis-aligned but for its yaw.
 
     Attributes:
@@ -63,7 +61,7 @@ class FixedBox(_Strict, frozen=True, kw_only=True):
     yaw_rad: float = 0.0
 
 
-class ArSettings(_Strict, frozen=True, kw_only=True):
+class ArSettings(StrictConfig, frozen=True, kw_only=True):
     """The AR session.
 
     Attributes:

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from ar_overlay.geometry import Box
 from kinematics.body import BONES
 from kinematics.transforms import apply_transform
-from sim.pinhole import Intrinsics, distort, pixel_rays, project
+from sensors.pinhole import Intrinsics, distort, pixel_rays, project
 
 __all__ = ["DrawnPart", "OverlayRenderer"]
 

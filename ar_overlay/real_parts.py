@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ar_overlay.config import FixedBox
-from sim.pinhole import Intrinsics, pixel_rays
+from sensors.pinhole import Intrinsics, pixel_rays
 
 __all__ = ["RealPart", "RealPartDetector"]
 

@@ -19,7 +19,7 @@ from bus.codec import (
     schema_of_encoding,
 )
 from bus.config import DEFAULT_ROUTER_ENDPOINT, BusConfig, TlsConfig
-from bus.configfile import convert_config, load_toml, read_toml
+from bus.configfile import StrictConfig, convert_config, load_toml, read_toml
 from bus.errors import (
     BusError,
     CalibrationError,
@@ -50,6 +50,7 @@ __all__ = [
     "RecordingError",
     "RejectCounter",
     "StreamSpec",
+    "StrictConfig",
     "Subscription",
     "TlsConfig",
     "ZenohBus",

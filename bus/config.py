@@ -136,7 +136,7 @@ class AclPolicy(_Acl, frozen=True, kw_only=True):
 
 class AccessControl(_Acl, frozen=True, kw_only=True):
     """zenoh 1.x ``access_control`` (see docs/security.md), normally generated from the
-    cell's ``[security]`` section by ``services.router.acl``.
+    cell's ``[security]`` section by ``services.runtime.access_control``.
 
     Attributes:
         enabled: Enforce the rules.

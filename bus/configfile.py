@@ -16,7 +16,13 @@ import msgspec
 
 from bus.errors import ConfigError
 
-__all__ = ["convert_config", "load_toml", "read_toml"]
+__all__ = ["StrictConfig", "convert_config", "load_toml", "read_toml"]
+
+
+class StrictConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The base of every config table: immutable, keyword-only, and an unknown key is an
+    error (a typo in a TOML file is named, never silently ignored)."""
+
 
 T = TypeVar("T")
 

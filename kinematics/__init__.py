@@ -12,6 +12,7 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # the real imports, for type checkers
+    from kinematics.arm_geometry import ArmGeometry, PlacedArm
     from kinematics.capsules import (
         ArmCapsules,
         CapsuleSet,
@@ -53,6 +54,8 @@ if TYPE_CHECKING:  # the real imports, for type checkers
 
 _WHERE = {
     "ArmCapsules": "kinematics.capsules",
+    "ArmGeometry": "kinematics.arm_geometry",
+    "PlacedArm": "kinematics.arm_geometry",
     "ArmModel": "kinematics.model",
     "CapsuleSet": "kinematics.capsules",
     "CapsuleSpec": "kinematics.robot_config",
@@ -92,6 +95,7 @@ _WHERE = {
 __all__ = [
     "CHI2_99",
     "ArmCapsules",
+    "ArmGeometry",
     "ArmModel",
     "ArucoPlateSpec",
     "CapsuleSet",
@@ -108,6 +112,7 @@ __all__ = [
     "MarkerSpec",
     "NumericIK",
     "NumericIKResult",
+    "PlacedArm",
     "Placement",
     "RobotConfig",
     "SingularityError",

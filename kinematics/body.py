@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["BONES", "body_capsules"]
+__all__ = ["BONES", "body_capsules", "standing_pose"]
 
 Array = NDArray[np.float64]
 
@@ -42,3 +42,31 @@ def body_capsules(joints: dict[str, Array]) -> list[tuple[str, Array, Array, flo
     return [
         (name, joints[a], joints[b], r) for name, a, b, r in BONES if a in joints and b in joints
     ]
+
+
+def standing_pose() -> dict[str, Array]:
+    """A built-in standing adult (1.75 m), feet at z = 0, facing +x, in metres."""
+    y_z = {
+        "spine_base": (0.0, 0.95),
+        "spine_mid": (0.0, 1.15),
+        "spine_shoulder": (0.0, 1.42),
+        "neck": (0.0, 1.50),
+        "head": (0.0, 1.64),
+        "shoulder_left": (0.19, 1.40),
+        "elbow_left": (0.22, 1.12),
+        "wrist_left": (0.24, 0.88),
+        "hand_left": (0.25, 0.80),
+        "shoulder_right": (-0.19, 1.40),
+        "elbow_right": (-0.22, 1.12),
+        "wrist_right": (-0.24, 0.88),
+        "hand_right": (-0.25, 0.80),
+        "hip_left": (0.10, 0.92),
+        "knee_left": (0.10, 0.50),
+        "ankle_left": (0.10, 0.08),
+        "foot_left": (0.10, 0.03),
+        "hip_right": (-0.10, 0.92),
+        "knee_right": (-0.10, 0.50),
+        "ankle_right": (-0.10, 0.08),
+        "foot_right": (-0.10, 0.03),
+    }
+    return {k: np.array([0.0, y, z]) for k, (y, z) in y_z.items()}

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus import load_toml
+from bus.configfile import StrictConfig
 from kinematics.transforms import make_transform, rpy_to_matrix
 
 __all__ = [
@@ -31,11 +32,7 @@ __all__ = [
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 
 
-class _Strict(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    pass
-
-
-class DHJoint(_Strict, frozen=True, kw_only=True):
+class DHJoint(StrictConfig, frozen=True, kw_only=True):
     """One revolute joint, standard DH.
 
     Attributes:
@@ -71,7 +68,7 @@ class DHJoint(_Strict, frozen=True, kw_only=True):
                 raise ValueError(f"joint {self.name}: {field} is not finite")
 
 
-class Placement(_Strict, frozen=True, kw_only=True):
+class Placement(StrictConfig, frozen=True, kw_only=True):
     """A fixed transform: translation then roll-pitch-yaw (``R = Rz(yaw) Ry(pitch) Rx(roll)``)."""
 
     xyz_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -82,7 +79,7 @@ class Placement(_Strict, frozen=True, kw_only=True):
         return make_transform(rpy_to_matrix(*self.rpy_rad), np.asarray(self.xyz_m, dtype=float))
 
 
-class CapsuleSpec(_Strict, frozen=True, kw_only=True):
+class CapsuleSpec(StrictConfig, frozen=True, kw_only=True):
     """A collision capsule fixed to a frame of the arm.
 
     Attributes:
@@ -101,7 +98,7 @@ class CapsuleSpec(_Strict, frozen=True, kw_only=True):
     radius_m: Positive
 
 
-class MarkerSpec(_Strict, frozen=True, kw_only=True):
+class MarkerSpec(StrictConfig, frozen=True, kw_only=True):
     """The three end-effector markers, in the tool frame ([HRI-3D] tracks three points)."""
 
     p1_m: tuple[float, float, float]
@@ -109,7 +106,7 @@ class MarkerSpec(_Strict, frozen=True, kw_only=True):
     p3_m: tuple[float, float, float]
 
 
-class ArucoPlateSpec(_Strict, frozen=True, kw_only=True):
+class ArucoPlateSpec(StrictConfig, frozen=True, kw_only=True):
     """A flat ArUco marker on the tool ([EKF-MARKERS] tracks ArUco markers).
 
     The plate frame has its origin at the marker's centre, x along the marker
@@ -149,7 +146,7 @@ class ArucoPlateSpec(_Strict, frozen=True, kw_only=True):
         )
 
 
-class RobotConfig(_Strict, frozen=True, kw_only=True):
+class RobotConfig(StrictConfig, frozen=True, kw_only=True):
     """A robot arm description.
 
     Attributes:

@@ -4,10 +4,9 @@
 the supervisor service (coming) wraps it. See docs/safety.md.
 """
 
-from safety.arm_geometry import ArmGeometry, PlacedArm
 from safety.braking import (
     BrakingTable,
-    braking_points_from_sim_controller,
+    braking_points_for_controller,
     worst_point_speeds_m_per_rad,
 )
 from safety.config import (
@@ -30,7 +29,6 @@ from safety.skeleton_sources import SkeletonSources, merge_bodies
 from safety.zones import zone_override
 
 __all__ = [
-    "ArmGeometry",
     "BodyCapsules",
     "BrakingPoint",
     "BrakingTable",
@@ -38,7 +36,6 @@ __all__ = [
     "HysteresisConfig",
     "OverrideLimiter",
     "PairsResult",
-    "PlacedArm",
     "SafetyConfig",
     "SafetyCore",
     "SafetyInputError",
@@ -46,7 +43,7 @@ __all__ = [
     "SkeletonSources",
     "SsmConfig",
     "ZonesConfig",
-    "braking_points_from_sim_controller",
+    "braking_points_for_controller",
     "capsules_from_skeletons",
     "check_safety_config",
     "evaluate_pairs",

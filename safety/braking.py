@@ -26,9 +26,8 @@ from safety.config import BrakingPoint
 
 if TYPE_CHECKING:
     from kinematics.robot_config import RobotConfig
-    from sim.controller import ControllerSettings
 
-__all__ = ["BrakingTable", "braking_points_from_sim_controller", "worst_point_speeds_m_per_rad"]
+__all__ = ["BrakingTable", "braking_points_for_controller", "worst_point_speeds_m_per_rad"]
 
 Array = NDArray[np.float64]
 
@@ -129,12 +128,13 @@ def worst_point_speeds_m_per_rad(robot: RobotConfig) -> Array:
     return np.asarray(outboard + tail + extent, dtype=float)
 
 
-def braking_points_from_sim_controller(
-    settings: ControllerSettings, robot: RobotConfig, samples: int = 11
+def braking_points_for_controller(
+    reaction_s: float, brake_decel_factor: float, robot: RobotConfig, samples: int = 11
 ) -> tuple[BrakingPoint, ...]:
-    """The braking table of the simulated controller (``sim/controller.py``).
+    """The braking table of a controller that stops along its path (stop category 1),
+    as the simulated one does (``sim/controller.py``, its ``ControllerSettings``).
 
-    That controller holds its speed for ``reaction_s``, then brings the path speed to
+    The controller holds its speed for ``reaction_s``, then brings the path speed to
     zero so that the joint nearest its braking limit (``brake_decel_factor`` times its
     acceleration limit) decelerates at that limit. At speed fraction ``phi`` every
     joint runs at most ``phi vmax_j``, so the braking lasts at most
@@ -144,7 +144,9 @@ def braking_points_from_sim_controller(
     ``V reaction_s + V tau / 2``: quadratic in ``phi``, sampled at ``samples`` speeds.
 
     Args:
-        settings: The simulated controller's settings.
+        reaction_s: Time at the old speed before the braking starts (s).
+        brake_decel_factor: Braking deceleration as a fraction of each joint's
+            acceleration limit.
         robot: The robot description (velocity and acceleration limits, geometry).
         samples: Number of table rows, from ``phi = 0`` to 1 (>= 2).
 
@@ -154,7 +156,7 @@ def braking_points_from_sim_controller(
     if samples < 2:
         raise ValueError(f"samples = {samples}, need at least 2")
     vmax = robot.velocity_limits()
-    brake = np.array([j.acceleration_rad_s2 for j in robot.joints]) * settings.brake_decel_factor
+    brake = np.array([j.acceleration_rad_s2 for j in robot.joints]) * brake_decel_factor
     tau_full = float(np.max(vmax / brake))
     v_full = float(np.sum(worst_point_speeds_m_per_rad(robot) * vmax))
     points = []
@@ -164,8 +166,8 @@ def braking_points_from_sim_controller(
         points.append(
             BrakingPoint(
                 speed_fraction=float(phi),
-                stopping_time_s=float(settings.reaction_s + tau),
-                stopping_distance_m=float(v * settings.reaction_s + v * tau / 2.0),
+                stopping_time_s=float(reaction_s + tau),
+                stopping_distance_m=float(v * reaction_s + v * tau / 2.0),
             )
         )
     return tuple(points)

@@ -11,7 +11,7 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from bus.configfile import convert_config, read_toml
+from bus.configfile import StrictConfig, convert_config, read_toml
 from bus.errors import ConfigError
 
 __all__ = [
@@ -30,11 +30,7 @@ Positive = Annotated[float, msgspec.Meta(gt=0.0)]
 Fraction = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 
 
-class _Strict(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    pass
-
-
-class SsmConfig(_Strict, frozen=True, kw_only=True):
+class SsmConfig(StrictConfig, frozen=True, kw_only=True):
     """Speed and separation monitoring parameters (ISO/TS 15066, 5.5.4).
 
     Attributes:
@@ -81,7 +77,7 @@ class SsmConfig(_Strict, frozen=True, kw_only=True):
     unattached_joint_radius_m: NonNeg = 0.1
 
 
-class BrakingPoint(_Strict, frozen=True, kw_only=True):
+class BrakingPoint(StrictConfig, frozen=True, kw_only=True):
     """One measured (or specified) stop of the robot, as ISO 10218-1 Annex B reports.
 
     Attributes:
@@ -98,7 +94,7 @@ class BrakingPoint(_Strict, frozen=True, kw_only=True):
     stopping_distance_m: NonNeg
 
 
-class ZonesConfig(_Strict, frozen=True, kw_only=True):
+class ZonesConfig(StrictConfig, frozen=True, kw_only=True):
     """Distance zones: a protective stop distance (always active) and a slow band.
 
     Attributes:
@@ -112,7 +108,7 @@ class ZonesConfig(_Strict, frozen=True, kw_only=True):
     slow_scale: Fraction = 0.25
 
 
-class HysteresisConfig(_Strict, frozen=True, kw_only=True):
+class HysteresisConfig(StrictConfig, frozen=True, kw_only=True):
     """How the override rises again (it falls at once).
 
     Attributes:
@@ -127,7 +123,7 @@ class HysteresisConfig(_Strict, frozen=True, kw_only=True):
     max_rise_per_s: Positive = 0.5
 
 
-class FreshnessConfig(_Strict, frozen=True, kw_only=True):
+class FreshnessConfig(StrictConfig, frozen=True, kw_only=True):
     """Deadlines after which an input counts as missing (the robot stops).
 
     Attributes:
@@ -145,7 +141,7 @@ def _default_braking() -> tuple[BrakingPoint, ...]:
     return (BrakingPoint(speed_fraction=1.0, stopping_time_s=0.5, stopping_distance_m=0.5),)
 
 
-class SafetyConfig(_Strict, frozen=True, kw_only=True):
+class SafetyConfig(StrictConfig, frozen=True, kw_only=True):
     """The whole safety configuration.
 
     Attributes:

@@ -24,8 +24,8 @@ from numpy.typing import NDArray
 from bus.messages.human import Skeletons
 from bus.messages.robot import JointState
 from bus.messages.safety import LimitingPair, ProtectiveTerms, SpeedOverride
+from kinematics.arm_geometry import ArmGeometry, PlacedArm
 from kinematics.robot_config import RobotConfig
-from safety.arm_geometry import ArmGeometry, PlacedArm
 from safety.braking import BrakingTable
 from safety.config import SafetyConfig, check_safety_config
 from safety.errors import SafetyInputError

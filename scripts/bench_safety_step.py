@@ -18,9 +18,9 @@ import numpy as np
 
 from bus.messages import JointState, Person, SkeletonJoint, Skeletons
 from kinematics import load_robot_config
+from kinematics.body import standing_pose
 from kinematics.robot_config import RobotConfig
 from safety import SafetyConfig, SafetyCore, load_safety_config
-from sim.people import standing_pose
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_700_000_000_000_000_000

@@ -29,6 +29,11 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
+# A venv made before hricell moved to opencv-python-headless still has the contrib
+# build: both install the module cv2, so the old one goes first.
+if .venv/bin/python -m pip show -q opencv-contrib-python-headless >/dev/null 2>&1; then
+  .venv/bin/python -m pip uninstall -y -q opencv-contrib-python-headless
+fi
 .venv/bin/python -m pip install -q -c constraints.txt -e '.[dev]'
 # The compiled kernels are not made here: `hricell demo` and `hricell launch` compile
 # theirs before any service starts (the warm-up), `make test` into a cache of its own.

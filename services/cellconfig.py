@@ -14,6 +14,7 @@ import msgspec
 
 from bus import BusConfig, ConfigError, convert_config, read_toml, validate_name
 from bus.config import TlsConfig, validate_endpoint
+from bus.configfile import StrictConfig
 from services.registry import config_type_for, known_kinds
 
 __all__ = [
@@ -34,11 +35,7 @@ __all__ = [
 PositiveFloat = Annotated[float, msgspec.Meta(gt=0.0)]
 
 
-class _Strict(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    pass
-
-
-class CellSection(_Strict, frozen=True, kw_only=True):
+class CellSection(StrictConfig, frozen=True, kw_only=True):
     """``[cell]``: the cell's identity."""
 
     id: str
@@ -48,7 +45,7 @@ class CellSection(_Strict, frozen=True, kw_only=True):
         validate_name("cell id", self.id)
 
 
-class RouterConfig(_Strict, frozen=True, kw_only=True):
+class RouterConfig(StrictConfig, frozen=True, kw_only=True):
     """``[hosts.router]``: the zenoh router a host runs for its services.
 
     Attributes:
@@ -66,7 +63,7 @@ class RouterConfig(_Strict, frozen=True, kw_only=True):
             validate_endpoint(endpoint)
 
 
-class HostConfig(_Strict, frozen=True, kw_only=True):
+class HostConfig(StrictConfig, frozen=True, kw_only=True):
     """``[[hosts]]``: one machine of the cell and the services it runs.
 
     Attributes:
@@ -86,7 +83,7 @@ class HostConfig(_Strict, frozen=True, kw_only=True):
         validate_name("host name", self.name)
 
 
-class RestartPolicy(_Strict, frozen=True, kw_only=True):
+class RestartPolicy(StrictConfig, frozen=True, kw_only=True):
     """When and how fast the launcher restarts a service that exited.
 
     Attributes:
@@ -104,7 +101,7 @@ class RestartPolicy(_Strict, frozen=True, kw_only=True):
     reset_after_s: PositiveFloat = 30.0
 
 
-class LauncherConfig(_Strict, frozen=True, kw_only=True):
+class LauncherConfig(StrictConfig, frozen=True, kw_only=True):
     """``[launcher]``: defaults for every service the launcher starts.
 
     Attributes:
@@ -168,7 +165,7 @@ class ServiceInstance(msgspec.Struct, frozen=True, kw_only=True):
 OPERATOR_IDENTITY = "operator"
 
 
-class SecurityConfig(_Strict, frozen=True, kw_only=True):
+class SecurityConfig(StrictConfig, frozen=True, kw_only=True):
     """``[security]``: TLS with per-identity certificates and router access control.
 
     With it enabled every service is a zenoh *client* of its host's router over
@@ -194,8 +191,8 @@ class SecurityConfig(_Strict, frozen=True, kw_only=True):
 
     enabled: bool = True
     certs: str = "certs"
-    router_names: dict[str, tuple[str, ...]] = {}
-    users: dict[str, str | int] = {}
+    router_names: dict[str, tuple[str, ...]] = msgspec.field(default_factory=dict)
+    users: dict[str, str | int] = msgspec.field(default_factory=dict)
     group: str | int | None = None
 
     def common_name(self, cell_id: str, identity: str) -> str:
@@ -314,11 +311,11 @@ class CellConfig(msgspec.Struct, frozen=True, kw_only=True):
         return str(files[0]), str(files[1]), str(files[2])
 
 
-class _FileLayout(_Strict, frozen=True, kw_only=True):
+class _FileLayout(StrictConfig, frozen=True, kw_only=True):
     cell: CellSection
     bus: BusConfig = BusConfig()
     hosts: tuple[HostConfig, ...]
-    services: dict[str, dict[str, Any]] = {}
+    services: dict[str, dict[str, Any]] = msgspec.field(default_factory=dict)
     launcher: LauncherConfig = LauncherConfig()
     security: SecurityConfig | None = None
 

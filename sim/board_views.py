@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from sim.pinhole import Intrinsics, undistort
+from sensors.pinhole import Intrinsics, undistort
 
 __all__ = ["BoardViewRenderer", "random_board_poses"]
 

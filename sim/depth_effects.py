@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from sim.disparity import C0, C1
+from sensors.disparity import C0, C1
 from sim.raycast import Buffers
 
 __all__ = [

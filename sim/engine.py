@@ -33,15 +33,16 @@ from bus.messages import (
     TruthPoints,
 )
 from kinematics import ArmCapsules, ArmModel, ClosedFormIK, load_robot_config
+from kinematics.body import body_capsules
 from kinematics.transforms import apply_transform, invert_transform
+from sensors.camera_frames import frame_messages
+from sensors.kinect_recordings import load_skeleton_recording
+from sensors.pinhole import pixel_rays
 from sim.arm_gestures import pose_arm
 from sim.aruco_plate import PlateArtist
-from sim.camera_frames import frame_messages
 from sim.controller import Move, RobotController
 from sim.depth_effects import NoisePool, measured_depth_mm
-from sim.kinect_recordings import load_skeleton_recording
-from sim.people import PersonPlayer, Walk, body_capsules
-from sim.pinhole import pixel_rays
+from sim.people import PersonPlayer, Walk
 from sim.raycast import Buffers, Raycaster, shade_rgb
 from sim.scene import (
     ARM_ID_BASE,

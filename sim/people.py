@@ -8,45 +8,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.body import BONES, body_capsules
-from kinematics.transforms import apply_transform, make_transform, rpy_to_matrix
-from sim.kinect_recordings import SkeletonRecording
+from kinematics.body import standing_pose
+from kinematics.transforms import apply_transform, rpy_to_matrix
+from sensors.kinect import CELL_T_SKELETON_SENSOR
+from sensors.kinect_recordings import SkeletonRecording
 
-__all__ = ["BONES", "SENSOR_TO_CELL", "PersonPlayer", "Walk", "body_capsules", "standing_pose"]
+__all__ = ["PersonPlayer", "Walk"]
 
 Array = NDArray[np.float64]
-
-#: Kinect skeleton space (x sensor-left, y up, z away) -> a cell frame with z up,
-#: x away from the sensor, y to the sensor's left.
-SENSOR_TO_CELL = make_transform(rpy_to_matrix(np.pi / 2, 0.0, np.pi / 2), np.zeros(3))
-
-
-def standing_pose() -> dict[str, Array]:
-    """A built-in standing adult (1.75 m), feet at z = 0, facing +x, in metres."""
-    y_z = {
-        "spine_base": (0.0, 0.95),
-        "spine_mid": (0.0, 1.15),
-        "spine_shoulder": (0.0, 1.42),
-        "neck": (0.0, 1.50),
-        "head": (0.0, 1.64),
-        "shoulder_left": (0.19, 1.40),
-        "elbow_left": (0.22, 1.12),
-        "wrist_left": (0.24, 0.88),
-        "hand_left": (0.25, 0.80),
-        "shoulder_right": (-0.19, 1.40),
-        "elbow_right": (-0.22, 1.12),
-        "wrist_right": (-0.24, 0.88),
-        "hand_right": (-0.25, 0.80),
-        "hip_left": (0.10, 0.92),
-        "knee_left": (0.10, 0.50),
-        "ankle_left": (0.10, 0.08),
-        "foot_left": (0.10, 0.03),
-        "hip_right": (-0.10, 0.92),
-        "knee_right": (-0.10, 0.50),
-        "ankle_right": (-0.10, 0.08),
-        "foot_right": (-0.10, 0.03),
-    }
-    return {k: np.array([0.0, y, z]) for k, (y, z) in y_z.items()}
 
 
 @dataclass(frozen=True)
@@ -125,7 +94,7 @@ class PersonPlayer:
         if recording is not None:
             present = recording.person_present()
             self._frames = np.nonzero(present)[0]
-            cell = apply_transform(SENSOR_TO_CELL, recording.positions_m)
+            cell = apply_transform(CELL_T_SKELETON_SENSOR, recording.positions_m)
             names = recording.joint_names
             self._cell = cell
             self._names = names

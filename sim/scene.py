@@ -8,18 +8,16 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from bus.configfile import StrictConfig
 from kinematics.robot_config import Placement
+from sensors.camera import CameraMount
 from sim.arm_gestures import ScriptedGesture
 from sim.controller import ControllerSettings, RobotEffects
 from sim.depth_effects import IDEAL_DEPTH, REALISTIC_DEPTH, DepthEffects
-from sim.pinhole import Intrinsics
 from sim.raycast import BOX, CAPSULE, SPHERE, pack
 
 __all__ = [
-    "KINECT_V1_DEPTH",
-    "KINECT_V1_RGB",
     "MATERIALS",
-    "SEED_RGB_T_DEPTH_MATRIX",
     "BoxSpec",
     "CameraSpec",
     "CameraTiming",
@@ -48,37 +46,8 @@ MATERIALS: dict[int, tuple[str, tuple[int, int, int]]] = {
 }
 Material = int
 
-#: Kinect v1 (PrimeSense) depth/IR intrinsics, the usual published values.
-KINECT_V1_DEPTH = Intrinsics(width=640, height=480, fx=580.0, fy=580.0, cx=319.5, cy=239.5)
-#: Kinect v1 RGB intrinsics (Burrus' calibration, rounded).
-KINECT_V1_RGB = Intrinsics(width=640, height=480, fx=525.0, fy=525.0, cx=319.5, cy=239.5)
 
-#: Seed 002 eq. 5: the measured RGB -> depth transform (R nearly identity, t = 3 cm, -1 cm).
-SEED_RGB_T_DEPTH_MATRIX = np.array(
-    [
-        [0.99984, 0.00126, -0.01748, 0.03],
-        [-0.00147, 0.99992, -0.01225, -0.01],
-        [0.01747, 0.01227, 0.99977, 0.0],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
-)
-
-
-def _placement_of(matrix: Array) -> Placement:
-    import pinocchio as pin
-
-    # The seed's matrix is not exactly orthonormal; project it onto SO(3) first.
-    u, _, vt = np.linalg.svd(matrix[:3, :3])
-    rot = u @ vt
-    rpy = pin.rpy.matrixToRpy(rot)
-    return Placement(xyz_m=tuple(matrix[:3, 3].tolist()), rpy_rad=tuple(rpy.tolist()))  # type: ignore[arg-type]
-
-
-class _Strict(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    pass
-
-
-class BoxSpec(_Strict, frozen=True, kw_only=True):
+class BoxSpec(StrictConfig, frozen=True, kw_only=True):
     """A box: centre, size (full lengths), yaw, material."""
 
     name: str
@@ -88,7 +57,7 @@ class BoxSpec(_Strict, frozen=True, kw_only=True):
     material: Material = 2
 
 
-class CameraTiming(_Strict, frozen=True, kw_only=True):
+class CameraTiming(StrictConfig, frozen=True, kw_only=True):
     """Timing effects of a camera stream (all 0 = ideal).
 
     Attributes:
@@ -130,19 +99,11 @@ class CameraTiming(_Strict, frozen=True, kw_only=True):
         return -int(self.stamp_back_by_s * 1e9) if back else 0
 
 
-class CameraSpec(_Strict, frozen=True, kw_only=True):
-    """One RGB-D camera.
+class CameraSpec(CameraMount, frozen=True, kw_only=True):
+    """One simulated RGB-D camera: a :class:`sensors.camera.CameraMount` and how the
+    simulator draws and streams it.
 
     Attributes:
-        name: Camera name (``camera/<name>/...`` keys).
-        look_from_m: Depth camera position in the robot base frame.
-        look_at_m: The point it looks at (the optical frame has z forward, x right,
-            y down, with the image's up towards +z of the base).
-        pose: Instead of look_from/look_at: ``base_T_depth`` spelled out.
-        depth: Depth camera intrinsics.
-        rgb: RGB camera intrinsics.
-        rgb_T_depth: Depth camera pose in the RGB camera frame.
-        fps: Frame rate.
         phase_s: The first frame's time after the simulator's start: cameras in one
             cell are not synchronised, and two rendered at the same instant delay
             each other's frames by a whole render.
@@ -160,14 +121,6 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
             keeps ``base_T_depth()``. None = no error.
     """
 
-    name: str
-    look_from_m: tuple[float, float, float] = (-0.8, 1.0, 1.8)
-    look_at_m: tuple[float, float, float] = (1.5, 0.0, 0.7)
-    pose: Placement | None = None
-    depth: Intrinsics = KINECT_V1_DEPTH
-    rgb: Intrinsics = KINECT_V1_RGB
-    rgb_T_depth: Placement | None = None
-    fps: Annotated[float, msgspec.Meta(gt=0.0, le=120.0)] = 30.0
     phase_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.0
     effects: Literal["ideal", "realistic"] | DepthEffects = "ideal"
     timing: CameraTiming = CameraTiming()
@@ -176,25 +129,14 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
     occluded_s: tuple[tuple[float, float], ...] = ()
     extrinsic_offset: Placement | None = None
 
+    @classmethod
+    def of(cls, mount: CameraMount) -> CameraSpec:
+        """The simulated camera (ideal, 30 fps) at a real camera's mount."""
+        return mount if isinstance(mount, CameraSpec) else cls(**msgspec.structs.asdict(mount))
+
     def occluded_at(self, t_s: float) -> bool:
         """Whether the lens is covered at cell time ``t_s``."""
         return any(a <= t_s < b for a, b in self.occluded_s)
-
-    def base_T_depth(self) -> Array:
-        """The depth camera's pose in the robot base frame."""
-        if self.pose is not None:
-            return self.pose.matrix()
-        eye, at = np.asarray(self.look_from_m), np.asarray(self.look_at_m)
-        f = at - eye
-        f /= np.linalg.norm(f)
-        x = np.cross(f, [0.0, 0.0, 1.0])
-        if np.linalg.norm(x) < 1e-6:
-            raise ValueError(f"camera {self.name} looks straight up or down; give a pose instead")
-        x /= np.linalg.norm(x)
-        y = np.cross(f, x)
-        t = np.eye(4)
-        t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, f, eye
-        return t
 
     def rendered_base_T_depth(self) -> Array:
         """Where the simulator renders the depth camera from: ``base_T_depth()`` with
@@ -211,12 +153,8 @@ class CameraSpec(_Strict, frozen=True, kw_only=True):
             return self.effects
         return REALISTIC_DEPTH if self.effects == "realistic" else IDEAL_DEPTH
 
-    def rgb_from_depth(self) -> Placement:
-        """``rgb_T_depth``, defaulting to [HRI-3D] eq. 5 (projected onto a rotation)."""
-        return self.rgb_T_depth or _placement_of(SEED_RGB_T_DEPTH_MATRIX)
 
-
-class PersonSpec(_Strict, frozen=True, kw_only=True):
+class PersonSpec(StrictConfig, frozen=True, kw_only=True):
     """A simulated person.
 
     Attributes:
@@ -247,7 +185,7 @@ def _default_cameras() -> tuple[CameraSpec, ...]:
     )
 
 
-class SimSettings(_Strict, frozen=True, kw_only=True):
+class SimSettings(StrictConfig, frozen=True, kw_only=True):
     """``[services.sim]``: the whole simulated cell.
 
     Attributes:

@@ -156,7 +156,7 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str) -> No
 def hricell(*args: str, **kw: object) -> subprocess.Popen[bytes]:
     """Start ``hricell ARGS`` as a separate process (the console script's module)."""
     return subprocess.Popen(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "tools.cli", *args],
         cwd=REPO_ROOT,
         **kw,  # type: ignore[call-overload]
     )
@@ -169,7 +169,7 @@ def write_kinect_v1(path: Path, frames: int = 300, dt_us: int = 33_333) -> Path:
     """
     import math
 
-    from sim import KINECT_V1_JOINTS
+    from sensors import KINECT_V1_JOINTS
 
     base = {
         "spine_base": (0.0, 0.0),

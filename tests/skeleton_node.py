@@ -12,12 +12,12 @@ import pytest
 from bus import BaseBus
 from bus.messages import RawImage
 from kinematics import load_robot_config
-from safety.arm_geometry import ArmGeometry
+from kinematics.arm_geometry import ArmGeometry
+from perception.skeleton.core import SkeletonCore
 from services.runtime import ServiceContext
-from services.skeleton.core import SkeletonCore
-from services.skeleton.evaluate import CAMERA, _settings, sim_people
 from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
 from sim.engine import CellSim, run
+from tools.bench.skeleton_evaluate import CAMERA, _settings, sim_people
 
 from .conftest import SHARED_DATA, wait_until
 

@@ -11,9 +11,9 @@ import numpy as np
 from ar_overlay.geometry import Box
 from ar_overlay.overlay import DrawnPart, OverlayRenderer
 from kinematics.transforms import apply_transform, invert_transform
+from sensors.pinhole import project
 from sim.controller import ControllerSettings
 from sim.engine import CellSim, run
-from sim.pinhole import project
 from sim.scene import CameraSpec, PersonSpec, SimSettings
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

@@ -7,7 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.arm_tracker.ekf_kernels import ACCEPTED, GATED, SINGULAR, fuse_marker
+from perception.arm_tracker.ekf_kernels import ACCEPTED, GATED, SINGULAR, fuse_marker
 
 
 def _numpy_fuse(

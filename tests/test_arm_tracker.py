@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 
 from kinematics.transforms import apply_transform, invert_transform
-from services.arm_tracker import find_marker_blobs, measure_markers
-from services.arm_tracker.evaluate import (
+from perception.arm_tracker import find_marker_blobs, measure_markers
+from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
+from sensors.pinhole import project
+from sim.engine import run
+from tools.bench.arm_tracker_evaluate import (
     TrackerScenario,
     run_tracker_on_sim,
     sim_with_cameras,
     tracker_for,
 )
-from sim.engine import run
-from sim.pinhole import project
-from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -165,7 +165,7 @@ def test_marker_centre_is_numpys_median_of_the_points_near_the_median_depth() ->
     from hypothesis import given, settings
     from hypothesis import strategies as st
 
-    from services.arm_tracker.marker_kernels import marker_centre
+    from perception.arm_tracker.marker_kernels import marker_centre
 
     @settings(max_examples=200, deadline=None)
     @given(st.integers(1, 80), st.integers(0, 2**32 - 1), st.integers(0, 10))

@@ -13,11 +13,11 @@ from bus import InMemoryBus
 from bus.codec import Codec
 from bus.messages import ArmEstimate, JointState, RawImage, TruthPoints
 from kinematics.transforms import matrix_to_quaternion_xyzw
-from services.arm_tracker.evaluate import sim_with_cameras
+from sensors.camera_frames import frame_messages
 from services.arm_tracker.node import ArmTrackerNode, ArmTrackerServiceSettings
 from services.runtime import ServiceContext
-from sim.camera_frames import frame_messages
 from sim.engine import run
+from tools.bench.arm_tracker_evaluate import sim_with_cameras
 
 from .conftest import wait_until
 

@@ -4,8 +4,8 @@ minutes to come up)."""
 
 from __future__ import annotations
 
-from services.bench.framework import BenchReport
-from services.bench.pipeline_demo import DemoCellResult, cell_differences, report_demo_cell
+from tools.bench.framework import BenchReport
+from tools.bench.pipeline_demo import DemoCellResult, cell_differences, report_demo_cell
 
 
 def test_the_bench_says_how_its_cell_differs_from_the_demos() -> None:

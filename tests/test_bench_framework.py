@@ -12,14 +12,14 @@ from pathlib import Path
 
 import pytest
 
-from services.bench import PARTS, BenchReport, Goal, Metric
+from tools.bench import PARTS, BenchReport, Goal, Metric
 
 from .conftest import REPO_ROOT
 
 
 def _run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "tools.cli", *args],
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,
@@ -75,7 +75,7 @@ def test_json_has_baseline_ratio_goal_and_no_infinity(tmp_path: Path) -> None:
 
 
 def test_every_part_is_registered_and_importable() -> None:
-    from services.bench import load_part
+    from tools.bench import load_part
 
     assert {"bus", "filters", "kinematics", "skeleton", "sim", "safety", "pipeline"} <= set(PARTS)
     assert {"diagnosis", "arm_tracker"} <= set(PARTS)
@@ -102,7 +102,7 @@ def test_usage_errors_name_the_problem() -> None:
 
 
 def test_metrics_cross_from_a_part_process_whole() -> None:
-    from services.bench.isolated import metrics_from_json, metrics_to_json
+    from tools.bench.isolated import metrics_from_json, metrics_to_json
 
     metrics = [
         Metric("a.fast_us", 2.0, "us", Goal(5.0), "a note", 8.0),
@@ -123,8 +123,8 @@ def test_a_part_that_fails_in_its_process_is_reported_and_the_rest_still_run(
 ) -> None:
     import argparse
 
-    from services.bench import command
-    from services.bench.isolated import BenchPartError, run_isolated
+    from tools.bench import command
+    from tools.bench.isolated import BenchPartError, run_isolated
 
     # The real child, asked for a part it does not know, exits with argparse's 2.
     with pytest.raises(BenchPartError, match=r"bench part nosuch failed \(exit code 2\)") as e:

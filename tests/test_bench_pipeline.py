@@ -23,7 +23,7 @@ def quick_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str, str,
     out = tmp / "bench.json"
     r = subprocess.run(
         [
-            sys.executable, "-m", "services.cli", "bench", "--profile", "pipeline", "--quick",
+            sys.executable, "-m", "tools.cli", "bench", "--profile", "pipeline", "--quick",
             "--json", str(out), "--profile-dir", str(tmp),
         ],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=280,

@@ -20,7 +20,7 @@ def test_the_services_memory_stays_flat_over_ten_minutes(tmp_path: Path) -> None
     out = tmp_path / "bench.json"
     r = subprocess.run(
         [
-            sys.executable, "-m", "services.cli", "bench", "pipeline", "--quick", "--long",
+            sys.executable, "-m", "tools.cli", "bench", "pipeline", "--quick", "--long",
             "--json", str(out),
         ],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=1700,

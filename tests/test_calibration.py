@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from kinematics import make_transform, rpy_to_matrix
-from services.calibration import (
+from sensors.calibration import (
     BoardSpec,
     CalibrationError,
     affine_fit,
@@ -23,8 +23,8 @@ from services.calibration import (
     ransac_rigid_fit,
     rigid_fit,
 )
-from sim.depth_error import point_covariance
-from sim.pinhole import Intrinsics, backproject_depth
+from sensors.depth_error import point_covariance
+from sensors.pinhole import Intrinsics, backproject_depth
 
 from .conftest import REPO_ROOT
 
@@ -33,7 +33,7 @@ BOARD = "squares_x=7,squares_y=5,square_m=0.030,marker_m=0.022,dict=DICT_4X4_50"
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "tools.cli", *args],
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,
@@ -240,7 +240,7 @@ def board_images():  # type: ignore[no-untyped-def]
 
 
 def test_intrinsics_recovered_from_rendered_board_views(board_images) -> None:  # type: ignore[no-untyped-def]
-    from services.calibration import calibrate_intrinsics, detect
+    from sensors.calibration import calibrate_intrinsics, detect
     from sim.board_views import BoardViewRenderer, random_board_poses
 
     spec, image, size = board_images
@@ -263,13 +263,13 @@ def test_intrinsics_recovered_from_rendered_board_views(board_images) -> None:  
 
 
 def test_rgb_depth_extrinsic_and_registration_gap(board_images) -> None:  # type: ignore[no-untyped-def]
-    from services.calibration import detect
-    from services.calibration.registration import depth_to_rgb_pixels, estimate_rgb_T_depth
+    from sensors.calibration import detect
+    from sensors.calibration.registration import depth_to_rgb_pixels, estimate_rgb_T_depth
+    from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB, kinect_rgb_T_depth
     from sim.board_views import BoardViewRenderer, random_board_poses
-    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB, SEED_RGB_T_DEPTH_MATRIX, _placement_of
 
     spec, image, size = board_images
-    rgb_T_depth = _placement_of(SEED_RGB_T_DEPTH_MATRIX).matrix()  # seed eq. 5, as a rotation
+    rgb_T_depth = kinect_rgb_T_depth().matrix()  # [HRI-3D] eq. 5, as a rotation
     r_rgb, r_ir = BoardViewRenderer(KINECT_V1_RGB), BoardViewRenderer(KINECT_V1_DEPTH)
     rgb_views, ir_views = [], []
     for i, depth_T_board in enumerate(
@@ -307,8 +307,8 @@ def test_intrinsics_from_a_recorded_image_stream(board_images, tmp_path: Path) -
     """The same procedure on frames read from an MCAP recording (a camera's rgb stream)."""
     from bus import Codec, RawSample, encoding_for
     from bus.mcap_writer import McapRecorder
+    from sensors.camera_frames import frame_messages
     from sim.board_views import BoardViewRenderer, random_board_poses
-    from sim.camera_frames import frame_messages
 
     _, image, size = board_images
     k = Intrinsics(width=640, height=480, fx=530.0, fy=530.0, cx=318.0, cy=241.0)

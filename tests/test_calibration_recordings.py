@@ -15,16 +15,17 @@ import pytest
 from numpy.typing import NDArray
 
 from bus import Codec, RawSample
+from bus.calibration_file import write_calibration
 from bus.codec import encoding_for
 from bus.mcap_writer import McapRecorder
 from bus.messages import FoxgloveTime, JointState, Message, RawImage
 from kinematics import ArmModel, load_robot_config
 from kinematics.transforms import invert_transform, make_transform, rpy_to_matrix
-from services.calibration import BoardSpec, CalibrationError, write_calibration
-from services.calibration.offline import solve_recording
+from sensors.calibration import BoardSpec, CalibrationError
+from sensors.camera_frames import camera_info_message, frame_messages
+from sensors.pinhole import Intrinsics
 from services.calibration.procedures import CameraRobotProcedure
-from sim.camera_frames import camera_info_message, frame_messages
-from sim.pinhole import Intrinsics
+from tools.calibrate.offline import solve_recording
 
 from .conftest import REPO_ROOT
 
@@ -35,7 +36,7 @@ ROBOT = REPO_ROOT / "configs" / "robots" / "lrmate200ib_opw.toml"
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "tools.cli", *args],
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,
@@ -103,10 +104,10 @@ def _record_board_pairs(
     ir_size: tuple[int, int] | None = None,
 ) -> NDArray[np.float64]:
     """IR (mono8) and RGB views of a board from a Kinect v1 with the seed's registration."""
+    from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB, kinect_rgb_T_depth
     from sim.board_views import BoardViewRenderer, random_board_poses
-    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB, SEED_RGB_T_DEPTH_MATRIX, _placement_of
 
-    rgb_T_depth = _placement_of(SEED_RGB_T_DEPTH_MATRIX).matrix()
+    rgb_T_depth = kinect_rgb_T_depth().matrix()
     r_rgb, r_ir = BoardViewRenderer(KINECT_V1_RGB), BoardViewRenderer(KINECT_V1_DEPTH)
     w = _Writer(path)
     poses = random_board_poses(np.random.default_rng(8), n, BOARD_SIZE_M, (0.5, 0.9))
@@ -156,8 +157,8 @@ def test_registration_from_a_recording(board_image: NDArray[np.uint8], tmp_path:
 def test_registration_from_image_folders(board_image: NDArray[np.uint8], tmp_path: Path) -> None:
     import cv2
 
+    from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
     from sim.board_views import BoardViewRenderer, random_board_poses
-    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
 
     rgb_T_depth = make_transform(rpy_to_matrix(0.01, -0.005, 0.002), np.array([0.025, 0, 0]))
     for d in ("ir", "rgb"):
@@ -387,7 +388,7 @@ def test_camera_robot_cli_with_a_registration_file(marker_session, tmp_path: Pat
         str(tmp_path / "cr.json"),
     )
     assert r.returncode == 0, r.stderr
-    assert "affine (seed eqs. 9-12)" in r.stdout and "inliers" in r.stdout
+    assert "affine ([HRI-3D] eqs. 9-12)" in r.stdout and "inliers" in r.stdout
     doc = json.loads((tmp_path / "cr.json").read_text())
     assert doc["kind"] == "camera-robot"
     dt, dr = _pose_error(np.array(doc["result"]["base_T_camera"]), base_T_depth)
@@ -437,7 +438,7 @@ def test_bad_recordings_give_one_clear_line(board_image: NDArray[np.uint8], tmp_
 
 def test_bad_input_to_the_procedures(board_image: NDArray[np.uint8], tmp_path: Path) -> None:
     # No board in the IR images: the count of views with the board in both is the problem.
-    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
+    from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
 
     w = _Writer(tmp_path / "noboard.mcap")
     blank = np.full((480, 640), 90, dtype=np.uint8)

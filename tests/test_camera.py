@@ -13,11 +13,11 @@ import pytest
 from bus import Codec, InMemoryBus, RawSample, encoding_for
 from bus.mcap_writer import McapRecorder
 from bus.messages import CameraInfo, RawImage
+from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
 from services.camera import CameraSettings, frame_messages
 from services.camera.devices import DeviceError, probe
 from services.camera.node import CameraNode
 from services.runtime import ServiceContext
-from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
 
 from .conftest import REPO_ROOT
 
@@ -105,7 +105,7 @@ def test_no_realsense_device_says_so() -> None:
     except ImportError as exc:
         pytest.skip(f"pyrealsense2 does not load here: {exc}")
     r = subprocess.run(
-        [sys.executable, "-m", "services.cli", "camera", "--source", "realsense"],
+        [sys.executable, "-m", "tools.cli", "camera", "--source", "realsense"],
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,

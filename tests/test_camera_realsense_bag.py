@@ -24,11 +24,11 @@ from numpy.typing import NDArray
 
 from bus import BusConfig, Codec, InMemoryBus, RawSample, ZenohBus
 from bus.messages import CameraInfo, RawImage
+from sensors.pinhole import Intrinsics
 from services.camera import CameraSettings
 from services.camera.devices import DeviceError, probe, realsense_frames
 from services.camera.node import CameraNode
 from services.runtime import ServiceContext
-from sim.pinhole import Intrinsics
 
 from .conftest import hricell, wait_until
 

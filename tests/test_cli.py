@@ -20,7 +20,7 @@ from .conftest import REPO_ROOT, hricell, wait_until
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args],
+        [sys.executable, "-m", "tools.cli", *args],
         cwd=REPO_ROOT,
         capture_output=True,
         text=True,
@@ -221,7 +221,7 @@ def test_launch_check_validates_everything_and_starts_nothing(
     tmp_path: Path, write_config: Callable[..., Path]
 ) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "services.cli", "launch", "--config", "configs/cell.toml",
+        [sys.executable, "-m", "tools.cli", "launch", "--config", "configs/cell.toml",
          "--host", "all", "--check"],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -234,7 +234,7 @@ def test_launch_check_validates_everything_and_starts_nothing(
         'config = "absent_safety.toml"\n'
     )
     r = subprocess.run(
-        [sys.executable, "-m", "services.cli", "launch", "--config", str(cfg), "--host", "a",
+        [sys.executable, "-m", "tools.cli", "launch", "--config", str(cfg), "--host", "a",
          "--check"],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
@@ -250,7 +250,7 @@ def test_output_read_by_a_reader_that_leaves_early_is_no_error(tmp_path: Path) -
         rec.write(RawSample(f"hricell/x/s{i}/joint_state", b"{}", "application/json;x", i + 1))
     rec.close()
     p = subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "info", str(path)],
+        [sys.executable, "-m", "tools.cli", "info", str(path)],
         cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
     )  # fmt: skip
     assert p.stdout is not None and p.stderr is not None

@@ -49,7 +49,7 @@ def demo_run(
         [
             sys.executable,
             "-m",
-            "services.cli",
+            "tools.cli",
             "demo",
             "--duration",
             str(DURATION_S),

@@ -9,8 +9,8 @@ import tomllib
 import pytest
 
 from bus.messages import Heartbeat
-from services.demo_cost import COST_COLUMNS, ServiceCost, cost_rows
-from services.demo_latency import FrameLatency, summary_ms, tracker_cameras
+from tools.demo.cost import COST_COLUMNS, ServiceCost, cost_rows
+from tools.demo.latency import FrameLatency, summary_ms, tracker_cameras
 
 from .conftest import REPO_ROOT
 

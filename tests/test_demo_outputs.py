@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from bus import ConfigError
-from services.demo import RUN_OUTPUTS, _prepare
+from tools.demo.command import RUN_OUTPUTS, _prepare
 
 from .conftest import REPO_ROOT
 

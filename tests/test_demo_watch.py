@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from bus.messages import HealthSummary, ServiceHealth
-from services.demo import _Watch
+from tools.demo.command import _Watch
 
 
 def _summary(healthy: bool) -> HealthSummary:

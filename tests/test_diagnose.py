@@ -1,4 +1,4 @@
-"""Sim-vs-real diagnosis (sim/diagnose/): each joint effect concealed in a simulated
+"""Sim-vs-real diagnosis (diagnosis/): each joint effect concealed in a simulated
 recording is named and fitted, a null recording gives no finding, indistinguishable
 effects are reported as ambiguous, and the written effects reproduce the recording."""
 
@@ -9,11 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim.controller import RobotEffects
-from sim.diagnose.diagnose import Diagnosis, diagnose_arrays
-from sim.diagnose.effects import Active, make_context, predict
-from sim.diagnose.effects_file import load_effects, write_effects
-from sim.diagnose.generate import (
+from diagnosis.diagnose import Diagnosis, diagnose_arrays
+from diagnosis.effects import Active, make_context, predict
+from diagnosis.effects_file import load_effects, write_effects
+from diagnosis.generate import (
     NOISE_RAD,
     Case,
     Recording,
@@ -23,7 +22,8 @@ from sim.diagnose.generate import (
     make_moves,
     simulate,
 )
-from sim.diagnose.locate import noise_floor
+from diagnosis.locate import noise_floor
+from sim.controller import RobotEffects
 
 DURATION = 20.0
 

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.cli import main
-from sim.diagnose.generate import Case, effects_of, load_arm, make_moves, simulate
-from sim.diagnose.table import TableError, read_table, write_table
+from diagnosis.generate import Case, effects_of, load_arm, make_moves, simulate
+from diagnosis.table import TableError, read_table, write_table
 from tests.conftest import REPO_ROOT, SHARED_DATA
+from tools.cli import main
 
-ROBOT = REPO_ROOT / "configs" / "robots" / "lrmate200ib_seed.toml"
+ROBOT = REPO_ROOT / "configs" / "robots" / "lrmate200ib_table1_dh.toml"
 
 
 def _csv(path: Path, text: str) -> Path:

@@ -16,15 +16,16 @@ import pytest
 
 from bus.base_bus import RawSample
 from bus.mcap_writer import McapRecorder
-from services.cli import main
-from sim.diagnose.camera_diagnose import depth_rms
-from sim.diagnose.effects_file import apply_effects
-from sim.diagnose.mcap_cases import CameraCase, base_settings, record_case, settings_toml
-from sim.diagnose.mcap_mode import diagnose_recording
-from sim.diagnose.recording import read_recording
-from sim.diagnose.resim import find_origin, load_sim_settings
+from diagnosis.camera_diagnose import depth_rms
+from diagnosis.effects_file import apply_effects
+from diagnosis.mcap_cases import CameraCase, base_settings, record_case, settings_toml
+from diagnosis.mcap_mode import diagnose_recording
+from diagnosis.recording import read_recording
+from diagnosis.resim import find_origin
 from sim.engine import CellSim, run
 from sim.scene import SimSettings
+from tools.cli import main
+from tools.diagnose.command import load_sim_settings
 
 DURATION = 8.0
 REPO_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -226,7 +227,7 @@ def test_origin_found_when_the_recording_missed_the_start(tmp_path: Path) -> Non
         if m.log_time_ns >= start + 1_200_000_000:
             w.write(RawSample(m.key, m.data, m.encoding, m.log_time_ns))
     w.close()
-    from sim.diagnose.mcap_cases import ROBOTS_DIR
+    from diagnosis.mcap_cases import ROBOTS_DIR
 
     origin = find_origin(settings, ROBOTS_DIR, read_recording(late, 2))
     assert origin.start_ns == start
@@ -234,8 +235,8 @@ def test_origin_found_when_the_recording_missed_the_start(tmp_path: Path) -> Non
 
 
 def test_simulator_renders_from_the_extrinsic_offset_and_steps_alike_without_frames() -> None:
+    from diagnosis.mcap_cases import ROBOTS_DIR
     from kinematics.robot_config import Placement
-    from sim.diagnose.mcap_cases import ROBOTS_DIR
 
     settings = base_settings(9)
     cam = settings.cameras[0]

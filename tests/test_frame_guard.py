@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from bus import InMemoryBus
 from bus.messages import FoxgloveTime, RawImage
 from services.runtime import FrameGuard, FrameGuardSettings
-from services.skeleton.evaluate import CAMERA
+from tools.bench.skeleton_evaluate import CAMERA
 
 from .skeleton_node import skeleton_node
 

@@ -114,7 +114,7 @@ def test_launching_a_running_cell_again_is_refused_and_the_first_runs_on(
         wait_until(lambda: len(_router_pids(first)) >= 2, 60, "the first cell's processes")
         before = _router_pids(first)
         second = subprocess.run(
-            [sys.executable, "-m", "services.cli", "launch", "--config", str(cfg), "--host", "a",
+            [sys.executable, "-m", "tools.cli", "launch", "--config", str(cfg), "--host", "a",
              "--no-warm-up"],
             cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
         )  # fmt: skip
@@ -142,7 +142,7 @@ def test_a_demo_of_a_cell_running_here_leaves_the_last_run_alone(tmp_path: Path)
         f.write(f"{os.getpid()}\n")
         f.flush()
         r = subprocess.run(
-            [sys.executable, "-m", "services.cli", "demo", "--duration", "5", "--out", str(out)],
+            [sys.executable, "-m", "tools.cli", "demo", "--duration", "5", "--out", str(out)],
             cwd=REPO_ROOT, capture_output=True, text=True, timeout=100,
         )  # fmt: skip
     assert r.returncode == 2, r.stderr[-2000:]

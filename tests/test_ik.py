@@ -26,7 +26,7 @@ from kinematics import (
 ROBOTS = Path(__file__).resolve().parents[1] / "configs" / "robots"
 
 
-@pytest.fixture(scope="module", params=("lrmate200ib_seed", "lrmate200ib_opw"))
+@pytest.fixture(scope="module", params=("lrmate200ib_table1_dh", "lrmate200ib_opw"))
 def arm(request: pytest.FixtureRequest) -> ArmModel:
     return ArmModel.from_config(load_robot_config(ROBOTS / f"{request.param}.toml"))
 

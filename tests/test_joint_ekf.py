@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from kinematics import ArmModel, load_robot_config
 from kinematics.transforms import matrix_to_quaternion_xyzw
-from services.arm_tracker.core import ArmTrackerCore, TrackerCamera
-from services.arm_tracker.joint_ekf import EkfSettings, JointSpaceEKF
-from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
+from perception.arm_tracker.core import ArmTrackerCore, TrackerCamera
+from perception.arm_tracker.joint_ekf import EkfSettings, JointSpaceEKF
+from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 ARM = ArmModel.from_config(load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"))

@@ -63,7 +63,7 @@ def test_bank_agrees_with_filterpy(dim: int) -> None:
 
 
 def test_wrong_depths_for_a_few_frames_are_rejected() -> None:
-    """Seed 002 Fig. 8: the depth goes wrong for a few frames when the IR is not reflected."""
+    """[HRI-3D] Fig. 8: the depth goes wrong for a few frames when the IR is not reflected."""
     rng = np.random.default_rng(0)
     bank = KalmanBank(1, 1, sigma_accel=1.0)
     r = np.array([[[0.004**2]]])

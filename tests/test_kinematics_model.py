@@ -13,7 +13,7 @@ from bus import ConfigError
 from kinematics import ArmModel, load_robot_config
 
 ROBOTS = Path(__file__).resolve().parents[1] / "configs" / "robots"
-NAMES = ("lrmate200ib_seed", "lrmate200ib_opw")
+NAMES = ("lrmate200ib_table1_dh", "lrmate200ib_opw")
 
 
 def plain_dh_fk(table: list[tuple[float, float, float, float]], q: np.ndarray) -> np.ndarray:
@@ -78,8 +78,8 @@ def test_jacobian_matches_finite_differences(arm: ArmModel) -> None:
             np.testing.assert_allclose(w, jac[3:, k], atol=1e-5)
 
 
-def test_seed_table_zero_pose_as_printed() -> None:
-    arm = ArmModel.from_config(load_robot_config(ROBOTS / "lrmate200ib_seed.toml"))
+def test_the_table1_dh_zero_pose_is_as_printed() -> None:
+    arm = ArmModel.from_config(load_robot_config(ROBOTS / "lrmate200ib_table1_dh.toml"))
     f = arm.fk_all(np.zeros(6))
     # Upper arm up (a2 = 250 mm), elbow offset up (a3 = 75 mm), forearm forward (d4 = 290 mm).
     np.testing.assert_allclose(f["dh_2"][:3, 3], [0.15, 0, 0.25], atol=1e-12)

@@ -375,7 +375,7 @@ def test_a_frozen_service_is_stopped_and_restarted_as_a_new_process(
     cfg = write_config(text)
     cell = load_cell_config(cfg)
     if secured:
-        from services.certs.cell import make_cell_certs
+        from tools.certs.cell import make_cell_certs
 
         make_cell_certs(cell, cell.certs_dir(), dt.datetime.now(dt.UTC))
     log_path = tmp_path / "launcher.log"
@@ -446,7 +446,7 @@ def test_without_the_operator_certificate_a_secured_launch_supervises_processes_
     text = CELL.format(launcher="", endpoint=f"tls/127.0.0.1:{port}") + "\n[security]\n"
     cfg = write_config(text)
     cell = load_cell_config(cfg)
-    from services.certs.cell import make_cell_certs
+    from tools.certs.cell import make_cell_certs
 
     make_cell_certs(cell, cell.certs_dir(), dt.datetime.now(dt.UTC))
     for suffix in (".pem", ".key"):

@@ -49,7 +49,7 @@ def _cell_processes(cfg: Path) -> list[psutil.Process]:
 
 def _launch(cfg: Path, **kw: object) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
-        [sys.executable, "-m", "services.cli", "launch", "--config", str(cfg), "--host", "a",
+        [sys.executable, "-m", "tools.cli", "launch", "--config", str(cfg), "--host", "a",
          "--no-warm-up"],
         cwd=REPO_ROOT, **kw,  # type: ignore[call-overload]
     )  # fmt: skip

@@ -15,12 +15,12 @@ from bus.base_bus import RawSample
 from bus.codec import Codec, encoding_for
 from bus.mcap_writer import McapRecorder
 from bus.messages import Person, SkeletonJoint, Skeletons
+from kinematics.body import standing_pose
 from safety import load_safety_config
-from services.cli import main
-from services.safety_check import CheckSettings, Placement, load_skeleton_stream, run_check
-from services.safety_check.command import DEFAULT_CONFIG, DEFAULT_ROBOT
-from services.safety_check.streams import SkeletonStream, causal_velocities
-from sim.people import standing_pose
+from tools.cli import main
+from tools.safety_check import CheckSettings, Placement, load_skeleton_stream, run_check
+from tools.safety_check.command import DEFAULT_CONFIG, DEFAULT_ROBOT
+from tools.safety_check.streams import SkeletonStream, causal_velocities
 
 from .conftest import write_kinect_v1
 

@@ -11,7 +11,7 @@ from bus.errors import ConfigError
 from kinematics import load_robot_config
 from safety import (
     BrakingTable,
-    braking_points_from_sim_controller,
+    braking_points_for_controller,
     check_safety_config,
     load_safety_config,
 )
@@ -69,7 +69,9 @@ def test_a_missing_file_is_a_config_error(tmp_path: Path) -> None:
 def test_the_simulated_controller_braking_table_is_valid_and_matches_its_model() -> None:
     robot = load_robot_config(ROOT / "configs/robots/lrmate200ib_opw.toml")
     settings = ControllerSettings()
-    rows = braking_points_from_sim_controller(settings, robot, samples=11)
+    rows = braking_points_for_controller(
+        settings.reaction_s, settings.brake_decel_factor, robot, samples=11
+    )
     check_safety_config(SafetyConfig(braking=rows))
     table = BrakingTable.from_points(rows)
     # Full speed: reaction, then the slowest-braking joint at its limit.
@@ -80,7 +82,9 @@ def test_the_simulated_controller_braking_table_is_valid_and_matches_its_model()
     assert table.stopping_time_s(0.0) == pytest.approx(settings.reaction_s)
     # The shipped config's rows are these, rounded up.
     shipped = load_safety_config(ROOT / "configs/safety.toml")
-    sim6 = braking_points_from_sim_controller(settings, robot, samples=6)
+    sim6 = braking_points_for_controller(
+        settings.reaction_s, settings.brake_decel_factor, robot, samples=6
+    )
     for a, b in zip(shipped.braking, sim6, strict=True):
         assert a.speed_fraction == pytest.approx(b.speed_fraction)
         assert b.stopping_time_s <= a.stopping_time_s <= b.stopping_time_s + 1e-4

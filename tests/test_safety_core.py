@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from bus import Codec
 from bus.messages import JointState, Person, SkeletonJoint, Skeletons, SpeedOverride
 from kinematics import load_robot_config
+from kinematics.body import standing_pose
 from safety import HysteresisConfig, SafetyConfig, SafetyCore, load_safety_config
-from sim.people import standing_pose
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT = load_robot_config(ROOT / "configs/robots/lrmate200ib_opw.toml")

@@ -10,9 +10,9 @@ import pytest
 
 from bus.messages import Person, SkeletonJoint, Skeletons
 from kinematics import ArmCapsules, ArmModel, load_robot_config, segment_distances
-from kinematics.body import BONES
+from kinematics.arm_geometry import ArmGeometry
+from kinematics.body import BONES, standing_pose
 from safety import (
-    ArmGeometry,
     BrakingTable,
     SafetyConfig,
     SsmConfig,
@@ -21,7 +21,6 @@ from safety import (
     largest_safe_override,
     pair_params,
 )
-from sim.people import standing_pose
 
 ROBOT = load_robot_config(
     Path(__file__).resolve().parents[1] / "configs/robots/lrmate200ib_opw.toml"

@@ -13,10 +13,10 @@ from hypothesis import strategies as st
 
 from bus.messages import JointState, Person, SkeletonJoint, Skeletons
 from kinematics import load_robot_config
+from kinematics.body import standing_pose
 from safety import SafetyCore, capsules_from_skeletons, load_safety_config
 from safety.skeleton_sources import SkeletonSources, merge_bodies
 from services.safety_supervisor import SupervisorCore, SupervisorSettings
-from sim.people import standing_pose
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT = load_robot_config(ROOT / "configs/robots/lrmate200ib_opw.toml")

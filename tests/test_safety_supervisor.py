@@ -29,12 +29,12 @@ from bus.messages import (
     SpeedOverride,
 )
 from kinematics import load_robot_config
+from kinematics.body import standing_pose
 from safety import load_safety_config
 from services.runtime import ServiceContext
 from services.runtime.node import Outputs
 from services.safety_supervisor import SupervisorCore, SupervisorSettings
 from services.safety_supervisor.node import SupervisorNode
-from sim.people import standing_pose
 
 from .conftest import copy_robot, launched_cell, wait_until
 

@@ -20,12 +20,12 @@ from bus import ConfigError, HricellError
 from bus.config import AccessControl
 from bus.keys import STREAMS
 from services.cellconfig import OPERATOR_IDENTITY, CellConfig, load_cell_config
-from services.certs import CertError
-from services.certs.cell import cell_identities, make_cell_certs
-from services.cli import main
 from services.registry import KINDS
-from services.router.acl import PROTECTED, cell_access_control, publishers_of
-from services.router.session import router_bus_config
+from services.runtime.access_control import PROTECTED, cell_access_control, publishers_of
+from services.runtime.router_session import router_bus_config
+from tools.certs import CertError
+from tools.certs.cell import cell_identities, make_cell_certs
+from tools.cli import main
 
 from .conftest import REPO_ROOT
 

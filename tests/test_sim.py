@@ -13,6 +13,7 @@ import pytest
 
 from bus import Codec
 from bus.messages import RawImage
+from sensors.pinhole import Intrinsics, pixel_rays
 from sim.controller import ControllerSettings, Move, RobotController
 from sim.depth_effects import (
     IDEAL_DEPTH,
@@ -24,7 +25,6 @@ from sim.depth_effects import (
     to_depth_mm,
 )
 from sim.engine import CellSim, run
-from sim.pinhole import Intrinsics, pixel_rays
 from sim.raycast import BOX, CAPSULE, SPHERE, Raycaster, pack
 from sim.scene import CameraSpec, PersonSpec, SimSettings
 
@@ -488,7 +488,7 @@ def test_camera_timing_latency_offset_drift_and_drops() -> None:
 
 
 def test_lens_distortion_moves_pixels_where_the_model_says() -> None:
-    from sim.pinhole import project
+    from sensors.pinhole import project
 
     k = Intrinsics(
         width=640,
@@ -510,7 +510,7 @@ def test_lens_distortion_moves_pixels_where_the_model_says() -> None:
 
 
 def test_disparity_models_agree_and_quantise() -> None:
-    from sim.disparity import (
+    from sensors.disparity import (
         NO_DATA,
         depth_from_disparity_linear,
         depth_from_disparity_tan,
@@ -521,7 +521,7 @@ def test_disparity_models_agree_and_quantise() -> None:
     z = np.linspace(0.5, 4.0, 200)
     d = disparity_from_depth_linear(z)
     np.testing.assert_allclose(depth_from_disparity_linear(d), z, rtol=1e-12)
-    # Seed 002 eq. 8 and the inverse-linear form are fits to different devices: they
+    # [HRI-3D] eq. 8 and the inverse-linear form are fits to different devices: they
     # differ by up to ~5 % over 0.5-4 m (2-9 cm), which is why each cell calibrates its own.
     np.testing.assert_allclose(depth_from_disparity_tan(d), z, rtol=0.06)
     assert np.isnan(depth_from_disparity_linear(np.array([NO_DATA]))).all()
@@ -543,8 +543,8 @@ def test_dark_surfaces_lose_their_depth(caster: Raycaster) -> None:
 
 def test_frames_turn_back_into_arrays_with_row_padding_and_encoding_checked() -> None:
     from bus.messages import FoxgloveTime, RawImage
-    from sim.camera_frames import depth_m, frame_messages, rgb_pixels
-    from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
+    from sensors.camera_frames import depth_m, frame_messages, rgb_pixels
+    from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
 
     mm = (np.arange(480 * 640) % 4000).astype(np.uint16).reshape(480, 640)
     rgb = (np.arange(480 * 640 * 3) % 251).astype(np.uint8).reshape(480, 640, 3)

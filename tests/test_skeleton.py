@@ -8,11 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kinematics.body import BONES
-from services.skeleton.background import BackgroundModel, BackgroundSettings
-from services.skeleton.blob_kernels import footprint_margin_px
-from services.skeleton.body_fit import fit_body
-from services.skeleton.body_model import (
+from kinematics.body import BONES, standing_pose
+from perception.skeleton.background import BackgroundModel, BackgroundSettings
+from perception.skeleton.blob_kernels import footprint_margin_px
+from perception.skeleton.body_fit import fit_body
+from perception.skeleton.body_model import (
     MODEL_JOINTS,
     PARENT,
     BodySettings,
@@ -21,16 +21,16 @@ from services.skeleton.body_model import (
     template_pose,
     tree_lengths,
 )
-from services.skeleton.evaluate import gestures_on_scripted, score_events
-from services.skeleton.extremities import geodesic_extremities, reseed_arms
-from services.skeleton.foreground import foreground_points
-from services.skeleton.gestures import GestureDetector, GestureSettings
-from services.skeleton.joint_filter import JointFilter, JointFilterSettings
-from services.skeleton.people import BlobTracker, PeopleSettings, find_blobs
-from sim.depth_error import point_covariance
-from sim.people import Walk, standing_pose
-from sim.pinhole import Intrinsics
+from perception.skeleton.extremities import geodesic_extremities, reseed_arms
+from perception.skeleton.foreground import foreground_points
+from perception.skeleton.gestures import GestureDetector, GestureSettings
+from perception.skeleton.joint_filter import JointFilter, JointFilterSettings
+from perception.skeleton.people import BlobTracker, PeopleSettings, find_blobs
+from sensors.depth_error import point_covariance
+from sensors.pinhole import Intrinsics
+from sim.people import Walk
 from sim.scene import CameraSpec
+from tools.bench.skeleton_evaluate import gestures_on_scripted, score_events
 
 K = Intrinsics(width=64, height=48, fx=58.0, fy=58.0, cx=31.5, cy=23.5)
 #: A Kinect v1 looking along +x from 3 m behind the origin: (depth_T_base, intrinsics).
@@ -446,7 +446,7 @@ def test_gestures_on_a_scripted_sequence_and_none_from_walking() -> None:
 
 
 def test_score_events_counts_right_and_wrong() -> None:
-    from services.skeleton.gestures import GestureEventData
+    from perception.skeleton.gestures import GestureEventData
 
     ev = [
         GestureEventData(int(1.0e9), 1, "take", "left", (0, 0, 0), 90.0),
@@ -460,7 +460,7 @@ def _normal_equations_by_hand(
     pts: np.ndarray, x: np.ndarray, cam: np.ndarray, max_res: float, huber: float
 ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
     """Every capsule tried for every point, in plain Python (the reference)."""
-    from services.skeleton.body_fit import _CAP_A, _CAP_B, _CAP_R
+    from perception.skeleton.body_fit import _CAP_A, _CAP_B, _CAP_R
 
     nj = len(x)
     h, g, support = np.zeros((3 * nj, 3 * nj)), np.zeros(3 * nj), np.zeros(nj)
@@ -499,7 +499,7 @@ def test_the_normal_equations_skip_only_capsules_that_could_not_win(seed: int, p
     # The kernel tries each point's last capsule first and skips capsules whose
     # bounding sphere is too far: it must give what trying every capsule gives, on
     # the first pass (no last capsule) and on later ones (the pose having moved).
-    from services.skeleton.body_fit import _CAP_A, _CAP_B, _CAP_R, _normal_equations
+    from perception.skeleton.body_fit import _CAP_A, _CAP_B, _CAP_R, _normal_equations
 
     rng = np.random.default_rng(seed)
     x = template_pose(1.75, np.zeros(2), np.array([1.0, 0.0]))
@@ -523,7 +523,7 @@ def test_the_normal_equations_skip_only_capsules_that_could_not_win(seed: int, p
 def test_the_block_solver_gives_what_a_dense_solve_gives(seed: int, prior: float) -> None:
     # The fit's system is nonzero only between joints that share a capsule or a bone;
     # eliminating the joints leaves first must give numpy's dense solution.
-    from services.skeleton.body_fit import _CAP_A, _CAP_B, _NBR, _ORDER, _solve_blocks
+    from perception.skeleton.body_fit import _CAP_A, _CAP_B, _NBR, _ORDER, _solve_blocks
 
     rng = np.random.default_rng(seed)
     nj = len(MODEL_JOINTS)
@@ -545,7 +545,7 @@ def test_the_block_solver_gives_what_a_dense_solve_gives(seed: int, prior: float
 def test_the_block_solver_keeps_a_joint_nothing_holds_where_it_is() -> None:
     # Without a prior, a joint without points or bone lengths has a zero block: it
     # does not move (a dense solve would call the system singular).
-    from services.skeleton.body_fit import _NBR, _ORDER, _solve_blocks
+    from perception.skeleton.body_fit import _NBR, _ORDER, _solve_blocks
 
     nj = len(MODEL_JOINTS)
     h = np.eye(3 * nj)
@@ -566,7 +566,7 @@ _coords = st.floats(-3.0, 3.0, allow_nan=False)
 @settings(max_examples=100, deadline=None)
 @given(st.lists(_coords, min_size=3 * len(MODEL_JOINTS), max_size=3 * len(MODEL_JOINTS)))
 def test_torso_frame_is_the_cross_product_frame_written_out(flat: list[float]) -> None:
-    from services.skeleton.body_model import torso_frame
+    from perception.skeleton.body_model import torso_frame
 
     x = np.array(flat).reshape(len(MODEL_JOINTS), 3)
     j = {n: i for i, n in enumerate(MODEL_JOINTS)}
@@ -595,7 +595,7 @@ _vec = st.lists(_coords, min_size=3, max_size=3)
 @settings(max_examples=200, deadline=None)
 @given(_vec, _vec, _vec)
 def test_elbow_angles_agree_with_numpy(sh: list[float], el: list[float], wr: list[float]) -> None:
-    from services.skeleton.gestures import elbow_angles
+    from perception.skeleton.gestures import elbow_angles
 
     def angle(a: np.ndarray, b: np.ndarray) -> float:
         c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-12))

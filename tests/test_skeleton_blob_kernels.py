@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.skeleton.blob_kernels import blob_extent, footprint_margin_px
-from services.skeleton.voxel_clusters import dbscan
-from sim.pinhole import Intrinsics, project
+from perception.skeleton.blob_kernels import blob_extent, footprint_margin_px
+from perception.skeleton.voxel_clusters import dbscan
+from sensors.pinhole import Intrinsics, project
 from sim.scene import CameraSpec
 
 _CAM = CameraSpec(name="c", look_from_m=(-3.0, 0.0, 1.0), look_at_m=(2.0, 0.0, 0.9))

@@ -12,9 +12,9 @@ import pytest
 
 from bus import InMemoryBus
 from bus.messages import GestureEvent, RawImage, Skeletons
-from services.skeleton.core import SkeletonFrame
-from services.skeleton.evaluate import depth_of
-from services.skeleton.gestures import GestureEventData
+from perception.skeleton.core import SkeletonFrame
+from perception.skeleton.gestures import GestureEventData
+from tools.bench.skeleton_evaluate import depth_of
 
 from .skeleton_node import (
     recorded_people_frames,

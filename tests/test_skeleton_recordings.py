@@ -9,8 +9,8 @@ import pytest
 
 from bus import Codec
 from bus.messages import Skeletons
+from sensors import SkeletonFileError, load_skeleton_recording
 from services.skeleton_player import SkeletonPlayerCore, SkeletonPlayerSettings
-from sim import SkeletonFileError, load_skeleton_recording
 
 from .conftest import write_kinect_v1
 

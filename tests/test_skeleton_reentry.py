@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from services.skeleton.background import BackgroundFrame, BackgroundSettings
-from services.skeleton.core import TrackerSettings
-from services.skeleton.evaluate import CAMERA, run_on_sim, sim_two_visits
-from services.skeleton.people import PeopleSettings, find_blobs
-from services.skeleton.voxel_clusters import voxel_down_sample
+from perception.skeleton.background import BackgroundFrame, BackgroundSettings
+from perception.skeleton.core import TrackerSettings
+from perception.skeleton.people import PeopleSettings, find_blobs
+from perception.skeleton.voxel_clusters import voxel_down_sample
+from tools.bench.skeleton_evaluate import CAMERA, run_on_sim, sim_two_visits
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 STRIDE = 3

@@ -14,7 +14,7 @@ import pytest
 
 from bus import InMemoryBus
 from bus.messages import RawImage, Skeletons
-from services.skeleton.evaluate import depth_of
+from tools.bench.skeleton_evaluate import depth_of
 
 from .conftest import wait_until
 from .skeleton_node import (
@@ -102,7 +102,7 @@ def test_the_node_tries_the_hypotheses_once_the_skeletons_are_out(frames) -> Non
 def test_millimetres_with_their_scale_track_as_metres_do(frames) -> None:  # type: ignore[no-untyped-def]
     # The node hands over the 16UC1 millimetres and 0.001 (only the stride grid is
     # converted); evaluations hand over metres. The skeletons must not differ.
-    from sim.camera_frames import depth_mm
+    from sensors.camera_frames import depth_mm
 
     metres, mm = tracker_core(), tracker_core()
     tracked = 0

@@ -14,9 +14,11 @@ import pytest
 from bus import InMemoryBus
 from bus.codec import Codec
 from bus.messages import FoxgloveTime, GestureEvent, JointState, RawImage, Skeletons
-from services.skeleton.body_model import KINECT_V1
-from services.skeleton.core import TrackerSettings
-from services.skeleton.evaluate import (
+from perception.skeleton.body_model import KINECT_V1
+from perception.skeleton.core import TrackerSettings
+from sim.engine import CellSim, run
+from sim.scene import PersonSpec
+from tools.bench.skeleton_evaluate import (
     CAMERA,
     HANDS,
     _settings,
@@ -25,8 +27,6 @@ from services.skeleton.evaluate import (
     run_on_sim,
     sim_people,
 )
-from sim.engine import CellSim, run
-from sim.scene import PersonSpec
 
 from .conftest import SHARED_DATA, wait_until
 from .skeleton_node import skeleton_node

@@ -11,10 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.skeleton.foreground import foreground_points
-from services.skeleton.people import PeopleSettings, find_blobs
-from services.skeleton.voxel_clusters import cell_means, dbscan, voxel_down_sample
-from sim.pinhole import Intrinsics
+from perception.skeleton.foreground import foreground_points
+from perception.skeleton.people import PeopleSettings, find_blobs
+from perception.skeleton.voxel_clusters import cell_means, dbscan, voxel_down_sample
+from sensors.pinhole import Intrinsics
 
 
 def _cloud(seed: int, n: int, spread_m: float) -> np.ndarray:

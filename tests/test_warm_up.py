@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from services.cellconfig import load_cell_config
-from services.warm_up import warm_up
+from tools.warm_up import warm_up
 
 from .conftest import copy_robot
 

@@ -9,7 +9,7 @@ from typing import Annotated
 import msgspec
 
 from ar_overlay import ArSettings, FixedBox, PartSpec, TargetPose
-from sim.scene import CameraSpec
+from sensors.camera import CameraMount
 
 __all__ = ["DEFAULT_SESSION", "ArOverlaySettings"]
 
@@ -56,8 +56,8 @@ class ArOverlaySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     robot: str = "robots/lrmate200ib_opw.toml"
     session: ArSettings = DEFAULT_SESSION
     session_file: str = ""
-    camera: CameraSpec | None = None
-    parts_camera: CameraSpec | None = None
+    camera: CameraMount | None = None
+    parts_camera: CameraMount | None = None
     table: str = "table"
     skeletons_stream: str = "human/skeletons"
     joint_state_stream: str = "robot/joint_state"

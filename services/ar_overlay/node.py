@@ -39,9 +39,9 @@ from bus.messages import (
 )
 from kinematics import ArmCapsules, ArmModel, load_robot_config
 from kinematics.transforms import invert_transform, matrix_to_quaternion_xyzw
+from sensors.camera_frames import depth_m, rgb_pixels
 from services.ar_overlay.core import ArOverlaySettings
 from services.runtime.node import Node, Outputs, ServiceContext
-from sim.camera_frames import depth_m, rgb_pixels
 
 __all__ = ["ArOverlayNode"]
 

@@ -1,32 +1,17 @@
-"""The arm tracker: end-effector markers -> per-point Kalman filters -> pose -> joints,
-and the joint-space EKF with the encoders, over one or more cameras."""
+"""The arm tracker service: marker images and joint states in, the arm's estimated pose
+out (the tracker itself is :mod:`perception.arm_tracker`)."""
 
-from services.arm_tracker.core import (
-    ArmTrackerCore,
-    ArmTrackerSettings,
-    TrackerCamera,
-    TrackerEstimate,
+from services.arm_tracker.cameras import (
+    CameraCalibration,
+    tracker_camera,
+    tracker_camera_from_files,
 )
-from services.arm_tracker.joint_ekf import EkfSettings, FusedEstimate, JointSpaceEKF
-from services.arm_tracker.markers import (
-    MarkerBlob,
-    MarkerMeasurement,
-    combine_measurements,
-    find_marker_blobs,
-    measure_markers,
-)
+from services.arm_tracker.node import ArmTrackerNode, ArmTrackerServiceSettings
 
 __all__ = [
-    "ArmTrackerCore",
-    "ArmTrackerSettings",
-    "EkfSettings",
-    "FusedEstimate",
-    "JointSpaceEKF",
-    "MarkerBlob",
-    "MarkerMeasurement",
-    "TrackerCamera",
-    "TrackerEstimate",
-    "combine_measurements",
-    "find_marker_blobs",
-    "measure_markers",
+    "ArmTrackerNode",
+    "ArmTrackerServiceSettings",
+    "CameraCalibration",
+    "tracker_camera",
+    "tracker_camera_from_files",
 ]

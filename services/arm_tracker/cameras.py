@@ -20,9 +20,9 @@ from numpy.typing import NDArray
 
 from bus.calibration_file import read_calibration
 from bus.errors import CalibrationError
-from services.arm_tracker.core import TrackerCamera
-from sim.pinhole import Intrinsics
-from sim.scene import CameraSpec
+from perception.arm_tracker.core import TrackerCamera
+from sensors.camera import CameraMount
+from sensors.pinhole import Intrinsics
 
 __all__ = ["CameraCalibration", "tracker_camera", "tracker_camera_from_files"]
 
@@ -48,7 +48,7 @@ class CameraCalibration(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     camera_robot: str = ""
 
 
-def tracker_camera(cam: CameraSpec, base_T_depth: Array | None = None) -> TrackerCamera:
+def tracker_camera(cam: CameraMount, base_T_depth: Array | None = None) -> TrackerCamera:
     """A tracker camera for ``cam``, as placed in its table unless ``base_T_depth`` is given."""
     return TrackerCamera(
         cam.name,
@@ -91,7 +91,7 @@ def _matrix(path: Path, r: dict[str, Any], field: str) -> Array:
 
 
 def tracker_camera_from_files(
-    cam: CameraSpec, files: CameraCalibration | None, resolve: Callable[[str], Path]
+    cam: CameraMount, files: CameraCalibration | None, resolve: Callable[[str], Path]
 ) -> TrackerCamera:
     """The tracker camera for ``cam`` with whatever ``files`` calibrate.
 

@@ -18,11 +18,11 @@ from bus import BaseBus, CalibrationError
 from bus.messages import ArmEstimate, JointState, Message, RawImage
 from kinematics import ArmModel, KinematicsError, load_robot_config
 from kinematics.transforms import matrix_to_quaternion_xyzw
+from perception.arm_tracker.core import ArmTrackerCore, ArmTrackerSettings, TrackerEstimate
+from sensors.camera import CameraMount
+from sensors.camera_frames import depth_m, rgb_pixels
 from services.arm_tracker.cameras import CameraCalibration, tracker_camera_from_files
-from services.arm_tracker.core import ArmTrackerCore, ArmTrackerSettings, TrackerEstimate
 from services.runtime.node import Node, Outputs, ServiceContext
-from sim.camera_frames import depth_m, rgb_pixels
-from sim.scene import CameraSpec
 
 __all__ = ["ArmTrackerNode", "ArmTrackerServiceSettings"]
 
@@ -46,7 +46,7 @@ class ArmTrackerServiceSettings(
             without hardware sync stamps each stream on its own).
     """
 
-    cameras: tuple[CameraSpec, ...]
+    cameras: tuple[CameraMount, ...]
     robot: str = "robots/lrmate200ib_opw.toml"
     q_start_rad: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, -1.5707963267948966, 0.0)
     calibration: tuple[CameraCalibration, ...] = ()
@@ -117,7 +117,7 @@ def estimate_message(est: TrackerEstimate, core: ArmTrackerCore) -> ArmEstimate:
 class ArmTrackerNode(Node):
     """Runs :class:`ArmTrackerCore` on the bus."""
 
-    kernel_modules = ("services.arm_tracker.", "kinematics.")
+    kernel_modules = ("perception.arm_tracker.", "kinematics.")
 
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)

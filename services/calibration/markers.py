@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.transforms import apply_transform, invert_transform
-from sim.pinhole import Intrinsics, project, undistort
+from sensors.pinhole import Intrinsics, project, undistort
 
 __all__ = ["marker_centres"]
 
@@ -80,7 +80,7 @@ def marker_centres(
         rgb_T_depth: Registration between the two (identity for an aligned stream).
         radius_m: Marker sphere radius.
     """
-    from services.arm_tracker.markers import find_marker_blobs
+    from perception.arm_tracker.markers import find_marker_blobs
 
     depth_T_rgb = invert_transform(rgb_T_depth)
     out: list[Array | None] = []

@@ -19,10 +19,10 @@ from typing import Annotated, Literal
 import msgspec
 
 from bus import BaseBus
+from bus.calibration_file import read_calibration, write_calibration
+from bus.errors import CalibrationError
 from bus.messages import JointState, Message, RawImage
-from services.calibration.board import BoardSpec
-from services.calibration.calibration_file import read_calibration, write_calibration
-from services.calibration.errors import CalibrationError
+from sensors.calibration.board import BoardSpec
 from services.calibration.procedures import (
     CameraRobotProcedure,
     HandEyeProcedure,

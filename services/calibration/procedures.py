@@ -1,7 +1,7 @@
 """Calibration procedures as pure cores: messages in (``add``), a calibration out (``solve``).
 
 The same objects run offline (messages read from an MCAP recording,
-:mod:`services.calibration.offline`) and online (messages from the bus,
+:mod:`tools.calibrate.offline`) and online (messages from the bus,
 :mod:`services.calibration.node`). Each names the streams it reads relative to
 the cell (``camera/<name>/rgb``, ``robot/joint_state``). A frame that cannot be
 used (no board in it, the robot moving) is counted with the reason, never raised;
@@ -20,15 +20,15 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from bus.errors import CalibrationError
 from bus.messages import CameraInfo, JointState, Message, RawImage
 from kinematics.model import ArmModel
-from services.calibration.board import BoardSpec, Detection, detect
-from services.calibration.errors import CalibrationError
-from services.calibration.frames import JointTrack, depth_m, grey_image, intrinsics_of, rgb_image
-from services.calibration.handeye import handeye, handeye_board_on_robot
-from services.calibration.registration import board_pose, estimate_rgb_T_depth, pixel_gaps
-from services.calibration.rigid import affine_fit, ransac_rigid_fit
-from sim.pinhole import Intrinsics
+from sensors.calibration.board import BoardSpec, Detection, detect
+from sensors.calibration.frames import JointTrack, depth_m, grey_image, intrinsics_of, rgb_image
+from sensors.calibration.handeye import handeye, handeye_board_on_robot
+from sensors.calibration.registration import board_pose, estimate_rgb_T_depth, pixel_gaps
+from sensors.calibration.rigid import affine_fit, ransac_rigid_fit
+from sensors.pinhole import Intrinsics
 
 __all__ = [
     "CameraRobotProcedure",
@@ -423,7 +423,7 @@ class HandEyeProcedure(_RobotFrames):
 
 
 def _reprojection_px(view: Detection, camera_T_board: Array, k: Intrinsics) -> float:
-    from sim.pinhole import project
+    from sensors.pinhole import project
 
     obj = view.object_points.reshape(-1, 3).astype(float)
     p = obj @ camera_T_board[:3, :3].T + camera_T_board[:3, 3]
@@ -608,11 +608,11 @@ class CameraRobotProcedure(_RobotFrames):
                 "affine_orthonormality_error": aff.orthonormality_error,
             }
             report.append(
-                f"  affine (seed eqs. 9-12): RMS {rms * 1000:.2f} mm, |M^T M - I| = "
+                f"  affine ([HRI-3D] eqs. 9-12): RMS {rms * 1000:.2f} mm, |M^T M - I| = "
                 f"{aff.orthonormality_error:.4f} (0 for a rotation)"
             )
             if aff.orthonormality_error > 0.01:
                 report.append("  warning: the affine fit is far from a rotation; use the rigid fit")
         except CalibrationError as exc:
-            report.append(f"  affine (seed eqs. 9-12): not computed: {exc.problem}")
+            report.append(f"  affine ([HRI-3D] eqs. 9-12): not computed: {exc.problem}")
         return Solution(self.kind, out, report + self.counts.lines("frames"))

@@ -1,4 +1,4 @@
-"""Camera driver core: settings, and device frames -> bus messages (``sim.camera_frames``)."""
+"""Camera driver core: settings, and device frames -> bus messages (``sensors.camera_frames``)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from sim.camera_frames import frame_messages
+from sensors.camera_frames import frame_messages
 
 __all__ = ["CameraSettings", "frame_messages"]  # frame_messages: re-exported for drivers
 

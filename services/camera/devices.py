@@ -18,9 +18,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus.errors import HricellError
-from sim.disparity import depth_from_disparity_linear
-from sim.pinhole import Intrinsics
-from sim.scene import KINECT_V1_DEPTH, KINECT_V1_RGB
+from sensors.disparity import depth_from_disparity_linear
+from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
+from sensors.pinhole import Intrinsics
 
 __all__ = ["DeviceError", "Frame", "freenect_frames", "probe", "realsense_frames"]
 

@@ -1,6 +1,6 @@
 """``python -m services.health_monitor --config FILE [--name INSTANCE] [--host HOST]``."""
 
-from services.cli import run_module_main
+from services.runtime.process import run_module_main
 
 if __name__ == "__main__":
     raise SystemExit(run_module_main("health_monitor"))

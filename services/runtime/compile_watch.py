@@ -1,7 +1,7 @@
 """Counting the numba kernels a process compiles while it runs.
 
 Every kernel a service calls should have been compiled before the service started
-(``services.warm_up``) and be loaded from numba's disk cache in a moment; one that
+(``tools.warm_up``) and be loaded from numba's disk cache in a moment; one that
 is compiled in a running service holds that service's thread for seconds. numba
 announces each real compilation (a cache miss; a cache load is not announced) as a
 ``numba:compile`` event, so a listener counts them and the heartbeat carries the

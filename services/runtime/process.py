@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import argparse
 import logging
 import os
 import signal
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import FrameType
 
@@ -24,6 +25,7 @@ __all__ = [
     "install_stop_handlers",
     "launcher_pid",
     "resolve_host",
+    "run_module_main",
     "run_service",
 ]
 
@@ -113,7 +115,7 @@ def bus_config_for(
 ) -> BusConfig:
     """The session a service of ``kind`` (instance ``instance``) opens on ``host``."""
     if KINDS[kind].router:
-        from services.router.session import router_bus_config
+        from services.runtime.router_session import router_bus_config
 
         return router_bus_config(cell, host)
     return cell.bus_for(host, instance) if instance is not None else cell.bus_for(host)
@@ -194,3 +196,14 @@ def run_service(
         bus.close()
     log.info("stopped")
     return 0
+
+
+def run_module_main(kind: str, argv: Sequence[str] | None = None) -> int:
+    """``python -m services.<kind> --config FILE [--name INSTANCE] [--host HOST]``: a
+    service run by hand, outside the launcher (the instance defaults to the kind)."""
+    parser = argparse.ArgumentParser(prog=f"python -m services.{kind}")
+    parser.add_argument("--config", required=True)
+    parser.add_argument("--name", default=kind, help="service instance name")
+    parser.add_argument("--host")
+    args = parser.parse_args(argv)
+    return run_service(args.config, args.name, args.host)

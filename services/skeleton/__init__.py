@@ -1,12 +1,6 @@
-"""The skeleton tracker: people from depth geometry (no neural network), a capsule body
-tree fitted per frame, per-joint Kalman filters, take/place gestures."""
+"""The skeleton tracker service: depth frames in, skeletons and gestures out (the
+tracker itself is :mod:`perception.skeleton`)."""
 
-from services.skeleton.core import (
-    OUTPUT_JOINTS,
-    PersonEstimate,
-    SkeletonCore,
-    SkeletonFrame,
-    TrackerSettings,
-)
+from services.skeleton.node import SkeletonNode, SkeletonServiceSettings, skeletons_message
 
-__all__ = ["OUTPUT_JOINTS", "PersonEstimate", "SkeletonCore", "SkeletonFrame", "TrackerSettings"]
+__all__ = ["SkeletonNode", "SkeletonServiceSettings", "skeletons_message"]

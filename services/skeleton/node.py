@@ -32,14 +32,14 @@ from bus.messages import (
     Skeletons,
 )
 from kinematics import load_robot_config
-from safety.arm_geometry import ArmGeometry
+from kinematics.arm_geometry import ArmGeometry
+from perception.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
+from perception.skeleton.gestures import GestureEventData
+from sensors.camera import CameraMount
+from sensors.camera_frames import depth_mm
 from services.runtime.frame_guard import FrameGuard, FrameGuardSettings
 from services.runtime.idle_worker import IdleWorker
 from services.runtime.node import Node, Outputs, ServiceContext
-from services.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
-from services.skeleton.gestures import GestureEventData
-from sim.camera_frames import depth_mm
-from sim.scene import CameraSpec
 
 __all__ = ["SkeletonNode", "SkeletonServiceSettings", "skeletons_message"]
 
@@ -73,7 +73,7 @@ class SkeletonServiceSettings(
             starves that thread), and the frame starts from its tracked fit.
     """
 
-    camera: CameraSpec
+    camera: CameraMount
     robot: str = "robots/lrmate200ib_opw.toml"
     tracker: TrackerSettings = TrackerSettings()
     camera_timeout_s: float = 1.0
@@ -108,7 +108,7 @@ def skeletons_message(frame: SkeletonFrame, source: str) -> Skeletons:
 class SkeletonNode(Node):
     """Runs :class:`SkeletonCore` on the bus."""
 
-    kernel_modules = ("services.skeleton.", "kinematics.", "safety.arm_geometry", "sim.pinhole")
+    kernel_modules = ("perception.skeleton.", "kinematics.")
 
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)

@@ -9,7 +9,7 @@ import numpy as np
 
 from bus.messages import Person, SkeletonJoint, Skeletons
 from kinematics import apply_transform, make_transform, rpy_to_matrix
-from sim.kinect_recordings import SkeletonRecording
+from sensors.kinect_recordings import SkeletonRecording
 
 __all__ = ["SkeletonPlayerCore", "SkeletonPlayerSettings"]
 

@@ -6,9 +6,9 @@ import threading
 import time
 
 from bus import BaseBus
+from sensors.kinect_recordings import load_skeleton_recording
 from services.runtime.node import HeartbeatSource, Node, Pacer, ServiceContext
 from services.skeleton_player.core import SkeletonPlayerCore, SkeletonPlayerSettings
-from sim.kinect_recordings import load_skeleton_recording
 
 __all__ = ["SkeletonPlayerNode"]
 

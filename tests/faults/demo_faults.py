@@ -35,9 +35,9 @@ from bus.mcap_reader import RecordingReader
 from bus.messages import Heartbeat, JointState, Message, RobotStatus, Skeletons, SpeedOverride
 from safety import load_safety_config
 from services.cellconfig import load_cell_config
-from services.demo_config import demo_config, to_toml
 from services.launcher import wait_for_endpoint
-from services.warm_up import warm_up
+from tools.demo.config import demo_config, to_toml
+from tools.warm_up import warm_up
 
 from ..conftest import free_port, hricell, stop_launchers, wait_until
 from .tcp_link import TcpLink

@@ -39,8 +39,8 @@ from bus.messages import (
     TruthPoints,
 )
 from kinematics import load_robot_config
-from sim.people import standing_pose
-from sim.pinhole import Intrinsics
+from kinematics.body import standing_pose
+from sensors.pinhole import Intrinsics
 from sim.scene import CameraSpec
 
 __all__ = [

@@ -136,7 +136,7 @@ def test_launch_refuses_a_broken_file_and_starts_nothing(
     files = _write_cell(tmp_path)
     files[edited].write_text(edit(files[edited].read_text()))
     r = subprocess.run(
-        [sys.executable, "-m", "services.cli", "launch", "--config", str(files["cell.toml"]),
+        [sys.executable, "-m", "tools.cli", "launch", "--config", str(files["cell.toml"]),
          "--host", "a", "--duration", "20"],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=100,
     )  # fmt: skip
@@ -154,7 +154,7 @@ def test_launch_without_warm_up_still_checks_referenced_files_first(
     files = _write_cell(tmp_path)
     files[edited].write_text(files[edited].read_text() + "\n[[[broken\n")
     r = subprocess.run(
-        [sys.executable, "-m", "services.cli", "launch", "--config", str(files["cell.toml"]),
+        [sys.executable, "-m", "tools.cli", "launch", "--config", str(files["cell.toml"]),
          "--host", "a", "--duration", "20", "--no-warm-up"],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=100,
     )  # fmt: skip
@@ -184,7 +184,7 @@ def test_demo_refuses_a_broken_config_and_starts_nothing(
     demo = tmp_path / "demo.toml"
     demo.write_text(edit((CONFIGS / "demo.toml").read_text()))
     r = subprocess.run(
-        [sys.executable, "-m", "services.cli", "demo", "--config", str(demo), "--duration", "5",
+        [sys.executable, "-m", "tools.cli", "demo", "--config", str(demo), "--duration", "5",
          "--out", str(tmp_path / "out")],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=100,
     )  # fmt: skip
@@ -199,7 +199,7 @@ def test_missing_config_files_are_one_line(tmp_path: Path) -> None:
         ["demo", "--duration", "1", "--out", str(tmp_path / "demo")],
     ):
         r = subprocess.run(
-            [sys.executable, "-m", "services.cli", command[0], "--config",
+            [sys.executable, "-m", "tools.cli", command[0], "--config",
              str(tmp_path / "absent.toml"), *command[1:]],
             cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
         )  # fmt: skip

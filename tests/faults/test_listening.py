@@ -26,8 +26,8 @@ import pytest
 from bus import ZenohBus
 from bus.messages import Heartbeat
 from services.cellconfig import load_cell_config
-from services.certs.cell import make_cell_certs
 from services.launcher import wait_for_endpoint
+from tools.certs.cell import make_cell_certs
 
 from ..conftest import REPO_ROOT, free_port, hricell, wait_until, write_kinect_v1
 

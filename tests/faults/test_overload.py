@@ -46,11 +46,11 @@ import zenoh
 from bus import BusConfig, RawSample, ZenohBus
 from bus.codec import Codec, encoding_for
 from bus.messages import Heartbeat, Person, RawImage, SkeletonJoint, Skeletons, SpeedOverride
+from kinematics.body import standing_pose
+from sensors.camera_frames import frame_messages
+from sensors.pinhole import Intrinsics
 from services.launcher import wait_for_endpoint
 from services.runtime import Inbox
-from sim.camera_frames import frame_messages
-from sim.people import standing_pose
-from sim.pinhole import Intrinsics
 
 from ..conftest import REPO_ROOT, copy_robot, launched_cell, wait_until
 

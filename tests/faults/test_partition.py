@@ -236,7 +236,7 @@ def _launch(
     cfg: Path, host: str, logs: Path, prefix: tuple[str, ...] = ()
 ) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
-        [*prefix, sys.executable, "-m", "services.cli", "launch", "--config", str(cfg),
+        [*prefix, sys.executable, "-m", "tools.cli", "launch", "--config", str(cfg),
          "--host", host, "--log-dir", str(logs / host)],
         cwd=REPO_ROOT,
         stderr=subprocess.DEVNULL,

@@ -194,13 +194,13 @@ def test_hricell_record_recover_reports_the_damage(tmp_path: Path) -> None:
     start, length, _ = rec.chunks[4]
     bad = _damaged(tmp_path, rec, rec.path.read_bytes()[: start + length - 3])
     info = subprocess.run(
-        [sys.executable, "-m", "services.cli", "info", str(bad)],
+        [sys.executable, "-m", "tools.cli", "info", str(bad)],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert info.returncode == 1 and "DAMAGED" in info.stdout
     out = tmp_path / "out.mcap"
     run = subprocess.run(
-        [sys.executable, "-m", "services.cli", "record", "--recover", str(bad), "--out", str(out)],
+        [sys.executable, "-m", "tools.cli", "record", "--recover", str(bad), "--out", str(out)],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert run.returncode == 1, run.stderr
@@ -211,7 +211,7 @@ def test_hricell_record_recover_reports_the_damage(tmp_path: Path) -> None:
     assert _read_with_mcap(out) == expected
     assert RecordingReader(out).summarize().indexed
     again = subprocess.run(
-        [sys.executable, "-m", "services.cli", "record", "--recover", str(bad), "--out", str(out)],
+        [sys.executable, "-m", "tools.cli", "record", "--recover", str(bad), "--out", str(out)],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert again.returncode == 2 and "never overwrites" in again.stderr
@@ -224,7 +224,7 @@ def test_hricell_info_counts_every_message_past_a_flipped_chunk(tmp_path: Path) 
     start, length, _ = rec.chunks[2]
     bad = _damaged(tmp_path, rec, _flip(rec.path.read_bytes(), start + length - 40))
     info = subprocess.run(
-        [sys.executable, "-m", "services.cli", "info", str(bad)],
+        [sys.executable, "-m", "tools.cli", "info", str(bad)],
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert info.returncode == 1 and "DAMAGED" in info.stdout, info.stdout

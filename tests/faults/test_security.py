@@ -29,9 +29,9 @@ from bus import BusError, ZenohBus
 from bus.messages import ArCommand, RawImage, RobotCommand, SpeedOverride
 from bus.messages.base import FoxgloveTime
 from services.cellconfig import OPERATOR_IDENTITY, CellConfig, load_cell_config
-from services.certs import issue_cert, load_ca
-from services.certs.cell import make_cell_certs
 from services.launcher import wait_for_endpoint
+from tools.certs import issue_cert, load_ca
+from tools.certs.cell import make_cell_certs
 
 from ..conftest import REPO_ROOT, free_port, hricell, wait_until
 

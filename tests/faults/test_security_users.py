@@ -36,8 +36,8 @@ import pytest
 from bus import ConfigError, ZenohBus
 from bus.messages import SpeedOverride
 from services.cellconfig import load_cell_config
-from services.certs.cell import give_keys, make_cell_certs
 from services.launcher import check_keys, check_run_as, resolve_users, wait_for_endpoint
+from tools.certs.cell import give_keys, make_cell_certs
 
 from ..conftest import REPO_ROOT, free_port, wait_until
 
@@ -231,7 +231,7 @@ def launched(
     # The launcher as root, on the interpreter its children (other users) can run.
     log = (cell_dir / "launcher.log").open("wb")
     proc = subprocess.Popen(
-        [python[0], "-m", "services.cli", "launch", "--config", str(cell_file),
+        [python[0], "-m", "tools.cli", "launch", "--config", str(cell_file),
          "--host", "cellpc", "--log-dir", str(cell_dir / "logs"), "--no-warm-up"],
         cwd=REPO_ROOT,
         env={**os.environ, **python[1], "NUMBA_CACHE_DIR": str(cache)},

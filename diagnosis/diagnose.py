@@ -1,0 +1,274 @@
+"""The diagnosis of one pair of joint streams: locate, name, fit, score on held-out.
+
+The held-out part is every third or so block of the run (blocks of 1/20 of it,
+indices 2, 5 and 8 of every ten: 30 % of the samples, spread over the whole run),
+so an effect present in only part of the run is seen by both parts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from diagnosis.blas import single_blas_thread
+from diagnosis.effects import EFFECTS, Active, Index, make_context, predict
+from diagnosis.fit import ACCEPT, Data, SetFit, Step, consistent_with_noise, select
+from diagnosis.locate import (
+    channel_stats,
+    elevated_segment,
+    flagged_windows,
+    noise_floor,
+    regions,
+)
+from diagnosis.table import JointTable, common_channels
+
+__all__ = ["CANDIDATES", "Diagnosis", "diagnose_arrays", "diagnose_tables"]
+
+Array = NDArray[np.float64]
+
+CANDIDATES = ["latency", "clock_drift", "servo_lag", "backlash", "gravity_sag", "joint_offset"]
+HELD_BLOCKS = (2, 5, 8)
+FIT_RESIDUALS = 12000  # training residuals the least squares uses (all held-out ones score)
+
+
+@dataclass
+class Diagnosis:
+    """The result: the report dict (``diagnosis.json``) and what the plots need."""
+
+    report: dict[str, object]
+    channels: list[str]
+    data: Data
+    final: SetFit
+    steps: list[Step]
+    warnings: list[str] = field(default_factory=list)
+
+    def residual(self, effects: list[Active]) -> Array:
+        """Measured minus predicted at every sample."""
+        idx = np.arange(len(self.data.ctx.t))
+        out: Array = self.data.measured - predict(self.data.ctx, effects, idx)
+        return out
+
+
+def _split(t: Array) -> tuple[Index, Index]:
+    block = max((t[-1] - t[0]) / 20.0, 0.5)
+    b = np.floor((t - t[0]) / block).astype(np.int64) % 10
+    held = np.isin(b, HELD_BLOCKS)
+    return np.flatnonzero(~held), np.flatnonzero(held)
+
+
+def _rms(x: Array) -> float:
+    return float(np.sqrt(np.mean(x * x))) if x.size else 0.0
+
+
+def diagnose_tables(
+    expected: JointTable,
+    measured: JointTable,
+    gravity_fn: Callable[[Array], Array] | None = None,
+) -> Diagnosis:
+    """Diagnose ``measured`` against ``expected`` (joint channels; tool channels are
+    located but effects are fitted on the joints when there are any)."""
+    channels, warnings = common_channels(expected, measured)
+    warnings = [*expected.warnings, *measured.warnings, *warnings]
+    joints = [c for c in channels if c.startswith("q")]
+    fit_channels = joints or channels
+    if not joints:
+        gravity_fn = None
+    e = np.column_stack([expected.column(c) for c in fit_channels])
+    m = np.column_stack([measured.column(c) for c in fit_channels])
+    return diagnose_arrays(
+        expected.t_s, e, measured.t_s, m, fit_channels, gravity_fn if joints else None, warnings
+    )
+
+
+def diagnose_arrays(
+    t_exp: Array,
+    q_exp: Array,
+    t_meas: Array,
+    q_meas: Array,
+    channels: list[str],
+    gravity_fn: Callable[[Array], Array] | None = None,
+    warnings: list[str] | None = None,
+    min_sigma: float = 0.0,
+    interpolation: str = "cubic",
+) -> Diagnosis:
+    """The diagnosis of arrays (samples x channels) on their own time bases.
+
+    ``min_sigma`` is the least noise floor a channel is given (a simulator's encoders
+    have none; their resolution is the floor a real one would have);
+    ``interpolation`` reads the expected stream between its samples (see
+    :func:`diagnosis.effects.make_context`)."""
+    warnings = list(warnings or [])
+    inside = (t_meas >= t_exp[0]) & (t_meas <= t_exp[-1])
+    if inside.sum() < 50:
+        raise ValueError("the measured and expected streams overlap in fewer than 50 samples")
+    if (~inside).any():
+        warnings.append(f"{int((~inside).sum())} measured samples outside the expected time span")
+    t, m = t_meas[inside], q_meas[inside]
+    ctx = make_context(t_exp, q_exp, t, gravity_fn, interpolation)
+    if gravity_fn is None:
+        warnings.append("gravity_sag not assessable: no --robot given (needs the arm model)")
+    every = np.arange(len(t))
+    r0 = m - predict(ctx, [], every)
+    sigma = np.maximum(noise_floor(r0), min_sigma)
+    train, held = _split(t)
+    n_fit = max(500, FIT_RESIDUALS // m.shape[1])
+    if len(train) > n_fit:  # fitting cost: evenly spread training samples suffice
+        train = train[np.linspace(0, len(train) - 1, n_fit).astype(np.int64)]
+    data = Data(ctx, m, sigma, train, held)
+    z0 = r0 / sigma
+    seg = elevated_segment(t, z0)
+    window = None
+    if (
+        seg is not None
+        and seg.gain > 50
+        and seg.end_s - seg.start_s < 0.85 * (t[-1] - t[0])
+        and seg.outside < 1.5
+        and seg.inside > 2.0 * seg.outside
+    ):
+        window = (seg.start_s, seg.end_s)
+    with single_blas_thread():
+        final, steps = select(data, CANDIDATES, window)
+    locate: dict[str, object] = {
+        "channels": [
+            s.__dict__ | {"consistent": s.consistent} for s in channel_stats(channels, r0, sigma)
+        ],
+        "time_windows": flagged_windows(t, z0),
+        "segment": None if seg is None else seg.__dict__,
+        "regions": regions(channels, z0, ctx.velocity, m),
+        "noise_floor_method": "1.4826 MAD of residual second differences / sqrt(6), per channel",
+    }
+    diag = Diagnosis({}, channels, data, final, steps, warnings)
+    diag.report = _report(diag, locate, window)
+    return diag
+
+
+def _finding(diag: Diagnosis, step: Step, n: int) -> dict[str, object]:
+    data, names = diag.data, diag.channels
+    before = diag.residual(step.before.effects)
+    after = diag.residual(step.fit.effects)
+    gain = step.before.held_per_channel - step.fit.held_per_channel
+    chans = [names[j] for j in range(n) if gain[j] > ACCEPT] or [names[int(np.argmax(gain))]]
+    cj = [names.index(c) for c in chans]
+    active = next(a for a in step.fit.effects if a.name == step.chosen)
+    spec = EFFECTS[step.chosen]
+    params: dict[str, object] = {}
+    ci: dict[str, object] = {}
+    final_active = next((a for a in diag.final.effects if a.name == step.chosen), active)
+    lo_hi = diag.final.ci.get(step.chosen, step.fit.ci.get(step.chosen, []))
+    k = 0
+    for p in spec.params:
+        if p.per_joint:
+            params[p.name] = {names[j]: float(final_active.x[k + j]) for j in range(n)}
+            ci[p.name] = {names[j]: list(lo_hi[k + j]) for j in range(n)}
+            k += n
+        else:
+            params[p.name] = float(final_active.x[k])
+            ci[p.name] = list(lo_hi[k])
+            k += 1
+    when_added: dict[str, object] = {}
+    k = 0
+    for p in spec.params:
+        size = n if p.per_joint else 1
+        vals = active.x[k : k + size]
+        when_added[p.name] = (
+            {names[j]: float(vals[j]) for j in range(n)} if p.per_joint else float(vals[0])
+        )
+        k += size
+    zb, za = before / data.sigma, after / data.sigma
+    dz = np.sum(zb[:, cj] ** 2 - za[:, cj] ** 2, axis=1, keepdims=True)
+    windows = flagged_windows(data.ctx.t, np.sqrt(np.maximum(dz, 0.0) / len(cj)))
+    where: dict[str, object] = {"time_windows": windows}
+    if active.window is not None:
+        where["effect_window_s"] = list(active.window)
+    if spec.exposed_by == "velocity":
+        v = data.ctx.velocity[:, cj]
+        where["region"] = {
+            "moving_positive_rms_before": _rms(before[:, cj][v > 0]),
+            "moving_negative_rms_before": _rms(before[:, cj][v < 0]),
+        }
+    elif spec.exposed_by == "gravity_torque" and data.ctx.gravity is not None:
+        where["region"] = {"sag_joints": [f"q{j + 1}_rad" for j in data.ctx.sag_joints]}
+    noise = float(np.sqrt(np.mean(data.sigma[cj] ** 2)))
+    runner = _runner_up(step)
+    ev = (
+        f"held-out chi^2 {step.before.chi2_held:.4g} -> {step.fit.chi2_held:.4g} "
+        f"({step.fit.n_params - step.before.n_params} parameter(s)); "
+        + (
+            f"the best other candidate scored {runner:.4g} worse"
+            if math.isfinite(runner)
+            else "no other candidate had a parameter distinguishable from off"
+        )
+    )
+    return {
+        "effect": step.chosen,
+        "channels": chans,
+        "where": where,
+        "parameters": params,
+        "parameter_ci": ci,
+        "parameters_when_selected": when_added,
+        "rms_before": _rms(before[:, cj]),
+        "rms_after": _rms(after[:, cj]),
+        "heldout_rms_before": _rms(before[data.held][:, cj]),
+        "heldout_rms_after": _rms(after[data.held][:, cj]),
+        "noise_floor_rms": noise,
+        "evidence": ev,
+    }
+
+
+def _runner_up(step: Step) -> float:
+    others = [f.score for k, f in step.candidates.items() if k.split("@")[0] != step.chosen]
+    return (min(others) - step.fit.score) if others else math.inf
+
+
+def _report(diag: Diagnosis, locate: dict[str, object], window: object) -> dict[str, object]:
+    n = len(diag.channels)
+    findings, ambiguous = [], []
+    for step in diag.steps:
+        f = _finding(diag, step, n)
+        if step.ambiguous_with:
+            fits = {step.chosen: f}
+            for other in step.ambiguous_with:
+                alt = step.candidates.get(other) or step.candidates.get(f"{other}@window")
+                if alt is None:
+                    continue
+                alt_step = Step(other, alt, step.before, step.candidates, [])
+                g = _finding(diag, alt_step, n)
+                fits[other] = g
+            spread = max(
+                abs(f.score - step.fit.score)
+                for k, f in step.candidates.items()
+                if k.split("@")[0] in fits
+            )
+            ambiguous.append(
+                {
+                    "effects": sorted(fits),
+                    "fits": fits,
+                    "evidence": f"held-out scores within {spread:.3g} (chi^2 units): "
+                    "this data cannot tell them apart",
+                }
+            )
+        else:
+            findings.append(f)
+    held_n = len(diag.data.held) * n
+    final_after = diag.residual(diag.final.effects)
+    return {
+        "verdict": "match" if not findings and not ambiguous else "mismatch",
+        "findings": findings,
+        "ambiguous": ambiguous,
+        "channels": diag.channels,
+        "samples": len(diag.data.ctx.t),
+        "heldout_fraction": len(diag.data.held) / len(diag.data.ctx.t),
+        "heldout_consistent_with_noise": consistent_with_noise(diag.final, held_n),
+        "heldout_rms_final": _rms(final_after[diag.data.held]),
+        "noise_floor_rms": float(np.sqrt(np.mean(diag.data.sigma**2))),
+        "noise_floor_per_channel": dict(
+            zip(diag.channels, map(float, diag.data.sigma), strict=True)
+        ),
+        "window_candidate_s": window,
+        "locate": locate,
+        "warnings": diag.warnings,
+    }

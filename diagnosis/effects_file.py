@@ -1,0 +1,254 @@
+"""The fitted effects as a TOML snippet the simulator loads (``--write-effects``).
+
+``[robot_effects]`` holds the fields of ``sim.controller.RobotEffects`` (copy it
+under ``[services.sim.robot_effects]`` of a cell config, or load it with
+:func:`load_effects`); ``[stream_timing]`` holds the joint stream's clock errors
+(latency, clock drift), which are not controller effects: the simulator's joint
+stream has no delay model yet, so :func:`diagnosis.generate.simulate` applies them.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import msgspec
+
+from diagnosis.diagnose import Diagnosis
+from diagnosis.generate import StreamTiming
+from sim.controller import ControllerSettings, RobotEffects
+
+__all__ = [
+    "apply_effects",
+    "camera_effects_toml",
+    "effects_toml",
+    "load_effects",
+    "write_effects",
+    "write_mcap_effects",
+]
+
+
+def effects_toml(diag: Diagnosis, source: str = "") -> str:
+    """The snippet for every effect in the final model (ambiguous ones included, with
+    a comment: the fit that scored best of the indistinguishable ones)."""
+    fx = {a.name: a for a in diag.final.effects}
+    ambiguous = {s.chosen for s in diag.steps if s.ambiguous_with}
+    names = diag.channels
+    lines = [
+        f"# Fitted by hricell diagnose{f' from {source}' if source else ''}.",
+        "# [robot_effects] loads as sim.controller.RobotEffects"
+        " ([services.sim.robot_effects] in a cell config).",
+    ]
+    for name in sorted(ambiguous):
+        lines.append(f"# {name}: ambiguous on this data (see diagnosis.json), best fit written")
+    for a in diag.final.effects:
+        if a.window is not None:
+            lines.append(
+                f"# {a.name}: present only in {a.window[0]:.3f}-{a.window[1]:.3f} s of the "
+                "recording; written for the whole run"
+            )
+    lines.append("[robot_effects]")
+    if "servo_lag" in fx:
+        lines.append(f"servo_lag_s = {float(fx['servo_lag'].x[0]):.9g}")
+    if "backlash" in fx:
+        lines.append(f"backlash_rad = {float(fx['backlash'].x[0]):.9g}")
+    if "gravity_sag" in fx:
+        lines.append(f"gravity_compliance_rad_per_nm = {float(fx['gravity_sag'].x[0]):.9g}")
+        joints = [j + 1 for j in diag.data.ctx.sag_joints]
+        lines.append(f"gravity_sag_joints = [{', '.join(map(str, joints))}]")
+    if "joint_offset" in fx:
+        vals = ", ".join(f"{float(v):.9g}" for v in fx["joint_offset"].x[: len(names)])
+        lines.append(f"joint_offset_rad = [{vals}]  # {', '.join(names)}")
+    lines += [
+        "",
+        "# The joint stream's clock against the expected one (not controller effects).",
+        "[stream_timing]",
+        f"latency_s = {float(fx['latency'].x[0]) if 'latency' in fx else 0.0:.9g}",
+        f"clock_drift_ppm = {float(fx['clock_drift'].x[0]) if 'clock_drift' in fx else 0.0:.9g}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_effects(diag: Diagnosis, path: Path, source: str = "") -> None:
+    """Write :func:`effects_toml` to ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(effects_toml(diag, source))
+
+
+def load_effects(path: Path) -> tuple[RobotEffects, StreamTiming]:
+    """Read a snippet back: the controller's effects and the stream timing."""
+    with path.open("rb") as f:
+        doc = tomllib.load(f)
+    effects = msgspec.convert(doc.get("robot_effects", {}), RobotEffects)
+    timing = StreamTiming(**doc.get("stream_timing", {}))
+    return effects, timing
+
+
+def camera_effects_toml(diag: object) -> list[str]:
+    """``[cameras.<name>]`` sections of the fitted camera effects of an MCAP diagnosis
+    (absolute values: the configured ones where nothing was fitted)."""
+    import numpy as np
+
+    from diagnosis.camera_model import PARAMS
+    from diagnosis.mcap_mode import McapDiagnosis
+
+    assert isinstance(diag, McapDiagnosis)
+    lines: list[str] = []
+    for cam, cd in diag.cameras.items():
+        fitted = cd.final.effects
+        if not fitted:
+            continue
+        x = dict(zip(PARAMS, (float(v) for v in cd.final.x), strict=True))
+        spec = cd.data.view.spec
+        lines += ["", f"[cameras.{cam}]", f"# {', '.join(fitted)}"]
+        if "depth_scale_bias" in fitted:
+            lines.append(f"scale = {x['scale']:.9g}")
+        if "depth_offset" in fitted:
+            lines.append(f"offset_m = {x['offset_m']:.9g}")
+        if "depth_noise_quadratic" in fitted:
+            lines += ["noise = true", f"noise_coeff_per_m = {x['noise_coeff_per_m']:.9g}"]
+        if "depth_dropout" in fitted:
+            if x["range_max_m"] < 1e3 or x["range_min_m"] > 0:
+                lines += [
+                    "range_limits = true",
+                    f"range_min_m = {x['range_min_m']:.9g}",
+                    f"range_max_m = {min(x['range_max_m'], 1e3):.9g}",
+                ]
+            if x["max_incidence_deg"] < 90.0:
+                lines += [
+                    "grazing_dropout = true",
+                    f"max_incidence_deg = {x['max_incidence_deg']:.9g}",
+                ]
+        if "lens_distortion" in fitted:
+            d = (x["k1"], x["k2"], *spec.depth.dist[2:])
+            lines.append("dist = [" + ", ".join(f"{v:.9g}" for v in d) + "]")
+        if "extrinsic_offset" in fitted:
+            import pinocchio as pin
+
+            from diagnosis.camera_model import rpy_matrix
+
+            delta = np.eye(4)
+            delta[:3, :3] = rpy_matrix(x["rx_rad"], x["ry_rad"], x["rz_rad"])
+            delta[:3, 3] = [x["tx_m"], x["ty_m"], x["tz_m"]]
+            e0 = spec.extrinsic_offset
+            full = (np.asarray(e0.matrix()) if e0 is not None else np.eye(4)) @ delta
+            rpy = pin.rpy.matrixToRpy(full[:3, :3])
+            lines.append(
+                "extrinsic_offset = {xyz_m = ["
+                + ", ".join(f"{v:.9g}" for v in full[:3, 3])
+                + "], rpy_rad = ["
+                + ", ".join(f"{float(v):.9g}" for v in rpy)
+                + "]}"
+            )
+    return lines
+
+
+def _robot_lines(diag: object) -> list[str]:
+    """``[robot_effects]`` of an MCAP diagnosis: the configured value plus the fitted
+    one (the joint fits are on top of the configured simulator), only the fields fitted."""
+    from diagnosis.mcap_mode import McapDiagnosis
+
+    assert isinstance(diag, McapDiagnosis) and diag.settings is not None
+    conf = diag.settings.robot_effects
+    fx: dict[str, object] = {}
+    for key in ("robot/joint_state", "sim/truth/joint_state"):
+        d = diag.joints.get(key)
+        if d is not None:
+            for a in d.final.effects:
+                fx.setdefault(a.name, a.x)
+    lines = ["[robot_effects]"]
+    if "servo_lag" in fx:
+        lines.append(f"servo_lag_s = {conf.servo_lag_s + float(fx['servo_lag'][0]):.9g}")  # type: ignore[index]
+    if "backlash" in fx:
+        lines.append(f"backlash_rad = {conf.backlash_rad + float(fx['backlash'][0]):.9g}")  # type: ignore[index]
+    if "gravity_sag" in fx:
+        c = conf.gravity_compliance_rad_per_nm + float(fx["gravity_sag"][0])  # type: ignore[index]
+        lines.append(f"gravity_compliance_rad_per_nm = {c:.9g}")
+    if "joint_offset" in fx:
+        v = list(fx["joint_offset"])  # type: ignore[call-overload]
+        base = list(conf.joint_offset_rad) or [0.0] * len(v)
+        lines.append(
+            "joint_offset_rad = ["
+            + ", ".join(f"{b + float(x):.9g}" for b, x in zip(base, v, strict=False))
+            + "]"
+        )
+    timing = [n for n in ("latency", "clock_drift") if n in fx]
+    if timing:
+        lines.append(
+            f"# also found on the joint stream (not simulator effects): {', '.join(timing)}"
+        )
+    return lines if len(lines) > 1 else []
+
+
+def _controller_lines(diag: object) -> list[str]:
+    """``[controller]``: the reaction and braking of a fitted ``braking_delay``."""
+    from diagnosis.mcap_mode import McapDiagnosis
+
+    assert isinstance(diag, McapDiagnosis) and diag.settings is not None
+    found = any(f["effect"] == "braking_delay" for f in diag.report["findings"])  # type: ignore[attr-defined]
+    b = diag.braking
+    if not found or b is None:
+        return []
+    c = diag.settings.controller
+    return [
+        "",
+        "[controller]",
+        "# braking_delay: the robot reacts later and brakes more gently than configured",
+        f"reaction_s = {c.reaction_s + b.delay_s:.9g}",
+        f"brake_decel_factor = {c.brake_decel_factor * b.ratio:.9g}",
+    ]
+
+
+def write_mcap_effects(diag: object, path: Path, source: str = "") -> None:
+    """The effects fitted in an MCAP diagnosis as a snippet :func:`apply_effects`
+    loads onto the cell's ``[services.sim]``: ``[robot_effects]`` (fields fitted on
+    the joint streams) and ``[cameras.<name>]`` (the fields of
+    ``sim.depth_effects.DepthEffects``, the depth intrinsics' ``dist`` and the
+    camera's ``extrinsic_offset``)."""
+    text = [
+        f"# Fitted by hricell diagnose{f' from {source}' if source else ''}.",
+        "# Absolute values (the configured ones plus what was fitted); load onto the cell's",
+        "# [services.sim] with diagnosis.effects_file.apply_effects.",
+    ]
+    text += _robot_lines(diag)
+    text += _controller_lines(diag)
+    text += camera_effects_toml(diag)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(text) + "\n")
+
+
+def apply_effects(settings: object, path: Path) -> object:
+    """``settings`` (a :class:`sim.scene.SimSettings`) with the effects of the snippet
+    at ``path`` switched on: ``[robot_effects]`` replaces the robot's effects and
+    ``[controller]`` the controller's reaction and braking, ``[cameras.<name>]``
+    that camera's depth effects, lens and pose error."""
+    from kinematics.robot_config import Placement
+    from sim.depth_effects import DepthEffects
+    from sim.scene import SimSettings
+
+    assert isinstance(settings, SimSettings)
+    with path.open("rb") as f:
+        doc = tomllib.load(f)
+    out = settings
+    if doc.get("robot_effects"):
+        merged = msgspec.to_builtins(out.robot_effects) | doc["robot_effects"]
+        out = msgspec.structs.replace(out, robot_effects=msgspec.convert(merged, RobotEffects))
+    if doc.get("controller"):
+        merged = msgspec.to_builtins(out.controller) | doc["controller"]
+        out = msgspec.structs.replace(out, controller=msgspec.convert(merged, ControllerSettings))
+    cams = []
+    for c in out.cameras:
+        sec = dict(doc.get("cameras", {}).get(c.name, {}))
+        if not sec:
+            cams.append(c)
+            continue
+        dist = sec.pop("dist", None)
+        extr = sec.pop("extrinsic_offset", None)
+        eff = msgspec.to_builtins(c.depth_effects()) | sec
+        c = msgspec.structs.replace(c, effects=msgspec.convert(eff, DepthEffects))
+        if dist is not None:
+            c = msgspec.structs.replace(c, depth=msgspec.structs.replace(c.depth, dist=tuple(dist)))
+        if extr is not None:
+            c = msgspec.structs.replace(c, extrinsic_offset=msgspec.convert(extr, Placement))
+        cams.append(c)
+    return msgspec.structs.replace(out, cameras=tuple(cams))

@@ -1,0 +1,187 @@
+"""The report: ``diagnosis.json``, a self-contained ``diagnosis.html`` with residual
+plots before/after against the variable that exposes each effect, and one console
+line per finding."""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from diagnosis.diagnose import Diagnosis
+from diagnosis.effects import EFFECTS
+from diagnosis.svg import scatter_svg
+
+__all__ = ["format_value", "summary_lines", "write_report"]
+
+Array = NDArray[np.float64]
+
+
+def format_value(name: str, v: float) -> str:
+    """A parameter in a readable unit."""
+    if name.endswith("_s"):
+        return f"{v * 1e3:.3g} ms"
+    if name.endswith("rad_per_nm"):
+        return f"{v * 1e6:.3g} urad/Nm"
+    if name.endswith("_rad"):
+        return f"{v * 1e3:.3g} mrad"
+    if name.endswith("_ppm"):
+        return f"{v:.3g} ppm"
+    return f"{v:.4g}"
+
+
+def _mrad(v: float) -> str:
+    return f"{v * 1e3:.3g} mrad"
+
+
+def _param_text(f: dict[str, object]) -> str:
+    params = f["parameters"]
+    cis = f["parameter_ci"]
+    assert isinstance(params, dict) and isinstance(cis, dict)
+    parts = []
+    for name, value in params.items():
+        if isinstance(value, dict):
+            big = {k: v for k, v in value.items() if abs(v) > 0.0}
+            top = sorted(big.items(), key=lambda kv: -abs(kv[1]))[:3]
+            parts.append(", ".join(f"{k} {format_value(name, v)}" for k, v in top))
+        else:
+            lo, hi = cis[name]
+            parts.append(
+                f"{format_value(name, value)} (95% CI {format_value(name, lo)}"
+                f" - {format_value(name, hi)})"
+            )
+    return "; ".join(parts)
+
+
+def summary_lines(diag: Diagnosis) -> list[str]:
+    """One line per finding, ambiguity and the verdict."""
+    r = diag.report
+    lines = []
+    for f in r["findings"]:  # type: ignore[attr-defined]
+        chans = f["channels"]
+        where = chans[0] if len(chans) == 1 else f"{chans[0]}..{chans[-1]} ({len(chans)} channels)"
+        lines.append(
+            f"{f['effect']}: {_param_text(f)} on {where}; held-out error "
+            f"{_mrad(f['heldout_rms_before'])} -> {_mrad(f['heldout_rms_after'])}, "
+            f"noise floor {_mrad(f['noise_floor_rms'])}"
+        )
+    for a in r["ambiguous"]:  # type: ignore[attr-defined]
+        fits = "; ".join(f"{k} {_param_text(v)}" for k, v in a["fits"].items())
+        lines.append(f"ambiguous: {' or '.join(a['effects'])} ({fits}); {a['evidence']}")
+    lines.append(
+        f"verdict: {r['verdict']}; held-out RMS {_mrad(float(r['heldout_rms_final']))} "  # type: ignore[arg-type]
+        f"vs noise floor {_mrad(float(r['noise_floor_rms']))}"  # type: ignore[arg-type]
+        + ("" if r["heldout_consistent_with_noise"] else " (residual still not white noise)")
+    )
+    return lines
+
+
+def _plot(diag: Diagnosis, step_index: int) -> str:
+    step = diag.steps[step_index]
+    data = diag.data
+    spec = EFFECTS[step.chosen]
+    gain = step.before.held_per_channel - step.fit.held_per_channel
+    j = int(np.argmax(gain))
+    before = diag.residual(step.before.effects)[:, j]
+    after = diag.residual(diag.final.effects)[:, j]
+    name = diag.channels[j]
+    if spec.exposed_by == "velocity":
+        x, label = data.ctx.velocity[:, j], f"expected velocity of {name} (rad/s)"
+    elif spec.exposed_by == "gravity_torque" and data.ctx.gravity is not None:
+        x = np.interp(data.ctx.t, data.ctx.grid_t, data.ctx.gravity[:, j])
+        label = f"gravity torque on {name} (N m)"
+    else:
+        x, label = data.ctx.t, "time (s)"
+    return scatter_svg(
+        [("before", x, before * 1e3), ("after (final model)", x, after * 1e3)],
+        label,
+        f"residual of {name} (mrad)",
+        f"{step.chosen}: residual vs {spec.exposed_by.replace('_', ' ')}",
+    )
+
+
+def _html(diag: Diagnosis, lines: list[str]) -> str:
+    r = diag.report
+    parts = [
+        "<!doctype html><html><head><meta charset='utf-8'><title>hricell diagnosis</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
+        "td,th{padding:2px 8px;text-align:left}pre{background:#f4f4f4;padding:8px}</style>",
+        "</head><body>",
+        f"<h1>Diagnosis: {html.escape(str(r['verdict']))}</h1>",
+        "<pre>" + html.escape("\n".join(lines)) + "</pre>",
+    ]
+    for i, step in enumerate(diag.steps):
+        tag = "ambiguous" if step.ambiguous_with else "finding"
+        parts.append(f"<h2>{tag} {i + 1}: {html.escape(step.chosen)}</h2>")
+        parts.append(f"<p>{html.escape(EFFECTS[step.chosen].description)}</p>")
+        parts.append(_plot(diag, i))
+    t = diag.data.ctx.t
+    r0 = diag.residual([])
+    sigma = diag.data.sigma
+    parts.append("<h2>Residual over time, no effect (in noise sigmas)</h2>")
+    z = np.sqrt(np.mean((r0 / sigma) ** 2, axis=1))
+    zf = np.sqrt(np.mean((diag.residual(diag.final.effects) / sigma) ** 2, axis=1))
+    parts.append(
+        scatter_svg(
+            [("ideal", t, z), ("final model", t, zf)],
+            "time (s)",
+            "RMS over channels (sigma)",
+            "where",
+        )
+    )
+    parts.append(
+        "<h2>Channels</h2><table><tr><th>channel</th><th>noise sigma</th><th>rms</th>"
+        "<th>chi2/dof</th><th>lag-1 autocorr</th><th>consistent</th></tr>"
+    )
+    for c in r["locate"]["channels"]:  # type: ignore[index]
+        parts.append(
+            f"<tr><td>{c['name']}</td><td>{c['noise_sigma']:.3g}</td><td>{c['rms']:.3g}</td>"
+            f"<td>{c['chi2_per_dof']:.4g}</td><td>{c['lag1_autocorr']:.3f}</td>"
+            f"<td>{c['consistent']}</td></tr>"
+        )
+    parts.append("</table>")
+    if r["warnings"]:
+        parts.append("<h2>Warnings</h2><pre>" + html.escape("\n".join(r["warnings"])) + "</pre>")  # type: ignore[arg-type]
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write_report(diag: Diagnosis, out: Path) -> list[str]:
+    """Write ``diagnosis.json`` and ``diagnosis.html`` into ``out``; the summary lines."""
+    lines = summary_lines(diag)
+    write_report_files(out, diag.report, _html(diag, lines))
+    return lines
+
+
+def write_report_files(out: Path, doc: object, page: str) -> None:
+    """Write ``doc`` as ``out/diagnosis.json`` (strict JSON: non-finite numbers as null,
+    numpy scalars and arrays as numbers and lists) and ``page`` as ``diagnosis.html``."""
+    out.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(_clean(doc), indent=2, default=_json, allow_nan=False)
+    (out / "diagnosis.json").write_text(text + "\n")
+    (out / "diagnosis.html").write_text(page)
+
+
+def _clean(v: object) -> object:
+    """Non-finite numbers as null (JSON has none)."""
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(float(v)) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
+
+
+def _json(v: object) -> object:
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return float(v)  # type: ignore[arg-type]

@@ -1,1 +1,0 @@
-"""Command-line tools of the sim-vs-real diagnosis (library: sim/diagnose/)."""

@@ -1,0 +1,1 @@
+"""Command-line tools of the sim-vs-real diagnosis (library: diagnosis/)."""

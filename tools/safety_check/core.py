@@ -1,0 +1,402 @@
+"""The safety-rule test: a skeleton stream replayed against the simulated robot's
+pick-and-place cycle under the safety core's override, and the figures of the run.
+
+No bus and no wall clock: time is the stream's stamps. Each supervisor cycle ``k`` at
+``t_k = k / rate_hz`` (from the first skeleton message):
+
+1. the simulator (:class:`sim.engine.CellSim`, its pick-and-place cycle, no cameras)
+   advances its controller to ``t_k`` under the override set at the previous cycle,
+   and reports the joint state (measured angles and commanded velocities);
+2. the newest skeleton message that has arrived by ``t_k`` (stamp plus ``latency_s``)
+   and that joint state go into :meth:`safety.SafetyCore.step`;
+3. the check (below) compares the robot's actual motion with the person's true pose
+   at ``t_k``;
+4. the override goes to the controller (``set_override``).
+
+The check, independent of what the supervisor saw: the true pose is the stream
+interpolated to ``t_k`` (:meth:`SkeletonStream.truth_at`; the supervisor holds the
+newest frame, up to a frame period older), the robot is at its true link angles with
+its actual joint velocities. For every pair of a body capsule and a robot capsule,
+``S`` is their surface distance and ``S_p`` the protective separation distance at the
+robot's *actual* motion: the core's closed form at override 0 (``v_r`` = the measured
+speed toward the person, ``v_s`` and ``phi`` the measured ones; nothing slower is
+reachable before the robot reacts), with the person's tracked speed and the same
+parameters as the supervisor, except that ``T_r`` is reduced by the age of the
+skeleton frame the supervisor holds (``T_r`` runs from that frame's sensing: the
+supervisor's ``S_p`` already paid for the person's motion since then, which the
+interpolated truth shows; a person moving faster than their tracked speed over that
+age shows up as a violation). The robot *moves* when a joint velocity exceeds
+``MOVING_RAD_S``. A *stop is in force* from the cycle the published override is 0
+(with or without the stop flag) until it is above 0 again; the robot may then brake
+for the braking table's stopping time ``T_s`` at the speed fraction it had when the
+stop was published (plus one cycle for the step that applies it).
+
+- ``min_separation_m``: the smallest ``S`` over every cycle and pair.
+- ``min_margin_m``: the smallest ``S - S_p`` over every pair and every cycle in which
+  the robot moves with no stop in force, found exactly: inflating every body capsule
+  by ``m`` lowers every pair's ``S`` by ``m`` and keeps its closest points and
+  direction, so ``S - S_p >= m`` for every pair exactly when the core's all-pairs
+  pass on the inflated capsules needs no stop; bisection on ``m``.
+- ``violations``: cycles in which the robot moves and either (a) no stop is in force
+  and some pair has ``S < S_p`` (the supervisor lets the robot run faster than any
+  override could still allow at that separation), or (b) a stop is in force and the
+  robot still moves after its stopping time (it brakes slower than the braking model
+  ``S_p`` relies on). With no violation, ``min_margin_m >= 0``.
+- ``braking_below_sp_s``: time the robot brakes under a stop in force while some pair
+  has ``S < S_p``. Not a violation: SSM stops the robot exactly when ``S`` reaches
+  ``S_p``, whose ``S_h = v_h (T_r + T_s)`` term is the approach it allows while the
+  stop takes effect.
+- ``time_stopped_s``: time the published override is 0 (a stop, including fail-closed
+  stops for stale input and the start, until the limiter has held the resume margin).
+- ``time_slowed_s``: time it is in (0, 1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from bus.messages import JointState, Skeletons
+from kinematics.arm_geometry import ArmGeometry
+from kinematics.robot_config import RobotConfig
+from safety import (
+    BrakingTable,
+    PairsResult,
+    SafetyConfig,
+    SafetyCore,
+    capsules_from_skeletons,
+    evaluate_pairs,
+    pair_params,
+)
+from safety.skeleton_capsules import BodyCapsules
+from sim.controller import ControllerSettings
+from sim.engine import CellSim
+from sim.scene import SimSettings
+from tools.safety_check.streams import SkeletonStream
+
+__all__ = ["MOVING_RAD_S", "CheckResult", "CheckSettings", "Checker", "run_check"]
+
+Array = NDArray[np.float64]
+
+#: A joint faster than this (rad/s) means the robot moves.
+MOVING_RAD_S = 1e-6
+
+
+@dataclass(frozen=True)
+class CheckSettings:
+    """How the replay runs.
+
+    Attributes:
+        rate_hz: Supervisor (and controller) cycle rate.
+        latency_s: Skeleton messages arrive this long after their stamp.
+        max_seconds: Replay at most this long (None: the whole stream).
+        controller: The simulated controller's settings (``require_override`` on:
+            without a fresh override it does not move).
+    """
+
+    rate_hz: float = 100.0
+    latency_s: float = 0.0
+    max_seconds: float | None = None
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """The figures of one replay (see the module docstring).
+
+    Attributes:
+        name: Recording name.
+        path: Its file.
+        layout: ``mcap``, ``kinect_v1_msrc12``, ``kinect_v2_reader``.
+        duration_s: Replayed time.
+        cycles: Supervisor cycles run.
+        min_separation_m: Smallest true separation (None: nobody was ever tracked).
+        min_margin_m: Smallest ``S - S_p`` while the robot moved with no stop in
+            force (None: it never did with a person present).
+        min_margin_at_s: When that was, seconds from the start.
+        time_stopped_s: Time the override was 0.
+        time_slowed_s: Time it was in (0, 1).
+        violations: Cycles with the robot moving too fast (module docstring).
+        stops: Protective stops published (rising edges of ``stop``, not the start).
+        braking_below_sp_s: Time braking under a stop with ``S < S_p`` for some pair.
+        moves_done: Cycle moves the robot finished.
+        person_distance_m: Mean spine-base distance from the robot base.
+        skipped: Malformed rows or messages skipped.
+        placement: How the person was placed.
+    """
+
+    name: str
+    path: str
+    layout: str
+    duration_s: float
+    cycles: int
+    min_separation_m: float | None
+    min_margin_m: float | None
+    min_margin_at_s: float | None
+    time_stopped_s: float
+    time_slowed_s: float
+    violations: int
+    stops: int
+    braking_below_sp_s: float
+    moves_done: int
+    person_distance_m: float | None
+    skipped: int
+    placement: str
+
+    def to_json(self) -> dict[str, object]:
+        """The JSON row (``hricell safety-check --json``)."""
+
+        def r(v: float | None, nd: int = 4) -> float | None:
+            return None if v is None else round(v, nd)
+
+        return {
+            "name": self.name,
+            "path": self.path,
+            "layout": self.layout,
+            "duration_s": r(self.duration_s, 3),
+            "min_separation_m": r(self.min_separation_m),
+            "min_margin_m": r(self.min_margin_m),
+            "min_margin_at_s": r(self.min_margin_at_s, 3),
+            "time_stopped_s": r(self.time_stopped_s, 3),
+            "time_slowed_s": r(self.time_slowed_s, 3),
+            "violations": self.violations,
+            "stops": self.stops,
+            "braking_below_sp_s": r(self.braking_below_sp_s, 3),
+            "moves_done": self.moves_done,
+            "person_distance_m": r(self.person_distance_m, 3),
+            "skipped_rows": self.skipped,
+            "placement": self.placement,
+        }
+
+
+class Checker:
+    """The independent check of one cycle: true separation, margin, violation.
+
+    Args:
+        config: The safety configuration (the same S_p parameters as the supervisor).
+        robot: The robot description.
+    """
+
+    def __init__(self, config: SafetyConfig, robot: RobotConfig) -> None:
+        self.config = config
+        self.arm = ArmGeometry(robot)
+        self.braking = BrakingTable.from_points(config.braking)
+        self.params = pair_params(config)
+
+    def pairs(
+        self,
+        body: BodyCapsules,
+        q: Array,
+        qd: Array,
+        inflate_m: float = 0.0,
+        reaction_time_s: float | None = None,
+    ) -> PairsResult:
+        """The all-pairs pass on the truth, every body capsule inflated by ``inflate_m``,
+        with ``T_r`` replaced by ``reaction_time_s`` if given."""
+        params = self.params
+        if reaction_time_s is not None:
+            params = params.copy()
+            params[0] = reaction_time_s
+        arm = self.arm.place(q)
+        vmax = self.arm.velocity_limits_rad_s
+        b = self.braking
+        return evaluate_pairs(
+            arm.p0,
+            arm.p1,
+            arm.radius,
+            arm.moved_by,
+            arm.axis_origin,
+            arm.axis,
+            vmax,
+            qd,
+            float(np.max(np.abs(qd) / vmax)),
+            body.p0,
+            body.p1,
+            body.radius + inflate_m,
+            body.joint_a,
+            body.joint_b,
+            body.velocity_m_s,
+            body.velocity_known,
+            body.covariance_m2,
+            body.covariance_known,
+            params,
+            b.phis,
+            b.times_s,
+            b.dists_m,
+        )
+
+    def body(self, truth: Skeletons) -> BodyCapsules:
+        """The true people as capsules."""
+        return capsules_from_skeletons(truth, self.config.ssm)
+
+    def margin(
+        self,
+        body: BodyCapsules,
+        q: Array,
+        qd: Array,
+        below: float,
+        reaction_time_s: float | None = None,
+        tol_m: float = 1e-4,
+    ) -> float | None:
+        """The smallest ``S - S_p`` over all pairs if it is below ``below``, else None.
+
+        ``S - S_p(0) >= m`` for every pair exactly when the pass with every body
+        capsule inflated by ``m`` needs no stop (inflating lowers every separation by
+        ``m`` and leaves the closest points and directions as they were); the
+        override falls as separations fall, so bisection finds ``m``.
+        """
+
+        def ok(m: float) -> bool:
+            return self.pairs(body, q, qd, m, reaction_time_s).override >= 0.0
+
+        if ok(below):
+            return None
+        hi = below  # fails
+        lo = min(below, 0.0) - 1.0
+        while not ok(lo):
+            step = hi - lo
+            hi, lo = lo, lo - 2.0 * step
+            if lo < -1e3:
+                return lo
+        while hi - lo > tol_m:
+            mid = 0.5 * (lo + hi)
+            if ok(mid):
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
+
+def run_check(
+    stream: SkeletonStream,
+    config: SafetyConfig,
+    robot_path: Path,
+    settings: CheckSettings = CheckSettings(),
+) -> CheckResult:
+    """Replay ``stream`` against the simulated pick-and-place cycle (module docstring).
+
+    Args:
+        stream: Skeletons in the robot base frame, stamps from 0.
+        config: The supervisor's safety configuration.
+        robot_path: The robot description file (the simulator's and the core's robot).
+        settings: Rate, latency, duration, controller.
+    """
+    sim = CellSim(
+        SimSettings(
+            robot=str(robot_path.resolve()),
+            cameras=(),
+            people=(),
+            joint_state_rate_hz=settings.rate_hz,
+            controller=settings.controller,
+        ),
+        robot_path.resolve().parent,
+    )
+    robot = sim.arm.config
+    core = SafetyCore(config, robot)
+    checker = Checker(config, robot)
+    period_ns = int(1e9 / settings.rate_hz)  # as CellSim steps its joint states
+    dt_s = period_ns / 1e9
+    end_ns = stream.stamps_ns[-1] + int(settings.latency_s * 1e9)
+    if settings.max_seconds is not None:
+        end_ns = min(end_ns, int(settings.max_seconds * 1e9))
+    latency_ns = int(settings.latency_s * 1e9)
+    n_cycles = end_ns // period_ns + 1
+    next_msg = 0
+    min_sep = math.inf
+    min_margin = math.inf
+    min_margin_at: float | None = None
+    stopped_s = slowed_s = braking_below_s = 0.0
+    violations = stops = 0
+    was_stop = True  # the limiter starts latched: that stop is not counted
+    stop_since_ns: int | None = None
+    stop_deadline_ns = 0
+    moves_done = 0
+    last_tag = ""
+    vmax = checker.arm.velocity_limits_rad_s
+    t_r_s = config.ssm.reaction_time_s
+    held_stamp_ns: int | None = None
+    for k in range(n_cycles):
+        t = k * period_ns
+        joint_state: JointState | None = None
+        q_true: Array | None = None
+        tag = last_tag
+        for out in sim.advance(t):
+            if out.stream == "robot/joint_state":
+                joint_state = out.msg  # type: ignore[assignment]
+            elif out.stream == "sim/truth/joint_state":
+                q_true = np.asarray(out.msg.position_rad)  # type: ignore[attr-defined]
+            elif out.stream == "robot/status":
+                tag = out.msg.task  # type: ignore[attr-defined]
+        if tag != last_tag and last_tag:
+            moves_done += 1
+        last_tag = tag
+        skeletons: Skeletons | None = None
+        while next_msg < len(stream.messages) and (stream.stamps_ns[next_msg] + latency_ns <= t):
+            skeletons = stream.messages[next_msg]
+            next_msg += 1
+        if skeletons is not None:
+            held_stamp_ns = skeletons.stamp_ns
+        override = core.step(t, skeletons=skeletons, joint_state=joint_state)
+        qd = (
+            np.asarray(joint_state.velocity_rad_s, dtype=float)
+            if joint_state is not None and joint_state.velocity_rad_s
+            else np.zeros(len(vmax))
+        )
+        moving = float(np.max(np.abs(qd))) > MOVING_RAD_S
+        if override.scale <= 0.0:
+            stopped_s += dt_s
+            if stop_since_ns is None:
+                stop_since_ns = t
+                phi = float(np.max(np.abs(qd) / vmax))
+                t_s = checker.braking.stopping_time_s(phi) if moving else 0.0
+                stop_deadline_ns = t + int(t_s * 1e9) + period_ns
+        else:
+            stop_since_ns = None
+            if override.scale < 1.0:
+                slowed_s += dt_s
+        if override.stop and not was_stop:
+            stops += 1
+        was_stop = override.stop
+        if stop_since_ns is not None and moving and t > stop_deadline_ns:
+            violations += 1  # (b): braking slower than the braking model
+        truth = stream.truth_at(t)
+        if truth is not None and truth.people and q_true is not None:
+            body = checker.body(truth)
+            # T_r runs from the sensing of the frame the supervisor holds: the part of
+            # it already gone by now is not owed again.
+            age_s = (t - held_stamp_ns) / 1e9 if held_stamp_ns is not None else 0.0
+            t_r = max(t_r_s - age_s, 0.0)
+            res = checker.pairs(body, q_true, qd, 0.0, t_r)
+            min_sep = min(min_sep, res.min_separation_m)
+            if moving and stop_since_ns is None:
+                if res.override < 0.0:
+                    violations += 1  # (a): faster than any override allows here
+                m = checker.margin(body, q_true, qd, min(min_margin, res.min_separation_m), t_r)
+                if m is not None and m < min_margin:
+                    min_margin, min_margin_at = m, t / 1e9
+            elif moving and res.override < 0.0:
+                braking_below_s += dt_s
+        sim.set_override(override.scale, override.stop, t)
+    return CheckResult(
+        name=stream.name,
+        path=stream.path,
+        layout=stream.layout,
+        duration_s=(n_cycles - 1) * dt_s,
+        cycles=n_cycles,
+        min_separation_m=None if math.isinf(min_sep) else min_sep,
+        min_margin_m=None if math.isinf(min_margin) else min_margin,
+        min_margin_at_s=min_margin_at,
+        time_stopped_s=stopped_s,
+        time_slowed_s=slowed_s,
+        violations=violations,
+        stops=stops,
+        braking_below_sp_s=braking_below_s,
+        moves_done=moves_done,
+        person_distance_m=stream.person_distance_m,
+        skipped=len(stream.skipped),
+        placement=stream.placement,
+    )
