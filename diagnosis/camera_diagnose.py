@@ -24,16 +24,10 @@ from numpy.typing import NDArray
 from scipy import stats
 from scipy.ndimage import distance_transform_edt
 
-from diagnosis.camera_fit import (
-    CAMERA_EFFECTS,
-    CameraData,
-    CameraFit,
-    CameraStep,
-    Window,
-    evaluate,
-    select_camera,
-)
+from diagnosis.camera_effects import CAMERA_EFFECTS, CameraData, Window, evaluate
+from diagnosis.camera_fit import CameraFit
 from diagnosis.camera_model import PARAMS, StaticView, baseline_params, geometry
+from diagnosis.camera_select import CameraStep, select_camera
 from diagnosis.recording import DepthFrames
 from sensors.pinhole import pixel_rays
 from sim.raycast import Raycaster

@@ -1,253 +1,48 @@
-"""Fit the camera effects on a training part of the depth samples, score them on the
-held-out part, and choose greedily (the camera counterpart of ``fit.py``).
-
-Likelihood of one sample (``-2 log L``, summed): a pixel with data contributes a
-Gaussian of its residual against the model's depth, with the model's noise
-(mixed with a 1e-3 uniform outlier density over 10 m, so a stray person or a
-flying pixel costs a bounded amount), plus ``-2 log P(data)``; a pixel without
-data contributes ``-2 log P(missing)``. A set of effects is fitted jointly: the
-geometric and depth-bias parameters by robust least squares (soft L1) with the
-noise fixed, the noise coefficient by a one-dimensional search, again the means
-with the new noise, and the dropout thresholds by a search of the Bernoulli
-likelihood. Scores compare two models on the held-out samples both can explain,
-with BIC's penalty ``k ln N``. Greedy forward selection (at most three effects),
-a new effect must gain more than ``ACCEPT`` and have a parameter whose 95 %
-interval excludes its configured value; candidates within ``AMBIGUOUS`` of the
-best are reported as ambiguous; backward elimination then drops an effect the
-later ones made redundant.
-"""
+"""Fit a set of camera effects on a training part of the depth samples (the camera
+counterpart of ``fit.py``): the geometric and depth-bias parameters by robust least
+squares with the noise fixed, the noise coefficient by a one-dimensional search, again
+the means with the new noise, and the dropout thresholds by a search of the Bernoulli
+likelihood; scores compare two fits on the held-out samples both can explain, with
+BIC's penalty ``k ln N``."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 from scipy.optimize import minimize_scalar
 
+from diagnosis.camera_effects import (
+    CAMERA_EFFECTS,
+    FIT_SAMPLES,
+    OUTLIER,
+    OUTLIER_DENSITY,
+    PARAM_BOUNDS,
+    CameraData,
+    Evaluation,
+    Window,
+    evaluate,
+)
 from diagnosis.camera_model import (
     GEOMETRY,
     PARAMS,
-    Geometry,
-    StaticView,
     geometry,
     noise_sigma,
     valid_probability,
 )
 
 __all__ = [
-    "ACCEPT",
-    "AMBIGUOUS",
-    "CAMERA_EFFECTS",
-    "CameraData",
-    "CameraEffect",
     "CameraFit",
-    "CameraStep",
-    "Evaluation",
-    "Window",
-    "evaluate",
+    "consistent",
     "fit_camera_set",
-    "select_camera",
+    "score_gain",
 ]
 
 Array = NDArray[np.float64]
 Mask = NDArray[np.bool_]
-
-ACCEPT = 10.0
-AMBIGUOUS = 10.0
-MAX_EFFECTS = 3
-OUTLIER = 1e-3
-OUTLIER_DENSITY = 0.1  # per metre: uniform over 10 m
-FIT_SAMPLES = 20000  # training samples the least squares of the means uses
-
-
-@dataclass(frozen=True)
-class CameraEffect:
-    """A candidate camera effect: which parameters it frees, what exposes it."""
-
-    name: str
-    params: tuple[str, ...]
-    kind: str  # "mean" | "noise" | "dropout"
-    exposed_by: str  # "depth" | "image_radius" | "image_position"
-    description: str
-    scale: tuple[float, ...]  # parameter scales for the least squares
-
-
-CAMERA_EFFECTS: dict[str, CameraEffect] = {
-    e.name: e
-    for e in (
-        CameraEffect(
-            "depth_scale_bias",
-            ("scale",),
-            "mean",
-            "depth",
-            "depth reads long or short in proportion to the depth",
-            (1e-3,),
-        ),
-        CameraEffect(
-            "depth_offset",
-            ("offset_m",),
-            "mean",
-            "depth",
-            "depth reads long or short by a constant",
-            (1e-3,),
-        ),
-        CameraEffect(
-            "lens_distortion",
-            ("k1", "k2"),
-            "mean",
-            "image_radius",
-            "radial lens distortion (k1, k2) the calibration leaves out",
-            (1e-2, 1e-2),
-        ),
-        CameraEffect(
-            "extrinsic_offset",
-            ("rx_rad", "ry_rad", "rz_rad", "tx_m", "ty_m", "tz_m"),
-            "mean",
-            "image_position",
-            "the camera's pose differs from its calibration (rotation and translation)",
-            (1e-3,) * 6,
-        ),
-        CameraEffect(
-            "depth_noise_quadratic",
-            ("noise_coeff_per_m",),
-            "noise",
-            "depth",
-            "depth noise with standard deviation growing as z^2",
-            (1e-4,),
-        ),
-        CameraEffect(
-            "depth_dropout",
-            ("range_min_m", "range_max_m", "max_incidence_deg"),
-            "dropout",
-            "depth",
-            "depth missing outside a range or at grazing incidence",
-            (0.1, 0.1, 1.0),
-        ),
-    )
-}
-
-_BOUNDS = {
-    "scale": (0.8, 1.25),
-    "offset_m": (-0.3, 0.3),
-    "k1": (-1.0, 1.0),
-    "k2": (-2.0, 2.0),
-    "rx_rad": (-0.2, 0.2),
-    "ry_rad": (-0.2, 0.2),
-    "rz_rad": (-0.2, 0.2),
-    "tx_m": (-0.3, 0.3),
-    "ty_m": (-0.3, 0.3),
-    "tz_m": (-0.3, 0.3),
-}
-
-
-@dataclass
-class CameraData:
-    """The samples of one camera.
-
-    Attributes:
-        view: The room from the configured camera.
-        xd: Normalised (distorted) x of each sample's pixel.
-        yd: Normalised y.
-        z: Measured depth, m (0 = no data).
-        t_s: Frame time of each sample, s from the start of the recording.
-        px: Pixel (u, v) of each sample in the sensor image, (N, 2).
-        train: Training sample indices.
-        held: Held-out sample indices.
-        base: The configured parameters (:data:`PARAMS` order).
-    """
-
-    view: StaticView
-    xd: Array
-    yd: Array
-    z: Array
-    t_s: Array
-    px: Array
-    train: NDArray[np.int64]
-    held: NDArray[np.int64]
-    base: Array
-
-    @property
-    def radius(self) -> Array:
-        """Normalised image radius of each sample."""
-        out: Array = np.hypot(self.xd, self.yd)
-        return out
-
-
-@dataclass
-class Evaluation:
-    """A parameter vector's predictions at some samples."""
-
-    geometry: Geometry
-    mean: Array
-    sigma: Array
-    p_valid: Array
-    nll: Array  # -2 log L per sample (NaN where the model sees no valid surface)
-    present: Mask  # measured data there
-
-    @property
-    def residual(self) -> Array:
-        """Measured minus predicted depth (NaN where missing or not valid)."""
-        out: Array = np.where(self.present & np.isfinite(self.mean), self.zm - self.mean, np.nan)
-        return out
-
-    zm: Array = field(default_factory=lambda: np.zeros(0))
-
-
-@dataclass(frozen=True)
-class Window:
-    """An effect present only in frames ``start_s <= t <= end_s`` (s from the start of
-    the recording); outside them its parameters are the configured ones."""
-
-    effect: str
-    start_s: float
-    end_s: float
-
-
-def evaluate(
-    data: CameraData, x: Array, idx: NDArray[np.int64], window: Window | None = None
-) -> Evaluation:
-    """Predictions and per-sample ``-2 log L`` of parameters ``x`` at samples ``idx``."""
-    if window is not None:
-        inside = (data.t_s[idx] >= window.start_s) & (data.t_s[idx] <= window.end_s)
-        out = x.copy()
-        for q in CAMERA_EFFECTS[window.effect].params:
-            out[PARAMS.index(q)] = data.base[PARAMS.index(q)]
-        a, b = evaluate(data, x, idx), evaluate(data, out, idx)
-        ga, gb = a.geometry, b.geometry
-        g = Geometry(
-            np.where(inside, ga.z_m, gb.z_m),
-            np.where(inside, ga.u, gb.u),
-            np.where(inside, ga.v, gb.v),
-            np.where(inside, ga.cos_incidence, gb.cos_incidence),
-            np.where(inside, ga.material, gb.material),
-        )
-        m = [
-            np.where(inside, u, v)
-            for u, v in (
-                (a.mean, b.mean),
-                (a.sigma, b.sigma),
-                (a.p_valid, b.p_valid),
-                (a.nll, b.nll),
-            )
-        ]
-        return Evaluation(g, m[0], m[1], m[2], m[3], a.present, a.zm)
-    g = geometry(data.view, data.xd[idx], data.yd[idx], x)
-    p = dict(zip(PARAMS, x, strict=True))
-    mean = p["scale"] * g.z_m + p["offset_m"]
-    sigma = noise_sigma(data.view, np.nan_to_num(mean, nan=1.0), x)
-    pv = valid_probability(data.view, g, np.nan_to_num(mean, nan=1.0), sigma, x)
-    z = data.z[idx]
-    present = z > 0
-    r = (z - mean) / sigma
-    dens = (1 - OUTLIER) * np.exp(-0.5 * r * r) / (math.sqrt(2 * math.pi) * sigma) + (
-        OUTLIER * OUTLIER_DENSITY
-    )
-    nll = np.where(present, -2.0 * np.log(dens) - 2.0 * np.log(pv), -2.0 * np.log1p(-pv))
-    nll = np.where(g.valid, nll, np.nan)
-    return Evaluation(g, mean, sigma, pv, nll, present, z)
 
 
 @dataclass
@@ -324,8 +119,8 @@ def _fit_means(
         r = (data.z[use] - m) / sig
         return np.asarray(np.where(np.isfinite(r), r, 0.0))
 
-    lo = np.array([_BOUNDS[PARAMS[i]][0] for i in free])
-    hi = np.array([_BOUNDS[PARAMS[i]][1] for i in free])
+    lo = np.array([PARAM_BOUNDS[PARAMS[i]][0] for i in free])
+    hi = np.array([PARAM_BOUNDS[PARAMS[i]][1] for i in free])
     sc = np.array([_scale_of(PARAMS[i]) for i in free])
     v, jac, r, w = _gauss_newton(resid, np.clip(x[free], lo, hi), lo, hi, sc)
     out = x.copy()
@@ -597,165 +392,3 @@ def consistent(data: CameraData, fit: CameraFit) -> bool:
     expect = float(np.sum(1 - pv))
     sd = math.sqrt(max(float(np.sum(pv * (1 - pv))), 1.0))
     return bool(chi_ok and abs(missing - expect) / sd < 3.3)
-
-
-@dataclass
-class CameraStep:
-    """One greedy step."""
-
-    chosen: str
-    fit: CameraFit
-    before: CameraFit
-    candidates: dict[str, CameraFit]
-    gains: dict[str, float]
-    ambiguous_with: list[str]
-
-
-class _Fits:
-    """Fits by set of effects (and window): backward elimination reuses the greedy
-    steps' fits; a windowed effect, not refitted later, keeps its interval."""
-
-    def __init__(self, data: CameraData) -> None:
-        self.data = data
-        self.done: dict[tuple[frozenset[str], Window | None], CameraFit] = {}
-        self.window_ci: dict[str, tuple[float, float]] = {}
-
-    def __call__(
-        self, effects: list[str], start: Array | None = None, window: Window | None = None
-    ) -> CameraFit:
-        if window is not None and window.effect not in effects:
-            window = None
-        key = (frozenset(effects), window)
-        if key not in self.done:
-            fit = fit_camera_set(self.data, effects, start, window)
-            if window is not None and effects == [window.effect]:
-                self.window_ci = {q: fit.ci[q] for q in CAMERA_EFFECTS[window.effect].params}
-            elif window is not None:
-                fit.ci = self.window_ci | fit.ci
-            self.done[key] = fit
-        return self.done[key]
-
-
-def _frame_gain(data: CameraData, before: CameraFit, fit: CameraFit) -> tuple[Array, Array]:
-    """Per frame (in time order): the summed -2 log L gain of ``fit`` with its effect
-    everywhere over ``before``, at every sample."""
-    idx = np.arange(len(data.z))
-    a = evaluate(data, before.x, idx, before.window).nll
-    b = evaluate(data, fit.x, idx).nll
-    g = np.where(np.isfinite(a) & np.isfinite(b), a - b, 0.0)
-    times, inv = np.unique(data.t_s, return_inverse=True)
-    sums: Array = np.bincount(inv, weights=g, minlength=len(times)).astype(float)
-    return np.asarray(times, dtype=float), sums
-
-
-def _best_span(gain: Array) -> tuple[int, int]:
-    """The run of frames with the largest summed gain (maximum subarray)."""
-    best, run, start, span = -np.inf, 0.0, 0, (0, 0)
-    for k, g in enumerate(gain):
-        run, start = (float(g), k) if run <= 0 else (run + float(g), start)
-        if run > best:
-            best, span = run, (start, k)
-    return span
-
-
-def _windowed(data: CameraData, fit: CameraFit, before: CameraFit, fits: _Fits) -> CameraFit | None:
-    """The effect of ``fit`` limited to the frames where it gains (a change point
-    pair located by a maximum subarray over the per-frame gains), if they are less
-    than 85 % of the run; the edges are moved once more after the refit."""
-    name = fit.effects[-1]
-    times, gain = _frame_gain(data, before, fit)
-    a, b = _best_span(gain)
-    if len(times) < 4 or b - a + 1 >= 0.85 * len(times):
-        return None
-    out = fits([name], None, Window(name, float(times[a]), float(times[b])))
-    times, gain = _frame_gain(data, before, replace(out, window=None))
-    a, b = _best_span(gain)
-    w = Window(name, float(times[a]), float(times[b]))
-    if w != out.window and b - a + 1 < 0.85 * len(times):
-        trial = fits([name], None, w)
-        if score_gain(before, trial) > score_gain(before, out):
-            out = trial
-    return out
-
-
-def select_camera(
-    data: CameraData, candidates: list[str] | None = None
-) -> tuple[CameraFit, list[CameraStep]]:
-    """Greedy forward selection over the camera effects (in the first step also each
-    depth-changing effect limited to the frames where it gains, when that is part of
-    the run), then backward elimination."""
-    names = list(candidates or CAMERA_EFFECTS)
-    fits = _Fits(data)
-    current = fits([])
-    steps: list[CameraStep] = []
-    while len(current.effects) < MAX_EFFECTS:
-        # no early stop on a chi-square that looks like noise: with tens of thousands
-        # of samples a depth bias of a tenth of the noise passes it, the likelihood
-        # ratio below does not
-        scored = {
-            n: fits([*current.effects, n], current.x, current.window)
-            for n in names
-            if n not in current.effects
-        }
-        if not current.effects:
-            for n in names:
-                if CAMERA_EFFECTS[n].kind == "mean":
-                    f = _windowed(data, scored[n], current, fits)
-                    if f is not None:
-                        scored[f"{n}@window"] = f
-        gains = {n: score_gain(current, f) for n, f in scored.items()}
-        ok = {n: g for n, g in gains.items() if scored[n].distinct(n.split("@")[0], data.base)}
-        if not ok:
-            break
-        best = max(ok, key=lambda n: ok[n])
-        if ok[best] <= ACCEPT:
-            break
-        base = best.split("@")[0]
-        amb = sorted(
-            {
-                n.split("@")[0]
-                for n, g in ok.items()
-                if n.split("@")[0] != base and ok[best] - g < AMBIGUOUS and g > ACCEPT
-            }
-        )
-        cands = {n: f for n, f in scored.items()}
-        cands[base] = scored[best]
-        steps.append(CameraStep(base, scored[best], current, cands, gains | {base: ok[best]}, amb))
-        current = scored[best]
-    return _prune(data, current, steps, fits)
-
-
-def _prune(
-    data: CameraData, final: CameraFit, steps: list[CameraStep], fits: _Fits
-) -> tuple[CameraFit, list[CameraStep]]:
-    dropped = False
-    while len(final.effects) > 1:
-        trials = [
-            fits([e for e in final.effects if e != drop], final.x, final.window)
-            for drop in final.effects
-        ]
-        losses = [score_gain(t, final) for t in trials]  # what each effect still adds
-        k = int(np.argmin(losses))
-        weak = [e for e in final.effects if not final.distinct(e, data.base)]
-        if weak:
-            k = final.effects.index(weak[0])
-        elif losses[k] > ACCEPT:
-            break
-        final, dropped = trials[k], True
-    if not dropped:
-        return final, steps
-    by = {s.chosen: s for s in steps}
-    kept: list[str] = []
-    rebuilt: list[CameraStep] = []
-    before = fits([])
-    for s in steps:
-        if s.chosen not in final.effects:
-            continue
-        kept.append(s.chosen)
-        fit = final if len(kept) == len(final.effects) else fits(list(kept), before.x, final.window)
-        old = by[s.chosen]
-        rebuilt.append(
-            CameraStep(s.chosen, fit, before, old.candidates, old.gains, old.ambiguous_with)
-        )
-        before = fit
-    return final, rebuilt

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from diagnosis.camera_diagnose import CameraDiagnosis, depth_rms
-from diagnosis.camera_fit import CAMERA_EFFECTS, Window, evaluate
+from diagnosis.camera_effects import CAMERA_EFFECTS, Window, evaluate
 from diagnosis.camera_model import PARAMS
 from diagnosis.mcap_cases import ROBOTS_DIR, CameraCase, record_case
 from diagnosis.mcap_mode import diagnose_recording

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from diagnosis.camera_diagnose import CameraDiagnosis
-from diagnosis.camera_fit import CAMERA_EFFECTS, evaluate
+from diagnosis.camera_effects import CAMERA_EFFECTS, evaluate
 from diagnosis.mcap_mode import McapDiagnosis
 from diagnosis.report import _plot as joint_plot
 from diagnosis.report import summary_lines as joint_lines

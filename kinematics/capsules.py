@@ -12,13 +12,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from kinematics.model import ArmModel
 from kinematics.transforms import apply_transform
+
+if TYPE_CHECKING:
+    from kinematics.model import ArmModel
 
 __all__ = ["ArmCapsules", "CapsuleSet", "ClosestPair", "closest_pair", "segment_distances"]
 

@@ -10,6 +10,7 @@ __all__ = [
     "invert_transform",
     "make_transform",
     "matrix_to_quaternion_xyzw",
+    "quaternion_xyzw_to_matrix",
     "rpy_to_matrix",
 ]
 
@@ -50,6 +51,18 @@ def invert_transform(a_t_b: Array) -> Array:
 def apply_transform(a_t_b: Array, points_b: Array) -> Array:
     """Map points (..., 3) from frame B into frame A."""
     return points_b @ a_t_b[:3, :3].T + a_t_b[:3, 3]
+
+
+def quaternion_xyzw_to_matrix(q_xyzw: Array) -> Array:
+    """Rotation matrix of a unit quaternion ``(x, y, z, w)``."""
+    x, y, z, w = (float(v) for v in q_xyzw)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def matrix_to_quaternion_xyzw(rotation: Array) -> tuple[float, float, float, float]:

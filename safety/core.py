@@ -30,7 +30,7 @@ from safety.braking import BrakingTable
 from safety.config import SafetyConfig, check_safety_config
 from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
-from safety.pairs import PairsResult, evaluate_pairs, pair_params
+from safety.pairs import P_SPEED_MARGIN, PairsResult, evaluate_pairs, pair_params
 from safety.separation import protective_terms
 from safety.skeleton_sources import SkeletonSources
 from safety.zones import zone_override
@@ -242,7 +242,9 @@ class SafetyCore:
         if oldest is not None:
             # The oldest source's age: every tracked person is taken as that stale.
             age_s = max(now_ns - oldest, 0) / 1e9
-            self._params[9] = cfg.ssm.human_accel_m_s2 * (age_s + cfg.ssm.reaction_time_s)
+            self._params[P_SPEED_MARGIN] = cfg.ssm.human_accel_m_s2 * (
+                age_s + cfg.ssm.reaction_time_s
+            )
         if len(body) == 0:
             value = self.limiter.update(now_ns, 1.0, 1.0, stop=False)
             self.status = SafetyStatus(faults=(), target=1.0, pairs=None)

@@ -37,11 +37,46 @@ from kinematics.capsules import _segments_kernel
 from safety.config import SafetyConfig
 from safety.separation import solve_override, sp_total
 
-__all__ = ["N_PARAMS", "PairsResult", "evaluate_pairs", "pair_params"]
+__all__ = [
+    "N_PARAMS",
+    "P_DEFAULT_HUMAN_SPEED",
+    "P_INTRUSION_M",
+    "P_MIN_HUMAN_SPEED",
+    "P_PROGRAM_SPEED",
+    "P_REACTION_S",
+    "P_RESUME_MARGIN_M",
+    "P_ROBOT_SIGMA_M",
+    "P_SIGMAS",
+    "P_SPEED_MARGIN",
+    "P_UNKNOWN_SIGMA_M",
+    "PairsResult",
+    "evaluate_pairs",
+    "pair_params",
+]
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
+
+#: The kernel's parameters by index (:func:`pair_params` fills them from a config):
+#: ``T_r`` (s), the programs' speed fraction ``f``, the default and minimum human speed
+#: (m/s), the intrusion distance ``C`` (m), ``k`` sigmas, the unknown-position and the
+#: robot-position uncertainty (m), the resume margin (m), and the human speed margin
+#: for the skeleton's age (m/s, set each cycle).
+(
+    P_REACTION_S,
+    P_PROGRAM_SPEED,
+    P_DEFAULT_HUMAN_SPEED,
+    P_MIN_HUMAN_SPEED,
+    P_INTRUSION_M,
+    P_SIGMAS,
+    P_UNKNOWN_SIGMA_M,
+    P_ROBOT_SIGMA_M,
+    P_RESUME_MARGIN_M,
+    P_SPEED_MARGIN,
+) = range(10)
+#: Length of the kernel's parameter array.
+N_PARAMS = 10
 
 #: Indices into the kernel's float results.
 _MIN_SEP, _O, _O_MARGIN, _V_H, _Z_D, _V_REF, _V_M, _LIM_SEP, _V_A = range(9)
@@ -74,8 +109,12 @@ def _pair_params(
     params: Array,
 ) -> tuple[float, float, float, float, float]:  # pragma: no cover - compiled
     """``(v_h, Z_d, v_ref, v_m, v_a)`` of pair (i, j) at closest-point parameters s, t."""
-    f, v_h_default, v_h_min = params[1], params[2], params[3]
-    k_sigma, z_unknown = params[5], params[6]
+    f, v_h_default, v_h_min = (
+        params[P_PROGRAM_SPEED],
+        params[P_DEFAULT_HUMAN_SPEED],
+        params[P_MIN_HUMAN_SPEED],
+    )
+    k_sigma, z_unknown = params[P_SIGMAS], params[P_UNKNOWN_SIGMA_M]
     cr0 = a0[i, 0] + s * (a1[i, 0] - a0[i, 0])
     cr1 = a0[i, 1] + s * (a1[i, 1] - a0[i, 1])
     cr2 = a0[i, 2] + s * (a1[i, 2] - a0[i, 2])
@@ -106,7 +145,7 @@ def _pair_params(
         jj = ja[j] if end == 0 else jb[j]
         if jvel_known[jj]:
             toward = -(jvel[jj, 0] * u0 + jvel[jj, 1] * u1 + jvel[jj, 2] * u2)
-            v_h = max(v_h, toward + params[9])
+            v_h = max(v_h, toward + params[P_SPEED_MARGIN])
         else:
             v_h = max(v_h, v_h_default)
         if jcov_known[jj]:
@@ -149,7 +188,13 @@ def _pairs_kernel(
     out_f: Array,
     out_i: IntArray,
 ) -> None:  # pragma: no cover - compiled
-    t_r, f, c_m, z_r, margin = params[0], params[1], params[4], params[7], params[8]
+    t_r, f, c_m, z_r, margin = (
+        params[P_REACTION_S],
+        params[P_PROGRAM_SPEED],
+        params[P_INTRUSION_M],
+        params[P_ROBOT_SIGMA_M],
+        params[P_RESUME_MARGIN_M],
+    )
     n, m = a0.shape[0], b0.shape[0]
     dist = np.empty((n, m))
     s_arr = np.empty((n, m))
@@ -170,18 +215,18 @@ def _pairs_kernel(
     # override: robot speeds from each end's distance to the joint axes (any
     # direction), the fastest and least certain joint of anyone. A pair at least this far
     # apart cannot limit, and is skipped without its exact terms.
-    v_h_max, z_d_max = params[3], 0.0
+    v_h_max, z_d_max = params[P_MIN_HUMAN_SPEED], 0.0
     for jj in range(jvel.shape[0]):
         if jvel_known[jj]:
             speed = math.sqrt(jvel[jj, 0] ** 2 + jvel[jj, 1] ** 2 + jvel[jj, 2] ** 2)
-            v_h_max = max(v_h_max, speed + params[9])
+            v_h_max = max(v_h_max, speed + params[P_SPEED_MARGIN])
         else:
-            v_h_max = max(v_h_max, params[2])
+            v_h_max = max(v_h_max, params[P_DEFAULT_HUMAN_SPEED])
         if jcov_known[jj]:
             tr = jcov[jj, 0, 0] + jcov[jj, 1, 1] + jcov[jj, 2, 2]
-            z_d_max = max(z_d_max, params[5] * math.sqrt(max(tr, 0.0)))
+            z_d_max = max(z_d_max, params[P_SIGMAS] * math.sqrt(max(tr, 0.0)))
         else:
-            z_d_max = max(z_d_max, params[6])
+            z_d_max = max(z_d_max, params[P_UNKNOWN_SIGMA_M])
     v_ref_ub = np.zeros(n)
     v_a_ub = np.zeros(n)
     nq = axis.shape[0]
@@ -316,10 +361,6 @@ class PairsResult(msgspec.Struct, frozen=True):
     robot_reference_speed_m_s: float
     robot_measured_speed_m_s: float
     robot_measured_speed_bound_m_s: float
-
-
-#: Length of the kernel's parameter array (:func:`pair_params`).
-N_PARAMS = 10
 
 
 def pair_params(config: SafetyConfig) -> Array:

@@ -92,7 +92,7 @@ KINDS: dict[str, Kind] = {
         ),
         Kind(
             "event_handler",
-            "services.event_handler.core:EventHandlerSettings",
+            "services.event_handler.settings:EventHandlerSettings",
             "services.event_handler.node:EventHandlerNode",
             "validates and prioritises commands from applications for the robot",
         ),
@@ -104,7 +104,7 @@ KINDS: dict[str, Kind] = {
         ),
         Kind(
             "ar_overlay",
-            "services.ar_overlay.core:ArOverlaySettings",
+            "services.ar_overlay.settings:ArOverlaySettings",
             "services.ar_overlay.node:ArOverlayNode",
             "virtual parts by gesture, the AR overlay image, real parts on the table",
         ),

@@ -13,97 +13,43 @@ import heapq
 import itertools
 import threading
 import time
-from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from bus.messages import (
-    DriverCommand,
-    JointState,
-    Message,
-    Person,
-    RobotStatus,
-    SkeletonJoint,
-    Skeletons,
-    TruthPoints,
-)
+from bus.messages import DriverCommand, Message
 from kinematics import ArmCapsules, ArmModel, ClosedFormIK, load_robot_config
 from kinematics.body import body_capsules
 from kinematics.transforms import apply_transform, invert_transform
 from sensors.camera_frames import frame_messages
 from sensors.kinect_recordings import load_skeleton_recording
-from sensors.pinhole import pixel_rays
-from sim.arm_gestures import pose_arm
 from sim.aruco_plate import PlateArtist
 from sim.controller import Move, RobotController
 from sim.depth_effects import NoisePool, measured_depth_mm
+from sim.outputs import SimOutput, robot_messages, truth_messages
 from sim.people import PersonPlayer, Walk
-from sim.raycast import Buffers, Raycaster, shade_rgb
+from sim.pick_and_place import TableParts, pick_and_place_moves
 from sim.scene import (
     ARM_ID_BASE,
     MARKER_ID_BASE,
-    MATERIALS,
     OCCLUDER_ID,
     PART_ID_BASE,
     PERSON_ID_BASE,
     PLATE_ID,
-    CameraSpec,
     SimSettings,
-    box_solid,
     capsule_solid,
     sphere_solid,
     static_solids,
 )
+from sim.sim_camera import SimCamera
 
-__all__ = ["CellSim", "SimOutput", "run"]
+__all__ = ["CellSim"]
 
 Array = NDArray[np.float64]
 MARKER_RADIUS_M = 0.015
-_COLOURS = np.zeros((max(MATERIALS) + 2, 3), dtype=np.float64)
-for _mid, (_name, _rgb) in MATERIALS.items():
-    _COLOURS[_mid] = _rgb
-
-
-@dataclass(order=True)
-class SimOutput:
-    """A message due for publication.
-
-    Attributes:
-        publish_ns: When it leaves the sensor (the bus time to publish it at).
-        seq: Tie-breaker keeping order among equal times.
-        stream: Stream name (``camera/kinect_a/depth``, ...).
-        msg: The message (its ``stamp_ns`` is the sensor's clock).
-    """
-
-    publish_ns: int
-    seq: int
-    stream: str = field(compare=False)
-    msg: Message = field(compare=False)
-
-
-@dataclass
-class _Camera:
-    spec: CameraSpec
-    depth_rc: Raycaster
-    rgb_rc: Raycaster
-    depth_T_base: Array
-    rgb_T_base: Array
-    static_depth: Buffers
-    static_rgb: Buffers
-    scratch_depth: Buffers
-    scratch_rgb: Buffers
-    next_frame_ns: int
-    #: The depth noise's and dropouts' random numbers (its own: a render thread draws
-    #: them while the simulator's go on).
-    rng: np.random.Generator
-    frame: int = 0
-    #: The last depth image sent (mm), repeated while the camera is frozen.
-    last_depth_mm: NDArray[np.uint16] | None = None
 
 
 class CellSim:
@@ -169,11 +115,7 @@ class CellSim:
             gravity_torque=lambda q: pin.computeGeneralizedGravity(model, data, q),
         )
         self.static = static_solids(settings)
-        self.parts = {p.name: np.asarray(p.center_m, dtype=float) for p in settings.parts}
-        self.part_specs = {p.name: p for p in settings.parts}
-        self.held: str | None = None
-        self.picked = 0
-        self.placed = 0
+        self.table = TableParts(settings.parts)
         self.people = [
             (
                 spec,
@@ -189,7 +131,13 @@ class CellSim:
             for spec in settings.people
         ]
         self.cameras = [
-            self._make_camera(c, start_ns, np.random.default_rng([settings.seed, 1 + i]))
+            SimCamera.make(
+                c,
+                self.static,
+                start_ns,
+                np.random.default_rng([settings.seed, 1 + i]),
+                render=render_frames,
+            )
             for i, c in enumerate(settings.cameras)
         ]
         pixels = max((c.depth.width * c.depth.height for c in settings.cameras), default=0)
@@ -219,82 +167,12 @@ class CellSim:
         self.frames_rendered = 0
         self.frames_skipped = 0
         self.cycle_moves: list[Move] = (
-            self._pick_and_place_moves()
+            pick_and_place_moves(self.ik, settings)
             if settings.cycle and settings.command_source == "cycle"
             else []
         )
         self._cycle_index = 0
         self._last_tag = ""
-
-    # --- setup -----------------------------------------------------------------------
-    def _make_camera(self, spec: CameraSpec, start_ns: int, rng: np.random.Generator) -> _Camera:
-        base_T_depth = spec.rendered_base_T_depth()
-        depth_T_base = invert_transform(base_T_depth)
-        rgb_T_base = spec.rgb_from_depth().matrix() @ depth_T_base
-        d, c = spec.depth, spec.rgb
-        depth_rc = Raycaster(
-            pixel_rays(d), d.fx, d.fy, d.cx, d.cy, margin_px=8.0 if d.distorted else 2.0
-        )
-        rgb_rc = Raycaster(
-            pixel_rays(c), c.fx, c.fy, c.cx, c.cy, margin_px=8.0 if c.distorted else 2.0
-        )
-        return _Camera(
-            spec=spec,
-            depth_rc=depth_rc,
-            rgb_rc=rgb_rc,
-            depth_T_base=depth_T_base,
-            rgb_T_base=rgb_T_base,
-            static_depth=depth_rc.render(self.static, depth_T_base)
-            if self.render_frames
-            else depth_rc.empty(),
-            static_rgb=rgb_rc.render(self.static, rgb_T_base)
-            if spec.render_rgb and self.render_frames
-            else rgb_rc.empty(),
-            scratch_depth=depth_rc.empty(),
-            scratch_rgb=rgb_rc.empty(),
-            next_frame_ns=start_ns + int(spec.phase_s * 1e9),
-            rng=rng,
-        )
-
-    def _tool_down(self, xyz: Array) -> Array:
-        t = np.eye(4)
-        t[:3, :3] = np.diag([1.0, -1.0, -1.0])  # tool z pointing down
-        t[:3, 3] = xyz
-        return t
-
-    def _pick_and_place_moves(self) -> list[Move]:
-        """Joint moves of one cycle: each part picked from the table, stacked on the fixture."""
-        moves: list[Move] = []
-        q = np.asarray(self.settings.q_home_rad, dtype=float)
-        fixture = np.asarray(self.settings.fixture.center_m)
-        stack = fixture[2] + self.settings.fixture.size_m[2] / 2
-        for name, spec in self.part_specs.items():
-            centre = np.asarray(spec.center_m)
-            top = centre[2] + spec.size_m[2] / 2
-            place = fixture.copy()
-            for tag, xyz, speed in (
-                (f"approach {name}", centre + np.array([0, 0, spec.size_m[2] / 2 + 0.12]), 0.6),
-                (f"grasp {name}", np.array([centre[0], centre[1], top - 0.01]), 0.2),
-                (f"lift {name}", centre + np.array([0, 0, 0.15]), 0.3),
-                (f"carry {name}", place + np.array([0, 0, 0.15 + stack]), 0.6),
-                (
-                    f"release {name}",
-                    np.array([place[0], place[1], stack + spec.size_m[2] - 0.01]),
-                    0.2,
-                ),
-                (f"retreat {name}", place + np.array([0, 0, 0.2 + stack]), 0.4),
-            ):
-                q = self.ik.nearest(self._tool_down(np.asarray(xyz, dtype=float)), q).q
-                moves.append(Move(goal_rad=q.copy(), speed_fraction=speed, tag=tag))
-            stack += spec.size_m[2]
-        moves.append(
-            Move(
-                goal_rad=np.asarray(self.settings.q_home_rad, dtype=float),
-                speed_fraction=0.6,
-                tag="home",
-            )
-        )
-        return moves
 
     # --- inputs -----------------------------------------------------------------------
     def set_override(
@@ -312,25 +190,15 @@ class CellSim:
             ValueError: A move whose goal does not have one angle per joint.
         """
         c = self.controller
-        if cmd.action == "move":
-            if len(cmd.goal_rad) != self.arm.dof:
-                raise ValueError(
-                    f"goal_rad has {len(cmd.goal_rad)} values, the robot has {self.arm.dof} joints"
-                )
-            c.command(
-                Move(
-                    goal_rad=np.asarray(cmd.goal_rad, dtype=float),
-                    speed_fraction=cmd.speed_fraction,
-                    tag=cmd.tag,
-                    request_id=cmd.request_id,
-                )
+        if cmd.action != "move":
+            {"pause": c.pause, "resume": c.resume}.get(cmd.action, c.cancel)()
+            return
+        if len(cmd.goal_rad) != self.arm.dof:
+            raise ValueError(
+                f"goal_rad has {len(cmd.goal_rad)} values, the robot has {self.arm.dof} joints"
             )
-        elif cmd.action == "pause":
-            c.pause()
-        elif cmd.action == "resume":
-            c.resume()
-        else:
-            c.cancel()
+        goal = np.asarray(cmd.goal_rad, dtype=float)
+        c.command(Move(goal, cmd.speed_fraction, cmd.tag, request_id=cmd.request_id))
 
     # --- stepping ---------------------------------------------------------------------
     def _emit(self, publish_ns: int, stream: str, msg: Message) -> None:
@@ -361,68 +229,18 @@ class CellSim:
             c.command(self.cycle_moves[self._cycle_index % len(self.cycle_moves)])
             self._cycle_index += 1
             if self._cycle_index % len(self.cycle_moves) == 0:
-                self._reset_parts()
+                self.table.reset()
         state = c.step(t_ns)
         if state.tag != self._last_tag:
             self._on_task_change(self._last_tag)
             self._last_tag = state.tag
         if not publish:
             return
-        qd = state.qd_cmd
-        self._emit(
-            t_ns,
-            "robot/joint_state",
-            JointState(
-                stamp_ns=t_ns,
-                frame_id="base",
-                names=self.joint_names,
-                position_rad=tuple(state.q_measured.tolist()),
-                velocity_rad_s=tuple(qd.tolist()),
-            ),
-        )
-        self._emit(
-            t_ns,
-            "sim/truth/joint_state",
-            JointState(
-                stamp_ns=t_ns,
-                frame_id="base",
-                names=self.joint_names,
-                position_rad=tuple(state.q_link.tolist()),
-            ),
-        )
-        self._emit(
-            t_ns,
-            "robot/status",
-            RobotStatus(
-                stamp_ns=t_ns,
-                speed_scale=float(min(max(state.speed_scale, 0.0), 1.0)),
-                moving=state.moving,
-                protective_stop=state.protective_stop,
-                task=state.tag,
-                request_id=state.request_id,
-                done_id=state.done_id,
-                paused=state.paused,
-                queued=len(c.queue),
-            ),
-        )
+        for stream, msg in robot_messages(t_ns, self.joint_names, state, len(c.queue)):
+            self._emit(t_ns, stream, msg)
 
     def _on_task_change(self, finished: str) -> None:
-        # A finished grasp picks up the part between the fingers (within 4 cm of the tool
-        # centre: a gripper takes what is there, whatever the move's tag names); a
-        # finished release puts the held part down where it is.
-        verb = finished.partition(" ")[0]
-        if verb == "grasp" and self.held is None and self.parts:
-            tcp = self.arm.fk(self.controller.link_angles())[:3, 3]
-            name, centre = min(self.parts.items(), key=lambda kv: np.linalg.norm(kv[1] - tcp))
-            if np.linalg.norm(centre - tcp) < 0.04:
-                self.held = name
-                self.picked += 1
-        elif verb == "release" and self.held is not None:
-            self.held = None
-            self.placed += 1
-
-    def _reset_parts(self) -> None:
-        self.parts = {p.name: np.asarray(p.center_m, dtype=float) for p in self.settings.parts}
+        self.table.task_done(finished, self.arm.fk(self.controller.link_angles()))
 
     def _dynamic_solids(self, t_s: float) -> tuple[Array, dict[int, tuple[Array, Array]]]:
         q = self.controller.link_angles()
@@ -432,25 +250,17 @@ class CellSim:
             for i in range(len(caps))
         ]
         tool = self.arm.fk(q)
-        if self.held is not None:
-            spec = self.part_specs[self.held]
-            self.parts[self.held] = tool[:3, 3] - tool[:3, 2] * (spec.size_m[2] / 2 - 0.01)
+        self.table.carry(tool)
         if "colour_markers" in self.settings.tool_targets:
             for i, p in enumerate(self.marker_positions(tool)):
                 rows.append(sphere_solid(MARKER_ID_BASE + i, 6 + i, p, MARKER_RADIUS_M))
         if self.plate is not None:
             row, self._base_T_plate = self.plate.solid(tool)
             rows.append(row)
-        for i, (name, centre) in enumerate(self.parts.items()):
-            spec = self.part_specs[name]
-            rows.append(box_solid(spec, PART_ID_BASE + i, center_m=centre))
+        rows += self.table.solids(PART_ID_BASE)
         skeletons: dict[int, tuple[Array, Array]] = {}
         for k, (person, player) in enumerate(self.people):
-            joints = player.joints(t_s)
-            for g in self.settings.gestures:
-                if g.track_id == person.track_id and g.weight(t_s) > 0:
-                    heading = player.walk.position(t_s)[1]
-                    joints = pose_arm(joints, g, g.weight(t_s), heading)
+            joints = player.posed(t_s, person.track_id, self.settings.gestures)
             for j, (_, a, b, r) in enumerate(body_capsules(joints)):
                 rows.append(capsule_solid(PERSON_ID_BASE + 100 * k + j, 4, a, b, r))
             skeletons[person.track_id] = (
@@ -494,7 +304,7 @@ class CellSim:
         return apply_transform(base_T_tool, np.array([m.p1_m, m.p2_m, m.p3_m]))
 
     def _render_frame(
-        self, cam: _Camera, t_ns: int, moving: tuple[Array, dict[int, tuple[Array, Array]]]
+        self, cam: SimCamera, t_ns: int, moving: tuple[Array, dict[int, tuple[Array, Array]]]
     ) -> None:
         """Render and queue one frame of ``cam`` at ``t_ns``; ``moving`` is
         :meth:`_dynamic_solids` at that instant (shared by the cameras due then)."""
@@ -540,49 +350,13 @@ class CellSim:
         # (cameras out of phase each get theirs: a tracker is judged at its frames).
         if t_ns != self._truth_ns:
             self._truth_ns = t_ns
-            tool = self.arm.fk(self.controller.link_angles())
-            m = self.marker_positions(tool)
-            self._emit(
-                t_ns,
-                "sim/truth/markers",
-                TruthPoints(
-                    stamp_ns=t_ns,
-                    frame_id="base",
-                    names=("m1", "m2", "m3")[: len(m)],
-                    positions_m=tuple(tuple(p) for p in m.tolist()),
-                ),
-            )  # type: ignore[arg-type]
-            people = tuple(
-                Person(
-                    track_id=tid,
-                    joints=tuple(
-                        SkeletonJoint(name=str(n), position_m=tuple(p.tolist()))  # type: ignore[arg-type]
-                        for n, p in zip(names, pos, strict=True)
-                    ),
-                )
-                for tid, (names, pos) in skeletons.items()
-            )
-            self._emit(
-                t_ns,
-                "sim/truth/skeletons",
-                Skeletons(stamp_ns=t_ns, frame_id="base", people=people, source="sim"),
-            )
-            if self.parts:
-                names = tuple(self.parts)
-                self._emit(
-                    t_ns,
-                    "sim/truth/parts",
-                    TruthPoints(
-                        stamp_ns=t_ns,
-                        frame_id="base",
-                        names=names,
-                        positions_m=tuple(tuple(self.parts[n].tolist()) for n in names),  # type: ignore[misc]
-                    ),
-                )
+            markers = self.marker_positions(self.arm.fk(self.controller.link_angles()))
+            for stream, msg in truth_messages(t_ns, markers, skeletons, self.table.centres_m):
+                self._emit(t_ns, stream, msg)
 
     def _draw_frame(
         self,
-        cam: _Camera,
+        cam: SimCamera,
         t_s: float,
         stamp: int,
         publish: int,
@@ -605,7 +379,7 @@ class CellSim:
         if dropped:
             return
         cam.last_depth_mm = depth
-        rgb = self._render_rgb(cam, solids, base_T_plate) if colour else None
+        rgb = cam.draw_rgb(solids, self.plate, base_T_plate) if colour else None
         for stream, msg in frame_messages(spec.name, stamp, depth, spec.depth, rgb, spec.rgb):
             self._emit(publish, stream, msg)
 
@@ -614,21 +388,6 @@ class CellSim:
             self._in_flight -= 1
             if done.exception() is not None and self._render_error is None:
                 self._render_error = done.exception()
-
-    def _render_rgb(
-        self, cam: _Camera, solids: Array, base_T_plate: Array | None
-    ) -> NDArray[np.uint8]:
-        buf = cam.rgb_rc.render(
-            solids, cam.rgb_T_base, onto=cam.static_rgb.copy_into(cam.scratch_rgb)
-        )
-        rgb = shade_rgb(buf, _COLOURS)
-        if self.plate is not None and base_T_plate is not None:
-            self.plate.paint(rgb, buf, cam.rgb_rc.rays, cam.rgb_T_base @ base_T_plate)
-        return rgb
-
-    def _frame_ns(self, cam: _Camera) -> int:
-        """When ``cam``'s frame number ``cam.frame`` is exposed (cell time, ns)."""
-        return self.start_ns + int(cam.spec.phase_s * 1e9) + int(cam.frame * 1e9 / cam.spec.fps)
 
     def next_due_ns(self) -> int:
         """When :meth:`advance` next has work: the next joint-state sample or camera
@@ -654,7 +413,7 @@ class CellSim:
             for cam in self.cameras:
                 while cam.next_frame_ns < until_ns - max_frame_lag_ns:
                     cam.frame += 1
-                    cam.next_frame_ns = self._frame_ns(cam)
+                    cam.next_frame_ns = cam.frame_ns(self.start_ns)
                     self.frames_skipped += 1
         while True:
             next_frame = min((c.next_frame_ns for c in self.cameras), default=None)
@@ -674,7 +433,7 @@ class CellSim:
                         moving = self._dynamic_solids(self.scenario_s(t))
                     self._render_frame(cam, t, moving)
                     cam.frame += 1
-                    cam.next_frame_ns = self._frame_ns(cam)
+                    cam.next_frame_ns = cam.frame_ns(self.start_ns)
             self.now_ns = t
         out = []
         with self._lock:
@@ -683,39 +442,3 @@ class CellSim:
             while self._pending and self._pending[0].publish_ns <= until_ns:
                 out.append(heapq.heappop(self._pending))
         return out
-
-
-def run(
-    sim: CellSim,
-    duration_s: float,
-    sink: Callable[[SimOutput], None] | None = None,
-    realtime: bool = False,
-    step_s: float = 0.01,
-) -> Iterator[SimOutput] | None:
-    """Run ``sim`` for ``duration_s`` of cell time.
-
-    Args:
-        sim: The simulator.
-        duration_s: Cell time to simulate.
-        sink: Called with every output; if None, the outputs are yielded instead.
-        realtime: Pace the run to the wall clock (else as fast as possible).
-        step_s: Granularity of :meth:`CellSim.advance` calls.
-    """
-
-    def gen() -> Iterator[SimOutput]:
-        t0_wall = time.monotonic()
-        end = sim.start_ns + int(duration_s * 1e9)
-        t = sim.start_ns
-        while t < end:
-            t = min(end, t + int(step_s * 1e9))
-            if realtime:
-                lag = (t - sim.start_ns) / 1e9 - (time.monotonic() - t0_wall)
-                if lag > 0:
-                    time.sleep(lag)
-            yield from sim.advance(t)
-
-    if sink is None:
-        return gen()
-    for out in gen():
-        sink(out)
-    return None

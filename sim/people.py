@@ -3,6 +3,7 @@ recorded Kinect streams (or a built-in standing pose) and moved along scripted w
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,6 +13,7 @@ from kinematics.body import standing_pose
 from kinematics.transforms import apply_transform, rpy_to_matrix
 from sensors.kinect import CELL_T_SKELETON_SENSOR
 from sensors.kinect_recordings import SkeletonRecording
+from sim.arm_gestures import ScriptedGesture, pose_arm
 
 __all__ = ["PersonPlayer", "Walk"]
 
@@ -123,3 +125,15 @@ class PersonPlayer:
         return {
             n: rot @ (p * self.scale) + np.array([pos[0], pos[1], 0.0]) for n, p in local.items()
         }
+
+    def posed(
+        self, t_s: float, track_id: int, gestures: Sequence[ScriptedGesture]
+    ) -> dict[str, Array]:
+        """:meth:`joints` at ``t_s`` with the arm gestures scripted for ``track_id`` at
+        that time blended in."""
+        joints = self.joints(t_s)
+        for g in gestures:
+            if g.track_id == track_id and g.weight(t_s) > 0:
+                heading = self.walk.position(t_s)[1]
+                joints = pose_arm(joints, g, g.weight(t_s), heading)
+        return joints

@@ -16,7 +16,8 @@ from kinematics.arm_geometry import ArmGeometry
 from perception.skeleton.core import SkeletonCore
 from services.runtime import ServiceContext
 from services.skeleton.node import SkeletonNode, SkeletonServiceSettings
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from tools.bench.skeleton_evaluate import CAMERA, _settings, sim_people
 
 from .conftest import SHARED_DATA, wait_until

@@ -26,7 +26,8 @@ from services.ar_overlay import ArOverlaySettings
 from services.ar_overlay.node import ArOverlayNode
 from services.runtime import ServiceContext
 from sim.controller import ControllerSettings
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from sim.scene import CameraSpec, SimSettings
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

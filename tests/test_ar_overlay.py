@@ -13,7 +13,8 @@ from ar_overlay.overlay import DrawnPart, OverlayRenderer
 from kinematics.transforms import apply_transform, invert_transform
 from sensors.pinhole import project
 from sim.controller import ControllerSettings
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from sim.scene import CameraSpec, PersonSpec, SimSettings
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

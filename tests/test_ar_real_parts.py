@@ -10,7 +10,8 @@ import numpy as np
 from ar_overlay.config import FixedBox
 from ar_overlay.real_parts import RealPartDetector
 from sim.controller import ControllerSettings
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from sim.scene import BoxSpec, CameraSpec, SimSettings
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

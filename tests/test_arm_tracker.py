@@ -13,7 +13,7 @@ from kinematics.transforms import apply_transform, invert_transform
 from perception.arm_tracker import find_marker_blobs, measure_markers
 from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
 from sensors.pinhole import project
-from sim.engine import run
+from sim.run import run
 from tools.bench.arm_tracker_evaluate import (
     TrackerScenario,
     run_tracker_on_sim,

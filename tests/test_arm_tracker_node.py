@@ -16,7 +16,7 @@ from kinematics.transforms import matrix_to_quaternion_xyzw
 from sensors.camera_frames import frame_messages
 from services.arm_tracker.node import ArmTrackerNode, ArmTrackerServiceSettings
 from services.runtime import ServiceContext
-from sim.engine import run
+from sim.run import run
 from tools.bench.arm_tracker_evaluate import sim_with_cameras
 
 from .conftest import wait_until

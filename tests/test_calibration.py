@@ -1,5 +1,5 @@
 """Calibration: intrinsics and hand-eye on the real ChArUco data, camera <-> robot fits
-with outliers on simulated points, the seed's affine matrix, the depth error model, and a
+with outliers on simulated points, [HRI-3D]'s affine matrix, the depth error model, and a
 plane fit on a real Kinect depth frame."""
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ def test_rigid_fit_with_ransac_rejects_outliers_and_is_accurate() -> None:
     dt, dr = _pose_error(fit.matrix, truth)
     assert dt < 0.002 and dr < 0.1, (dt, dr)
     assert not np.any(fit.inliers & bad)  # every injected outlier rejected
-    # Side by side: the seed's affine least squares on the same points.
+    # Side by side: [HRI-3D]'s affine least squares on the same points.
     aff = affine_fit(cam, base)
     da, _ = _pose_error(aff.matrix, truth)
     assert aff.orthonormality_error > 0.01  # outliers bend it away from a rotation

@@ -103,7 +103,7 @@ def _record_board_pairs(
     n: int = 10,
     ir_size: tuple[int, int] | None = None,
 ) -> NDArray[np.float64]:
-    """IR (mono8) and RGB views of a board from a Kinect v1 with the seed's registration."""
+    """IR (mono8) and RGB views of a board from a Kinect v1 with [HRI-3D]'s registration."""
     from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB, kinect_rgb_T_depth
     from sim.board_views import BoardViewRenderer, random_board_poses
 
@@ -363,7 +363,7 @@ def test_camera_robot_from_a_recording_rejects_wrong_detections(marker_session) 
     residuals = np.array(sol.result["rigid_residuals_m"])
     assert np.all(residuals[bad] > 0.01)  # every wrong detection rejected
     assert sol.result["inliers"] == len(cam) - int(bad.sum())
-    # Side by side: the seed's affine least squares on the same points, outliers included.
+    # Side by side: [HRI-3D]'s affine least squares on the same points, outliers included.
     da, _ = _pose_error(np.array(sol.result["affine_M"]), base_T_depth)
     assert da > dt and float(sol.result["affine_orthonormality_error"]) > 0.01  # type: ignore[arg-type]
 

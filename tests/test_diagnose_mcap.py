@@ -22,7 +22,8 @@ from diagnosis.mcap_cases import CameraCase, base_settings, record_case, setting
 from diagnosis.mcap_mode import diagnose_recording
 from diagnosis.recording import read_recording
 from diagnosis.resim import find_origin
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from sim.scene import SimSettings
 from tools.cli import main
 from tools.diagnose.command import load_sim_settings

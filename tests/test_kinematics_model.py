@@ -1,5 +1,5 @@
 """The Pinocchio model built from the DH table: FK against a plain DH product, Jacobians,
-the seed's table versus the real (OPW) geometry, config errors."""
+[HRI-3D]'s Table 1 versus the real (OPW) geometry, config errors."""
 
 from __future__ import annotations
 

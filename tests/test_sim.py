@@ -24,8 +24,9 @@ from sim.depth_effects import (
     measured_depth_mm,
     to_depth_mm,
 )
-from sim.engine import CellSim, run
+from sim.engine import CellSim
 from sim.raycast import BOX, CAPSULE, SPHERE, Raycaster, pack
+from sim.run import run
 from sim.scene import CameraSpec, PersonSpec, SimSettings
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

@@ -30,7 +30,7 @@ from sensors.depth_error import point_covariance
 from sensors.pinhole import Intrinsics
 from sim.people import Walk
 from sim.scene import CameraSpec
-from tools.bench.skeleton_evaluate import gestures_on_scripted, score_events
+from tools.bench.gesture_evaluate import gestures_on_scripted, score_events
 
 K = Intrinsics(width=64, height=48, fx=58.0, fy=58.0, cx=31.5, cy=23.5)
 #: A Kinect v1 looking along +x from 3 m behind the origin: (depth_T_base, intrinsics).

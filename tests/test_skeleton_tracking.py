@@ -16,17 +16,12 @@ from bus.codec import Codec
 from bus.messages import FoxgloveTime, GestureEvent, JointState, RawImage, Skeletons
 from perception.skeleton.body_model import KINECT_V1
 from perception.skeleton.core import TrackerSettings
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from sim.scene import PersonSpec
-from tools.bench.skeleton_evaluate import (
-    CAMERA,
-    HANDS,
-    _settings,
-    gestures_on_recording,
-    run_on_real,
-    run_on_sim,
-    sim_people,
-)
+from tools.bench.gesture_evaluate import gestures_on_recording
+from tools.bench.real_depth_evaluate import run_on_real
+from tools.bench.skeleton_evaluate import CAMERA, HANDS, _settings, run_on_sim, sim_people
 
 from .conftest import SHARED_DATA, wait_until
 from .skeleton_node import skeleton_node

@@ -11,27 +11,15 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
-from bus import DEFAULT_ROUTER_ENDPOINT, BusConfig, HricellError, ZenohBus, all_json_schemas
+from bus import HricellError, all_json_schemas
 from bus.codec import protobuf_schema
 from bus.mcap_reader import RecordingReader
+from tools.standalone import add_bus_args, run_standalone
 
 __all__ = ["build_parser", "main"]
 
 log = logging.getLogger("hricell.cli")
-
-
-def _add_bus_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="cell config; the bus and cell id come from it")
-    p.add_argument("--host", help="host of the config whose bus to join (default: the first)")
-    p.add_argument("--cell", default="cell1", help="cell id when no --config is given")
-    p.add_argument(
-        "--connect",
-        nargs="*",
-        default=[DEFAULT_ROUTER_ENDPOINT],
-        help="endpoints to connect to when no --config is given",
-    )
 
 
 def _version() -> str:
@@ -102,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keys", nargs="*", default=[], help="key expressions (default: the cell)")
     p.add_argument("--duration", type=float, help="stop after this many seconds")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
-    _add_bus_args(p)
+    add_bus_args(p)
 
     p = sub.add_parser("replay", help="republish an MCAP recording with its timing")
     p.add_argument("file", type=Path)
@@ -114,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also replay recorded heartbeats and health summaries",
     )
-    _add_bus_args(p)
+    add_bus_args(p)
 
     p = sub.add_parser("camera", help="publish a camera: RealSense, Kinect v1 or a recording")
     p.add_argument("--source", required=True, choices=("replay", "realsense", "freenect"))
@@ -124,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=1.0)
     p.add_argument("--loop", action="store_true")
     p.add_argument("--serial", default="", help="RealSense serial number")
-    _add_bus_args(p)
+    add_bus_args(p)
 
     p = sub.add_parser("info", help="summarise an MCAP recording (and report damage)")
     p.add_argument("file", type=Path)
@@ -169,42 +157,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--viewer", action="store_true", help="also run the 3D viewer")
     p.add_argument("--picture", type=Path, help="also write the report's picture here")
     return parser
-
-
-def _bus_from_args(args: argparse.Namespace) -> tuple[BusConfig, str, str]:
-    """(bus config, cell id, host name) for record/replay."""
-    if args.config:
-        from services.cellconfig import load_cell_config
-
-        cell = load_cell_config(args.config)
-        host = cell.host(args.host) if args.host else cell.hosts[0]
-        return cell.bus_for(host), cell.cell.id, host.name
-    return BusConfig(connect=tuple(args.connect)), args.cell, "local"
-
-
-def _run_standalone(
-    kind: str, settings: Any, args: argparse.Namespace, duration: float | None
-) -> int:
-    """Run a node of ``kind`` outside a launcher (``hricell record`` / ``replay``)."""
-    from services.registry import node_class_for
-    from services.runtime import ServiceContext, install_stop_handlers, setup_logging
-
-    bus_config, cell_id, host = _bus_from_args(args)
-    logger = setup_logging(kind, host)
-    bus = ZenohBus(bus_config, cell_id, logger=logger)
-    stop = threading.Event()
-    install_stop_handlers(stop)
-    if duration is not None:
-        threading.Timer(duration, stop.set).start()
-    try:
-        ctx = ServiceContext(
-            cell_id=cell_id, instance=kind, kind=kind, host=host, settings=settings, logger=logger
-        )
-        node_class_for(kind)(ctx, bus).run(stop)
-    finally:
-        stop.set()
-        bus.close()
-    return 0
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
@@ -272,7 +224,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
         print(f"hricell record: {args.out} exists; use --force to overwrite", file=sys.stderr)
         return 2
     settings = RecorderSettings(out=str(args.out.resolve()), keys=tuple(args.keys), overwrite=True)
-    return _run_standalone("recorder", settings, args, args.duration)
+    return run_standalone("recorder", settings, args, args.duration)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
@@ -285,7 +237,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         keys=tuple(args.keys),
         exclude=() if args.include_health else DEFAULT_EXCLUDE,
     )
-    return _run_standalone("replay", settings, args, None)
+    return run_standalone("replay", settings, args, None)
 
 
 def _cmd_camera(args: argparse.Namespace) -> int:
@@ -301,7 +253,7 @@ def _cmd_camera(args: argparse.Namespace) -> int:
         loop=args.loop,
         serial=args.serial,
     )
-    return _run_standalone("camera", settings, args, None)
+    return run_standalone("camera", settings, args, None)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:

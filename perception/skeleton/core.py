@@ -24,37 +24,34 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Any
 
-import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
 from kinematics.arm_geometry import ArmGeometry
-from perception.skeleton.background import BackgroundFrame, BackgroundModel, BackgroundSettings
+from perception.skeleton.background import BackgroundFrame, BackgroundModel
 from perception.skeleton.body_fit import BodyFit, fit_body
 from perception.skeleton.body_model import (
     MODEL_JOINTS,
-    BodySettings,
     enforce_lengths,
-    template_pose,
     torso_frame,
     tree_lengths,
 )
-from perception.skeleton.extremities import reseed_arms
 from perception.skeleton.foreground import foreground_points
-from perception.skeleton.gestures import GestureDetector, GestureEventData, GestureSettings
-from perception.skeleton.joint_filter import JointFilter, JointFilterSettings
-from perception.skeleton.people import BlobTrack, BlobTracker, PeopleSettings, find_blobs
+from perception.skeleton.gestures import GestureDetector, GestureEventData
+from perception.skeleton.hypotheses import Hypotheses, Outcome, initial_fit, try_hypotheses
+from perception.skeleton.joint_filter import JointFilter
+from perception.skeleton.people import BlobTrack, BlobTracker, find_blobs
 from perception.skeleton.person import (
     OUTPUT_JOINTS,
     PersonEstimate,
     PersonState,
-    explains_better,
     lengths_of,
     output_joints,
     symmetric_lengths,
 )
+from perception.skeleton.settings import TrackerSettings
 from sensors.pinhole import Intrinsics
 
 __all__ = [
@@ -82,67 +79,6 @@ STAGES = (
     "filter",
     "gestures",
 )
-
-
-class TrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """The tracker (``[services.<name>.tracker]``).
-
-    Attributes:
-        stride: Take every ``stride``-th pixel of each row and column. 3: a 4 cm voxel
-            still holds several pixels of a person at 4.5 m (Kinect v1), and over 12
-            simulated runs (1-3 people, 4 seeds) the error was no worse than at 2
-            (MPJPE 0.0352 against 0.0363 m) for 1.6x the frames per second; 4 lost
-            the far frames of the real URFD recording (94 of 98 found).
-        robot_margin_m: Foreground within the arm's capsules grown by this is the robot.
-        turn_speed_m_s: Walking faster than this, a person faces where they walk.
-        background: Background model.
-        people: Clustering and tracks.
-        body: Body model fit.
-        filter: Per-joint filters.
-        gestures: Take/place detection.
-    """
-
-    stride: Annotated[int, msgspec.Meta(ge=1, le=16)] = 3
-    robot_margin_m: float = 0.08
-    turn_speed_m_s: float = 0.4
-    background: BackgroundSettings = BackgroundSettings()
-    people: PeopleSettings = PeopleSettings()
-    body: BodySettings = BodySettings()
-    filter: JointFilterSettings = JointFilterSettings()
-    gestures: GestureSettings = GestureSettings()
-
-
-@dataclass(frozen=True)
-class _Hypotheses:
-    """What :meth:`SkeletonCore.refine` is to try for one person of the last frame."""
-
-    track: BlobTrack
-    person: PersonState
-    points_m: Array
-    centroid_m: Array
-    lengths: Array
-    #: The frame's tracked fit, which a hypothesis must beat.
-    fit: BodyFit
-    arms: tuple[str, ...]
-    reinit: bool
-    #: The person's frame count once this frame's fit is in (``PersonState.frames``):
-    #: an outcome is applied only to the pose it was tried against.
-    frames: int
-
-
-@dataclass(frozen=True)
-class _Outcome:
-    """What :meth:`SkeletonCore.try_hypotheses` found for one person."""
-
-    hypotheses: _Hypotheses
-    person: PersonState
-    frames: int
-    #: Hypotheses fitted.
-    tried: int
-    #: The pose that explains the points better than the tracked fit, or None.
-    best: BodyFit | None
-    #: Whether the winner is the body fitted afresh from the template.
-    fresh_won: bool
 
 
 @dataclass(frozen=True)
@@ -199,7 +135,7 @@ class SkeletonCore:
         self.background = BackgroundModel((k.height, k.width), self.s.background, self.s.stride)
         self.tracker = BlobTracker(self.s.people)
         self.frames = 0
-        self._pending: list[_Hypotheses] = []
+        self._pending: list[Hypotheses] = []
         self._unfinished: _Unfinished | None = None
         #: Hypotheses tried and kept, over the run.
         self.hypotheses_tried = 0
@@ -379,7 +315,7 @@ class SkeletonCore:
             reinit = b.reinit_every_frames > 0 and (turn + 3) % b.reinit_every_frames == 0
             if (arms and b.iterations > 0) or reinit:
                 self._pending.append(
-                    _Hypotheses(
+                    Hypotheses(
                         tr,
                         person,
                         pts,
@@ -422,22 +358,22 @@ class SkeletonCore:
         self.apply_hypotheses(self.try_hypotheses(self.take_hypotheses()))
         return time.perf_counter() - t0
 
-    def take_hypotheses(self) -> list[_Hypotheses]:
+    def take_hypotheses(self) -> list[Hypotheses]:
         """The hypotheses the last frame scheduled, taken out of the core: hand them to
         :meth:`try_hypotheses` (on any thread), its result to :meth:`apply_hypotheses`
         (on the core's), or drop them (the next frame then starts from the tracked fit)."""
         pending, self._pending = self._pending, []
         return pending
 
-    def try_hypotheses(self, batch: list[_Hypotheses]) -> list[_Outcome]:
+    def try_hypotheses(self, batch: list[Hypotheses]) -> list[Outcome]:
         """Fit each hypothesis of ``batch``; the better pose per person, where one won.
 
         Reads only what the batch holds and the core's fixed settings, so it may run on
         another thread while :meth:`step` runs the next frame; nothing is changed until
         :meth:`apply_hypotheses`."""
-        return [self._try(h) for h in batch]
+        return [try_hypotheses(h, self.camera_m, self.s.body) for h in batch]
 
-    def apply_hypotheses(self, outcomes: list[_Outcome]) -> int:
+    def apply_hypotheses(self, outcomes: list[Outcome]) -> int:
         """Put the winning hypotheses of :meth:`try_hypotheses` into the people's
         state; returns how many were applied. An outcome whose person has been
         tracked on a newer frame since (its pose moved on) is dropped."""
@@ -451,27 +387,7 @@ class SkeletonCore:
             self._apply(o)
         return applied
 
-    def _try(self, h: _Hypotheses) -> _Outcome:
-        b, pts = self.s.body, h.points_m
-        best, tried = h.fit, 0
-        if h.arms:
-            seeded = reseed_arms(best.x, pts, h.lengths, h.arms)
-            if not np.array_equal(seeded, best.x):
-                tried += 1
-                again = fit_body(pts, seeded, h.lengths, self.camera_m, b, b.iterations)
-                if explains_better(again, best, pts, b):
-                    best = again
-        fresh_won = False
-        if h.reinit:
-            tried += 1
-            forward = torso_frame(best.x)[1][:2, 0]
-            fresh, _ = self._initial_fit(pts, h.centroid_m, forward, h.lengths)
-            if explains_better(fresh, best, pts, b):
-                best, fresh_won = fresh, True
-        won = None if best is h.fit else best
-        return _Outcome(h, h.person, h.frames, tried, won, fresh_won)
-
-    def _apply(self, o: _Outcome) -> None:
+    def _apply(self, o: Outcome) -> None:
         h, person, best = o.hypotheses, o.person, o.best
         assert best is not None
         b = self.s.body
@@ -490,26 +406,7 @@ class SkeletonCore:
     def _initial_fit(
         self, pts: Array, centroid_m: Array, facing_xy: Array, lengths: Array | None = None
     ) -> tuple[BodyFit, Array]:
-        """A body fitted from the standing template: as tall as the blob, facing
-        ``facing_xy``, its pelvis 0.1 m behind the blob's centroid as the camera sees it
-        (the centroid of a body's visible surface), its limbs seeded on the geodesic
-        extremities if that explains the cloud better; with the template's bone lengths
-        (scaled to the blob) unless ``lengths`` are given."""
-        b = self.s.body
-        to_cam = self.camera_m[:2] - centroid_m[:2]
-        back = 0.1 * to_cam / (np.linalg.norm(to_cam) + 1e-12)
-        x0 = template_pose(float(pts[:, 2].max()), centroid_m[:2] - back, facing_xy, b)
-        if lengths is None:
-            lengths = tree_lengths(x0)
-        else:
-            x0 = enforce_lengths(x0, lengths)
-        fit = fit_body(pts, x0, lengths, self.camera_m, b, b.init_iterations)
-        seeded = reseed_arms(x0, pts, lengths) if b.init_iterations > 0 else x0
-        if not np.array_equal(seeded, x0):
-            again = fit_body(pts, seeded, lengths, self.camera_m, b, b.init_iterations)
-            if explains_better(again, fit, pts, b):
-                fit = again
-        return fit, lengths
+        return initial_fit(pts, centroid_m, facing_xy, self.camera_m, self.s.body, lengths)
 
     def _outputs(self, x: Array) -> Array:
         """The output joints (``OUTPUT_JOINTS``) of tree pose ``x``."""

@@ -1,7 +1,7 @@
 """RGB <-> depth registration ([HRI-3D] section 3.1): the transform between the two sensors
 from board views both see, and the mapping of depth pixels into the colour image.
 
-The seed's procedure (eqs. 1-7) back-projects a pixel to a ray at Z = 1, moves
+[HRI-3D]'s procedure (eqs. 1-7) back-projects a pixel to a ray at Z = 1, moves
 that point by ``[R t]`` and projects it without dividing by its new depth (and
 uses ``alpha_x`` for the y axis in eq. 7). That is only right for points 1 m
 away; here a depth pixel is back-projected with its measured depth, moved, and

@@ -1,9 +1,9 @@
 """Camera <-> robot base from points known in both frames ([HRI-3D] section 3.2).
 
-Two fits side by side: the seed's linear least squares for a general 3x4 affine
+Two fits side by side: [HRI-3D]'s linear least squares for a general 3x4 affine
 ``M`` (eqs. 9-12), and a proper rigid fit (Kabsch/Umeyama, optionally with scale)
 wrapped in RANSAC. The affine fit absorbs noise into shear and scale, so its
-rotation part is not orthonormal (the seed's eq. 11 matrix is off by ~7 %:
+rotation part is not orthonormal ([HRI-3D]'s eq. 11 matrix is off by ~7 %:
 ``|M^T M - I|``); the report says by how much.
 """
 
@@ -58,7 +58,7 @@ def _check_points(p_src: Array, p_dst: Array, minimum: int, need_volume: bool) -
 
 @dataclass(frozen=True)
 class AffineFit:
-    """The seed's affine least squares: ``p_dst = M [p_src; 1]``.
+    """[HRI-3D]'s affine least squares: ``p_dst = M [p_src; 1]``.
 
     Attributes:
         matrix: 4x4 with the 3x4 ``M`` on top.

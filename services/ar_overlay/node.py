@@ -12,9 +12,6 @@ are saved to ``session_file`` after every change and loaded at start.
 
 from __future__ import annotations
 
-import threading
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-
 import cv2
 import numpy as np
 
@@ -37,10 +34,12 @@ from bus.messages import (
     Skeletons,
     SpeedOverride,
 )
-from kinematics import ArmCapsules, ArmModel, load_robot_config
+from kinematics.arm_geometry import ArmGeometry
+from kinematics.robot_config import load_robot_config
 from kinematics.transforms import invert_transform, matrix_to_quaternion_xyzw
 from sensors.camera_frames import depth_m, rgb_pixels
-from services.ar_overlay.core import ArOverlaySettings
+from services.ar_overlay.mjpeg import MjpegServer
+from services.ar_overlay.settings import ArOverlaySettings
 from services.runtime.node import Node, Outputs, ServiceContext
 
 __all__ = ["ArOverlayNode"]
@@ -58,54 +57,10 @@ def _event_msg(e: PartEvent) -> ArEvent:
     )
 
 
-class _Mjpeg:
-    """The newest overlay as an MJPEG stream on loopback (``/overlay.mjpg``, ``/``)."""
-
-    def __init__(self, port: int) -> None:
-        self.frame = b""
-        self.cond = threading.Condition()
-        owner = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args: object) -> None:  # quiet
-                pass
-
-            def do_GET(self) -> None:
-                if self.path == "/":
-                    body = b'<html><body style="margin:0"><img src="/overlay.mjpg"></body></html>'
-                    self.send_response(200)
-                    self.send_header("Content-Type", "text/html")
-                    self.end_headers()
-                    self.wfile.write(body)
-                    return
-                self.send_response(200)
-                self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
-                self.end_headers()
-                try:
-                    while True:
-                        with owner.cond:
-                            owner.cond.wait(2.0)
-                            jpeg = owner.frame
-                        self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\n\r\n")
-                        self.wfile.write(jpeg + b"\r\n")
-                except (BrokenPipeError, ConnectionResetError):
-                    return
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
-        self.server.daemon_threads = True
-        threading.Thread(target=self.server.serve_forever, daemon=True).start()
-
-    def push(self, jpeg: bytes) -> None:
-        with self.cond:
-            self.frame = jpeg
-            self.cond.notify_all()
-
-    def close(self) -> None:
-        self.server.shutdown()
-
-
 class ArOverlayNode(Node):
     """Runs the AR session and draws its overlay."""
+
+    kernel_modules = ("kinematics.arm_geometry",)
 
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
@@ -116,7 +71,8 @@ class ArOverlayNode(Node):
         if self.session_file is not None and self.session_file.exists():
             # A bad file stops the service at start (ValueError names file and field).
             self.session.load_json(self.session_file.read_text(), str(self.session_file))
-        self.capsules = ArmCapsules(ArmModel.from_config(load_robot_config(ctx.resolve(s.robot))))
+        # The compiled placement (the safety core's): no Pinocchio in this process.
+        self.arm = ArmGeometry(load_robot_config(ctx.resolve(s.robot)))
         cam = s.camera
         self.cam = cam
         self.renderer: OverlayRenderer | None = None
@@ -183,7 +139,7 @@ class ArOverlayNode(Node):
         self._last_overlay_ns = 0
         self._last_real_ns = 0
         self._last_parts_ns = 0
-        self.mjpeg = _Mjpeg(s.mjpeg_port) if s.mjpeg_port else None
+        self.mjpeg = MjpegServer(s.mjpeg_port) if s.mjpeg_port else None
         self.overlays = 0
 
     def inputs(self) -> dict[str, type[Message]]:
@@ -326,9 +282,9 @@ class ArOverlayNode(Node):
         q = self._q
         if q is None or q is self._robot_q:
             return
-        caps = self.capsules.at(q)
+        caps = self.arm.place(q)
         self._robot = (caps.p0, caps.p1, caps.radius)
-        self.session.set_robot(caps.p0, caps.p1, caps.radius, caps.names)
+        self.session.set_robot(caps.p0, caps.p1, caps.radius, self.arm.names)
         self._robot_q = q
 
     def _rejected(self, stamp_ns: int, reason: str) -> ArEvent:

@@ -28,81 +28,24 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated
 
-import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.keys import validate_name
 from bus.messages import CommandResult, JointState, RobotCommand
 from kinematics.errors import JointLimitError, KinematicsError
 from kinematics.ik_closed_form import ClosedFormIK
 from kinematics.robot_config import RobotConfig
+from kinematics.transforms import quaternion_xyzw_to_matrix
+from services.event_handler.settings import EventHandlerSettings
 
-__all__ = ["EventHandlerCore", "EventHandlerSettings", "quaternion_to_matrix"]
+__all__ = ["EventHandlerCore", "Output"]
 
 Array = NDArray[np.float64]
 #: What the core hands back: ``(stream, message)``, the stream without the cell prefix.
 Output = tuple[str, RobotCommand | CommandResult]
 
 _MOVES = ("move_joints", "move_pose")
-
-
-def _default_senders() -> dict[str, str]:
-    return {"safety": "safety", "operator": "operator", "program": "program"}
-
-
-class EventHandlerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """``[services.<name>]`` of kind ``event_handler``.
-
-    Attributes:
-        robot: Robot description file (joint limits, IK), relative to the cell config.
-        classes: The priority classes, highest first.
-        senders: Sender name (the ``<sender>`` of ``commands/<sender>``) -> its class.
-            A sender not listed is refused.
-        joint_state_stream: The robot's joints (the IK reference for poses).
-        joint_margin_rad: Goals must stay this far inside the joint limits.
-        quaternion_tolerance: How far from unit length a pose's quaternion may be.
-        max_pending_per_sender: Queued and running requests a sender may have.
-        robot_instance: The software robot's service instance: its heartbeat's
-            process id changing means it restarted, and the move it ran is lost.
-        robot_silence_s: A move in flight while the software robot's heartbeat has
-            been silent this long (after it was heard) is answered ``rejected``, and
-            no further move is sent until it is heard again.
-    """
-
-    robot: str = "robots/lrmate200ib_opw.toml"
-    classes: tuple[str, ...] = ("safety", "operator", "program")
-    senders: dict[str, str] = msgspec.field(default_factory=_default_senders)
-    joint_state_stream: str = "robot/joint_state"
-    joint_margin_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
-    quaternion_tolerance: Annotated[float, msgspec.Meta(gt=0.0, le=0.5)] = 1e-3
-    max_pending_per_sender: Annotated[int, msgspec.Meta(ge=1)] = 64
-    robot_instance: str = "robot"
-    robot_silence_s: Annotated[float, msgspec.Meta(gt=0.0)] = 5.0
-
-    def __post_init__(self) -> None:
-        if not self.classes or len(set(self.classes)) != len(self.classes):
-            raise ValueError(f"classes {list(self.classes)} must be distinct and not empty")
-        for sender, cls in self.senders.items():
-            validate_name("sender", sender)
-            if cls not in self.classes:
-                raise ValueError(
-                    f"senders.{sender} = {cls!r} is not a class ({', '.join(self.classes)})"
-                )
-
-
-def quaternion_to_matrix(q_xyzw: Array) -> Array:
-    """Rotation matrix of a unit quaternion ``(x, y, z, w)``."""
-    x, y, z, w = (float(v) for v in q_xyzw)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 @dataclass
@@ -305,7 +248,7 @@ class EventHandlerCore:
         assert cmd.position_m is not None and cmd.quaternion_xyzw is not None
         quat = np.asarray(cmd.quaternion_xyzw, dtype=float)
         t = np.eye(4)
-        t[:3, :3] = quaternion_to_matrix(quat / np.linalg.norm(quat))
+        t[:3, :3] = quaternion_xyzw_to_matrix(quat / np.linalg.norm(quat))
         t[:3, 3] = cmd.position_m
         return t
 

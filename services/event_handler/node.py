@@ -18,7 +18,8 @@ from bus.codec import schema_of_encoding
 from bus.keys import validate_name
 from bus.messages import CommandResult, Heartbeat, JointState, Message, RobotCommand
 from kinematics import load_robot_config
-from services.event_handler.core import EventHandlerCore, EventHandlerSettings, Output
+from services.event_handler.core import EventHandlerCore, Output
+from services.event_handler.settings import EventHandlerSettings
 from services.runtime.node import Node, Outputs, ServiceContext
 
 __all__ = ["EventHandlerNode"]

@@ -69,12 +69,12 @@ HEARTBEAT_MAX_B = BusConfig().payload_limit_bytes(Heartbeat.SCHEMA) // 8
 
 def _settings(kind: str, tmp: Path) -> Any:
     """Settings of each kind for the fuzzed cell."""
-    from services.ar_overlay.core import ArOverlaySettings
+    from services.ar_overlay.settings import ArOverlaySettings
     from services.arm_tracker.node import ArmTrackerServiceSettings
     from services.assembly.core import AssemblySettings
     from services.calibration.node import CalibrationSettings
     from services.camera.core import CameraSettings
-    from services.event_handler.core import EventHandlerSettings
+    from services.event_handler.settings import EventHandlerSettings
     from services.health_monitor.core import HealthMonitorSettings
     from services.recorder.core import RecorderSettings
     from services.replay.core import ReplaySettings

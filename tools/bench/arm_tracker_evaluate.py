@@ -23,7 +23,8 @@ from perception.arm_tracker.markers import MarkerMeasurement, combine_measuremen
 from sensors.camera_frames import depth_m, rgb_pixels
 from services.arm_tracker.cameras import tracker_camera
 from sim.controller import ControllerSettings, RobotEffects
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from sim.scene import CameraSpec, SimSettings
 
 __all__ = [

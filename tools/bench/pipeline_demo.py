@@ -44,7 +44,8 @@ from bus import Codec
 from bus.mcap_reader import RecordingReader
 from bus.messages import CameraInfo, Heartbeat, RawImage, Skeletons, SpeedOverride
 from services.cellconfig import CellConfig, load_cell_config
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from sim.scene import SimSettings
 from tools.bench.framework import BenchReport, Metric, percentile
 from tools.bench.pipeline_baseline import in_process

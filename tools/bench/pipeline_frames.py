@@ -19,7 +19,8 @@ from bus import Codec
 from bus.messages import RawImage
 from bus.messages.base import FoxgloveTime
 from sim.controller import ControllerSettings
-from sim.engine import CellSim, run
+from sim.engine import CellSim
+from sim.run import run
 from sim.scene import CameraSpec, PersonSpec, SimSettings
 
 __all__ = ["CAMERAS", "FPS", "FrameSet", "render_frames", "walkers"]

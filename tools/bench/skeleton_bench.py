@@ -19,16 +19,9 @@ from perception.skeleton.body_model import KINECT_V1
 from perception.skeleton.core import TrackerSettings
 from perception.skeleton.people import PeopleSettings
 from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric
-from tools.bench.skeleton_evaluate import (
-    HANDS,
-    SimAccuracy,
-    gestures_on_recording,
-    gestures_on_scripted,
-    run_on_real,
-    run_on_sim,
-    sim_people,
-    sim_two_visits,
-)
+from tools.bench.gesture_evaluate import gestures_on_recording, gestures_on_scripted
+from tools.bench.real_depth_evaluate import run_on_real
+from tools.bench.skeleton_evaluate import HANDS, SimAccuracy, run_on_sim, sim_people, sim_two_visits
 
 __all__ = ["run"]
 

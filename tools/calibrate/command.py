@@ -3,16 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-import cv2
-import msgspec
 import numpy as np
-from numpy.typing import NDArray
 
 from bus.calibration_file import read_calibration, write_calibration
 from bus.errors import CalibrationError
@@ -20,21 +14,25 @@ from sensors.calibration.board import BoardSpec, detect
 from sensors.calibration.handeye import handeye, load_pose_pairs
 from sensors.calibration.intrinsics import calibrate_intrinsics
 from sensors.calibration.rigid import affine_fit, ransac_rigid_fit
-from sensors.pinhole import Intrinsics
 from services.calibration.procedures import (
     CameraRobotProcedure,
     HandEyeProcedure,
     RegistrationProcedure,
     Solution,
 )
+from tools.calibrate.inputs import (
+    images_from_folder,
+    images_from_mcap,
+    load_arm,
+    load_intrinsics,
+    read_points,
+)
 from tools.calibrate.offline import solve_recording
-
-if TYPE_CHECKING:
-    from kinematics.model import ArmModel
+from tools.calibrate.online import run_online
+from tools.standalone import add_bus_args
 
 __all__ = ["add_parser", "run"]
 
-IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
 BOARD_HELP = "squares_x=7,squares_y=5,square_m=0.030,marker_m=0.022,dict=DICT_4X4_50"
 #: The simulator's robot.
 DEFAULT_ROBOT = Path("configs/robots/lrmate200ib_opw.toml")
@@ -151,141 +149,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     q.add_argument("--max-joint-speed", type=float, default=0.05, help="rad/s")
     q.add_argument("--timeout", type=float, default=300.0, help="give up after this many seconds")
     q.add_argument("--json", type=Path)
-    from tools.cli import _add_bus_args
-
-    _add_bus_args(q)
-
-
-def _online(args: argparse.Namespace) -> int:
-    """Run the calibration node on the zenoh bus until it has written its file."""
-    import threading
-    import time
-
-    from bus import ZenohBus
-    from services.calibration.node import CalibrationNode, CalibrationSettings
-    from services.runtime import ServiceContext, install_stop_handlers, setup_logging
-    from tools.cli import _bus_from_args
-
-    table = {
-        "procedure": args.what,
-        "camera": args.camera,
-        "out": str(args.out.resolve()),
-        "board": args.board,
-        "robot": str(args.robot.resolve()),
-        "registration": str(args.registration.resolve()) if args.registration else "",
-        "samples": args.samples,
-        "every_s": args.every_s,
-        "mount": args.mount,
-        "image": args.image,
-        "marker_radius_m": args.marker_radius_m,
-        "threshold_m": args.threshold_m,
-        "max_joint_speed_rad_s": args.max_joint_speed,
-    }
-    try:
-        settings = msgspec.convert(table, CalibrationSettings)
-    except msgspec.ValidationError as exc:
-        raise CalibrationError(f"settings: {exc}") from None
-    bus_config, cell_id, host = _bus_from_args(args)
-    logger = setup_logging("calibration", host)
-    ctx = ServiceContext(
-        cell_id=cell_id,
-        instance="calibration",
-        kind="calibration",
-        host=host,
-        settings=settings,
-        logger=logger,
-    )
-    bus = ZenohBus(bus_config, cell_id, logger=logger)
-    stop = threading.Event()
-    install_stop_handlers(stop)
-    try:
-        node = CalibrationNode(ctx, bus)
-        runner = threading.Thread(target=node.run, args=(stop,), daemon=True)
-        runner.start()
-        deadline = time.monotonic() + args.timeout
-        shown = ""
-        while not (node.core.done or node.failure or stop.is_set()):
-            if time.monotonic() > deadline:
-                raise CalibrationError(
-                    f"timed out after {args.timeout:g} s on the bus: {node.core.progress()}"
-                )
-            if node.core.progress() != shown:
-                shown = node.core.progress()
-                print(f"  {shown}", flush=True)
-            time.sleep(0.2)
-    finally:
-        stop.set()
-        bus.close()
-    if node.failure:
-        raise CalibrationError(node.failure)
-    if node.core.solution is None:
-        return 130  # interrupted
-    for line in node.core.solution.report:
-        print(line)
-    print(f"wrote {node.core.out}")
-    if args.json:
-        args.json.write_text(json.dumps(node.core.solution.result, indent=2) + "\n")
-    return 0
-
-
-def _images_from_folder(folder: Path) -> Iterator[tuple[str, NDArray[np.uint8] | None]]:
-    if not folder.is_dir():
-        raise CalibrationError(f"{folder}: not a folder of images")
-    files = sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
-    if not files:
-        raise CalibrationError(f"{folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
-    for f in files:
-        yield f.name, cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
-
-
-def _images_from_mcap(
-    path: Path, key: str, every: int
-) -> Iterator[tuple[str, NDArray[np.uint8] | None]]:
-    """Grey images from a recording's ``foxglove.RawImage`` channels (mono8, rgb8, bgr8)."""
-    from bus import Codec
-    from bus.mcap_reader import RecordingReader
-    from bus.messages import RawImage
-
-    codec = Codec()
-    reader = RecordingReader(path, [key] if key else [])
-    n = 0
-    for m in reader.messages():
-        if m.schema != RawImage.SCHEMA or not (key or m.key.endswith(("/rgb", "/ir"))):
-            continue
-        n += 1
-        if (n - 1) % max(every, 1):
-            continue
-        img = codec.decode(m.data, RawImage, m.encoding)
-        name = f"{m.key}@{img.stamp_ns}"
-        shape = {
-            "mono8": (img.height, img.width),
-            "rgb8": (img.height, img.width, 3),
-            "bgr8": (img.height, img.width, 3),
-        }.get(img.encoding)
-        if shape is None:
-            yield name, None
-            continue
-        pixels = np.frombuffer(img.data, np.uint8).reshape(img.height, img.step)[
-            :, : int(np.prod(shape[1:]))
-        ]
-        pixels = pixels.reshape(shape)
-        if img.encoding == "rgb8":
-            pixels = cv2.cvtColor(pixels, cv2.COLOR_RGB2GRAY)
-        elif img.encoding == "bgr8":
-            pixels = cv2.cvtColor(pixels, cv2.COLOR_BGR2GRAY)
-        yield name, np.ascontiguousarray(pixels)
-    if reader.damage:
-        print(f"  warning: recording damaged ({reader.damage}); used the frames before it")
-    if n == 0:
-        raise CalibrationError(f"{path}: no image messages{f' on {key}' if key else ''}")
+    add_bus_args(q)
 
 
 def _intrinsics(args: argparse.Namespace) -> dict[str, object]:
     spec = BoardSpec.parse(args.board)
     frames = (
-        _images_from_mcap(args.mcap, args.key, args.every)
+        images_from_mcap(args.mcap, args.key, args.every)
         if args.mcap
-        else _images_from_folder(args.images)
+        else images_from_folder(args.images)
     )
     views, rejected = [], {}
     total = 0
@@ -308,34 +180,6 @@ def _intrinsics(args: argparse.Namespace) -> dict[str, object]:
     return result.to_json()
 
 
-def _load_intrinsics(path: Path | None) -> Intrinsics | None:
-    """The intrinsics of an ``intrinsics`` calibration file (None without a path)."""
-    if path is None:
-        return None
-    r = read_calibration(path, "intrinsics")
-    try:
-        w, h = r["image_size"]
-        return Intrinsics(
-            width=w,
-            height=h,
-            fx=r["fx"],
-            fy=r["fy"],
-            cx=r["cx"],
-            cy=r["cy"],
-            dist=tuple((list(r["dist"]) + [0.0] * 5)[:5]),
-        )
-    except (KeyError, TypeError, ValueError, msgspec.ValidationError) as exc:
-        raise CalibrationError(f"{path}:result: not an intrinsics result ({exc})") from None
-
-
-def _load_arm(path: Path) -> ArmModel:
-    from kinematics import ArmModel, load_robot_config
-
-    if not path.is_file():
-        raise CalibrationError(f"{path}: no such robot config (see configs/robots/)")
-    return ArmModel.from_config(load_robot_config(path))
-
-
 def _need(args: argparse.Namespace, *names: str) -> None:
     missing = [f"--{n.replace('_', '-')}" for n in names if not getattr(args, n)]
     if missing:
@@ -353,8 +197,8 @@ def _registration(args: argparse.Namespace) -> dict[str, object]:
     proc = RegistrationProcedure(
         spec,
         args.camera or "camera",
-        k_rgb=_load_intrinsics(args.rgb_intrinsics),
-        k_ir=_load_intrinsics(args.ir_intrinsics),
+        k_rgb=load_intrinsics(args.rgb_intrinsics),
+        k_ir=load_intrinsics(args.ir_intrinsics),
         max_pair_gap_s=args.max_pair_gap_s if args.mcap else 0.0,
     )
     if args.mcap:
@@ -367,8 +211,8 @@ def _registration(args: argparse.Namespace) -> dict[str, object]:
             "image folders carry no intrinsics: give --rgb-intrinsics and --ir-intrinsics "
             "(files from hricell calibrate intrinsics --out)"
         )
-    ir = dict(_images_from_folder(args.ir_images))
-    rgb = dict(_images_from_folder(args.rgb_images))
+    ir = dict(images_from_folder(args.ir_images))
+    rgb = dict(images_from_folder(args.rgb_images))
     common = sorted(set(ir) & set(rgb))
     if not common:
         raise CalibrationError(
@@ -391,10 +235,10 @@ def _handeye(args: argparse.Namespace) -> dict[str, object]:
         proc = HandEyeProcedure(
             BoardSpec.parse(args.board),
             args.camera,
-            _load_arm(args.robot),
+            load_arm(args.robot),
             mount=args.mount,
             image=args.image,
-            k=_load_intrinsics(args.intrinsics),
+            k=load_intrinsics(args.intrinsics),
             max_joint_speed_rad_s=args.max_joint_speed,
         )
         return _report(solve_recording(proc, args.mcap, args.every))
@@ -410,26 +254,6 @@ def _handeye(args: argparse.Namespace) -> dict[str, object]:
     return result.to_json()
 
 
-def _read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    cols = ("cam_x_m", "cam_y_m", "cam_z_m", "base_x_m", "base_y_m", "base_z_m")
-    try:
-        with open(path, newline="") as f:
-            reader = csv.DictReader(f)
-            missing = [c for c in cols if c not in (reader.fieldnames or [])]
-            if missing:
-                raise CalibrationError(f"{path}:1: missing columns {', '.join(missing)}")
-            rows = []
-            for line, row in enumerate(reader, start=2):
-                try:
-                    rows.append([float(row[c]) for c in cols])
-                except (TypeError, ValueError):
-                    raise CalibrationError(f"{path}:{line}: a value is not a number") from None
-    except FileNotFoundError:
-        raise CalibrationError(f"{path}: no such file") from None
-    a = np.array(rows).reshape(-1, 6)
-    return a[:, :3], a[:, 3:]
-
-
 def _camera_robot(args: argparse.Namespace) -> dict[str, object]:
     if args.mcap:
         _need(args, "camera")
@@ -443,14 +267,14 @@ def _camera_robot(args: argparse.Namespace) -> dict[str, object]:
             print("  no --registration: the depth stream is taken as aligned to the colour one")
         proc = CameraRobotProcedure(
             args.camera,
-            _load_arm(args.robot),
+            load_arm(args.robot),
             args.marker_radius_m,
             rgb_T_depth=rgb_T_depth,
             threshold_m=args.threshold_m,
             max_joint_speed_rad_s=args.max_joint_speed,
         )
         return _report(solve_recording(proc, args.mcap, args.every))
-    cam, base = _read_points(args.points)
+    cam, base = read_points(args.points)
     rigid = ransac_rigid_fit(cam, base, threshold_m=args.threshold_m)
     out: dict[str, object] = {
         "base_T_camera": rigid.matrix.tolist(),
@@ -485,7 +309,7 @@ def _camera_robot(args: argparse.Namespace) -> dict[str, object]:
 def run(args: argparse.Namespace) -> int:
     """Run the chosen procedure; 0 on success, 2 with a clear message on bad input."""
     if args.procedure == "online":
-        return _online(args)
+        return run_online(args)
     procedure = {
         "intrinsics": _intrinsics,
         "registration": _registration,

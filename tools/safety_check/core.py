@@ -72,6 +72,7 @@ from safety import (
     evaluate_pairs,
     pair_params,
 )
+from safety.pairs import P_REACTION_S
 from safety.skeleton_capsules import BodyCapsules
 from sim.controller import ControllerSettings
 from sim.engine import CellSim
@@ -200,7 +201,7 @@ class Checker:
         params = self.params
         if reaction_time_s is not None:
             params = params.copy()
-            params[0] = reaction_time_s
+            params[P_REACTION_S] = reaction_time_s
         arm = self.arm.place(q)
         vmax = self.arm.velocity_limits_rad_s
         b = self.braking
