@@ -30,7 +30,8 @@ from safety.braking import BrakingTable
 from safety.config import SafetyConfig, check_safety_config
 from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
-from safety.pairs import P_SPEED_MARGIN, PairsResult, evaluate_pairs, pair_params
+from safety.pair_kernel import P_SPEED_MARGIN
+from safety.pairs import PairsResult, evaluate_pairs, pair_params
 from safety.separation import protective_terms
 from safety.skeleton_sources import SkeletonSources
 from safety.zones import zone_override

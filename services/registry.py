@@ -23,6 +23,11 @@ class Kind:
         node: ``module:Class`` of its node.
         description: One line for ``hricell run --help``.
         router: The process's session is the host's zenoh router.
+        compiled: False: the launcher starts its process with numba's JIT off
+            (``NUMBA_DISABLE_JIT=1``), so its few kernel calls run as plain Python and
+            the process holds no LLVM (about 100 MB). For kinds that call a kernel a few
+            times a second at most, where interpreted it takes under a millisecond
+            (the event handler's IK, the AR overlay's arm placement).
     """
 
     name: str
@@ -30,6 +35,7 @@ class Kind:
     node: str
     description: str
     router: bool = False
+    compiled: bool = True
 
 
 KINDS: dict[str, Kind] = {
@@ -95,6 +101,7 @@ KINDS: dict[str, Kind] = {
             "services.event_handler.settings:EventHandlerSettings",
             "services.event_handler.node:EventHandlerNode",
             "validates and prioritises commands from applications for the robot",
+            compiled=False,
         ),
         Kind(
             "robot",
@@ -107,6 +114,7 @@ KINDS: dict[str, Kind] = {
             "services.ar_overlay.settings:ArOverlaySettings",
             "services.ar_overlay.node:ArOverlayNode",
             "virtual parts by gesture, the AR overlay image, real parts on the table",
+            compiled=False,
         ),
         Kind(
             "assembly",

@@ -250,8 +250,6 @@ def _warm(cell: CellConfig, config_dir: Path, names: list[str]) -> None:
                 _warm_skeleton(svc.settings, config_dir, seen, joints)
             elif svc.kind == "arm_tracker":
                 _warm_arm_tracker(svc.settings, config_dir, frames, joints)
-            elif svc.kind == "ar_overlay":
-                _warm_ar(svc.settings, config_dir)
         except Exception as exc:  # logged: the service still starts
             log.warning("warm-up of %s failed, it will compile its own kernels: %s", name, exc)
 
@@ -263,13 +261,6 @@ def _uncached(kinds: set[str]) -> list[str]:
     for k in sorted(kinds):
         prefixes += node_class_for(k).kernel_modules
     return uncached_kernels(prefixes)
-
-
-def _warm_ar(s: Any, config_dir: Path) -> None:
-    from kinematics.arm_geometry import ArmGeometry
-
-    arm = ArmGeometry(load_robot_config(config_dir / s.robot))
-    arm.place(np.zeros(arm.dof))
 
 
 def _warm_safety(s: Any, config_dir: Path) -> None:

@@ -60,8 +60,6 @@ def _event_msg(e: PartEvent) -> ArEvent:
 class ArOverlayNode(Node):
     """Runs the AR session and draws its overlay."""
 
-    kernel_modules = ("kinematics.arm_geometry",)
-
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
         s: ArOverlaySettings = ctx.settings
@@ -71,7 +69,7 @@ class ArOverlayNode(Node):
         if self.session_file is not None and self.session_file.exists():
             # A bad file stops the service at start (ValueError names file and field).
             self.session.load_json(self.session_file.read_text(), str(self.session_file))
-        # The compiled placement (the safety core's): no Pinocchio in this process.
+        # The safety core's placement, no Pinocchio (run interpreted: registry.Kind.compiled).
         self.arm = ArmGeometry(load_robot_config(ctx.resolve(s.robot)))
         cam = s.camera
         self.cam = cam

@@ -19,6 +19,7 @@ from services.launcher.heartbeat_feed import HeartbeatFeed
 from services.launcher.liveness import Liveness
 from services.launcher.restart import RestartTracker
 from services.launcher.run_as import RunAs
+from services.registry import KINDS
 
 __all__ = ["Child", "Launcher", "wait_for_endpoint"]
 
@@ -90,6 +91,8 @@ class Child:
     hangs: int = 0
     #: The OS user it runs as, if not the launcher's (``[security] users``).
     run_as: RunAs | None = None
+    #: False: started with numba's JIT off (:attr:`services.registry.Kind.compiled`).
+    compiled: bool = True
 
 
 class Launcher:
@@ -160,6 +163,7 @@ class Launcher:
                         safety_critical=svc.safety_critical,
                         nice=svc.nice,
                         run_as=(run_as or {}).get(name),
+                        compiled=KINDS[svc.kind].compiled,
                     )
                 )
 
@@ -178,6 +182,8 @@ class Launcher:
         # too), if it still is this process's child when it starts; see
         # services.runtime.process.die_with_launcher.
         env = {**os.environ, "HRICELL_LAUNCHER_PID": str(os.getpid())}
+        if not child.compiled:
+            env["NUMBA_DISABLE_JIT"] = "1"  # registry.Kind.compiled: no LLVM in it
         # As its own user if it has one: the cell's group only, and what it writes
         # (kernel cache files) stays writable by the group.
         ra = child.run_as

@@ -72,7 +72,7 @@ from safety import (
     evaluate_pairs,
     pair_params,
 )
-from safety.pairs import P_REACTION_S
+from safety.pair_kernel import P_REACTION_S
 from safety.skeleton_capsules import BodyCapsules
 from sim.controller import ControllerSettings
 from sim.engine import CellSim
