@@ -1,6 +1,12 @@
 # hricell: `make demo` runs the demo cell, `make test` the test suite.
 # Both set up everything first (system packages, .venv, Python packages).
 
+# Python caches the bytecode of the project's modules (and pytest its rewritten test
+# modules) in __pycache__, even where the environment asks it not to: the test suite
+# and the demo start hundreds of processes that would each compile the same sources
+# again (about 0.3 s of CPU a service process; pytest's collection 12 -> 4.5 s).
+unexport PYTHONDONTWRITEBYTECODE
+
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.hricell-installed
