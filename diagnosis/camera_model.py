@@ -30,7 +30,8 @@ from numba import njit
 from numpy.typing import NDArray
 from scipy.ndimage import distance_transform_edt
 
-from sensors.pinhole import Intrinsics, pixel_rays
+from kinematics.transforms import rpy_to_matrix
+from sensors.pinhole import Intrinsics, pixel_rays, undistort
 from sim.depth_effects import DepthEffects
 from sim.raycast import Raycaster
 from sim.scene import CameraSpec, SimSettings, static_solids
@@ -43,7 +44,6 @@ __all__ = [
     "baseline_params",
     "geometry",
     "noise_sigma",
-    "rpy_matrix",
     "static_view",
     "valid_probability",
 ]
@@ -71,25 +71,6 @@ GEOMETRY = ("k1", "k2", "rx_rad", "ry_rad", "rz_rad", "tx_m", "ty_m", "tz_m")
 MM_VAR = (1e-3) ** 2 / 12.0  # the 16UC1 image's millimetre rounding
 EPS = 1e-4  # no probability of a missing pixel is exactly 0 or 1
 _RANGE_OFF = 1e3  # range_max_m meaning "no limit"
-
-
-def rpy_matrix(r: float, p: float, y: float) -> Array:
-    """``Rz(y) Ry(p) Rx(r)``."""
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(r),
-        math.sin(r),
-        math.cos(p),
-        math.sin(p),
-        math.cos(y),
-        math.sin(y),
-    )
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
 
 
 @dataclass
@@ -246,22 +227,6 @@ def baseline_params(view: StaticView) -> Array:
     )
 
 
-def _undistort(
-    xd: Array, yd: Array, dist: tuple[float, ...], iterations: int = 10
-) -> tuple[Array, Array]:
-    k1, k2, p1, p2, k3 = dist
-    if not any(dist):
-        return xd, yd
-    xn, yn = xd.copy(), yd.copy()
-    for _ in range(iterations):
-        r2 = xn * xn + yn * yn
-        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
-        dx = 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn)
-        dy = p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn
-        xn, yn = (xd - dx) / radial, (yd - dy) / radial
-    return xn, yn
-
-
 @dataclass
 class Geometry:
     """Where the measured pixels meet the room."""
@@ -344,8 +309,9 @@ def geometry(
     ``xd, yd`` for parameters ``x`` (:data:`PARAMS` order)."""
     p = dict(zip(PARAMS, x, strict=True))
     dist = (p["k1"], p["k2"], *view.k.dist[2:])
-    xn, yn = _undistort(xd, yd, dist)
-    rot = rpy_matrix(p["rx_rad"], p["ry_rad"], p["rz_rad"])
+    # Ten fixed-point steps: the fit calls this per evaluation, and its distortion is small.
+    xn, yn = undistort(xd, yd, dist, iterations=10) if any(dist) else (xd, yd)
+    rot = rpy_to_matrix(p["rx_rad"], p["ry_rad"], p["rz_rad"])
     o = np.array([p["tx_m"], p["ty_m"], p["tz_m"]])
     big = view.enlarged()
     n = len(xn)

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
-from diagnosis.blas import single_blas_thread
 from diagnosis.effects import EFFECTS, Active, Index, make_context, predict
 from diagnosis.fit import ACCEPT, Data, SetFit, Step, consistent_with_noise, select
 from diagnosis.locate import (
@@ -130,7 +130,9 @@ def diagnose_arrays(
         and seg.inside > 2.0 * seg.outside
     ):
         window = (seg.start_s, seg.end_s)
-    with single_blas_thread():
+    # One BLAS thread: the fits multiply tall, thin matrices (thousands of residuals x a
+    # few parameters), where BLAS threads cost more than they save on a loaded machine.
+    with threadpool_limits(limits=1, user_api="blas"):
         final, steps = select(data, CANDIDATES, window)
     locate: dict[str, object] = {
         "channels": [

@@ -16,6 +16,7 @@ import msgspec
 
 from diagnosis.diagnose import Diagnosis
 from diagnosis.generate import StreamTiming
+from kinematics.transforms import rpy_to_matrix
 from sim.controller import ControllerSettings, RobotEffects
 
 __all__ = [
@@ -125,10 +126,8 @@ def camera_effects_toml(diag: object) -> list[str]:
         if "extrinsic_offset" in fitted:
             import pinocchio as pin
 
-            from diagnosis.camera_model import rpy_matrix
-
             delta = np.eye(4)
-            delta[:3, :3] = rpy_matrix(x["rx_rad"], x["ry_rad"], x["rz_rad"])
+            delta[:3, :3] = rpy_to_matrix(x["rx_rad"], x["ry_rad"], x["rz_rad"])
             delta[:3, 3] = [x["tx_m"], x["ty_m"], x["tz_m"]]
             e0 = spec.extrinsic_offset
             full = (np.asarray(e0.matrix()) if e0 is not None else np.eye(4)) @ delta

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
-from diagnosis.blas import single_blas_thread
 from diagnosis.braking import ACCEPT as BRAKING_ACCEPT
 from diagnosis.braking import BrakingFit, braking_settings, fit_braking
 from diagnosis.camera_diagnose import CameraDiagnosis, diagnose_camera
@@ -255,7 +255,9 @@ def diagnose_recording(
     findings: list[dict[str, object]] = [] if braking_finding is None else [braking_finding]
     ambiguous: list[dict[str, object]] = []
     streams: dict[str, object] = {}
-    with single_blas_thread():
+    # One BLAS thread: the fits multiply tall, thin matrices (thousands of residuals x a
+    # few parameters), where BLAS threads cost more than they save on a loaded machine.
+    with threadpool_limits(limits=1, user_api="blas"):
         for key, exp_s, meas_s in (
             ("robot/joint_state", exp_js, rec.joints),
             ("sim/truth/joint_state", exp_truth, rec.truth_joints),

@@ -16,10 +16,10 @@ from numpy.typing import NDArray
 from diagnosis.camera_diagnose import CameraDiagnosis
 from diagnosis.camera_effects import CAMERA_EFFECTS, evaluate
 from diagnosis.mcap_mode import McapDiagnosis
+from diagnosis.plots import scatter_svg
 from diagnosis.report import _plot as joint_plot
 from diagnosis.report import summary_lines as joint_lines
 from diagnosis.report import write_report_files
-from diagnosis.svg import scatter_svg
 
 __all__ = ["camera_line", "mcap_summary", "write_mcap_report"]
 

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from diagnosis.diagnose import Diagnosis
 from diagnosis.effects import EFFECTS
-from diagnosis.svg import scatter_svg
+from diagnosis.plots import scatter_svg
 
 __all__ = ["format_value", "summary_lines", "write_report"]
 

@@ -22,19 +22,21 @@ from safety.config import (
 from safety.core import SafetyCore, SafetyStatus
 from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
-from safety.pairs import PairsResult, evaluate_pairs, pair_params
+from safety.pairs import ArmMotion, PairParams, PairsResult, evaluate_pairs
 from safety.separation import largest_safe_override, protective_distance_m, protective_terms
 from safety.skeleton_capsules import BodyCapsules, capsules_from_skeletons
 from safety.skeleton_sources import SkeletonSources, merge_bodies
 from safety.zones import zone_override
 
 __all__ = [
+    "ArmMotion",
     "BodyCapsules",
     "BrakingPoint",
     "BrakingTable",
     "FreshnessConfig",
     "HysteresisConfig",
     "OverrideLimiter",
+    "PairParams",
     "PairsResult",
     "SafetyConfig",
     "SafetyCore",
@@ -50,7 +52,6 @@ __all__ = [
     "largest_safe_override",
     "load_safety_config",
     "merge_bodies",
-    "pair_params",
     "protective_distance_m",
     "protective_terms",
     "worst_point_speeds_m_per_rad",

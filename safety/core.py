@@ -31,7 +31,7 @@ from safety.config import SafetyConfig, check_safety_config
 from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
 from safety.pair_kernel import P_SPEED_MARGIN
-from safety.pairs import PairsResult, evaluate_pairs, pair_params
+from safety.pairs import ArmMotion, PairParams, PairsResult, evaluate_pairs
 from safety.separation import protective_terms
 from safety.skeleton_sources import SkeletonSources
 from safety.zones import zone_override
@@ -89,7 +89,8 @@ class SafetyCore:
         self.arm = ArmGeometry(robot)
         self.braking = BrakingTable.from_points(config.braking)
         self.limiter = OverrideLimiter(config.hysteresis)
-        self._params = pair_params(config)
+        # One flat vector, its speed margin updated in place each tick.
+        self._params = PairParams.from_config(config).as_array()
         self._lower = robot.lower() - JOINT_LIMIT_TOLERANCE_RAD
         self._upper = robot.upper() + JOINT_LIMIT_TOLERANCE_RAD
         self._order: dict[tuple[str, ...], tuple[int, ...]] = {}
@@ -251,31 +252,8 @@ class SafetyCore:
             self.status = SafetyStatus(faults=(), target=1.0, pairs=None)
             return self._publish(now_ns, value, "nobody tracked", None, None, None)
         arm = self._placed_arm(robot)
-        b = self.braking
-        res = evaluate_pairs(
-            arm.p0,
-            arm.p1,
-            arm.radius,
-            arm.moved_by,
-            arm.axis_origin,
-            arm.axis,
-            self.arm.velocity_limits_rad_s,
-            robot.qd_rad_s,
-            robot.speed_fraction,
-            body.p0,
-            body.p1,
-            body.radius,
-            body.joint_a,
-            body.joint_b,
-            body.velocity_m_s,
-            body.velocity_known,
-            body.covariance_m2,
-            body.covariance_known,
-            self._params,
-            b.phis,
-            b.times_s,
-            b.dists_m,
-        )
+        motion = ArmMotion(self.arm.velocity_limits_rad_s, robot.qd_rad_s, robot.speed_fraction)
+        res = evaluate_pairs(arm, motion, body, self._params, self.braking)
         sep = res.min_separation_m
         stop_reason = ""
         if not sep > cfg.zones.stop_distance_m:

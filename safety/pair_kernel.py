@@ -63,7 +63,7 @@ Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-#: The kernel's parameters by index (:func:`pair_params` fills them from a config):
+#: The kernel's parameters by index (:meth:`safety.pairs.PairParams.as_array` fills them):
 #: ``T_r`` (s), the programs' speed fraction ``f``, the default and minimum human speed
 #: (m/s), the intrusion distance ``C`` (m), ``k`` sigmas, the unknown-position and the
 #: robot-position uncertainty (m), the resume margin (m), and the human speed margin

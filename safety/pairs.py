@@ -1,5 +1,5 @@
 """The all-pairs pass of the safety core as Python sees it: the kernel's parameters from
-a safety config (:func:`pair_params`), the checked call (:func:`evaluate_pairs`) and its
+a safety config (:class:`PairParams`), the checked call (:func:`evaluate_pairs`) and its
 result (:class:`PairsResult`). The compiled kernel and the model it computes are
 :mod:`safety.pair_kernel`."""
 
@@ -9,6 +9,8 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from kinematics.arm_geometry import PlacedArm
+from safety.braking import BrakingTable
 from safety.config import SafetyConfig
 from safety.pair_kernel import (
     N_PARAMS,
@@ -23,8 +25,9 @@ from safety.pair_kernel import (
     R_Z_D,
     pairs_kernel,
 )
+from safety.skeleton_capsules import BodyCapsules
 
-__all__ = ["PairsResult", "evaluate_pairs", "pair_params"]
+__all__ = ["ArmMotion", "PairParams", "PairsResult", "evaluate_pairs"]
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -62,112 +65,140 @@ class PairsResult(msgspec.Struct, frozen=True):
     robot_measured_speed_bound_m_s: float
 
 
-def pair_params(config: SafetyConfig) -> Array:
-    """The kernel's parameters from a safety config, the speed margin at 0 (the core sets
-    it each cycle from the skeleton's age)."""
-    ssm = config.ssm
-    return np.array(
-        [
-            ssm.reaction_time_s,
-            ssm.max_program_speed_fraction,
-            ssm.default_human_speed_m_s,
-            ssm.min_human_speed_m_s,
-            ssm.intrusion_distance_m,
-            ssm.uncertainty_sigmas,
-            ssm.unknown_position_uncertainty_m,
-            ssm.robot_position_uncertainty_m,
-            config.hysteresis.resume_margin_m,
-            0.0,
-        ]
-    )
+class PairParams(msgspec.Struct, frozen=True):
+    """The all-pairs pass's parameters, named as in ISO/TS 15066, 5.5.4.
+
+    Attributes:
+        reaction_time_s: ``T_r``, the system's reaction time, s.
+        program_speed_fraction: ``f``, the programs' highest speed fraction.
+        default_human_speed_m_s: ``v_h`` for a joint whose velocity is not known, m/s.
+        min_human_speed_m_s: The smallest ``v_h`` used, m/s.
+        intrusion_distance_m: ``C``, m.
+        uncertainty_sigmas: ``k``: a joint's position uncertainty is ``k`` sigmas.
+        unknown_position_uncertainty_m: ``Z_d`` for a joint without covariance, m.
+        robot_position_uncertainty_m: ``Z_r``, m.
+        resume_margin_m: Separation added before a slowed robot speeds up again, m.
+        human_speed_margin_m_s: Added to a tracked joint's approach speed for the
+            skeleton's age (the core sets it each cycle), m/s.
+    """
+
+    reaction_time_s: float
+    program_speed_fraction: float
+    default_human_speed_m_s: float
+    min_human_speed_m_s: float
+    intrusion_distance_m: float
+    uncertainty_sigmas: float
+    unknown_position_uncertainty_m: float
+    robot_position_uncertainty_m: float
+    resume_margin_m: float
+    human_speed_margin_m_s: float = 0.0
+
+    @classmethod
+    def from_config(cls, config: SafetyConfig) -> PairParams:
+        """The parameters of a safety config, the speed margin at 0."""
+        ssm = config.ssm
+        return cls(
+            reaction_time_s=ssm.reaction_time_s,
+            program_speed_fraction=ssm.max_program_speed_fraction,
+            default_human_speed_m_s=ssm.default_human_speed_m_s,
+            min_human_speed_m_s=ssm.min_human_speed_m_s,
+            intrusion_distance_m=ssm.intrusion_distance_m,
+            uncertainty_sigmas=ssm.uncertainty_sigmas,
+            unknown_position_uncertainty_m=ssm.unknown_position_uncertainty_m,
+            robot_position_uncertainty_m=ssm.robot_position_uncertainty_m,
+            resume_margin_m=config.hysteresis.resume_margin_m,
+        )
+
+    def as_array(self) -> Array:
+        """The kernel's flat parameter vector, in the order of the ``P_*`` indices."""
+        return np.array(
+            [
+                self.reaction_time_s,
+                self.program_speed_fraction,
+                self.default_human_speed_m_s,
+                self.min_human_speed_m_s,
+                self.intrusion_distance_m,
+                self.uncertainty_sigmas,
+                self.unknown_position_uncertainty_m,
+                self.robot_position_uncertainty_m,
+                self.resume_margin_m,
+                self.human_speed_margin_m_s,
+            ]
+        )
+
+
+class ArmMotion(msgspec.Struct, frozen=True):
+    """How fast the arm may and does move at one tick.
+
+    Attributes:
+        velocity_limits_rad_s: Joint velocity limits (n,), rad/s.
+        qd_rad_s: Measured joint velocities (n,), rad/s, or None if not reported.
+        speed_fraction: ``phi_m = max_i |qd_i| / vmax_i``.
+    """
+
+    velocity_limits_rad_s: Array
+    qd_rad_s: Array | None
+    speed_fraction: float
 
 
 def evaluate_pairs(
-    arm_p0: Array,
-    arm_p1: Array,
-    arm_radius: Array,
-    moved_by: IntArray,
-    axis_origin: Array,
-    axis: Array,
-    vmax_rad_s: Array,
-    qd_rad_s: Array | None,
-    measured_speed_fraction: float,
-    body_p0: Array,
-    body_p1: Array,
-    body_radius: Array,
-    joint_a: IntArray,
-    joint_b: IntArray,
-    joint_velocity_m_s: Array,
-    joint_velocity_known: BoolArray,
-    joint_covariance_m2: Array,
-    joint_covariance_known: BoolArray,
-    params: Array,
-    phis: Array,
-    times_s: Array,
-    dists_m: Array,
+    arm: PlacedArm,
+    motion: ArmMotion,
+    body: BodyCapsules,
+    params: PairParams | Array,
+    braking: BrakingTable,
 ) -> PairsResult:
     """All pairs of robot and body capsules (at least one of each); see the module doc.
 
     Args:
-        arm_p0: Robot capsule first ends (K, 3), metres, base frame.
-        arm_p1: Second ends (K, 3), metres.
-        arm_radius: Radii (K,), metres.
-        moved_by: Joints moving each robot capsule (K,).
-        axis_origin: Joint axis points (n, 3), metres.
-        axis: Joint unit axes (n, 3).
-        vmax_rad_s: Joint velocity limits (n,), rad/s.
-        qd_rad_s: Measured joint velocities (n,), rad/s, or None if not reported.
-        measured_speed_fraction: ``phi_m = max_i |qd_i| / vmax_i``.
-        body_p0: Body capsule first ends (B, 3), metres, base frame.
-        body_p1: Second ends (B, 3), metres.
-        body_radius: Radii (B,), metres.
-        joint_a: Joint index of each body capsule's first end (B,).
-        joint_b: Joint index of its second end (B,).
-        joint_velocity_m_s: Per joint velocity (J, 3), m/s.
-        joint_velocity_known: Per joint, the velocity is usable (J,).
-        joint_covariance_m2: Per joint covariance (J, 3, 3), m².
-        joint_covariance_known: Per joint, the covariance is usable (J,).
-        params: ``[T_r s, f, v_h default m/s, v_h min m/s, C m, k, Z_d unknown m,
-            Z_r m, resume margin m, tracked human speed margin m/s]``.
-        phis: Braking table speed fractions.
-        times_s: Braking table stopping times, s.
-        dists_m: Braking table stopping distances, m.
+        arm: The robot's capsules and joint axes, metres, base frame.
+        motion: Its velocity limits and measured velocities.
+        body: The people's capsules, metres, base frame, with per-joint velocities and
+            covariances.
+        params: The parameters, or their flat vector (:meth:`PairParams.as_array`) when
+            a caller keeps one to update in place each tick.
+        braking: The braking table.
 
     Returns:
         The minimum separation, the limiting override and its pair.
+
+    Raises:
+        ValueError: ``params`` is a vector of the wrong shape.
     """
-    if params.shape != (N_PARAMS,):
+    flat = params.as_array() if isinstance(params, PairParams) else params
+    if flat.shape != (N_PARAMS,):
         # The compiled kernel does not check bounds: a short array would be read past.
         raise ValueError(
-            f"params has shape {params.shape}, expected ({N_PARAMS},): see pair_params"
+            f"params has shape {flat.shape}, expected ({N_PARAMS},): see PairParams.as_array"
         )
     out_f = np.zeros(9)
     out_i = np.zeros(4, dtype=np.int64)
-    known = qd_rad_s is not None
+    qd = motion.qd_rad_s
+    vmax = motion.velocity_limits_rad_s
     pairs_kernel(
-        arm_p0,
-        arm_p1,
-        arm_radius,
-        moved_by,
-        axis_origin,
-        axis,
-        vmax_rad_s,
-        qd_rad_s if qd_rad_s is not None else np.zeros(len(vmax_rad_s)),
-        known,
-        measured_speed_fraction,
-        body_p0,
-        body_p1,
-        body_radius,
-        joint_a,
-        joint_b,
-        joint_velocity_m_s,
-        joint_velocity_known,
-        joint_covariance_m2,
-        joint_covariance_known,
-        params,
-        phis,
-        times_s,
-        dists_m,
+        arm.p0,
+        arm.p1,
+        arm.radius,
+        arm.moved_by,
+        arm.axis_origin,
+        arm.axis,
+        vmax,
+        qd if qd is not None else np.zeros(len(vmax)),
+        qd is not None,
+        motion.speed_fraction,
+        body.p0,
+        body.p1,
+        body.radius,
+        body.joint_a,
+        body.joint_b,
+        body.velocity_m_s,
+        body.velocity_known,
+        body.covariance_m2,
+        body.covariance_known,
+        flat,
+        braking.phis,
+        braking.times_s,
+        braking.dists_m,
         out_f,
         out_i,
     )

@@ -13,13 +13,14 @@ from kinematics import ArmCapsules, ArmModel, load_robot_config, segment_distanc
 from kinematics.arm_geometry import ArmGeometry
 from kinematics.body import BONES, standing_pose
 from safety import (
+    ArmMotion,
     BrakingTable,
+    PairParams,
     SafetyConfig,
     SsmConfig,
     capsules_from_skeletons,
     evaluate_pairs,
     largest_safe_override,
-    pair_params,
 )
 
 ROBOT = load_robot_config(
@@ -142,14 +143,10 @@ def test_pruned_pairs_pass_equals_brute_force(seed: int) -> None:
         Skeletons(stamp_ns=1, frame_id="base", people=people), config.ssm
     )
     ssm = config.ssm
-    params = pair_params(config)
-    res = evaluate_pairs(
-        placed.p0, placed.p1, placed.radius, placed.moved_by, placed.axis_origin, placed.axis,
-        geom.velocity_limits_rad_s, qd, float(np.max(np.abs(qd) / geom.velocity_limits_rad_s)),
-        body.p0, body.p1, body.radius, body.joint_a, body.joint_b, body.velocity_m_s,
-        body.velocity_known, body.covariance_m2, body.covariance_known, params,
-        table.phis, table.times_s, table.dists_m,
-    )  # fmt: skip
+    motion = ArmMotion(
+        geom.velocity_limits_rad_s, qd, float(np.max(np.abs(qd) / geom.velocity_limits_rad_s))
+    )
+    res = evaluate_pairs(placed, motion, body, PairParams.from_config(config), table)
     min_sep, best = _brute_force(placed, body, qd, geom.velocity_limits_rad_s, ssm, table)
     assert res.min_separation_m == pytest.approx(min_sep, abs=1e-12)
     assert res.override == pytest.approx(best, abs=1e-9)

@@ -53,10 +53,12 @@ stop was published (plus one cycle for the step that applies it).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -64,15 +66,15 @@ from bus.messages import JointState, Skeletons
 from kinematics.arm_geometry import ArmGeometry
 from kinematics.robot_config import RobotConfig
 from safety import (
+    ArmMotion,
     BrakingTable,
+    PairParams,
     PairsResult,
     SafetyConfig,
     SafetyCore,
     capsules_from_skeletons,
     evaluate_pairs,
-    pair_params,
 )
-from safety.pair_kernel import P_REACTION_S
 from safety.skeleton_capsules import BodyCapsules
 from sim.controller import ControllerSettings
 from sim.engine import CellSim
@@ -186,7 +188,7 @@ class Checker:
         self.config = config
         self.arm = ArmGeometry(robot)
         self.braking = BrakingTable.from_points(config.braking)
-        self.params = pair_params(config)
+        self.params = PairParams.from_config(config)
 
     def pairs(
         self,
@@ -200,35 +202,12 @@ class Checker:
         with ``T_r`` replaced by ``reaction_time_s`` if given."""
         params = self.params
         if reaction_time_s is not None:
-            params = params.copy()
-            params[P_REACTION_S] = reaction_time_s
-        arm = self.arm.place(q)
+            params = msgspec.structs.replace(params, reaction_time_s=reaction_time_s)
         vmax = self.arm.velocity_limits_rad_s
-        b = self.braking
-        return evaluate_pairs(
-            arm.p0,
-            arm.p1,
-            arm.radius,
-            arm.moved_by,
-            arm.axis_origin,
-            arm.axis,
-            vmax,
-            qd,
-            float(np.max(np.abs(qd) / vmax)),
-            body.p0,
-            body.p1,
-            body.radius + inflate_m,
-            body.joint_a,
-            body.joint_b,
-            body.velocity_m_s,
-            body.velocity_known,
-            body.covariance_m2,
-            body.covariance_known,
-            params,
-            b.phis,
-            b.times_s,
-            b.dists_m,
-        )
+        motion = ArmMotion(vmax, qd, float(np.max(np.abs(qd) / vmax)))
+        if inflate_m:
+            body = dataclasses.replace(body, radius=body.radius + inflate_m)
+        return evaluate_pairs(self.arm.place(q), motion, body, params, self.braking)
 
     def body(self, truth: Skeletons) -> BodyCapsules:
         """The true people as capsules."""
