@@ -15,6 +15,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from configs import CONFIGS_DIR
 from kinematics import ArmModel, load_robot_config
 from sim.controller import ControllerSettings, Move, RobotController, RobotEffects
 
@@ -32,9 +33,7 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-DEFAULT_ROBOT = (
-    Path(__file__).resolve().parents[1] / "configs" / "robots" / "lrmate200ib_table1_dh.toml"
-)
+DEFAULT_ROBOT = CONFIGS_DIR / "robots" / "lrmate200ib_table1_dh.toml"
 STEP_S = 0.002  # controller step
 NOISE_RAD = 1e-4
 

@@ -26,6 +26,7 @@ from bus.base_bus import RawSample
 from bus.codec import Codec, encoding_for
 from bus.mcap_writer import McapRecorder, describe_metadata
 from bus.messages import SpeedOverride
+from configs import CONFIGS_DIR
 from kinematics.robot_config import Placement
 from sensors.pinhole import Intrinsics
 from sim.controller import ControllerSettings, RobotEffects
@@ -44,7 +45,7 @@ __all__ = [
     "settings_toml",
 ]
 
-ROBOTS_DIR = Path(__file__).resolve().parents[1] / "configs"
+ROBOTS_DIR = CONFIGS_DIR
 CELL = "diag"
 BASE_NOISE = 1.425e-3  # the configured noise coefficient (Kinect v1, [KINECT-ERR])
 

@@ -15,6 +15,8 @@ import sys
 import tomllib
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Distribution -> the modules it provides, for the extras' packages.
@@ -122,3 +124,40 @@ def test_hricell_help_and_version_run_without_the_extras() -> None:
     )
     assert r.returncode == 0, r.stderr
     assert "usage: hricell" in r.stdout and "hricell 0." in r.stdout
+
+
+def test_every_shipped_config_is_package_data() -> None:
+    """The wheel carries every file under configs/ (pyproject's package-data globs)."""
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    globs = setuptools["package-data"]["configs"]
+    configs = ROOT / "configs"
+    shipped = {p for g in globs for p in configs.glob(g)}
+    on_disk = {p for p in configs.rglob("*") if p.is_file() and p.suffix == ".toml"}
+    assert on_disk and on_disk <= shipped, sorted(str(p) for p in on_disk - shipped)
+    assert "configs*" in setuptools["packages"]["find"]["include"]
+
+
+def test_the_default_configs_are_found_from_any_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``configs/demo.toml`` names the installed copy where the working directory has none;
+    a user's own file of that name wins, and a typo stays a typo."""
+    from configs import CONFIGS_DIR, resolve
+
+    argv = ["launch", "--config", "configs/demo.toml", "--host", "all", "--check"]
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.cli", *argv],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"{CONFIGS_DIR / 'demo.toml'}: good" in r.stdout
+    monkeypatch.chdir(tmp_path)
+    assert resolve("configs/demo.toml") == CONFIGS_DIR / "demo.toml"
+    assert resolve("configs/robots/lrmate200ib_opw.toml").is_file()
+    assert resolve("configs/demo.tom") == Path("configs/demo.tom")
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "demo.toml").write_text("")
+    assert resolve("configs/demo.toml") == Path("configs/demo.toml")

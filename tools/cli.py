@@ -15,6 +15,7 @@ from pathlib import Path
 from bus import HricellError, all_json_schemas
 from bus.codec import protobuf_schema
 from bus.mcap_reader import RecordingReader
+from configs import resolve
 from tools.standalone import add_bus_args, run_standalone
 
 __all__ = ["build_parser", "main"]
@@ -40,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("launch", help="start a host's services and keep them running")
-    p.add_argument("--config", required=True, help="cell config (TOML)")
+    p.add_argument("--config", required=True, type=resolve, help="cell config (TOML)")
     p.add_argument("--host", required=True, help="host name from the config, or 'all'")
     p.add_argument("--duration", type=float, help="stop everything after this many seconds")
     p.add_argument("--log-dir", type=Path, help="write each service's log to DIR/NAME.log")
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
         "warm-up",
         help="compile every kernel a cell's services call, so none compiles while they run",
     )
-    p.add_argument("--config", required=True, help="cell config (TOML)")
+    p.add_argument("--config", required=True, type=resolve, help="cell config (TOML)")
     p.add_argument("--host", default="all", help="host name from the config, or 'all'")
     p.add_argument(
         "--workers",
@@ -70,11 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run one service in this process")
     p.add_argument("service", help="service instance name from the config")
-    p.add_argument("--config", required=True, help="cell config (TOML)")
+    p.add_argument("--config", required=True, type=resolve, help="cell config (TOML)")
     p.add_argument("--host", help="host it runs on (default: the host listing it)")
 
     p = sub.add_parser("view", help="open the 3D cell viewer (the config's viewer service)")
-    p.add_argument("--config", required=True, help="cell config (TOML)")
+    p.add_argument("--config", required=True, type=resolve, help="cell config (TOML)")
     p.add_argument("--name", help="viewer instance (default: the config's only viewer)")
     p.add_argument("--host", help="host it runs on (default: the host listing it)")
 
@@ -122,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True, help="directory")
 
     p = sub.add_parser("urdf", help="write the URDF of a robot config (Pinocchio, meshcat, ROS)")
-    p.add_argument("--robot", required=True, type=Path, help="configs/robots/NAME.toml")
+    p.add_argument("--robot", required=True, type=resolve, help="configs/robots/NAME.toml")
     p.add_argument("--out", required=True, type=Path)
 
     from tools.bench.command import add_parser as add_bench
@@ -146,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_certs(sub)
 
     p = sub.add_parser("demo", help="run the gesture-driven assembly demo and report on it")
-    p.add_argument("--config", default="configs/demo.toml")
+    p.add_argument("--config", type=resolve, default="configs/demo.toml")
     p.add_argument("--duration", type=float, default=60.0, help="seconds of cell time")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument(

@@ -11,6 +11,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from bus import DEFAULT_ROUTER_ENDPOINT, BusConfig, ZenohBus
+from configs import resolve
 from services.registry import node_class_for
 from services.runtime import Node, ServiceContext, install_stop_handlers, setup_logging
 
@@ -19,7 +20,7 @@ __all__ = ["add_bus_args", "bus_from_args", "run_standalone", "standalone_node"]
 
 def add_bus_args(p: argparse.ArgumentParser) -> None:
     """``--config``, ``--host``, ``--cell``, ``--connect``: which bus to join."""
-    p.add_argument("--config", help="cell config; the bus and cell id come from it")
+    p.add_argument("--config", type=resolve, help="cell config; the bus and cell id come from it")
     p.add_argument("--host", help="host of the config whose bus to join (default: the first)")
     p.add_argument("--cell", default="cell1", help="cell id when no --config is given")
     p.add_argument(

@@ -4,14 +4,13 @@ of them covered for 5 s."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
+from configs import CONFIGS_DIR
 from tools.bench.arm_tracker_evaluate import TrackerScenario, run_tracker_on_sim
 from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric
 
 __all__ = ["run"]
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = CONFIGS_DIR
 VIEWS = (((1.3, 0.9, 1.3), (0.35, 0.0, 0.35)), ((1.2, -0.6, 1.3), (0.45, 0.0, 0.2)))
 
 

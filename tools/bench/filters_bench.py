@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from configs import CONFIGS_DIR
 from kinematics import KalmanBank
 from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric
 
@@ -135,13 +136,12 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
 def _tracker_step_ms(quick: bool) -> tuple[float, float]:
     """The whole arm-tracker step on simulated frames, ms: (with the encoders: markers,
     3 filters, pose, IK and the EKF; vision only: the same without the EKF)."""
-    from pathlib import Path
 
     from bus.messages import RawImage
     from sensors.camera_frames import depth_m, rgb_pixels
     from tools.bench.arm_tracker_evaluate import collect_streams, sim_with_cameras, tracker_for
 
-    configs = Path(__file__).resolve().parents[2] / "configs"
+    configs = CONFIGS_DIR
     sim, cams = sim_with_cameras(configs, (((1.2, -0.6, 1.3), (0.45, 0.0, 0.2)),))
     frames, encoders = collect_streams(sim, 1.0 if quick else 3.0)
     decoded = []

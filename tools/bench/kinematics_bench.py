@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
+from configs import CONFIGS_DIR
 from kinematics import (
     ArmCapsules,
     ArmModel,
@@ -24,7 +24,7 @@ from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric
 
 __all__ = ["pinocchio_dls", "run"]
 
-ROBOT = Path(__file__).resolve().parents[2] / "configs" / "robots" / "lrmate200ib_opw.toml"
+ROBOT = CONFIGS_DIR / "robots" / "lrmate200ib_opw.toml"
 #: Success = the returned joints put the tool within this of the target (m and rad),
 #: the tolerance of Pinocchio's documented IK example; ours converge far tighter.
 SUCCESS_TOL = 1e-4

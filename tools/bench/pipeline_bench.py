@@ -27,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from configs import CONFIGS_DIR
 from tools.bench.framework import BenchOptions, BenchReport
 from tools.bench.pipeline_baseline import InProcess, frame_transit_ms, in_process
 from tools.bench.pipeline_cell import (
@@ -52,7 +53,7 @@ from tools.bench.pipeline_report import report_long, report_pipeline
 
 __all__ = ["LONG_S", "MAIN", "POINTS", "PipelineRun", "Plan", "run"]
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = CONFIGS_DIR
 #: (people, cameras) of the scaling table.
 POINTS = ((1, 1), (2, 1), (4, 1), (1, 2), (2, 2), (4, 2))
 QUICK_POINTS = ((2, 2),)

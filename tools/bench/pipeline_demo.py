@@ -43,6 +43,7 @@ import msgspec
 from bus import Codec
 from bus.mcap_reader import RecordingReader
 from bus.messages import CameraInfo, Heartbeat, RawImage, Skeletons, SpeedOverride
+from configs import CONFIGS_DIR
 from services.cellconfig import CellConfig, load_cell_config
 from sim.engine import CellSim
 from sim.run import run
@@ -67,7 +68,7 @@ __all__ = [
     "report_demo_cell",
 ]
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = CONFIGS_DIR
 DEMO = CONFIGS / "demo.toml"
 
 

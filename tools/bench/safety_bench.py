@@ -28,6 +28,7 @@ from bus.messages import (
     Skeletons,
     SpeedOverride,
 )
+from configs import CONFIGS_DIR
 from kinematics import load_robot_config
 from kinematics.body import standing_pose
 from safety import SafetyCore, load_safety_config
@@ -38,7 +39,7 @@ from tools.bench.safety_baseline import brute_force_decision
 
 __all__ = ["run"]
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = CONFIGS_DIR
 Q = (0.0, 0.2, -0.1, 0.0, -0.5, 0.0)
 QD = (0.5, 0.3, 0.2, 0.0, 0.1, 0.0)
 

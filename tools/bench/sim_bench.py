@@ -4,8 +4,8 @@ against casting every pixel against every solid (the naive baseline) in the same
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
+from configs import CONFIGS_DIR
 from sim.controller import ControllerSettings
 from sim.depth_effects import apply_depth_effects, measured_depth_mm, to_depth_mm
 from sim.engine import CellSim
@@ -14,7 +14,7 @@ from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric
 
 __all__ = ["run"]
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+CONFIGS = CONFIGS_DIR
 
 
 def run(report: BenchReport, opts: BenchOptions) -> None:

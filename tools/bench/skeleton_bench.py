@@ -15,6 +15,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from configs import CONFIGS_DIR
 from perception.skeleton.body_model import KINECT_V1
 from perception.skeleton.core import TrackerSettings
 from perception.skeleton.people import PeopleSettings
@@ -26,7 +27,7 @@ from tools.bench.skeleton_evaluate import HANDS, SimAccuracy, run_on_sim, sim_pe
 __all__ = ["run"]
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIGS = ROOT / "configs"
+CONFIGS = CONFIGS_DIR
 DATA = ROOT.parent / "shared" / "data"
 #: The MSRC-12 recordings are Kinect v1: its joint definitions (pelvis, "Spine").
 V1 = TrackerSettings(body=KINECT_V1)

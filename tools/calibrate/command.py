@@ -10,6 +10,7 @@ import numpy as np
 
 from bus.calibration_file import read_calibration, write_calibration
 from bus.errors import CalibrationError
+from configs import CONFIGS_DIR, resolve
 from sensors.calibration.board import BoardSpec, detect
 from sensors.calibration.handeye import handeye, load_pose_pairs
 from sensors.calibration.intrinsics import calibrate_intrinsics
@@ -35,7 +36,7 @@ __all__ = ["add_parser", "run"]
 
 BOARD_HELP = "squares_x=7,squares_y=5,square_m=0.030,marker_m=0.022,dict=DICT_4X4_50"
 #: The simulator's robot.
-DEFAULT_ROBOT = Path("configs/robots/lrmate200ib_opw.toml")
+DEFAULT_ROBOT = CONFIGS_DIR / "robots" / "lrmate200ib_opw.toml"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -95,7 +96,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     q.add_argument("--method", default="park")
     q.add_argument("--camera", default="", help="with --mcap: the camera's name in the keys")
     q.add_argument("--board", help=f"with --mcap: {BOARD_HELP}")
-    q.add_argument("--robot", type=Path, default=DEFAULT_ROBOT, help="with --mcap: robot config")
+    q.add_argument("--robot", type=resolve, default=DEFAULT_ROBOT, help="with --mcap: robot config")
     q.add_argument(
         "--mount",
         default="board-on-robot",
@@ -121,7 +122,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     src.add_argument("--mcap", type=Path, help="a recording of RGB-D frames and joint states")
     q.add_argument("--threshold-m", type=float, default=0.01, help="RANSAC inlier threshold")
     q.add_argument("--camera", default="", help="with --mcap: the camera's name in the keys")
-    q.add_argument("--robot", type=Path, default=DEFAULT_ROBOT, help="with --mcap: robot config")
+    q.add_argument("--robot", type=resolve, default=DEFAULT_ROBOT, help="with --mcap: robot config")
     q.add_argument("--registration", type=Path, help="with --mcap: registration file (rgb_T_depth)")
     q.add_argument("--marker-radius-m", type=float, default=0.015, help="with --mcap")
     q.add_argument("--max-joint-speed", type=float, default=0.05, help="rad/s; still frames only")
@@ -136,7 +137,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     q.add_argument("--camera", required=True, help="the camera's name in the keys")
     q.add_argument("--out", type=Path, required=True, help="calibration file to write")
     q.add_argument("--board", default="", help=f"registration, handeye: {BOARD_HELP}")
-    q.add_argument("--robot", type=Path, default=DEFAULT_ROBOT, help="robot config")
+    q.add_argument("--robot", type=resolve, default=DEFAULT_ROBOT, help="robot config")
     q.add_argument("--registration", type=Path, help="camera-robot: registration file")
     q.add_argument("--samples", type=int, default=20, help="views or marker points to collect")
     q.add_argument("--every-s", type=float, default=0.5, help="one image per stream per interval")

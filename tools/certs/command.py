@@ -12,6 +12,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from configs import resolve
 from services.cellconfig import OPERATOR_IDENTITY, load_cell_config
 from tools.certs.cell import CertOutcome, give_keys, make_cell_certs
 
@@ -25,7 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help="make the cell's CA and a TLS certificate per router, service and the "
         "operator's tools (for [security]; see docs/security.md)",
     )
-    p.add_argument("--config", required=True, type=Path, help="cell config (TOML)")
+    p.add_argument("--config", required=True, type=resolve, help="cell config (TOML)")
     p.add_argument(
         "--out",
         type=Path,

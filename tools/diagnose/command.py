@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from bus.errors import ConfigError, HricellError
+from configs import resolve
 from services.cellconfig import load_cell_config
 
 if TYPE_CHECKING:
@@ -44,7 +45,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     )
     p.add_argument(
         "--config",
-        type=Path,
+        type=resolve,
         help="the cell config the recording came from (its [services.sim] is re-simulated)",
     )
     p.add_argument(
@@ -65,7 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help="instead of the two tables: a Franka Panda identification log folder "
         "(../shared/data/franka_panda_ident_traj1)",
     )
-    p.add_argument("--robot", type=Path, help="robot description (needed for gravity_sag)")
+    p.add_argument("--robot", type=resolve, help="robot description (needed for gravity_sag)")
     p.add_argument("--out", type=Path, required=True, help="report folder")
     p.add_argument("--write-effects", type=Path, help="write the fitted effects (TOML) here")
     p = sub.add_parser(

@@ -17,15 +17,15 @@ from rich.console import Console
 from rich.table import Table
 
 from bus.errors import HricellError
+from configs import CONFIGS_DIR, resolve
 from safety import load_safety_config
 from tools.safety_check.core import CheckResult, CheckSettings, run_check
 from tools.safety_check.streams import DEFAULT_DISTANCE_M, Placement, load_skeleton_stream
 
 __all__ = ["DEFAULT_CONFIG", "DEFAULT_ROBOT", "add_parser", "run", "table"]
 
-_REPO = Path(__file__).resolve().parents[2]
-DEFAULT_CONFIG = _REPO / "configs" / "safety.toml"
-DEFAULT_ROBOT = _REPO / "configs" / "robots" / "lrmate200ib_opw.toml"
+DEFAULT_CONFIG = CONFIGS_DIR / "safety.toml"
+DEFAULT_ROBOT = CONFIGS_DIR / "robots" / "lrmate200ib_opw.toml"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -43,8 +43,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help="MCAP recordings of human/skeletons, or Kinect MSRC-12 / KinectReader files",
     )
     p.add_argument("--json", type=Path, help="write the results here")
-    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="safety config (TOML)")
-    p.add_argument("--robot", type=Path, default=DEFAULT_ROBOT, help="robot description (TOML)")
+    p.add_argument("--config", type=resolve, default=DEFAULT_CONFIG, help="safety config (TOML)")
+    p.add_argument("--robot", type=resolve, default=DEFAULT_ROBOT, help="robot description (TOML)")
     p.add_argument(
         "--distance",
         type=float,
