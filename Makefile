@@ -35,7 +35,7 @@ typecheck: setup
 	$(BIN)/mypy
 
 # The tests' numba caches, kept in .venv between runs (never the checkout's own):
-# WARM_CACHE holds only what `hricell warm-up` compiles, so tests/test_demo.py starts
+# WARM_CACHE holds only what `hricell warm-up` compiles, so tests/tools/test_demo.py starts
 # its cell on exactly what the warm-up leaves on a fresh machine, without compiling
 # it all a second time; the tests themselves compile into TEST_CACHE, seeded from it.
 WARM_CACHE := $(CURDIR)/$(VENV)/numba-warm-up

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from bus import BusConfig, ZenohBus
+from configs import CONFIGS_DIR
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
@@ -118,7 +119,9 @@ def port() -> int:
 
 @pytest.fixture
 def write_config(tmp_path: Path) -> Callable[[str, str], Path]:
-    """Write a TOML config (dedented) into the test's folder; returns its path."""
+    """Write a TOML config (dedented) into the test's folder; returns its path.
+
+    A cell's usual text comes from ``tests/cells.py``'s ``cell_toml``."""
 
     def write(text: str, name: str = "cell.toml") -> Path:
         p = tmp_path / name
@@ -216,7 +219,7 @@ def copy_robot(folder: Path, name: str = "arm.toml") -> Path:
     robots = folder / "robots"
     robots.mkdir(exist_ok=True)
     target = robots / name
-    target.write_text((REPO_ROOT / "configs/robots/lrmate200ib_opw.toml").read_text())
+    target.write_text((CONFIGS_DIR / "robots/lrmate200ib_opw.toml").read_text())
     return target
 
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from pathlib import Path
 
 import pytest
 
 from bus import BaseBus
 from bus.messages import RawImage
+from configs import CONFIGS_DIR
 from kinematics import load_robot_config
 from kinematics.arm_geometry import ArmGeometry
 from perception.skeleton.core import SkeletonCore
@@ -22,8 +22,6 @@ from tools.bench.skeleton_evaluate import CAMERA, _settings, sim_people
 
 from .conftest import SHARED_DATA, wait_until
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-
 
 def skeleton_node(bus: BaseBus, heartbeat_period_s: float = 0.5) -> SkeletonNode:
     """The node of camera ``cam0`` (the simulator's evaluation camera) on ``bus``."""
@@ -34,14 +32,14 @@ def skeleton_node(bus: BaseBus, heartbeat_period_s: float = 0.5) -> SkeletonNode
         host="h",
         settings=SkeletonServiceSettings(camera=CAMERA),
         heartbeat_period_s=heartbeat_period_s,
-        config_dir=CONFIGS,
+        config_dir=CONFIGS_DIR,
     )
     return SkeletonNode(ctx, bus)
 
 
 def tracker_core() -> SkeletonCore:
     """The tracker core of camera ``cam0``, with the demo robot's capsules."""
-    arm = ArmGeometry(load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"))
+    arm = ArmGeometry(load_robot_config(CONFIGS_DIR / "robots/lrmate200ib_opw.toml"))
     return SkeletonCore(CAMERA.depth, CAMERA.base_T_depth(), None, arm)
 
 
@@ -50,7 +48,7 @@ def recorded_people_frames(seconds: float) -> list[RawImage]:
     is skipped when the real data folder is absent."""
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real data folder {SHARED_DATA} is absent")
-    sim = CellSim(_settings(sim_people(SHARED_DATA, 2), 3), CONFIGS)
+    sim = CellSim(_settings(sim_people(SHARED_DATA, 2), 3), CONFIGS_DIR)
     return [
         o.msg
         for o in run(sim, seconds) or []

@@ -17,7 +17,7 @@ current source (a warm machine: the last warm-up ran on these sources), the warm
 returns at once; an edited source file invalidates its kernels' cache, and the next
 launch warms again.
 
-``tests/test_warm_up.py`` holds this to every cached kernel a service node can
+``tests/tools/test_warm_up.py`` holds this to every cached kernel a service node can
 reach (found from the sources, not listed by hand), on an empty cache.
 """
 

@@ -33,6 +33,7 @@ from bus import BusConfig, ZenohBus
 from bus.codec import Codec
 from bus.mcap_reader import RecordingReader
 from bus.messages import Heartbeat, JointState, Message, RobotStatus, Skeletons, SpeedOverride
+from configs import CONFIGS_DIR
 from safety import load_safety_config
 from services.cellconfig import load_cell_config
 from services.launcher import wait_for_endpoint
@@ -42,7 +43,6 @@ from tools.warm_up import warm_up
 from ..conftest import free_port, hricell, stop_launchers, wait_until
 from .tcp_link import TcpLink
 
-ROOT = Path(__file__).resolve().parents[2]
 MS = 1_000_000
 #: The robot service's override deadline (services/robot: ``override_deadline_s``).
 ROBOT_OVERRIDE_DEADLINE_S = 0.1
@@ -170,7 +170,7 @@ def demo_cell(tmp_path: Path, port: int, split: bool = False) -> Iterator[Runnin
             ``link``), see the module's docstring.
     """
     (tmp_path / "demo").mkdir(exist_ok=True)
-    cfg = demo_config(ROOT / "configs/demo.toml", tmp_path / "demo", viewer=False)
+    cfg = demo_config(CONFIGS_DIR / "demo.toml", tmp_path / "demo", viewer=False)
     cfg.write_text(cfg.read_text().replace("127.0.0.1:7457", f"127.0.0.1:{port}"))
     robot_ep = f"tcp/127.0.0.1:{port}"
     link = TcpLink(port) if split else None
@@ -277,7 +277,7 @@ def judge_faults(rec: Path, faults: list[Fault]) -> tuple[list[FaultVerdict], in
 
     The recording is the robot host's: a partition takes the skeletons away from its
     supervisor, so it is judged as the skeleton tracker's death is."""
-    fresh = load_safety_config(ROOT / "configs/demo_safety.toml").freshness
+    fresh = load_safety_config(CONFIGS_DIR / "demo_safety.toml").freshness
     streams = _read(rec)
     decided, commanded = streams["/safety/speed_override"], streams["/robot/driver/override"]
     limits = {

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -38,6 +37,7 @@ from bus.messages import (
     SpeedOverride,
     TruthPoints,
 )
+from configs import CONFIGS_DIR
 from kinematics import load_robot_config
 from kinematics.body import standing_pose
 from sensors.pinhole import Intrinsics
@@ -45,7 +45,6 @@ from sim.scene import CameraSpec
 
 __all__ = [
     "CAMERA",
-    "CONFIGS",
     "JOINTS",
     "T_TEMPLATE",
     "fresh_stamp",
@@ -54,8 +53,9 @@ __all__ = [
     "seed",
 ]
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-JOINTS = tuple(j.name for j in load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml").joints)
+JOINTS = tuple(
+    j.name for j in load_robot_config(CONFIGS_DIR / "robots/lrmate200ib_opw.toml").joints
+)
 _SMALL = Intrinsics(width=32, height=24, fx=28.0, fy=28.0, cx=15.5, cy=11.5)
 #: A small camera, so a frame is a few kB and 100 000 of them take seconds.
 CAMERA = CameraSpec(

@@ -1,7 +1,7 @@
 """Broken config, robot, safety and calibration files: one clear ``file:field: problem``
 line, exit code 2, and nothing started (no child process left behind).
 
-Extends tests/test_cellconfig.py (which checks the cell config's errors in-process)
+Extends tests/services/test_cellconfig.py (which checks the cell config's errors in-process)
 to the commands a person runs and to the files a cell config refers to.
 """
 
@@ -19,10 +19,9 @@ import pytest
 
 from bus import CalibrationError
 from bus.calibration_file import SCHEMA, read_calibration
+from configs import CONFIGS_DIR
 
 from ..conftest import REPO_ROOT, free_port
-
-CONFIGS = REPO_ROOT / "configs"
 
 
 def _cell(port: int) -> str:
@@ -113,8 +112,8 @@ def _write_cell(tmp: Path) -> dict[str, Path]:
         "robots/arm.toml": tmp / "robots/arm.toml",
     }
     files["cell.toml"].write_text(_cell(free_port()))
-    files["safety.toml"].write_text((CONFIGS / "safety.toml").read_text())
-    files["robots/arm.toml"].write_text((CONFIGS / "robots/lrmate200ib_opw.toml").read_text())
+    files["safety.toml"].write_text((CONFIGS_DIR / "safety.toml").read_text())
+    files["robots/arm.toml"].write_text((CONFIGS_DIR / "robots/lrmate200ib_opw.toml").read_text())
     return files
 
 
@@ -182,7 +181,7 @@ def test_demo_refuses_a_broken_config_and_starts_nothing(
     tmp_path: Path, case: str, edit: Callable[[str], str], field: str
 ) -> None:
     demo = tmp_path / "demo.toml"
-    demo.write_text(edit((CONFIGS / "demo.toml").read_text()))
+    demo.write_text(edit((CONFIGS_DIR / "demo.toml").read_text()))
     r = subprocess.run(
         [sys.executable, "-m", "tools.cli", "demo", "--config", str(demo), "--duration", "5",
          "--out", str(tmp_path / "out")],

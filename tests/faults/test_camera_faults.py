@@ -19,13 +19,14 @@ import pytest
 
 from bus import ZenohBus
 from bus.messages import Heartbeat, Skeletons, SpeedOverride
+from configs import CONFIGS_DIR
 
+from ..cells import cell_toml
 from ..conftest import copy_robot, launched_cell, wait_until
 
 # A whole cell judged on its story or timing: not beside other tests (make test).
 pytestmark = pytest.mark.alone
 
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 MAX_AGE_S = 0.3  # freshness.skeletons_max_age_s of the test's safety config
 
 
@@ -55,7 +56,7 @@ def test_frozen_silent_and_backward_cameras_stop_the_robot_until_frames_are_good
     copy_robot(tmp_path)
     # Freshness 0.3 s (T_r to match): a busy machine's jitter must not add stale
     # stops of its own between the faults.
-    safety = (CONFIGS / "safety.toml").read_text()
+    safety = (CONFIGS_DIR / "safety.toml").read_text()
     for a, b in (
         ("skeletons_max_age_s = 0.1", f"skeletons_max_age_s = {MAX_AGE_S}"),
         ("reaction_time_s = 0.15", "reaction_time_s = 0.45"),
@@ -70,36 +71,31 @@ def test_frozen_silent_and_backward_cameras_stop_the_robot_until_frames_are_good
         fps = 15.0
         depth = { width = 160, height = 120, fx = 145.0, fy = 145.0, cx = 79.5, cy = 59.5 }
     """
-    cfg = write_config(f"""
-        [cell]
-        id = "cf"
-        [launcher]
-        heartbeat_period_s = 0.2
-        [[hosts]]
-        name = "a"
-        services = ["sim", "skeleton", "safety"]
-        [hosts.router]
-        listen = ["{endpoint}"]
-        [services.safety]
-        kind = "safety_supervisor"
-        robot = "robots/arm.toml"
-        config = "safety.toml"
-        [services.skeleton]
-        robot = "robots/arm.toml"
-        [services.skeleton.camera]
-        {camera}
-        [services.sim]
-        robot = "robots/arm.toml"
-        [[services.sim.cameras]]
-        {camera}
-        effects = "realistic"
-        render_rgb = false
-        [services.sim.cameras.timing]
-        frozen_s = [[5.0, 7.0]]
-        blackout_s = [[9.0, 11.0]]
-        stamp_back_s = [[13.0, 15.0]]
-        stamp_back_by_s = 1.0
-    """)  # fmt: skip
+    services = {
+        "sim": f"""
+            robot = "robots/arm.toml"
+            [[services.sim.cameras]]
+            {camera}
+            effects = "realistic"
+            render_rgb = false
+            [services.sim.cameras.timing]
+            frozen_s = [[5.0, 7.0]]
+            blackout_s = [[9.0, 11.0]]
+            stamp_back_s = [[13.0, 15.0]]
+            stamp_back_by_s = 1.0
+        """,
+        "skeleton": f"""
+            robot = "robots/arm.toml"
+            [services.skeleton.camera]
+            {camera}
+        """,
+        "safety": """
+            kind = "safety_supervisor"
+            robot = "robots/arm.toml"
+            config = "safety.toml"
+        """,
+    }
+    cfg = write_config(cell_toml("cf", endpoint, services, heartbeat_period_s=0.2))
     with launched_cell(cfg, tmp_path / "logs"):
         bus = client_bus("cf", endpoint)
         overrides: list[SpeedOverride] = []

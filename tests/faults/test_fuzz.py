@@ -37,6 +37,7 @@ from bus.codec import encoding_for, json_encoding_for
 from bus.mcap_writer import McapRecorder
 from bus.messages import ArParts, Heartbeat, JointState, Message, Skeletons, SpeedOverride
 from bus.rejects import MAX_KEYS, OTHER_KEYS
+from configs import CONFIGS_DIR
 from kinematics import load_robot_config
 from safety import load_safety_config
 from services.registry import KINDS, node_class_for
@@ -47,7 +48,7 @@ from ..conftest import write_kinect_v1
 from .fuzz_harness import FuzzBus, Harness, concrete, distinct_keys, odd_keys, type_of, wild
 from .fuzz_payloads import KINDS as MUTATIONS
 from .fuzz_payloads import MUST_REJECT, STRUCTURAL, Payload, bad_payloads
-from .fuzz_seeds import CAMERA, CONFIGS, T_TEMPLATE, fresh_stamp, person, restamp, seed
+from .fuzz_seeds import CAMERA, T_TEMPLATE, fresh_stamp, person, restamp, seed
 
 CODEC = Codec()
 #: Payloads per service, in batches of a valid message and bad ones made from it (400:
@@ -139,7 +140,7 @@ def _build(kind: str, tmp: Path) -> Harness:
         settings=_settings(kind, tmp),
         heartbeat_period_s=0.05,
         queue_depth=10_000_000,  # nothing dropped: every payload reaches the handler
-        config_dir=CONFIGS,
+        config_dir=CONFIGS_DIR,
     )
     if kind == "sim":
         # The simulator subscribes in its own loop: callbacks act (or queue) at once.
@@ -444,8 +445,8 @@ def _supervisor_twin_check(calls: list[Any], valid: set[bytes]) -> tuple[int, in
     """Replay the node's calls on a twin that sees only the valid inputs; every override
     published must be at or below the twin's. Returns (overrides, moving, max scale)."""
     twin = SupervisorCore(
-        load_safety_config(CONFIGS / "safety.toml"),
-        load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"),
+        load_safety_config(CONFIGS_DIR / "safety.toml"),
+        load_robot_config(CONFIGS_DIR / "robots/lrmate200ib_opw.toml"),
     )
     compared = moving = 0
     top = 0.0
@@ -480,7 +481,7 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
         settings=SupervisorSettings(config="safety.toml"),
         heartbeat_period_s=0.05,
         queue_depth=10_000_000,
-        config_dir=CONFIGS,
+        config_dir=CONFIGS_DIR,
     )
     node = node_class_for("safety_supervisor")(ctx, bus)
     core = _LoggingCore(node.core)
@@ -789,7 +790,7 @@ def _viewer_node(bus: FuzzBus) -> Any:
     node = ViewerNode.__new__(ViewerNode)
     node.bus = bus
     node.core = ViewerCore(
-        load_robot_config(CONFIGS / "robots/lrmate200ib_opw.toml"), ViewerSettings()
+        load_robot_config(CONFIGS_DIR / "robots/lrmate200ib_opw.toml"), ViewerSettings()
     )
     return node
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime as dt
 import ipaddress
+import json
 import signal
 import socket
 import subprocess
@@ -25,51 +26,15 @@ import pytest
 
 from bus import ZenohBus
 from bus.messages import Heartbeat
+from configs import CONFIGS_DIR
 from services.cellconfig import load_cell_config
 from services.launcher import wait_for_endpoint
 from tools.certs.cell import make_cell_certs
 
+from ..cells import cell_toml
 from ..conftest import REPO_ROOT, free_port, hricell, wait_until, write_kinect_v1
 
 SERVICES = ("mon", "people", "viewer", "ar", "safety")
-
-CELL = """
-[cell]
-id = "ls"
-
-[launcher]
-heartbeat_period_s = 0.2
-
-[[hosts]]
-name = "cellpc"
-services = {services}
-
-[hosts.router]
-listen = ["{endpoint}"]
-
-[services.mon]
-kind = "health_monitor"
-expect = {services}
-
-[services.people]
-kind = "skeleton_player"
-file = "person.csv"
-loop = true
-
-[services.viewer]
-kind = "viewer"
-robot = "{robot}"
-
-[services.ar]
-kind = "ar_overlay"
-robot = "{robot}"
-mjpeg_port = {mjpeg}
-
-[services.safety]
-kind = "safety_supervisor"
-robot = "{robot}"
-config = "{safety}"
-"""
 
 
 @dataclass(frozen=True)
@@ -131,12 +96,16 @@ class RunningCell:
 def _run_cell(root: Path, scheme: str, secured: bool, bus_for_test: str) -> Iterator[RunningCell]:
     write_kinect_v1(root / "person.csv", frames=120)
     endpoint, mjpeg = f"{scheme}/127.0.0.1:{free_port()}", free_port()
-    robot = REPO_ROOT / "configs" / "robots" / "lrmate200ib_opw.toml"
-    services = "[" + ", ".join(f'"{s}"' for s in SERVICES) + "]"
-    safety = REPO_ROOT / "configs" / "safety.toml"
-    text = CELL.format(
-        services=services, endpoint=endpoint, robot=robot, safety=safety, mjpeg=mjpeg
-    )
+    robot = CONFIGS_DIR / "robots" / "lrmate200ib_opw.toml"
+    safety = CONFIGS_DIR / "safety.toml"
+    tables = {
+        "mon": f'kind = "health_monitor"\nexpect = {json.dumps(SERVICES)}',
+        "people": 'kind = "skeleton_player"\nfile = "person.csv"\nloop = true',
+        "viewer": f'kind = "viewer"\nrobot = "{robot}"',
+        "ar": f'kind = "ar_overlay"\nrobot = "{robot}"\nmjpeg_port = {mjpeg}',
+        "safety": f'kind = "safety_supervisor"\nrobot = "{robot}"\nconfig = "{safety}"',
+    }
+    text = cell_toml("ls", endpoint, tables, host="cellpc", heartbeat_period_s=0.2)
     if secured:
         text += "\n[security]\n"
     cfg = root / "cell.toml"

@@ -46,12 +46,14 @@ import zenoh
 from bus import BusConfig, RawSample, ZenohBus
 from bus.codec import Codec, encoding_for
 from bus.messages import Heartbeat, Person, RawImage, SkeletonJoint, Skeletons, SpeedOverride
+from configs import CONFIGS_DIR
 from kinematics.body import standing_pose
 from sensors.camera_frames import frame_messages
 from sensors.pinhole import Intrinsics
 from services.launcher import wait_for_endpoint
 from services.runtime import Inbox
 
+from ..cells import cell_toml
 from ..conftest import REPO_ROOT, copy_robot, launched_cell, wait_until
 
 # A whole cell judged on its story or timing: not beside other tests (make test).
@@ -185,7 +187,7 @@ def _send_oversized(bus: ZenohBus, depth_key: str, skeletons_key: str) -> dict[s
 # --- the test -----------------------------------------------------------------------
 def _cell(folder: Path, endpoint: str) -> Path:
     copy_robot(folder)
-    safety = (REPO_ROOT / "configs/safety.toml").read_text()
+    safety = (CONFIGS_DIR / "safety.toml").read_text()
     assert 'mode = "ssm"' in safety
     (folder / "safety.toml").write_text(safety.replace('mode = "ssm"', 'mode = "zones"'))
     cam = """
@@ -195,39 +197,31 @@ look_at_m = [2.0, 0.0, 0.9]
 depth = { width = 320, height = 240, fx = 290.0, fy = 290.0, cx = 159.5, cy = 119.5 }
 """
     path = folder / "cell.toml"
-    path.write_text(f"""
-[cell]
-id = "{CELL}"
-[launcher]
-heartbeat_period_s = 0.2
-[[hosts]]
-name = "a"
-services = ["sim", "safety", "skeleton"]
-[hosts.router]
-listen = ["{endpoint}"]
-
-[services.sim]
-robot = "robots/arm.toml"
-cycle = false                  # the robot holds still: the slow band's scale is fixed
-[[services.sim.people]]        # stands in the slow band, 0.7 m from the arm
-start_xy_m = [1.3, 0.0]
-end_xy_m = [1.3, 0.0]
-[[services.sim.cameras]]
-render_rgb = false
-fps = 15.0
-{cam}
-
-[services.safety]
-kind = "safety_supervisor"
-robot = "robots/arm.toml"
-skeletons_stream = "sim/truth/skeletons"
-
-[services.skeleton]
-robot = "robots/arm.toml"
-frame_guard = {{ max_identical_frames = -1 }}   # a still simulated scene repeats frames
-[services.skeleton.camera]
-{cam}
-""")
+    services = {
+        "sim": f"""
+            robot = "robots/arm.toml"
+            cycle = false                  # the robot holds still: the slow band's scale is fixed
+            [[services.sim.people]]        # stands in the slow band, 0.7 m from the arm
+            start_xy_m = [1.3, 0.0]
+            end_xy_m = [1.3, 0.0]
+            [[services.sim.cameras]]
+            render_rgb = false
+            fps = 15.0
+            {cam}
+        """,
+        "safety": """
+            kind = "safety_supervisor"
+            robot = "robots/arm.toml"
+            skeletons_stream = "sim/truth/skeletons"
+        """,
+        "skeleton": f"""
+            robot = "robots/arm.toml"
+            frame_guard = {{ max_identical_frames = -1 }}   # a still simulated scene repeats frames
+            [services.skeleton.camera]
+            {cam}
+        """,
+    }
+    path.write_text(cell_toml(CELL, endpoint, services, heartbeat_period_s=0.2))
     return path
 
 

@@ -43,6 +43,7 @@ from bus import ZenohBus
 from bus.codec import Codec
 from bus.mcap_reader import RecordingReader
 from bus.messages import CommandResult, Heartbeat, RobotCommand, RobotStatus, SpeedOverride
+from configs import CONFIGS_DIR
 from services.launcher import wait_for_endpoint
 from services.robot import RobotSettings
 
@@ -126,7 +127,7 @@ def _cell(
 ) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     copy_robot(folder)
-    (folder / "safety.toml").write_text((REPO_ROOT / "configs/safety.toml").read_text())
+    (folder / "safety.toml").write_text((CONFIGS_DIR / "safety.toml").read_text())
 
     def toml_list(items: list[str]) -> str:
         return "[" + ", ".join(f'"{i}"' for i in items) + "]"

@@ -28,12 +28,13 @@ import pytest
 from bus import BusError, ZenohBus
 from bus.messages import ArCommand, RawImage, RobotCommand, SpeedOverride
 from bus.messages.base import FoxgloveTime
+from configs import CONFIGS_DIR
 from services.cellconfig import OPERATOR_IDENTITY, CellConfig, load_cell_config
 from services.launcher import wait_for_endpoint
 from tools.certs import issue_cert, load_ca
 from tools.certs.cell import make_cell_certs
 
-from ..conftest import REPO_ROOT, free_port, hricell, wait_until
+from ..conftest import free_port, hricell, wait_until
 
 CONFIG = """
 [cell]
@@ -103,7 +104,7 @@ class SecuredCell:
 def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecuredCell]:
     root = tmp_path_factory.mktemp("secured")
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    robot = REPO_ROOT / "configs" / "robots" / "lrmate200ib_opw.toml"
+    robot = CONFIGS_DIR / "robots" / "lrmate200ib_opw.toml"
     cfg = root / "cell.toml"
     cfg.write_text(CONFIG.format(endpoint=endpoint, robot=robot))
     cell = load_cell_config(cfg)

@@ -35,6 +35,7 @@ import pytest
 
 from bus import ConfigError, ZenohBus
 from bus.messages import SpeedOverride
+from configs import CONFIGS_DIR
 from services.cellconfig import load_cell_config
 from services.launcher import check_keys, check_run_as, resolve_users, wait_for_endpoint
 from tools.certs.cell import give_keys, make_cell_certs
@@ -158,7 +159,7 @@ def cell_dir() -> Iterator[Path]:
 @pytest.fixture(scope="module")
 def cell_file(cell_dir: Path) -> Path:
     cfg = cell_dir / "cell.toml"
-    robot = REPO_ROOT / "configs" / "robots" / "lrmate200ib_opw.toml"
+    robot = CONFIGS_DIR / "robots" / "lrmate200ib_opw.toml"
     cfg.write_text(
         CONFIG.format(
             group=GROUP,

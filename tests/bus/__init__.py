@@ -1,0 +1,1 @@
+"""Tests of bus/: messages, codecs, recordings and the zenoh bus."""

@@ -1,0 +1,1 @@
+"""Tests of diagnosis/: sim-vs-real diagnosis of tables and MCAP recordings."""

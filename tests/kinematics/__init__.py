@@ -1,0 +1,1 @@
+"""Tests of kinematics/: transforms, the arm model, IK, the filter bank, capsules."""

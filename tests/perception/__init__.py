@@ -1,0 +1,1 @@
+"""Tests of perception/: the skeleton and arm tracker cores and their kernels."""

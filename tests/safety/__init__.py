@@ -1,0 +1,1 @@
+"""Tests of safety/: the safety core, its config, geometry, separation and sources."""

@@ -1,0 +1,1 @@
+"""Tests of sensors/: calibration fits, the depth error model, skeleton recordings."""

@@ -1,0 +1,116 @@
+"""Camera drivers: frames to messages, replay under a new name, clear device errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bus import Codec, InMemoryBus, RawSample, encoding_for
+from bus.mcap_writer import McapRecorder
+from bus.messages import CameraInfo, RawImage
+from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
+from services.camera import CameraSettings, frame_messages
+from services.camera.devices import DeviceError, probe
+from services.camera.node import CameraNode
+from services.runtime import ServiceContext
+
+from ..conftest import REPO_ROOT
+
+
+def test_frame_messages_round_trip() -> None:
+    depth = (np.arange(480 * 640, dtype=np.uint32) % 4000).astype(np.uint16).reshape(480, 640)
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    out = dict(frame_messages("k", 123, depth, KINECT_V1_DEPTH, rgb, KINECT_V1_RGB))
+    assert set(out) == {
+        "camera/k/depth",
+        "camera/k/camera_info",
+        "camera/k/rgb",
+        "camera/k/rgb_camera_info",
+    }
+    c = Codec()
+    img = c.decode(c.encode(out["camera/k/depth"]), RawImage)
+    np.testing.assert_array_equal(np.frombuffer(img.data, "<u2").reshape(480, 640), depth)
+    info = c.decode(c.encode(out["camera/k/camera_info"]), CameraInfo)
+    assert info.K[0] == KINECT_V1_DEPTH.fx and info.stamp_ns == 123
+
+
+def test_replay_source_republishes_a_recorded_camera_under_its_name(tmp_path: Path) -> None:
+    c = Codec()
+    rec = McapRecorder(tmp_path / "cam.mcap")
+    depth = np.full((480, 640), 1500, np.uint16)
+    sent = []
+    for i in range(5):
+        for stream, msg in frame_messages("kinect_a", 1000 + i, depth, KINECT_V1_DEPTH, None, None):
+            payload = c.encode(msg)
+            rec.write(
+                RawSample(
+                    key=f"hricell/old/{stream}",
+                    payload=payload,
+                    encoding=encoding_for(type(msg)),
+                    received_ns=10 + i,
+                )
+            )
+            sent.append(payload)
+    rec.write(
+        RawSample(
+            key="hricell/old/robot/joint_state",
+            payload=b"{}",
+            encoding="application/json",
+            received_ns=20,
+        )
+    )
+    rec.close()
+    bus = InMemoryBus("new")
+    got: list[RawSample] = []
+    bus.subscribe_raw("hricell/new/**", got.append)
+    settings = CameraSettings(
+        source="replay", name="front", file="cam.mcap", from_camera="kinect_a", rate=0
+    )
+    ctx = ServiceContext(
+        cell_id="new",
+        instance="front",
+        kind="camera",
+        host="h",
+        settings=settings,
+        config_dir=tmp_path,
+    )
+    CameraNode(ctx, bus).run(threading.Event())
+    frames = [s for s in got if "/camera/" in s.key]
+    assert {s.key for s in frames} == {
+        "hricell/new/camera/front/depth",
+        "hricell/new/camera/front/camera_info",
+    }
+    assert [s.payload for s in frames] == sent  # stamps and pixels untouched
+
+
+def test_missing_library_and_device_are_one_clear_line(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)
+    with pytest.raises(
+        DeviceError, match=r"pyrealsense2 is not available.*pip install pyrealsense2"
+    ):
+        probe("realsense")
+    monkeypatch.setitem(sys.modules, "freenect", None)
+    with pytest.raises(DeviceError, match="freenect is not available"):
+        probe("freenect")
+
+
+def test_no_realsense_device_says_so() -> None:
+    try:
+        import pyrealsense2  # noqa: F401
+    except ImportError as exc:
+        pytest.skip(f"pyrealsense2 does not load here: {exc}")
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "camera", "--source", "realsense"],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    if "no RealSense device found; is it plugged in?" not in r.stderr:
+        pytest.skip("a RealSense device is connected to this machine")
+    assert r.returncode == 2 and "Traceback" not in r.stderr

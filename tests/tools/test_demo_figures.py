@@ -1,0 +1,119 @@
+"""The demo report's cell latency (depth frame -> override per camera) and per-service
+cost (from heartbeats), on messages made here; the same code reads the demo's recording
+in tests/tools/test_demo.py."""
+
+from __future__ import annotations
+
+import tomllib
+
+import pytest
+
+from bus.messages import Heartbeat
+from configs import CONFIGS_DIR
+from tools.demo.cost import COST_COLUMNS, ServiceCost, cost_rows
+from tools.demo.latency import FrameLatency, summary_ms, tracker_cameras
+
+MS = 1_000_000
+
+
+def test_each_frame_is_timed_to_the_first_override_that_used_it() -> None:
+    lat = FrameLatency({"skeleton": "front"})
+    # Frames stamped 0 and 100 ms, published 20 ms later; their skeletons reach the
+    # recorder at 30 and 130 ms.
+    for stamp in (0, 100 * MS):
+        lat.on_camera_info("front", stamp, stamp + 20 * MS)
+        lat.on_skeletons("skeleton", stamp, stamp + 30 * MS)
+    lat.on_override(None, 10 * MS)  # no skeletons yet: answers no frame
+    lat.on_override(0, 35 * MS)  # the first on frame 0
+    lat.on_override(0, 45 * MS)  # a tick on the same frame: not its latency
+    lat.on_override(100 * MS, 140 * MS)
+    lat.on_override(None, 150 * MS)  # a fail-safe does not undo what was reached
+    got = lat.per_camera_ms()["front"]
+    assert got["sensor"] == [35.0, 40.0]
+    assert got["published"] == [15.0, 20.0]
+    assert got["unanswered"] == 0 and got["tracked"] == 2 and got["frames"] == 2
+    # A window by stamp; a frame after the last override is unanswered.
+    lat.on_camera_info("front", 200 * MS, 220 * MS)
+    lat.on_skeletons("skeleton", 200 * MS, 230 * MS)
+    late = lat.per_camera_ms(since_ns=50 * MS)["front"]
+    assert late["sensor"] == [40.0] and late["unanswered"] == 1 and late["frames"] == 2
+    names = set(lat.report_entries())
+    assert names == {
+        "depth frame -> override, front (sensor stamp -> recorder)",
+        "depth frame -> override, front (published -> recorder)",
+    }
+
+
+def test_a_frame_a_tracker_skipped_is_answered_by_the_override_on_a_newer_one() -> None:
+    lat = FrameLatency()  # no config: the camera is named by its tracker
+    lat.on_skeletons("tracker_a", 0, 30 * MS)
+    lat.on_skeletons("tracker_a", 66 * MS, 90 * MS)
+    lat.on_override(66 * MS, 95 * MS)
+    assert lat.per_camera_ms()["tracker_a"]["sensor"] == [95.0, 29.0]
+    assert lat.per_camera_ms()["tracker_a"]["published"] == []  # no camera_info
+
+
+def test_summary_has_the_documented_quantiles() -> None:
+    s = summary_ms([float(x) for x in range(1, 101)])
+    assert s == {"p50": 50.5, "p95": 95.05, "p99": 99.01, "max": 100.0, "n": 100}
+
+
+def test_the_demo_configs_tracker_watches_the_front_camera() -> None:
+    raw = tomllib.loads((CONFIGS_DIR / "demo.toml").read_text())["services"]
+    assert tracker_cameras(raw) == {"skeleton": "front"}
+    two = {
+        "a": {"kind": "skeleton", "camera": {"name": "cam0"}},
+        "skeleton_b": {"kind": "skeleton", "camera": {"name": "cam1"}},
+        "skeleton": {"kind": "sim", "camera": {"name": "x"}},
+    }
+    assert tracker_cameras(two) == {"a": "cam0", "skeleton_b": "cam1"}
+
+
+def _beat(
+    service: str, pid: int, uptime_s: float, cpu_s: float, rss_mb: float, **kw: object
+) -> Heartbeat:
+    return Heartbeat(
+        stamp_ns=int(1e18 + uptime_s * 1e9),
+        service=service,
+        kind="skeleton",
+        host="cellpc",
+        pid=pid,
+        seq=int(uptime_s * 2),
+        uptime_s=uptime_s,
+        period_s=0.5,
+        cpu_s=cpu_s,
+        rss_bytes=int(rss_mb * 1e6),
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+def test_cpu_share_is_from_the_first_heartbeat_on_and_summed_over_restarts() -> None:
+    cost = ServiceCost()
+    # 3 s of CPU importing before the first beat; then 0.5 s/s for 60 s.
+    for k in range(121):
+        cost.on_heartbeat(_beat("skeleton", 10, k * 0.5, 3.0 + 0.25 * k, 300 + k % 7))
+    cost.on_heartbeat(_beat("skeleton", 10, 61.0, 40.0, 200, status="stopping"))  # ignored
+    # Another service restarted: 0.2 s/s for 10 s, then a new process at 0.4 s/s for 10 s.
+    for k in range(21):
+        cost.on_heartbeat(_beat("ar", 20, k * 0.5, 1.0 + 0.1 * k, 400))
+    for k in range(21):
+        cost.on_heartbeat(_beat("ar", 21, k * 0.5, 2.0 + 0.2 * k, 500))
+    got = cost.report(last_s=5.0)
+    sk = got["skeleton"]
+    assert sk["cpu_s_per_s"] == pytest.approx(0.5) and sk["cpu_s_per_s_last"] == pytest.approx(0.5)
+    assert sk["rss_peak_mb"] == 306.0 and sk["rss_last_mb"] == 300 + 120 % 7
+    assert sk["heartbeats"] == 121 and sk["span_s"] == 60.0 and sk["processes"] == 1
+    ar = got["ar"]
+    assert ar["cpu_s_per_s"] == pytest.approx(0.3) and ar["cpu_s_per_s_last"] == pytest.approx(0.4)
+    assert ar["processes"] == 2 and ar["rss_peak_mb"] == 500.0
+    rows = cost_rows(got)
+    assert rows[0] == ("skeleton", "0.500", "0.500", "306.0", f"{300 + 120 % 7:.1f}")
+    assert [r[0] for r in rows] == ["skeleton", "ar"] and len(COST_COLUMNS) == len(rows[0])
+
+
+def test_a_lone_heartbeat_without_memory_gives_no_figures() -> None:
+    cost = ServiceCost()
+    cost.on_heartbeat(_beat("router_cellpc", 5, 0.0, 0.0, 0.0))
+    got = cost.report()["router_cellpc"]
+    assert got["cpu_s_per_s"] is None and got["rss_peak_mb"] is None
+    assert cost_rows({"router_cellpc": got}) == [("router_cellpc", "-", "-", "-", "-")]
