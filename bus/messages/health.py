@@ -33,7 +33,11 @@ class Heartbeat(Message, frozen=True, kw_only=True):
             the safety supervisor's skeletons, one lane per source).
         cpu_s: CPU seconds (user + system, every thread) the process has used since
             it started; a monitor's CPU share is its difference over the uptime's.
-        rss_bytes: The process's resident set size now, bytes (0 where unknown).
+        rss_bytes: The process's resident set size now, bytes (0 where unknown). It
+            counts a shared library's pages in every process that maps them.
+        pss_bytes: Its proportional set size, bytes (0 where unknown), read at most
+            every 10 s: each shared page divided among the processes sharing it, so a
+            cell's processes sum to the memory they take together.
         kernels_compiled: numba kernels the process compiled while running (each a
             cache miss the warm-up should have filled; 0 in a cell that was warmed up).
     """
@@ -53,6 +57,7 @@ class Heartbeat(Message, frozen=True, kw_only=True):
     dropped_stale: dict[str, NonNegInt] = msgspec.field(default_factory=dict)
     cpu_s: float = 0.0
     rss_bytes: NonNegInt = 0
+    pss_bytes: NonNegInt = 0
     kernels_compiled: NonNegInt = 0
 
 

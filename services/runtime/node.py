@@ -58,6 +58,11 @@ class ServiceContext:
         return p if p.is_absolute() else (self.config_dir / p)
 
 
+#: Seconds between two readings of the proportional set size: the kernel walks every
+#: mapping for it (milliseconds in a large process), and it changes slowly.
+PSS_PERIOD_S = 10.0
+
+
 def _rss_bytes() -> int:
     """The process's resident set now (Linux ``/proc``); 0 where it cannot be read."""
     try:
@@ -65,6 +70,19 @@ def _rss_bytes() -> int:
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
     except (OSError, ValueError, IndexError):
         return 0
+
+
+def _pss_bytes() -> int:
+    """The process's proportional set size now (Linux ``/proc/self/smaps_rollup``);
+    0 where it cannot be read."""
+    try:
+        with open("/proc/self/smaps_rollup", "rb") as f:
+            for line in f:
+                if line.startswith(b"Pss:"):
+                    return int(line.split()[1]) * 1024  # kB
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
 
 
 class HeartbeatSource:
@@ -77,6 +95,8 @@ class HeartbeatSource:
         self._seq = 0
         self._start = time.monotonic()
         self._next = self._start
+        self._pss = 0
+        self._pss_next = self._start
         self.key = bus.key(f"health/{ctx.instance}")
         # Created with the node's loop, once its cores (and their kernels) are imported.
         self.compiles = process_compile_watch()
@@ -90,6 +110,10 @@ class HeartbeatSource:
 
     def beat(self, status: str, detail: str) -> None:
         """Publish one heartbeat."""
+        now = time.monotonic()
+        if now >= self._pss_next:
+            self._pss = _pss_bytes()
+            self._pss_next = now + PSS_PERIOD_S
         hb = Heartbeat(
             stamp_ns=time.time_ns(),
             service=self._ctx.instance,
@@ -105,6 +129,7 @@ class HeartbeatSource:
             dropped_stale=self._inbox.dropped() if self._inbox else {},
             cpu_s=time.process_time(),
             rss_bytes=_rss_bytes(),
+            pss_bytes=self._pss,
             kernels_compiled=self.compiles.count,
         )
         self._seq += 1

@@ -151,6 +151,9 @@ def test_the_cells_latency_and_each_services_cost_come_from_the_recording(demo_r
         hb = beats[name]
         assert cost[name]["heartbeats"] == len(hb), name
         assert cost[name]["rss_peak_mb"] == round(max(b.rss_bytes for b in hb) / 1e6, 1)
+        # The proportional set was read (Linux), and the report gives the last reading.
+        pss = [b.pss_bytes for b in hb if b.pss_bytes and b.pid == hb[-1].pid]
+        assert pss and cost[name]["pss_last_mb"] == round(pss[-1] / 1e6, 1), name
         if len({b.pid for b in hb}) == 1:
             share = (hb[-1].cpu_s - hb[0].cpu_s) / (hb[-1].uptime_s - hb[0].uptime_s)
             assert cost[name]["cpu_s_per_s"] == pytest.approx(share, abs=6e-4), name

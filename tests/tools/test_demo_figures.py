@@ -10,7 +10,7 @@ import pytest
 
 from bus.messages import Heartbeat
 from configs import CONFIGS_DIR
-from tools.demo.cost import COST_COLUMNS, ServiceCost, cost_rows
+from tools.demo.cost import COST_COLUMNS, ServiceCost, cost_rows, cost_total_row
 from tools.demo.latency import FrameLatency, summary_ms, tracker_cameras
 
 MS = 1_000_000
@@ -91,13 +91,17 @@ def test_cpu_share_is_from_the_first_heartbeat_on_and_summed_over_restarts() -> 
     cost = ServiceCost()
     # 3 s of CPU importing before the first beat; then 0.5 s/s for 60 s.
     for k in range(121):
-        cost.on_heartbeat(_beat("skeleton", 10, k * 0.5, 3.0 + 0.25 * k, 300 + k % 7))
-    cost.on_heartbeat(_beat("skeleton", 10, 61.0, 40.0, 200, status="stopping"))  # ignored
+        pss = int(150e6) if k % 20 == 0 else 0  # not read at every beat
+        cost.on_heartbeat(
+            _beat("skeleton", 10, k * 0.5, 3.0 + 0.25 * k, 300 + k % 7, pss_bytes=pss)
+        )
+    stopping = _beat("skeleton", 10, 61.0, 40.0, 200, status="stopping", pss_bytes=int(9e8))
+    cost.on_heartbeat(stopping)  # ignored
     # Another service restarted: 0.2 s/s for 10 s, then a new process at 0.4 s/s for 10 s.
     for k in range(21):
-        cost.on_heartbeat(_beat("ar", 20, k * 0.5, 1.0 + 0.1 * k, 400))
+        cost.on_heartbeat(_beat("ar", 20, k * 0.5, 1.0 + 0.1 * k, 400, pss_bytes=int(3e8)))
     for k in range(21):
-        cost.on_heartbeat(_beat("ar", 21, k * 0.5, 2.0 + 0.2 * k, 500))
+        cost.on_heartbeat(_beat("ar", 21, k * 0.5, 2.0 + 0.2 * k, 500, pss_bytes=int(2.5e8)))
     got = cost.report(last_s=5.0)
     sk = got["skeleton"]
     assert sk["cpu_s_per_s"] == pytest.approx(0.5) and sk["cpu_s_per_s_last"] == pytest.approx(0.5)
@@ -106,9 +110,15 @@ def test_cpu_share_is_from_the_first_heartbeat_on_and_summed_over_restarts() -> 
     ar = got["ar"]
     assert ar["cpu_s_per_s"] == pytest.approx(0.3) and ar["cpu_s_per_s_last"] == pytest.approx(0.4)
     assert ar["processes"] == 2 and ar["rss_peak_mb"] == 500.0
+    # The proportional set: the last process's last reading (read every few beats).
+    assert sk["pss_last_mb"] == 150.0 and ar["pss_last_mb"] == 250.0
     rows = cost_rows(got)
-    assert rows[0] == ("skeleton", "0.500", "0.500", "306.0", f"{300 + 120 % 7:.1f}")
+    want = ("skeleton", "0.500", "0.500", "306.0", f"{300 + 120 % 7:.1f}", "150.0")
+    assert rows[0] == want
     assert [r[0] for r in rows] == ["skeleton", "ar"] and len(COST_COLUMNS) == len(rows[0])
+    total = cost_total_row(got)
+    assert total[0] == "all services" and len(total) == len(COST_COLUMNS)
+    assert total[1] == "0.800" and total[3] == "806.0" and total[5] == "400.0"
 
 
 def test_a_lone_heartbeat_without_memory_gives_no_figures() -> None:
@@ -116,4 +126,6 @@ def test_a_lone_heartbeat_without_memory_gives_no_figures() -> None:
     cost.on_heartbeat(_beat("router_cellpc", 5, 0.0, 0.0, 0.0))
     got = cost.report()["router_cellpc"]
     assert got["cpu_s_per_s"] is None and got["rss_peak_mb"] is None
-    assert cost_rows({"router_cellpc": got}) == [("router_cellpc", "-", "-", "-", "-")]
+    assert cost_rows({"router_cellpc": got}) == [("router_cellpc", "-", "-", "-", "-", "-")]
+    # A sum over services where one figure is unknown is unknown, not a smaller sum.
+    assert cost_total_row({"router_cellpc": got, "x": {"cpu_s_per_s": 0.5}})[1] == "-"

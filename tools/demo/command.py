@@ -31,7 +31,7 @@ from services.launcher import Launcher
 from services.launcher.host_claim import HostClaim, claim_hosts
 from services.runtime import install_stop_handlers, setup_logging
 from tools.demo.config import SCENARIOS, demo_config
-from tools.demo.cost import COST_COLUMNS, cost_rows
+from tools.demo.cost import COST_COLUMNS, cost_rows, cost_total_row
 from tools.demo.latency import tracker_cameras
 from tools.demo.report import analyse, write_report
 from tools.warm_up import warm_up
@@ -344,6 +344,9 @@ def _run_cell(
     cost = Table(*COST_COLUMNS, title="what each service cost")
     for row in cost_rows(r.get("services_cost", {})):
         cost.add_row(*row)
+    if r.get("services_cost"):
+        cost.add_section()
+        cost.add_row(*cost_total_row(r["services_cost"]), style="bold")
     console.print(cost)
     for name, lat in r.get("latency_ms", {}).items():
         if name.startswith("depth frame -> override"):

@@ -1,8 +1,12 @@
 """Each service's cost from its recorded heartbeats (``health/<instance>``).
 
 A heartbeat carries the process's CPU seconds since it started (``cpu_s``, every
-thread, user + system) and its resident set now (``rss_bytes``), beside its own
-``uptime_s``. A service's CPU share over a span is the difference of ``cpu_s`` over
+thread, user + system), its resident set now (``rss_bytes``) and its proportional
+set (``pss_bytes``, read every 10 s), beside its own ``uptime_s``. The resident sets
+count a shared library's pages once in every process that maps it (numba's LLVM
+library is most of a compiling process's), so they over-count a cell's memory; the
+proportional sets divide each shared page among its processes and sum to the memory
+the cell takes. A service's CPU share over a span is the difference of ``cpu_s`` over
 the difference of ``uptime_s`` between two of its heartbeats: both from the process's
 own clocks, so the bus's delays do not enter. Only the beats of a running process
 count (not its ``stopping`` one: shutting down is not the cell's work), from its first
@@ -19,7 +23,7 @@ from typing import Any
 
 from bus.messages import Heartbeat
 
-__all__ = ["COST_COLUMNS", "LAST_S", "ServiceCost", "cost_rows"]
+__all__ = ["COST_COLUMNS", "LAST_S", "ServiceCost", "cost_rows", "cost_total_row"]
 
 #: The span of the recent CPU share, seconds.
 LAST_S = 30.0
@@ -30,6 +34,7 @@ COST_COLUMNS = (
     f"CPU s/s (last {LAST_S:.0f} s)",
     "RSS peak MB",
     "RSS last MB",
+    "PSS last MB",
 )
 
 
@@ -57,7 +62,8 @@ class ServiceCost:
     def report(self, last_s: float = LAST_S) -> dict[str, dict[str, Any]]:
         """Per instance: ``cpu_s_per_s`` (mean over the run after its first heartbeat),
         ``cpu_s_per_s_last`` (over its last ``last_s`` seconds of uptime),
-        ``rss_peak_mb``, ``rss_last_mb`` (10^6 bytes), ``heartbeats``, ``span_s`` (the
+        ``rss_peak_mb``, ``rss_last_mb``, ``pss_last_mb`` (10^6 bytes; the last
+        reading of the last process), ``heartbeats``, ``span_s`` (the
         uptime the mean covers) and ``processes`` (distinct pids). A figure its
         heartbeats cannot give (one beat; no ``rss_bytes``) is None."""
         out = {}
@@ -69,11 +75,13 @@ class ServiceCost:
             ]
             cpu_r, up_r = _share(recent)
             rss = [b.rss_bytes for b in beats if b.rss_bytes > 0]
+            pss = [b.pss_bytes for b in beats if b.pss_bytes > 0 and b.pid == last.pid]
             out[name] = {
                 "cpu_s_per_s": round(cpu / up, 3) if up > 0 else None,
                 "cpu_s_per_s_last": round(cpu_r / up_r, 3) if up_r > 0 else None,
                 "rss_peak_mb": round(max(rss) / 1e6, 1) if rss else None,
                 "rss_last_mb": round(last.rss_bytes / 1e6, 1) if last.rss_bytes else None,
+                "pss_last_mb": round(pss[-1] / 1e6, 1) if pss else None,
                 "heartbeats": len(beats),
                 "span_s": round(up, 1),
                 "processes": len({b.pid for b in beats}),
@@ -96,6 +104,26 @@ def cost_rows(services_cost: Mapping[str, Mapping[str, Any]]) -> list[tuple[str,
             _fmt(c.get("cpu_s_per_s_last"), 3),
             _fmt(c.get("rss_peak_mb"), 1),
             _fmt(c.get("rss_last_mb"), 1),
+            _fmt(c.get("pss_last_mb"), 1),
         )
         for name, c in order
     ]
+
+
+def cost_total_row(services_cost: Mapping[str, Mapping[str, Any]]) -> tuple[str, ...]:
+    """The sum over every service under :data:`COST_COLUMNS` (``-`` where a service's
+    figure is unknown): the cell's CPU share and memory."""
+
+    def total(key: str, digits: int) -> str:
+        values = [c.get(key) for c in services_cost.values()]
+        known = [v for v in values if isinstance(v, int | float)]
+        return _fmt(sum(known), digits) if known and len(known) == len(values) else "-"
+
+    return (
+        "all services",
+        total("cpu_s_per_s", 3),
+        total("cpu_s_per_s_last", 3),
+        total("rss_peak_mb", 1),
+        total("rss_last_mb", 1),
+        total("pss_last_mb", 1),
+    )

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tools.demo.cost import COST_COLUMNS, cost_rows
+from tools.demo.cost import COST_COLUMNS, cost_rows, cost_total_row
 
 if TYPE_CHECKING:
     from tools.demo.report import DemoFigures
@@ -83,9 +83,11 @@ def latency_png(fig: DemoFigures) -> bytes:
 
 def cost_table(fig: DemoFigures) -> str:
     """``services_cost`` as an HTML table."""
-    rows = cost_rows(fig.report.get("services_cost", {}))
+    cost = fig.report.get("services_cost", {})
+    rows = cost_rows(cost)
     if not rows:
         return "<p>(no heartbeats recorded)</p>"
+    rows.append(cost_total_row(cost))
     head = "".join(f"<th>{html.escape(c)}</th>" for c in COST_COLUMNS)
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in row) + "</tr>" for row in rows
