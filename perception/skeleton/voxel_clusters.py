@@ -2,13 +2,9 @@
 
 They compute what open3d's ``PointCloud.voxel_down_sample`` and
 ``PointCloud.cluster_dbscan`` compute, for the tracker's few thousand points, without
-building open3d clouds (two copies in, one out). Together the two were about 40 % of
-the tracker's ``people`` stage; compiled, ``find_blobs`` went 1.07 -> 0.81 ms on the
-pipeline benchmark's 2-person frames. (open3d's OpenMP threads were not the cost: the
-services with ``OMP_NUM_THREADS=1`` measured the same.) Later, the voxel means by a
-hash table instead of sorting every point (0.15 -> 0.11 ms on those frames' clouds)
-and the neighbour sweep along the axis with the fewest pairs (DBSCAN 0.099 -> 0.079
-ms).
+building open3d clouds and without importing open3d into the tracker's process;
+``hricell bench skeleton``'s ``skeleton.clusters_ms`` times both on the tracker's own
+clouds (docs/bench.md, "Why it is built this way").
 
 - :func:`voxel_down_sample`: the grid is anchored half a voxel below the cloud's
   lowest corner, as in open3d; each occupied voxel gives the mean of its points,

@@ -117,7 +117,7 @@ def test_cpu_share_is_from_the_first_heartbeat_on_and_summed_over_restarts() -> 
     assert rows[0] == want
     assert [r[0] for r in rows] == ["skeleton", "ar"] and len(COST_COLUMNS) == len(rows[0])
     total = cost_total_row(got)
-    assert total[0] == "all services" and len(total) == len(COST_COLUMNS)
+    assert total[0] == "all" and len(total) == len(COST_COLUMNS)
     assert total[1] == "0.800" and total[3] == "806.0" and total[5] == "400.0"
 
 

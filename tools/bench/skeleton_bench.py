@@ -19,6 +19,7 @@ from configs import CONFIGS_DIR
 from perception.skeleton.body_model import KINECT_V1
 from perception.skeleton.core import TrackerSettings
 from perception.skeleton.people import PeopleSettings
+from tools.bench.clusters_evaluate import captured_clouds, compare_with_open3d, import_rss_mb
 from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric
 from tools.bench.gesture_evaluate import gestures_on_recording, gestures_on_scripted
 from tools.bench.real_depth_evaluate import run_on_real
@@ -37,6 +38,29 @@ def _fps(acc: SimAccuracy) -> tuple[float, dict[str, float]]:
     frames = [f for f in acc.results[5:] if f.people]
     stages = {k: float(np.mean([f.stage_s[k] for f in frames])) for k in frames[0].stage_s}
     return 1.0 / sum(stages.values()), stages
+
+
+def _open3d(report: BenchReport, clouds: list[np.ndarray], s: PeopleSettings) -> None:
+    """The compiled voxel grid and DBSCAN against open3d's on the 3-people run's clouds."""
+    try:
+        c = compare_with_open3d(clouds, s)
+    except ImportError as exc:  # open3d is the bench extra's
+        report.add(Metric("skeleton.clusters_skipped", 1.0, "flag", note=f"open3d: {exc}"))
+        return
+    report.add(
+        Metric(
+            "skeleton.clusters_ms",
+            c.ours_ms,
+            "ms",
+            note=f"voxels + DBSCAN of a foreground cloud as the tracker runs them (4 cm voxels,"
+            f" DBSCAN on the 8 cm grid), median of {c.clouds} clouds of the 3-people run "
+            f"({c.points_median:.0f} points); baseline open3d's voxel_down_sample + "
+            f"cluster_dbscan on the voxels; ours that way {c.ours_plain_ms:.3f} ms, the same "
+            f"voxels in {c.same_voxels}/{c.clouds}, clusters in {c.same_clusters}/{c.clouds}; "
+            f"importing open3d adds {import_rss_mb('open3d'):.0f} MB to a process",
+            baseline=c.open3d_ms,
+        )
+    )
 
 
 def run(report: BenchReport, opts: BenchOptions) -> None:
@@ -115,8 +139,10 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
         )
     )
     fps1, st1 = _fps(one)
-    three = run_on_sim(CONFIGS, sim_people(DATA, 3), seconds / 2, V1, keep_frames=True)
+    with captured_clouds() as clouds:
+        three = run_on_sim(CONFIGS, sim_people(DATA, 3), seconds / 2, V1, keep_frames=True)
     fps3, st3 = _fps(three)
+    _open3d(report, clouds, V1.people)
     for name, fps, st, goal in (
         ("1_person", fps1, st1, Goal(60.0, True)),
         ("3_people", fps3, st3, None),

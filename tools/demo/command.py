@@ -342,6 +342,7 @@ def _run_cell(
     healthy = [n for n, s in r["services"].items() if s["healthy"]]
     console.print(f"services healthy at the end: {len(healthy)}/{len(r['services'])}")
     cost = Table(*COST_COLUMNS, title="what each service cost")
+    cost.columns[0].no_wrap = True  # the instance names whole; the figures' headers wrap
     for row in cost_rows(r.get("services_cost", {})):
         cost.add_row(*row)
     if r.get("services_cost"):

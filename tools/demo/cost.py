@@ -120,7 +120,7 @@ def cost_total_row(services_cost: Mapping[str, Mapping[str, Any]]) -> tuple[str,
         return _fmt(sum(known), digits) if known and len(known) == len(values) else "-"
 
     return (
-        "all services",
+        "all",
         total("cpu_s_per_s", 3),
         total("cpu_s_per_s_last", 3),
         total("rss_peak_mb", 1),
