@@ -24,7 +24,15 @@ __all__ = [
 
 Array = NDArray[np.float64]
 
-METHODS = ("park",)
+#: The AX = XB solvers of OpenCV's ``calibrateHandEye`` by name; ``park`` (Park & Martin
+#: 1994, a closed form over all pose pairs) is the default.
+METHODS = {
+    "park": cv2.CALIB_HAND_EYE_PARK,
+    "tsai": cv2.CALIB_HAND_EYE_TSAI,
+    "horaud": cv2.CALIB_HAND_EYE_HORAUD,
+    "andreff": cv2.CALIB_HAND_EYE_ANDREFF,
+    "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
+}
 
 
 def _log_rotation(r: Array) -> Array:
@@ -34,32 +42,32 @@ def _log_rotation(r: Array) -> Array:
     return out
 
 
-def _park_martin(base_T_flange: list[Array], camera_T_board: list[Array]) -> Array:
-    """Park & Martin (1994): AX = XB over all pose pairs, closed form.
-
-    A = flange motion ``flange_i_T_flange_j``, B = camera motion ``cam_i_T_cam_j``,
-    X = ``flange_T_camera``. Rotation: with alpha = log R_A, beta = log R_B,
-    ``R_X = (M^T M)^(-1/2) M^T`` for ``M = sum beta alpha^T``. Translation: least
-    squares of ``(R_A - I) t_X = R_X t_B - t_A``.
-    """
+def _check_rotation_axes(base_T_flange: list[Array], camera_T_board: list[Array]) -> None:
+    """AX = XB has one solution only if the flange's motions between poses rotate about
+    at least two independent axes (OpenCV's solvers do not check it)."""
+    m = np.zeros((3, 3))
     n = len(base_T_flange)
-    motions = []
     for i in range(n):
         for j in range(i + 1, n):
             a = np.linalg.inv(base_T_flange[i]) @ base_T_flange[j]
             b = camera_T_board[i] @ np.linalg.inv(camera_T_board[j])
-            motions.append((a, b))
-    m = np.zeros((3, 3))
-    for a, b in motions:
-        m += np.outer(_log_rotation(b[:3, :3]), _log_rotation(a[:3, :3]))
-    w, v = np.linalg.eigh(m.T @ m)
+            m += np.outer(_log_rotation(b[:3, :3]), _log_rotation(a[:3, :3]))
+    w = np.linalg.eigvalsh(m.T @ m)
     if w.min() <= 1e-12 * max(w.max(), 1e-300):
         raise CalibrationError("the motions do not rotate about enough independent axes")
-    r_x = v @ np.diag(w**-0.5) @ v.T @ m.T
-    c = np.vstack([a[:3, :3] - np.eye(3) for a, _ in motions])
-    d = np.concatenate([r_x @ b[:3, 3] - a[:3, 3] for a, b in motions])
-    t_x, *_ = np.linalg.lstsq(c, d, rcond=None)
-    return make_transform(r_x, t_x)
+
+
+def _solve(base_T_flange: list[Array], camera_T_board: list[Array], method: str) -> Array:
+    """``flange_T_camera`` from OpenCV's ``calibrateHandEye`` (its gripper is our flange,
+    its target our board)."""
+    r, t = cv2.calibrateHandEye(
+        [x[:3, :3] for x in base_T_flange],
+        [x[:3, 3] for x in base_T_flange],
+        [x[:3, :3] for x in camera_T_board],
+        [x[:3, 3] for x in camera_T_board],
+        method=METHODS[method],
+    )
+    return make_transform(np.asarray(r, dtype=float), np.asarray(t, dtype=float).ravel())
 
 
 @dataclass(frozen=True)
@@ -132,10 +140,16 @@ def load_pose_pairs(
 def handeye(
     base_T_flange: list[Array], camera_T_board: list[Array], method: str = "park"
 ) -> HandEyeResult:
-    """Solve AX = XB for the camera's pose on the flange.
+    """Solve AX = XB for the camera's pose on the flange (OpenCV's ``calibrateHandEye``).
+
+    Args:
+        base_T_flange: The flange in the robot base frame at each pose, 4x4, metres.
+        camera_T_board: The board in the camera frame at the same poses, 4x4, metres.
+        method: A solver of :data:`METHODS`.
 
     Raises:
-        CalibrationError: Fewer than 3 pairs, or motions without enough rotation.
+        CalibrationError: An unknown method, fewer than 3 pairs, or motions without
+            enough rotation.
     """
     if method not in METHODS:
         raise CalibrationError(f"method = {method!r}; allowed: {', '.join(METHODS)}")
@@ -156,7 +170,8 @@ def handeye(
             "AX = XB needs rotations "
             "about at least two different axes"
         )
-    flange_T_camera = _park_martin(base_T_flange, camera_T_board)
+    _check_rotation_axes(base_T_flange, camera_T_board)
+    flange_T_camera = _solve(base_T_flange, camera_T_board, method)
     boards = [a @ flange_T_camera @ b for a, b in zip(base_T_flange, camera_T_board, strict=True)]
     positions = np.array([b[:3, 3] for b in boards])
     mean = boards[0].copy()

@@ -23,6 +23,7 @@ from sensors.calibration import (
     ransac_rigid_fit,
     rigid_fit,
 )
+from sensors.calibration.handeye import METHODS
 from sensors.depth_error import point_covariance
 from sensors.pinhole import Intrinsics, backproject_depth
 
@@ -93,6 +94,16 @@ def test_handeye_recovers_a_known_mount() -> None:
         b.append(np.linalg.inv(base_T_flange @ flange_T_cam) @ base_T_board)
     res = handeye(a, b)
     np.testing.assert_allclose(res.flange_T_camera, flange_T_cam, atol=1e-9)
+    for method in METHODS:  # OpenCV's other solvers, from noiseless poses
+        got = handeye(a, b, method).flange_T_camera
+        np.testing.assert_allclose(got, flange_T_cam, atol=1e-6, err_msg=method)
+    with pytest.raises(CalibrationError, match="allowed: park, tsai"):
+        handeye(a, b, "parks")
+    # Rotations about one axis only leave the mount's position along it unknown.
+    spins = [make_transform(rpy_to_matrix(np.pi, 0, yaw), np.array([0.4, 0, 0.4])) for yaw in
+             np.linspace(-1, 1, 6)]  # fmt: skip
+    with pytest.raises(CalibrationError, match="enough independent axes"):
+        handeye(spins, [np.linalg.inv(t @ flange_T_cam) @ base_T_board for t in spins])
     with pytest.raises(CalibrationError, match="need >= 3 pairs"):
         handeye(a[:2], b[:2])
     with pytest.raises(CalibrationError, match="rotated by at most"):

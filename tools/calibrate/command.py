@@ -12,6 +12,7 @@ from bus.calibration_file import read_calibration, write_calibration
 from bus.errors import CalibrationError
 from configs import CONFIGS_DIR, resolve
 from sensors.calibration.board import BoardSpec, detect
+from sensors.calibration.handeye import METHODS as HANDEYE_METHODS
 from sensors.calibration.handeye import handeye, load_pose_pairs
 from sensors.calibration.intrinsics import calibrate_intrinsics
 from sensors.calibration.rigid import affine_fit, ransac_rigid_fit
@@ -93,7 +94,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     )
     src.add_argument("--mcap", type=Path, help="a recording of camera frames and joint states")
     q.add_argument("--robot-units", default="mm", choices=("mm", "m"), help="with --poses")
-    q.add_argument("--method", default="park")
+    q.add_argument(
+        "--method",
+        default="park",
+        choices=list(HANDEYE_METHODS),
+        help="OpenCV's AX = XB solver (default: park)",
+    )
     q.add_argument("--camera", default="", help="with --mcap: the camera's name in the keys")
     q.add_argument("--board", help=f"with --mcap: {BOARD_HELP}")
     q.add_argument("--robot", type=resolve, default=DEFAULT_ROBOT, help="with --mcap: robot config")
