@@ -24,8 +24,8 @@ class RawSample(msgspec.Struct, frozen=True):
     """A payload as it crossed the bus.
 
     A msgspec struct rather than a dataclass: one is built per delivered payload, on
-    the transport's thread, where a frozen dataclass took about 4 µs to build and the
-    struct 0.9 µs (docs/bench.md, "Bus").
+    the transport's thread, where a frozen dataclass costs several times as much to
+    build (docs/bench.md, "The bus's Python per payload").
 
     Attributes:
         key: The concrete key it was published on.

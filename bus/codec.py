@@ -6,7 +6,7 @@ holds exactly the bytes that crossed it. The zenoh encoding is
 
 Raw images (``foxglove.RawImage``, the depth frames) are protobuf,
 ``application/protobuf;foxglove.RawImage``: as JSON their pixels are base64, a
-third larger and about 0.5 ms to encode and again to decode per frame (see
+third larger and far slower to encode and to decode (see
 :mod:`bus.raw_image_protobuf`). A receiver still takes a JSON raw image (older
 recordings, other tools): the encoding's MIME type says which decoder runs.
 """

@@ -1,8 +1,8 @@
 """``foxglove.RawImage`` in protobuf's wire format, so depth frames cross the bus as bytes.
 
-A depth frame is 614 KB of pixels. As JSON it is 819 KB of base64, and encoding
-and decoding it cost about 0.6 ms each per frame, the largest single piece of a
-tracker's work. Protobuf carries the pixels as they are, and Foxglove reads
+A depth frame is 614 KB of pixels. As JSON it is 819 KB of base64, whose encoding
+and decoding would be a large share of a tracker's work per frame (docs/bench.md,
+"Raw images as protobuf"). Protobuf carries the pixels as they are, and Foxglove reads
 protobuf MCAP channels natively: the schema is Foxglove's own ``foxglove.RawImage``
 (``package foxglove``, the same field numbers) plus two hricell fields,
 ``stamp_ns`` (16) and ``schema_version`` (17), which Foxglove ignores.

@@ -40,7 +40,7 @@ def _only_key(key_expr: str) -> str:
     """The one key a subscription to ``key_expr`` can deliver, "" for a wildcard.
 
     Taking it from here rather than from each sample saves converting the sample's
-    key to text, about 2.6 µs inside a zenoh callback (docs/bench.md, "Bus").
+    key to text inside a zenoh callback (docs/bench.md, "The bus's Python per payload").
     """
     return "" if "*" in key_expr else str(zenoh.KeyExpr(key_expr))
 

@@ -1,9 +1,9 @@
 """The arm's capsules and joint axes at joint angles ``q``, by a compiled DH forward
 kinematics (numba), for the safety cycle's budget.
 
-Pinocchio through :class:`kinematics.ArmCapsules` places the capsules in ~60 µs,
-mostly Python overhead per frame; this kernel does the same in a few µs from the same
-DH table (``kinematics/robot_config.py``, standard DH: frame i-1 -> i is
+Pinocchio through :class:`kinematics.ArmCapsules` places the capsules with mostly
+Python overhead per frame; this kernel does the same far faster (docs/bench.md) from
+the same DH table (``kinematics/robot_config.py``, standard DH: frame i-1 -> i is
 ``Rz(q_i + offset_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``). Joint i turns about the z axis of
 DH frame i-1 through its origin, so the velocity of a point ``p`` carried by joints
 1..k is ``sum_i (z_{i-1} x (p - o_{i-1})) qd_i``: the Jacobian's linear rows without

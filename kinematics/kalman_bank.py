@@ -37,9 +37,9 @@ CHI2_99 = {1: 6.635, 2: 9.210, 3: 11.345}
 
 
 # The kernels below are written for any ``d`` and inlined into one compiled entry per
-# dimension (``_KERNELS``): with ``d`` a constant the loops unroll, which halves the
-# update's time at 3 dimensions (0.36 -> 0.18 µs a point at 10,000 points), with
-# bit-identical results.
+# dimension (``_KERNELS``): with ``d`` a constant the loops unroll, which makes the
+# update faster with bit-identical results (docs/bench.md, "Our Kalman bank, not
+# filterpy").
 
 
 @njit(inline="always", fastmath=_FAST)
@@ -316,8 +316,8 @@ class KalmanBank:
         r = np.ascontiguousarray(r, dtype=float).reshape(self.n, self.dim, self.dim)
         valid = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (self.n,)))
         # One compiled call for the bookkeeping too: at the few points of a tracker the
-        # numpy calls around the filters cost more than the filters (`hricell bench
-        # filters`: filters.bank_us_per_point_3 10.6 -> 3.9-4.8 µs).
+        # numpy calls around the filters would cost more than the filters
+        # (docs/bench.md, `filters.bank_us_per_point_3`).
         self.last_nis = np.full(self.n, np.nan)
         book: _Book = (
             self.initialised,

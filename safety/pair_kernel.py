@@ -87,8 +87,8 @@ N_PARAMS = 10
 R_MIN_SEP, R_O, R_O_MARGIN, R_V_H, R_Z_D, R_V_REF, R_V_M, R_LIM_SEP, R_V_A = range(9)
 
 
-# Inlined into the kernel: as a compiled call, its 15 array arguments paid reference
-# counting on every pair (the kernel for two people took 48.7 µs, 32.6 µs inlined).
+# Inlined into the kernel: as a compiled call, its 15 array arguments would pay
+# reference counting on every pair (docs/bench.md, "The safety step").
 @njit(cache=True, inline="always")
 def _pair_params(
     i: int,

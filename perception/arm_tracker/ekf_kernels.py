@@ -1,8 +1,8 @@
 """The joint-space EKF's per-marker correction, compiled (numba).
 
 A marker's correction is a dozen small matrix products on a state of 12-18 numbers;
-as numpy calls, their per-call cost was most of :meth:`JointSpaceEKF.update` (about
-0.1 ms a marker, three markers a frame). One compiled pass does the same algebra:
+as numpy calls, their per-call cost, not the arithmetic, would be most of
+:meth:`JointSpaceEKF.update` (docs/bench.md). One compiled pass does the same algebra:
 
 * ``H = [J_i, 0 .. I, -[r]x .. 0]`` with ``J_i = J_v - [l]x J_w`` (``l``: the marker
   from the tool's origin, ``r``: from the camera's);

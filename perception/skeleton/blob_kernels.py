@@ -1,10 +1,9 @@
 """Compiled per-blob measurements of the people stage (numba).
 
 A frame has a handful of clusters of a few hundred voxels each, so numpy's
-per-call cost, not the arithmetic, was what ``find_blobs`` spent on them: compiled,
-its axis reductions and each blob's image footprint took ``find_blobs`` from 0.54 to
-0.36 ms on the pipeline benchmark's 2-person frames (an ad hoc loop over their
-clouds, same blobs to the bit).
+per-call cost, not the arithmetic, would be what ``find_blobs`` spends on them:
+compiled, its axis reductions and each blob's image footprint are one pass per blob,
+with the same blobs to the bit (docs/bench.md, "The people stage").
 
 - :func:`blob_extent`: lowest corner, highest corner and mean of a blob in one pass.
   The mean is summed row by row in input order and then divided, as numpy's

@@ -213,9 +213,9 @@ def _solve_blocks(
     """``out`` = ``h^-1 g`` for the fit's block-sparse ``h`` (3x3 blocks, nonzero only
     between joints that share a capsule or a bone), by block elimination in ``order``
     (leaves first: no fill-in). ``h`` and ``g`` are overwritten. It is what
-    ``np.linalg.solve`` gives, to rounding, at a fraction of the work (51x51 dense:
-    20 µs; this: a few). A joint whose block cannot be inverted (nothing holds it)
-    does not move."""
+    ``np.linalg.solve`` gives, to rounding, at a fraction of the work of the dense
+    51x51 solve (docs/bench.md). A joint whose block cannot be inverted (nothing
+    holds it) does not move."""
     nj = order.shape[0]
     inv = np.empty((nj, 3, 3))
     blk = np.empty((3, 3))

@@ -124,8 +124,8 @@ class BodySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
         reinit_every_frames: Every this many frames the body is also fitted afresh
             from the template (with the person's bone lengths, facing as the fit
             does) and that fit kept if it is ``reseed_gain`` better (0: never): the
-            fit no longer depends on the frame it started on (3 simulated people
-            from frame 0 or 1 of the same run: MPJPE 0.056 or 0.042 m without it).
+            fit does not depend on the frame it started on: without it a limb
+            caught in a wrong pose stays caught (docs/bench.md).
         max_girdle_deg: Joint limit of the shoulders and hips: each girdle bone
             (``spine_shoulder`` to a shoulder, ``spine_base`` to a hip) stays within
             this of the template's direction in the torso's frame (0: free).
@@ -286,7 +286,7 @@ def girdle_directions(s: BodySettings) -> Array:
     ``spine_base``) as unit vectors in the torso frame (forward, left, up), (4, 3).
 
     Cached per settings, read-only: every fit needs them, and building the template
-    each time was 0.1 ms of a 1 ms fit."""
+    each time would be a sizeable share of a fit (docs/bench.md)."""
     x = template_pose(1.0, np.zeros(2), np.array([1.0, 0.0]), s)
     d = np.array([x[j] - x[p] for j, p in _GIRDLE])
     out: Array = d / np.linalg.norm(d, axis=1, keepdims=True)

@@ -152,7 +152,7 @@ class JointFilter:
             self._cam_T_base = np.asarray(np.linalg.inv(self._base_T_cam), dtype=float)
         measured = support >= self.s.min_support
         # One compiled pass: at a person's 21 joints the numpy calls of the same sums
-        # cost 80 µs (ad hoc, in process), the kernel a few.
+        # cost far more than the sums (docs/bench.md, `JointFilter.update`).
         cov = _measurement_covariances(
             np.ascontiguousarray(z_m, dtype=float),
             np.ascontiguousarray(support, dtype=float),

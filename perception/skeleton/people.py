@@ -54,8 +54,8 @@ class PeopleSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         dbscan_eps_m: DBSCAN neighbourhood radius.
         dbscan_min_points: DBSCAN core point neighbours.
         cluster_voxel_m: DBSCAN runs on a grid this coarse (0: on the voxels), each
-            voxel taking its cell's label: 8 cm measured 2.4x faster than on the 4 cm
-            voxels for one person, 1.7x for three, and as accurate.
+            voxel taking its cell's label: its neighbour search then has far fewer
+            points, and the clusters are as accurate (docs/bench.md).
         coarse_min_points: DBSCAN core point neighbours on the coarse grid (an arm is
             one cell wide there).
         merge_m: Blobs closer than this on the floor (centroids) are merged.

@@ -21,10 +21,9 @@ class TrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
 
     Attributes:
         stride: Take every ``stride``-th pixel of each row and column. 3: a 4 cm voxel
-            still holds several pixels of a person at 4.5 m (Kinect v1), and over 12
-            simulated runs (1-3 people, 4 seeds) the error was no worse than at 2
-            (MPJPE 0.0352 against 0.0363 m) for 1.6x the frames per second; 4 lost
-            the far frames of the real URFD recording (94 of 98 found).
+            still holds several pixels of a person at 4.5 m (Kinect v1): the error
+            is no worse than at 2, for far fewer pixels; 4 loses the far frames of
+            the real URFD recording (docs/bench.md, "Stride 3").
         robot_margin_m: Foreground within the arm's capsules grown by this is the robot.
         turn_speed_m_s: Walking faster than this, a person faces where they walk.
         background: Background model.

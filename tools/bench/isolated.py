@@ -1,11 +1,10 @@
 """One benchmark part in a fresh interpreter, so no part measures in the state another left.
 
 ``hricell bench`` runs each part this way (``--profile`` excepted: the profiler has to be
-in the part's own process). Run in the one process, the pipeline part came after the
-others had grown the bench process to 1.2 GB resident with about 20 threads, and its
-player runs in that process: in three ``bench all`` runs over two sessions every process
-of the pipeline then used 20-35 % more CPU for the same frames than in a run of the part
-alone minutes later (docs/bench.md).
+in the part's own process). Run in the one process, the pipeline part would come after
+the others have grown the bench process (memory, threads), and its player runs in that
+process: every process of the pipeline then uses more CPU for the same frames than in a
+run of the part alone (docs/bench.md, "Each part in its own interpreter").
 
 The child runs ``python -m tools.bench.isolated PART --out FILE [--quick] [--long]
 [--profile-dir DIR]`` and writes the part's metrics to FILE as JSON, notes and goals

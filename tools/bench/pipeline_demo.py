@@ -16,8 +16,8 @@ before the publication, so they are outside the timed span; the simulator's CPU 
 not (it shares the cores, as in the demo). The span from the sensor stamp is in the
 note.
 
-Not run with ``--quick``: the cell's ten processes take 40 s to 2 minutes on this
-2-core host to be up before anything is measured (``make bench`` runs it).
+Not run with ``--quick``: the cell's ten processes take longer to be up on a 2-core
+host than the whole smoke run (docs/bench.md; ``make bench`` runs it).
 
 Baseline, in the same run before any cell starts: the demo scenario's frames of each
 tracker camera (its first visit: the person walking in, their gestures, standing at the
