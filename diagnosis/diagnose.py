@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
+from diagnosis.channels import ChannelCheck, check_channel
 from diagnosis.effects import EFFECTS, Active, Index, make_context, predict
 from diagnosis.fit import ACCEPT, Data, SetFit, Step, consistent_with_noise, select
 from diagnosis.locate import (
@@ -25,6 +26,7 @@ from diagnosis.locate import (
     regions,
 )
 from diagnosis.table import JointTable, common_channels
+from diagnosis.unexplained import unexplained_channels, verdict
 
 __all__ = ["CANDIDATES", "Diagnosis", "diagnose_arrays", "diagnose_tables"]
 
@@ -37,7 +39,11 @@ FIT_RESIDUALS = 12000  # training residuals the least squares uses (all held-out
 
 @dataclass
 class Diagnosis:
-    """The result: the report dict (``diagnosis.json``) and what the plots need."""
+    """The result: the report dict (``diagnosis.json``) and what the plots need.
+
+    ``data.sigma`` is what the fit weighs each channel by (infinite for a channel not
+    fitted: one stream frozen); ``noise_sigma`` is each channel's noise floor.
+    """
 
     report: dict[str, object]
     channels: list[str]
@@ -45,6 +51,8 @@ class Diagnosis:
     final: SetFit
     steps: list[Step]
     warnings: list[str] = field(default_factory=list)
+    noise_sigma: Array = field(default_factory=lambda: np.zeros(0))
+    checks: list[ChannelCheck] = field(default_factory=list)
 
     def residual(self, effects: list[Active]) -> Array:
         """Measured minus predicted at every sample."""
@@ -98,9 +106,11 @@ def diagnose_arrays(
     """The diagnosis of arrays (samples x channels) on their own time bases.
 
     ``min_sigma`` is the least noise floor a channel is given (a simulator's encoders
-    have none; their resolution is the floor a real one would have);
-    ``interpolation`` reads the expected stream between its samples (see
-    :func:`diagnosis.effects.make_context`)."""
+    have none; their resolution is the floor a real one would have); a quantised
+    channel's floor is never below its rounding noise (:mod:`diagnosis.channels`), and
+    a channel one of whose streams stands still while the other moves is not fitted
+    (it is reported unexplained). ``interpolation`` reads the expected stream between
+    its samples (see :func:`diagnosis.effects.make_context`)."""
     warnings = list(warnings or [])
     inside = (t_meas >= t_exp[0]) & (t_meas <= t_exp[-1])
     if inside.sum() < 50:
@@ -113,13 +123,28 @@ def diagnose_arrays(
         warnings.append("gravity_sag not assessable: no --robot given (needs the arm model)")
     every = np.arange(len(t))
     r0 = m - predict(ctx, [], every)
-    sigma = np.maximum(noise_floor(r0), min_sigma)
+    overlap = (t_exp >= t[0]) & (t_exp <= t[-1])
+    e_span = q_exp[overlap] if overlap.sum() >= 3 else q_exp
+    checks = [check_channel(c, e_span[:, j], m[:, j]) for j, c in enumerate(channels)]
+    quantisation = np.array([c.quantisation_sigma for c in checks])
+    sigma = np.maximum(np.maximum(noise_floor(r0), quantisation), min_sigma)
+    for c in checks:
+        if c.quantised:
+            warnings.append(
+                f"{c.name}: quantised (expected step {c.unit.format(c.expected_step)}, "
+                f"measured {c.unit.format(c.measured_step)}); noise floor at least "
+                f"{c.unit.format(c.quantisation_sigma)}"
+            )
+        if not c.comparable and not c.agrees:
+            warnings.append(f"{c.name}: {c.describe()}; not fitted")
+    # A channel not fitted weighs nothing: its residual is not the effects' to explain.
+    fit_sigma = np.where([c.comparable for c in checks], sigma, np.inf)
     train, held = _split(t)
     n_fit = max(500, FIT_RESIDUALS // m.shape[1])
     if len(train) > n_fit:  # fitting cost: evenly spread training samples suffice
         train = train[np.linspace(0, len(train) - 1, n_fit).astype(np.int64)]
-    data = Data(ctx, m, sigma, train, held)
-    z0 = r0 / sigma
+    data = Data(ctx, m, fit_sigma, train, held)
+    z0 = r0 / fit_sigma
     seg = elevated_segment(t, z0)
     window = None
     if (
@@ -141,9 +166,12 @@ def diagnose_arrays(
         "time_windows": flagged_windows(t, z0),
         "segment": None if seg is None else seg.__dict__,
         "regions": regions(channels, z0, ctx.velocity, m),
-        "noise_floor_method": "1.4826 MAD of residual second differences / sqrt(6), per channel",
+        "noise_floor_method": "1.4826 MAD of residual second differences / sqrt(6), per "
+        "channel, at least the quantisation noise step / sqrt(12)",
     }
-    diag = Diagnosis({}, channels, data, final, steps, warnings)
+    for entry, c in zip(locate["channels"], checks, strict=True):  # type: ignore[call-overload]
+        entry |= {"unit": c.unit.si, "quantised": c.quantised, "fitted": c.comparable}
+    diag = Diagnosis({}, channels, data, final, steps, warnings, sigma, checks)
     diag.report = _report(diag, locate, window)
     return diag
 
@@ -194,7 +222,7 @@ def _finding(diag: Diagnosis, step: Step, n: int) -> dict[str, object]:
         }
     elif spec.exposed_by == "gravity_torque" and data.ctx.gravity is not None:
         where["region"] = {"sag_joints": [f"q{j + 1}_rad" for j in data.ctx.sag_joints]}
-    noise = float(np.sqrt(np.mean(data.sigma[cj] ** 2)))
+    noise = float(np.sqrt(np.mean(diag.noise_sigma[cj] ** 2)))
     runner = _runner_up(step)
     ev = (
         f"held-out chi^2 {step.before.chi2_held:.4g} -> {step.fit.chi2_held:.4g} "
@@ -257,19 +285,35 @@ def _report(diag: Diagnosis, locate: dict[str, object], window: object) -> dict[
             findings.append(f)
     held_n = len(diag.data.held) * n
     final_after = diag.residual(diag.final.effects)
+    sigma = diag.noise_sigma
+    unexplained = unexplained_channels(
+        diag.checks, diag.data.ctx.t, final_after, diag.data.held, sigma
+    )
     return {
-        "verdict": "match" if not findings and not ambiguous else "mismatch",
+        "verdict": verdict(findings, ambiguous, unexplained),
         "findings": findings,
         "ambiguous": ambiguous,
+        "unexplained": unexplained,
         "channels": diag.channels,
+        "units": {c.name: c.unit.si for c in diag.checks},
+        "quantised": {
+            c.name: {
+                "expected_step": c.expected_step,
+                "measured_step": c.measured_step,
+                "noise_sigma": c.quantisation_sigma,
+            }
+            for c in diag.checks
+            if c.quantised
+        },
         "samples": len(diag.data.ctx.t),
         "heldout_fraction": len(diag.data.held) / len(diag.data.ctx.t),
         "heldout_consistent_with_noise": consistent_with_noise(diag.final, held_n),
         "heldout_rms_final": _rms(final_after[diag.data.held]),
-        "noise_floor_rms": float(np.sqrt(np.mean(diag.data.sigma**2))),
-        "noise_floor_per_channel": dict(
-            zip(diag.channels, map(float, diag.data.sigma), strict=True)
-        ),
+        "heldout_rms_per_channel": {
+            c: _rms(final_after[diag.data.held, j]) for j, c in enumerate(diag.channels)
+        },
+        "noise_floor_rms": float(np.sqrt(np.mean(sigma**2))),
+        "noise_floor_per_channel": dict(zip(diag.channels, map(float, sigma), strict=True)),
         "window_candidate_s": window,
         "locate": locate,
         "warnings": diag.warnings,

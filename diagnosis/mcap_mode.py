@@ -30,6 +30,7 @@ from diagnosis.generate import gravity_function
 from diagnosis.point_channels import locate_points
 from diagnosis.recording import PointSeries, RecordedStreams, Series, read_recording
 from diagnosis.resim import Origin, Resim, find_origin, resimulate
+from diagnosis.unexplained import verdict
 from kinematics import ArmModel, load_robot_config
 from sim.scene import SimSettings
 
@@ -254,6 +255,7 @@ def diagnose_recording(
     out = McapDiagnosis(report, settings=settings, braking=braking, joints_measured=rec.joints)
     findings: list[dict[str, object]] = [] if braking_finding is None else [braking_finding]
     ambiguous: list[dict[str, object]] = []
+    unexplained: list[dict[str, object]] = []
     streams: dict[str, object] = {}
     # One BLAS thread: the fits multiply tall, thin matrices (thousands of residuals x a
     # few parameters), where BLAS threads cost more than they save on a loaded machine.
@@ -274,7 +276,12 @@ def diagnose_recording(
             out.joints[key] = d
             findings += [_label(f, key) for f in d.report["findings"]]  # type: ignore[attr-defined]
             ambiguous += [_label(a, key) for a in d.report["ambiguous"]]  # type: ignore[attr-defined]
-            streams[key] = {k: v for k, v in d.report.items() if k not in ("findings", "ambiguous")}
+            unexplained += [dict(u, stream=key) for u in d.report["unexplained"]]  # type: ignore[attr-defined]
+            streams[key] = {
+                k: v
+                for k, v in d.report.items()
+                if k not in ("findings", "ambiguous", "unexplained")
+            }
 
     # marker points, tool, skeletons
     def fk_points(kind: str) -> Array | None:
@@ -394,9 +401,10 @@ def diagnose_recording(
     out.timing = timing
     out.minutes = minutes
     report |= {
-        "verdict": "match" if not findings and not ambiguous else "mismatch",
+        "verdict": verdict(findings, ambiguous, unexplained),
         "findings": findings,
         "ambiguous": ambiguous,
+        "unexplained": unexplained,
         "streams": streams,
         "duration_s": (end - start) / 1e9,
         "seconds": out.seconds,

@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from diagnosis.camera_diagnose import CameraDiagnosis
 from diagnosis.camera_effects import CAMERA_EFFECTS, evaluate
+from diagnosis.channels import unit_of
 from diagnosis.mcap_mode import McapDiagnosis
 from diagnosis.plots import scatter_svg
 from diagnosis.report import _plot as joint_plot
@@ -135,8 +136,15 @@ def mcap_summary(diag: McapDiagnosis) -> list[str]:
                 f"{key}: RMS {float(s['rms_m']) * 1e3:.3g} mm against the re-simulation"
                 + ("" if s["consistent"] else " (not noise)")
             )
+    for u in r.get("unexplained", []):  # type: ignore[attr-defined]
+        unit = unit_of(u["channel"])
+        lines.append(
+            f"unexplained: {u['stream']}:{u['channel']}: {u['evidence']}; held-out RMS "
+            f"{unit.format(u['heldout_rms'])}, noise floor {unit.format(u['noise_floor_rms'])}"
+        )
     n_f, n_a = len(r["findings"]), len(r["ambiguous"])  # type: ignore[arg-type]
-    lines.append(f"verdict: {r['verdict']} ({n_f} findings, {n_a} ambiguous)")
+    n_u = len(r.get("unexplained", []))  # type: ignore[arg-type]
+    lines.append(f"verdict: {r['verdict']} ({n_f} findings, {n_a} ambiguous, {n_u} unexplained)")
     return lines
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from diagnosis.channels import unit_of
 from diagnosis.diagnose import Diagnosis
 from diagnosis.effects import EFFECTS
 from diagnosis.plots import scatter_svg
@@ -34,8 +35,10 @@ def format_value(name: str, v: float) -> str:
     return f"{v:.4g}"
 
 
-def _mrad(v: float) -> str:
-    return f"{v * 1e3:.3g} mrad"
+def _shown(channel: str, v: float) -> str:
+    """A value of ``channel`` in its printed unit (``mrad`` for ``_rad``, ``mm`` for
+    ``_m``, ...)."""
+    return unit_of(channel).format(v)
 
 
 def _param_text(f: dict[str, object]) -> str:
@@ -58,26 +61,48 @@ def _param_text(f: dict[str, object]) -> str:
 
 
 def summary_lines(diag: Diagnosis) -> list[str]:
-    """One line per finding, ambiguity and the verdict."""
+    """One line per finding, ambiguity, unexplained channel and the verdict."""
     r = diag.report
     lines = []
     for f in r["findings"]:  # type: ignore[attr-defined]
         chans = f["channels"]
         where = chans[0] if len(chans) == 1 else f"{chans[0]}..{chans[-1]} ({len(chans)} channels)"
+        c = chans[0]
         lines.append(
             f"{f['effect']}: {_param_text(f)} on {where}; held-out error "
-            f"{_mrad(f['heldout_rms_before'])} -> {_mrad(f['heldout_rms_after'])}, "
-            f"noise floor {_mrad(f['noise_floor_rms'])}"
+            f"{_shown(c, f['heldout_rms_before'])} -> {_shown(c, f['heldout_rms_after'])}, "
+            f"noise floor {_shown(c, f['noise_floor_rms'])}"
         )
     for a in r["ambiguous"]:  # type: ignore[attr-defined]
         fits = "; ".join(f"{k} {_param_text(v)}" for k, v in a["fits"].items())
         lines.append(f"ambiguous: {' or '.join(a['effects'])} ({fits}); {a['evidence']}")
+    for u in r.get("unexplained", []):  # type: ignore[attr-defined]
+        c = u["channel"]
+        spans = ", ".join(f"{a:.1f}-{b:.1f} s" for a, b in u["time_windows"][:4])
+        lines.append(
+            f"unexplained: {c}: {u['evidence']}; held-out RMS {_shown(c, u['heldout_rms'])}, "
+            f"noise floor {_shown(c, u['noise_floor_rms'])}; in {spans}"
+        )
+    per_unit: dict[str, list[str]] = {}
+    for c in diag.channels:
+        per_unit.setdefault(unit_of(c).shown, []).append(c)
+    levels = "; ".join(
+        f"{_shown(cs[0], _rms_of(r, 'heldout_rms_per_channel', cs))} vs noise floor "
+        f"{_shown(cs[0], _rms_of(r, 'noise_floor_per_channel', cs))}"
+        + (f" ({unit or 'unitless'} channels)" if len(per_unit) > 1 else "")
+        for unit, cs in per_unit.items()
+    )
     lines.append(
-        f"verdict: {r['verdict']}; held-out RMS {_mrad(float(r['heldout_rms_final']))} "  # type: ignore[arg-type]
-        f"vs noise floor {_mrad(float(r['noise_floor_rms']))}"  # type: ignore[arg-type]
+        f"verdict: {r['verdict']}; held-out RMS {levels}"
         + ("" if r["heldout_consistent_with_noise"] else " (residual still not white noise)")
     )
     return lines
+
+
+def _rms_of(r: dict[str, object], key: str, channels: list[str]) -> float:
+    per = r[key]
+    assert isinstance(per, dict)
+    return float(np.sqrt(np.mean([float(per[c]) ** 2 for c in channels])))
 
 
 def _plot(diag: Diagnosis, step_index: int) -> str:
@@ -90,16 +115,18 @@ def _plot(diag: Diagnosis, step_index: int) -> str:
     after = diag.residual(diag.final.effects)[:, j]
     name = diag.channels[j]
     if spec.exposed_by == "velocity":
-        x, label = data.ctx.velocity[:, j], f"expected velocity of {name} (rad/s)"
+        si = unit_of(name).si
+        x, label = data.ctx.velocity[:, j], f"expected velocity of {name} ({si or '1'}/s)"
     elif spec.exposed_by == "gravity_torque" and data.ctx.gravity is not None:
         x = np.interp(data.ctx.t, data.ctx.grid_t, data.ctx.gravity[:, j])
         label = f"gravity torque on {name} (N m)"
     else:
         x, label = data.ctx.t, "time (s)"
+    unit = unit_of(name)
     return scatter_svg(
-        [("before", x, before * 1e3), ("after (final model)", x, after * 1e3)],
+        [("before", x, before * unit.scale), ("after (final model)", x, after * unit.scale)],
         label,
-        f"residual of {name} (mrad)",
+        f"residual of {name} ({unit.shown or 'unitless'})",
         f"{step.chosen}: residual vs {spec.exposed_by.replace('_', ' ')}",
     )
 
@@ -121,7 +148,7 @@ def _html(diag: Diagnosis, lines: list[str]) -> str:
         parts.append(_plot(diag, i))
     t = diag.data.ctx.t
     r0 = diag.residual([])
-    sigma = diag.data.sigma
+    sigma = diag.noise_sigma
     parts.append("<h2>Residual over time, no effect (in noise sigmas)</h2>")
     z = np.sqrt(np.mean((r0 / sigma) ** 2, axis=1))
     zf = np.sqrt(np.mean((diag.residual(diag.final.effects) / sigma) ** 2, axis=1))
@@ -134,14 +161,16 @@ def _html(diag: Diagnosis, lines: list[str]) -> str:
         )
     )
     parts.append(
-        "<h2>Channels</h2><table><tr><th>channel</th><th>noise sigma</th><th>rms</th>"
-        "<th>chi2/dof</th><th>lag-1 autocorr</th><th>consistent</th></tr>"
+        "<h2>Channels</h2><table><tr><th>channel</th><th>unit</th><th>noise sigma</th>"
+        "<th>rms</th><th>chi2/dof</th><th>lag-1 autocorr</th><th>consistent</th>"
+        "<th>quantised</th><th>fitted</th></tr>"
     )
     for c in r["locate"]["channels"]:  # type: ignore[index]
         parts.append(
-            f"<tr><td>{c['name']}</td><td>{c['noise_sigma']:.3g}</td><td>{c['rms']:.3g}</td>"
-            f"<td>{c['chi2_per_dof']:.4g}</td><td>{c['lag1_autocorr']:.3f}</td>"
-            f"<td>{c['consistent']}</td></tr>"
+            f"<tr><td>{c['name']}</td><td>{c['unit']}</td><td>{c['noise_sigma']:.3g}</td>"
+            f"<td>{c['rms']:.3g}</td><td>{c['chi2_per_dof']:.4g}</td>"
+            f"<td>{c['lag1_autocorr']:.3f}</td><td>{c['consistent']}</td>"
+            f"<td>{c['quantised']}</td><td>{c['fitted']}</td></tr>"
         )
     parts.append("</table>")
     if r["warnings"]:

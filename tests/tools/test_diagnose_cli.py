@@ -141,13 +141,19 @@ def test_franka_panda_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
         ]
     )
     text = capsys.readouterr().out
-    assert code == 1, text
     report = json.loads((out / "diagnosis.json").read_text())
     assert report["findings"], text
     first = report["findings"][0]
     assert first["heldout_rms_after"] < 0.5 * first["heldout_rms_before"]
     assert (out / "expected.csv").is_file() and (out / "measured.csv").is_file()
     assert "held-out error" in text
+    # The fit leaves the log several times its noise floor: the channels it does not
+    # explain are named, each with its own figures, and the exit code says so.
+    left = report["unexplained"]
+    assert code == 3 and report["verdict"] == "mismatch, partly explained", text
+    assert left and all(u["heldout_rms"] > 1.2 * u["noise_floor_rms"] for u in left)
+    assert all(f"unexplained: {u['channel']}:" in text for u in left)
+    assert report["units"] == {f"q{i}_rad": "rad" for i in range(1, 8)}
 
 
 def test_an_out_that_is_a_file_is_refused_and_left_alone(

@@ -2,7 +2,9 @@
 
 ``diagnose --expected CSV --measured CSV [--robot configs/robots/NAME.toml] --out DIR
 [--write-effects FILE]``: the table mode. Exit 0 with a verdict of "match", 1 with
-"mismatch", 2 when an input is malformed (``file:line:column: what is wrong``).
+"mismatch" (the findings explain every channel), 3 with a channel left unexplained
+("mismatch, partly explained" / "mismatch, unexplained"), 2 when an input is
+malformed (``file:line:column: what is wrong``).
 ``--franka-log DIR`` converts the Franka Panda identification log into the two
 tables (written into ``--out``) and diagnoses them.
 
@@ -22,6 +24,7 @@ from typing import TYPE_CHECKING
 
 from bus.errors import ConfigError, HricellError
 from configs import resolve
+from diagnosis.unexplained import EXIT_CODES
 from services.cellconfig import load_cell_config
 
 if TYPE_CHECKING:
@@ -158,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
     if args.write_effects is not None:
         write_effects(diag, args.write_effects, source=str(measured.path))
         print(f"wrote {args.write_effects}")
-    return 0 if diag.report["verdict"] == "match" else 1
+    return EXIT_CODES[str(diag.report["verdict"])]
 
 
 def load_sim_settings(config: str | Path) -> tuple[SimSettings, Path]:
@@ -213,7 +216,7 @@ def _run_mcap(args: argparse.Namespace) -> int:
     if args.write_effects is not None:
         write_mcap_effects(diag, args.write_effects, source=str(args.recording))
         print(f"wrote {args.write_effects}")
-    return 0 if diag.report["verdict"] == "match" else 1
+    return EXIT_CODES[str(diag.report["verdict"])]
 
 
 def run_bench(args: argparse.Namespace) -> int:
