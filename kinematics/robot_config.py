@@ -20,6 +20,7 @@ from bus.configfile import StrictConfig
 from kinematics.transforms import make_transform, rpy_to_matrix
 
 __all__ = [
+    "JOINT_LIMIT_TOLERANCE_RAD",
     "ArucoPlateSpec",
     "CapsuleSpec",
     "DHJoint",
@@ -30,6 +31,10 @@ __all__ = [
 ]
 
 Positive = Annotated[float, msgspec.Meta(gt=0.0)]
+
+#: Measured joints may sit this far outside their limits (servo overshoot, backlash)
+#: before a joint state counts as implausible.
+JOINT_LIMIT_TOLERANCE_RAD = 0.05
 
 
 class DHJoint(StrictConfig, frozen=True, kw_only=True):

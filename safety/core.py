@@ -25,7 +25,7 @@ from bus.messages.human import Skeletons
 from bus.messages.robot import JointState
 from bus.messages.safety import LimitingPair, ProtectiveTerms, SpeedOverride
 from kinematics.arm_geometry import ArmGeometry, PlacedArm
-from kinematics.robot_config import RobotConfig
+from kinematics.robot_config import JOINT_LIMIT_TOLERANCE_RAD, RobotConfig
 from safety.braking import BrakingTable
 from safety.config import SafetyConfig, check_safety_config
 from safety.errors import SafetyInputError
@@ -39,10 +39,6 @@ from safety.zones import zone_override
 __all__ = ["JOINT_LIMIT_TOLERANCE_RAD", "SafetyCore", "SafetyStatus"]
 
 Array = NDArray[np.float64]
-
-#: Measured joints may sit this far outside their limits (servo overshoot, backlash)
-#: before the joint state counts as invalid.
-JOINT_LIMIT_TOLERANCE_RAD = 0.05
 
 
 class _Robot(msgspec.Struct, frozen=True):

@@ -36,6 +36,7 @@ from kinematics import (
     KinematicsError,
     ThreePointPose,
 )
+from kinematics.robot_config import JOINT_LIMIT_TOLERANCE_RAD
 from kinematics.transforms import apply_transform, invert_transform
 from perception.arm_tracker.aruco_target import ArucoPlateFinder, measure_plate
 from perception.arm_tracker.joint_ekf import EkfSettings, FusedEstimate, JointSpaceEKF
@@ -197,6 +198,16 @@ class ArmTrackerCore:
         q = np.asarray(q_rad, dtype=float)
         if len(q) != self.arm.dof or not np.isfinite(q).all():
             raise KinematicsError(f"joint state with {len(q)} values or non-finite: {q}")
+        # Beyond the limits it is not the arm: extrapolating from it would overflow.
+        lo = self.arm.lower() - JOINT_LIMIT_TOLERANCE_RAD
+        hi = self.arm.upper() + JOINT_LIMIT_TOLERANCE_RAD
+        out = np.flatnonzero((q < lo) | (q > hi))
+        if len(out):
+            j = int(out[0])
+            raise KinematicsError(
+                f"joint state: joint {j + 1} at {q[j]:.6g} rad, outside its limits "
+                f"[{lo[j]:.4g}, {hi[j]:.4g}] rad (with {JOINT_LIMIT_TOLERANCE_RAD} rad tolerance)"
+            )
         if self._encoders and stamp_ns < self._encoders[-1][0]:
             return  # late and superseded: the buffer stays sorted
         self._encoders.append((stamp_ns, q))

@@ -181,3 +181,18 @@ def test_marker_centre_is_numpys_median_of_the_points_near_the_median_depth() ->
             np.testing.assert_array_equal(got, want)  # the same selection: bit for bit
 
     check()
+
+
+def test_a_joint_state_beyond_the_limits_is_refused_and_extrapolation_stays_finite() -> None:
+    from kinematics import KinematicsError
+
+    sim, cams = sim_with_cameras(CONFIGS_DIR, (((1.2, -0.6, 1.3), (0.45, 0.0, 0.2)),))
+    core, arm = tracker_for(sim, cams[0]), sim.arm
+    core.joint_state(1_000, np.zeros(arm.dof))
+    huge = np.zeros(arm.dof)
+    huge[2] = 1e300  # finite, but no arm's angle
+    with pytest.raises(KinematicsError, match=r"joint 3 at 1e\+300 rad, outside its limits"):
+        core.joint_state(2_000, huge)
+    core.joint_state(3_000, arm.upper())
+    ahead = core.encoders_at(4_000)
+    assert ahead is not None and np.isfinite(ahead).all()
