@@ -58,13 +58,33 @@ class StreamTiming:
 
 @dataclass
 class Case:
-    """One bench recording's recipe: hidden effects (name -> parameter) and window."""
+    """One bench recording's recipe: hidden effects (name -> parameter) and window, and
+    what the logs do to the streams.
+
+    Attributes:
+        name: The case's label.
+        seed: Its random seed.
+        truth: Hidden effect -> its parameter.
+        window_s: The effects are present only here (None: the whole run).
+        duration_s: Length of the recording, s.
+        quantum_rad: The measured stream's encoder step (0: continuous).
+        frozen_joint: A joint (0-based) whose expected stream is frozen at its first
+            value while the arm moves (a setpoint the log stopped updating): the
+            diagnosis must report it unexplained and fit nothing to it.
+    """
 
     name: str
     seed: int
     truth: dict[str, object] = field(default_factory=dict)
-    window_s: tuple[float, float] | None = None  # the effect is present only here
+    window_s: tuple[float, float] | None = None
     duration_s: float = 30.0
+    quantum_rad: float = 0.0
+    frozen_joint: int | None = None
+
+    @property
+    def unexplained(self) -> list[str]:
+        """The channels the diagnosis should list as unexplained."""
+        return [] if self.frozen_joint is None else [f"q{self.frozen_joint + 1}_rad"]
 
 
 @dataclass
@@ -134,10 +154,14 @@ def simulate(
     rng: np.random.Generator | None = None,
     noise_rad: float = NOISE_RAD,
     window_s: tuple[float, float] | None = None,
+    quantum_rad: float = 0.0,
+    frozen_joint: int | None = None,
 ) -> Recording:
     """Run ``moves`` with ``effects``; expected at 250 Hz on even steps, measured at
     250 Hz on odd steps (other instants), with timing effects and noise. With
-    ``window_s`` the effects are present only inside that time window."""
+    ``window_s`` the effects are present only inside that time window; the measured
+    stream is rounded to ``quantum_rad`` steps (an encoder's counts) and the expected
+    stream of ``frozen_joint`` held at its first value."""
     t, q_cmd, q_phys = _run(arm, moves, effects, duration_s)
     t_exp, q_exp = t[::2], q_cmd[::2]
     t_meas = t[1::2][:-1]
@@ -150,6 +174,11 @@ def simulate(
         q_meas = np.where(inside, q_meas, ideal)
     if rng is not None and noise_rad > 0:
         q_meas = q_meas + rng.normal(0.0, noise_rad, q_meas.shape)
+    if quantum_rad > 0:
+        q_meas = np.round(q_meas / quantum_rad) * quantum_rad
+    if frozen_joint is not None:
+        q_exp = q_exp.copy()
+        q_exp[:, frozen_joint] = q_exp[0, frozen_joint]
     names = [f"q{i + 1}_rad" for i in range(arm.dof)]
     return Recording(t_exp, q_exp, t_meas, q_meas, names)
 
@@ -220,6 +249,25 @@ def bench_cases(seed0: int, dof: int = 6, quick: bool = False) -> list[Case]:
     for i in range(3 if quick else 10):
         seed += 1
         cases.append(Case(f"null/{i}", seed))
+    # What logs do to the streams: encoders of 14 and 16 bits (one count 3.8e-4 and
+    # 9.6e-5 rad, against the 1e-4 rad noise), and a setpoint that stopped updating.
+    for bits in (14, 16):
+        q = 2.0 * np.pi / 2**bits
+        seed += 1
+        cases.append(Case(f"quantised{bits}/null", seed, quantum_rad=q))
+        seed += 1
+        lat = {"latency": _draw("latency", "mid", rng, dof)}
+        cases.append(Case(f"quantised{bits}/latency", seed, lat, quantum_rad=q))
+    for i in range(1 if quick else 3):
+        seed += 1
+        joint = int(rng.integers(0, dof))
+        cases.append(Case(f"frozen/null/{i}", seed, frozen_joint=joint))
+    seed += 1
+    offset = _draw("joint_offset", "mid", rng, dof)
+    assert isinstance(offset, list)
+    still = [j for j in range(dof) if offset[j] == 0.0]  # _draw offsets 1-3 joints
+    frozen = int(rng.choice(still))
+    cases.append(Case("frozen/joint_offset", seed, {"joint_offset": offset}, frozen_joint=frozen))
     return cases
 
 

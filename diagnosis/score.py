@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -30,6 +31,7 @@ class CaseResult:
     minutes: float
     parameters: dict[str, object] = field(default_factory=dict)
     cpu_seconds: float = 0.0
+    unexplained: list[str] = field(default_factory=list)
 
     @property
     def kind(self) -> str:
@@ -37,9 +39,19 @@ class CaseResult:
         return {0: "null", 1: "single"}.get(len(self.case.truth), "pair")
 
     @property
+    def stream(self) -> bool:
+        """A case of what logs do to the streams (quantised, frozen), scored apart too."""
+        return self.case.quantum_rad > 0 or self.case.frozen_joint is not None
+
+    @property
     def correct(self) -> bool:
-        """Exactly the hidden effects named (none for a null case)."""
-        return set(self.found) == set(self.case.truth) and not self.ambiguous
+        """Exactly the hidden effects named (none for a null case), nothing ambiguous,
+        and exactly the case's frozen channel (if any) listed as unexplained."""
+        return (
+            set(self.found) == set(self.case.truth)
+            and not self.ambiguous
+            and set(self.unexplained) == set(self.case.unexplained)
+        )
 
 
 def _param_error(truth: object, fitted: object) -> float:
@@ -55,7 +67,17 @@ def run_case(arm: ArmModel, case: Case) -> CaseResult:
     rng = np.random.default_rng(case.seed)
     moves = make_moves(arm, rng, case.duration_s)
     eff, timing = effects_of(case, arm.dof)
-    rec = simulate(arm, moves, eff, timing, case.duration_s, rng, window_s=case.window_s)
+    rec = simulate(
+        arm,
+        moves,
+        eff,
+        timing,
+        case.duration_s,
+        rng,
+        window_s=case.window_s,
+        quantum_rad=case.quantum_rad,
+        frozen_joint=case.frozen_joint,
+    )
     t0, c0 = time.perf_counter(), time.process_time()
     diag = diagnose_arrays(
         rec.t_exp,
@@ -72,16 +94,24 @@ def run_case(arm: ArmModel, case: Case) -> CaseResult:
     found = [f["effect"] for f in findings]
     params = {f["effect"]: next(iter(f["parameters"].values())) for f in findings}
     errors = {k: _param_error(v, params[k]) for k, v in case.truth.items() if k in params}
+    # Held-out RMS over the noise floor on the channels that can be explained.
+    held, noise = r["heldout_rms_per_channel"], r["noise_floor_per_channel"]
+    assert isinstance(held, dict) and isinstance(noise, dict)
+    kept = [c for c in rec.names if c not in case.unexplained]
+    ratio = math.sqrt(sum(held[c] ** 2 for c in kept) / sum(noise[c] ** 2 for c in kept))
+    unexplained = r["unexplained"]
+    assert isinstance(unexplained, list)
     return CaseResult(
         case,
         found,
         [a["effects"] for a in r["ambiguous"]],  # type: ignore[attr-defined]
         errors,
-        float(r["heldout_rms_final"]) / float(r["noise_floor_rms"]),  # type: ignore[arg-type]
+        ratio,
         seconds,
         float(rec.t_meas[-1] - rec.t_meas[0]) / 60.0,
         params,
         cpu,
+        [u["channel"] for u in unexplained],
     )
 
 
@@ -92,8 +122,9 @@ class Score:
     results: list[CaseResult]
 
     def rate(self, kind: str) -> float:
-        """Fraction of ``kind`` cases named exactly right."""
-        rs = [r for r in self.results if r.kind == kind]
+        """Fraction of ``kind`` cases named exactly right (``stream``: the quantised
+        and frozen-stream cases, which also count under their own kind)."""
+        rs = [r for r in self.results if (r.stream if kind == "stream" else r.kind == kind)]
         return sum(r.correct for r in rs) / len(rs) if rs else float("nan")
 
     @property
@@ -132,6 +163,8 @@ class Score:
             found = "+".join(r.found) or "-"
             if r.ambiguous:
                 found += " amb:" + "|".join("/".join(a) for a in r.ambiguous)
+            if r.unexplained:
+                found += " unexpl:" + ",".join(r.unexplained)
             err = max(r.param_errors.values()) if r.param_errors else float("nan")
             lines.append(
                 f"{r.case.name:30s} {truth:28s} {found:28s} {err:9.3g} "
@@ -144,6 +177,8 @@ class Score:
             f"single-effect identification  {self.rate('single'):.3f}  (goal >= 0.90)",
             f"two-effect identification     {self.rate('pair'):.3f}  (goal >= 0.75)",
             f"null clean rate               {self.rate('null'):.3f}  (goal >= 0.95)",
+            f"quantised / frozen streams    {self.rate('stream'):.3f}  (their effects named, "
+            "the frozen channel alone unexplained)",
             f"parameter error median        {self.param_error_median:.4f}  "
             f"({within15:.3f} within 15 %)",
             f"held-out RMS / noise floor    median {med:.3f}, {within:.3f} within 1.2x",

@@ -68,6 +68,17 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
             note=f"relative error of {len(score.param_errors)} fitted hidden parameters",
         )
     )
+    stream = [r for r in score.results if r.stream]
+    report.add(
+        Metric(
+            "diagnosis.stream_case_accuracy",
+            float(score.rate("stream")),
+            "fraction",
+            note=f"{len(stream)} cases of quantised encoders (14 and 16 bits, null and "
+            "latency) and a frozen expected channel: the hidden effects named and only the "
+            "frozen channel unexplained (also counted in their single / null rows)",
+        )
+    )
     med, within = score.heldout_ratio()
     report.add(
         Metric(

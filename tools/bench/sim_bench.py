@@ -5,16 +5,43 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from configs import CONFIGS_DIR
 from sim.controller import ControllerSettings
 from sim.depth_effects import apply_depth_effects, measured_depth_mm, to_depth_mm
 from sim.engine import CellSim
 from sim.scene import CameraSpec, PersonSpec, SimSettings
+from sim.sim_camera import SimCamera
 from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric
+from tools.bench.raycast_evaluate import RESOLUTION, compare_with_open3d
 
 __all__ = ["run"]
 
 CONFIGS = CONFIGS_DIR
+
+
+def _open3d(report: BenchReport, cam: SimCamera, frames: list[np.ndarray]) -> None:
+    """The moving solids of the sampled frames through open3d's RaycastingScene."""
+    try:
+        c = compare_with_open3d(cam.depth_rc, cam.depth_T_base, frames)
+    except ImportError as exc:  # open3d is the bench extra's
+        report.add(Metric("sim.raycast_open3d_skipped", 1.0, "flag", note=f"open3d: {exc}"))
+        return
+    report.add(
+        Metric(
+            "sim.moving_solids_ms",
+            c.ours_ms,
+            "ms",
+            note=f"the {c.solids} moving solids of a frame (640x480, median of {c.frames} "
+            f"frames), the simulator's culled analytic render; baseline open3d's "
+            f"RaycastingScene: meshed at {RESOLUTION} segments, scene built and every pixel "
+            f"cast (the cast alone {c.open3d_cast_ms:.2f} ms); its depth off by "
+            f"{c.depth_error_median_m * 1e3:.2f} mm median, {c.depth_error_p99_m * 1e3:.1f} mm "
+            f"p99, {c.pixels_disagree * 100:.2f} % of pixels hit on one side only",
+            baseline=c.open3d_ms,
+        )
+    )
 
 
 def run(report: BenchReport, opts: BenchOptions) -> None:
@@ -35,6 +62,7 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
     sim.advance(sim.start_ns + int(1.5e9))  # people walk in; kernels compile
     culled = full = effects = fresh = 0.0
     t_s = 1.5
+    sampled: list[np.ndarray] = []
     # The baseline's metres kernel is not the simulator's: compiled (or loaded) first.
     apply_depth_effects(cam.depth_rc.empty(), cam.spec.depth_effects(), sim.rng)
 
@@ -55,6 +83,7 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
         to_depth_mm(apply_depth_effects(buf, cam.spec.depth_effects(), sim.rng))
         fresh += time.perf_counter() - t0
         if i % 10 == 0:  # the baseline is slow: sample it
+            sampled.append(solids.copy())
             t0 = time.perf_counter()
             cam.depth_rc.render(
                 solids,
@@ -80,6 +109,7 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
         Metric("sim.render_naive_ms_per_frame", base_ms, "ms", note="every pixel x every solid")
     )
     report.add(Metric("sim.render_speedup", base_ms / ms, "ratio"))
+    _open3d(report, cam, sampled)
     report.add(
         Metric(
             "sim.depth_effects_ms_per_frame",
