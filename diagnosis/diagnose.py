@@ -127,7 +127,8 @@ def diagnose_arrays(
     e_span = q_exp[overlap] if overlap.sum() >= 3 else q_exp
     checks = [check_channel(c, e_span[:, j], m[:, j]) for j, c in enumerate(channels)]
     quantisation = np.array([c.quantisation_sigma for c in checks])
-    sigma = np.maximum(np.maximum(noise_floor(r0), quantisation), min_sigma)
+    quantised = np.array([c.quantised for c in checks])
+    sigma = np.maximum(np.maximum(noise_floor(r0, quantised), quantisation), min_sigma)
     for c in checks:
         if c.quantised:
             warnings.append(

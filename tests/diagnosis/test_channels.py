@@ -107,3 +107,21 @@ def test_matching_streams_stay_a_match_and_equal_constants_are_not_unexplained()
     e[:, 2] = m[:, 2] = 0.25  # a joint held still in both, at the same angle
     r = diagnose_arrays(t, e, t, m, names).report
     assert r["verdict"] == "match" and not r["unexplained"] and not r["findings"], r
+
+
+def test_the_bench_generates_and_scores_quantised_and_frozen_streams() -> None:
+    from diagnosis.generate import bench_cases, load_arm
+    from diagnosis.score import DEV_SEED, run_case
+
+    arm = load_arm()
+    cases = [
+        c for c in bench_cases(DEV_SEED, arm.dof, quick=True) if c.quantum_rad or c.unexplained
+    ]
+    assert {c.name for c in cases} == {
+        "quantised14/null", "quantised14/latency", "quantised16/null", "quantised16/latency",
+        "frozen/null/0", "frozen/joint_offset",
+    }  # fmt: skip
+    for c in cases:
+        r = run_case(arm, c)
+        assert r.correct, (c.name, r.found, r.unexplained)
+        assert r.unexplained == c.unexplained
