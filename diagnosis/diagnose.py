@@ -127,8 +127,7 @@ def diagnose_arrays(
     e_span = q_exp[overlap] if overlap.sum() >= 3 else q_exp
     checks = [check_channel(c, e_span[:, j], m[:, j]) for j, c in enumerate(channels)]
     quantisation = np.array([c.quantisation_sigma for c in checks])
-    quantised = np.array([c.quantised for c in checks])
-    sigma = np.maximum(np.maximum(noise_floor(r0, quantised), quantisation), min_sigma)
+    sigma = np.maximum(np.maximum(noise_floor(r0, quantisation), quantisation), min_sigma)
     for c in checks:
         if c.quantised:
             warnings.append(
@@ -192,22 +191,22 @@ def _finding(diag: Diagnosis, step: Step, n: int) -> dict[str, object]:
     lo_hi = diag.final.ci.get(step.chosen, step.fit.ci.get(step.chosen, []))
     k = 0
     for p in spec.params:
-        if p.per_joint:
-            params[p.name] = {names[j]: float(final_active.x[k + j]) for j in range(n)}
-            ci[p.name] = {names[j]: list(lo_hi[k + j]) for j in range(n)}
-            k += n
-        else:
+        # A sparse per-joint effect fitted tied is one value, reported as such.
+        one = not p.per_joint or (p.sparse and final_active.tied)
+        if one:
             params[p.name] = float(final_active.x[k])
             ci[p.name] = list(lo_hi[k])
-            k += 1
+        else:
+            params[p.name] = {names[j]: float(final_active.x[k + j]) for j in range(n)}
+            ci[p.name] = {names[j]: list(lo_hi[k + j]) for j in range(n)}
+        k += n if p.per_joint else 1
     when_added: dict[str, object] = {}
     k = 0
     for p in spec.params:
         size = n if p.per_joint else 1
         vals = active.x[k : k + size]
-        when_added[p.name] = (
-            {names[j]: float(vals[j]) for j in range(n)} if p.per_joint else float(vals[0])
-        )
+        one = not p.per_joint or (p.sparse and active.tied)
+        when_added[p.name] = float(vals[0]) if one else {names[j]: float(vals[j]) for j in range(n)}
         k += size
     zb, za = before / data.sigma, after / data.sigma
     dz = np.sum(zb[:, cj] ** 2 - za[:, cj] ** 2, axis=1, keepdims=True)
@@ -234,9 +233,12 @@ def _finding(diag: Diagnosis, step: Step, n: int) -> dict[str, object]:
             else "no other candidate had a parameter distinguishable from off"
         )
     )
+    held_at_zero = final_active.joints is not None and not final_active.tied
     return {
         "effect": step.chosen,
         "channels": chans,
+        "joints": [names[j] for j in (final_active.joints if held_at_zero else range(n))],  # type: ignore[union-attr]
+        "tied": bool(final_active.tied),
         "where": where,
         "parameters": params,
         "parameter_ci": ci,

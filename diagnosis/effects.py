@@ -38,7 +38,12 @@ Index = NDArray[Any]  # sample indices
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """One parameter: name (with its unit), bounds, scale and starting values."""
+    """One parameter: name (with its unit), bounds, scale and starting values.
+
+    ``per_joint``: one value per joint channel. ``sparse`` (with ``per_joint``): the
+    fit also tries one value tied over every joint, and the joints whose value it
+    cannot tell from 0 held at 0, and keeps what scores best (:mod:`diagnosis.fit`).
+    """
 
     name: str
     lo: float
@@ -46,6 +51,7 @@ class ParamSpec:
     scale: float
     starts: tuple[float, ...]
     per_joint: bool = False
+    sparse: bool = False
 
 
 @dataclass(frozen=True)
@@ -80,13 +86,21 @@ EFFECTS: dict[str, EffectSpec] = {
         ),
         EffectSpec(
             "servo_lag",
-            (ParamSpec("servo_lag_s", 0.0, 0.5, 0.01, (0.002, 0.01, 0.05)),),
+            (
+                ParamSpec(
+                    "servo_lag_s", 0.0, 0.5, 0.01, (0.002, 0.01, 0.05), per_joint=True, sparse=True
+                ),
+            ),
             "velocity",
             description="first-order tracking lag of the joints behind the command",
         ),
         EffectSpec(
             "backlash",
-            (ParamSpec("backlash_rad", 0.0, 0.1, 1e-3, (2e-4, 2e-3, 1e-2)),),
+            (
+                ParamSpec(
+                    "backlash_rad", 0.0, 0.1, 1e-3, (2e-4, 2e-3, 1e-2), per_joint=True, sparse=True
+                ),
+            ),
             "velocity",
             description="dead band on direction reversal: the link trails the motor by half of it",
         ),
@@ -109,11 +123,18 @@ EFFECTS: dict[str, EffectSpec] = {
 
 @dataclass
 class Active:
-    """An effect switched on: its parameter vector and an optional time window."""
+    """An effect switched on: its parameter vector (a per-joint parameter has one value
+    per joint channel) and an optional time window.
+
+    ``tied``: a sparse per-joint parameter fitted as one value for every joint;
+    ``joints``: otherwise the joints it is fitted on (the rest held at 0; None: all).
+    """
 
     name: str
     x: Array
     window: tuple[float, float] | None = None
+    tied: bool = False
+    joints: tuple[int, ...] | None = None
 
 
 @dataclass
@@ -206,13 +227,13 @@ def _gravity_jacobian(
 
 
 @numba.njit(cache=True)  # type: ignore[misc]
-def _play(u: Array, half: float) -> Array:  # pragma: no cover - compiled
+def _play(u: Array, half: Array) -> Array:  # pragma: no cover - compiled
     out = np.empty_like(u)
     state = u[0].copy()
     for k in range(u.shape[0]):
         for j in range(u.shape[1]):
-            lo = u[k, j] - half
-            hi = u[k, j] + half
+            lo = u[k, j] - half[j]
+            hi = u[k, j] + half[j]
             if state[j] < lo:
                 state[j] = lo
             elif state[j] > hi:
@@ -225,16 +246,22 @@ _PHYSICAL = ("servo_lag", "backlash", "gravity_sag")
 _cache: dict[str, object] = {}
 
 
-def lag_filter(y: Array, tau: float, dt: float) -> Array:
-    """First-order lag ``tau dy/dt = u - y`` of ``y`` (rows every ``dt``), exact for an
-    input linear between samples, starting at rest on the first sample."""
-    if tau <= 1e-7:
+def lag_filter(y: Array, tau: float | Array, dt: float) -> Array:
+    """First-order lag ``tau dy/dt = u - y`` of ``y`` (rows every ``dt``; ``tau`` one
+    value, or one per column), exact for an input linear between samples, starting at
+    rest on the first sample."""
+    taus = np.broadcast_to(np.asarray(tau, dtype=float), (y.shape[1],))
+    if np.all(taus <= 1e-7):
         return y
-    a = float(np.exp(-dt / tau))
-    b0 = 1.0 - tau * (1.0 - a) / dt
-    b1 = (1.0 - a) - b0
-    zi = ((1.0 - b0) * y[0])[None, :]
-    out: Array = lfilter([b0, b1], [1.0, -a], y, axis=0, zi=zi)[0]
+    out: Array = y.copy()
+    # Columns sharing a lag are filtered together (a tied lag: one call).
+    for value in np.unique(taus[taus > 1e-7]):
+        cols = np.flatnonzero(taus == value)
+        a = float(np.exp(-dt / value))
+        b0 = 1.0 - value * (1.0 - a) / dt
+        b1 = (1.0 - a) - b0
+        zi = ((1.0 - b0) * y[0, cols])[None, :]
+        out[:, cols] = lfilter([b0, b1], [1.0, -a], y[:, cols], axis=0, zi=zi)[0]
     return out
 
 
@@ -245,11 +272,11 @@ def _physical(ctx: Context, effects: list[Active]) -> Array:
     y = ctx.expected
     by = {a.name: a for a in effects}
     if "servo_lag" in by:
-        y = lag_filter(y, float(by["servo_lag"].x[0]), ctx.dt)
+        y = lag_filter(y, by["servo_lag"].x[: y.shape[1]], ctx.dt)
     if "backlash" in by:
-        b = float(by["backlash"].x[0])
-        if b > 0:
-            y = _play(np.ascontiguousarray(y), 0.5 * b)
+        b = np.asarray(by["backlash"].x[: y.shape[1]], dtype=float)
+        if np.any(b > 0):
+            y = _play(np.ascontiguousarray(y), np.ascontiguousarray(0.5 * b))
     if "gravity_sag" in by and ctx.gravity is not None and ctx.sag_joints:
         # The torque at the lagged/backlashed joints, to first order about the expected.
         torque = ctx.gravity[:, ctx.sag_joints]

@@ -13,6 +13,7 @@ import tomllib
 from pathlib import Path
 
 import msgspec
+import numpy as np
 
 from diagnosis.diagnose import Diagnosis
 from diagnosis.generate import StreamTiming
@@ -49,10 +50,11 @@ def effects_toml(diag: Diagnosis, source: str = "") -> str:
                 "recording; written for the whole run"
             )
     lines.append("[robot_effects]")
-    if "servo_lag" in fx:
-        lines.append(f"servo_lag_s = {float(fx['servo_lag'].x[0]):.9g}")
-    if "backlash" in fx:
-        lines.append(f"backlash_rad = {float(fx['backlash'].x[0]):.9g}")
+    for effect, field_name in (("servo_lag", "servo_lag_s"), ("backlash", "backlash_rad")):
+        if effect in fx:
+            a = fx[effect]
+            value = _joints_value(0.0, a.x[: len(names)], a.tied)
+            lines.append(f"{field_name} = {value}" + ("" if a.tied else f"  # {', '.join(names)}"))
     if "gravity_sag" in fx:
         lines.append(f"gravity_compliance_rad_per_nm = {float(fx['gravity_sag'].x[0]):.9g}")
         joints = [j + 1 for j in diag.data.ctx.sag_joints]
@@ -85,11 +87,19 @@ def load_effects(path: Path) -> tuple[RobotEffects, StreamTiming]:
     return effects, timing
 
 
+def _joints_value(base: float | np.ndarray, x: np.ndarray, tied: bool) -> str:
+    """A servo lag or backlash as TOML: the configured ``base`` plus the fitted ``x``,
+    one number when fitted tied over the joints, else a list, one per joint."""
+    total = np.asarray(base, dtype=float) + np.asarray(x, dtype=float)
+    if tied and np.ndim(base) == 0:
+        return f"{float(total.flat[0]):.9g}"
+    values = np.broadcast_to(total, np.shape(x))
+    return "[" + ", ".join(f"{float(v):.9g}" for v in values) + "]"
+
+
 def camera_effects_toml(diag: object) -> list[str]:
     """``[cameras.<name>]`` sections of the fitted camera effects of an MCAP diagnosis
     (absolute values: the configured ones where nothing was fitted)."""
-    import numpy as np
-
     from diagnosis.camera_model import PARAMS
     from diagnosis.mcap_mode import McapDiagnosis
 
@@ -150,16 +160,23 @@ def _robot_lines(diag: object) -> list[str]:
     assert isinstance(diag, McapDiagnosis) and diag.settings is not None
     conf = diag.settings.robot_effects
     fx: dict[str, object] = {}
+    tied_of: dict[str, bool] = {}
     for key in ("robot/joint_state", "sim/truth/joint_state"):
         d = diag.joints.get(key)
         if d is not None:
             for a in d.final.effects:
                 fx.setdefault(a.name, a.x)
+                tied_of.setdefault(a.name, a.tied)
     lines = ["[robot_effects]"]
-    if "servo_lag" in fx:
-        lines.append(f"servo_lag_s = {conf.servo_lag_s + float(fx['servo_lag'][0]):.9g}")  # type: ignore[index]
-    if "backlash" in fx:
-        lines.append(f"backlash_rad = {conf.backlash_rad + float(fx['backlash'][0]):.9g}")  # type: ignore[index]
+    for effect, field_name in (("servo_lag", "servo_lag_s"), ("backlash", "backlash_rad")):
+        if effect in fx:
+            x = np.asarray(fx[effect], dtype=float)
+            tied = tied_of.get(effect, True)
+            value = getattr(conf, field_name)
+            configured = (
+                conf.per_joint(field_name, len(x)) if isinstance(value, tuple) else float(value)
+            )
+            lines.append(f"{field_name} = {_joints_value(configured, x, tied)}")
     if "gravity_sag" in fx:
         c = conf.gravity_compliance_rad_per_nm + float(fx["gravity_sag"][0])  # type: ignore[index]
         lines.append(f"gravity_compliance_rad_per_nm = {c:.9g}")

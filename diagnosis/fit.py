@@ -21,6 +21,7 @@ residuals are rarely white.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -29,7 +30,7 @@ from numpy.typing import NDArray
 from scipy import stats
 from scipy.optimize import least_squares
 
-from diagnosis.effects import EFFECTS, Active, Context, Index, predict
+from diagnosis.effects import EFFECTS, Active, Context, Index, ParamSpec, predict
 
 __all__ = ["ACCEPT", "AMBIGUOUS", "Data", "SetFit", "Step", "fit_set", "select"]
 
@@ -75,10 +76,27 @@ class SetFit:
         return next(a.x for a in self.effects if a.name == name)
 
 
+def _free(a: Active, p: ParamSpec, n: int) -> list[int] | None:
+    """The entries of parameter ``p`` of ``a`` the fit moves (indices into its full
+    per-joint vector); None for one value tied over every joint."""
+    if not p.per_joint:
+        return [0]
+    if not p.sparse:
+        return list(range(n))
+    if a.tied:
+        return None
+    return list(a.joints) if a.joints is not None else list(range(n))
+
+
+def _size(a: Active, n: int) -> int:
+    """Free parameters of ``a``: what the fit moves and BIC counts."""
+    return sum(1 if f is None else len(f) for f in (_free(a, p, n) for p in EFFECTS[a.name].params))
+
+
 def _layout(effects: list[Active], n: int) -> list[tuple[int, int]]:
     spans, k = [], 0
     for a in effects:
-        size = EFFECTS[a.name].size(n)
+        size = _size(a, n)
         spans.append((k, k + size))
         k += size
     return spans
@@ -88,16 +106,48 @@ def _bounds(effects: list[Active], n: int) -> tuple[Array, Array, Array]:
     lo, hi, sc = [], [], []
     for a in effects:
         for p in EFFECTS[a.name].params:
-            m = n if p.per_joint else 1
+            free = _free(a, p, n)
+            m = 1 if free is None else len(free)
             lo += [p.lo] * m
             hi += [p.hi] * m
             sc += [p.scale] * m
     return np.array(lo), np.array(hi), np.array(sc)
 
 
+def _pack(a: Active, n: int) -> Array:
+    """``a``'s free parameters out of its full vector (a tied one: its first joint's)."""
+    out, k = [], 0
+    for p in EFFECTS[a.name].params:
+        width = n if p.per_joint else 1
+        full = a.x[k : k + width]
+        free = _free(a, p, n)
+        out.append(full[:1] if free is None else full[free])
+        k += width
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _unpack(a: Active, v: Array, n: int) -> Array:
+    """The full vector of ``a`` from its free parameters ``v`` (held joints at 0)."""
+    out, k = [], 0
+    for p in EFFECTS[a.name].params:
+        free = _free(a, p, n)
+        if not p.per_joint:
+            out.append(v[k : k + 1])
+            k += 1
+        elif free is None:
+            out.append(np.full(n, v[k]))
+            k += 1
+        else:
+            full = np.zeros(n)
+            full[free] = v[k : k + len(free)]
+            out.append(full)
+            k += len(free)
+    return np.concatenate(out) if out else np.zeros(0)
+
+
 def _with(effects: list[Active], x: Array, n: int) -> list[Active]:
     return [
-        Active(a.name, x[s:e].copy(), a.window)
+        dataclasses.replace(a, x=_unpack(a, x[s:e], n))
         for a, (s, e) in zip(effects, _layout(effects, n), strict=True)
     ]
 
@@ -107,7 +157,7 @@ def fit_set(data: Data, effects: list[Active], new: str | None = None) -> SetFit
     effect ``new`` is tried from each of its starting values)."""
     n = data.measured.shape[1]
     lo, hi, sc = _bounds(effects, n)
-    x0 = np.concatenate([a.x for a in effects]) if effects else np.zeros(0)
+    x0 = np.concatenate([_pack(a, n) for a in effects]) if effects else np.zeros(0)
     train = data.train
     meas = data.measured[train]
 
@@ -165,7 +215,10 @@ def _intervals(
     x = np.asarray(res.x)  # type: ignore[attr-defined]
     out: dict[str, list[tuple[float, float]]] = {}
     for a, (s, e) in zip(effects, _layout(effects, n), strict=True):
-        out[a.name] = [(float(x[i] - half[i]), float(x[i] + half[i])) for i in range(s, e)]
+        # One interval per entry of the full vector: a tied value's for every joint,
+        # (0, 0) for a joint held at 0.
+        lo, hi = _unpack(a, x[s:e] - half[s:e], n), _unpack(a, x[s:e] + half[s:e], n)
+        out[a.name] = [(float(u), float(v)) for u, v in zip(lo, hi, strict=True)]
     return out
 
 
@@ -187,6 +240,31 @@ def _start(name: str, n: int) -> Array:
     )
 
 
+def _sparse(name: str) -> bool:
+    return any(p.sparse for p in EFFECTS[name].params)
+
+
+def _new(name: str, n: int, window: tuple[float, float] | None = None) -> Active:
+    """A candidate as first tried: a sparse per-joint effect tied over the joints."""
+    return Active(name, _start(name, n), window, tied=_sparse(name))
+
+
+def _per_joint(data: Data, current: SetFit, name: str) -> SetFit | None:
+    """Effect ``name`` fitted joint by joint on top of ``current``, then refitted on the
+    joints whose interval excludes 0 alone (the others held at 0): the model BIC then
+    weighs against the tied one. None when no joint's value can be told from 0."""
+    n = data.measured.shape[1]
+    free = fit_set(data, [*current.effects, Active(name, _start(name, n))], new=name)
+    ci = free.ci.get(name, [])
+    keep = tuple(j for j, (lo, hi) in enumerate(ci[:n]) if lo > 0.0 or hi < 0.0)
+    if not keep:
+        return None
+    if len(keep) == n:
+        return free
+    fitted = free.effects[-1]
+    return fit_set(data, [*free.effects[:-1], dataclasses.replace(fitted, joints=keep)])
+
+
 def _best_window(t: Array, gain: Array) -> tuple[float, float]:
     """The time span with the largest summed ``gain`` (maximum subarray)."""
     best, best_ij, run, start = -np.inf, (0, 0), 0.0, 0
@@ -206,7 +284,7 @@ def _refine_window(data: Data, fit: SetFit, current: SetFit, rounds: int = 2) ->
     run), then refit the parameters on the training part; keep the refit if better."""
     for _ in range(rounds):
         new = fit.effects[-1]
-        unwindowed = [*fit.effects[:-1], Active(new.name, new.x, None)]
+        unwindowed = [*fit.effects[:-1], dataclasses.replace(new, window=None)]
         tr = np.arange(len(data.ctx.t))  # edges from every sample (2 parameters)
         with_ = (predict(data.ctx, unwindowed, tr) - data.measured[tr]) / data.sigma
         without = (predict(data.ctx, current.effects, tr) - data.measured[tr]) / data.sigma
@@ -214,7 +292,7 @@ def _refine_window(data: Data, fit: SetFit, current: SetFit, rounds: int = 2) ->
         window = _best_window(data.ctx.t[tr], gain)
         if new.window is not None and np.allclose(window, new.window, atol=1e-9):
             break
-        trial = [*fit.effects[:-1], Active(new.name, new.x, window)]
+        trial = [*fit.effects[:-1], dataclasses.replace(new, window=window)]
         refit = fit_set(data, trial)
         if refit.chi2_train > fit.chi2_train + 1e-6:
             break
@@ -246,12 +324,16 @@ def select(
         for name in candidates:
             if name in taken or (EFFECTS[name].needs_gravity and data.ctx.gravity is None):
                 continue
-            trial = [*current.effects, Active(name, _start(name, n))]
+            trial = [*current.effects, _new(name, n)]
             scored[name] = fit_set(data, trial, new=name)
+            if _sparse(name):  # one value for every joint, or a value on some joints
+                joints = _per_joint(data, current, name)
+                if joints is not None and joints.score < scored[name].score:
+                    scored[name] = joints
         if window is not None and not current.effects:
             # the same effects limited to the located window
             for name in sorted(scored, key=lambda k: scored[k].score)[:WINDOWED]:
-                trial = [Active(name, _start(name, n), window)]
+                trial = [_new(name, n, window)]
                 f = fit_set(data, trial, new=name)
                 scored[f"{name}@window"] = _refine_window(data, f, current)
         scored = {k: f for k, f in scored.items() if _distinct_from_off(f, k.split("@")[0])}
@@ -292,7 +374,7 @@ def _prune(data: Data, final: SetFit, steps: list[Step]) -> tuple[SetFit, list[S
         trials = []
         for k in range(len(final.effects)):
             rest = [
-                Active(a.name, a.x.copy(), a.window) for i, a in enumerate(final.effects) if i != k
+                dataclasses.replace(a, x=a.x.copy()) for i, a in enumerate(final.effects) if i != k
             ]
             trials.append(fit_set(data, rest))
         best = min(trials, key=lambda f: f.score)

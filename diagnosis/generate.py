@@ -186,11 +186,15 @@ def simulate(
 def effects_of(case: Case, dof: int) -> tuple[RobotEffects, StreamTiming]:
     """The simulator effects and the stream timing of a case's truth."""
     tr = case.truth
-    lag = float(tr.get("servo_lag", 0.0))  # type: ignore[arg-type]
+
+    def one_or_per_joint(name: str) -> float | tuple[float, ...]:
+        v = tr.get(name, 0.0)
+        return tuple(float(x) for x in v) if isinstance(v, list) else float(v)  # type: ignore[arg-type]
+
     offset = tr.get("joint_offset")
     eff = RobotEffects(
-        servo_lag_s=lag,
-        backlash_rad=float(tr.get("backlash", 0.0)),  # type: ignore[arg-type]
+        servo_lag_s=one_or_per_joint("servo_lag"),
+        backlash_rad=one_or_per_joint("backlash"),
         gravity_compliance_rad_per_nm=float(tr.get("gravity_sag", 0.0)),  # type: ignore[arg-type]
         joint_offset_rad=tuple(float(v) for v in offset) if offset is not None else (),  # type: ignore[attr-defined]
     )
@@ -268,6 +272,17 @@ def bench_cases(seed0: int, dof: int = 6, quick: bool = False) -> list[Case]:
     still = [j for j in range(dof) if offset[j] == 0.0]  # _draw offsets 1-3 joints
     frozen = int(rng.choice(still))
     cases.append(Case("frozen/joint_offset", seed, {"joint_offset": offset}, frozen_joint=frozen))
+    # Physics that differs joint by joint: a servo lag of its own on every joint
+    # (8-60 ms), and backlash on one or two joints of different widths.
+    for i in range(1 if quick else 2):
+        seed += 1
+        lags = np.exp(rng.uniform(np.log(0.008), np.log(0.06), dof)).tolist()
+        cases.append(Case(f"servo_lag/per_joint/{i}", seed, {"servo_lag": lags}))
+        seed += 1
+        widths = np.zeros(dof)
+        joints = rng.choice(dof, size=int(rng.integers(1, 3)), replace=False)
+        widths[joints] = np.exp(rng.uniform(np.log(2e-3), np.log(2e-2), len(joints)))
+        cases.append(Case(f"backlash/joints/{i}", seed, {"backlash": widths.tolist()}))
     return cases
 
 

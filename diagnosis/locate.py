@@ -9,10 +9,13 @@ only at a few instants) and leaves white noise with variance ``6 sigma^2``; its
 median absolute deviation gives ``sigma = 1.4826 MAD / sqrt(6)``, robust to the
 few samples where an effect has a kink (a reversal, a change of acceleration).
 
-On a quantised channel the second differences take a few discrete values (multiples
-of the step), so their median absolute deviation jumps between 0 and the step; there
-the standard deviation of the central 99 % of them is used instead (scaled to be a
+On a channel quantised coarsely against its noise (the rounding noise over a fifth of
+the MAD's sigma) the second differences take a few discrete values (multiples of
+the step), so their median absolute deviation jumps between 0 and the step; there the
+standard deviation of the central 99 % of them is used instead (scaled to be a
 Gaussian's), which is ``sqrt(noise^2 + step^2 / 12)`` for noise and rounding together.
+A finely quantised channel (a log's last decimal far below its noise) keeps the MAD,
+which the residual's kinks do not inflate.
 """
 
 from __future__ import annotations
@@ -42,16 +45,26 @@ _CENTRAL = 0.99
 _CENTRAL_GAUSS = 1.0399
 
 
-def noise_floor(residual: Array, quantised: NDArray[np.bool_] | None = None) -> Array:
-    """Per-channel white-noise sigma of ``residual`` (samples x channels); the channels
-    ``quantised`` marks by the trimmed standard deviation (module doc)."""
+#: Rounding noise over the MAD's sigma above which a channel counts as coarsely quantised.
+_COARSE = 0.2
+
+
+def noise_floor(residual: Array, rounding_sigma: Array | None = None) -> Array:
+    """Per-channel white-noise sigma of ``residual`` (samples x channels); a channel
+    whose rounding noise ``rounding_sigma`` (0: continuous) is coarse against it by the
+    trimmed standard deviation (module doc)."""
     d2 = residual[2:] - 2.0 * residual[1:-1] + residual[:-2]
     med = np.median(d2, axis=0)
     mad = np.median(np.abs(d2 - med), axis=0)
     sigma = 1.4826 * mad / np.sqrt(6.0)
     fallback = np.std(d2, axis=0) / np.sqrt(6.0)  # MAD can be 0
     sigma = np.where(sigma > 0, sigma, fallback)
-    for j in np.flatnonzero(quantised if quantised is not None else []):
+    coarse = (
+        np.zeros(residual.shape[1], dtype=bool)
+        if rounding_sigma is None
+        else (rounding_sigma > 0) & (rounding_sigma > _COARSE * 1.4826 * mad / np.sqrt(6.0))
+    )
+    for j in np.flatnonzero(coarse):
         dev = np.abs(d2[:, j] - med[j])
         central = d2[dev <= np.quantile(dev, _CENTRAL), j]
         sigma[j] = _CENTRAL_GAUSS * float(np.std(central)) / np.sqrt(6.0)

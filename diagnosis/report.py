@@ -48,9 +48,17 @@ def _param_text(f: dict[str, object]) -> str:
     parts = []
     for name, value in params.items():
         if isinstance(value, dict):
+            # Every joint with the effect, largest first, each with its interval.
             big = {k: v for k, v in value.items() if abs(v) > 0.0}
-            top = sorted(big.items(), key=lambda kv: -abs(kv[1]))[:3]
-            parts.append(", ".join(f"{k} {format_value(name, v)}" for k, v in top))
+            top = sorted(big.items(), key=lambda kv: -abs(kv[1]))
+            ci = cis[name]
+            parts.append(
+                ", ".join(
+                    f"{k} {format_value(name, v)} ({format_value(name, ci[k][0])}"
+                    f" - {format_value(name, ci[k][1])})"
+                    for k, v in top
+                )
+            )
         else:
             lo, hi = cis[name]
             parts.append(

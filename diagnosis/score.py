@@ -55,10 +55,14 @@ class CaseResult:
 
 
 def _param_error(truth: object, fitted: object) -> float:
-    if isinstance(truth, list):
-        t = np.asarray(truth, dtype=float)
+    """|fitted - true| / |true|: vector norms when either is per joint (a value tied
+    over the joints stands for every joint)."""
+    if isinstance(truth, list) or isinstance(fitted, dict):
         f = np.asarray(list(fitted.values()) if isinstance(fitted, dict) else fitted, dtype=float)
-        return float(np.linalg.norm(f[: len(t)] - t)) / max(float(np.linalg.norm(t)), 1e-12)
+        t = np.asarray(truth, dtype=float)
+        size = max(np.size(f), np.size(t))
+        t, f = np.broadcast_to(t, (size,)), np.broadcast_to(f, (size,))
+        return float(np.linalg.norm(f - t)) / max(float(np.linalg.norm(t)), 1e-12)
     return float(abs(float(fitted) - float(truth)) / max(abs(float(truth)), 1e-12))  # type: ignore[arg-type]
 
 

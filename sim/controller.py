@@ -58,27 +58,45 @@ class ControllerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     override_max_future_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.01
 
 
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
+
+
 class RobotEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Mechanical and servo effects between the trajectory and what the encoders and the
     world see. All off = ideal.
 
     Attributes:
-        servo_lag_s: First-order tracking lag of the motors (0 = none).
+        servo_lag_s: First-order tracking lag of the motors (0 = none): one value for
+            every joint, or one per joint.
         gravity_compliance_rad_per_nm: Link deflection per N·m of gravity torque,
             joints 2 and 3 (the encoders on the motors do not see it).
-        backlash_rad: Dead band on direction reversal, per joint (link side).
+        backlash_rad: Dead band on direction reversal (link side): one width for every
+            joint, or one per joint.
         encoder_resolution_rad: Quantisation of the measured angles (0 = none).
         gravity_sag_joints: Which joints (1-based) sag under gravity (default 2 and 3).
         joint_offset_rad: Encoder zero error per joint, added to what the encoders
             report (empty = none). Written by ``hricell diagnose --write-effects``.
     """
 
-    servo_lag_s: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
-    gravity_compliance_rad_per_nm: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
-    backlash_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
+    servo_lag_s: NonNegative | tuple[NonNegative, ...] = 0.0
+    gravity_compliance_rad_per_nm: NonNegative = 0.0
+    backlash_rad: NonNegative | tuple[NonNegative, ...] = 0.0
     encoder_resolution_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     gravity_sag_joints: tuple[int, ...] = (2, 3)
     joint_offset_rad: tuple[float, ...] = ()
+
+    def per_joint(self, name: str, n: int) -> Array:
+        """``servo_lag_s`` or ``backlash_rad`` as one value per joint (n,).
+
+        Raises:
+            ValueError: A per-joint tuple does not have ``n`` values.
+        """
+        value = getattr(self, name)
+        if isinstance(value, tuple):
+            if len(value) != n:
+                raise ValueError(f"robot_effects.{name}: {len(value)} values for {n} joints")
+            return np.asarray(value, dtype=float)
+        return np.full(n, float(value))
 
 
 @dataclass(frozen=True)
@@ -182,6 +200,9 @@ class RobotController:
 
     def __post_init__(self) -> None:
         self.q_cmd = np.array(self.q0, dtype=float)
+        n = len(self.q_cmd)
+        self._lag_s = self.effects.per_joint("servo_lag_s", n)
+        self._half_play = 0.5 * self.effects.per_joint("backlash_rad", n)
         self.qd_cmd = np.zeros_like(self.q_cmd)
         self.q_motor = self.q_cmd.copy()
         self._link = self.q_cmd.copy()  # link angles before gravity sag
@@ -375,22 +396,24 @@ class RobotController:
         return 1e9 if worst <= 0 else 1.0 / worst
 
     def _apply_effects(self, dt: float) -> None:
-        e = self.effects
-        if e.servo_lag_s > 0.0 and dt > 0.0:
+        lag = self._lag_s
+        if dt > 0.0 and lag.any():
             # Exact for a command linear over the step (a plain Euler-like update
-            # would lag a ramp by servo_lag_s - dt/2 instead of servo_lag_s).
-            a = math.exp(-dt / e.servo_lag_s)
-            ramp = 1.0 - e.servo_lag_s * (1.0 - a) / dt
+            # would lag a ramp by servo_lag_s - dt/2 instead of servo_lag_s); a joint
+            # without lag follows its command.
+            tau = np.where(lag > 0.0, lag, 1.0)
+            a = np.where(lag > 0.0, np.exp(-dt / tau), 0.0)
+            ramp = np.where(lag > 0.0, 1.0 - tau * (1.0 - a) / dt, 1.0)
             self.q_motor = (
                 a * self.q_motor + (1.0 - a) * self._prev_cmd + ramp * (self.q_cmd - self._prev_cmd)
             )
         else:
             self.q_motor = self.q_cmd.copy()
         self._prev_cmd = self.q_cmd.copy()
-        if e.backlash_rad > 0.0:
+        half = self._half_play
+        if half.any():
             # Play: the link stays put until the motor, crossing the dead band on a
             # reversal, pushes it from the other side.
-            half = 0.5 * e.backlash_rad
             link = np.clip(self._link, self.q_motor - half, self.q_motor + half)
         else:
             link = self.q_motor.copy()

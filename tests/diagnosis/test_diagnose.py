@@ -146,3 +146,49 @@ def test_written_effects_reproduce_the_recording(arm, tmp_path: Path) -> None:  
     rms_fit = float(np.sqrt(np.mean((rec.q_meas - again.q_meas) ** 2)))
     rms_ideal = float(np.sqrt(np.mean((rec.q_meas - ideal.q_meas) ** 2)))
     assert rms_fit <= 1.2 * noise < rms_ideal / 10
+
+
+def test_backlash_on_one_joint_is_fitted_on_that_joint_alone(arm) -> None:  # type: ignore[no-untyped-def]
+    truth = [0.0, 0.0, 0.006, 0.0, 0.0, 0.0]
+    rec, _ = _record(arm, {"backlash": truth}, seed=31)
+    r = _diagnose(arm, rec).report
+    assert [f["effect"] for f in r["findings"]] == ["backlash"], r["findings"]
+    f = r["findings"][0]
+    assert f["joints"] == ["q3_rad"] and not f["tied"]
+    fitted = f["parameters"]["backlash_rad"]
+    assert fitted["q3_rad"] == pytest.approx(0.006, rel=0.15)
+    assert all(v == 0.0 for k, v in fitted.items() if k != "q3_rad")
+    assert not r["unexplained"] and r["verdict"] == "mismatch"
+
+
+def test_a_servo_lag_of_its_own_on_each_joint_is_fitted_joint_by_joint(arm) -> None:  # type: ignore[no-untyped-def]
+    truth = [0.010, 0.020, 0.030, 0.040, 0.050, 0.060]
+    rec, _ = _record(arm, {"servo_lag": truth}, seed=33)
+    r = _diagnose(arm, rec).report
+    assert [f["effect"] for f in r["findings"]] == ["servo_lag"], r["findings"]
+    f = r["findings"][0]
+    assert not f["tied"] and len(f["joints"]) == 6
+    fitted = list(f["parameters"]["servo_lag_s"].values())
+    assert np.allclose(fitted, truth, rtol=0.15), fitted
+    assert f["heldout_rms_after"] <= 1.2 * f["noise_floor_rms"]
+
+
+def test_one_servo_lag_for_every_joint_stays_one_value(arm) -> None:  # type: ignore[no-untyped-def]
+    rec, _ = _record(arm, {"servo_lag": 0.025}, seed=35)
+    f = _diagnose(arm, rec).report["findings"][0]
+    assert f["effect"] == "servo_lag" and f["tied"]
+    assert f["parameters"]["servo_lag_s"] == pytest.approx(0.025, rel=0.05)
+
+
+def test_written_per_joint_effects_reproduce_the_recording(arm, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    truth = {"backlash": [0.0, 0.004, 0.0, 0.0, 0.0, 0.0]}
+    rec, moves = _record(arm, truth, seed=37)
+    diag = _diagnose(arm, rec)
+    path = tmp_path / "cell.toml"
+    write_effects(diag, path, source="test")
+    effects, timing = load_effects(path)
+    assert isinstance(effects.backlash_rad, tuple) and len(effects.backlash_rad) == 6
+    assert effects.backlash_rad[1] == pytest.approx(0.004, rel=0.15)
+    again = simulate(arm, moves, effects, timing, DURATION, rng=None)
+    noise = float(diag.report["noise_floor_rms"])
+    assert float(np.sqrt(np.mean((rec.q_meas - again.q_meas) ** 2))) <= 1.2 * noise
