@@ -40,8 +40,14 @@ class CaseResult:
 
     @property
     def stream(self) -> bool:
-        """A case of what logs do to the streams (quantised, frozen), scored apart too."""
-        return self.case.quantum_rad > 0 or self.case.frozen_joint is not None
+        """A case of what logs do to the streams (quantised, frozen), scored apart too
+        (the camera cases have none)."""
+        return getattr(self.case, "quantum_rad", 0.0) > 0 or bool(self.expected_unexplained)
+
+    @property
+    def expected_unexplained(self) -> list[str]:
+        """The channels the case should leave unexplained (none for a camera case)."""
+        return list(getattr(self.case, "unexplained", []))
 
     @property
     def correct(self) -> bool:
@@ -50,7 +56,7 @@ class CaseResult:
         return (
             set(self.found) == set(self.case.truth)
             and not self.ambiguous
-            and set(self.unexplained) == set(self.case.unexplained)
+            and set(self.unexplained) == set(self.expected_unexplained)
         )
 
 
@@ -181,14 +187,18 @@ class Score:
             f"single-effect identification  {self.rate('single'):.3f}  (goal >= 0.90)",
             f"two-effect identification     {self.rate('pair'):.3f}  (goal >= 0.75)",
             f"null clean rate               {self.rate('null'):.3f}  (goal >= 0.95)",
-            f"quantised / frozen streams    {self.rate('stream'):.3f}  (their effects named, "
-            "the frozen channel alone unexplained)",
             f"parameter error median        {self.param_error_median:.4f}  "
             f"({within15:.3f} within 15 %)",
             f"held-out RMS / noise floor    median {med:.3f}, {within:.3f} within 1.2x",
             f"seconds per minute            {self.s_per_min:.2f}  (goal <= 5; CPU "
             f"{self.cpu_s_per_min:.2f})",
         ]
+        if any(r.stream for r in self.results):
+            lines.insert(
+                -3,
+                f"quantised / frozen streams    {self.rate('stream'):.3f}  (their effects "
+                "named, the frozen channel alone unexplained)",
+            )
         return "\n".join(lines)
 
 

@@ -125,3 +125,14 @@ def test_the_bench_generates_and_scores_quantised_and_frozen_streams() -> None:
         r = run_case(arm, c)
         assert r.correct, (c.name, r.found, r.unexplained)
         assert r.unexplained == c.unexplained
+
+
+def test_camera_cases_are_scored_with_nothing_expected_unexplained() -> None:
+    from diagnosis.mcap_cases import CameraCase
+    from diagnosis.score import CaseResult, Score
+
+    case = CameraCase("depth_offset/low", 1, {"depth_offset": {"offset_m": 0.01}})
+    right = CaseResult(case, ["depth_offset"], [], {}, 1.0, 1.0, 0.2)  # type: ignore[arg-type]
+    wrong = CaseResult(case, ["depth_offset"], [], {}, 1.0, 1.0, 0.2, unexplained=["q1_rad"])  # type: ignore[arg-type]
+    assert right.correct and not right.stream and not wrong.correct
+    assert "depth_offset/low" in Score([right, wrong]).table()
