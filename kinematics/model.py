@@ -1,8 +1,11 @@
-"""The arm as a Pinocchio model built from its DH table: FK of every frame, Jacobians.
+"""The arm as a Pinocchio model built from its DH table: FK of every frame, Jacobians,
+and its rigid-body dynamics (gravity torque, inverse dynamics) where the config gives
+the links' inertial parameters.
 
 Pinocchio's joint i sits where DH frame i-1 is displaced by ``Tz(d_i) Rz(offset_i)``
-and turns about its local z; DH frame i is then ``joint_i * Tx(a_i) Rx(alpha_i)``,
-added as an operational frame ``dh_i``. ``flange`` and ``tool`` hang off ``dh_n``.
+and turns about its local z (Craig's modified DH frame i); DH frame i is then
+``joint_i * Tx(a_i) Rx(alpha_i)``, added as an operational frame ``dh_i``. ``flange``
+and ``tool`` hang off ``dh_n``. A link's inertia is attached in its joint's frame.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from kinematics.dh import static_part
-from kinematics.robot_config import RobotConfig
+from kinematics.robot_config import DHJoint, RobotConfig
 
 __all__ = ["ArmModel"]
 
@@ -23,6 +26,17 @@ Array = NDArray[np.float64]
 
 def _se3(t: Array) -> pin.SE3:
     return pin.SE3(np.ascontiguousarray(t[:3, :3]), np.ascontiguousarray(t[:3, 3]))
+
+
+def _link_inertia(j: DHJoint) -> pin.Inertia:
+    """The link's inertia in its joint's frame (the config's identified one), or, for a
+    robot without identified dynamics, a 1 kg sphere at the joint so dynamics-based
+    algorithms stay well posed."""
+    if j.link_mass_kg is None:
+        return pin.Inertia.FromSphere(1.0, 0.05)
+    xx, xy, xz, yy, yz, zz = j.link_inertia_kg_m2
+    about_com = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+    return pin.Inertia(j.link_mass_kg, np.asarray(j.link_com_m, dtype=float), about_com)
 
 
 def _tz_rz(d_m: float, theta_rad: float) -> Array:
@@ -67,9 +81,7 @@ class ArmModel:
                 np.array([j.lower_rad]),
                 np.array([j.upper_rad]),
             )
-            # A small inertia so dynamics-based algorithms are well posed (gravity
-            # sag and dynamics come with the simulator issue).
-            model.appendBodyToJoint(parent, pin.Inertia.FromSphere(1.0, 0.05), pin.SE3.Identity())
+            model.appendBodyToJoint(parent, _link_inertia(j), pin.SE3.Identity())
             body = model.addBodyFrame(f"link_{i}", parent, pin.SE3.Identity(), prev_frame)
             before = static_part(j.a_m, j.alpha_rad)
             frame_ids[f"dh_{i}"] = model.addFrame(
@@ -130,3 +142,20 @@ class ArmModel:
     def within_limits(self, q: Array, tol_rad: float = 1e-9) -> bool:
         """True if every joint is inside its limits (with a small tolerance)."""
         return bool(np.all(q >= self.lower() - tol_rad) and np.all(q <= self.upper() + tol_rad))
+
+    @property
+    def has_dynamics(self) -> bool:
+        """Every link has identified inertial parameters (else stand-ins)."""
+        return all(j.link_mass_kg is not None for j in self.config.joints)
+
+    def gravity_torque(self, q: Array) -> Array:
+        """Joint torques holding the arm still against gravity at ``q``, N m (gravity
+        along the base's -z, 9.81 m/s²)."""
+        out: Array = np.asarray(pin.computeGeneralizedGravity(self.model, self.data, q)).copy()
+        return out
+
+    def inverse_dynamics(self, q: Array, qd: Array, qdd: Array) -> Array:
+        """Joint torques for the motion ``(q, qd, qdd)`` (Pinocchio's recursive
+        Newton-Euler), N m."""
+        out: Array = np.asarray(pin.rnea(self.model, self.data, q, qd, qdd)).copy()
+        return out

@@ -50,6 +50,14 @@ class DHJoint(StrictConfig, frozen=True, kw_only=True):
         upper_rad: Highest joint value.
         velocity_rad_s: Velocity limit.
         acceleration_rad_s2: Acceleration limit.
+        link_mass_kg: Mass of the link this joint moves (None: a 1 kg stand-in at the
+            joint, for a model without identified dynamics).
+        link_com_m: Its centre of mass in the joint's frame: z along this joint's axis,
+            origin on it, x along the previous link's common normal (the modified DH
+            frame of Craig's convention, which is how ``kinematics.model`` places the
+            joint), metres.
+        link_inertia_kg_m2: Its inertia about the centre of mass, axes of that frame:
+            ``(Ixx, Ixy, Ixz, Iyy, Iyz, Izz)``, kg m².
     """
 
     name: str
@@ -61,6 +69,9 @@ class DHJoint(StrictConfig, frozen=True, kw_only=True):
     upper_rad: float
     velocity_rad_s: Positive
     acceleration_rad_s2: Positive = 10.0
+    link_mass_kg: Positive | None = None
+    link_com_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    link_inertia_kg_m2: tuple[float, float, float, float, float, float] = (0.0,) * 6
 
     def __post_init__(self) -> None:
         if not self.lower_rad < self.upper_rad:
@@ -71,6 +82,16 @@ class DHJoint(StrictConfig, frozen=True, kw_only=True):
         for field in ("theta_offset_rad", "d_m", "a_m", "alpha_rad", "lower_rad", "upper_rad"):
             if not math.isfinite(getattr(self, field)):
                 raise ValueError(f"joint {self.name}: {field} is not finite")
+        if self.link_mass_kg is not None:
+            xx, xy, xz, yy, yz, zz = self.link_inertia_kg_m2
+            inertia = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+            values = np.linalg.eigvalsh(inertia) if np.isfinite(inertia).all() else [-1.0]
+            # A physical body: principal moments >= 0, each at most the sum of the others.
+            if min(values) < 0 or max(values) > sum(values) - max(values) + 1e-12:
+                raise ValueError(
+                    f"joint {self.name}: link_inertia_kg_m2 = {self.link_inertia_kg_m2} "
+                    f"has principal moments {[round(float(v), 9) for v in values]}: not a body's"
+                )
 
 
 class Placement(StrictConfig, frozen=True, kw_only=True):
