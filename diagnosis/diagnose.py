@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,7 +27,11 @@ from diagnosis.locate import (
     regions,
 )
 from diagnosis.table import JointTable, common_channels
-from diagnosis.unexplained import unexplained_channels, verdict
+from diagnosis.torque import diagnose_torques, motion
+from diagnosis.unexplained import MAX_RATIO, unexplained_channels, verdict
+
+if TYPE_CHECKING:
+    from kinematics.model import ArmModel
 
 __all__ = ["CANDIDATES", "Diagnosis", "diagnose_arrays", "diagnose_tables"]
 
@@ -76,9 +81,12 @@ def diagnose_tables(
     expected: JointTable,
     measured: JointTable,
     gravity_fn: Callable[[Array], Array] | None = None,
+    arm: ArmModel | None = None,
 ) -> Diagnosis:
     """Diagnose ``measured`` against ``expected`` (joint channels; tool channels are
-    located but effects are fitted on the joints when there are any)."""
+    located but effects are fitted on the joints when there are any), and the measured
+    torque channels against the model's (:mod:`diagnosis.torque`: the expected
+    table's, or the inverse dynamics of ``arm`` when it has identified inertias)."""
     channels, warnings = common_channels(expected, measured)
     warnings = [*expected.warnings, *measured.warnings, *warnings]
     joints = [c for c in channels if c.startswith("q")]
@@ -87,9 +95,64 @@ def diagnose_tables(
         gravity_fn = None
     e = np.column_stack([expected.column(c) for c in fit_channels])
     m = np.column_stack([measured.column(c) for c in fit_channels])
-    return diagnose_arrays(
+    diag = diagnose_arrays(
         expected.t_s, e, measured.t_s, m, fit_channels, gravity_fn if joints else None, warnings
     )
+    if measured.torque_names:
+        _torques(diag, expected, measured, arm)
+    return diag
+
+
+def _torques(
+    diag: Diagnosis, expected: JointTable, measured: JointTable, arm: ArmModel | None
+) -> None:
+    """Add the torque channels' fits to ``diag``'s report (``torques``), their
+    unexplained channels, and the verdict that follows."""
+    names = measured.torque_names
+    joints = measured.joint_names
+    report = diag.report
+    if len(joints) != len(names):
+        diag.warnings.append(
+            f"torque channels {names} need the measured positions of the same joints "
+            f"(found {joints}); not diagnosed"
+        )
+        return
+    t, q, qd, qdd = motion(measured.t_s, np.column_stack([measured.column(c) for c in joints]))
+    tau = np.column_stack([np.interp(t, measured.t_s, measured.column(c)) for c in names])
+    if all(c in expected.names for c in names):
+        model = np.column_stack([np.interp(t, expected.t_s, expected.column(c)) for c in names])
+        source = "the expected table's torques"
+    elif arm is not None and arm.has_dynamics and arm.dof == len(names):
+        model = np.array([arm.inverse_dynamics(q[k], qd[k], qdd[k]) for k in range(len(t))])
+        source = f"inverse dynamics of {arm.config.name}'s identified inertias"
+    else:
+        diag.warnings.append(
+            f"{', '.join(names)}: no expected torques (the expected table has none, and "
+            "no --robot with identified link inertias was given); not diagnosed"
+        )
+        return
+    _, held = _split(t)
+    mask = np.zeros(len(t), dtype=bool)
+    mask[held] = True
+    fits = diagnose_torques(t, tau, model, qd, names, mask)
+    report["torques"] = {"model": source, "channels": [f.as_json() for f in fits]}
+    unexplained = list(report["unexplained"])  # type: ignore[call-overload]
+    for f in fits:
+        if f.heldout_rms_after_nm > MAX_RATIO * f.noise_floor_nm:
+            unexplained.append(
+                {
+                    "channel": f.channel,
+                    "unit": "N m",
+                    "time_windows": [(float(t[0]), float(t[-1]))],
+                    "heldout_rms": f.heldout_rms_after_nm,
+                    "noise_floor_rms": f.noise_floor_nm,
+                    "evidence": f"held-out RMS {f.heldout_rms_after_nm / f.noise_floor_nm:.3g}x "
+                    "its noise floor after the torque terms: no candidate explains it",
+                }
+            )
+    named = [*report["findings"], *(f for f in fits if f.terms)]  # type: ignore[misc]
+    report["unexplained"] = unexplained
+    report["verdict"] = verdict(named, report["ambiguous"], unexplained)  # type: ignore[arg-type]
 
 
 def diagnose_arrays(

@@ -3,7 +3,8 @@ Gaz et al. RA-L 2019) as the two tables of the diagnosis contract.
 
 Expected: the commanded trajectory, ``gen_q0.txt`` plus the trapezoidal integral of
 the commanded joint velocities ``gen_dq.txt`` over ``gen_time.txt``. Measured:
-``rbt_log/exciting_traj_positions.txt`` at ``rbt_log/exciting_traj_time.txt``. The
+``rbt_log/exciting_traj_positions.txt`` and ``exciting_traj_torques.txt`` (the joint
+torque sensors, ``tau<j>_nm``) at ``rbt_log/exciting_traj_time.txt``. The
 files hold one number per line, seven per sample.
 """
 
@@ -37,11 +38,16 @@ def franka_tables(folder: Path) -> tuple[JointTable, JointTable]:
     log = folder / "rbt_log"
     t_meas = _numbers(log / "exciting_traj_time.txt")
     q_meas = _numbers(log / "exciting_traj_positions.txt").reshape(-1, DOF)
-    m = min(len(t_meas), len(q_meas))
-    t_meas, q_meas = t_meas[:m], q_meas[:m]
+    tau = _numbers(log / "exciting_traj_torques.txt").reshape(-1, DOF)
+    m = min(len(t_meas), len(q_meas), len(tau))
+    t_meas, q_meas, tau = t_meas[:m], q_meas[:m], tau[:m]
     keep = np.concatenate([[True], np.diff(t_meas) > 0])  # the contract: t_s increases
     exp = JointTable(t_cmd, names, q_cmd, path=str(folder / "gen_dq.txt"))
+    torques = [f"tau{i + 1}_nm" for i in range(DOF)]
     meas = JointTable(
-        t_meas[keep], names, q_meas[keep], path=str(log / "exciting_traj_positions.txt")
+        t_meas[keep],
+        names + torques,
+        np.hstack([q_meas, tau])[keep],
+        path=str(log / "exciting_traj_positions.txt"),
     )
     return exp, meas

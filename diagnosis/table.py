@@ -3,8 +3,9 @@
 Comma-separated, one header row. The first column is time in seconds, ``t_s``,
 strictly increasing (not necessarily uniform; the two files may be sampled at
 different instants). The other columns are channels: joint positions ``q<i>_rad``
-(i = 1..n, contiguous from 1) and the Cartesian tool position ``x_m``, ``y_m``,
-``z_m``. Columns with other names are ignored with a warning. Anything malformed
+(i = 1..n, contiguous from 1), the Cartesian tool position ``x_m``, ``y_m``,
+``z_m``, and joint torques ``tau<i>_nm`` (N m, :mod:`diagnosis.torque`). Columns with
+other names are ignored with a warning. Anything malformed
 raises :class:`TableError` whose text is ``file:line:column: what is wrong``
 (lines and columns 1-based).
 """
@@ -26,6 +27,7 @@ __all__ = ["JointTable", "TableError", "common_channels", "read_table", "write_t
 Array = NDArray[np.float64]
 
 _JOINT = re.compile(r"^q([1-9][0-9]*)_rad$")
+_TORQUE = re.compile(r"^tau([1-9][0-9]*)_nm$")
 _TOOL = ("x_m", "y_m", "z_m")
 
 
@@ -66,6 +68,12 @@ class JointTable:
         return sorted((n for n in self.names if _JOINT.match(n)), key=_joint_index)
 
     @property
+    def torque_names(self) -> list[str]:
+        """The ``tau<i>_nm`` channels in joint order."""
+        found = [(int(m.group(1)), n) for n in self.names if (m := _TORQUE.match(n))]
+        return [n for _, n in sorted(found)]
+
+    @property
     def duration_s(self) -> float:
         """Time span of the samples."""
         return float(self.t_s[-1] - self.t_s[0]) if len(self.t_s) else 0.0
@@ -90,7 +98,7 @@ def _parse_header(path: Path, header: str) -> tuple[list[int], list[str], list[s
         if name in seen:
             raise TableError(path, 1, i, f"column {name!r} repeats column {seen[name]}")
         seen[name] = i
-        if _JOINT.match(name) or name in _TOOL:
+        if _JOINT.match(name) or name in _TOOL or _TORQUE.match(name):
             keep.append(i - 1)
             names.append(name)
         else:
@@ -105,7 +113,7 @@ def _parse_header(path: Path, header: str) -> tuple[list[int], list[str], list[s
             f"joint columns must be q1_rad..q{len(joints)}_rad; missing q{missing[0]}_rad",
         )
     if not names:
-        raise TableError(path, 1, 1, "no channel columns (q<i>_rad, x_m, y_m, z_m)")
+        raise TableError(path, 1, 1, "no channel columns (q<i>_rad, x_m, y_m, z_m, tau<i>_nm)")
     return keep, names, warnings
 
 
@@ -170,14 +178,16 @@ def read_table(path: str | Path) -> JointTable:
 
 
 def common_channels(expected: JointTable, measured: JointTable) -> tuple[list[str], list[str]]:
-    """(channels in both tables in joint-then-tool order, warnings about the others)."""
+    """(position channels in both tables in joint-then-tool order, warnings about the
+    others; torque channels are the torque diagnosis's, which may take the expected
+    ones from the arm's model)."""
     both = set(expected.names) & set(measured.names)
     order = [n for n in expected.joint_names if n in both] + [n for n in _TOOL if n in both]
     warnings = [
         f"{t.path or 'table'}: channel {n!r} is not in the other file; ignored"
         for t in (expected, measured)
         for n in t.names
-        if n not in both
+        if n not in both and not _TORQUE.match(n)
     ]
     return order, warnings
 

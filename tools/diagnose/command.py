@@ -125,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"hricell diagnose: {exc}", file=sys.stderr)
         return 2
     gravity = None
+    arm = None
     if args.robot is not None:
         from diagnosis.generate import gravity_function
         from kinematics import ArmModel, load_robot_config
@@ -144,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         gravity = gravity_function(arm)
     t0 = time.perf_counter()
     try:
-        diag = diagnose_tables(expected, measured, gravity)  # type: ignore[arg-type]
+        diag = diagnose_tables(expected, measured, gravity, arm)  # type: ignore[arg-type]
     except ValueError as exc:
         print(f"hricell diagnose: {exc}", file=sys.stderr)
         return 2

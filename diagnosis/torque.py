@@ -1,0 +1,182 @@
+"""Joint torque channels: what the measured torques say that the arm's rigid-body model
+does not (friction, a torque sensor's offset and gain).
+
+The expected torque of each sample is the model's: the expected table's ``tau<j>_nm``
+where it has them, else the inverse dynamics (Pinocchio's RNEA, the config's
+identified link inertias) of the measured motion. The velocities and accelerations of
+that motion come from a cubic Savitzky-Golay filter over ``SMOOTHING_S`` of the
+positions resampled at their median step: a plain difference of 1 kHz positions makes
+accelerations whose noise swamps the inertial torque.
+
+Candidate terms, per joint, all linear in their parameters, added to the expected
+torque:
+
+- ``torque_scale``: ``(s - 1) tau_model`` (the sensor's gain, or the model's inertia
+  scale),
+- ``torque_offset``: ``o`` (the sensor's zero),
+- ``coulomb_friction``: ``f_c tanh(qd / V_SMOOTH)`` (a Coulomb force smoothed over
+  ``V_SMOOTH``; [GAZ-PANDA] identify a sigmoid of the same shape on the Panda),
+- ``viscous_friction``: ``f_v qd``.
+
+Every subset of the four is fitted on the training samples by least squares and
+scored on the held-out ones (the position diagnosis's split) by chi-square against
+the channel's noise floor plus ``k ln N`` (BIC); the best subset is the joint's model.
+Intervals are the least squares', inflated by the reduced chi-square and the
+residual's lag-1 autocorrelation, as in :mod:`diagnosis.fit`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import savgol_filter
+
+from diagnosis.locate import noise_floor
+
+__all__ = ["SMOOTHING_S", "TERMS", "V_SMOOTH", "JointTorqueFit", "diagnose_torques", "motion"]
+
+Array = NDArray[np.float64]
+
+#: The Savitzky-Golay window for velocities and accelerations, s.
+SMOOTHING_S = 0.051
+#: Velocity over which the Coulomb term changes sign, rad/s.
+V_SMOOTH = 0.01
+TERMS = ("torque_scale", "torque_offset", "coulomb_friction", "viscous_friction")
+_UNITS = {
+    "torque_scale": "",
+    "torque_offset": "N m",
+    "coulomb_friction": "N m",
+    "viscous_friction": "N m s/rad",
+}
+
+
+@dataclass(frozen=True)
+class JointTorqueFit:
+    """One joint's torque channel after the fit.
+
+    Attributes:
+        channel: ``tau<j>_nm``.
+        terms: The selected terms, with their values (the scale as ``s``, not
+            ``s - 1``) and 95 % intervals.
+        heldout_rms_before_nm: Held-out RMS of measured minus model, N m.
+        heldout_rms_after_nm: The same with the selected terms.
+        noise_floor_nm: The channel's noise floor, N m.
+    """
+
+    channel: str
+    terms: dict[str, tuple[float, float, float]]
+    heldout_rms_before_nm: float
+    heldout_rms_after_nm: float
+    noise_floor_nm: float
+
+    def as_json(self) -> dict[str, object]:
+        """The ``torques`` entry of ``diagnosis.json``."""
+        return {
+            "channel": self.channel,
+            "terms": {
+                k: {"value": v, "ci": [lo, hi], "unit": _UNITS[k]}
+                for k, (v, lo, hi) in self.terms.items()
+            },
+            "heldout_rms_before": self.heldout_rms_before_nm,
+            "heldout_rms_after": self.heldout_rms_after_nm,
+            "noise_floor_rms": self.noise_floor_nm,
+            "unit": "N m",
+        }
+
+
+def motion(t_s: Array, q_rad: Array) -> tuple[Array, Array, Array, Array]:
+    """``(t, q, qd, qdd)`` on a uniform grid at the positions' median step."""
+    dt = float(np.median(np.diff(t_s)))
+    t = np.arange(t_s[0], t_s[-1], dt)
+    q = np.column_stack([np.interp(t, t_s, q_rad[:, j]) for j in range(q_rad.shape[1])])
+    window = max(5, round(SMOOTHING_S / dt) | 1)  # odd, as the filter needs
+    qd = savgol_filter(q, window, 3, deriv=1, delta=dt, axis=0)
+    qdd = savgol_filter(q, window, 3, deriv=2, delta=dt, axis=0)
+    return t, q, qd, qdd
+
+
+def _columns(tau_model: Array, qd: Array) -> dict[str, Array]:
+    return {
+        "torque_scale": tau_model,
+        "torque_offset": np.ones_like(tau_model),
+        "coulomb_friction": np.tanh(qd / V_SMOOTH),
+        "viscous_friction": qd,
+    }
+
+
+def _fit_joint(
+    channel: str,
+    r: Array,
+    cols: dict[str, Array],
+    train: NDArray[np.int64],
+    held: NDArray[np.int64],
+) -> JointTorqueFit:
+    sigma = float(noise_floor(r[:, None])[0])
+    n_held = len(held)
+    best: tuple[float, tuple[str, ...], Array, Array] | None = None
+    for k in range(len(TERMS) + 1):
+        for subset in itertools.combinations(TERMS, k):
+            a = np.column_stack([cols[s] for s in subset]) if subset else np.zeros((len(r), 0))
+            x = np.zeros(0)
+            if subset:
+                x = np.asarray(np.linalg.lstsq(a[train], r[train], rcond=None)[0], dtype=float)
+            resid = r[held] - a[held] @ x
+            score = float(np.sum(resid**2)) / sigma**2 + k * math.log(max(n_held, 2))
+            if best is None or score < best[0]:
+                best = (score, subset, x, a)
+    assert best is not None
+    _, subset, x, a = best
+    terms: dict[str, tuple[float, float, float]] = {}
+    if subset:
+        rt = r[train] - a[train] @ x
+        dof = max(len(train) - len(x), 1)
+        red = max(1.0, float(rt @ rt) / dof / sigma**2)
+        rho = float(np.corrcoef(rt[:-1], rt[1:])[0, 1]) if len(rt) > 2 else 0.0
+        rho = min(max(rho, 0.0), 0.99) if math.isfinite(rho) else 0.0
+        cov = np.linalg.pinv(a[train].T @ a[train]) * sigma**2 * red * (1 + rho) / (1 - rho)
+        half = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
+        for i, name in enumerate(subset):
+            v = float(x[i]) + (1.0 if name == "torque_scale" else 0.0)
+            terms[name] = (v, v - float(half[i]), v + float(half[i]))
+    after = r[held] - (a[held] @ x if subset else 0.0)
+    return JointTorqueFit(
+        channel,
+        terms,
+        float(np.sqrt(np.mean(r[held] ** 2))),
+        float(np.sqrt(np.mean(after**2))),
+        sigma,
+    )
+
+
+def diagnose_torques(
+    t_s: Array,
+    tau_measured_nm: Array,
+    tau_model_nm: Array,
+    qd_rad_s: Array,
+    channels: list[str],
+    held: NDArray[np.bool_],
+) -> list[JointTorqueFit]:
+    """Fit each joint's torque terms (module doc).
+
+    Args:
+        t_s: Sample times, s.
+        tau_measured_nm: Measured torques (samples x joints).
+        tau_model_nm: The model's torques at the same samples.
+        qd_rad_s: Joint velocities at the same samples.
+        channels: ``tau<j>_nm`` per column.
+        held: The held-out samples.
+
+    Returns:
+        One fit per joint.
+    """
+    train, held_idx = np.flatnonzero(~held), np.flatnonzero(held)
+    out = []
+    for j, name in enumerate(channels):
+        cols = _columns(tau_model_nm[:, j], qd_rad_s[:, j])
+        r = tau_measured_nm[:, j] - tau_model_nm[:, j]
+        out.append(_fit_joint(name, r, cols, train, held_idx))
+    return out
