@@ -20,7 +20,11 @@ torque:
 
 Every subset of the four is fitted on the training samples by least squares and
 scored on the held-out ones (the position diagnosis's split) by chi-square against
-the channel's noise floor plus ``k ln N`` (BIC); the best subset is the joint's model.
+the channel's noise floor plus ``k ln N`` (BIC), among the subsets whose every term
+moves the torque by at least ``MIN_EFFECT`` of the noise floor (RMS over the held-out
+samples): with tens of thousands of samples a term far below the noise is still
+"significant", but a 0.05 % gain is what differentiating the positions leaves in
+the model's torque, not a sensor's. The best is the joint's model.
 Intervals are the least squares', inflated by the reduced chi-square and the
 residual's lag-1 autocorrelation, as in :mod:`diagnosis.fit`.
 """
@@ -37,7 +41,15 @@ from scipy.signal import savgol_filter
 
 from diagnosis.locate import noise_floor
 
-__all__ = ["SMOOTHING_S", "TERMS", "V_SMOOTH", "JointTorqueFit", "diagnose_torques", "motion"]
+__all__ = [
+    "MIN_EFFECT",
+    "SMOOTHING_S",
+    "TERMS",
+    "V_SMOOTH",
+    "JointTorqueFit",
+    "diagnose_torques",
+    "motion",
+]
 
 Array = NDArray[np.float64]
 
@@ -45,6 +57,8 @@ Array = NDArray[np.float64]
 SMOOTHING_S = 0.051
 #: Velocity over which the Coulomb term changes sign, rad/s.
 V_SMOOTH = 0.01
+#: The smallest effect of a term kept, as a share of the channel's noise floor (RMS).
+MIN_EFFECT = 0.25
 TERMS = ("torque_scale", "torque_offset", "coulomb_friction", "viscous_friction")
 _UNITS = {
     "torque_scale": "",
@@ -124,6 +138,9 @@ def _fit_joint(
             x = np.zeros(0)
             if subset:
                 x = np.asarray(np.linalg.lstsq(a[train], r[train], rcond=None)[0], dtype=float)
+            effect = np.sqrt(np.mean((a[held] * x) ** 2, axis=0)) if subset else np.zeros(0)
+            if np.any(effect < MIN_EFFECT * sigma):
+                continue
             resid = r[held] - a[held] @ x
             score = float(np.sum(resid**2)) / sigma**2 + k * math.log(max(n_held, 2))
             if best is None or score < best[0]:

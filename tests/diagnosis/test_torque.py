@@ -71,3 +71,15 @@ def test_torques_without_a_model_are_said_to_be_not_diagnosed(panda) -> None:  #
     diag = diagnose_tables(expected, measured)
     assert "torques" not in diag.report
     assert any("no expected torques" in w for w in diag.warnings)
+
+
+def test_the_torque_bench_finds_exactly_its_hidden_terms_on_the_development_set() -> None:
+    from diagnosis.score import DEV_SEED
+    from diagnosis.torque_cases import run_torque_cases, torque_cases
+
+    cases = torque_cases(DEV_SEED, quick=True)
+    assert {c.name.split("/")[0] for c in cases} >= {"torque_scale", "coulomb_friction", "null"}
+    score = run_torque_cases(cases)
+    wrong = [(r.case.name, r.found) for r in score.results if not r.correct]
+    assert not wrong, wrong
+    assert score.param_error_median < 0.15

@@ -89,7 +89,33 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
             note=f"held-out RMS / noise floor after the fit; {within:.2f} of cases within 1.2x",
         )
     )
+    _torques(report, quick)
     _cameras(report, quick)
+
+
+def _torques(report: BenchReport, quick: bool) -> None:
+    """Concealed friction, offset and gain on a simulated Panda's torque channels
+    (diagnosis/torque_cases.py), the scored seeds."""
+    from diagnosis.torque_cases import run_torque_cases, torque_cases
+
+    score = run_torque_cases(torque_cases(SCORED_SEED, quick))
+    n = len(score.results)
+    for name, kind, what in (
+        ("torque_single_accuracy", "single", "one hidden term on one joint, exactly it found"),
+        ("torque_pair_accuracy", "pair", "friction on one joint and an offset on another"),
+        ("torque_null_clean_rate", "null", "no hidden term, none found"),
+    ):
+        report.add(Metric(f"diagnosis.{name}", float(score.rate(kind)), "fraction", note=what))
+    report.add(
+        Metric(
+            "diagnosis.torque_param_error_median",
+            float(score.param_error_median),
+            "ratio",
+            goal=Goal(0.15),
+            note=f"{n} cases, 7 joints at 1 kHz, RNEA of the measured motion; "
+            f"{score.s_per_min:.2f} s per minute of recording",
+        )
+    )
 
 
 def _cameras(report: BenchReport, quick: bool) -> None:

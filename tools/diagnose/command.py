@@ -8,7 +8,7 @@ malformed (``file:line:column: what is wrong``).
 ``--franka-log DIR`` converts the Franka Panda identification log into the two
 tables (written into ``--out``) and diagnoses them.
 
-``diagnose-bench [--set scored|dev] [--part joints|cameras|all] [--quick]``:
+``diagnose-bench [--set scored|dev] [--part joints|torques|cameras|all] [--quick]``:
 recordings with concealed effects (joint tables; MCAP recordings of the simulated
 cell with camera and braking effects), scored; prints the tables.
 """
@@ -79,9 +79,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument("--set", choices=("scored", "dev"), default="scored")
     p.add_argument(
         "--part",
-        choices=("joints", "cameras", "all"),
+        choices=("joints", "torques", "cameras", "all"),
         default="all",
-        help="joint tables (table mode) and/or MCAP recordings with camera and braking effects",
+        help="joint tables (table mode), torque channels of a simulated Panda, and/or MCAP "
+        "recordings with camera and braking effects",
     )
     p.add_argument("--quick", action="store_true", help="fewer cases")
     p.add_argument("--json", type=Path, help="write the per-case results here")
@@ -240,6 +241,13 @@ def run_bench(args: argparse.Namespace) -> int:
         scores["joints"] = run_cases(arm, cases, progress)
         print("joint tables (table mode):")
         print(scores["joints"].table())
+    if args.part in ("torques", "all"):
+        from diagnosis.torque_cases import run_torque_cases, torque_cases
+
+        tcases = torque_cases(seed, args.quick)
+        print(f"{len(tcases)} {args.set} torque cases ...", file=sys.stderr, flush=True)
+        print("\ntorque channels (a simulated Panda, table mode):")
+        print(run_torque_cases(tcases).table())
     if args.part in ("cameras", "all"):
         from diagnosis.camera_score import run_camera_cases
         from diagnosis.mcap_cases import camera_cases
