@@ -151,6 +151,8 @@ class Context:
         t0: First measured time (clock drift grows from here).
         velocity: Expected joint velocities at the measured times.
         gravity_jac: d(gravity torque of the sag joints)/dq on the grid (G x s x n).
+        lagged: Expected joints through a servo lag, by (joint, lag): a fit's finite
+            differences move one joint's lag at a time, so the others are reused.
     """
 
     t: Array
@@ -162,6 +164,7 @@ class Context:
     t0: float
     velocity: Array = field(default_factory=lambda: np.zeros((0, 0)))
     gravity_jac: Array = field(default_factory=lambda: np.zeros((0, 0, 0)))
+    lagged: dict[tuple[int, float], Array] = field(default_factory=dict)
 
 
 def make_context(
@@ -265,6 +268,27 @@ def lag_filter(y: Array, tau: float | Array, dt: float) -> Array:
     return out
 
 
+#: Lagged joint columns a context keeps (a few fits' worth of finite differences).
+_LAGGED_MAX = 64
+
+
+def _lagged(ctx: Context, taus: Array) -> Array:
+    """The expected joints through per-joint lags ``taus``, column by column from
+    ``ctx.lagged`` where that joint was lagged by that value before (the same numbers:
+    each column is filtered on its own)."""
+    out = np.empty_like(ctx.expected)
+    for j, tau in enumerate(taus):
+        key = (j, float(tau))
+        col = ctx.lagged.get(key)
+        if col is None:
+            if len(ctx.lagged) >= _LAGGED_MAX:
+                ctx.lagged.clear()
+            col = lag_filter(ctx.expected[:, j : j + 1], float(tau), ctx.dt)[:, 0].copy()
+            ctx.lagged[key] = col
+        out[:, j] = col
+    return out
+
+
 def _physical(ctx: Context, effects: list[Active]) -> Array:
     key = repr([(a.name, a.x.tobytes()) for a in effects if a.name in _PHYSICAL])
     if _cache.get("ctx") is ctx and _cache.get("key") == key:  # the same ctx object
@@ -272,7 +296,7 @@ def _physical(ctx: Context, effects: list[Active]) -> Array:
     y = ctx.expected
     by = {a.name: a for a in effects}
     if "servo_lag" in by:
-        y = lag_filter(y, by["servo_lag"].x[: y.shape[1]], ctx.dt)
+        y = _lagged(ctx, by["servo_lag"].x[: y.shape[1]])
     if "backlash" in by:
         b = np.asarray(by["backlash"].x[: y.shape[1]], dtype=float)
         if np.any(b > 0):
