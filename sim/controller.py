@@ -22,6 +22,8 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
+from sim.robot_effects import RobotEffects
+
 __all__ = ["ControllerSettings", "ControllerState", "Move", "RobotController", "RobotEffects"]
 
 Array = NDArray[np.float64]
@@ -56,47 +58,6 @@ class ControllerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     require_override: bool = True
     override_timeout_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.1
     override_max_future_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.01
-
-
-NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
-
-
-class RobotEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Mechanical and servo effects between the trajectory and what the encoders and the
-    world see. All off = ideal.
-
-    Attributes:
-        servo_lag_s: First-order tracking lag of the motors (0 = none): one value for
-            every joint, or one per joint.
-        gravity_compliance_rad_per_nm: Link deflection per N·m of gravity torque,
-            joints 2 and 3 (the encoders on the motors do not see it).
-        backlash_rad: Dead band on direction reversal (link side): one width for every
-            joint, or one per joint.
-        encoder_resolution_rad: Quantisation of the measured angles (0 = none).
-        gravity_sag_joints: Which joints (1-based) sag under gravity (default 2 and 3).
-        joint_offset_rad: Encoder zero error per joint, added to what the encoders
-            report (empty = none). Written by ``hricell diagnose --write-effects``.
-    """
-
-    servo_lag_s: NonNegative | tuple[NonNegative, ...] = 0.0
-    gravity_compliance_rad_per_nm: NonNegative = 0.0
-    backlash_rad: NonNegative | tuple[NonNegative, ...] = 0.0
-    encoder_resolution_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
-    gravity_sag_joints: tuple[int, ...] = (2, 3)
-    joint_offset_rad: tuple[float, ...] = ()
-
-    def per_joint(self, name: str, n: int) -> Array:
-        """``servo_lag_s`` or ``backlash_rad`` as one value per joint (n,).
-
-        Raises:
-            ValueError: A per-joint tuple does not have ``n`` values.
-        """
-        value = getattr(self, name)
-        if isinstance(value, tuple):
-            if len(value) != n:
-                raise ValueError(f"robot_effects.{name}: {len(value)} values for {n} joints")
-            return np.asarray(value, dtype=float)
-        return np.full(n, float(value))
 
 
 @dataclass(frozen=True)
