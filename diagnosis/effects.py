@@ -106,7 +106,17 @@ EFFECTS: dict[str, EffectSpec] = {
         ),
         EffectSpec(
             "gravity_sag",
-            (ParamSpec("gravity_compliance_rad_per_nm", 0.0, 0.05, 1e-4, (1e-5, 1e-4, 1e-3)),),
+            (
+                ParamSpec(
+                    "gravity_compliance_rad_per_nm",
+                    0.0,
+                    0.05,
+                    1e-4,
+                    (1e-5, 1e-4, 1e-3),
+                    per_joint=True,
+                    sparse=True,
+                ),
+            ),
             "gravity_torque",
             needs_gravity=True,
             description="joint deflection proportional to the gravity torque",
@@ -307,7 +317,8 @@ def _physical(ctx: Context, effects: list[Active]) -> Array:
         if y is not ctx.expected and ctx.gravity_jac.size:
             torque = torque + np.einsum("gsk,gk->gs", ctx.gravity_jac, y - ctx.expected)
         y = y.copy()
-        y[:, ctx.sag_joints] -= float(by["gravity_sag"].x[0]) * torque
+        compliance = np.asarray(by["gravity_sag"].x, dtype=float)[ctx.sag_joints]
+        y[:, ctx.sag_joints] -= compliance[None, :] * torque
     _cache["ctx"], _cache["key"], _cache["value"] = ctx, key, y
     return np.asarray(y)
 

@@ -50,13 +50,12 @@ def effects_toml(diag: Diagnosis, source: str = "") -> str:
                 "recording; written for the whole run"
             )
     lines.append("[robot_effects]")
-    for effect, field_name in (("servo_lag", "servo_lag_s"), ("backlash", "backlash_rad")):
+    for effect, field_name in _PER_JOINT:
         if effect in fx:
             a = fx[effect]
             value = _joints_value(0.0, a.x[: len(names)], a.tied)
             lines.append(f"{field_name} = {value}" + ("" if a.tied else f"  # {', '.join(names)}"))
     if "gravity_sag" in fx:
-        lines.append(f"gravity_compliance_rad_per_nm = {float(fx['gravity_sag'].x[0]):.9g}")
         joints = [j + 1 for j in diag.data.ctx.sag_joints]
         lines.append(f"gravity_sag_joints = [{', '.join(map(str, joints))}]")
     if "joint_offset" in fx:
@@ -85,6 +84,14 @@ def load_effects(path: Path) -> tuple[RobotEffects, StreamTiming]:
     effects = msgspec.convert(doc.get("robot_effects", {}), RobotEffects)
     timing = StreamTiming(**doc.get("stream_timing", {}))
     return effects, timing
+
+
+#: The effects fitted tied over the joints or per joint, and their RobotEffects fields.
+_PER_JOINT = (
+    ("servo_lag", "servo_lag_s"),
+    ("backlash", "backlash_rad"),
+    ("gravity_sag", "gravity_compliance_rad_per_nm"),
+)
 
 
 def _joints_value(base: float | np.ndarray, x: np.ndarray, tied: bool) -> str:
@@ -168,7 +175,7 @@ def _robot_lines(diag: object) -> list[str]:
                 fx.setdefault(a.name, a.x)
                 tied_of.setdefault(a.name, a.tied)
     lines = ["[robot_effects]"]
-    for effect, field_name in (("servo_lag", "servo_lag_s"), ("backlash", "backlash_rad")):
+    for effect, field_name in _PER_JOINT:
         if effect in fx:
             x = np.asarray(fx[effect], dtype=float)
             tied = tied_of.get(effect, True)
@@ -177,9 +184,6 @@ def _robot_lines(diag: object) -> list[str]:
                 conf.per_joint(field_name, len(x)) if isinstance(value, tuple) else float(value)
             )
             lines.append(f"{field_name} = {_joints_value(configured, x, tied)}")
-    if "gravity_sag" in fx:
-        c = conf.gravity_compliance_rad_per_nm + float(fx["gravity_sag"][0])  # type: ignore[index]
-        lines.append(f"gravity_compliance_rad_per_nm = {c:.9g}")
     if "joint_offset" in fx:
         v = list(fx["joint_offset"])  # type: ignore[call-overload]
         base = list(conf.joint_offset_rad) or [0.0] * len(v)

@@ -254,12 +254,16 @@ def _per_joint(data: Data, current: SetFit, name: str) -> SetFit | None:
     joints whose interval excludes 0 alone (the others held at 0): the model BIC then
     weighs against the tied one. None when no joint's value can be told from 0."""
     n = data.measured.shape[1]
-    free = fit_set(data, [*current.effects, Active(name, _start(name, n))], new=name)
+    # An effect of gravity moves only the joints whose gravity torque varies.
+    joints = tuple(data.ctx.sag_joints) if EFFECTS[name].needs_gravity else None
+    start = Active(name, _start(name, n), joints=joints)
+    free = fit_set(data, [*current.effects, start], new=name)
     ci = free.ci.get(name, [])
-    keep = tuple(j for j, (lo, hi) in enumerate(ci[:n]) if lo > 0.0 or hi < 0.0)
+    candidates = joints if joints is not None else range(n)
+    keep = tuple(j for j in candidates if ci[j][0] > 0.0 or ci[j][1] < 0.0)
     if not keep:
         return None
-    if len(keep) == n:
+    if len(keep) == len(candidates):
         return free
     fitted = free.effects[-1]
     return fit_set(data, [*free.effects[:-1], dataclasses.replace(fitted, joints=keep)])

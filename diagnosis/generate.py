@@ -195,7 +195,7 @@ def effects_of(case: Case, dof: int) -> tuple[RobotEffects, StreamTiming]:
     eff = RobotEffects(
         servo_lag_s=one_or_per_joint("servo_lag"),
         backlash_rad=one_or_per_joint("backlash"),
-        gravity_compliance_rad_per_nm=float(tr.get("gravity_sag", 0.0)),  # type: ignore[arg-type]
+        gravity_compliance_rad_per_nm=one_or_per_joint("gravity_sag"),
         joint_offset_rad=tuple(float(v) for v in offset) if offset is not None else (),  # type: ignore[attr-defined]
     )
     timing = StreamTiming(
@@ -273,7 +273,8 @@ def bench_cases(seed0: int, dof: int = 6, quick: bool = False) -> list[Case]:
     frozen = int(rng.choice(still))
     cases.append(Case("frozen/joint_offset", seed, {"joint_offset": offset}, frozen_joint=frozen))
     # Physics that differs joint by joint: a servo lag of its own on every joint
-    # (8-60 ms), and backlash on one or two joints of different widths.
+    # (8-60 ms), backlash on one or two joints of different widths, and a gravity
+    # compliance of its own on each sagging joint (2 and 3).
     for i in range(1 if quick else 2):
         seed += 1
         lags = np.exp(rng.uniform(np.log(0.008), np.log(0.06), dof)).tolist()
@@ -283,6 +284,10 @@ def bench_cases(seed0: int, dof: int = 6, quick: bool = False) -> list[Case]:
         joints = rng.choice(dof, size=int(rng.integers(1, 3)), replace=False)
         widths[joints] = np.exp(rng.uniform(np.log(2e-3), np.log(2e-2), len(joints)))
         cases.append(Case(f"backlash/joints/{i}", seed, {"backlash": widths.tolist()}))
+        seed += 1
+        compliance = np.zeros(dof)
+        compliance[[1, 2]] = np.exp(rng.uniform(np.log(1e-4), np.log(1e-3), 2))
+        cases.append(Case(f"gravity_sag/joints/{i}", seed, {"gravity_sag": compliance.tolist()}))
     return cases
 
 

@@ -164,6 +164,7 @@ class RobotController:
         n = len(self.q_cmd)
         self._lag_s = self.effects.per_joint("servo_lag_s", n)
         self._half_play = 0.5 * self.effects.per_joint("backlash_rad", n)
+        self._compliance = self.effects.per_joint("gravity_compliance_rad_per_nm", n)
         self.qd_cmd = np.zeros_like(self.q_cmd)
         self.q_motor = self.q_cmd.copy()
         self._link = self.q_cmd.copy()  # link angles before gravity sag
@@ -383,11 +384,11 @@ class RobotController:
     def link_angles(self) -> Array:
         """True link angles: motor angles through the backlash play, plus gravity sag."""
         q: Array = self._link.copy()
-        if self.effects.gravity_compliance_rad_per_nm > 0.0 and callable(self.gravity_torque):
+        if self._compliance.any() and callable(self.gravity_torque):
             tau = np.asarray(self.gravity_torque(q), dtype=float)
             sag = np.zeros_like(q)
             idx = [j - 1 for j in self.effects.gravity_sag_joints if 0 < j <= len(q)]
-            sag[idx] = -self.effects.gravity_compliance_rad_per_nm * tau[idx]
+            sag[idx] = -self._compliance[idx] * tau[idx]
             q = q + sag
         return q
 

@@ -24,8 +24,9 @@ class RobotEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     Attributes:
         servo_lag_s: First-order tracking lag of the motors (0 = none): one value for
             every joint, or one per joint.
-        gravity_compliance_rad_per_nm: Link deflection per N·m of gravity torque,
-            joints 2 and 3 (the encoders on the motors do not see it).
+        gravity_compliance_rad_per_nm: Link deflection per N·m of gravity torque on the
+            ``gravity_sag_joints`` (the encoders on the motors do not see it): one value
+            for them all, or one per joint.
         backlash_rad: Dead band on direction reversal (link side): one width for every
             joint, or one per joint.
         encoder_resolution_rad: Quantisation of the measured angles (0 = none).
@@ -35,14 +36,15 @@ class RobotEffects(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     """
 
     servo_lag_s: NonNegative | tuple[NonNegative, ...] = 0.0
-    gravity_compliance_rad_per_nm: NonNegative = 0.0
+    gravity_compliance_rad_per_nm: NonNegative | tuple[NonNegative, ...] = 0.0
     backlash_rad: NonNegative | tuple[NonNegative, ...] = 0.0
     encoder_resolution_rad: Annotated[float, msgspec.Meta(ge=0.0)] = 0.0
     gravity_sag_joints: tuple[int, ...] = (2, 3)
     joint_offset_rad: tuple[float, ...] = ()
 
     def per_joint(self, name: str, n: int) -> Array:
-        """``servo_lag_s`` or ``backlash_rad`` as one value per joint (n,).
+        """``servo_lag_s``, ``backlash_rad`` or ``gravity_compliance_rad_per_nm`` as one
+        value per joint (n,).
 
         Raises:
             ValueError: A per-joint tuple does not have ``n`` values.

@@ -192,3 +192,15 @@ def test_written_per_joint_effects_reproduce_the_recording(arm, tmp_path: Path) 
     again = simulate(arm, moves, effects, timing, DURATION, rng=None)
     noise = float(diag.report["noise_floor_rms"])
     assert float(np.sqrt(np.mean((rec.q_meas - again.q_meas) ** 2))) <= 1.2 * noise
+
+
+def test_a_gravity_compliance_of_its_own_per_sagging_joint_is_fitted_there(arm) -> None:  # type: ignore[no-untyped-def]
+    truth = [0.0, 2e-4, 9e-4, 0.0, 0.0, 0.0]
+    rec, _ = _record(arm, {"gravity_sag": truth}, seed=39)
+    r = _diagnose(arm, rec).report
+    assert [f["effect"] for f in r["findings"]] == ["gravity_sag"], r["findings"]
+    f = r["findings"][0]
+    assert not f["tied"] and set(f["joints"]) <= {"q2_rad", "q3_rad"}
+    fitted = f["parameters"]["gravity_compliance_rad_per_nm"]
+    assert fitted["q2_rad"] == pytest.approx(2e-4, rel=0.15)
+    assert fitted["q3_rad"] == pytest.approx(9e-4, rel=0.15)
