@@ -155,9 +155,8 @@ def _gauss_newton(
     """Damped Gauss-Newton with Huber weights (iteratively reweighted), forward
     differences of a tenth of each parameter's scale, steps clipped to the bounds.
     Fewer residual evaluations than a general trust-region solver: each iteration
-    costs one per parameter plus one or two (scipy's ``least_squares``, huber, names the
-    same effects with 1.5x the evaluations: ``scripts/bench_camera_solver.py``,
-    docs/bench.md)."""
+    costs one per parameter plus one or two (scipy's ``least_squares`` against it:
+    ``scripts/bench_camera_solver.py``, docs/bench.md)."""
     assert callable(resid)
     v = v0.copy()
     r = resid(v)

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from diagnosis.locate import noise_floor
+
 __all__ = [
     "ChannelCheck",
     "Unit",
@@ -171,17 +173,10 @@ class ChannelCheck:
         return ""
 
 
-def _white_sigma(x: Array) -> float:
-    """A stream's own white-noise sigma (MAD of its second differences)."""
-    if len(x) < 3:
-        return 0.0
-    d2 = x[2:] - 2.0 * x[1:-1] + x[:-2]
-    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
-
-
 def _still(x: Array, step: float) -> bool:
     """Standing still: within one step of its grid, or within ten of its own noise."""
-    return frozen(x, max(step, 10.0 * _white_sigma(x)))
+    own = float(noise_floor(x[:, None])[0]) if len(x) >= 3 else 0.0
+    return frozen(x, max(step, 10.0 * own))
 
 
 def check_channel(name: str, expected: Array, measured: Array) -> ChannelCheck:

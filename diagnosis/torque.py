@@ -23,8 +23,9 @@ scored on the held-out ones (the position diagnosis's split) by chi-square again
 the channel's noise floor plus ``k ln N`` (BIC), among the subsets whose every term
 moves the torque by at least ``MIN_EFFECT`` of the noise floor (RMS over the held-out
 samples): with tens of thousands of samples a term far below the noise is still
-"significant", but a 0.05 % gain is what differentiating the positions leaves in
-the model's torque, not a sensor's. The best is the joint's model.
+"significant", and a gain that small is what differentiating the positions leaves
+in the model's torque, not a sensor's (docs/diagnose.md). The best is the joint's
+model.
 Intervals are the least squares', inflated by the reduced chi-square and the
 residual's lag-1 autocorrelation, as in :mod:`diagnosis.fit`.
 """
