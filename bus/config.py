@@ -36,6 +36,10 @@ DEFAULT_PAYLOAD_LIMITS_B: dict[str, int] = {
     "hricell.Skeletons": 512 << 10,
 }
 
+#: Messages from this size up go through the sender's shared-memory pool when sender
+#: and receiver share a host (zenoh's ``transport_optimization``), bytes.
+SHM_THRESHOLD_B = 64 << 10
+
 _ENDPOINT_RE = re.compile(r"^(tcp|udp|tls|quic|unixsock-stream)/[^\s]+$")
 
 
@@ -241,6 +245,14 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             # were dropped on the way to a busy recorder; deeper queues keep them, while
             # images (``data``) are still dropped rather than queued. A late override is
             # harmless: its receiver judges it by its stamp.
+            # zenoh puts every message over 3 KB through the sender's shared-memory pool
+            # (16 MB, mapped whole by every process that reads one of its messages):
+            # skeletons (5-9 KB) made the supervisor and the AR overlay each map the
+            # skeleton service's pool. Copying a message under 64 KB costs microseconds;
+            # camera frames (300 KB and up) still go through shared memory.
+            "transport/shared_memory/transport_optimization/message_size_threshold": (
+                json.dumps(SHM_THRESHOLD_B)
+            ),
             "transport/link/tx/queue/size": json.dumps(
                 {
                     "control": 2,

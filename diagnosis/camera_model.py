@@ -26,10 +26,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 from scipy.ndimage import distance_transform_edt
 
+from kinematics.jit import njit
 from kinematics.transforms import rpy_to_matrix
 from sensors.pinhole import Intrinsics, pixel_rays, undistort
 from sim.depth_effects import DepthEffects

@@ -15,11 +15,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.signal import lfilter
+
+from kinematics.jit import njit
 
 __all__ = [
     "EFFECTS",
@@ -239,7 +240,7 @@ def _gravity_jacobian(
     return out.reshape(len(grid), len(rows), n)
 
 
-@numba.njit(cache=True)  # type: ignore[misc]
+@njit(cache=True)  # type: ignore[misc]
 def _play(u: Array, half: Array) -> Array:  # pragma: no cover - compiled
     out = np.empty_like(u)
     state = u[0].copy()

@@ -31,6 +31,7 @@ if TYPE_CHECKING:  # the real imports, for type checkers
     )
     from kinematics.ik_closed_form import ClosedFormIK, IKSolution
     from kinematics.ik_numeric import NumericIK, NumericIKResult
+    from kinematics.jit import KernelModeError, interpret_kernels, kernels_interpreted, njit
     from kinematics.kalman_bank import CHI2_99, KalmanBank
     from kinematics.model import ArmModel
     from kinematics.robot_config import (
@@ -68,6 +69,10 @@ _WHERE = {
     "JointLimitError": "kinematics.errors",
     "KinematicsError": "kinematics.errors",
     "KalmanBank": "kinematics.kalman_bank",
+    "KernelModeError": "kinematics.jit",
+    "interpret_kernels": "kinematics.jit",
+    "kernels_interpreted": "kinematics.jit",
+    "njit": "kinematics.jit",
     "CHI2_99": "kinematics.kalman_bank",
     "MarkerSpec": "kinematics.robot_config",
     "ArucoPlateSpec": "kinematics.robot_config",
@@ -108,6 +113,7 @@ __all__ = [
     "IKSolution",
     "JointLimitError",
     "KalmanBank",
+    "KernelModeError",
     "KinematicsError",
     "MarkerSpec",
     "NumericIK",
@@ -122,10 +128,13 @@ __all__ = [
     "closest_pair",
     "dh_matrix",
     "frame_from_points",
+    "interpret_kernels",
     "inverse3",
     "invert_transform",
+    "kernels_interpreted",
     "load_robot_config",
     "make_transform",
+    "njit",
     "rpy_to_matrix",
     "segment_distances",
     "static_part",

@@ -16,9 +16,9 @@ import math
 
 import msgspec
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from kinematics.robot_config import RobotConfig
 
 __all__ = ["ArmGeometry", "PlacedArm"]

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from kinematics.transforms import apply_transform
 
 if TYPE_CHECKING:

@@ -28,7 +28,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from kinematics.errors import (
@@ -37,6 +36,7 @@ from kinematics.errors import (
     SingularityError,
     UnreachableError,
 )
+from kinematics.jit import njit
 from kinematics.robot_config import RobotConfig
 from kinematics.transforms import invert_transform
 

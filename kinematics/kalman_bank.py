@@ -15,9 +15,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from kinematics.sym3 import inverse3
 
 __all__ = ["CHI2_99", "KalmanBank"]

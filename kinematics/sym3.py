@@ -5,8 +5,9 @@ correction): no LAPACK call for a matrix this small."""
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from kinematics.jit import njit
 
 __all__ = ["inverse3"]
 

@@ -29,10 +29,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from kinematics.capsules import _segments_kernel
+from kinematics.jit import njit
 from safety.separation import solve_override, sp_total
 
 __all__ = [

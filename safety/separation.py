@@ -29,10 +29,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from bus.messages.safety import ProtectiveTerms
+from kinematics.jit import njit
 from safety.braking import BrakingTable, table_distance_m, table_time_s
 from safety.config import SsmConfig
 

@@ -23,11 +23,12 @@ class Kind:
         node: ``module:Class`` of its node.
         description: One line for ``hricell run --help``.
         router: The process's session is the host's zenoh router.
-        compiled: False: the launcher starts its process with numba's JIT off
-            (``NUMBA_DISABLE_JIT=1``), so its few kernel calls run as plain Python and
-            the process holds no LLVM (about 100 MB). For kinds that call a kernel a few
-            times a second at most, where interpreted it takes under a millisecond
-            (the event handler's IK, the AR overlay's arm placement).
+        compiled: False: its process runs its kernels as plain Python (the launcher
+            starts it with ``--interpreted-kernels``, which calls
+            :func:`kinematics.jit.interpret_kernels` before anything is imported), so
+            it never imports numba and maps no LLVM (about 65 MB). For kinds that call
+            a kernel a few times a second at most, where interpreted it takes under a
+            millisecond (the event handler's IK, the AR overlay's arm placement).
     """
 
     name: str

@@ -10,9 +10,9 @@ from typing import Annotated, TypeVar
 
 import msgspec
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from sensors.disparity import C0, C1
 from sim.raycast import Buffers
 

@@ -7,8 +7,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from kinematics.jit import njit
 
 __all__ = ["capsule_span", "hit_box", "hit_capsule", "hit_sphere", "project_radius", "sphere_box"]
 

@@ -18,9 +18,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from sim.ray_hits import capsule_span, hit_box, hit_capsule, hit_sphere, project_radius, sphere_box
 
 __all__ = ["BOX", "CAPSULE", "ROW", "SPHERE", "Buffers", "Raycaster", "pack", "shade_rgb"]

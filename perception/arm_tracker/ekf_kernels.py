@@ -14,9 +14,9 @@ as numpy calls, their per-call cost, not the arithmetic, would be most of
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from kinematics.sym3 import inverse3
 
 __all__ = ["ACCEPTED", "GATED", "SINGULAR", "fuse_marker"]

@@ -9,8 +9,9 @@ land on a marker's blob in the RGB image.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from kinematics.jit import njit
 
 __all__ = ["blob_depth_points", "colour_mask", "marker_centre"]
 

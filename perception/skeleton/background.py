@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import msgspec
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from sensors.pinhole import Intrinsics
 
 __all__ = ["BackgroundFrame", "BackgroundModel", "BackgroundSettings"]

@@ -17,9 +17,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from sensors.pinhole import Intrinsics, distort
 
 __all__ = ["blob_extent", "footprint_margin_px"]

@@ -15,9 +15,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from kinematics.sym3 import inverse3
 from perception.skeleton.body_model import (
     CAPSULES,

@@ -17,10 +17,10 @@ import math
 
 import msgspec
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from kinematics.body import BONES, standing_pose
+from kinematics.jit import njit
 
 __all__ = [
     "CAPSULES",

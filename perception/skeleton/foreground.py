@@ -14,9 +14,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from sensors.pinhole import Intrinsics
 
 __all__ = ["ForegroundCloud", "foreground_points"]

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import msgspec
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from kinematics.jit import njit
 from kinematics.kalman_bank import KalmanBank
 from sensors.depth_error import PIXEL_SIGMA_PX
 from sensors.pinhole import Intrinsics

@@ -19,8 +19,9 @@ clouds (docs/bench.md, "Why it is built this way").
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
+
+from kinematics.jit import njit
 
 __all__ = ["cell_means", "dbscan", "voxel_down_sample"]
 

@@ -91,8 +91,6 @@ class Child:
     hangs: int = 0
     #: The OS user it runs as, if not the launcher's (``[security] users``).
     run_as: RunAs | None = None
-    #: False: started with numba's JIT off (:attr:`services.registry.Kind.compiled`).
-    compiled: bool = True
 
 
 class Launcher:
@@ -153,6 +151,8 @@ class Launcher:
                     "--host",
                     host.name,
                 ]
+                if not KINDS[svc.kind].compiled:
+                    argv.append("--interpreted-kernels")
                 self.children.append(
                     Child(
                         instance=name,
@@ -163,7 +163,6 @@ class Launcher:
                         safety_critical=svc.safety_critical,
                         nice=svc.nice,
                         run_as=(run_as or {}).get(name),
-                        compiled=KINDS[svc.kind].compiled,
                     )
                 )
 
@@ -182,8 +181,6 @@ class Launcher:
         # too), if it still is this process's child when it starts; see
         # services.runtime.process.die_with_launcher.
         env = {**os.environ, "HRICELL_LAUNCHER_PID": str(os.getpid())}
-        if not child.compiled:
-            env["NUMBA_DISABLE_JIT"] = "1"  # registry.Kind.compiled: no LLVM in it
         # As its own user if it has one: the cell's group only, and what it writes
         # (kernel cache files) stays writable by the group.
         ra = child.run_as

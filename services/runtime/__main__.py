@@ -13,6 +13,7 @@ import argparse
 import os
 from collections.abc import Sequence
 
+from kinematics.jit import interpret_kernels
 from services.runtime.process import launcher_pid, run_service
 
 
@@ -22,7 +23,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("service", help="service instance name from the config")
     p.add_argument("--config", required=True, help="cell config (TOML)")
     p.add_argument("--host", help="host name (default: the host that lists the service)")
+    p.add_argument(
+        "--interpreted-kernels",
+        action="store_true",
+        help="run kernels as plain Python, without loading numba (registry.Kind.compiled)",
+    )
     args = p.parse_args(argv)
+    if args.interpreted_kernels:
+        interpret_kernels()  # before any kernel module is imported
     return run_service(args.config, args.service, args.host, launcher_pid(os.environ))
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from types import FrameType
 
 from bus import BusConfig, HricellError, ZenohBus
+from kinematics.jit import interpret_kernels
 from services.cellconfig import CellConfig, HostConfig, load_cell_config
 from services.registry import KINDS, node_class_for
 from services.runtime.kernel_cache import preload_cached_kernels
@@ -206,4 +207,6 @@ def run_module_main(kind: str, argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--name", default=kind, help="service instance name")
     parser.add_argument("--host")
     args = parser.parse_args(argv)
+    if not KINDS[kind].compiled:
+        interpret_kernels()  # before the node's modules are imported
     return run_service(args.config, args.name, args.host)
