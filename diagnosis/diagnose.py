@@ -27,13 +27,13 @@ from diagnosis.locate import (
     regions,
 )
 from diagnosis.table import JointTable, common_channels
-from diagnosis.torque import diagnose_torques, motion
-from diagnosis.unexplained import MAX_RATIO, unexplained_channels, verdict
+from diagnosis.torque import torque_report
+from diagnosis.unexplained import unexplained_channels, verdict
 
 if TYPE_CHECKING:
     from kinematics.model import ArmModel
 
-__all__ = ["CANDIDATES", "Diagnosis", "diagnose_arrays", "diagnose_tables"]
+__all__ = ["CANDIDATES", "Diagnosis", "diagnose_arrays", "diagnose_tables", "heldout_mask"]
 
 Array = NDArray[np.float64]
 
@@ -66,10 +66,16 @@ class Diagnosis:
         return out
 
 
-def _split(t: Array) -> tuple[Index, Index]:
+def heldout_mask(t: Array) -> NDArray[np.bool_]:
+    """The held-out samples of times ``t`` (s): blocks ``HELD_BLOCKS`` of every ten of
+    a twentieth of the span (at least 0.5 s)."""
     block = max((t[-1] - t[0]) / 20.0, 0.5)
     b = np.floor((t - t[0]) / block).astype(np.int64) % 10
-    held = np.isin(b, HELD_BLOCKS)
+    return np.isin(b, HELD_BLOCKS)
+
+
+def _split(t: Array) -> tuple[Index, Index]:
+    held = heldout_mask(t)
     return np.flatnonzero(~held), np.flatnonzero(held)
 
 
@@ -110,47 +116,31 @@ def _torques(
     unexplained channels, and the verdict that follows."""
     names = measured.torque_names
     joints = measured.joint_names
-    report = diag.report
     if len(joints) != len(names):
         diag.warnings.append(
             f"torque channels {names} need the measured positions of the same joints "
             f"(found {joints}); not diagnosed"
         )
         return
-    t, q, qd, qdd = motion(measured.t_s, np.column_stack([measured.column(c) for c in joints]))
-    tau = np.column_stack([np.interp(t, measured.t_s, measured.column(c)) for c in names])
+    exp = None
     if all(c in expected.names for c in names):
-        model = np.column_stack([np.interp(t, expected.t_s, expected.column(c)) for c in names])
-        source = "the expected table's torques"
-    elif arm is not None and arm.has_dynamics and arm.dof == len(names):
-        model = np.array([arm.inverse_dynamics(q[k], qd[k], qdd[k]) for k in range(len(t))])
-        source = f"inverse dynamics of {arm.config.name}'s identified inertias"
-    else:
-        diag.warnings.append(
-            f"{', '.join(names)}: no expected torques (the expected table has none, and "
-            "no --robot with identified link inertias was given); not diagnosed"
-        )
+        exp = (expected.t_s, np.column_stack([expected.column(c) for c in names]))
+    tr = torque_report(
+        measured.t_s,
+        np.column_stack([measured.column(c) for c in joints]),
+        np.column_stack([measured.column(c) for c in names]),
+        names,
+        heldout_mask,
+        arm,
+        exp,
+    )
+    if tr.report is None:
+        diag.warnings.append(f"{tr.warning} (--robot gives a model with link inertias)")
         return
-    _, held = _split(t)
-    mask = np.zeros(len(t), dtype=bool)
-    mask[held] = True
-    fits = diagnose_torques(t, tau, model, qd, names, mask)
-    report["torques"] = {"model": source, "channels": [f.as_json() for f in fits]}
-    unexplained = list(report["unexplained"])  # type: ignore[call-overload]
-    for f in fits:
-        if f.heldout_rms_after_nm > MAX_RATIO * f.noise_floor_nm:
-            unexplained.append(
-                {
-                    "channel": f.channel,
-                    "unit": "N m",
-                    "time_windows": [(float(t[0]), float(t[-1]))],
-                    "heldout_rms": f.heldout_rms_after_nm,
-                    "noise_floor_rms": f.noise_floor_nm,
-                    "evidence": f"held-out RMS {f.heldout_rms_after_nm / f.noise_floor_nm:.3g}x "
-                    "its noise floor after the torque terms: no candidate explains it",
-                }
-            )
-    named = [*report["findings"], *(f for f in fits if f.terms)]  # type: ignore[misc]
+    report = diag.report
+    report["torques"] = tr.report
+    unexplained = [*report["unexplained"], *tr.unexplained]  # type: ignore[misc]
+    named = [*report["findings"], *(f for f in tr.fits if f.terms)]  # type: ignore[misc]
     report["unexplained"] = unexplained
     report["verdict"] = verdict(named, report["ambiguous"], unexplained)  # type: ignore[arg-type]
 

@@ -31,6 +31,7 @@ from scipy import stats
 from scipy.optimize import least_squares
 
 from diagnosis.effects import EFFECTS, Active, Context, Index, ParamSpec, predict
+from diagnosis.locate import residual_correlation
 
 __all__ = ["ACCEPT", "AMBIGUOUS", "Data", "SetFit", "Step", "fit_set", "select"]
 
@@ -204,8 +205,7 @@ def _intervals(
     k = jac.shape[1]
     dof = max(m - k, 1)
     red = max(1.0, float(r @ r) / dof)
-    rho = float(np.corrcoef(r[:-n], r[n:])[0, 1]) if len(r) > 2 * n else 0.0
-    rho = min(max(rho, 0.0), 0.99) if math.isfinite(rho) else 0.0
+    rho = residual_correlation(r, n)
     infl = red * (1 + rho) / (1 - rho)
     try:
         cov = np.linalg.pinv(jac.T @ jac) * infl

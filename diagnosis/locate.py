@@ -20,6 +20,7 @@ which the residual's kinks do not inflate.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,7 @@ __all__ = [
     "flagged_windows",
     "noise_floor",
     "regions",
+    "residual_correlation",
 ]
 
 Array = NDArray[np.float64]
@@ -47,6 +49,19 @@ _CENTRAL_GAUSS = 1.0399
 
 #: Rounding noise over the MAD's sigma above which a channel counts as coarsely quantised.
 _COARSE = 0.2
+
+
+def residual_correlation(r: Array, lag: int = 1) -> float:
+    """The correlation of a residual with itself ``lag`` samples later, clipped to
+    ``[0, 0.99]``: the factor ``(1 + rho) / (1 - rho)`` by which correlated residuals
+    widen a least-squares interval. 0 for too short or constant residuals."""
+    if len(r) <= 2 * lag:
+        return 0.0
+    a, b = r[:-lag], r[lag:]
+    if float(np.std(a)) == 0.0 or float(np.std(b)) == 0.0:
+        return 0.0
+    rho = float(np.corrcoef(a, b)[0, 1])
+    return min(max(rho, 0.0), 0.99) if math.isfinite(rho) else 0.0
 
 
 def noise_floor(residual: Array, rounding_sigma: Array | None = None) -> Array:

@@ -25,11 +25,12 @@ from diagnosis.braking import ACCEPT as BRAKING_ACCEPT
 from diagnosis.braking import BrakingFit, braking_settings, fit_braking
 from diagnosis.camera_diagnose import CameraDiagnosis, diagnose_camera
 from diagnosis.camera_model import static_view
-from diagnosis.diagnose import Diagnosis, diagnose_arrays
+from diagnosis.diagnose import Diagnosis, diagnose_arrays, heldout_mask
 from diagnosis.generate import gravity_function
 from diagnosis.point_channels import locate_points
 from diagnosis.recording import PointSeries, RecordedStreams, Series, read_recording
 from diagnosis.resim import Origin, Resim, find_origin, resimulate
+from diagnosis.torque import JointTorqueFit, TorqueReport, torque_report
 from diagnosis.unexplained import verdict
 from kinematics import ArmModel, load_robot_config
 from sim.scene import SimSettings
@@ -95,6 +96,30 @@ def _joint_diagnosis(exp: Series, meas: Series, gravity: object, key: str) -> Di
     )
 
 
+def _torque_diagnosis(
+    meas: Series, exp: Series | None, arm: ArmModel | None, start_ns: int
+) -> TorqueReport:
+    """The measured joint torques (``effort_nm``) against the expected stream's, or
+    the arm's inverse dynamics of the measured motion (:mod:`diagnosis.torque`)."""
+    assert meas.effort_nm is not None
+    names = [f"tau{j + 1}_nm" for j in range(len(meas.names))]
+    expected = None
+    if exp is not None and exp.effort_nm is not None and exp.names == meas.names:
+        expected = ((exp.t_ns - start_ns) / 1e9, exp.effort_nm)
+    t_s = (meas.t_ns - start_ns) / 1e9
+    return torque_report(t_s, meas.values, meas.effort_nm, names, heldout_mask, arm, expected)
+
+
+def _torque_finding(f: JointTorqueFit) -> dict[str, object]:
+    """A joint's torque terms as a finding of ``robot/joint_state``."""
+    return {
+        "effect": "torque",
+        "stream": "robot/joint_state",
+        "channel": f.channel,
+        "terms": f.as_json()["terms"],
+    }
+
+
 def _braking_finding(b: BrakingFit, joints: Series | None) -> dict[str, object]:
     names = [f"robot/joint_state:q{i + 1}_rad" for i in range(len(joints.names if joints else []))]
     return {
@@ -126,7 +151,7 @@ def _expected_from(
     exp: RecordedStreams, shift_ns: int
 ) -> tuple[Series | None, Series | None, PointSeries | None, Series | None, PointSeries | None]:
     def sh(s: Series | None) -> Series | None:
-        return None if s is None else Series(s.t_ns + shift_ns, s.names, s.values)
+        return None if s is None else Series(s.t_ns + shift_ns, s.names, s.values, s.effort_nm)
 
     def shp(s: PointSeries | None) -> PointSeries | None:
         return None if s is None else PointSeries(s.t_ns + shift_ns, s.names, s.points)
@@ -173,9 +198,12 @@ def diagnose_recording(
     config_dir: Path | None,
     expected: Path | None = None,
     max_frames: int = 24,
+    robot: Path | None = None,
 ) -> McapDiagnosis:
     """Diagnose ``recording`` against the configured simulator ``settings`` (or the
-    ``expected`` recording for the non-camera channels)."""
+    ``expected`` recording for the non-camera channels). ``robot`` (a robot config)
+    is the arm model instead of the cell's: its inverse dynamics is the model of the
+    measured joint torques (``effort_nm``) when the expected stream has none."""
     t_start = time.perf_counter()
     timing: dict[str, float] = {}
     rec = read_recording(recording, max_frames)
@@ -184,11 +212,11 @@ def diagnose_recording(
     if settings is None and expected is None:
         raise ValueError("the MCAP mode needs --config CELL.toml or --expected OTHER.mcap")
     start, end = rec.span_ns
-    arm = (
-        ArmModel.from_config(load_robot_config(config_dir / settings.robot))
-        if settings is not None and config_dir is not None
-        else None
-    )
+    arm = None
+    if robot is not None:
+        arm = ArmModel.from_config(load_robot_config(robot))
+    elif settings is not None and config_dir is not None:
+        arm = ArmModel.from_config(load_robot_config(config_dir / settings.robot))
     gravity = gravity_function(arm) if arm is not None else None
     probes = sorted(
         {
@@ -282,6 +310,15 @@ def diagnose_recording(
                 for k, v in d.report.items()
                 if k not in ("findings", "ambiguous", "unexplained")
             }
+        if rec.joints is not None and rec.joints.effort_nm is not None:
+            tr = _torque_diagnosis(rec.joints, exp_js, arm, start)
+            if tr.report is None:
+                warnings.append(f"{recording}:robot/joint_state.effort_nm: {tr.warning}")
+            else:
+                stream = streams.setdefault("robot/joint_state", {})
+                stream["torques"] = tr.report  # type: ignore[index]
+                findings += [_torque_finding(f) for f in tr.fits if f.terms]
+                unexplained += [dict(u, stream="robot/joint_state") for u in tr.unexplained]
 
     # marker points, tool, skeletons
     def fk_points(kind: str) -> Array | None:

@@ -20,7 +20,7 @@ from diagnosis.mcap_mode import McapDiagnosis
 from diagnosis.plots import scatter_svg
 from diagnosis.report import _plot as joint_plot
 from diagnosis.report import summary_lines as joint_lines
-from diagnosis.report import write_report_files
+from diagnosis.report import torque_lines, write_report_files
 
 __all__ = ["camera_line", "mcap_summary", "write_mcap_report"]
 
@@ -121,6 +121,9 @@ def mcap_summary(diag: McapDiagnosis) -> list[str]:
     for key, d in diag.joints.items():
         for line in joint_lines(d)[:-1]:
             lines.append(f"{key}: {line}")
+    joint_stream = diag.report["streams"].get("robot/joint_state")  # type: ignore[attr-defined]
+    if isinstance(joint_stream, dict):
+        lines += [f"robot/joint_state: {x}" for x in torque_lines(joint_stream.get("torques"))]
     for cd in diag.cameras.values():
         for f in cd.findings:
             lines.append(camera_line(f))

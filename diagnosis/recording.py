@@ -59,6 +59,9 @@ class Series:
     t_ns: NDArray[np.int64]
     names: list[str]
     values: Array
+    #: Joint torques (``effort_nm``) at the same samples, N m; None where the stream
+    #: carries none.
+    effort_nm: Array | None = None
 
     def __len__(self) -> int:
         return len(self.t_ns)
@@ -261,7 +264,16 @@ def _joints(items: list[tuple[int, object]], out: RecordedStreams, key: str) -> 
     t = np.array([m.stamp_ns for m in keep], dtype=np.int64)
     q = np.array([m.position_rad for m in keep], dtype=float)
     uniq = np.concatenate([[True], np.diff(t) > 0])
-    return Series(t[uniq], names, q[uniq])
+    with_effort = sum(len(m.effort_nm) == len(names) for m in keep)
+    effort = None
+    if with_effort == len(keep):
+        effort = np.array([m.effort_nm for m in keep], dtype=float)[uniq]
+    elif with_effort:
+        out.warnings.append(
+            f"{out.path}:{key}.effort_nm: {len(keep) - with_effort} of {len(keep)} joint "
+            f"states carry no torque per joint; torques not diagnosed"
+        )
+    return Series(t[uniq], names, q[uniq], effort)
 
 
 def _points(items: list[tuple[int, object]]) -> PointSeries | None:

@@ -17,7 +17,7 @@ from diagnosis.diagnose import Diagnosis
 from diagnosis.effects import EFFECTS
 from diagnosis.plots import scatter_svg
 
-__all__ = ["format_value", "summary_lines", "write_report"]
+__all__ = ["format_value", "summary_lines", "torque_lines", "write_report"]
 
 Array = NDArray[np.float64]
 
@@ -68,6 +68,25 @@ def _param_text(f: dict[str, object]) -> str:
     return "; ".join(parts)
 
 
+def torque_lines(torques: object) -> list[str]:
+    """One console line per torque channel of a ``torques`` report entry (none if
+    ``torques`` is not one)."""
+    lines = []
+    for f in torques["channels"] if isinstance(torques, dict) else []:
+        terms = "; ".join(
+            f"{k} {t['value']:.4g} {t['unit']} ({t['ci'][0]:.4g} - {t['ci'][1]:.4g})".replace(
+                "  ", " "
+            )
+            for k, t in f["terms"].items()
+        )
+        lines.append(
+            f"torque {f['channel']}: {terms or 'the model alone'}; held-out error "
+            f"{f['heldout_rms_before']:.3g} -> {f['heldout_rms_after']:.3g} N m, noise floor "
+            f"{f['noise_floor_rms']:.3g} N m"
+        )
+    return lines
+
+
 def summary_lines(diag: Diagnosis) -> list[str]:
     """One line per finding, ambiguity, unexplained channel and the verdict."""
     r = diag.report
@@ -84,19 +103,7 @@ def summary_lines(diag: Diagnosis) -> list[str]:
     for a in r["ambiguous"]:  # type: ignore[attr-defined]
         fits = "; ".join(f"{k} {_param_text(v)}" for k, v in a["fits"].items())
         lines.append(f"ambiguous: {' or '.join(a['effects'])} ({fits}); {a['evidence']}")
-    torques = r.get("torques")
-    for f in torques["channels"] if isinstance(torques, dict) else []:
-        terms = "; ".join(
-            f"{k} {t['value']:.4g} {t['unit']} ({t['ci'][0]:.4g} - {t['ci'][1]:.4g})".replace(
-                "  ", " "
-            )
-            for k, t in f["terms"].items()
-        )
-        lines.append(
-            f"torque {f['channel']}: {terms or 'the model alone'}; held-out error "
-            f"{f['heldout_rms_before']:.3g} -> {f['heldout_rms_after']:.3g} N m, noise floor "
-            f"{f['noise_floor_rms']:.3g} N m"
-        )
+    lines += torque_lines(r.get("torques"))
     for u in r.get("unexplained", []):  # type: ignore[attr-defined]
         c = u["channel"]
         spans = ", ".join(f"{a:.1f}-{b:.1f} s" for a, b in u["time_windows"][:4])

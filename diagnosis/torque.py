@@ -34,13 +34,16 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.signal import savgol_filter
 
-from diagnosis.locate import noise_floor
+from diagnosis.locate import noise_floor, residual_correlation
+from diagnosis.unexplained import MAX_RATIO
+from kinematics import ArmModel
 
 __all__ = [
     "MIN_EFFECT",
@@ -48,8 +51,10 @@ __all__ = [
     "TERMS",
     "V_SMOOTH",
     "JointTorqueFit",
+    "TorqueReport",
     "diagnose_torques",
     "motion",
+    "torque_report",
 ]
 
 Array = NDArray[np.float64]
@@ -153,8 +158,7 @@ def _fit_joint(
         rt = r[train] - a[train] @ x
         dof = max(len(train) - len(x), 1)
         red = max(1.0, float(rt @ rt) / dof / sigma**2)
-        rho = float(np.corrcoef(rt[:-1], rt[1:])[0, 1]) if len(rt) > 2 else 0.0
-        rho = min(max(rho, 0.0), 0.99) if math.isfinite(rho) else 0.0
+        rho = residual_correlation(rt)
         cov = np.linalg.pinv(a[train].T @ a[train]) * sigma**2 * red * (1 + rho) / (1 - rho)
         half = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
         for i, name in enumerate(subset):
@@ -198,3 +202,81 @@ def diagnose_torques(
         r = tau_measured_nm[:, j] - tau_model_nm[:, j]
         out.append(_fit_joint(name, r, cols, train, held_idx))
     return out
+
+
+@dataclass(frozen=True)
+class TorqueReport:
+    """The torque channels of one stream, diagnosed (:func:`torque_report`).
+
+    Attributes:
+        report: ``diagnosis.json``'s ``torques`` entry (``model``, ``channels``), None
+            when the torques could not be diagnosed (``warning`` says why).
+        fits: One fit per joint.
+        unexplained: ``unexplained`` entries for the channels the terms do not explain.
+        warning: Why the torques were not diagnosed, or None.
+    """
+
+    report: dict[str, object] | None
+    fits: list[JointTorqueFit]
+    unexplained: list[dict[str, object]]
+    warning: str | None = None
+
+
+def torque_report(
+    t_s: Array,
+    q_rad: Array,
+    tau_nm: Array,
+    names: list[str],
+    held_of: Callable[[Array], NDArray[np.bool_]],
+    arm: ArmModel | None,
+    expected: tuple[Array, Array] | None = None,
+) -> TorqueReport:
+    """Diagnose measured joint torques against the model's (module doc).
+
+    Args:
+        t_s: Measured sample times, s.
+        q_rad: Measured positions (samples x joints), rad.
+        tau_nm: Measured torques at the same samples, N m.
+        names: ``tau<j>_nm`` per joint.
+        held_of: The held-out mask for a uniform grid of times (the position
+            diagnosis's split).
+        arm: The arm whose inverse dynamics is the model when ``expected`` is None.
+        expected: ``(t_s, tau_nm)`` of expected torques, if the expected stream has
+            them.
+
+    Returns:
+        The fits and the report entries, or a warning when there is no model.
+    """
+    t, q, qd, qdd = motion(t_s, q_rad)
+    tau = np.column_stack([np.interp(t, t_s, tau_nm[:, j]) for j in range(len(names))])
+    if expected is not None:
+        t_e, tau_e = expected
+        model = np.column_stack([np.interp(t, t_e, tau_e[:, j]) for j in range(len(names))])
+        source = "the expected stream's torques"
+    elif arm is not None and arm.has_dynamics and arm.dof == len(names):
+        model = np.array([arm.inverse_dynamics(q[k], qd[k], qdd[k]) for k in range(len(t))])
+        source = f"inverse dynamics of {arm.config.name}'s identified inertias"
+    else:
+        return TorqueReport(
+            None,
+            [],
+            [],
+            f"{', '.join(names)}: no expected torques (the expected stream has none, and "
+            "the robot model has no identified link inertias); not diagnosed",
+        )
+    fits = diagnose_torques(t, tau, model, qd, names, held_of(t))
+    unexplained: list[dict[str, object]] = [
+        {
+            "channel": f.channel,
+            "unit": "N m",
+            "time_windows": [(float(t[0]), float(t[-1]))],
+            "heldout_rms": f.heldout_rms_after_nm,
+            "noise_floor_rms": f.noise_floor_nm,
+            "evidence": f"held-out RMS {f.heldout_rms_after_nm / f.noise_floor_nm:.3g}x "
+            "its noise floor after the torque terms: no candidate explains it",
+        }
+        for f in fits
+        if f.heldout_rms_after_nm > MAX_RATIO * f.noise_floor_nm
+    ]
+    report: dict[str, object] = {"model": source, "channels": [f.as_json() for f in fits]}
+    return TorqueReport(report, fits, unexplained)

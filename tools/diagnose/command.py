@@ -69,7 +69,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help="instead of the two tables: a Franka Panda identification log folder "
         "(../shared/data/franka_panda_ident_traj1)",
     )
-    p.add_argument("--robot", type=resolve, help="robot description (needed for gravity_sag)")
+    p.add_argument(
+        "--robot",
+        type=resolve,
+        help="robot description: needed for gravity_sag, and its link inertias model the "
+        "joint torques (tau<j>_nm columns, effort_nm in a recording)",
+    )
     p.add_argument("--out", type=Path, required=True, help="report folder")
     p.add_argument("--write-effects", type=Path, help="write the fitted effects (TOML) here")
     p = sub.add_parser(
@@ -202,7 +207,7 @@ def _run_mcap(args: argparse.Namespace) -> int:
             )
             return 2
         diag = diagnose_recording(
-            args.recording, settings, config_dir, args.expected, args.max_frames
+            args.recording, settings, config_dir, args.expected, args.max_frames, args.robot
         )
     except (HricellError, OSError, ValueError) as exc:
         print(f"hricell diagnose: {exc}", file=sys.stderr)
