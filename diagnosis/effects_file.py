@@ -24,6 +24,7 @@ __all__ = [
     "apply_effects",
     "camera_effects_toml",
     "effects_toml",
+    "fitted_robot_effects",
     "load_effects",
     "write_effects",
     "write_mcap_effects",
@@ -192,12 +193,73 @@ def _robot_lines(diag: object) -> list[str]:
             + ", ".join(f"{b + float(x):.9g}" for b, x in zip(base, v, strict=False))
             + "]"
         )
+    lines += _torque_lines(diag, conf)
     timing = [n for n in ("latency", "clock_drift") if n in fx]
     if timing:
         lines.append(
             f"# also found on the joint stream (not simulator effects): {', '.join(timing)}"
         )
     return lines if len(lines) > 1 else []
+
+
+#: Torque terms of diagnosis.torque and the RobotEffects fields they set.
+_TORQUE_FIELDS = {
+    "torque_scale": "torque_scale",
+    "torque_offset": "torque_offset_nm",
+    "coulomb_friction": "coulomb_friction_nm",
+    "viscous_friction": "viscous_friction_nm_s_per_rad",
+}
+
+
+def _torque_lines(diag: object, conf: RobotEffects) -> list[str]:
+    """The torque terms found on ``robot/joint_state.effort_nm``, composed with the
+    configured ones: the reading ``s (s_c tau + f_c + o_c) + f + o`` is the simulator's
+    with gain ``s s_c``, friction ``s f_c + f`` and zero ``s o_c + o``."""
+    from diagnosis.mcap_mode import McapDiagnosis
+
+    assert isinstance(diag, McapDiagnosis)
+    stream = diag.report.get("streams", {}).get("robot/joint_state", {})  # type: ignore[attr-defined]
+    torques = stream.get("torques") if isinstance(stream, dict) else None
+    if not isinstance(torques, dict) or not any(c["terms"] for c in torques["channels"]):
+        return []
+    channels = torques["channels"]
+    n = len(channels)
+    zeros = [0.0] * n
+    s_c = np.asarray(conf.torque_scale or [1.0] * n, dtype=float)
+    s = np.array([c["terms"].get("torque_scale", {"value": 1.0})["value"] for c in channels])
+
+    def found(term: str) -> np.ndarray:
+        return np.array([c["terms"].get(term, {"value": 0.0})["value"] for c in channels])
+
+    values = {
+        "torque_scale": s * s_c,
+        "torque_offset_nm": s * np.asarray(conf.torque_offset_nm or zeros) + found("torque_offset"),
+        "coulomb_friction_nm": s * np.asarray(conf.coulomb_friction_nm or zeros)
+        + found("coulomb_friction"),
+        "viscous_friction_nm_s_per_rad": s * np.asarray(conf.viscous_friction_nm_s_per_rad or zeros)
+        + found("viscous_friction"),
+    }
+    used = {_TORQUE_FIELDS[t] for c in channels for t in c["terms"]} | {
+        f for f in values if getattr(conf, f)
+    }
+    return [
+        f"{f} = [" + ", ".join(f"{v:.9g}" for v in values[f]) + "]" for f in values if f in used
+    ]
+
+
+def fitted_robot_effects(diag: object) -> RobotEffects | None:
+    """The cell's robot effects with the joint streams' findings applied (the
+    ``[robot_effects]`` :func:`write_mcap_effects` writes), or None if nothing was
+    found that the simulator models."""
+    lines = _robot_lines(diag)
+    if not lines:
+        return None
+    from diagnosis.mcap_mode import McapDiagnosis
+
+    assert isinstance(diag, McapDiagnosis) and diag.settings is not None
+    found = tomllib.loads("\n".join(lines))["robot_effects"]
+    merged = msgspec.to_builtins(diag.settings.robot_effects) | found
+    return msgspec.convert(merged, RobotEffects)
 
 
 def _controller_lines(diag: object) -> list[str]:

@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
@@ -43,6 +44,11 @@ Array = NDArray[np.float64]
 # re-simulation's own error where the simulator stepped between two joint states
 # (for a camera frame) and the expected stream is read linearly across that step.
 MIN_JOINT_SIGMA = 2e-5
+# N m: the least noise floor of a torque channel, for torques with no noise (a
+# simulator's): below it the differences are the diagnosis's own velocity estimate
+# (Savitzky-Golay over 51 ms) against the simulator's, 1-2 % of a Coulomb friction
+# term (tests/diagnosis/test_mcap_torques.py), not an effect.
+MIN_TORQUE_SIGMA = 0.05
 
 
 @dataclass
@@ -107,7 +113,9 @@ def _torque_diagnosis(
     if exp is not None and exp.effort_nm is not None and exp.names == meas.names:
         expected = ((exp.t_ns - start_ns) / 1e9, exp.effort_nm)
     t_s = (meas.t_ns - start_ns) / 1e9
-    return torque_report(t_s, meas.values, meas.effort_nm, names, heldout_mask, arm, expected)
+    return torque_report(
+        t_s, meas.values, meas.effort_nm, names, heldout_mask, arm, expected, MIN_TORQUE_SIGMA
+    )
 
 
 def _torque_finding(f: JointTorqueFit) -> dict[str, object]:
@@ -229,6 +237,7 @@ def diagnose_recording(
     frames = sorted({t for f in rec.depth.values() for t in f.stamps_ns})
     origin_info: dict[str, object]
     resim: Resim | None = None
+    resim_settings, resim_start = settings, start  # what the re-simulation ran with
     braking: BrakingFit | None = None
     braking_finding: dict[str, object] | None = None
     exp_js: Series | None
@@ -258,6 +267,8 @@ def diagnose_recording(
             resim = resimulate(fitted, config_dir, rec, origin.start_ns, end, probes, frames)
             braking_finding = _braking_finding(braking, rec.joints)
         exp_js, exp_truth = resim.joints, resim.truth_joints
+        resim_settings = fitted if braking_finding is not None else settings
+        resim_start = origin.start_ns
         origin_info = {
             "start_ns": origin.start_ns,
             "method": origin.method,
@@ -311,7 +322,18 @@ def diagnose_recording(
                 if k not in ("findings", "ambiguous", "unexplained")
             }
         if rec.joints is not None and rec.joints.effort_nm is not None:
-            tr = _torque_diagnosis(rec.joints, exp_js, arm, start)
+            exp_tau = exp_js
+            if resim is not None and resim_settings is not None and config_dir is not None:
+                # The torques follow the motion: compare them with a simulator whose arm
+                # moves as the joint findings say (servo lag, backlash, sag), so a
+                # motion effect is not taken for a torque one.
+                from diagnosis.effects_file import fitted_robot_effects
+
+                fx = fitted_robot_effects(out)
+                if fx is not None:
+                    moved = msgspec.structs.replace(resim_settings, robot_effects=fx)
+                    exp_tau = resimulate(moved, config_dir, rec, resim_start, end, [], []).joints
+            tr = _torque_diagnosis(rec.joints, exp_tau, arm, start)
             if tr.report is None:
                 warnings.append(f"{recording}:robot/joint_state.effort_nm: {tr.warning}")
             else:

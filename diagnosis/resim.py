@@ -241,7 +241,10 @@ def _collect(
 def _series(msgs: list[JointState], names: list[str]) -> Series:
     t = np.array([m.stamp_ns for m in msgs], dtype=np.int64)
     q = np.array([m.position_rad for m in msgs], dtype=float).reshape(len(msgs), len(names))
-    return Series(t, names, q)
+    effort = None
+    if msgs and all(len(m.effort_nm) == len(names) for m in msgs):
+        effort = np.array([m.effort_nm for m in msgs], dtype=float)
+    return Series(t, names, q, effort)
 
 
 def _skeleton_series(t: list[int], frames: list[dict[str, Array]]) -> PointSeries | None:

@@ -44,6 +44,7 @@ from scipy.signal import savgol_filter
 from diagnosis.locate import noise_floor, residual_correlation
 from diagnosis.unexplained import MAX_RATIO
 from kinematics import ArmModel
+from sim.robot_effects import COULOMB_SMOOTHING_RAD_S
 
 __all__ = [
     "MIN_EFFECT",
@@ -61,8 +62,8 @@ Array = NDArray[np.float64]
 
 #: The Savitzky-Golay window for velocities and accelerations, s.
 SMOOTHING_S = 0.051
-#: Velocity over which the Coulomb term changes sign, rad/s.
-V_SMOOTH = 0.01
+#: Velocity over which the Coulomb term changes sign, rad/s (the simulator's).
+V_SMOOTH = COULOMB_SMOOTHING_RAD_S
 #: The smallest effect of a term kept, as a share of the channel's noise floor (RMS).
 MIN_EFFECT = 0.25
 TERMS = ("torque_scale", "torque_offset", "coulomb_friction", "viscous_friction")
@@ -134,11 +135,16 @@ def _fit_joint(
     cols: dict[str, Array],
     train: NDArray[np.int64],
     held: NDArray[np.int64],
+    min_sigma: float = 0.0,
 ) -> JointTorqueFit:
-    sigma = float(noise_floor(r[:, None])[0])
+    own = float(noise_floor(r[:, None])[0])
+    sigma = max(own, min_sigma)
     n_held = len(held)
     best: tuple[float, tuple[str, ...], Array, Array] | None = None
-    for k in range(len(TERMS) + 1):
+    # Under a floor above the channel's own noise, a residual within the floor is not
+    # noise to explain term by term: any term would fit part of its structure.
+    quiet = own < min_sigma and float(np.sqrt(np.mean(r[held] ** 2))) <= MAX_RATIO * sigma
+    for k in range(1 if quiet else len(TERMS) + 1):
         for subset in itertools.combinations(TERMS, k):
             a = np.column_stack([cols[s] for s in subset]) if subset else np.zeros((len(r), 0))
             x = np.zeros(0)
@@ -181,6 +187,7 @@ def diagnose_torques(
     qd_rad_s: Array,
     channels: list[str],
     held: NDArray[np.bool_],
+    min_sigma_nm: float = 0.0,
 ) -> list[JointTorqueFit]:
     """Fit each joint's torque terms (module doc).
 
@@ -191,6 +198,8 @@ def diagnose_torques(
         qd_rad_s: Joint velocities at the same samples.
         channels: ``tau<j>_nm`` per column.
         held: The held-out samples.
+        min_sigma_nm: The least noise floor of a channel, N m (a simulator's torques
+            have no noise).
 
     Returns:
         One fit per joint.
@@ -200,7 +209,7 @@ def diagnose_torques(
     for j, name in enumerate(channels):
         cols = _columns(tau_model_nm[:, j], qd_rad_s[:, j])
         r = tau_measured_nm[:, j] - tau_model_nm[:, j]
-        out.append(_fit_joint(name, r, cols, train, held_idx))
+        out.append(_fit_joint(name, r, cols, train, held_idx, min_sigma_nm))
     return out
 
 
@@ -230,6 +239,7 @@ def torque_report(
     held_of: Callable[[Array], NDArray[np.bool_]],
     arm: ArmModel | None,
     expected: tuple[Array, Array] | None = None,
+    min_sigma_nm: float = 0.0,
 ) -> TorqueReport:
     """Diagnose measured joint torques against the model's (module doc).
 
@@ -243,6 +253,7 @@ def torque_report(
         arm: The arm whose inverse dynamics is the model when ``expected`` is None.
         expected: ``(t_s, tau_nm)`` of expected torques, if the expected stream has
             them.
+        min_sigma_nm: The least noise floor of a channel, N m.
 
     Returns:
         The fits and the report entries, or a warning when there is no model.
@@ -264,7 +275,7 @@ def torque_report(
             f"{', '.join(names)}: no expected torques (the expected stream has none, and "
             "the robot model has no identified link inertias); not diagnosed",
         )
-    fits = diagnose_torques(t, tau, model, qd, names, held_of(t))
+    fits = diagnose_torques(t, tau, model, qd, names, held_of(t), min_sigma_nm)
     unexplained: list[dict[str, object]] = [
         {
             "channel": f.channel,

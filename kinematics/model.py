@@ -145,7 +145,8 @@ class ArmModel:
 
     @property
     def has_dynamics(self) -> bool:
-        """Every link has identified inertial parameters (else stand-ins)."""
+        """Every link has inertial parameters, identified or estimated (else 1 kg
+        stand-ins at the joints)."""
         return all(j.link_mass_kg is not None for j in self.config.joints)
 
     def gravity_torque(self, q: Array) -> Array:

@@ -29,6 +29,7 @@ from sensors.kinect_recordings import load_skeleton_recording
 from sim.aruco_plate import PlateArtist
 from sim.controller import Move, RobotController
 from sim.depth_effects import NoisePool, measured_depth_mm
+from sim.joint_torques import JointTorques
 from sim.outputs import SimOutput, robot_messages, truth_messages
 from sim.people import PersonPlayer, Walk
 from sim.pick_and_place import TableParts, pick_and_place_moves
@@ -114,6 +115,7 @@ class CellSim:
             effects=settings.robot_effects,
             gravity_torque=lambda q: pin.computeGeneralizedGravity(model, data, q),
         )
+        self.torques = JointTorques(self.arm, settings.robot_effects)
         self.static = static_solids(settings)
         self.table = TableParts(settings.parts)
         self.people = [
@@ -236,7 +238,8 @@ class CellSim:
             self._last_tag = state.tag
         if not publish:
             return
-        for stream, msg in robot_messages(t_ns, self.joint_names, state, len(c.queue)):
+        effort = self.torques.at(t_ns, state.q_link, state.qd_cmd)
+        for stream, msg in robot_messages(t_ns, self.joint_names, state, len(c.queue), effort):
             self._emit(t_ns, stream, msg)
 
     def _on_task_change(self, finished: str) -> None:

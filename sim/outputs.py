@@ -96,11 +96,16 @@ def truth_messages(
 
 
 def robot_messages(
-    t_ns: int, joint_names: tuple[str, ...], state: ControllerState, queued: int
+    t_ns: int,
+    joint_names: tuple[str, ...],
+    state: ControllerState,
+    queued: int,
+    effort_nm: tuple[float, ...] = (),
 ) -> list[tuple[str, Message]]:
     """``(stream, message)`` of the controller's ``state`` at ``t_ns``: the measured joint
-    state (the commanded velocities), the true link angles (``sim/truth/joint_state``)
-    and the robot's status with ``queued`` moves waiting."""
+    state (the commanded velocities, and the torque readings ``effort_nm`` if any), the
+    true link angles (``sim/truth/joint_state``) and the robot's status with ``queued``
+    moves waiting."""
     return [
         (
             "robot/joint_state",
@@ -110,6 +115,7 @@ def robot_messages(
                 names=joint_names,
                 position_rad=tuple(state.q_measured.tolist()),
                 velocity_rad_s=tuple(state.qd_cmd.tolist()),
+                effort_nm=effort_nm,
             ),
         ),
         (

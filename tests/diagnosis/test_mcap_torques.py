@@ -100,3 +100,42 @@ def test_efforts_missing_in_part_of_a_recording_are_reported_not_diagnosed(
         "states carry no torque" in w
         for w in d.warnings
     ), d.warnings
+
+
+def test_the_simulators_hidden_friction_is_found_and_its_effects_file_reproduces_it(
+    tmp_path: Path,
+) -> None:
+    """The simulated LR Mate (estimated link inertias) publishes its torques; Coulomb
+    friction on joint 2 and a zero error on joint 3 are found against the
+    re-simulation, and the written effects re-simulate the recording's torques."""
+    from diagnosis.effects_file import apply_effects, write_mcap_effects
+    from diagnosis.mcap_cases import ROBOTS_DIR, CameraCase, base_settings, record_case
+    from sim.robot_effects import RobotEffects
+
+    settings = base_settings(5, cameras=0)
+    hidden = msgspec.structs.replace(
+        settings,
+        robot_effects=RobotEffects(
+            coulomb_friction_nm=(0.0, 0.8, 0.0, 0.0, 0.0, 0.0),
+            torque_offset_nm=(0.0, 0.0, -0.5, 0.0, 0.0, 0.0),
+        ),
+    )
+    rec = tmp_path / "friction.mcap"
+    record_case(CameraCase("friction", 5, {}, duration_s=8.0), rec, hidden)
+    d = diagnose_recording(rec, settings, ROBOTS_DIR)
+    torques = d.report["streams"]["robot/joint_state"]["torques"]  # type: ignore[index]
+    assert torques["model"] == "the expected stream's torques"
+    found = {c["channel"]: c["terms"] for c in torques["channels"] if c["terms"]}
+    assert set(found) == {"tau2_nm", "tau3_nm"}, found
+    assert set(found["tau2_nm"]) == {"coulomb_friction"}
+    assert found["tau2_nm"]["coulomb_friction"]["value"] == pytest.approx(0.8, rel=0.15)
+    assert set(found["tau3_nm"]) == {"torque_offset"}
+    assert found["tau3_nm"]["torque_offset"]["value"] == pytest.approx(-0.5, rel=0.15)
+    effects = tmp_path / "effects.toml"
+    write_mcap_effects(d, effects, source=str(rec))
+    after = diagnose_recording(rec, apply_effects(settings, effects), ROBOTS_DIR)  # type: ignore[arg-type]
+    again = after.report["streams"]["robot/joint_state"]["torques"]  # type: ignore[index]
+    assert not [c for c in again["channels"] if c["terms"]], again
+    for c in again["channels"]:
+        assert c["heldout_rms_after"] <= 1.2 * c["noise_floor_rms"], c
+    assert after.report["verdict"] == "match", after.report

@@ -38,10 +38,13 @@ def _potential_j(arm: ArmModel, q: np.ndarray) -> float:
     return v
 
 
-def test_the_panda_has_its_identified_dynamics_and_the_lr_mate_stand_ins(panda) -> None:  # type: ignore[no-untyped-def]
+def test_the_panda_is_identified_the_lr_mate_estimated_and_the_table_arm_stand_ins(panda) -> None:  # type: ignore[no-untyped-def]
     assert panda.has_dynamics
     lr = ArmModel.from_config(load_robot_config(CONFIGS_DIR / "robots" / "lrmate200ib_opw.toml"))
-    assert not lr.has_dynamics
+    assert lr.has_dynamics  # scripts/estimate_link_inertia.py's estimate
+    assert sum(j.link_mass_kg for j in lr.config.joints) == pytest.approx(28.5)  # type: ignore[misc]
+    table = load_robot_config(CONFIGS_DIR / "robots" / "lrmate200ib_table1_dh.toml")
+    assert not ArmModel.from_config(table).has_dynamics
     assert sum(j.link_mass_kg for j in panda.config.joints) == pytest.approx(16.06, abs=0.01)  # type: ignore[misc]
 
 
