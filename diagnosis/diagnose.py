@@ -141,6 +141,8 @@ def _torques(
     report["torques"] = tr.report
     unexplained = [*report["unexplained"], *tr.unexplained]  # type: ignore[misc]
     named = [*report["findings"], *(f for f in tr.fits if f.terms)]  # type: ignore[misc]
+    if tr.payload is not None:
+        named.append(tr.payload)
     report["unexplained"] = unexplained
     report["verdict"] = verdict(named, report["ambiguous"], unexplained)  # type: ignore[arg-type]
 

@@ -340,6 +340,10 @@ def diagnose_recording(
                 stream = streams.setdefault("robot/joint_state", {})
                 stream["torques"] = tr.report  # type: ignore[index]
                 findings += [_torque_finding(f) for f in tr.fits if f.terms]
+                if tr.payload is not None:
+                    findings.append(
+                        {"effect": "payload", "stream": "robot/joint_state", **tr.payload.as_json()}
+                    )
                 unexplained += [dict(u, stream="robot/joint_state") for u in tr.unexplained]
 
     # marker points, tool, skeletons

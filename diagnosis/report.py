@@ -72,6 +72,17 @@ def torque_lines(torques: object) -> list[str]:
     """One console line per torque channel of a ``torques`` report entry (none if
     ``torques`` is not one)."""
     lines = []
+    payload = torques.get("payload") if isinstance(torques, dict) else None
+    if isinstance(payload, dict):
+        m, c = payload["mass_kg"], payload["com_m"]
+        com = ", ".join(
+            f"{v * 1e3:.3g} ({lo * 1e3:.3g} - {hi * 1e3:.3g})"
+            for v, (lo, hi) in zip(c["value"], c["ci"], strict=True)
+        )
+        lines.append(
+            f"torque payload: {m['value']:.4g} kg ({m['ci'][0]:.4g} - {m['ci'][1]:.4g}) "
+            f"at [{com}] mm in the flange frame"
+        )
     for f in torques["channels"] if isinstance(torques, dict) else []:
         terms = "; ".join(
             f"{k} {t['value']:.4g} {t['unit']} ({t['ci'][0]:.4g} - {t['ci'][1]:.4g})".replace(

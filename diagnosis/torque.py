@@ -32,6 +32,7 @@ residual's lag-1 autocorrelation, as in :mod:`diagnosis.fit`.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable
@@ -42,6 +43,7 @@ from numpy.typing import NDArray
 from scipy.signal import savgol_filter
 
 from diagnosis.locate import noise_floor, residual_correlation
+from diagnosis.payload import PayloadFit, PayloadModel
 from diagnosis.unexplained import MAX_RATIO
 from kinematics import ArmModel
 from sim.robot_effects import COULOMB_SMOOTHING_RAD_S
@@ -66,6 +68,8 @@ SMOOTHING_S = 0.051
 V_SMOOTH = COULOMB_SMOOTHING_RAD_S
 #: The smallest effect of a term kept, as a share of the channel's noise floor (RMS).
 MIN_EFFECT = 0.25
+#: Training samples the payload's nonlinear fit uses (every k-th; all score).
+PAYLOAD_ROWS = 2000
 TERMS = ("torque_scale", "torque_offset", "coulomb_friction", "viscous_friction")
 _UNITS = {
     "torque_scale": "",
@@ -136,7 +140,8 @@ def _fit_joint(
     train: NDArray[np.int64],
     held: NDArray[np.int64],
     min_sigma: float = 0.0,
-) -> JointTorqueFit:
+    only: tuple[str, ...] | None = None,
+) -> tuple[JointTorqueFit, float]:
     own = float(noise_floor(r[:, None])[0])
     sigma = max(own, min_sigma)
     n_held = len(held)
@@ -144,21 +149,33 @@ def _fit_joint(
     # Under a floor above the channel's own noise, a residual within the floor is not
     # noise to explain term by term: any term would fit part of its structure.
     quiet = own < min_sigma and float(np.sqrt(np.mean(r[held] ** 2))) <= MAX_RATIO * sigma
-    for k in range(1 if quiet else len(TERMS) + 1):
+    # Every subset from the four columns' Gram matrices: a few 4 x 4 solves per joint
+    # instead of a least squares over the samples each.
+    full = np.column_stack([cols[t] for t in TERMS])
+    at, ah = full[train], full[held]
+    g_train, b_train = at.T @ at, at.T @ r[train]
+    g_held, b_held, rr_held = ah.T @ ah, ah.T @ r[held], float(r[held] @ r[held])
+    for k in range(1 if quiet and only is None else len(TERMS) + 1):
         for subset in itertools.combinations(TERMS, k):
-            a = np.column_stack([cols[s] for s in subset]) if subset else np.zeros((len(r), 0))
+            if only is not None and subset != only:
+                continue
+            idx = [TERMS.index(t) for t in subset]
             x = np.zeros(0)
             if subset:
-                x = np.asarray(np.linalg.lstsq(a[train], r[train], rcond=None)[0], dtype=float)
-            effect = np.sqrt(np.mean((a[held] * x) ** 2, axis=0)) if subset else np.zeros(0)
-            if np.any(effect < MIN_EFFECT * sigma):
+                x = np.asarray(
+                    np.linalg.lstsq(g_train[np.ix_(idx, idx)], b_train[idx], rcond=None)[0],
+                    dtype=float,
+                )
+            effect = np.abs(x) * np.sqrt(np.diag(g_held)[idx] / max(n_held, 1))
+            if only is None and np.any(effect < MIN_EFFECT * sigma):
                 continue
-            resid = r[held] - a[held] @ x
-            score = float(np.sum(resid**2)) / sigma**2 + k * math.log(max(n_held, 2))
+            chi2 = rr_held - 2 * float(x @ b_held[idx]) + float(x @ g_held[np.ix_(idx, idx)] @ x)
+            score = max(chi2, 0.0) / sigma**2 + k * math.log(max(n_held, 2))
             if best is None or score < best[0]:
+                a = full[:, idx]
                 best = (score, subset, x, a)
     assert best is not None
-    _, subset, x, a = best
+    score, subset, x, a = best
     terms: dict[str, tuple[float, float, float]] = {}
     if subset:
         rt = r[train] - a[train] @ x
@@ -171,13 +188,14 @@ def _fit_joint(
             v = float(x[i]) + (1.0 if name == "torque_scale" else 0.0)
             terms[name] = (v, v - float(half[i]), v + float(half[i]))
     after = r[held] - (a[held] @ x if subset else 0.0)
-    return JointTorqueFit(
+    fit = JointTorqueFit(
         channel,
         terms,
         float(np.sqrt(np.mean(r[held] ** 2))),
         float(np.sqrt(np.mean(after**2))),
         sigma,
     )
+    return fit, score
 
 
 def diagnose_torques(
@@ -188,8 +206,9 @@ def diagnose_torques(
     channels: list[str],
     held: NDArray[np.bool_],
     min_sigma_nm: float = 0.0,
-) -> list[JointTorqueFit]:
-    """Fit each joint's torque terms (module doc).
+    payload: PayloadModel | None = None,
+) -> tuple[list[JointTorqueFit], PayloadFit | None]:
+    """Fit each joint's torque terms, and a payload shared by all joints (module doc).
 
     Args:
         t_s: Sample times, s.
@@ -200,17 +219,64 @@ def diagnose_torques(
         held: The held-out samples.
         min_sigma_nm: The least noise floor of a channel, N m (a simulator's torques
             have no noise).
+        payload: The motion's payload regressor, if a payload is a candidate.
 
     Returns:
-        One fit per joint.
+        One fit per joint (after the payload, if one is found), and the payload.
     """
     train, held_idx = np.flatnonzero(~held), np.flatnonzero(held)
-    out = []
-    for j, name in enumerate(channels):
-        cols = _columns(tau_model_nm[:, j], qd_rad_s[:, j])
-        r = tau_measured_nm[:, j] - tau_model_nm[:, j]
-        out.append(_fit_joint(name, r, cols, train, held_idx, min_sigma_nm))
-    return out
+    cols = [_columns(tau_model_nm[:, j], qd_rad_s[:, j]) for j in range(len(channels))]
+    r = tau_measured_nm - tau_model_nm
+
+    def per_joint(
+        res: Array, subsets: list[tuple[str, ...]] | None = None
+    ) -> tuple[list[JointTorqueFit], float]:
+        out = [
+            _fit_joint(
+                name, res[:, j], cols[j], train, held_idx, min_sigma_nm,
+                None if subsets is None else subsets[j],
+            )
+            for j, name in enumerate(channels)
+        ]  # fmt: skip
+        return [f for f, _ in out], sum(score for _, score in out)
+
+    fits, score = per_joint(r)
+    if payload is None:
+        return fits, None
+    sigma = np.array([f.noise_floor_nm for f in fits])
+    full = [np.column_stack([c[t] for t in TERMS]) for c in cols]
+    rows = train[:: max(1, len(train) // PAYLOAD_ROWS)]
+    mass, com = payload.fit(r, full, sigma, rows)
+    if mass <= 0.0:
+        return fits, None
+    tau_p = mass * payload.unit_torque(com)
+    with_payload, score_p = per_joint(r - tau_p)
+    effect = np.sqrt(np.mean(tau_p[held_idx] ** 2, axis=0)) / sigma
+    if score_p + 4 * math.log(max(len(held_idx), 2)) >= score or effect.max() < MIN_EFFECT:
+        return fits, None
+    chosen = [
+        np.column_stack([cols[j][t] for t in f.terms]) if f.terms else np.zeros((len(r), 0))
+        for j, f in enumerate(with_payload)
+    ]
+    found = payload.final(r, chosen, sigma, rows, mass, com)
+    for _ in range(3):  # the joints' terms and the payload, to a fixed point
+        fits, _ = per_joint(r - found.torque_nm)
+        if [tuple(f.terms) for f in fits] == [tuple(f.terms) for f in with_payload]:
+            break
+        with_payload = fits
+        chosen = [
+            np.column_stack([cols[j][t] for t in f.terms]) if f.terms else np.zeros((len(r), 0))
+            for j, f in enumerate(fits)
+        ]
+        com = np.array([c[0] for c in found.com_m])
+        found = payload.final(r, chosen, sigma, rows, found.mass_kg[0], com)
+    # "before" is the model alone, without the payload either
+    before = np.sqrt(np.mean(r[held_idx] ** 2, axis=0))
+    fits = [
+        dataclasses.replace(f, heldout_rms_before_nm=float(b))
+        for f, b in zip(fits, before, strict=True)
+    ]
+    return fits, found
 
 
 @dataclass(frozen=True)
@@ -223,12 +289,14 @@ class TorqueReport:
         fits: One fit per joint.
         unexplained: ``unexplained`` entries for the channels the terms do not explain.
         warning: Why the torques were not diagnosed, or None.
+        payload: The payload found on the flange, or None.
     """
 
     report: dict[str, object] | None
     fits: list[JointTorqueFit]
     unexplained: list[dict[str, object]]
     warning: str | None = None
+    payload: PayloadFit | None = None
 
 
 def torque_report(
@@ -275,7 +343,8 @@ def torque_report(
             f"{', '.join(names)}: no expected torques (the expected stream has none, and "
             "the robot model has no identified link inertias); not diagnosed",
         )
-    fits = diagnose_torques(t, tau, model, qd, names, held_of(t), min_sigma_nm)
+    pm = PayloadModel(arm, q, qd, qdd) if arm is not None and arm.dof == len(names) else None
+    fits, payload = diagnose_torques(t, tau, model, qd, names, held_of(t), min_sigma_nm, pm)
     unexplained: list[dict[str, object]] = [
         {
             "channel": f.channel,
@@ -290,4 +359,6 @@ def torque_report(
         if f.heldout_rms_after_nm > MAX_RATIO * f.noise_floor_nm
     ]
     report: dict[str, object] = {"model": source, "channels": [f.as_json() for f in fits]}
-    return TorqueReport(report, fits, unexplained)
+    if payload is not None:
+        report["payload"] = payload.as_json()
+    return TorqueReport(report, fits, unexplained, payload=payload)

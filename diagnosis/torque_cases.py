@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
 from configs import CONFIGS_DIR
@@ -23,7 +24,14 @@ from diagnosis.diagnose import diagnose_tables
 from diagnosis.table import JointTable
 from kinematics import ArmModel, load_robot_config
 
-__all__ = ["TorqueCase", "TorqueResult", "TorqueScore", "run_torque_cases", "torque_cases"]
+__all__ = [
+    "TorqueCase",
+    "TorqueResult",
+    "TorqueScore",
+    "payload_torques",
+    "run_torque_cases",
+    "torque_cases",
+]
 
 Array = NDArray[np.float64]
 
@@ -32,6 +40,8 @@ RATE_HZ = 1000.0
 DURATION_S = 20.0
 POSITION_NOISE_RAD = 1e-6
 TORQUE_NOISE_NM = 0.02
+#: Payload mass bands, kg (the centre of mass 30-120 mm out along the flange's z).
+PAYLOAD_KG = {"low": (0.2, 0.5), "high": (1.0, 3.0)}
 #: Magnitude bands per term (low: a few times what the noise hides over a run).
 BANDS = {
     "torque_scale": {"low": (0.01, 0.02), "high": (0.04, 0.10)},
@@ -43,16 +53,51 @@ BANDS = {
 
 @dataclass
 class TorqueCase:
-    """One recording's recipe: hidden terms as ``{joint index: {term: value}}``."""
+    """One recording's recipe: hidden terms as ``{joint index: {term: value}}``, and a
+    payload ``(mass kg, centre of mass in the flange frame m)`` or None."""
 
     name: str
     seed: int
     truth: dict[int, dict[str, float]] = field(default_factory=dict)
+    payload: tuple[float, tuple[float, float, float]] | None = None
 
     @property
     def pairs(self) -> set[tuple[str, str]]:
-        """The hidden (channel, term) pairs."""
-        return {(f"tau{j + 1}_nm", t) for j, terms in self.truth.items() for t in terms}
+        """The hidden (channel, term) pairs; a payload is ``("payload", "payload")``."""
+        out = {(f"tau{j + 1}_nm", t) for j, terms in self.truth.items() for t in terms}
+        return out | ({("payload", "payload")} if self.payload else set())
+
+
+def payload_torques(
+    arm: ArmModel, q: Array, qd: Array, qdd: Array, mass_kg: float, com_flange_m: Array
+) -> Array:
+    """The joint torques a point mass at ``com_flange_m`` (flange frame) adds to
+    ``arm``'s motion: the inverse dynamics of the arm with the mass appended to its
+    last link minus the arm's own (not the regressor the diagnosis fits with)."""
+    loaded = arm.model.copy()
+    flange = loaded.frames[arm.frame_ids["flange"]]
+    c = flange.placement.act(np.asarray(com_flange_m, dtype=float))
+    loaded.appendBodyToJoint(
+        flange.parentJoint, pin.Inertia(mass_kg, c, np.zeros((3, 3))), pin.SE3.Identity()
+    )
+    a, b = loaded.createData(), arm.model.createData()
+    return np.array(
+        [
+            pin.rnea(loaded, a, q[k], qd[k], qdd[k]) - pin.rnea(arm.model, b, q[k], qd[k], qdd[k])
+            for k in range(len(q))
+        ]
+    )
+
+
+def _payload(band: str, rng: np.random.Generator) -> tuple[float, tuple[float, float, float]]:
+    lo, hi = PAYLOAD_KG[band]
+    mass = float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    com = (
+        float(rng.uniform(-0.03, 0.03)),
+        float(rng.uniform(-0.03, 0.03)),
+        float(rng.uniform(0.03, 0.12)),
+    )
+    return mass, com
 
 
 @dataclass
@@ -102,6 +147,14 @@ def torque_cases(seed0: int, quick: bool = False) -> list[TorqueCase]:
                 },
             )
         )
+    for band in ("low", "high"):
+        seed += 1
+        cases.append(TorqueCase(f"payload/{band}", seed, payload=_payload(band, rng)))
+    for _ in range(1 if quick else 2):
+        seed += 1
+        j = int(rng.integers(0, 7))
+        friction = {j: {"coulomb_friction": _draw("coulomb_friction", "high", rng)}}
+        cases.append(TorqueCase("payload+friction", seed, friction, _payload("high", rng)))
     for i in range(2 if quick else 4):
         seed += 1
         cases.append(TorqueCase(f"null/{i}", seed))
@@ -140,6 +193,8 @@ def run_torque_case(arm: ArmModel, case: TorqueCase) -> TorqueResult:
                 tau[:, j] += v * np.tanh(qd[:, j] / 0.01)
             else:
                 tau[:, j] += v * qd[:, j]
+    if case.payload is not None:
+        tau += payload_torques(arm, q, qd, qdd, case.payload[0], np.array(case.payload[1]))
     q_meas = q + rng.normal(0.0, POSITION_NOISE_RAD, q.shape)
     tau_meas = tau + rng.normal(0.0, TORQUE_NOISE_NM, tau.shape)
     qn = [f"q{i + 1}_rad" for i in range(arm.dof)]
@@ -151,6 +206,9 @@ def run_torque_case(arm: ArmModel, case: TorqueCase) -> TorqueResult:
     seconds = time.perf_counter() - t0
     fits = diag.report["torques"]["channels"]  # type: ignore[index]
     found = {(f["channel"], term) for f in fits for term in f["terms"]}
+    payload = diag.report["torques"].get("payload")  # type: ignore[attr-defined]
+    if payload is not None:
+        found.add(("payload", "payload"))
     errors = []
     for j, terms in case.truth.items():
         fit = next(f for f in fits if f["channel"] == f"tau{j + 1}_nm")
@@ -159,6 +217,8 @@ def run_torque_case(arm: ArmModel, case: TorqueCase) -> TorqueResult:
                 got = float(fit["terms"][term]["value"])
                 size = abs(v - 1.0) if term == "torque_scale" else abs(v)
                 errors.append(abs(got - v) / size)
+    if case.payload is not None and payload is not None:
+        errors.append(abs(payload["mass_kg"]["value"] - case.payload[0]) / case.payload[0])
     return TorqueResult(case, found, errors, seconds)
 
 

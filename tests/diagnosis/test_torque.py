@@ -11,6 +11,7 @@ from diagnosis.diagnose import diagnose_tables
 from diagnosis.report import summary_lines
 from diagnosis.table import JointTable
 from diagnosis.torque import motion
+from diagnosis.torque_cases import payload_torques
 from kinematics import ArmModel, load_robot_config
 
 NOISE_NM = 0.02
@@ -21,13 +22,19 @@ def panda() -> ArmModel:
     return ArmModel.from_config(load_robot_config(CONFIGS_DIR / "robots" / "franka_panda.toml"))
 
 
+def _motion_of(panda: ArmModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tables' motion on their grid: positions and their derivatives (analytic)."""
+    t = np.arange(0.0, 20.0, 0.001)
+    mid = 0.5 * (panda.lower() + panda.upper())
+    w = 0.6 * (np.arange(panda.dof) + 1)
+    arg = np.outer(t, w) + np.arange(panda.dof)
+    return mid + 0.4 * np.sin(arg), 0.4 * w * np.cos(arg), -0.4 * w * w * np.sin(arg)
+
+
 def _tables(panda: ArmModel, extra) -> tuple[JointTable, JointTable]:  # type: ignore[no-untyped-def]
     """A smooth 20 s motion at 1 kHz; measured torques = the model's + ``extra``."""
     t = np.arange(0.0, 20.0, 0.001)
-    mid = 0.5 * (panda.lower() + panda.upper())
-    q = mid + 0.4 * np.column_stack(
-        [np.sin(0.6 * (k + 1) * t + k) for k in range(panda.dof)]
-    )  # fmt: skip
+    q = _motion_of(panda)[0]
     rng = np.random.default_rng(4)
     q_meas = q + rng.normal(0.0, 1e-6, q.shape)
     tg, qg, qd, qdd = motion(t, q_meas)
@@ -64,6 +71,31 @@ def test_friction_offset_and_gain_are_found_on_their_joints(panda) -> None:  # t
         assert f["heldout_rms_after"] <= 1.2 * NOISE_NM * 1.1, f
     assert not [u for u in diag.report["unexplained"] if u["channel"].startswith("tau")]  # type: ignore[union-attr]
     assert any(line.startswith("torque tau3_nm: ") for line in summary_lines(diag))
+    assert "payload" not in diag.report["torques"]  # type: ignore[operator]
+
+
+def test_a_payload_on_the_flange_is_found_with_its_centre_of_mass(panda) -> None:  # type: ignore[no-untyped-def]
+    """1.2 kg 60 mm out on the flange's z (and off its axis), its torques from the
+    arm's inverse dynamics with the mass appended (not the regressor fitted)."""
+    com = np.array([0.015, -0.01, 0.06])
+
+    def extra(model, qd):  # type: ignore[no-untyped-def]
+        return payload_torques(panda, *_motion_of(panda), 1.2, com)
+
+    expected, measured = _tables(panda, extra)
+    diag = diagnose_tables(expected, measured, arm=panda)
+    payload = diag.report["torques"]["payload"]  # type: ignore[index]
+    assert payload["mass_kg"]["value"] == pytest.approx(1.2, rel=0.03)
+    lo, hi = payload["mass_kg"]["ci"]
+    assert lo < payload["mass_kg"]["value"] < hi
+    np.testing.assert_allclose(payload["com_m"]["value"], com, atol=0.003)
+    assert payload["com_m"]["frame"] == "flange"
+    fits = diag.report["torques"]["channels"]  # type: ignore[index]
+    assert not [f for f in fits if f["terms"]], fits  # the payload explains them all
+    for f in fits:
+        assert f["heldout_rms_after"] <= 1.2 * NOISE_NM * 1.1, f
+    assert diag.report["verdict"] == "mismatch"
+    assert any(line.startswith("torque payload: 1.2") for line in summary_lines(diag))
 
 
 def test_torques_without_a_model_are_said_to_be_not_diagnosed(panda) -> None:  # type: ignore[no-untyped-def]

@@ -94,15 +94,23 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
 
 
 def _torques(report: BenchReport, quick: bool) -> None:
-    """Concealed friction, offset and gain on a simulated Panda's torque channels
-    (diagnosis/torque_cases.py), the scored seeds."""
+    """Concealed friction, offset, gain and payload on a simulated Panda's torque
+    channels (diagnosis/torque_cases.py), the scored seeds."""
     from diagnosis.torque_cases import run_torque_cases, torque_cases
 
     score = run_torque_cases(torque_cases(SCORED_SEED, quick))
     n = len(score.results)
     for name, kind, what in (
-        ("torque_single_accuracy", "single", "one hidden term on one joint, exactly it found"),
-        ("torque_pair_accuracy", "pair", "friction on one joint and an offset on another"),
+        (
+            "torque_single_accuracy",
+            "single",
+            "one hidden term on one joint, or a payload, exactly it found",
+        ),
+        (
+            "torque_pair_accuracy",
+            "pair",
+            "friction on one joint and an offset on another, or a payload and friction",
+        ),
         ("torque_null_clean_rate", "null", "no hidden term, none found"),
     ):
         report.add(Metric(f"diagnosis.{name}", float(score.rate(kind)), "fraction", note=what))
