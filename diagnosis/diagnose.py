@@ -143,6 +143,8 @@ def _torques(
     named = [*report["findings"], *(f for f in tr.fits if f.terms)]  # type: ignore[misc]
     if tr.payload is not None:
         named.append(tr.payload)
+    if tr.latency_s is not None:
+        named.append(tr.latency_s)
     report["unexplained"] = unexplained
     report["verdict"] = verdict(named, report["ambiguous"], unexplained)  # type: ignore[arg-type]
 

@@ -344,6 +344,15 @@ def diagnose_recording(
                     findings.append(
                         {"effect": "payload", "stream": "robot/joint_state", **tr.payload.as_json()}
                     )
+                if tr.latency_s is not None:
+                    value, lo, hi = tr.latency_s
+                    findings.append(
+                        {
+                            "effect": "torque_latency",
+                            "stream": "robot/joint_state",
+                            "latency_s": {"value": value, "ci": [lo, hi]},
+                        }
+                    )
                 unexplained += [dict(u, stream="robot/joint_state") for u in tr.unexplained]
 
     # marker points, tool, skeletons

@@ -61,6 +61,10 @@ class PayloadFit:
     com_m: tuple[tuple[float, float, float], ...]
     torque_nm: Array
 
+    def com(self) -> Array:
+        """The centre of mass's estimate, flange frame, m."""
+        return np.array([c[0] for c in self.com_m])
+
     def as_json(self) -> dict[str, object]:
         """The ``payload`` entry of ``diagnosis.json``'s ``torques``."""
         m, lo, hi = self.mass_kg
@@ -83,22 +87,49 @@ class PayloadModel:
     """
 
     def __init__(self, arm: ArmModel, q_rad: Array, qd_rad_s: Array, qdd_rad_s2: Array) -> None:
-        model, data = arm.model, arm.model.createData()
-        self.regressor = np.array(
-            [
-                pin.computeJointTorqueRegressor(model, data, q_rad[k], qd_rad_s[k], qdd_rad_s2[k])[
-                    :, -10:
-                ]
-                for k in range(len(q_rad))
-            ]
-        )  # samples x joints x 10
-        flange = model.frames[arm.frame_ids["flange"]]
+        self._model, self._data = arm.model, arm.model.createData()
+        self._motion = (q_rad, qd_rad_s, qdd_rad_s2)
+        # filled on demand: a decision on a few thousand samples needs no more
+        self._regressor = np.zeros((len(q_rad), arm.dof, 10))
+        self._have = np.zeros(len(q_rad), dtype=bool)
+        flange = self._model.frames[arm.frame_ids["flange"]]
         self._rot = np.asarray(flange.placement.rotation, dtype=float)
         self._pos = np.asarray(flange.placement.translation, dtype=float)
 
-    def unit_torque(self, com_flange_m: Array) -> Array:
-        """Torques of 1 kg at ``com_flange_m`` (flange frame), samples x joints, N m."""
-        out: Array = self.regressor @ payload_parameters(self._in_joint(com_flange_m))
+    def regressor_at(self, idx: NDArray[np.int64]) -> Array:
+        """The last joint's regressor columns at samples ``idx``, len(idx) x joints x 10."""
+        q, qd, qdd = self._motion
+        for k in idx[~self._have[idx]]:
+            self._regressor[k] = pin.computeJointTorqueRegressor(
+                self._model, self._data, q[k], qd[k], qdd[k]
+            )[:, -10:]
+        self._have[idx] = True
+        return self._regressor[idx]
+
+    @property
+    def regressor(self) -> Array:
+        """The regressor at every sample, samples x joints x 10."""
+        return self.regressor_at(np.arange(len(self._have)))
+
+    def delayed(self, t_s: Array, latency_s: float) -> PayloadModel:
+        """The same model with its regressor read at ``t_s - latency_s`` (a torque
+        stream that lags its motion)."""
+        n, dof, k = self.regressor.shape
+        flat = self.regressor.reshape(n, dof * k)
+        out = object.__new__(PayloadModel)
+        out._model, out._data, out._motion = self._model, self._data, self._motion
+        out._rot, out._pos = self._rot, self._pos
+        out._regressor = np.column_stack(
+            [np.interp(t_s - latency_s, t_s, flat[:, i]) for i in range(dof * k)]
+        ).reshape(n, dof, k)
+        out._have = np.ones(n, dtype=bool)
+        return out
+
+    def unit_torque(self, com_flange_m: Array, idx: NDArray[np.int64] | None = None) -> Array:
+        """Torques of 1 kg at ``com_flange_m`` (flange frame) at samples ``idx`` (all if
+        None), samples x joints, N m."""
+        reg = self.regressor if idx is None else self.regressor_at(idx)
+        out: Array = reg @ payload_parameters(self._in_joint(com_flange_m))
         return out
 
     def _in_joint(self, com_flange_m: Array) -> Array:
@@ -183,7 +214,7 @@ class _Problem:
         self.model = model
         n, dof = len(rows), len(columns)
         self.weights = np.repeat(1.0 / sigma_nm, n)
-        self.reg = model.regressor[rows].transpose(1, 0, 2).reshape(n * dof, 10)
+        self.reg = model.regressor_at(rows).transpose(1, 0, 2).reshape(n * dof, 10)
         self.reg *= self.weights[:, None]
         widths = [a.shape[1] for a in columns]
         self.linear = np.zeros((n * dof, sum(widths)))

@@ -83,6 +83,13 @@ def torque_lines(torques: object) -> list[str]:
             f"torque payload: {m['value']:.4g} kg ({m['ci'][0]:.4g} - {m['ci'][1]:.4g}) "
             f"at [{com}] mm in the flange frame"
         )
+    latency = torques.get("latency_s") if isinstance(torques, dict) else None
+    if isinstance(latency, dict):
+        lo, hi = latency["ci"]
+        lines.append(
+            f"torque latency: the torques read {latency['value'] * 1e3:.3g} ms after the "
+            f"motion ({lo * 1e3:.3g} - {hi * 1e3:.3g} ms), every joint"
+        )
     for f in torques["channels"] if isinstance(torques, dict) else []:
         terms = "; ".join(
             f"{k} {t['value']:.4g} {t['unit']} ({t['ci'][0]:.4g} - {t['ci'][1]:.4g})".replace(

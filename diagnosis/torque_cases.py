@@ -42,6 +42,8 @@ POSITION_NOISE_RAD = 1e-6
 TORQUE_NOISE_NM = 0.02
 #: Payload mass bands, kg (the centre of mass 30-120 mm out along the flange's z).
 PAYLOAD_KG = {"low": (0.2, 0.5), "high": (1.0, 3.0)}
+#: Torque stream latency bands, s.
+LATENCY_S = {"low": (0.003, 0.008), "high": (0.015, 0.04)}
 #: Magnitude bands per term (low: a few times what the noise hides over a run).
 BANDS = {
     "torque_scale": {"low": (0.01, 0.02), "high": (0.04, 0.10)},
@@ -60,12 +62,15 @@ class TorqueCase:
     seed: int
     truth: dict[int, dict[str, float]] = field(default_factory=dict)
     payload: tuple[float, tuple[float, float, float]] | None = None
+    latency_s: float = 0.0
 
     @property
     def pairs(self) -> set[tuple[str, str]]:
-        """The hidden (channel, term) pairs; a payload is ``("payload", "payload")``."""
+        """The hidden (channel, term) pairs; a payload is ``("payload", "payload")``, a
+        latency ``("latency", "latency")``."""
         out = {(f"tau{j + 1}_nm", t) for j, terms in self.truth.items() for t in terms}
-        return out | ({("payload", "payload")} if self.payload else set())
+        out |= {("payload", "payload")} if self.payload else set()
+        return out | ({("latency", "latency")} if self.latency_s else set())
 
 
 def payload_torques(
@@ -150,6 +155,10 @@ def torque_cases(seed0: int, quick: bool = False) -> list[TorqueCase]:
     for band in ("low", "high"):
         seed += 1
         cases.append(TorqueCase(f"payload/{band}", seed, payload=_payload(band, rng)))
+    for band in ("low", "high"):
+        seed += 1
+        lo, hi = LATENCY_S[band]
+        cases.append(TorqueCase(f"latency/{band}", seed, latency_s=float(rng.uniform(lo, hi))))
     for _ in range(1 if quick else 2):
         seed += 1
         j = int(rng.integers(0, 7))
@@ -195,6 +204,8 @@ def run_torque_case(arm: ArmModel, case: TorqueCase) -> TorqueResult:
                 tau[:, j] += v * qd[:, j]
     if case.payload is not None:
         tau += payload_torques(arm, q, qd, qdd, case.payload[0], np.array(case.payload[1]))
+    if case.latency_s:
+        tau = np.column_stack([np.interp(t - case.latency_s, t, tau[:, j]) for j in range(arm.dof)])
     q_meas = q + rng.normal(0.0, POSITION_NOISE_RAD, q.shape)
     tau_meas = tau + rng.normal(0.0, TORQUE_NOISE_NM, tau.shape)
     qn = [f"q{i + 1}_rad" for i in range(arm.dof)]
@@ -209,6 +220,9 @@ def run_torque_case(arm: ArmModel, case: TorqueCase) -> TorqueResult:
     payload = diag.report["torques"].get("payload")  # type: ignore[attr-defined]
     if payload is not None:
         found.add(("payload", "payload"))
+    latency = diag.report["torques"].get("latency_s")  # type: ignore[attr-defined]
+    if latency is not None:
+        found.add(("latency", "latency"))
     errors = []
     for j, terms in case.truth.items():
         fit = next(f for f in fits if f["channel"] == f"tau{j + 1}_nm")
@@ -219,6 +233,8 @@ def run_torque_case(arm: ArmModel, case: TorqueCase) -> TorqueResult:
                 errors.append(abs(got - v) / size)
     if case.payload is not None and payload is not None:
         errors.append(abs(payload["mass_kg"]["value"] - case.payload[0]) / case.payload[0])
+    if case.latency_s and latency is not None:
+        errors.append(abs(latency["value"] - case.latency_s) / case.latency_s)
     return TorqueResult(case, found, errors, seconds)
 
 

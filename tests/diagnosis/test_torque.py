@@ -72,6 +72,7 @@ def test_friction_offset_and_gain_are_found_on_their_joints(panda) -> None:  # t
     assert not [u for u in diag.report["unexplained"] if u["channel"].startswith("tau")]  # type: ignore[union-attr]
     assert any(line.startswith("torque tau3_nm: ") for line in summary_lines(diag))
     assert "payload" not in diag.report["torques"]  # type: ignore[operator]
+    assert "latency_s" not in diag.report["torques"]  # type: ignore[operator]
 
 
 def test_a_payload_on_the_flange_is_found_with_its_centre_of_mass(panda) -> None:  # type: ignore[no-untyped-def]
@@ -115,3 +116,24 @@ def test_the_torque_bench_finds_exactly_its_hidden_terms_on_the_development_set(
     wrong = [(r.case.name, r.found) for r in score.results if not r.correct]
     assert not wrong, wrong
     assert score.param_error_median < 0.15
+
+
+def test_a_torque_stream_that_lags_its_motion_is_found_as_one_latency(panda) -> None:  # type: ignore[no-untyped-def]
+    """The torques read 12 ms after the motion (a drive's current filter), no other term."""
+    t = np.arange(0.0, 20.0, 0.001)
+
+    def extra(model, qd):  # type: ignore[no-untyped-def]
+        late = np.column_stack([np.interp(t - 0.012, t, model[:, j]) for j in range(panda.dof)])
+        return late - model
+
+    expected, measured = _tables(panda, extra)
+    diag = diagnose_tables(expected, measured, arm=panda)
+    torques = diag.report["torques"]  # type: ignore[index]
+    latency = torques["latency_s"]
+    assert latency["value"] == pytest.approx(0.012, abs=0.0005)
+    assert latency["ci"][0] < latency["value"] < latency["ci"][1]
+    assert not [f for f in torques["channels"] if f["terms"]], torques["channels"]
+    assert "payload" not in torques
+    assert any(
+        line.startswith("torque latency: the torques read 12") for line in summary_lines(diag)
+    )
