@@ -278,16 +278,21 @@ def _finding(
 
 
 def diagnose_camera(
-    view: StaticView, frames: DepthFrames, moving: dict[int, Array], t0_ns: int
+    view: StaticView,
+    frames: DepthFrames,
+    moving: dict[int, Array],
+    t0_ns: int,
+    candidates: list[str] | None = None,
 ) -> CameraDiagnosis:
-    """Diagnose one camera's depth against the configured simulator."""
+    """Diagnose one camera's depth against the configured simulator, with the camera
+    effects ``candidates`` (all of them if None)."""
     cd = camera_samples(view, frames, moving, t0_ns)
     if len(cd.train) < 200 or len(cd.held) < 100:
         raise ValueError(
             f"camera {frames.camera}: only {len(cd.z)} usable depth samples in "
             f"{len(frames.stamps_ns)} frames (is the config's camera pose right?)"
         )
-    final, steps = select_camera(cd)
+    final, steps = select_camera(cd, candidates)
     locate = locate_camera(cd, cd.base)
     findings: list[dict[str, object]] = []
     ambiguous: list[dict[str, object]] = []

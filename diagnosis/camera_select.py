@@ -121,7 +121,7 @@ def select_camera(
     """Greedy forward selection over the camera effects (in the first step also each
     depth-changing effect limited to the frames where it gains, when that is part of
     the run), then backward elimination."""
-    names = list(candidates or CAMERA_EFFECTS)
+    names = list(CAMERA_EFFECTS if candidates is None else candidates)
     fits = _Fits(data)
     current = fits([])
     steps: list[CameraStep] = []

@@ -24,7 +24,7 @@ from threadpoolctl import threadpool_limits
 
 from diagnosis.braking import ACCEPT as BRAKING_ACCEPT
 from diagnosis.braking import BrakingFit, braking_settings, fit_braking
-from diagnosis.camera_diagnose import CameraDiagnosis, diagnose_camera
+from diagnosis.camera_diagnose import CameraDiagnosis, depth_rms, diagnose_camera
 from diagnosis.camera_model import static_view
 from diagnosis.diagnose import Diagnosis, diagnose_arrays, heldout_mask
 from diagnosis.generate import gravity_function
@@ -32,7 +32,7 @@ from diagnosis.point_channels import locate_points
 from diagnosis.recording import PointSeries, RecordedStreams, Series, read_recording
 from diagnosis.resim import Origin, Resim, find_origin, resimulate
 from diagnosis.torque import JointTorqueFit, TorqueReport, torque_report
-from diagnosis.unexplained import verdict
+from diagnosis.unexplained import MAX_RATIO, verdict
 from kinematics import ArmModel, load_robot_config
 from sim.scene import SimSettings
 
@@ -207,11 +207,13 @@ def diagnose_recording(
     expected: Path | None = None,
     max_frames: int = 24,
     robot: Path | None = None,
+    camera_candidates: list[str] | None = None,
 ) -> McapDiagnosis:
     """Diagnose ``recording`` against the configured simulator ``settings`` (or the
     ``expected`` recording for the non-camera channels). ``robot`` (a robot config)
     is the arm model instead of the cell's: its inverse dynamics is the model of the
-    measured joint torques (``effort_nm``) when the expected stream has none."""
+    measured joint torques (``effort_nm``) when the expected stream has none.
+    ``camera_candidates`` limits the camera effects tried (all if None)."""
     t_start = time.perf_counter()
     timing: dict[str, float] = {}
     rec = read_recording(recording, max_frames)
@@ -453,20 +455,40 @@ def diagnose_recording(
                 )
             moving = resim.moving if resim is not None else {}
             try:
-                cd = diagnose_camera(static_view(spec, settings), fr, moving, start)
+                cd = diagnose_camera(
+                    static_view(spec, settings), fr, moving, start, camera_candidates
+                )
             except ValueError as exc:
                 warnings.append(f"{recording}:{key}: {exc}")
                 continue
             out.cameras[cam] = cd
             findings += cd.findings
             ambiguous += [dict(a, stream=key) for a in cd.ambiguous]
+            rms, noise = depth_rms(cd.data, cd.final.x, cd.data.held)
             streams[key] = {
                 "frames_used": cd.frames_used,
                 "frames_total": cd.frames_total,
                 "samples": len(cd.data.z),
                 "heldout_samples": len(cd.data.held),
+                "heldout_rms": rms,
+                "noise_floor_rms": noise,
+                "unit": "m",
                 "locate": cd.locate,
             }
+            if rms > MAX_RATIO * noise:
+                span = ((min(fr.stamps_ns) - start) / 1e9, (max(fr.stamps_ns) - start) / 1e9)
+                unexplained.append(
+                    {
+                        "stream": key,
+                        "channel": "depth_m",
+                        "unit": "m",
+                        "time_windows": [span],
+                        "heldout_rms": rms,
+                        "noise_floor_rms": noise,
+                        "evidence": f"held-out depth RMS {rms / noise:.3g}x the camera model's "
+                        "noise after the camera effects: no candidate explains it",
+                    }
+                )
     timing["cameras_s"] = time.perf_counter() - t_mark
     minutes = max((end - start) / 1e9, 1e-9) / 60.0
     out.seconds = time.perf_counter() - t_start

@@ -21,6 +21,7 @@ from diagnosis.camera_diagnose import depth_rms
 from diagnosis.effects_file import apply_effects
 from diagnosis.mcap_cases import CameraCase, base_settings, record_case, settings_toml
 from diagnosis.mcap_mode import diagnose_recording
+from diagnosis.mcap_report import mcap_summary
 from diagnosis.recording import read_recording
 from diagnosis.resim import find_origin
 from sim.engine import CellSim
@@ -275,3 +276,26 @@ def test_apply_effects_merges_onto_the_configured_cell(tmp_path: Path) -> None:
     assert out.controller.reaction_s == 0.09
     assert out.controller.require_override is False  # unchanged fields stay
     assert out.robot_effects.servo_lag_s == 0.01
+
+
+def test_a_camera_no_candidate_explains_is_listed_unexplained(
+    scale_bias: tuple[Path, Path],
+) -> None:
+    """The 1.5 % depth scale bias with no camera candidate allowed: the camera's depth
+    is listed as unexplained (and, with every candidate, it is not)."""
+    rec, cfg = scale_bias
+    settings, config_dir = load_sim_settings(cfg)
+    d = diagnose_recording(rec, settings, config_dir, max_frames=4, camera_candidates=[])
+    (u,) = [u for u in d.report["unexplained"] if u["stream"] == "camera/kinect_a/depth"]  # type: ignore[attr-defined]
+    assert u["channel"] == "depth_m" and u["unit"] == "m"
+    assert u["heldout_rms"] > 1.2 * u["noise_floor_rms"]
+    assert "no candidate explains it" in u["evidence"]
+    assert d.report["verdict"] == "mismatch, unexplained"
+    lines = mcap_summary(d)
+    assert any(
+        x.startswith("unexplained: camera/kinect_a/depth:depth_m:") and " mm" in x for x in lines
+    )
+    full = diagnose_recording(rec, settings, config_dir, max_frames=4)
+    stream = full.report["streams"]["camera/kinect_a/depth"]  # type: ignore[index]
+    assert stream["heldout_rms"] <= 1.2 * stream["noise_floor_rms"]
+    assert not [u for u in full.report["unexplained"] if u["stream"].startswith("camera/")]  # type: ignore[attr-defined]
