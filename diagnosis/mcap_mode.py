@@ -24,15 +24,15 @@ from threadpoolctl import threadpool_limits
 
 from diagnosis.braking import ACCEPT as BRAKING_ACCEPT
 from diagnosis.braking import BrakingFit, braking_settings, fit_braking
-from diagnosis.camera_diagnose import CameraDiagnosis, depth_rms, diagnose_camera
-from diagnosis.camera_model import static_view
-from diagnosis.diagnose import Diagnosis, diagnose_arrays, heldout_mask
+from diagnosis.camera_diagnose import CameraDiagnosis
+from diagnosis.diagnose import Diagnosis, diagnose_arrays
 from diagnosis.generate import gravity_function
+from diagnosis.mcap_cameras import diagnose_cameras
+from diagnosis.mcap_torques import torque_diagnosis, torque_findings
 from diagnosis.point_channels import locate_points
 from diagnosis.recording import PointSeries, RecordedStreams, Series, read_recording
 from diagnosis.resim import Origin, Resim, find_origin, resimulate
-from diagnosis.torque import JointTorqueFit, TorqueReport, torque_report
-from diagnosis.unexplained import MAX_RATIO, verdict
+from diagnosis.unexplained import verdict
 from kinematics import ArmModel, load_robot_config
 from sim.scene import SimSettings
 
@@ -44,11 +44,6 @@ Array = NDArray[np.float64]
 # re-simulation's own error where the simulator stepped between two joint states
 # (for a camera frame) and the expected stream is read linearly across that step.
 MIN_JOINT_SIGMA = 2e-5
-# N m: the least noise floor of a torque channel, for torques with no noise (a
-# simulator's): below it the differences are the diagnosis's own velocity estimate
-# (Savitzky-Golay over 51 ms) against the simulator's, 1-2 % of a Coulomb friction
-# term (tests/diagnosis/test_mcap_torques.py), not an effect.
-MIN_TORQUE_SIGMA = 0.05
 
 
 @dataclass
@@ -100,32 +95,6 @@ def _joint_diagnosis(exp: Series, meas: Series, gravity: object, key: str) -> Di
         MIN_JOINT_SIGMA,
         "linear",  # the simulator's controller is linear between its steps
     )
-
-
-def _torque_diagnosis(
-    meas: Series, exp: Series | None, arm: ArmModel | None, start_ns: int
-) -> TorqueReport:
-    """The measured joint torques (``effort_nm``) against the expected stream's, or
-    the arm's inverse dynamics of the measured motion (:mod:`diagnosis.torque`)."""
-    assert meas.effort_nm is not None
-    names = [f"tau{j + 1}_nm" for j in range(len(meas.names))]
-    expected = None
-    if exp is not None and exp.effort_nm is not None and exp.names == meas.names:
-        expected = ((exp.t_ns - start_ns) / 1e9, exp.effort_nm)
-    t_s = (meas.t_ns - start_ns) / 1e9
-    return torque_report(
-        t_s, meas.values, meas.effort_nm, names, heldout_mask, arm, expected, MIN_TORQUE_SIGMA
-    )
-
-
-def _torque_finding(f: JointTorqueFit) -> dict[str, object]:
-    """A joint's torque terms as a finding of ``robot/joint_state``."""
-    return {
-        "effect": "torque",
-        "stream": "robot/joint_state",
-        "channel": f.channel,
-        "terms": f.as_json()["terms"],
-    }
 
 
 def _braking_finding(b: BrakingFit, joints: Series | None) -> dict[str, object]:
@@ -335,26 +304,13 @@ def diagnose_recording(
                 if fx is not None:
                     moved = msgspec.structs.replace(resim_settings, robot_effects=fx)
                     exp_tau = resimulate(moved, config_dir, rec, resim_start, end, [], []).joints
-            tr = _torque_diagnosis(rec.joints, exp_tau, arm, start)
+            tr = torque_diagnosis(rec.joints, exp_tau, arm, start)
             if tr.report is None:
                 warnings.append(f"{recording}:robot/joint_state.effort_nm: {tr.warning}")
             else:
                 stream = streams.setdefault("robot/joint_state", {})
                 stream["torques"] = tr.report  # type: ignore[index]
-                findings += [_torque_finding(f) for f in tr.fits if f.terms]
-                if tr.payload is not None:
-                    findings.append(
-                        {"effect": "payload", "stream": "robot/joint_state", **tr.payload.as_json()}
-                    )
-                if tr.latency_s is not None:
-                    value, lo, hi = tr.latency_s
-                    findings.append(
-                        {
-                            "effect": "torque_latency",
-                            "stream": "robot/joint_state",
-                            "latency_s": {"value": value, "ci": [lo, hi]},
-                        }
-                    )
+                findings += torque_findings(tr)
                 unexplained += [dict(u, stream="robot/joint_state") for u in tr.unexplained]
 
     # marker points, tool, skeletons
@@ -421,74 +377,16 @@ def diagnose_recording(
     t_mark = time.perf_counter()
     # cameras
     if settings is not None:
-        specs = {c.name: c for c in settings.cameras}
-        for cam, fr in rec.depth.items():
-            key = f"camera/{cam}/depth"
-            if cam not in specs:
-                warnings.append(
-                    f"{recording}:{key}: no camera {cam!r} in the config; not diagnosed"
-                )
-                continue
-            if not fr.stamps_ns:
-                continue
-            spec = specs[cam]
-            if fr.intrinsics is not None and (fr.intrinsics.width, fr.intrinsics.height) != (
-                spec.depth.width,
-                spec.depth.height,
-            ):
-                warnings.append(
-                    f"{recording}:{key}: frames are {fr.intrinsics.width}x"
-                    f"{fr.intrinsics.height}, the config's camera {spec.depth.width}x"
-                    f"{spec.depth.height}; not diagnosed"
-                )
-                continue
-            k_rec, k_cfg = fr.intrinsics, spec.depth
-            if k_rec is not None and (
-                max(abs(k_rec.fx - k_cfg.fx), abs(k_rec.fy - k_cfg.fy)) > 0.5
-                or max(abs(k_rec.cx - k_cfg.cx), abs(k_rec.cy - k_cfg.cy)) > 0.5
-                or max(abs(a - b) for a, b in zip(k_rec.dist, k_cfg.dist, strict=True)) > 1e-6
-            ):
-                warnings.append(
-                    f"{recording}:{key}: its camera_info (fx {k_rec.fx:.1f}, cx {k_rec.cx:.1f}, "
-                    f"dist {list(k_rec.dist)}) differs from the config's; the config is the "
-                    "model under test"
-                )
-            moving = resim.moving if resim is not None else {}
-            try:
-                cd = diagnose_camera(
-                    static_view(spec, settings), fr, moving, start, camera_candidates
-                )
-            except ValueError as exc:
-                warnings.append(f"{recording}:{key}: {exc}")
-                continue
-            out.cameras[cam] = cd
-            findings += cd.findings
-            ambiguous += [dict(a, stream=key) for a in cd.ambiguous]
-            rms, noise = depth_rms(cd.data, cd.final.x, cd.data.held)
-            streams[key] = {
-                "frames_used": cd.frames_used,
-                "frames_total": cd.frames_total,
-                "samples": len(cd.data.z),
-                "heldout_samples": len(cd.data.held),
-                "heldout_rms": rms,
-                "noise_floor_rms": noise,
-                "unit": "m",
-                "locate": cd.locate,
-            }
-            if rms > MAX_RATIO * noise:
-                span = ((min(fr.stamps_ns) - start) / 1e9, (max(fr.stamps_ns) - start) / 1e9)
-                unexplained.append(
-                    {
-                        "stream": key,
-                        "channel": "depth_m",
-                        "unit": "m",
-                        "time_windows": [span],
-                        "heldout_rms": rms,
-                        "noise_floor_rms": noise,
-                        "evidence": f"held-out depth RMS {rms / noise:.3g}x the camera model's "
-                        "noise after the camera effects: no candidate explains it",
-                    }
-                )
+        cams = diagnose_cameras(
+            str(recording), settings, rec, resim.moving if resim is not None else {}, start,
+            camera_candidates,
+        )  # fmt: skip
+        out.cameras.update(cams.cameras)
+        findings += cams.findings
+        ambiguous += cams.ambiguous
+        unexplained += cams.unexplained
+        streams.update(cams.streams)
+        warnings += cams.warnings
     timing["cameras_s"] = time.perf_counter() - t_mark
     minutes = max((end - start) / 1e9, 1e-9) / 60.0
     out.seconds = time.perf_counter() - t_start
