@@ -18,6 +18,7 @@ __all__ = [
     "BrakingPoint",
     "FreshnessConfig",
     "HysteresisConfig",
+    "PlausibilityConfig",
     "SafetyConfig",
     "SsmConfig",
     "ZonesConfig",
@@ -141,6 +142,30 @@ def _default_braking() -> tuple[BrakingPoint, ...]:
     return (BrakingPoint(speed_fraction=1.0, stopping_time_s=0.5, stopping_distance_m=0.5),)
 
 
+class PlausibilityConfig(StrictConfig, frozen=True, kw_only=True):
+    """Which tracked joints are implausible (``safety.plausibility``).
+
+    Attributes:
+        enabled: Check the skeletons (off: every joint taken as reported).
+        max_speed_m_s: The fastest a body part is taken to move: well above human
+            motion in a cell (hands reach 2-3 m/s in fast manual work).
+        jitter_m: The tracker's own frame-to-frame noise a joint may add on top of
+            that motion (Kinect hands and feet: several cm).
+        bone_tolerance: Relative change of a bone's length (against the track's
+            running reference) beyond which its end that moved more is implausible.
+        hold_s: How long an implausible joint is also taken where it was last
+            plausible, and after which it is re-anchored where it is reported.
+        forget_s: A track not seen for this long is a new appearance when it returns.
+    """
+
+    enabled: bool = True
+    max_speed_m_s: Positive = 4.0
+    jitter_m: NonNeg = 0.15
+    bone_tolerance: NonNeg = 0.35
+    hold_s: NonNeg = 0.5
+    forget_s: Positive = 1.0
+
+
 class SafetyConfig(StrictConfig, frozen=True, kw_only=True):
     """The whole safety configuration.
 
@@ -154,6 +179,8 @@ class SafetyConfig(StrictConfig, frozen=True, kw_only=True):
         zones: Stop distance and slow band.
         hysteresis: Resume rules.
         freshness: Input deadlines.
+        plausibility: Which tracked joints are implausible, and for how long the
+            supervisor also holds their last plausible place.
     """
 
     frame_id: str = "base"
@@ -163,6 +190,7 @@ class SafetyConfig(StrictConfig, frozen=True, kw_only=True):
     zones: ZonesConfig = ZonesConfig()
     hysteresis: HysteresisConfig = HysteresisConfig()
     freshness: FreshnessConfig = FreshnessConfig()
+    plausibility: PlausibilityConfig = PlausibilityConfig()
 
 
 def check_safety_config(config: SafetyConfig, file: str = "<memory>") -> None:

@@ -32,6 +32,7 @@ from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
 from safety.pair_kernel import P_SPEED_MARGIN
 from safety.pairs import ArmMotion, PairParams, PairsResult, evaluate_pairs
+from safety.plausibility import SkeletonPlausibility
 from safety.separation import protective_terms
 from safety.skeleton_sources import SkeletonSources
 from safety.zones import zone_override
@@ -97,6 +98,7 @@ class SafetyCore:
         self._robot: _Robot | None = None
         self._robot_stamp_ns: int | None = None
         self._robot_fault = ""
+        self._plausibility: dict[str, SkeletonPlausibility] = {}
         self._placed: tuple[int, PlacedArm] | None = None
         self._last_tick_ns: int | None = None
         self._seq = 0
@@ -109,7 +111,27 @@ class SafetyCore:
         Args:
             msg: Tracked people; must be in ``config.frame_id``.
         """
+        if self.config.plausibility.enabled:
+            check = self._plausibility.get(msg.source)
+            if check is None:
+                check = self._plausibility[msg.source] = SkeletonPlausibility(
+                    self.config.plausibility
+                )
+            held = self.skeletons.held_stamp_ns(msg.source)
+            if held is not None and msg.stamp_ns < held:
+                return  # older than the one held: the source's check sees time in order
+            msg = check.step(msg).msg
         self.skeletons.take(msg)
+
+    @property
+    def implausible_counts(self) -> dict[str, int]:
+        """Skeleton frames with an implausible joint, and implausible joints, so far
+        (every source)."""
+        checks = self._plausibility.values()
+        return {
+            "implausible_skeleton_frames": sum(c.implausible_frames for c in checks),
+            "implausible_skeleton_joints": sum(c.implausible_joints for c in checks),
+        }
 
     def on_joint_state(self, msg: JointState) -> None:
         """Take a joint state (ignored if older than the one held).

@@ -100,6 +100,11 @@ class SkeletonSources:
             self._held[msg.source] = _Held(msg.stamp_ns, None, str(exc))
         self._merged = None
 
+    def held_stamp_ns(self, source: str) -> int | None:
+        """The stamp of the message held from ``source`` (None: none yet)."""
+        held = self._held.get(source)
+        return None if held is None else held.stamp_ns
+
     @property
     def stamp_ns(self) -> int | None:
         """The oldest held source's stamp: the age of the stalest input a decision uses."""

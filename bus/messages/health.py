@@ -40,6 +40,8 @@ class Heartbeat(Message, frozen=True, kw_only=True):
             cell's processes sum to the memory they take together.
         kernels_compiled: numba kernels the process compiled while running (each a
             cache miss the warm-up should have filled; 0 in a cell that was warmed up).
+        counts: The service's own counters since it started, by name (the safety
+            supervisor's ``implausible_skeleton_frames`` and ``..._joints``).
     """
 
     SCHEMA: ClassVar[str] = "hricell.Heartbeat"
@@ -59,6 +61,7 @@ class Heartbeat(Message, frozen=True, kw_only=True):
     rss_bytes: NonNegInt = 0
     pss_bytes: NonNegInt = 0
     kernels_compiled: NonNegInt = 0
+    counts: dict[str, NonNegInt] = msgspec.field(default_factory=dict)
 
 
 class ServiceHealth(msgspec.Struct, frozen=True, kw_only=True):

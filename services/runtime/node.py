@@ -108,8 +108,8 @@ class HeartbeatSource:
             self.beat(status, detail)
             self._next = now + self._ctx.heartbeat_period_s
 
-    def beat(self, status: str, detail: str) -> None:
-        """Publish one heartbeat."""
+    def beat(self, status: str, detail: str, counts: dict[str, int] | None = None) -> None:
+        """Publish one heartbeat (with the node's ``counts``, if any)."""
         now = time.monotonic()
         if now >= self._pss_next:
             self._pss = _pss_bytes()
@@ -131,6 +131,7 @@ class HeartbeatSource:
             rss_bytes=_rss_bytes(),
             pss_bytes=self._pss,
             kernels_compiled=self.compiles.count,
+            counts=counts or {},
         )
         self._seq += 1
         self._bus.publish(self.key, hb)
@@ -206,6 +207,10 @@ class Node:
         """``(status, detail)`` for the heartbeat: ``ok`` or ``degraded``."""
         return "ok", ""
 
+    def counts(self) -> dict[str, int]:
+        """The node's own counters for the heartbeat (``Heartbeat.counts``)."""
+        return {}
+
     def after_outputs(self) -> Outputs:
         """Work that can wait until an input's outputs are published (the skeleton
         tracker's gestures, background update and hypotheses for its next frame):
@@ -244,7 +249,7 @@ class Node:
             while not stop.is_set():
                 now = time.monotonic()
                 if now >= next_beat:
-                    heart.beat(*self.status())
+                    heart.beat(*self.status(), self.counts())
                     next_beat = now + period
                 due_ns = self.tick_due_ns()
                 due = now + (due_ns - time.time_ns()) / 1e9 if due_ns is not None else next_tick

@@ -42,6 +42,10 @@ class SupervisorNode(Node):
         self._skeletons = bus.key(self.settings.skeletons_stream)
         self._joints = bus.key(self.settings.joint_state_stream)
 
+    def counts(self) -> dict[str, int]:
+        """Implausible skeleton frames and joints seen (``safety.plausibility``)."""
+        return self.core.safety.implausible_counts
+
     def inputs(self) -> dict[str, type[Message]]:
         return {self._skeletons: Skeletons, self._joints: JointState}
 

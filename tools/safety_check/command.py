@@ -73,6 +73,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         "--latency", type=float, default=0.0, help="skeletons arrive this long after their stamp, s"
     )
     p.add_argument("--max-seconds", type=float, help="replay at most this much of each stream")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="judge the recording as it is: no plausibility check of its skeletons, every "
+        "violation counted in 'violations' (the supervisor still checks its input)",
+    )
 
 
 def table(results: list[CheckResult], failed: dict[str, str]) -> Table:
@@ -89,6 +95,8 @@ def table(results: list[CheckResult], failed: dict[str, str]) -> Table:
         ("slowed s", "right"),
         ("stops", "right"),
         ("violations", "right"),
+        ("at implausible", "right"),
+        ("implausible frames", "right"),
         ("skipped", "right"),
     ):
         t.add_column(col, justify=justify)  # type: ignore[arg-type]
@@ -108,10 +116,12 @@ def table(results: list[CheckResult], failed: dict[str, str]) -> Table:
             f(r.time_slowed_s, 2),
             str(r.stops),
             str(r.violations) if r.violations == 0 else f"[bold red]{r.violations}[/]",
+            str(r.violations_at_implausible),
+            str(r.implausible_frames),
             str(r.skipped),
         )
     for name in failed:
-        t.add_row(Path(name).stem, "[red]unreadable[/]", *["-"] * 9)
+        t.add_row(Path(name).stem, "[red]unreadable[/]", *["-"] * 11)
     return t
 
 
@@ -124,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         offset_m=tuple(args.offset),
     )
     settings = CheckSettings(
-        rate_hz=args.rate, latency_s=args.latency, max_seconds=args.max_seconds
+        rate_hz=args.rate, latency_s=args.latency, max_seconds=args.max_seconds, strict=args.strict
     )
     results: list[CheckResult] = []
     failed: dict[str, str] = {}
@@ -141,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         if len(stream.skipped) > 3:
             print(f"skipped: ... {len(stream.skipped) - 3} more in {path}", file=sys.stderr)
         results.append(run_check(stream, config, args.robot, settings))
-    Console(width=160).print(table(results, failed))
+    Console(width=180).print(table(results, failed))
     if failed:
         print(f"{len(failed)} file(s) could not be checked: {', '.join(failed)}", file=sys.stderr)
     if args.json:
@@ -155,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
                 "rate_hz": args.rate,
                 "latency_s": args.latency,
                 "max_seconds": args.max_seconds,
+                "strict": args.strict,
             },
         }
         args.json.write_text(json.dumps(doc, indent=2) + "\n")

@@ -75,6 +75,7 @@ from safety import (
     capsules_from_skeletons,
     evaluate_pairs,
 )
+from safety.plausibility import GHOST_TRACK_OFFSET, SkeletonPlausibility
 from safety.skeleton_capsules import BodyCapsules
 from sim.controller import ControllerSettings
 from sim.engine import CellSim
@@ -99,12 +100,15 @@ class CheckSettings:
         max_seconds: Replay at most this long (None: the whole stream).
         controller: The simulated controller's settings (``require_override`` on:
             without a fresh override it does not move).
+        strict: Judge every cycle on the recording as it is: no plausibility check of
+            the truth, every violation counted in ``violations``.
     """
 
     rate_hz: float = 100.0
     latency_s: float = 0.0
     max_seconds: float | None = None
     controller: ControllerSettings = field(default_factory=ControllerSettings)
+    strict: bool = False
 
 
 @dataclass(frozen=True)
@@ -123,7 +127,11 @@ class CheckResult:
         min_margin_at_s: When that was, seconds from the start.
         time_stopped_s: Time the override was 0.
         time_slowed_s: Time it was in (0, 1).
-        violations: Cycles with the robot moving too fast (module docstring).
+        violations: Cycles with the robot moving too fast (module docstring) whose
+            truth is plausible motion.
+        violations_at_implausible: Such cycles whose truth jumped (a frame around the
+            cycle has an implausible joint): the check cannot judge them.
+        implausible_frames: Frames with an implausible joint (``safety.plausibility``).
         stops: Protective stops published (rising edges of ``stop``, not the start).
         braking_below_sp_s: Time braking under a stop with ``S < S_p`` for some pair.
         moves_done: Cycle moves the robot finished.
@@ -143,6 +151,8 @@ class CheckResult:
     time_stopped_s: float
     time_slowed_s: float
     violations: int
+    violations_at_implausible: int
+    implausible_frames: int
     stops: int
     braking_below_sp_s: float
     moves_done: int
@@ -167,6 +177,8 @@ class CheckResult:
             "time_stopped_s": r(self.time_stopped_s, 3),
             "time_slowed_s": r(self.time_slowed_s, 3),
             "violations": self.violations,
+            "violations_at_implausible": self.violations_at_implausible,
+            "implausible_frames": self.implausible_frames,
             "stops": self.stops,
             "braking_below_sp_s": r(self.braking_below_sp_s, 3),
             "moves_done": self.moves_done,
@@ -277,6 +289,7 @@ def run_check(
     )
     robot = sim.arm.config
     core = SafetyCore(config, robot)
+    stream, implausible = _judged(stream, config, settings.strict)
     checker = Checker(config, robot)
     period_ns = int(1e9 / settings.rate_hz)  # as CellSim steps its joint states
     dt_s = period_ns / 1e9
@@ -290,7 +303,7 @@ def run_check(
     min_margin = math.inf
     min_margin_at: float | None = None
     stopped_s = slowed_s = braking_below_s = 0.0
-    violations = stops = 0
+    violations = at_implausible = stops = 0
     was_stop = True  # the limiter starts latched: that stop is not counted
     stop_since_ns: int | None = None
     stop_deadline_ns = 0
@@ -354,7 +367,12 @@ def run_check(
             min_sep = min(min_sep, res.min_separation_m)
             if moving and stop_since_ns is None:
                 if res.override < 0.0:
-                    violations += 1  # (a): faster than any override allows here
+                    # (a): faster than any override allows here, if the truth is motion
+                    i = stream.latest_index(t)
+                    if implausible[i] or (i + 1 < len(implausible) and implausible[i + 1]):
+                        at_implausible += 1
+                    else:
+                        violations += 1
                 m = checker.margin(body, q_true, qd, min(min_margin, res.min_separation_m), t_r)
                 if m is not None and m < min_margin:
                     min_margin, min_margin_at = m, t / 1e9
@@ -373,6 +391,8 @@ def run_check(
         time_stopped_s=stopped_s,
         time_slowed_s=slowed_s,
         violations=violations,
+        violations_at_implausible=at_implausible,
+        implausible_frames=sum(implausible),
         stops=stops,
         braking_below_sp_s=braking_below_s,
         moves_done=moves_done,
@@ -380,3 +400,22 @@ def run_check(
         skipped=len(stream.skipped),
         placement=stream.placement,
     )
+
+
+def _judged(
+    stream: SkeletonStream, config: SafetyConfig, strict: bool
+) -> tuple[SkeletonStream, list[bool]]:
+    """The stream the check judges, and per message whether a joint in it is
+    implausible (``safety.plausibility``): implausible joints keep their reported place
+    but lose their velocity (the check never takes a jump for a speed). ``strict``:
+    the stream as recorded, nothing implausible."""
+    if strict:
+        return stream, [False] * len(stream.messages)
+    check = SkeletonPlausibility(config.plausibility)
+    messages, flags = [], []
+    for msg in stream.messages:
+        res = check.step(msg)
+        people = tuple(p for p in res.msg.people if p.track_id < GHOST_TRACK_OFFSET)
+        messages.append(msgspec.structs.replace(res.msg, people=people))
+        flags.append(bool(res.implausible))
+    return dataclasses.replace(stream, messages=messages), flags
