@@ -30,7 +30,7 @@ from safety.braking import BrakingTable
 from safety.config import SafetyConfig, check_safety_config
 from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
-from safety.pair_kernel import P_SPEED_MARGIN
+from safety.pair_kernel import P_PROGRAM_SPEED, P_SPEED_MARGIN
 from safety.pairs import ArmMotion, PairParams, PairsResult, evaluate_pairs
 from safety.plausibility import SkeletonPlausibility
 from safety.separation import protective_terms
@@ -99,6 +99,9 @@ class SafetyCore:
         self._robot_stamp_ns: int | None = None
         self._robot_fault = ""
         self._plausibility: dict[str, SkeletonPlausibility] = {}
+        self._bound: tuple[int, Array] | None = None
+        #: Motion bounds refused (malformed); the limits were used instead.
+        self.motion_bound_refused = 0
         self._placed: tuple[int, PlacedArm] | None = None
         self._last_tick_ns: int | None = None
         self._seq = 0
@@ -186,6 +189,41 @@ class SafetyCore:
             qd = np.array(qd_l)
         return _Robot(msg.stamp_ns, q, qd, phi)
 
+    def on_motion_bound(self, stamp_ns: int, bound_rad_s: Array) -> None:
+        """Take the robot's planned motion: the fastest each joint will move at
+        override 1 over its current and next move, rad/s (the robot service knows
+        them). While it is fresh (``freshness.joint_state_max_age_s``) it bounds the
+        robot's speed toward a person instead of every joint at its limit; a bound
+        that is not one per joint, not finite or negative is refused (the limits are
+        used) and counted, and no bound ever allows more than the limits do."""
+        b = np.asarray(bound_rad_s, dtype=float)
+        if b.shape != self.arm.velocity_limits_rad_s.shape or not np.all(np.isfinite(b)):
+            self.motion_bound_refused += 1
+            self._bound = None
+            return
+        if np.any(b < 0.0):
+            self.motion_bound_refused += 1
+            self._bound = None
+            return
+        if self._bound is None or stamp_ns >= self._bound[0]:
+            self._bound = (stamp_ns, b)
+
+    def _speed_bound(self, now_ns: int) -> tuple[Array, float]:
+        """Per-joint speeds at override 1 and the program fraction for ``v_ref``: the
+        planned motion's while fresh, else every joint's limit times the programs'
+        ``max_program_speed_fraction``."""
+        limits = self.arm.velocity_limits_rad_s
+        f = self.config.ssm.max_program_speed_fraction
+        if self._bound is not None:
+            age_s = (now_ns - self._bound[0]) / 1e9
+            if (
+                -self.config.freshness.max_future_s
+                <= age_s
+                <= (self.config.freshness.joint_state_max_age_s)
+            ):
+                return np.minimum(self._bound[1], limits * f), 1.0
+        return limits, f
+
     # --- the cycle ----------------------------------------------------------------------
     def step(
         self,
@@ -193,6 +231,7 @@ class SafetyCore:
         *,
         skeletons: Skeletons | None = None,
         joint_state: JointState | None = None,
+        motion_bound: tuple[int, Array] | None = None,
     ) -> SpeedOverride:
         """One supervisor cycle at tick time ``now_ns``.
 
@@ -200,6 +239,8 @@ class SafetyCore:
             now_ns: Tick time, nanoseconds, in the same clock as the message stamps.
             skeletons: A skeleton message that arrived since the last step, if any.
             joint_state: A joint state that arrived since the last step, if any.
+            motion_bound: ``(stamp_ns, per-joint speed bound at override 1, rad/s)``
+                of the robot's planned motion, if one arrived (:meth:`on_motion_bound`).
 
         Returns:
             The override to publish (``seq`` counts up from 1).
@@ -208,6 +249,8 @@ class SafetyCore:
             self.on_skeletons(skeletons)
         if joint_state is not None:
             self.on_joint_state(joint_state)
+        if motion_bound is not None:
+            self.on_motion_bound(*motion_bound)
         faults = self._faults(now_ns)
         self._last_tick_ns = (
             now_ns if self._last_tick_ns is None else max(now_ns, self._last_tick_ns)
@@ -270,7 +313,9 @@ class SafetyCore:
             self.status = SafetyStatus(faults=(), target=1.0, pairs=None)
             return self._publish(now_ns, value, "nobody tracked", None, None, None)
         arm = self._placed_arm(robot)
-        motion = ArmMotion(self.arm.velocity_limits_rad_s, robot.qd_rad_s, robot.speed_fraction)
+        bound, fraction = self._speed_bound(now_ns)
+        self._params[P_PROGRAM_SPEED] = fraction
+        motion = ArmMotion(bound, robot.qd_rad_s, robot.speed_fraction)
         res = evaluate_pairs(arm, motion, body, self._params, self.braking)
         sep = res.min_separation_m
         stop_reason = ""

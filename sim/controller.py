@@ -127,7 +127,7 @@ def _profile(
     mag = np.abs(delta)
     if float(mag.max()) < 1e-12:
         return _Profile(start, delta, 0.0, 0.0, 0.0, 1.0, tag)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):  # a joint that (nearly) stays
         v = float(np.min(np.where(mag > 0, vmax * fraction / mag, np.inf)))
         a = float(np.min(np.where(mag > 0, amax / mag, np.inf)))
     t_acc = v / a
@@ -186,6 +186,26 @@ class RobotController:
         self.paused = False
         self._cancelling = False
         self.done_id = ""
+
+    def speed_bound_rad_s(self, next_move: Move | None = None) -> Array | None:
+        """The fastest each joint moves at override 1 over the move in progress and the
+        next one (the first queued, else ``next_move``), rad/s: each joint's share of
+        its profile's peak path speed. None when the next move is not known (idle
+        with nothing queued: a command could start any move)."""
+        upcoming = self.queue[0] if self.queue else next_move
+        if self.profile is None and upcoming is None:
+            return None
+        bound = np.zeros_like(self.vmax)
+        start = self.q_cmd
+        if self.profile is not None:
+            bound = np.abs(self.profile.delta) * self.profile.v_peak
+            start = self.profile.start + self.profile.delta
+        if upcoming is not None:
+            nxt = _profile(start, np.asarray(upcoming.goal_rad, dtype=float), self.vmax,
+                           self.amax, upcoming.speed_fraction, upcoming.tag)  # fmt: skip
+            bound = np.maximum(bound, np.abs(nxt.delta) * nxt.v_peak)
+        out: Array = np.minimum(bound, self.vmax)
+        return out
 
     # --- inputs -----------------------------------------------------------------------
     def command(self, move: Move) -> None:
@@ -337,7 +357,7 @@ class RobotController:
         if dsigma <= 1e-9:
             return rate, rate
         mag = np.abs(p.delta)
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", over="ignore"):
             a_path = float(np.min(np.where(mag > 0, self.amax / mag, np.inf)))
             b_path = float(np.min(np.where(mag > 0, self.brake_decel / mag, np.inf)))
         nominal = p.a if self.tau < p.t_acc or self.tau > p.t_total - p.t_acc else 0.0

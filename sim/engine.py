@@ -227,8 +227,8 @@ class CellSim:
     def _step_robot(self, t_ns: int, publish: bool = True) -> None:
         """Advance the robot to ``t_ns``; publish its joint state and status if asked."""
         c = self.controller
-        if c.idle and self.cycle_moves:
-            c.command(self.cycle_moves[self._cycle_index % len(self.cycle_moves)])
+        if c.idle and (nxt := self.next_cycle_move) is not None:
+            c.command(nxt)
             self._cycle_index += 1
             if self._cycle_index % len(self.cycle_moves) == 0:
                 self.table.reset()
@@ -279,9 +279,8 @@ class CellSim:
 
     def scenario_s(self, t_ns: int) -> float:
         """The scenario's time at ``t_ns``, seconds (0 while it is held)."""
-        if self.script_start_ns is None:
-            return 0.0
-        return max(0.0, (t_ns - self.script_start_ns) / 1e9)
+        start = self.script_start_ns
+        return 0.0 if start is None else max(0.0, (t_ns - start) / 1e9)
 
     def step_to(self, t_ns: int) -> None:
         """Step the robot and the world to ``t_ns`` without publishing, as a camera
@@ -302,9 +301,8 @@ class CellSim:
     def marker_positions(self, base_T_tool: Array) -> Array:
         """The three markers' true positions in the base frame, (3, 3)."""
         m = self.arm.config.markers
-        if m is None:
-            return np.zeros((0, 3))
-        return apply_transform(base_T_tool, np.array([m.p1_m, m.p2_m, m.p3_m]))
+        local = np.zeros((0, 3)) if m is None else np.array([m.p1_m, m.p2_m, m.p3_m])
+        return apply_transform(base_T_tool, local) if len(local) else local
 
     def _render_frame(
         self, cam: SimCamera, t_ns: int, moving: tuple[Array, dict[int, tuple[Array, Array]]]
@@ -402,6 +400,12 @@ class CellSim:
             if self._pending:
                 due = min(due, self._pending[0].publish_ns)
         return due
+
+    @property
+    def next_cycle_move(self) -> Move | None:
+        """The move the cycle commands next (None: it does not cycle)."""
+        n = len(self.cycle_moves)
+        return self.cycle_moves[self._cycle_index % n] if n else None
 
     def advance(self, until_ns: int, max_frame_lag_ns: int | None = None) -> list[SimOutput]:
         """Simulate up to ``until_ns``; return the messages due by then, in publication order.

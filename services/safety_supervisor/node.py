@@ -43,8 +43,8 @@ class SupervisorNode(Node):
         self._joints = bus.key(self.settings.joint_state_stream)
 
     def counts(self) -> dict[str, int]:
-        """Implausible skeleton frames and joints seen (``safety.plausibility``)."""
-        return self.core.safety.implausible_counts
+        """The core's counters (implausible skeletons, refused motion bounds)."""
+        return self.core.counts()
 
     def inputs(self) -> dict[str, type[Message]]:
         return {self._skeletons: Skeletons, self._joints: JointState}

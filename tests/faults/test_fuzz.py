@@ -440,6 +440,9 @@ class _LoggingCore:
     def status(self) -> tuple[str, str]:
         return self._core.status()
 
+    def counts(self) -> dict[str, int]:
+        return self._core.counts()
+
 
 def _supervisor_twin_check(calls: list[Any], valid: set[bytes]) -> tuple[int, int, float]:
     """Replay the node's calls on a twin that sees only the valid inputs; every override

@@ -110,6 +110,12 @@ def test_real_recordings_have_no_violations(
         assert row["time_stopped_s"] >= 0.5
         assert row["time_stopped_s"] + row["time_slowed_s"] <= row["duration_s"] + 0.011
         assert row["skipped_rows"] == 0
+        # the same cycle with nobody in the cell finishes at least as many moves
+        assert row["moves_per_min_alone"] > 0
+        assert row["moves_per_min"] <= row["moves_per_min_alone"]
+        assert row["productivity"] == pytest.approx(
+            row["moves_per_min"] / row["moves_per_min_alone"], abs=0.002
+        )
 
 
 def test_closer_placement_moves_the_person(shared_data: Path) -> None:

@@ -74,6 +74,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     )
     p.add_argument("--max-seconds", type=float, help="replay at most this much of each stream")
     p.add_argument(
+        "--all-joints-at-limit",
+        dest="planned_motion",
+        action="store_false",
+        help="bound the robot's speed with every joint at its limit instead of by its "
+        "planned motion (the current and next move)",
+    )
+    p.add_argument(
         "--strict",
         action="store_true",
         help="judge the recording as it is: no plausibility check of its skeletons, every "
@@ -86,7 +93,6 @@ def table(results: list[CheckResult], failed: dict[str, str]) -> Table:
     t = Table(title="hricell safety-check", show_lines=False)
     for col, justify in (
         ("recording", "left"),
-        ("layout", "left"),
         ("s", "right"),
         ("person m", "right"),
         ("min sep m", "right"),
@@ -94,6 +100,7 @@ def table(results: list[CheckResult], failed: dict[str, str]) -> Table:
         ("stopped s", "right"),
         ("slowed s", "right"),
         ("stops", "right"),
+        ("moves/min (alone)", "right"),
         ("violations", "right"),
         ("at implausible", "right"),
         ("implausible frames", "right"),
@@ -107,7 +114,6 @@ def table(results: list[CheckResult], failed: dict[str, str]) -> Table:
     for r in results:
         t.add_row(
             r.name,
-            r.layout,
             f(r.duration_s, 1),
             f(r.person_distance_m, 2),
             f(r.min_separation_m, 3),
@@ -115,6 +121,7 @@ def table(results: list[CheckResult], failed: dict[str, str]) -> Table:
             f(r.time_stopped_s, 2),
             f(r.time_slowed_s, 2),
             str(r.stops),
+            f"{r.moves_per_min:.1f} ({r.moves_per_min_alone:.1f})",
             str(r.violations) if r.violations == 0 else f"[bold red]{r.violations}[/]",
             str(r.violations_at_implausible),
             str(r.implausible_frames),
@@ -134,7 +141,11 @@ def run(args: argparse.Namespace) -> int:
         offset_m=tuple(args.offset),
     )
     settings = CheckSettings(
-        rate_hz=args.rate, latency_s=args.latency, max_seconds=args.max_seconds, strict=args.strict
+        rate_hz=args.rate,
+        latency_s=args.latency,
+        max_seconds=args.max_seconds,
+        strict=args.strict,
+        planned_motion=args.planned_motion,
     )
     results: list[CheckResult] = []
     failed: dict[str, str] = {}
@@ -152,6 +163,14 @@ def run(args: argparse.Namespace) -> int:
             print(f"skipped: ... {len(stream.skipped) - 3} more in {path}", file=sys.stderr)
         results.append(run_check(stream, config, args.robot, settings))
     Console(width=180).print(table(results, failed))
+    alone = sum(r.moves_done_alone for r in results)
+    if alone:
+        minutes = sum(r.duration_s for r in results) / 60.0
+        done = sum(r.moves_done for r in results)
+        print(
+            f"productivity: {done / minutes:.1f} moves/min with the person, "
+            f"{alone / minutes:.1f} alone ({done / alone:.2f})"
+        )
     if failed:
         print(f"{len(failed)} file(s) could not be checked: {', '.join(failed)}", file=sys.stderr)
     if args.json:
@@ -166,6 +185,7 @@ def run(args: argparse.Namespace) -> int:
                 "latency_s": args.latency,
                 "max_seconds": args.max_seconds,
                 "strict": args.strict,
+                "planned_motion": args.planned_motion,
             },
         }
         args.json.write_text(json.dumps(doc, indent=2) + "\n")

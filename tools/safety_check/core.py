@@ -102,6 +102,9 @@ class CheckSettings:
             without a fresh override it does not move).
         strict: Judge every cycle on the recording as it is: no plausibility check of
             the truth, every violation counted in ``violations``.
+        planned_motion: The supervisor bounds the robot's speed by its planned
+            motion (the simulator's current and next move) instead of every joint at
+            its limit.
     """
 
     rate_hz: float = 100.0
@@ -109,6 +112,7 @@ class CheckSettings:
     max_seconds: float | None = None
     controller: ControllerSettings = field(default_factory=ControllerSettings)
     strict: bool = False
+    planned_motion: bool = True
 
 
 @dataclass(frozen=True)
@@ -135,6 +139,7 @@ class CheckResult:
         stops: Protective stops published (rising edges of ``stop``, not the start).
         braking_below_sp_s: Time braking under a stop with ``S < S_p`` for some pair.
         moves_done: Cycle moves the robot finished.
+        moves_done_alone: ... in the same replay with nobody in the cell.
         person_distance_m: Mean spine-base distance from the robot base.
         skipped: Malformed rows or messages skipped.
         placement: How the person was placed.
@@ -159,6 +164,22 @@ class CheckResult:
     person_distance_m: float | None
     skipped: int
     placement: str
+    moves_done_alone: int = 0
+
+    @property
+    def moves_per_min(self) -> float:
+        """Cycle moves finished per minute with the person."""
+        return self.moves_done / max(self.duration_s / 60.0, 1e-9)
+
+    @property
+    def moves_per_min_alone(self) -> float:
+        """... with nobody in the cell."""
+        return self.moves_done_alone / max(self.duration_s / 60.0, 1e-9)
+
+    @property
+    def productivity(self) -> float | None:
+        """Moves with the person over moves alone (None: none alone either)."""
+        return self.moves_done / self.moves_done_alone if self.moves_done_alone else None
 
     def to_json(self) -> dict[str, object]:
         """The JSON row (``hricell safety-check --json``)."""
@@ -182,6 +203,9 @@ class CheckResult:
             "stops": self.stops,
             "braking_below_sp_s": r(self.braking_below_sp_s, 3),
             "moves_done": self.moves_done,
+            "moves_per_min": r(self.moves_per_min, 2),
+            "moves_per_min_alone": r(self.moves_per_min_alone, 2),
+            "productivity": r(self.productivity, 3),
             "person_distance_m": r(self.person_distance_m, 3),
             "skipped_rows": self.skipped,
             "placement": self.placement,
@@ -269,7 +293,8 @@ def run_check(
     robot_path: Path,
     settings: CheckSettings = CheckSettings(),
 ) -> CheckResult:
-    """Replay ``stream`` against the simulated pick-and-place cycle (module docstring).
+    """Replay ``stream`` against the simulated pick-and-place cycle (module docstring),
+    and the same cycle with nobody in the cell for the productivity.
 
     Args:
         stream: Skeletons in the robot base frame, stamps from 0.
@@ -277,6 +302,17 @@ def run_check(
         robot_path: The robot description file (the simulator's and the core's robot).
         settings: Rate, latency, duration, controller.
     """
+    result = _replay(stream, config, robot_path, settings)
+    # the same frames with nobody in them: the robot works alone, under the same core
+    empty = [msgspec.structs.replace(m, people=()) for m in stream.messages]
+    alone = _replay(dataclasses.replace(stream, messages=empty), config, robot_path, settings)
+    return dataclasses.replace(result, moves_done_alone=alone.moves_done)
+
+
+def _replay(
+    stream: SkeletonStream, config: SafetyConfig, robot_path: Path, settings: CheckSettings
+) -> CheckResult:
+    """One replay of ``stream`` (module docstring)."""
     sim = CellSim(
         SimSettings(
             robot=str(robot_path.resolve()),
@@ -333,7 +369,18 @@ def run_check(
             next_msg += 1
         if skeletons is not None:
             held_stamp_ns = skeletons.stamp_ns
-        override = core.step(t, skeletons=skeletons, joint_state=joint_state)
+        # the supervisor knows the robot's current and next move, as the robot service
+        bound = (
+            sim.controller.speed_bound_rad_s(sim.next_cycle_move)
+            if settings.planned_motion
+            else None
+        )
+        override = core.step(
+            t,
+            skeletons=skeletons,
+            joint_state=joint_state,
+            motion_bound=None if bound is None else (t, bound),
+        )
         qd = (
             np.asarray(joint_state.velocity_rad_s, dtype=float)
             if joint_state is not None and joint_state.velocity_rad_s
