@@ -63,8 +63,7 @@ class CellSim:
         render_frames: False steps the robot and the world at the same instants (joint
             states and every camera's frame times) but renders and publishes no camera
             frame and no ``sim/truth/*`` of frames: the diagnosis re-simulates a
-            recording this way and renders only the frames it compares
-            (:meth:`moving_solids`).
+            recording this way, rendering only the frames it compares (:meth:`moving_solids`).
         script_started: False holds the scenario (people, scripted gestures, occlusions
             and camera faults) at its time 0 until :meth:`start_script`; the robot
             and the cameras run meanwhile (a cell that is still starting sees the
@@ -404,8 +403,8 @@ class CellSim:
     @property
     def next_cycle_move(self) -> Move | None:
         """The move the cycle commands next (None: it does not cycle)."""
-        n = len(self.cycle_moves)
-        return self.cycle_moves[self._cycle_index % n] if n else None
+        moves = self.cycle_moves
+        return moves[self._cycle_index % len(moves)] if moves else None
 
     def advance(self, until_ns: int, max_frame_lag_ns: int | None = None) -> list[SimOutput]:
         """Simulate up to ``until_ns``; return the messages due by then, in publication order.
