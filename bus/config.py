@@ -245,11 +245,9 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             # were dropped on the way to a busy recorder; deeper queues keep them, while
             # images (``data``) are still dropped rather than queued. A late override is
             # harmless: its receiver judges it by its stamp.
-            # zenoh puts every message over 3 KB through the sender's shared-memory pool
-            # (16 MB, mapped whole by every process that reads one of its messages):
-            # skeletons (5-9 KB) made the supervisor and the AR overlay each map the
-            # skeleton service's pool. Copying a message under 64 KB costs microseconds;
-            # camera frames (300 KB and up) still go through shared memory.
+            # Every reader of a message sent through shared memory maps the sender's
+            # whole pool; below the threshold a copy is cheaper than that mapping, so
+            # only camera frames go through shared memory (zenoh's default is 3 KB).
             "transport/shared_memory/transport_optimization/message_size_threshold": (
                 json.dumps(SHM_THRESHOLD_B)
             ),

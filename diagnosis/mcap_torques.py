@@ -13,8 +13,7 @@ __all__ = ["MIN_TORQUE_SIGMA", "torque_diagnosis", "torque_findings"]
 
 # N m: the least noise floor of a torque channel, for torques with no noise (a
 # simulator's): below it the differences are the diagnosis's own velocity estimate
-# (Savitzky-Golay over 51 ms) against the simulator's, 1-2 % of a Coulomb friction
-# term (tests/diagnosis/test_mcap_torques.py), not an effect.
+# against the simulator's, not an effect (docs/diagnose.md, "Torque channels").
 MIN_TORQUE_SIGMA = 0.05
 
 

@@ -6,7 +6,7 @@ are numba's. A process that calls its few kernels a few times a second at most (
 event handler's IK, the AR overlay's arm placement: ``services.registry.Kind.compiled``)
 calls :func:`interpret_kernels` first, before any kernel module is imported: the
 decorator then returns each function unchanged and numba is never imported, so the
-process maps no LLVM and no numba (about 65 MB of resident memory). numba's own
+process maps no LLVM and no numba (docs/demo.md's cost table). numba's own
 ``NUMBA_DISABLE_JIT=1`` gives the same functions but still loads numba.
 
 It lives in the lowest numeric room so every library (sensors, perception, safety, sim,

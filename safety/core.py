@@ -197,11 +197,7 @@ class SafetyCore:
         that is not one per joint, not finite or negative is refused (the limits are
         used) and counted, and no bound ever allows more than the limits do."""
         b = np.asarray(bound_rad_s, dtype=float)
-        if b.shape != self.arm.velocity_limits_rad_s.shape or not np.all(np.isfinite(b)):
-            self.motion_bound_refused += 1
-            self._bound = None
-            return
-        if np.any(b < 0.0):
+        if b.shape != self.arm.velocity_limits_rad_s.shape or not np.all(np.isfinite(b) & (b >= 0)):
             self.motion_bound_refused += 1
             self._bound = None
             return

@@ -26,7 +26,7 @@ class Kind:
         compiled: False: its process runs its kernels as plain Python (the launcher
             starts it with ``--interpreted-kernels``, which calls
             :func:`kinematics.jit.interpret_kernels` before anything is imported), so
-            it never imports numba and maps no LLVM (about 65 MB). For kinds that call
+            it never imports numba and maps no LLVM. For kinds that call
             a kernel a few times a second at most, where interpreted it takes under a
             millisecond (the event handler's IK, the AR overlay's arm placement).
     """

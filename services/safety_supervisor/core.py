@@ -102,12 +102,9 @@ class SupervisorCore:
         return out
 
     def counts(self) -> dict[str, int]:
-        """Implausible skeleton frames and joints seen (``safety.plausibility``), and
-        motion bounds refused, for the heartbeat."""
-        return {
-            **self.safety.implausible_counts,
-            "motion_bounds_refused": self.safety.motion_bound_refused,
-        }
+        """Implausible skeleton frames and joints seen (``safety.plausibility``), for
+        the heartbeat."""
+        return self.safety.implausible_counts
 
     def status(self) -> tuple[str, str]:
         """``degraded`` with the faults while the inputs were unusable (missing, stale,

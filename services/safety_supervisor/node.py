@@ -43,7 +43,7 @@ class SupervisorNode(Node):
         self._joints = bus.key(self.settings.joint_state_stream)
 
     def counts(self) -> dict[str, int]:
-        """The core's counters (implausible skeletons, refused motion bounds)."""
+        """The core's counters (implausible skeletons)."""
         return self.core.counts()
 
     def inputs(self) -> dict[str, type[Message]]:

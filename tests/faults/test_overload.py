@@ -45,7 +45,9 @@ import zenoh
 
 from bus import BusConfig, RawSample, ZenohBus
 from bus.codec import Codec, encoding_for
+from bus.config import SHM_THRESHOLD_B
 from bus.messages import Heartbeat, Person, RawImage, SkeletonJoint, Skeletons, SpeedOverride
+from bus.zenoh_bus import zenoh_config
 from configs import CONFIGS_DIR
 from kinematics.body import standing_pose
 from sensors.camera_frames import frame_messages
@@ -378,6 +380,9 @@ def test_payloads_over_their_type_limit_are_refused_before_decoding_and_counted(
     assert defaults.payload_limit_bytes("foxglove.RawImage") == 40 << 20
     assert defaults.payload_limit_bytes("hricell.Heartbeat") == 1 << 20
     assert defaults.zenoh_json5()["transport/link/rx/max_message_size"] == str(80 << 20)
+    # zenoh takes the shared-memory threshold (a wrong path would be refused here)
+    shm = json.loads(zenoh_config(defaults).get_json("transport/shared_memory"))
+    assert shm["transport_optimization"]["message_size_threshold"] == SHM_THRESHOLD_B
     with pytest.raises(ValueError, match=r"unknown schema 'hricell\.Skeleton'"):
         BusConfig(max_payload_bytes={"hricell.Skeleton": 10})
 

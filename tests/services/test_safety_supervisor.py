@@ -76,6 +76,29 @@ def test_every_input_is_decided_at_once_and_a_silent_input_stops_at_the_next_tic
     assert status == "degraded" and "skeletons stale" in detail
 
 
+def test_implausible_skeletons_are_counted_for_the_heartbeat() -> None:
+    """A hand 2 m off for one frame: one implausible frame, one joint (Heartbeat.counts)."""
+    core = SupervisorCore(load_safety_config(CONFIGS_DIR / "safety.toml"), ROBOT)
+    ms = 1_000_000
+    for k in range(5):
+        t = T0 + 33 * k * ms
+        msg = _person_at(t, 2.0)
+        if k == 2:
+            person = msg.people[0]
+            joints = tuple(
+                msgspec.structs.replace(j, position_m=(j.position_m[0], j.position_m[1] + 2.0,
+                                                       j.position_m[2]))
+                if j.name == "hand_right" else j
+                for j in person.joints
+            )  # fmt: skip
+            msg = msgspec.structs.replace(
+                msg, people=(msgspec.structs.replace(person, joints=joints),)
+            )
+        core.on_joint_state(_joints(t), t)
+        core.on_skeletons(msg, t + ms)
+    assert core.counts() == {"implausible_skeleton_frames": 1, "implausible_skeleton_joints": 1}
+
+
 def test_one_stale_cycle_is_counted_in_the_heartbeat_and_a_stale_stream_degrades_it() -> None:
     core = SupervisorCore(load_safety_config(CONFIGS_DIR / "safety.toml"), ROBOT)
     ms = 1_000_000
