@@ -25,6 +25,7 @@ from bus.messages import (
     Heartbeat,
     JointState,
     Message,
+    MotionBound,
     RawImage,
     RealParts,
     RobotCommand,
@@ -93,6 +94,9 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("camera/{camera}/rgb_jpeg", CompressedImage, "data", "colour image, JPEG"),
     StreamSpec("camera/{camera}/camera_info", CameraInfo, "data", "intrinsics of a camera"),
     StreamSpec("robot/joint_state", JointState, "interactive", "measured joint angles"),
+    StreamSpec(
+        "robot/motion_bound", MotionBound, "interactive", "planned joint speeds at override 1"
+    ),
     StreamSpec("tracking/arm", ArmEstimate, "interactive", "the arm as the cameras track it"),
     StreamSpec("human/skeletons", Skeletons, "interactive", "tracked people"),
     StreamSpec("human/gestures", GestureEvent, "interactive", "take/place gesture events"),

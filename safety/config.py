@@ -117,11 +117,16 @@ class HysteresisConfig(StrictConfig, frozen=True, kw_only=True):
             this much before the override rises.
         resume_hold_s: ... continuously for this long.
         max_rise_per_s: Fastest rise of the override (1/s); 0.5 = stop to full in 2 s.
+        min_override: An SSM target below this is a protective stop: the robot is
+            held at rest rather than left creeping. SSM lets a person come as close
+            as they like to a robot at rest, while a creeping robot must keep
+            ``S_p``, whose human terms alone nearly exceed the separation by then.
     """
 
     resume_margin_m: NonNeg = 0.05
     resume_hold_s: NonNeg = 0.5
     max_rise_per_s: Positive = 0.5
+    min_override: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.0
 
 
 class FreshnessConfig(StrictConfig, frozen=True, kw_only=True):

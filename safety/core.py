@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus.messages.human import Skeletons
-from bus.messages.robot import JointState
+from bus.messages.robot import JointState, MotionBound
 from bus.messages.safety import LimitingPair, ProtectiveTerms, SpeedOverride
 from kinematics.arm_geometry import ArmGeometry, PlacedArm
 from kinematics.robot_config import JOINT_LIMIT_TOLERANCE_RAD, RobotConfig
@@ -100,6 +100,7 @@ class SafetyCore:
         self._robot_fault = ""
         self._plausibility: dict[str, SkeletonPlausibility] = {}
         self._bound: tuple[int, Array] | None = None
+        self._bound_used_ns: int | None = None
         #: Motion bounds refused (malformed); the limits were used instead.
         self.motion_bound_refused = 0
         self._placed: tuple[int, PlacedArm] | None = None
@@ -204,10 +205,21 @@ class SafetyCore:
         if self._bound is None or stamp_ns >= self._bound[0]:
             self._bound = (stamp_ns, b)
 
-    def _speed_bound(self, now_ns: int) -> tuple[Array, float]:
-        """Per-joint speeds at override 1 and the program fraction for ``v_ref``: the
-        planned motion's while fresh, else every joint's limit times the programs'
-        ``max_program_speed_fraction``."""
+    def on_motion_bound_message(self, msg: MotionBound) -> None:
+        """Take ``robot/motion_bound`` (:meth:`on_motion_bound`), its joints by name;
+        one whose names are not the arm's joints is refused and counted."""
+        names = self.arm.joint_names
+        if sorted(msg.names) != sorted(names) or len(set(msg.names)) != len(msg.names):
+            self.motion_bound_refused += 1
+            self._bound = None
+            return
+        by_name = dict(zip(msg.names, msg.velocity_bound_rad_s, strict=True))
+        self.on_motion_bound(msg.stamp_ns, np.array([by_name[n] for n in names]))
+
+    def _speed_bound(self, now_ns: int) -> tuple[Array, float, int | None]:
+        """Per-joint speeds at override 1, the program fraction for ``v_ref`` and the
+        planned motion's stamp: the planned motion's while fresh, else every joint's
+        limit times the programs' ``max_program_speed_fraction`` (stamp None)."""
         limits = self.arm.velocity_limits_rad_s
         f = self.config.ssm.max_program_speed_fraction
         if self._bound is not None:
@@ -217,8 +229,8 @@ class SafetyCore:
                 <= age_s
                 <= (self.config.freshness.joint_state_max_age_s)
             ):
-                return np.minimum(self._bound[1], limits * f), 1.0
-        return limits, f
+                return np.minimum(self._bound[1], limits * f), 1.0, self._bound[0]
+        return limits, f, None
 
     # --- the cycle ----------------------------------------------------------------------
     def step(
@@ -305,11 +317,12 @@ class SafetyCore:
                 age_s + cfg.ssm.reaction_time_s
             )
         if len(body) == 0:
+            self._bound_used_ns = None  # nobody to keep a distance from: any speed
             value = self.limiter.update(now_ns, 1.0, 1.0, stop=False)
             self.status = SafetyStatus(faults=(), target=1.0, pairs=None)
             return self._publish(now_ns, value, "nobody tracked", None, None, None)
         arm = self._placed_arm(robot)
-        bound, fraction = self._speed_bound(now_ns)
+        bound, fraction, self._bound_used_ns = self._speed_bound(now_ns)
         self._params[P_PROGRAM_SPEED] = fraction
         motion = ArmMotion(bound, robot.qd_rad_s, robot.speed_fraction)
         res = evaluate_pairs(arm, motion, body, self._params, self.braking)
@@ -323,6 +336,11 @@ class SafetyCore:
                 stop_reason = "separation below S_p even at the slowest attainable speed"
             target = max(res.override, 0.0)
             resume = max(res.override_with_margin, 0.0)
+            if target < cfg.hysteresis.min_override and not stop_reason:
+                # a creeping robot still owes S_p; one at rest may be touched
+                stop_reason = (
+                    f"override {target:.3f} below min_override {cfg.hysteresis.min_override}"
+                )
         if cfg.mode != "ssm":
             target = min(target, zone_override(sep, cfg.zones))
             resume = min(resume, zone_override(sep - margin, cfg.zones))
@@ -386,4 +404,5 @@ class SafetyCore:
             terms=terms,
             skeletons_stamp_ns=self.skeletons.stamp_ns,
             joint_state_stamp_ns=self._robot_stamp_ns,
+            motion_bound_stamp_ns=self._bound_used_ns,
         )

@@ -60,7 +60,8 @@ class OverrideLimiter:
             self._clear_since_ns = None
             return self.value
         goal = min(target, resume_target)
-        if goal <= self.value:
+        # never rising into the creeping band below min_override (the core stops there)
+        if goal <= self.value or goal < self.config.min_override:
             self._clear_since_ns = None  # room to rise, but not with the margin
             return self.value
         if self._clear_since_ns is None:
@@ -69,7 +70,7 @@ class OverrideLimiter:
         if held_s >= self.config.resume_hold_s:
             # Rise from the first step after the hold (dt since the previous tick).
             step = self.config.max_rise_per_s * dt_s if held_s > 0.0 else 0.0
-            self.value = min(goal, self.value + step)
+            self.value = min(goal, max(self.value + step, self.config.min_override))
             if self.value > 0.0:
                 self.stopped = False
         return self.value

@@ -21,7 +21,7 @@ from bus.messages.human import (
     SkeletonJoint,
     Skeletons,
 )
-from bus.messages.robot import ArmEstimate, JointState
+from bus.messages.robot import ArmEstimate, JointState, MotionBound
 from bus.messages.safety import LimitingPair, ProtectiveTerms, SpeedOverride
 from bus.messages.sim import RobotStatus, TruthPoints
 
@@ -48,6 +48,7 @@ __all__ = [
     "JointState",
     "LimitingPair",
     "Message",
+    "MotionBound",
     "Person",
     "ProtectiveTerms",
     "RawImage",
@@ -73,6 +74,7 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         Heartbeat,
         HealthSummary,
         JointState,
+        MotionBound,
         SpeedOverride,
         RawImage,
         CompressedImage,

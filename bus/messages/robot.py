@@ -6,7 +6,7 @@ from typing import ClassVar, Literal
 
 from bus.messages.base import Message, NonNegInt, Vec3, check_finite, check_len
 
-__all__ = ["ArmEstimate", "JointState"]
+__all__ = ["ArmEstimate", "JointState", "MotionBound"]
 
 
 class JointState(Message, frozen=True, kw_only=True):
@@ -35,6 +35,41 @@ class JointState(Message, frozen=True, kw_only=True):
             if values:
                 check_len(field, values, n, "one per name, or none")
                 check_finite(field, values)
+
+
+class MotionBound(Message, frozen=True, kw_only=True):
+    """The robot's planned motion as the safety supervisor needs it
+    (``robot/motion_bound``, from the software robot): the fastest each joint will
+    move at override 1 over the move in progress and the next one.
+
+    While it is fresh the supervisor bounds the robot's speed toward a person by it
+    instead of by every joint at its limit (docs/safety.md, "Productive SSM"); a
+    robot that is idle with nothing queued publishes none (a command could start any
+    move). ``stamp_ns`` is when the software robot computed it.
+
+    Attributes:
+        names: Joint names, in order.
+        velocity_bound_rad_s: Per joint, the largest speed of the planned motion at
+            override 1, rad/s (>= 0).
+        move_ids: The moves it covers: the one in progress, then the next (driver
+            move ids, for the record).
+    """
+
+    SCHEMA: ClassVar[str] = "hricell.MotionBound"
+
+    names: tuple[str, ...]
+    velocity_bound_rad_s: tuple[float, ...]
+    move_ids: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        check_len(
+            "velocity_bound_rad_s", self.velocity_bound_rad_s, len(self.names), "one per name"
+        )
+        check_finite("velocity_bound_rad_s", self.velocity_bound_rad_s)
+        if any(v < 0.0 for v in self.velocity_bound_rad_s):
+            raise ValueError(
+                f"velocity_bound_rad_s {list(self.velocity_bound_rad_s)} has a negative speed"
+            )
 
 
 class ArmEstimate(Message, frozen=True, kw_only=True):

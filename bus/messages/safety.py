@@ -80,6 +80,10 @@ class SpeedOverride(Message, frozen=True, kw_only=True):
             decision reaches a frame instant only once every camera's skeletons of it
             are in (input age and end-to-end latency are measured from it).
         joint_state_stamp_ns: Stamp of the newest joint state it used.
+        motion_bound_stamp_ns: Stamp of the robot's planned motion
+            (``robot/motion_bound``) that bounded the robot's speed; ``None``: every
+            joint at its limit was assumed. The software robot starts a move only
+            under an override that knew of it.
     """
 
     SCHEMA: ClassVar[str] = "hricell.SpeedOverride"
@@ -94,6 +98,7 @@ class SpeedOverride(Message, frozen=True, kw_only=True):
     terms: ProtectiveTerms | None = None
     skeletons_stamp_ns: NonNegInt | None = None
     joint_state_stamp_ns: NonNegInt | None = None
+    motion_bound_stamp_ns: NonNegInt | None = None
 
     def __post_init__(self) -> None:
         if self.stop and self.scale != 0.0:

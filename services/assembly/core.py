@@ -13,7 +13,7 @@ the supervisor's business, not the program's: the program never checks people.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -39,7 +39,10 @@ class AssemblySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
         speed_fast: Speed fraction of free moves.
         speed_slow: Speed fraction near parts.
         retry_s: Wait before re-sending a preempted move.
-        start_after_s: Wait after start before the first move (the cell settles).
+        start_on: When the program's clock starts: ``at_start`` of the service, or
+            ``cell_ready``, at the first health summary with every service healthy
+            (the simulator's script can then start at the same moment).
+        start_after_s: Wait after that before the first move (the cell settles).
         max_parts: Stop after this many parts (0 = no limit).
     """
 
@@ -51,6 +54,7 @@ class AssemblySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     speed_fast: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.6
     speed_slow: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.25
     retry_s: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0
+    start_on: Literal["at_start", "cell_ready"] = "at_start"
     start_after_s: Annotated[float, msgspec.Meta(ge=0.0)] = 2.0
     max_parts: Annotated[int, msgspec.Meta(ge=0)] = 0
 

@@ -22,7 +22,7 @@ from typing import Annotated, Literal
 import msgspec
 import numpy as np
 
-from bus.messages import CommandResult, RobotCommand, SpeedOverride
+from bus.messages import CommandResult, MotionBound, RobotCommand, SpeedOverride
 from kinematics.robot_config import RobotConfig
 from services.robot.driver import DriverMove, RobotDriver
 
@@ -96,6 +96,18 @@ class RobotCore:
         self.done = 0
         self._moves = 0
         self._cleared = False
+        self.joint_names = tuple(j.name for j in robot.joints)
+        self.vmax = robot.velocity_limits()
+        #: Where the move in progress started (its goal if unknown: a bound of zero
+        #: speed would then be wrong, so the limits are used instead).
+        self._current_start: tuple[float, ...] | None = None
+        #: Request id -> stamp of the first published motion bound that covered it.
+        self._announced: dict[str, int] = {}
+        #: The newest override's ``motion_bound_stamp_ns`` (-1: none received yet).
+        self._override_bound_ns: int | None = -1
+        self._override_stamp_ns = -1
+        #: Moves held back until an override knew of them.
+        self.held_for_bound = 0
 
     def _clear_driver_once(self) -> None:
         """Before anything else, drop whatever a previous instance left on the driver: a
@@ -176,10 +188,13 @@ class RobotCore:
         return out
 
     def _dispatch(self, now_ns: int) -> list[CommandResult]:
-        """Send the next move once the driver has finished the previous one."""
-        if self.current is not None or not self.queue:
+        """Send the next move once the driver has finished the previous one, and once
+        the speed override in force was decided knowing of it (below)."""
+        if self.current is not None or not self.queue or not self._known_to_override():
             return []
         self._clear_driver_once()
+        fb = self.driver.feedback()
+        self._current_start = fb.position_rad if fb is not None and fb.position_rad else None
         cmd = self.queue.popleft()
         self._moves += 1
         self.current = cmd
@@ -200,6 +215,63 @@ class RobotCore:
         self.done += 1
         return [self._result(done, "done", "", now_ns), *self._dispatch(now_ns)]
 
+    def _known_to_override(self) -> bool:
+        """Whether the next move may start under the newest override: that override
+        assumed every joint at its limit (no planned motion: it covers any move), or
+        it used a motion bound published after the move was first announced in one.
+        Without it a move could start at a speed the supervisor did not allow for.
+        A cell without a supervisor (no override required) does not wait."""
+        if not self.override_required or self._override_bound_ns is None:
+            return True
+        if self._override_bound_ns < 0:
+            return True  # no override yet: the watchdog holds the robot anyway
+        first = self._announced.get(self.queue[0].request_id)
+        if first is not None and self._override_bound_ns >= first:
+            return True
+        self.held_for_bound += 1
+        return False
+
+    def motion_bound(self, now_ns: int) -> MotionBound | None:
+        """The planned motion at ``now_ns`` (``robot/motion_bound``): per joint the
+        fastest speed at override 1 over the move in progress and the next queued
+        one (:meth:`RobotDriver.move_speed_bound`); None when idle with nothing
+        queued, or when the move in progress's start is unknown."""
+        if self.current is None and not self.queue:
+            return None
+        bound = np.zeros(self.dof)
+        ids: list[str] = []
+        start: tuple[float, ...] | None
+        if self.current is not None:
+            if self._current_start is None:
+                return None
+            bound = np.maximum(bound, self._move_bound(self._current_start, self.current))
+            ids.append(self.current_move_id)
+            start = self.current.goal_rad
+        else:
+            fb = self.driver.feedback()
+            start = fb.position_rad if fb is not None and fb.position_rad else None
+            if start is None:
+                return None
+        if self.queue:
+            nxt = self.queue[0]
+            bound = np.maximum(bound, self._move_bound(start, nxt))
+            ids.append(nxt.request_id)
+            self._announced.setdefault(nxt.request_id, now_ns)
+        live = {c.request_id for c in self.queue}
+        self._announced = {k: v for k, v in self._announced.items() if k in live}
+        return MotionBound(
+            stamp_ns=now_ns,
+            names=self.joint_names,
+            velocity_bound_rad_s=tuple(float(v) for v in np.minimum(bound, self.vmax)),
+            move_ids=tuple(ids),
+        )
+
+    def _move_bound(self, start: tuple[float, ...], cmd: RobotCommand) -> np.ndarray:
+        speed = min(cmd.speed_fraction, self.settings.max_speed_fraction)
+        return self.driver.move_speed_bound(
+            np.asarray(start, dtype=float), np.asarray(cmd.goal_rad, dtype=float), speed, self.vmax
+        )
+
     # --- the speed override ---------------------------------------------------------
     def on_override(self, msg: SpeedOverride, now_ns: int) -> None:
         """Take an override received at ``now_ns`` and apply the window's through the driver."""
@@ -208,6 +280,9 @@ class RobotCore:
             return
         self.override_required = True
         self._had_override = True
+        if msg.stamp_ns >= self._override_stamp_ns:
+            self._override_stamp_ns = msg.stamp_ns
+            self._override_bound_ns = msg.motion_bound_stamp_ns
         stamp_ns = msg.stamp_ns
         if now_ns - stamp_ns > int(self.settings.override_deadline_s * 1e9):
             if not msg.stop:

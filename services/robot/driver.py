@@ -15,6 +15,9 @@ import abc
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
 from bus.messages import DriverCommand, JointState, Message, RobotStatus, SpeedOverride
 
 __all__ = ["DriverFeedback", "DriverMove", "RobotDriver", "SimBusDriver"]
@@ -81,6 +84,38 @@ class RobotDriver(abc.ABC):
     #: timeout) must not be used in a collaborative cell.
     watchdog_s: float
 
+    #: The controller moves every joint of a point-to-point move in step (they start
+    #: and arrive together: a straight line in joint space, as the simulated
+    #: controller, a UR ``movej`` and most PTP interpolators do), so a joint moving a
+    #: short way moves slowly. False: each joint is taken at the move's speed
+    #: fraction of its limit.
+    synchronized_ptp: bool = False
+
+    def move_speed_bound(
+        self,
+        start_rad: NDArray[np.float64],
+        goal_rad: NDArray[np.float64],
+        speed_fraction: float,
+        vmax_rad_s: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """The fastest each joint moves at override 1 on a move from ``start_rad`` to
+        ``goal_rad`` at ``speed_fraction`` of the limits ``vmax_rad_s``, rad/s.
+
+        The move's slowest joint (relative to its limit) sets the pace at
+        ``speed_fraction`` of its limit; in a synchronized move joint ``i`` then peaks
+        at ``|d_i| / max_k(|d_k| / vmax_k)`` times the fraction. A driver whose
+        controller does something else overrides this; it must never return less
+        than the controller does."""
+        cap = speed_fraction * vmax_rad_s
+        if not self.synchronized_ptp:
+            return cap
+        d = np.abs(goal_rad - start_rad)
+        pace = float(np.max(d / vmax_rad_s))
+        if pace <= 0.0:
+            return np.zeros_like(cap)
+        out: NDArray[np.float64] = np.minimum(speed_fraction * d / pace, cap)
+        return out
+
     @abc.abstractmethod
     def send_move(self, move: DriverMove) -> None:
         """Queue a point-to-point joint move behind the moves already sent. A
@@ -141,6 +176,8 @@ class SimBusDriver(RobotDriver):
             clock is refused and counted (:attr:`refused_ahead`): one stamped an hour
             ahead would hide every real one for the hour.
     """
+
+    synchronized_ptp = True  # sim.controller's profiles share one path parameter
 
     def __init__(
         self,

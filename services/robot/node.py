@@ -52,6 +52,7 @@ class RobotNode(Node):
         self._status = bus.key("robot/status")
         self._joints = bus.key("robot/joint_state")
         self._result = bus.key("robot/result")
+        self._bound = bus.key("robot/motion_bound")
 
     def inputs(self) -> dict[str, type[Message]]:
         return {
@@ -76,7 +77,9 @@ class RobotNode(Node):
         return self._out(self.core.on_command(msg, now))
 
     def on_tick(self, now_ns: int) -> Outputs:
-        return self._out(self.core.tick(now_ns))
+        out = self._out(self.core.tick(now_ns))
+        bound = self.core.motion_bound(now_ns)
+        return out if bound is None else [*out, (self._bound, bound)]
 
     def tick_due_ns(self) -> int | None:
         # Stop the instant the held override goes stale, not up to a cycle later.
@@ -98,6 +101,8 @@ class RobotNode(Node):
             # Someone's clock (or a forger's) is ahead of ours on the override stream.
             detail += f"; {self.core.refused_overrides} speed overrides stamped ahead refused"
             state = "degraded"
+        if self.core.held_for_bound:
+            detail += f"; moves waited {self.core.held_for_bound} times for the supervisor"
         if self.core.late_stops:
             detail += f"; {self.core.late_stops} stops arrived late (applied)"
         return state, detail

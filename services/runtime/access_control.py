@@ -52,6 +52,8 @@ PROTECTED: dict[str, tuple[str, ...]] = {
     "sim/truth/skeletons": ("sim", "replay"),
     "robot/joint_state": ("sim", "robot", "replay"),
     "robot/status": ("sim", "replay"),
+    # the supervisor's input: a forged bound of zero would grant full speed
+    "robot/motion_bound": ("robot", "replay"),
     "tracking/arm": ("arm_tracker", "replay"),
     "human/gestures": ("skeleton", "replay"),
     "ar/parts": ("ar_overlay", "replay"),

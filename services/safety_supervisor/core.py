@@ -14,7 +14,7 @@ from typing import Annotated
 
 import msgspec
 
-from bus.messages import JointState, Skeletons, SpeedOverride
+from bus.messages import JointState, MotionBound, Skeletons, SpeedOverride
 from kinematics.robot_config import RobotConfig
 from safety import SafetyConfig, SafetyCore
 
@@ -31,6 +31,9 @@ class SupervisorSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
         skeletons_stream: Where tracked people come from (``human/skeletons``; the
             simulator's ``sim/truth/skeletons`` stands in for a tracker in tests).
         joint_state_stream: Where the robot's joints come from.
+        motion_bound_stream: Where the robot's planned motion comes from (the software
+            robot's ``robot/motion_bound``); "" to bound the robot's speed by every
+            joint at its limit always.
         skeleton_sources: The trackers (``Skeletons.source``: their instance names)
             that must all have sent, and stay fresh, before the robot moves: list
             every camera's tracker. Any other source is held once it sends and must
@@ -42,6 +45,7 @@ class SupervisorSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     rate_hz: Annotated[float, msgspec.Meta(ge=100.0, le=1000.0)] = 100.0
     skeletons_stream: str = "human/skeletons"
     joint_state_stream: str = "robot/joint_state"
+    motion_bound_stream: str = "robot/motion_bound"
     skeleton_sources: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
@@ -85,6 +89,11 @@ class SupervisorCore:
         """
         self.safety.on_joint_state(msg)
 
+    def on_motion_bound(self, msg: MotionBound, now_ns: int) -> None:
+        """Take the robot's planned motion received at ``now_ns``; the next decision
+        uses it while it is fresh."""
+        self.safety.on_motion_bound_message(msg)
+
     def tick(self, now_ns: int) -> SpeedOverride:
         """The fixed-rate cycle: inputs age, a stale one stops the robot."""
         return self._decide(self.safety.step(now_ns))
@@ -102,9 +111,12 @@ class SupervisorCore:
         return out
 
     def counts(self) -> dict[str, int]:
-        """Implausible skeleton frames and joints seen (``safety.plausibility``), for
-        the heartbeat."""
-        return self.safety.implausible_counts
+        """Implausible skeleton frames and joints seen (``safety.plausibility``) and
+        refused motion bounds, for the heartbeat."""
+        return {
+            **self.safety.implausible_counts,
+            "motion_bounds_refused": self.safety.motion_bound_refused,
+        }
 
     def status(self) -> tuple[str, str]:
         """``degraded`` with the faults while the inputs were unusable (missing, stale,

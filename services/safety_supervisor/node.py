@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 
 from bus import BaseBus
-from bus.messages import JointState, Message, Skeletons
+from bus.messages import JointState, Message, MotionBound, Skeletons
 from kinematics import load_robot_config
 from safety import load_safety_config
 from services.runtime.node import Node, Outputs, ServiceContext
@@ -41,13 +41,18 @@ class SupervisorNode(Node):
         self._out = bus.key("safety/speed_override")
         self._skeletons = bus.key(self.settings.skeletons_stream)
         self._joints = bus.key(self.settings.joint_state_stream)
+        stream = self.settings.motion_bound_stream
+        self._bound = bus.key(stream) if stream else ""
 
     def counts(self) -> dict[str, int]:
         """The core's counters (implausible skeletons)."""
         return self.core.counts()
 
     def inputs(self) -> dict[str, type[Message]]:
-        return {self._skeletons: Skeletons, self._joints: JointState}
+        inputs: dict[str, type[Message]] = {self._skeletons: Skeletons, self._joints: JointState}
+        if self._bound:
+            inputs[self._bound] = MotionBound
+        return inputs
 
     def inbox_lane(self, key: str, msg: Message) -> str:
         # One lane per tracker: both cameras' messages for an instant arrive together,
@@ -73,6 +78,9 @@ class SupervisorNode(Node):
                 )
                 return ()
             return [(self._out, self.core.on_skeletons(msg, now))]
+        if isinstance(msg, MotionBound):
+            self.core.on_motion_bound(msg, now)
+            return ()
         assert isinstance(msg, JointState)
         self.core.on_joint_state(msg, now)
         return ()

@@ -34,6 +34,7 @@ from bus.messages import (
     HealthSummary,
     Heartbeat,
     JointState,
+    MotionBound,
     Person,
     RawImage,
     RealPartPose,
@@ -72,6 +73,9 @@ def _examples() -> list[msgspec.Struct]:
             all_healthy=True,
         ),
         JointState(stamp_ns=stamp, names=("j1", "j2"), position_rad=(0.1, -0.2)),
+        MotionBound(
+            stamp_ns=stamp, names=("j1", "j2"), velocity_bound_rad_s=(1.5, 0.0), move_ids=("1:a",)
+        ),
         SpeedOverride(stamp_ns=stamp, scale=0.5, stop=False, seq=3, separation_m=1.2),
         RawImage(
             stamp_ns=stamp,

@@ -75,7 +75,29 @@ def test_a_clear_cell_resumes_after_the_hold_at_a_bounded_rate() -> None:
     assert max(scales[: int(h.resume_hold_s / 0.01)]) == 0.0  # held
     assert scales[-1] == 1.0
     rises = np.diff(scales)
-    assert rises.max() <= h.max_rise_per_s * 0.01 + 1e-12
+    # the first step jumps to min_override (never creeping below it), then the rate
+    first = int(np.flatnonzero(rises > 0)[0])
+    assert scales[first + 1] == pytest.approx(max(h.min_override, h.max_rise_per_s * 0.01))
+    assert rises[first + 1 :].max() <= h.max_rise_per_s * 0.01 + 1e-12
+    positive = np.asarray(scales)[np.asarray(scales) > 0]
+    assert positive.min() >= h.min_override
+
+
+def test_a_target_below_min_override_is_a_stop_not_a_creep() -> None:
+    """A creeping robot still owes S_p; below ``min_override`` the core stops it, and
+    no published override lies in (0, min_override)."""
+    floor = CONFIG.hysteresis.min_override
+    assert floor > 0
+    core = SafetyCore(CONFIG, ROBOT)
+    run(core, 2.0, 300)
+    seen = []
+    for k in range(900):  # walking in from 2.0 m to 0.2 m
+        t = T0 + (300 + k) * 10 * MS
+        out = core.step(t, skeletons=skeletons(t, person(2.0 - 0.002 * k)), joint_state=joints(t))
+        seen.append((out.reason, out.scale, out.stop))
+    assert not [s for _, s, _ in seen if 0.0 < s < floor]
+    creeping = [stop for reason, _, stop in seen if "below min_override" in reason]
+    assert creeping and all(creeping)
 
 
 @pytest.mark.parametrize("stream", ["skeletons", "joint_state"])

@@ -139,7 +139,7 @@ def test_an_invalid_message_from_one_source_stops_until_it_sends_a_valid_one() -
 
 def test_a_person_only_one_camera_sees_limits_the_robot() -> None:
     """The nearest person is the one cam1 sees; cam0's (newer) message must not hide them."""
-    near, far = 1.2, 4.0
+    near, far = 1.5, 4.0
     alone = SafetyCore(CONFIG, ROBOT)
     both = SafetyCore(CONFIG, ROBOT, CAMS)
     for k in range(600):

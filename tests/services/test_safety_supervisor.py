@@ -96,7 +96,11 @@ def test_implausible_skeletons_are_counted_for_the_heartbeat() -> None:
             )
         core.on_joint_state(_joints(t), t)
         core.on_skeletons(msg, t + ms)
-    assert core.counts() == {"implausible_skeleton_frames": 1, "implausible_skeleton_joints": 1}
+    assert core.counts() == {
+        "implausible_skeleton_frames": 1,
+        "implausible_skeleton_joints": 1,
+        "motion_bounds_refused": 0,
+    }
 
 
 def test_one_stale_cycle_is_counted_in_the_heartbeat_and_a_stale_stream_degrades_it() -> None:

@@ -339,6 +339,16 @@ def _run_cell(
         f"{r['assembly']['real_parts_placed']} real parts placed in the fixture "
         f"({r['assembly']['real_parts_picked']} picked)"
     )
+    ct = r["assembly"]["cycle_time"]
+    if ct["with_person_s"] is not None:
+        alone = "-" if ct["alone_s"] is None else f"{ct['alone_s']:.1f} s"
+        ratio = "" if ct["ratio"] is None else f", {ct['ratio']:.2f}x"
+        console.print(
+            f"assembly cycle: {ct['with_person_s']:.1f} s with the person walking in and back, "
+            f"{alone} with nobody in the cell (the same {ct['moves']} moves{ratio}); "
+            f"planned motion bounded {r['safety']['planned_motion_share']} of the decisions "
+            "for the person"
+        )
     healthy = [n for n, s in r["services"].items() if s["healthy"]]
     console.print(f"services healthy at the end: {len(healthy)}/{len(r['services'])}")
     cost = Table(*COST_COLUMNS, title="what each service cost")

@@ -33,11 +33,13 @@ from bus.messages import (
     ArEvent,
     ArmEstimate,
     CameraInfo,
+    CommandResult,
     CompressedImage,
     HealthSummary,
     Heartbeat,
     JointState,
     Person,
+    RobotCommand,
     SkeletonJoint,
     Skeletons,
     SpeedOverride,
@@ -47,6 +49,7 @@ from kinematics import ThreePointPose
 from kinematics.robot_config import RobotConfig
 from safety import SafetyConfig
 from tools.demo.cost import ServiceCost
+from tools.demo.cycle_time import CycleTime
 from tools.demo.latency import FrameLatency, summary_ms
 from tools.demo.plots import cost_table, latency_png, picture_png, plot_png
 from tools.safety_check.core import Checker
@@ -153,6 +156,8 @@ def analyse(
     frame_latency = FrameLatency(dict(tracker_cameras or {}))
     cost = ServiceCost()
     checker = Checker(safety, robot)
+    cycle = CycleTime()
+    person_decisions = planned_decisions = 0
     fig = DemoFigures()
     t0: int | None = None
     override: SpeedOverride | None = None
@@ -205,6 +210,10 @@ def analyse(
                 msg = codec.decode(m.data, CompressedImage)
             elif stream == "tracking/arm":
                 msg = codec.decode(m.data, ArmEstimate)
+            elif stream == "robot/command":
+                msg = codec.decode(m.data, RobotCommand)
+            elif stream.startswith("commands/") and stream.endswith("/result"):
+                msg = codec.decode(m.data, CommandResult)
             else:
                 continue
         except (ValueError, TypeError):  # a damaged message: skipped, counted
@@ -218,7 +227,14 @@ def analyse(
         sensor_ns = getattr(msg, "stamp_ns", None)
         if sensor_ns and stream in ("human/skeletons", "tracking/arm", "human/gestures"):
             fig.latency_ms[f"{stream} (sensor -> recorder)"].append((stamp - sensor_ns) / 1e6)
-        if isinstance(msg, SpeedOverride):
+        if isinstance(msg, RobotCommand):
+            cycle.on_robot_command(msg)
+        elif isinstance(msg, CommandResult):
+            cycle.on_result(msg, t)
+        elif isinstance(msg, SpeedOverride):
+            if msg.limiting_pair is not None:
+                person_decisions += 1
+                planned_decisions += msg.motion_bound_stamp_ns is not None
             frame_latency.on_override(msg.skeletons_stamp_ns, stamp)
             prev_ov, override = override, msg
             person_near = people_seen_t is not None and t - people_seen_t < 1.0
@@ -270,6 +286,7 @@ def analyse(
             truth_prev, truth = truth, msg
             body = checker.body(_truth_with_velocity(truth_prev, truth)) if truth.people else None
         elif isinstance(msg, JointState):
+            cycle.on_joint_state(msg)
             q = np.asarray(msg.position_rad, dtype=float)
             if q_prev is not None and body is not None and len(body) and override is not None:
                 dt = (msg.stamp_ns - q_prev[0]) / 1e9
@@ -333,11 +350,17 @@ def analyse(
                 "slowdowns": slowdowns,
                 "stops": stops,
                 "min_separation_m": None if not np.isfinite(min_sep) else round(float(min_sep), 4),
+                # decisions for a person that bounded the robot by its planned motion
+                "person_decisions": person_decisions,
+                "planned_motion_share": round(planned_decisions / person_decisions, 3)
+                if person_decisions
+                else None,
             },
             "assembly": {
                 "virtual_parts_placed": placed_virtual,
                 "real_parts_picked": len(picked),
                 "real_parts_placed": len(in_fixture),
+                "cycle_time": cycle.figures(robot),
             },
             "tracking": {
                 "arm_tool_rms_m": _rms(arm_err),

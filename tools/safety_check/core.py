@@ -62,7 +62,7 @@ import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import JointState, Skeletons
+from bus.messages import JointState, Person, Skeletons
 from safety import (
     SafetyConfig,
     SafetyCore,
@@ -80,6 +80,10 @@ Array = NDArray[np.float64]
 
 #: A joint faster than this (rad/s) means the robot moves.
 MOVING_RAD_S = 1e-6
+
+#: A new track this far (m, mean joint position) from everybody the supervisor holds
+#: is a person appearing, not one it could have followed.
+APPEARANCE_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -119,14 +123,16 @@ class CheckResult:
         cycles: Supervisor cycles run.
         min_separation_m: Smallest true separation (None: nobody was ever tracked).
         min_margin_m: Smallest ``S - S_p`` while the robot moved with no stop in
-            force (None: it never did with a person present).
+            force, over the cycles the check judges (None: it never did with a person
+            present).
         min_margin_at_s: When that was, seconds from the start.
         time_stopped_s: Time the override was 0.
         time_slowed_s: Time it was in (0, 1).
         violations: Cycles with the robot moving too fast (module docstring) whose
             truth is plausible motion.
         violations_at_implausible: Such cycles whose truth jumped (a frame around the
-            cycle has an implausible joint): the check cannot judge them.
+            cycle has an implausible joint, or a person appeared whom the supervisor
+            has not received yet): the check cannot judge them.
         implausible_frames: Frames with an implausible joint (``safety.plausibility``).
         stops: Protective stops published (rising edges of ``stop``, not the start).
         braking_below_sp_s: Time braking under a stop with ``S < S_p`` for some pair.
@@ -265,6 +271,7 @@ def _replay(
     vmax = checker.arm.velocity_limits_rad_s
     t_r_s = config.ssm.reaction_time_s
     held_stamp_ns: int | None = None
+    held: Skeletons | None = None
     for k in range(n_cycles):
         t = k * period_ns
         joint_state: JointState | None = None
@@ -286,6 +293,7 @@ def _replay(
             next_msg += 1
         if skeletons is not None:
             held_stamp_ns = skeletons.stamp_ns
+            held = skeletons
         # the supervisor knows the robot's current and next move, as the robot service
         bound = (
             sim.controller.speed_bound_rad_s(sim.next_cycle_move)
@@ -330,16 +338,19 @@ def _replay(
             res = checker.pairs(body, q_true, qd, 0.0, t_r)
             min_sep = min(min_sep, res.min_separation_m)
             if moving and stop_since_ns is None:
+                i = stream.latest_index(t)
+                jumped = implausible[i] or (i + 1 < len(implausible) and implausible[i + 1])
+                unjudged = jumped or _appeared(truth, held)
                 if res.override < 0.0:
                     # (a): faster than any override allows here, if the truth is motion
-                    i = stream.latest_index(t)
-                    if implausible[i] or (i + 1 < len(implausible) and implausible[i + 1]):
+                    if unjudged:
                         at_implausible += 1
                     else:
                         violations += 1
-                m = checker.margin(body, q_true, qd, min(min_margin, res.min_separation_m), t_r)
-                if m is not None and m < min_margin:
-                    min_margin, min_margin_at = m, t / 1e9
+                if not unjudged:
+                    m = checker.margin(body, q_true, qd, min(min_margin, res.min_separation_m), t_r)
+                    if m is not None and m < min_margin:
+                        min_margin, min_margin_at = m, t / 1e9
             elif moving and res.override < 0.0:
                 braking_below_s += dt_s
         sim.set_override(override.scale, override.stop, t)
@@ -364,6 +375,25 @@ def _replay(
         skipped=len(stream.skipped),
         placement=stream.placement,
     )
+
+
+def _appeared(truth: Skeletons, held: Skeletons | None) -> bool:
+    """Whether the truth holds a person the supervisor has not received: a track the
+    held frame lacks, with nobody of the held frame within ``APPEARANCE_M`` of it (a
+    re-identified body in the same place is the same person, not an appearance)."""
+    seen = {} if held is None else {p.track_id: _centre(p) for p in held.people}
+    for person in truth.people:
+        if person.track_id in seen:
+            continue
+        c = _centre(person)
+        if all(np.linalg.norm(c - o) > APPEARANCE_M for o in seen.values()):
+            return True
+    return False
+
+
+def _centre(person: Person) -> Array:
+    """Mean joint position, m."""
+    return np.mean([j.position_m for j in person.joints], axis=0) if person.joints else np.zeros(3)
 
 
 def _judged(
