@@ -35,8 +35,18 @@ class SsmConfig(StrictConfig, frozen=True, kw_only=True):
     """Speed and separation monitoring parameters (ISO/TS 15066, 5.5.4).
 
     Attributes:
-        reaction_time_s: ``T_r``: sensing, tracking, supervisor cycle and transport up
-            to the stop command reaching the robot controller.
+        reaction_time_source: How ``T_r`` is found. ``frame_age``: per decision, the
+            held skeleton frame's age (sensing, tracking, transport: measured from its
+            stamp) plus ``reaction_after_frame_s``; ``fixed``: ``reaction_time_s``
+            always (it must cover the oldest frame accepted).
+        reaction_time_s: ``T_r`` with ``reaction_time_source = "fixed"``: sensing,
+            tracking, supervisor cycle and transport up to the stop command reaching
+            the robot controller.
+        reaction_after_frame_s: With ``frame_age``, the part of ``T_r`` after the
+            frame's age: the supervisor's tick, the longest an override stays in
+            force without a newer one (the robot's override deadline, if the
+            supervisor stalls), transport, and the clocks' allowed offset
+            (``freshness.max_future_s``).
         default_human_speed_m_s: Human speed toward the robot where it is not
             measured (ISO 13855 walking speed, 1.6 m/s). Above 0: 0 would take an
             unmeasured person as standing still.
@@ -44,9 +54,10 @@ class SsmConfig(StrictConfig, frozen=True, kw_only=True):
             where a joint has none); ``standard`` always uses the default.
         min_human_speed_m_s: Floor under a tracked human speed toward the robot.
         human_accel_m_s2: How fast a tracked body part may speed up toward the robot: a
-            tracked speed is raised by this times (the skeleton's age + ``T_r``), since
-            the speed is as old as its frame and the robot stops ``T_r`` later (a hand
-            reaching out speeds up ~5-10 m/s²; 0 trusts the tracked speed as is).
+            tracked speed is raised by this times the time from its frame to the
+            robot's reaction (:meth:`speed_margin_m_s`), since the speed is as old as
+            its frame (a hand reaching out speeds up ~5-10 m/s²; 0 trusts the tracked
+            speed as is).
         min_joint_confidence: Joints below this confidence count as unmeasured
             (default speed, worst uncertainty).
         lost_person_confidence: A person whose every joint is below this confidence
@@ -63,7 +74,9 @@ class SsmConfig(StrictConfig, frozen=True, kw_only=True):
             body capsule covers (so every seen joint counts).
     """
 
+    reaction_time_source: Literal["fixed", "frame_age"] = "fixed"
     reaction_time_s: NonNeg = 0.15
+    reaction_after_frame_s: NonNeg = 0.13
     default_human_speed_m_s: Annotated[float, msgspec.Meta(gt=0.0)] = 1.6
     human_speed_source: Literal["tracked", "standard"] = "tracked"
     min_human_speed_m_s: NonNeg = 0.0
@@ -76,6 +89,22 @@ class SsmConfig(StrictConfig, frozen=True, kw_only=True):
     robot_position_uncertainty_m: NonNeg = 0.02
     max_program_speed_fraction: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0
     unattached_joint_radius_m: NonNeg = 0.1
+
+    def reaction_time_at(self, frame_age_s: float) -> float:
+        """``T_r`` for a decision on a skeleton frame ``frame_age_s`` old, seconds."""
+        if self.reaction_time_source == "frame_age":
+            return max(frame_age_s, 0.0) + self.reaction_after_frame_s
+        return self.reaction_time_s
+
+    def speed_margin_m_s(self, frame_age_s: float) -> float:
+        """What a tracked speed toward the robot is raised by, m/s: the acceleration
+        over the time from the frame to the robot's reaction (``fixed``: the age plus
+        ``T_r``, as ``T_r`` there is a constant; ``frame_age``: ``T_r``, which holds
+        the age)."""
+        t_r = self.reaction_time_at(frame_age_s)
+        if self.reaction_time_source == "frame_age":
+            return self.human_accel_m_s2 * t_r
+        return self.human_accel_m_s2 * (max(frame_age_s, 0.0) + t_r)
 
 
 class BrakingPoint(StrictConfig, frozen=True, kw_only=True):
@@ -255,7 +284,10 @@ def check_safety_config(config: SafetyConfig, file: str = "<memory>") -> None:
                 )
             prev_slope = slope
         prev_v, prev_t, prev_d = p.speed_fraction, p.stopping_time_s, p.stopping_distance_m
-    if config.ssm.reaction_time_s < config.freshness.skeletons_max_age_s:
+    if (
+        config.ssm.reaction_time_source == "fixed"
+        and config.ssm.reaction_time_s < config.freshness.skeletons_max_age_s
+    ):
         raise ConfigError(
             file,
             "ssm.reaction_time_s",

@@ -30,7 +30,7 @@ from safety.braking import BrakingTable
 from safety.config import SafetyConfig, check_safety_config
 from safety.errors import SafetyInputError
 from safety.hysteresis import OverrideLimiter
-from safety.pair_kernel import P_PROGRAM_SPEED, P_SPEED_MARGIN
+from safety.pair_kernel import P_PROGRAM_SPEED, P_REACTION_S, P_SPEED_MARGIN
 from safety.pairs import ArmMotion, PairParams, PairsResult, evaluate_pairs
 from safety.plausibility import SkeletonPlausibility
 from safety.separation import protective_terms
@@ -310,12 +310,13 @@ class SafetyCore:
         cfg = self.config
         margin = cfg.hysteresis.resume_margin_m
         oldest = self.skeletons.stamp_ns
+        t_r = cfg.ssm.reaction_time_at(0.0)
         if oldest is not None:
             # The oldest source's age: every tracked person is taken as that stale.
             age_s = max(now_ns - oldest, 0) / 1e9
-            self._params[P_SPEED_MARGIN] = cfg.ssm.human_accel_m_s2 * (
-                age_s + cfg.ssm.reaction_time_s
-            )
+            t_r = cfg.ssm.reaction_time_at(age_s)
+            self._params[P_REACTION_S] = t_r
+            self._params[P_SPEED_MARGIN] = cfg.ssm.speed_margin_m_s(age_s)
         if len(body) == 0:
             self._bound_used_ns = None  # nobody to keep a distance from: any speed
             value = self.limiter.update(now_ns, 1.0, 1.0, stop=False)
@@ -363,7 +364,9 @@ class SafetyCore:
             robot_measured_speed_m_s=res.robot_measured_speed_m_s,
             robot_measured_speed_bound_m_s=res.robot_measured_speed_bound_m_s,
             measured_speed_fraction=robot.speed_fraction,
-            ssm=cfg.ssm,
+            ssm=cfg.ssm
+            if t_r == cfg.ssm.reaction_time_s
+            else msgspec.structs.replace(cfg.ssm, reaction_time_s=t_r),
             braking=self.braking,
         )
         if stop:

@@ -98,7 +98,7 @@ class PairParams(msgspec.Struct, frozen=True):
         """The parameters of a safety config, the speed margin at 0."""
         ssm = config.ssm
         return cls(
-            reaction_time_s=ssm.reaction_time_s,
+            reaction_time_s=ssm.reaction_time_at(0.0),
             program_speed_fraction=ssm.max_program_speed_fraction,
             default_human_speed_m_s=ssm.default_human_speed_m_s,
             min_human_speed_m_s=ssm.min_human_speed_m_s,

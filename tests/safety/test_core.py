@@ -3,6 +3,8 @@ and monotonicity in the person's distance and speed (hypothesis)."""
 
 from __future__ import annotations
 
+import itertools
+
 import msgspec
 import numpy as np
 import pytest
@@ -280,3 +282,23 @@ def test_an_older_skeleton_never_allows_more_speed(x_m: float, vx_m_s: float, ag
         return core.status.target
 
     assert target(age_ms + 5) <= target(age_ms) + 1e-12
+
+
+def test_a_frame_age_reaction_time_grows_with_the_frame_age() -> None:
+    """``reaction_time_source = "frame_age"``: T_r is the frame's age plus the rest, so an
+    older frame never allows more speed than a fresh one at the same place."""
+    ssm = msgspec.structs.replace(CONFIG.ssm, reaction_time_source="frame_age")
+    cfg = msgspec.structs.replace(CONFIG, ssm=ssm)
+    scales = []
+    for age_ms in (0, 30, 60, 90):
+        core = SafetyCore(cfg, ROBOT)
+        out = None
+        for k in range(300):
+            t = T0 + k * 10 * MS
+            frame = skeletons(t - age_ms * MS, person(1.6))
+            out = core.step(t, skeletons=frame, joint_state=joints(t))
+        assert out is not None and out.terms is not None
+        assert out.terms.t_r_s == pytest.approx(age_ms / 1000 + ssm.reaction_after_frame_s)
+        scales.append(out.scale)
+    assert all(b <= a for a, b in itertools.pairwise(scales)), scales
+    assert scales[-1] < scales[0]

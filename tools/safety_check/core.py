@@ -269,7 +269,6 @@ def _replay(
     moves_done = 0
     last_tag = ""
     vmax = checker.arm.velocity_limits_rad_s
-    t_r_s = config.ssm.reaction_time_s
     held_stamp_ns: int | None = None
     held: Skeletons | None = None
     for k in range(n_cycles):
@@ -334,7 +333,7 @@ def _replay(
             # T_r runs from the sensing of the frame the supervisor holds: the part of
             # it already gone by now is not owed again.
             age_s = (t - held_stamp_ns) / 1e9 if held_stamp_ns is not None else 0.0
-            t_r = max(t_r_s - age_s, 0.0)
+            t_r = max(config.ssm.reaction_time_at(age_s) - age_s, 0.0)
             res = checker.pairs(body, q_true, qd, 0.0, t_r)
             min_sep = min(min_sep, res.min_separation_m)
             if moving and stop_since_ns is None:
