@@ -25,6 +25,7 @@ from bus.messages import (
     Heartbeat,
     JointState,
     Message,
+    MotionBound,
     Person,
     RawImage,
     RealPartPose,
@@ -122,6 +123,11 @@ def seed(msg_type: type[Message], t: int, phase: float = 0.0) -> Message:
         )
     if msg_type is Skeletons:
         return person(t, 1.3 + 0.6 * s)
+    if msg_type is MotionBound:
+        return MotionBound(
+            stamp_ns=t, names=JOINTS, velocity_bound_rad_s=(1.0 + 0.5 * s, 0.5, 0.5, 0.0, 2.0, 0.0),
+            move_ids=("1:r1",),
+        )  # fmt: skip
     if msg_type is RawImage:
         return _image(t, "16UC1" if phase % 2 < 1 else "rgb8", phase)
     if msg_type is CameraInfo:

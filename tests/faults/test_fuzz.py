@@ -35,7 +35,15 @@ from hypothesis import strategies as st
 from bus import BusConfig, Codec
 from bus.codec import encoding_for, json_encoding_for
 from bus.mcap_writer import McapRecorder
-from bus.messages import ArParts, Heartbeat, JointState, Message, Skeletons, SpeedOverride
+from bus.messages import (
+    ArParts,
+    Heartbeat,
+    JointState,
+    Message,
+    MotionBound,
+    Skeletons,
+    SpeedOverride,
+)
 from bus.rejects import MAX_KEYS, OTHER_KEYS
 from configs import CONFIGS_DIR
 from kinematics import load_robot_config
@@ -431,6 +439,11 @@ class _LoggingCore:
         with self._lock:
             self.calls.append(("joint_state", msg, now_ns, None))
 
+    def on_motion_bound(self, msg: MotionBound, now_ns: int) -> None:
+        self._core.on_motion_bound(msg, now_ns)
+        with self._lock:
+            self.calls.append(("motion_bound", msg, now_ns, None))
+
     def tick(self, now_ns: int) -> SpeedOverride:
         out = self._core.tick(now_ns)
         with self._lock:
@@ -460,6 +473,10 @@ def _supervisor_twin_check(calls: list[Any], valid: set[bytes]) -> tuple[int, in
         elif what == "joint_state":
             if is_valid:
                 twin.on_joint_state(msg, now)
+            continue
+        elif what == "motion_bound":
+            if is_valid:
+                twin.on_motion_bound(msg, now)
             continue
         else:
             ref = twin.tick(now)
@@ -492,7 +509,8 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
     h = Harness(node, bus)
     valid: set[bytes] = set()
     sk_key, js_key = bus.key("human/skeletons"), bus.key("robot/joint_state")
-    targets = [(sk_key, Skeletons, True), (js_key, JointState, True)]
+    mb_key = bus.key("robot/motion_bound")
+    targets = [(sk_key, Skeletons, True), (js_key, JointState, True), (mb_key, MotionBound, True)]
     h.start()
     try:
         t0 = time.monotonic()
@@ -514,7 +532,8 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
             sk = person(now, 2.3 + 1.7 * walk)
             arm = data.draw(st.floats(0.0, 2 * math.pi))
             js = seed(JointState, now, arm)
-            for key, msg in ((js_key, js), (sk_key, sk)):
+            mb = seed(MotionBound, now, arm)
+            for key, msg in ((js_key, js), (mb_key, mb), (sk_key, sk)):
                 b = CODEC.encode(msg)
                 valid.add(b)
                 h.send(key, Payload("valid", "", b, encoding_for(type(msg))), valid=True)
@@ -529,6 +548,9 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
                 (sk_key, person(T_TEMPLATE, 0.5)),
                 (js_key, seed(JointState, T_TEMPLATE, arm)),
             ]
+            # (No bad motion bounds here: one that still validates, a lower bound, is
+            # a valid input that rightly allows more speed; access control keeps
+            # robot/motion_bound to the robot. The kinds' fuzz covers its decoding.)
             # A bad payload that decodes (a huge joint angle) rightly stops the robot
             # and restarts its 0.5 s resume hold; at several a second it would never
             # move and the comparison would prove nothing. So none are sent for the
@@ -549,7 +571,7 @@ def _fuzz_supervisor(n: int, bad_per_cycle: int) -> tuple[Report, tuple[int, int
         # The odd keys, with valid inputs the twin sees too (the person far, the arm where
         # the seeds put it) and bad ones made from the nearer seeds.
         def valid_of(mt: type[Message], now: int) -> Message:
-            return person(now, 3.0) if mt is Skeletons else seed(JointState, now, 0.0)
+            return person(now, 3.0) if mt is Skeletons else seed(mt, now, 0.0)
 
         _feed_keys(h, 0, valid_of, valid.add)
         report = _check(h, targets)
