@@ -2,15 +2,54 @@
 
 Modules are named as strings and imported only when needed, so loading a cell
 config does not import every service's dependencies.
+
+Kinds are found through the ``hricell.services`` entry points: each names a
+:class:`Kind`, or a sequence of them. The built-in kinds register that way too
+(``hricell = "services.registry:BUILTIN_KINDS"`` in pyproject.toml), so a separate
+package adds a kind by declaring its own entry point. A source tree that is not
+installed (no entry points at all) falls back to the built-ins.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
+from collections.abc import Sequence
 from dataclasses import dataclass
+from importlib.metadata import entry_points
 from typing import Any
 
-__all__ = ["KINDS", "Kind", "config_type_for", "kind", "known_kinds", "node_class_for"]
+from bus.errors import HricellError
+
+__all__ = [
+    "BUILTIN_KINDS",
+    "ENTRY_POINT_GROUP",
+    "KINDS",
+    "Kind",
+    "PluginError",
+    "all_kinds",
+    "config_type_for",
+    "kind",
+    "known_kinds",
+    "node_class_for",
+]
+
+#: The entry-point group service kinds are registered under.
+ENTRY_POINT_GROUP = "hricell.services"
+
+
+class PluginError(HricellError):
+    """A plug-in's entry point does not load or names something else.
+
+    Attributes:
+        group: The entry-point group.
+        name: The entry point's name.
+        problem: What is wrong.
+    """
+
+    def __init__(self, group: str, name: str, problem: str) -> None:
+        self.group, self.name, self.problem = group, name, problem
+        super().__init__(f"entry point {group}:{name}: {problem}")
 
 
 @dataclass(frozen=True)
@@ -39,120 +78,159 @@ class Kind:
     compiled: bool = True
 
 
-KINDS: dict[str, Kind] = {
-    k.name: k
-    for k in (
-        Kind(
-            "router",
-            "services.router.node:RouterSettings",
-            "services.router.node:RouterNode",
-            "the host's zenoh router (started first by the launcher)",
-            router=True,
-        ),
-        Kind(
-            "health_monitor",
-            "services.health_monitor.core:HealthMonitorSettings",
-            "services.health_monitor.node:HealthMonitorNode",
-            "aggregates heartbeats into monitor/health",
-        ),
-        Kind(
-            "recorder",
-            "services.recorder.core:RecorderSettings",
-            "services.recorder.node:RecorderNode",
-            "records bus traffic to MCAP",
-        ),
-        Kind(
-            "replay",
-            "services.replay.core:ReplaySettings",
-            "services.replay.node:ReplayNode",
-            "republishes an MCAP recording with its original timing",
-        ),
-        Kind(
-            "camera",
-            "services.camera.core:CameraSettings",
-            "services.camera.node:CameraNode",
-            "a camera: RealSense, Kinect v1 (freenect) or a recording",
-        ),
-        Kind(
-            "sim",
-            "sim.scene:SimSettings",
-            "services.sim.node:SimNode",
-            "the cell simulator: cameras, robot controller, people, ground truth",
-        ),
-        Kind(
-            "calibration",
-            "services.calibration.node:CalibrationSettings",
-            "services.calibration.node:CalibrationNode",
-            "collects camera and joint-state streams and writes a calibration file",
-        ),
-        Kind(
-            "arm_tracker",
-            "services.arm_tracker.node:ArmTrackerServiceSettings",
-            "services.arm_tracker.node:ArmTrackerNode",
-            "tracks the arm from its camera markers, fused with the encoders",
-        ),
-        Kind(
-            "safety_supervisor",
-            "services.safety_supervisor.core:SupervisorSettings",
-            "services.safety_supervisor.node:SupervisorNode",
-            "speed and separation monitoring: publishes safety/speed_override",
-        ),
-        Kind(
-            "event_handler",
-            "services.event_handler.settings:EventHandlerSettings",
-            "services.event_handler.node:EventHandlerNode",
-            "validates and prioritises commands from applications for the robot",
-            compiled=False,
-        ),
-        Kind(
-            "robot",
-            "services.robot.core:RobotSettings",
-            "services.robot.node:RobotNode",
-            "the software robot: executes commands on a driver under the speed override",
-        ),
-        Kind(
-            "ar_overlay",
-            "services.ar_overlay.settings:ArOverlaySettings",
-            "services.ar_overlay.node:ArOverlayNode",
-            "virtual parts by gesture, the AR overlay image, real parts on the table",
-            compiled=False,
-        ),
-        Kind(
-            "assembly",
-            "services.assembly.core:AssemblySettings",
-            "services.assembly.node:AssemblyNode",
-            "the assembly program: real parts into the fixture via the event handler",
-        ),
-        Kind(
-            "viewer",
-            "services.viewer.core:ViewerSettings",
-            "services.viewer.node:ViewerNode",
-            "the 3D cell viewer (meshcat, in a browser on loopback)",
-        ),
-        Kind(
-            "skeleton_player",
-            "services.skeleton_player.core:SkeletonPlayerSettings",
-            "services.skeleton_player.node:SkeletonPlayerNode",
-            "publishes a recorded Kinect skeleton stream as human/skeletons",
-        ),
-        Kind(
-            "skeleton",
-            "services.skeleton.node:SkeletonServiceSettings",
-            "services.skeleton.node:SkeletonNode",
-            "tracks people's skeletons from depth; publishes human/skeletons and human/gestures",
-        ),
-    )
-}
+BUILTIN_KINDS: tuple[Kind, ...] = (
+    Kind(
+        "router",
+        "services.router.node:RouterSettings",
+        "services.router.node:RouterNode",
+        "the host's zenoh router (started first by the launcher)",
+        router=True,
+    ),
+    Kind(
+        "health_monitor",
+        "services.health_monitor.core:HealthMonitorSettings",
+        "services.health_monitor.node:HealthMonitorNode",
+        "aggregates heartbeats into monitor/health",
+    ),
+    Kind(
+        "recorder",
+        "services.recorder.core:RecorderSettings",
+        "services.recorder.node:RecorderNode",
+        "records bus traffic to MCAP",
+    ),
+    Kind(
+        "replay",
+        "services.replay.core:ReplaySettings",
+        "services.replay.node:ReplayNode",
+        "republishes an MCAP recording with its original timing",
+    ),
+    Kind(
+        "camera",
+        "services.camera.core:CameraSettings",
+        "services.camera.node:CameraNode",
+        "a camera: RealSense, Kinect v1 (freenect) or a recording",
+    ),
+    Kind(
+        "sim",
+        "sim.scene:SimSettings",
+        "services.sim.node:SimNode",
+        "the cell simulator: cameras, robot controller, people, ground truth",
+    ),
+    Kind(
+        "calibration",
+        "services.calibration.node:CalibrationSettings",
+        "services.calibration.node:CalibrationNode",
+        "collects camera and joint-state streams and writes a calibration file",
+    ),
+    Kind(
+        "arm_tracker",
+        "services.arm_tracker.node:ArmTrackerServiceSettings",
+        "services.arm_tracker.node:ArmTrackerNode",
+        "tracks the arm from its camera markers, fused with the encoders",
+    ),
+    Kind(
+        "safety_supervisor",
+        "services.safety_supervisor.core:SupervisorSettings",
+        "services.safety_supervisor.node:SupervisorNode",
+        "speed and separation monitoring: publishes safety/speed_override",
+    ),
+    Kind(
+        "event_handler",
+        "services.event_handler.settings:EventHandlerSettings",
+        "services.event_handler.node:EventHandlerNode",
+        "validates and prioritises commands from applications for the robot",
+        compiled=False,
+    ),
+    Kind(
+        "robot",
+        "services.robot.core:RobotSettings",
+        "services.robot.node:RobotNode",
+        "the software robot: executes commands on a driver under the speed override",
+    ),
+    Kind(
+        "ar_overlay",
+        "services.ar_overlay.settings:ArOverlaySettings",
+        "services.ar_overlay.node:ArOverlayNode",
+        "virtual parts by gesture, the AR overlay image, real parts on the table",
+        compiled=False,
+    ),
+    Kind(
+        "assembly",
+        "services.assembly.core:AssemblySettings",
+        "services.assembly.node:AssemblyNode",
+        "the assembly program: real parts into the fixture via the event handler",
+    ),
+    Kind(
+        "viewer",
+        "services.viewer.core:ViewerSettings",
+        "services.viewer.node:ViewerNode",
+        "the 3D cell viewer (meshcat, in a browser on loopback)",
+    ),
+    Kind(
+        "skeleton_player",
+        "services.skeleton_player.core:SkeletonPlayerSettings",
+        "services.skeleton_player.node:SkeletonPlayerNode",
+        "publishes a recorded Kinect skeleton stream as human/skeletons",
+    ),
+    Kind(
+        "skeleton",
+        "services.skeleton.node:SkeletonServiceSettings",
+        "services.skeleton.node:SkeletonNode",
+        "tracks people's skeletons from depth; publishes human/skeletons and human/gestures",
+    ),
+)
+
+#: The built-in kinds by name (every kind, plug-ins too: :func:`all_kinds`).
+KINDS: dict[str, Kind] = {k.name: k for k in BUILTIN_KINDS}
+
+
+def _entry_point_kinds() -> dict[str, Kind]:
+    """Every kind the ``hricell.services`` entry points name (one :class:`Kind` or a
+    sequence of them each).
+
+    Raises:
+        PluginError: An entry point does not load, names something else, or two
+            name the same kind.
+    """
+    found: dict[str, tuple[Kind, str]] = {}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        origin = f"{ep.dist.name if ep.dist else '?'}:{ep.name}"
+        try:
+            obj = ep.load()
+        except Exception as exc:  # a broken plug-in must say which one it is
+            raise PluginError(
+                ENTRY_POINT_GROUP, ep.name, f"{ep.value} does not load: {exc}"
+            ) from exc
+        for item in obj if isinstance(obj, Sequence) else (obj,):
+            if not isinstance(item, Kind):
+                raise PluginError(
+                    ENTRY_POINT_GROUP, ep.name, f"{ep.value} holds {item!r}, not a Kind"
+                )
+            if item.name in found:
+                raise PluginError(
+                    ENTRY_POINT_GROUP,
+                    ep.name,
+                    f"kind {item.name!r} is registered twice ({found[item.name][1]}, {origin})",
+                )
+            found[item.name] = (item, origin)
+    return {name: k for name, (k, _) in found.items()}
+
+
+@functools.cache
+def all_kinds() -> dict[str, Kind]:
+    """Every service kind: the ``hricell.services`` entry points' (the built-ins'
+    among them once the package is installed)."""
+    return _entry_point_kinds() or dict(KINDS)
 
 
 def known_kinds() -> tuple[str, ...]:
     """Names of every service kind, sorted."""
-    return tuple(sorted(KINDS))
+    return tuple(sorted(all_kinds()))
 
 
 def kind(name: str) -> Kind:
     """The :class:`Kind` called ``name`` (``KeyError`` if unknown)."""
-    return KINDS[name]
+    return all_kinds()[name]
 
 
 def _load(ref: str) -> Any:
@@ -162,11 +240,11 @@ def _load(ref: str) -> Any:
 
 def config_type_for(name: str) -> type[Any]:
     """The settings struct of kind ``name``."""
-    t: type[Any] = _load(KINDS[name].config)
+    t: type[Any] = _load(kind(name).config)
     return t
 
 
 def node_class_for(name: str) -> type[Any]:
     """The node class of kind ``name``."""
-    t: type[Any] = _load(KINDS[name].node)
+    t: type[Any] = _load(kind(name).node)
     return t

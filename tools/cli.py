@@ -146,6 +146,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_certs(sub)
 
+    from tools.ur_emulator.command import add_parser as add_ur_emulator
+
+    add_ur_emulator(sub)
+
     p = sub.add_parser("demo", help="run the gesture-driven assembly demo and report on it")
     p.add_argument("--config", type=resolve, default="configs/demo.toml")
     p.add_argument("--duration", type=float, default=60.0, help="seconds of cell time")
@@ -337,6 +341,12 @@ def _cmd_diagnose_bench(args: argparse.Namespace) -> int:
     return run_bench(args)
 
 
+def _cmd_ur_emulator(args: argparse.Namespace) -> int:
+    from tools.ur_emulator.command import run
+
+    return run(args)
+
+
 def _cmd_certs(args: argparse.Namespace) -> int:
     from tools.certs.command import run
 
@@ -388,6 +398,7 @@ _COMMANDS = {
     "diagnose": _cmd_diagnose,
     "diagnose-bench": _cmd_diagnose_bench,
     "certs": _cmd_certs,
+    "ur-emulator": _cmd_ur_emulator,
 }
 
 

@@ -38,6 +38,10 @@ class RobotStatus(Message, frozen=True, kw_only=True):
         done_id: Id of the latest move that reached its goal.
         paused: The controller holds on its path (a pause command).
         queued: Moves waiting behind the one in progress.
+        safety: The controller's own safety mode where it reports one (a real
+            controller's: ``normal``, ``reduced``, ``protective_stop``,
+            ``safeguard_stop``, ``emergency_stop``, ``violation``, ``fault``); ""
+            for the simulator's.
     """
 
     SCHEMA: ClassVar[str] = "hricell.RobotStatus"
@@ -50,3 +54,4 @@ class RobotStatus(Message, frozen=True, kw_only=True):
     done_id: str = ""
     paused: bool = False
     queued: NonNegInt = 0
+    safety: str = ""

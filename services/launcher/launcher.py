@@ -19,7 +19,7 @@ from services.launcher.heartbeat_feed import HeartbeatFeed
 from services.launcher.liveness import Liveness
 from services.launcher.restart import RestartTracker
 from services.launcher.run_as import RunAs
-from services.registry import KINDS
+from services.registry import kind as registry_kind
 
 __all__ = ["Child", "Launcher", "wait_for_endpoint"]
 
@@ -151,7 +151,7 @@ class Launcher:
                     "--host",
                     host.name,
                 ]
-                if not KINDS[svc.kind].compiled:
+                if not registry_kind(svc.kind).compiled:
                     argv.append("--interpreted-kernels")
                 self.children.append(
                     Child(

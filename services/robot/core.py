@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Annotated, Literal
+from typing import Annotated, Any
 
 import msgspec
 import numpy as np
@@ -25,6 +25,7 @@ import numpy as np
 from bus.messages import CommandResult, MotionBound, RobotCommand, SpeedOverride
 from kinematics.robot_config import RobotConfig
 from services.robot.driver import DriverMove, RobotDriver
+from services.robot.drivers import UnknownDriverError, known_drivers
 
 __all__ = ["RobotCore", "RobotSettings"]
 
@@ -34,7 +35,9 @@ class RobotSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
 
     Attributes:
         robot: Robot description file (relative to the cell config).
-        driver: The robot driver (``sim_bus``: the simulator's controller over the bus).
+        driver: The robot driver, by its registered name (``hricell.drivers`` entry
+            points; built in: ``sim_bus``, the simulator's controller over the bus).
+        driver_settings: The driver's own settings (what they are is the driver's).
         override_stream: Where the speed override comes from.
         require_override: Without a fresh override the robot is held in a protective
             stop (fail closed). ``false`` only for cells without a supervisor: the
@@ -50,7 +53,8 @@ class RobotSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     """
 
     robot: str = "robots/lrmate200ib_opw.toml"
-    driver: Literal["sim_bus"] = "sim_bus"
+    driver: str = "sim_bus"
+    driver_settings: dict[str, Any] = msgspec.field(default_factory=dict)
     override_stream: str = "safety/speed_override"
     require_override: bool = True
     override_deadline_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.1
@@ -59,6 +63,10 @@ class RobotSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     feedback_deadline_s: Annotated[float, msgspec.Meta(gt=0.0)] = 0.5
     driver_watchdog_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.1
     max_speed_fraction: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0
+
+    def __post_init__(self) -> None:
+        if self.driver not in known_drivers():
+            raise UnknownDriverError(self.driver, known_drivers())
 
 
 #: Fresh overrides the window holds at most: a supervisor at 1 kHz sends 100 within the

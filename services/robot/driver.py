@@ -12,15 +12,42 @@ software robot is still alive.
 from __future__ import annotations
 
 import abc
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from bus.messages import DriverCommand, JointState, Message, RobotStatus, SpeedOverride
+from kinematics.robot_config import RobotConfig
 
-__all__ = ["DriverFeedback", "DriverMove", "RobotDriver", "SimBusDriver"]
+__all__ = ["DriverContext", "DriverFeedback", "DriverMove", "RobotDriver", "SimBusDriver"]
+
+
+@dataclass(frozen=True)
+class DriverContext:
+    """What the software robot hands a driver it creates (:meth:`RobotDriver.create`).
+
+    Attributes:
+        robot: The robot description (joint names, limits).
+        publish: Publishes a message on a full key (the node's bus).
+        key: The full key of a stream (``"robot/driver/command"`` -> ``hricell/<cell>/...``).
+        settings: The driver's own settings (``[services.<name>.driver_settings]``).
+        watchdog_s: The deadline the driver's controller must stop by without a
+            :meth:`RobotDriver.set_speed_override` call (``driver_watchdog_s``).
+        max_future_s: Controller states stamped further ahead are refused.
+        resolve: A path relative to the cell config, made absolute.
+    """
+
+    robot: RobotConfig
+    publish: Callable[[str, Message], None]
+    key: Callable[[str], str]
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    watchdog_s: float = 0.1
+    max_future_s: float = 0.01
+    resolve: Callable[[str], Path] = Path
 
 
 @dataclass(frozen=True)
@@ -83,6 +110,42 @@ class RobotDriver(abc.ABC):
     #: the controller side (a watchdog in the controller program, a stream-motion
     #: timeout) must not be used in a collaborative cell.
     watchdog_s: float
+
+    #: The driver's name in a cell config (``driver = "..."``) and its entry point's.
+    name: ClassVar[str] = ""
+
+    #: Controller states refused for a stamp ahead of the receiver's clock.
+    refused_ahead: int = 0
+
+    @classmethod
+    @abc.abstractmethod
+    def create(cls, ctx: DriverContext) -> RobotDriver:
+        """The driver for the software robot (its settings in ``ctx.settings``).
+
+        Raises:
+            ValueError: The settings are wrong (the message names the field).
+        """
+
+    def inputs(self) -> dict[str, type[Message]]:
+        """Bus streams (full keys) the driver reads, e.g. a simulated controller's
+        state; the node delivers them to :meth:`on_input`. A driver that talks to its
+        controller over its own connection reads nothing here."""
+        return {}
+
+    def on_input(self, key: str, msg: Message, now_ns: int) -> None:  # noqa: B027 - optional
+        """One message of :meth:`inputs`, received at ``now_ns``."""
+
+    def poll(self, now_ns: int) -> None:  # noqa: B027 - optional
+        """Called at every tick of the software robot (``rate_hz``) before
+        :meth:`feedback`: a driver that reads its controller here does so."""
+
+    def state_messages(self, now_ns: int) -> list[tuple[str, Message]]:
+        """What the software robot publishes for the driver at each tick: ``(stream,
+        message)`` pairs, e.g. ``("robot/joint_state", JointState(...))`` and
+        ``("robot/status", RobotStatus(...))`` for a real controller (the supervisor
+        needs the joint state at >= 100 Hz, stamped with the controller's sample
+        time). None for a controller that publishes its own (the simulator)."""
+        return []
 
     #: The controller moves every joint of a point-to-point move in step (they start
     #: and arrive together: a straight line in joint space, as the simulated
@@ -177,6 +240,7 @@ class SimBusDriver(RobotDriver):
             ahead would hide every real one for the hour.
     """
 
+    name = "sim_bus"
     synchronized_ptp = True  # sim.controller's profiles share one path parameter
 
     def __init__(
@@ -196,6 +260,32 @@ class SimBusDriver(RobotDriver):
         self._seq = 0
         self._status: RobotStatus | None = None
         self._joints: JointState | None = None
+        self._status_key = "robot/status"
+        self._joints_key = "robot/joint_state"
+
+    @classmethod
+    def create(cls, ctx: DriverContext) -> SimBusDriver:
+        if ctx.settings:
+            raise ValueError(f"driver_settings: sim_bus takes none, got {sorted(ctx.settings)}")
+        driver = cls(
+            ctx.publish,
+            ctx.key("robot/driver/command"),
+            ctx.key("robot/driver/override"),
+            watchdog_s=ctx.watchdog_s,
+            max_future_s=ctx.max_future_s,
+        )
+        driver._status_key = ctx.key("robot/status")
+        driver._joints_key = ctx.key("robot/joint_state")
+        return driver
+
+    def inputs(self) -> dict[str, type[Message]]:
+        return {self._status_key: RobotStatus, self._joints_key: JointState}
+
+    def on_input(self, key: str, msg: Message, now_ns: int) -> None:
+        if isinstance(msg, RobotStatus):
+            self.on_status(msg, now_ns)
+        elif isinstance(msg, JointState):
+            self.on_joint_state(msg, now_ns)
 
     # --- commands -------------------------------------------------------------------
     def _send(self, cmd: DriverCommand) -> None:

@@ -1,12 +1,14 @@
 """Software robot node: ``robot/command`` and the speed override in, the driver out,
-``robot/result`` back.
+``robot/result`` and the planned motion back.
 
 Every override is applied through the driver on arrival; the tick at ``rate_hz``
 feeds the driver's watchdog with the held override or, when it is missing or
 stale, commands a protective stop (an extra tick at the instant the held override
 goes stale makes that stop come at the deadline, not up to a cycle after it). The
-driver's state (``robot/status``, ``robot/joint_state`` for the simulated controller)
-completes moves.
+driver's state completes moves: the streams it reads (``robot/status``,
+``robot/joint_state`` of the simulated controller) or what it polls from its own
+controller, which the node then publishes for it (``RobotDriver.state_messages``).
+The driver is the one the settings name (``services.robot.drivers``).
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ import time
 from bus import BaseBus
 from bus.messages import (
     CommandResult,
-    JointState,
     Message,
     RobotCommand,
     RobotStatus,
@@ -24,33 +25,36 @@ from bus.messages import (
 )
 from kinematics import load_robot_config
 from services.robot.core import RobotCore, RobotSettings
-from services.robot.driver import SimBusDriver
+from services.robot.driver import DriverContext
+from services.robot.drivers import driver_class
 from services.runtime.node import Node, Outputs, ServiceContext
 
 __all__ = ["RobotNode"]
 
 
 class RobotNode(Node):
-    """Runs :class:`RobotCore` on the bus with the :class:`SimBusDriver`."""
+    """Runs :class:`RobotCore` on the bus with the driver its settings name."""
 
     def __init__(self, ctx: ServiceContext, bus: BaseBus) -> None:
         super().__init__(ctx, bus)
         self.settings: RobotSettings = ctx.settings
-        self.driver = SimBusDriver(
-            bus.publish,
-            bus.key("robot/driver/command"),
-            bus.key("robot/driver/override"),
-            watchdog_s=self.settings.driver_watchdog_s,
-            max_future_s=self.settings.max_future_s,
+        robot = load_robot_config(ctx.resolve(self.settings.robot))
+        self.driver = driver_class(self.settings.driver).create(
+            DriverContext(
+                robot=robot,
+                publish=bus.publish,
+                key=bus.key,
+                settings=self.settings.driver_settings,
+                watchdog_s=self.settings.driver_watchdog_s,
+                max_future_s=self.settings.max_future_s,
+                resolve=lambda p: ctx.resolve(p),
+            )
         )
-        self.core = RobotCore(
-            self.settings, load_robot_config(ctx.resolve(self.settings.robot)), self.driver
-        )
+        self._driver_inputs = self.driver.inputs()
+        self.core = RobotCore(self.settings, robot, self.driver)
         self.tick_period_s = 1.0 / self.settings.rate_hz
         self._command = bus.key("robot/command")
         self._override = bus.key(self.settings.override_stream)
-        self._status = bus.key("robot/status")
-        self._joints = bus.key("robot/joint_state")
         self._result = bus.key("robot/result")
         self._bound = bus.key("robot/motion_bound")
 
@@ -58,8 +62,7 @@ class RobotNode(Node):
         return {
             self._command: RobotCommand,
             self._override: SpeedOverride,
-            self._status: RobotStatus,
-            self._joints: JointState,
+            **self._driver_inputs,
         }
 
     def on_message(self, key: str, msg: Message) -> Outputs:
@@ -67,17 +70,19 @@ class RobotNode(Node):
         if isinstance(msg, SpeedOverride):
             self.core.on_override(msg, now)
             return ()
-        if isinstance(msg, RobotStatus):
-            self.driver.on_status(msg, now)
-            return self._out(self.core.poll(now))
-        if isinstance(msg, JointState):
-            self.driver.on_joint_state(msg, now)
-            return ()
+        if key in self._driver_inputs:
+            self.driver.on_input(key, msg, now)
+            # a controller state may finish a move (the joint states come too often
+            # to look each time; the status says when a move is done)
+            return self._out(self.core.poll(now)) if isinstance(msg, RobotStatus) else ()
         assert isinstance(msg, RobotCommand)
         return self._out(self.core.on_command(msg, now))
 
     def on_tick(self, now_ns: int) -> Outputs:
-        out = self._out(self.core.tick(now_ns))
+        self.driver.poll(now_ns)
+        out = [
+            (self.bus.key(stream), m) for stream, m in self.driver.state_messages(now_ns)
+        ] + self._out(self.core.tick(now_ns))
         bound = self.core.motion_bound(now_ns)
         return out if bound is None else [*out, (self._bound, bound)]
 
@@ -88,7 +93,7 @@ class RobotNode(Node):
             return None  # nothing to expire, or already stopped
         return expires + 1
 
-    def _out(self, results: list[CommandResult]) -> Outputs:
+    def _out(self, results: list[CommandResult]) -> list[tuple[str, Message]]:
         return [(self._result, r) for r in results]
 
     def status(self) -> tuple[str, str]:

@@ -51,7 +51,7 @@ PROTECTED: dict[str, tuple[str, ...]] = {
     "human/skeletons": ("skeleton", "skeleton_player", "replay"),
     "sim/truth/skeletons": ("sim", "replay"),
     "robot/joint_state": ("sim", "robot", "replay"),
-    "robot/status": ("sim", "replay"),
+    "robot/status": ("sim", "robot", "replay"),
     # the supervisor's input: a forged bound of zero would grant full speed
     "robot/motion_bound": ("robot", "replay"),
     "tracking/arm": ("arm_tracker", "replay"),

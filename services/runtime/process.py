@@ -16,7 +16,8 @@ from types import FrameType
 from bus import BusConfig, HricellError, ZenohBus
 from kinematics.jit import interpret_kernels
 from services.cellconfig import CellConfig, HostConfig, load_cell_config
-from services.registry import KINDS, node_class_for
+from services.registry import kind as registry_kind
+from services.registry import node_class_for
 from services.runtime.kernel_cache import preload_cached_kernels
 from services.runtime.logs import setup_logging
 from services.runtime.node import Node, ServiceContext
@@ -115,7 +116,7 @@ def bus_config_for(
     cell: CellConfig, kind: str, host: HostConfig, instance: str | None = None
 ) -> BusConfig:
     """The session a service of ``kind`` (instance ``instance``) opens on ``host``."""
-    if KINDS[kind].router:
+    if registry_kind(kind).router:
         from services.runtime.router_session import router_bus_config
 
         return router_bus_config(cell, host)
@@ -207,6 +208,6 @@ def run_module_main(kind: str, argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--name", default=kind, help="service instance name")
     parser.add_argument("--host")
     args = parser.parse_args(argv)
-    if not KINDS[kind].compiled:
+    if not registry_kind(kind).compiled:
         interpret_kernels()  # before the node's modules are imported
     return run_service(args.config, args.name, args.host)

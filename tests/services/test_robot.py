@@ -41,6 +41,10 @@ class FakeDriver(RobotDriver):
     overrides: list[tuple[float, bool, int]] = field(default_factory=list)
     fb: DriverFeedback | None = None
 
+    @classmethod
+    def create(cls, ctx: object) -> FakeDriver:  # type: ignore[override]
+        return cls()
+
     def send_move(self, move: DriverMove) -> None:
         self.moves.append(move)
         self.calls.append(f"move {move.move_id}")
