@@ -36,6 +36,7 @@ MODULES = {
     "deptry": "deptry",
     "psutil": "psutil",
     "protobuf": "google.protobuf",
+    "ur-rtde": "rtde_receive,rtde_io,rtde_control",
 }
 
 BLOCK_AND_IMPORT = r"""
