@@ -135,6 +135,7 @@ class UrRtdeDriver(RobotDriver):
 
     def pause(self) -> None:
         self._paused = True
+        self.io.setSpeedSlider(0.0)
         self._set_command(ProgramCommand.PAUSE)
 
     def resume(self) -> None:
@@ -149,7 +150,9 @@ class UrRtdeDriver(RobotDriver):
 
     def set_speed_override(self, scale: float, stop: bool, stamp_ns: int) -> None:
         self._stopped = stop
-        self.io.setSpeedSlider(0.0 if stop else min(max(scale, 0.0), 1.0))
+        # a pause or a stop is the slider at 0 (the program's motion thread keeps its move)
+        halt = stop or self._paused
+        self.io.setSpeedSlider(0.0 if halt else min(max(scale, 0.0), 1.0))
         if self._cancelling and self._fb is not None and not self._fb.moving:
             self._cancelling = False
         if stop:

@@ -75,7 +75,9 @@ def test_the_ur_cell_guards_the_emulated_arm(
                 recent = [m for t, m in joints if t > time.monotonic() - 1.0]
             assert recent and recent[-1].names[0] == "shoulder_pan_joint"
             print(f"{len(recent)} UR joint states in the last second")
-            # the supervisor dies: the software robot stops the arm at its deadline
+            # the supervisor dies (while it lets the arm move: the slider above 0), and
+            # the software robot stops the arm at its deadline
+            wait_until(lambda: rig.state()["slider"] > 0.0, 30, "the supervisor letting it move")
             killed = time.monotonic()
             os.kill(pids["safety"], signal.SIGKILL)
             wait_until(lambda: rig.state()["slider"] == 0.0, 10, "the slider at 0")
