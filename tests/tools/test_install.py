@@ -37,6 +37,7 @@ MODULES = {
     "psutil": "psutil",
     "protobuf": "google.protobuf",
     "ur-rtde": "rtde_receive,rtde_io,rtde_control",
+    "rosbags": "rosbags",
 }
 
 BLOCK_AND_IMPORT = r"""
