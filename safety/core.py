@@ -156,15 +156,11 @@ class SafetyCore:
             self._robot_fault = str(exc)
 
     def _read_joint_state(self, msg: JointState) -> _Robot:
-        order = self._order.get(msg.names)
+        order = self._joint_order(msg.names)
         if order is None:
-            names = self.arm.joint_names
-            if sorted(msg.names) != sorted(names) or len(set(msg.names)) != len(msg.names):
-                raise SafetyInputError(
-                    "joint_state", f"joints {list(msg.names)}, expected {list(names)}"
-                )
-            order = tuple(msg.names.index(n) for n in names)
-            self._order[msg.names] = order
+            raise SafetyInputError(
+                "joint_state", f"joints {list(msg.names)}, expected {list(self.arm.joint_names)}"
+            )
         pos = msg.position_rad
         # Plain-Python loops: for six joints faster than numpy, and NaN fails them too.
         q_l = [pos[k] for k in order]
@@ -205,16 +201,27 @@ class SafetyCore:
         if self._bound is None or stamp_ns >= self._bound[0]:
             self._bound = (stamp_ns, b)
 
+    def _joint_order(self, names: tuple[str, ...]) -> tuple[int, ...] | None:
+        """Where each of the arm's joints is in a message naming ``names`` (None: not
+        exactly the arm's joints), cached per name tuple."""
+        order = self._order.get(names)
+        if order is None:
+            arm = self.arm.joint_names
+            if sorted(names) != sorted(arm) or len(set(names)) != len(names):
+                return None
+            order = self._order[names] = tuple(names.index(n) for n in arm)
+        return order
+
     def on_motion_bound_message(self, msg: MotionBound) -> None:
         """Take ``robot/motion_bound`` (:meth:`on_motion_bound`), its joints by name;
         one whose names are not the arm's joints is refused and counted."""
-        names = self.arm.joint_names
-        if sorted(msg.names) != sorted(names) or len(set(msg.names)) != len(msg.names):
+        order = self._joint_order(msg.names)
+        if order is None:
             self.motion_bound_refused += 1
             self._bound = None
             return
-        by_name = dict(zip(msg.names, msg.velocity_bound_rad_s, strict=True))
-        self.on_motion_bound(msg.stamp_ns, np.array([by_name[n] for n in names]))
+        bound = msg.velocity_bound_rad_s
+        self.on_motion_bound(msg.stamp_ns, np.array([bound[k] for k in order]))
 
     def _speed_bound(self, now_ns: int) -> tuple[Array, float, int | None]:
         """Per-joint speeds at override 1, the program fraction for ``v_ref`` and the
@@ -365,8 +372,10 @@ class SafetyCore:
             robot_measured_speed_bound_m_s=res.robot_measured_speed_bound_m_s,
             measured_speed_fraction=robot.speed_fraction,
             ssm=cfg.ssm
-            if t_r == cfg.ssm.reaction_time_s
-            else msgspec.structs.replace(cfg.ssm, reaction_time_s=t_r),
+            if (t_r, fraction) == (cfg.ssm.reaction_time_s, cfg.ssm.max_program_speed_fraction)
+            else msgspec.structs.replace(
+                cfg.ssm, reaction_time_s=t_r, max_program_speed_fraction=fraction
+            ),
             braking=self.braking,
         )
         if stop:

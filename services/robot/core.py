@@ -106,15 +106,15 @@ class RobotCore:
         self._cleared = False
         self.joint_names = tuple(j.name for j in robot.joints)
         self.vmax = robot.velocity_limits()
-        #: Where the move in progress started (its goal if unknown: a bound of zero
-        #: speed would then be wrong, so the limits are used instead).
+        #: Where the move in progress started (None if the driver had no joints yet:
+        #: no bound is published then, and the supervisor takes the limits).
         self._current_start: tuple[float, ...] | None = None
         #: Request id -> stamp of the first published motion bound that covered it.
         self._announced: dict[str, int] = {}
         #: The newest override's ``motion_bound_stamp_ns`` (-1: none received yet).
         self._override_bound_ns: int | None = -1
         self._override_stamp_ns = -1
-        #: Moves held back until an override knew of them.
+        #: Dispatch attempts a move waited at for an override that knew of it.
         self.held_for_bound = 0
 
     def _clear_driver_once(self) -> None:

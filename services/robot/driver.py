@@ -95,6 +95,46 @@ class DriverFeedback:
     done_id: str = ""
     queued: int = 0
 
+    @classmethod
+    def from_state(cls, status: RobotStatus, joints: JointState | None) -> DriverFeedback:
+        """The feedback a controller's ``robot/status`` and ``robot/joint_state`` give."""
+        return cls(
+            stamp_ns=status.stamp_ns,
+            position_rad=joints.position_rad if joints is not None else (),
+            velocity_rad_s=joints.velocity_rad_s if joints is not None else (),
+            speed_scale=status.speed_scale,
+            moving=status.moving,
+            protective_stop=status.protective_stop,
+            paused=status.paused,
+            current_id=status.request_id,
+            done_id=status.done_id,
+            queued=status.queued,
+        )
+
+    def state_messages(self, names: tuple[str, ...], safety: str = "") -> list[tuple[str, Message]]:
+        """This feedback as the controller's ``robot/joint_state`` (joints ``names``) and
+        ``robot/status`` (``safety``: the controller's safety mode), for
+        :meth:`RobotDriver.state_messages` of a driver whose controller does not
+        publish them itself."""
+        joints = JointState(
+            stamp_ns=self.stamp_ns,
+            names=names,
+            position_rad=self.position_rad,
+            velocity_rad_s=self.velocity_rad_s,
+        )
+        status = RobotStatus(
+            stamp_ns=self.stamp_ns,
+            speed_scale=min(max(self.speed_scale, 0.0), 1.0),
+            moving=self.moving,
+            protective_stop=self.protective_stop,
+            request_id=self.current_id,
+            done_id=self.done_id,
+            paused=self.paused,
+            queued=self.queued,
+            safety=safety,
+        )
+        return [("robot/joint_state", joints), ("robot/status", status)]
+
 
 class RobotDriver(abc.ABC):
     """What the software robot needs from a robot controller.
@@ -339,22 +379,9 @@ class SimBusDriver(RobotDriver):
             self._joints = msg
 
     def feedback(self) -> DriverFeedback | None:
-        s = self._status
-        if s is None:
+        if self._status is None:
             return None
-        j = self._joints
-        return DriverFeedback(
-            stamp_ns=s.stamp_ns,
-            position_rad=j.position_rad if j is not None else (),
-            velocity_rad_s=j.velocity_rad_s if j is not None else (),
-            speed_scale=s.speed_scale,
-            moving=s.moving,
-            protective_stop=s.protective_stop,
-            paused=s.paused,
-            current_id=s.request_id,
-            done_id=s.done_id,
-            queued=s.queued,
-        )
+        return DriverFeedback.from_state(self._status, self._joints)
 
     def _stamp(self) -> int:
         # Commands carry the controller's latest time (no clock read in the driver).

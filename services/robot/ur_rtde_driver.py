@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
-from bus.messages import JointState, Message, RobotStatus
+from bus.messages import Message
 from services.robot.driver import DriverContext, DriverFeedback, DriverMove, RobotDriver
 from services.robot.ur_protocol import REGISTERS, ProgramCommand, SafetyMode
 
@@ -58,17 +58,13 @@ class UrRtdeDriver(RobotDriver):
         io: An ``rtde_io.RTDEIOInterface`` (connected).
         names: The joint names (the robot description's).
         watchdog_s: The deadline a stop must come by without overrides.
-        clock_ns: The cell's clock (the node's wall clock), for the stamps.
     """
 
     name = "ur_rtde"
     synchronized_ptp = True  # movej: every joint starts and arrives together
 
-    def __init__(
-        self, receive: Any, io: Any, names: tuple[str, ...], watchdog_s: float, clock_ns: Any
-    ) -> None:
+    def __init__(self, receive: Any, io: Any, names: tuple[str, ...], watchdog_s: float) -> None:
         self.receive, self.io, self.names, self.watchdog_s = receive, io, names, watchdog_s
-        self._clock_ns = clock_ns
         self._queue: deque[DriverMove] = deque()
         self._ids: dict[int, str] = {}
         self._seq = 0
@@ -100,13 +96,9 @@ class UrRtdeDriver(RobotDriver):
             raise ValueError(
                 "driver = 'ur_rtde' needs the ur-rtde package: pip install 'hricell[ur]'"
             ) from exc
-        import time
-
         receive = rtde_receive.RTDEReceiveInterface(host, rate, OUTPUTS)
         io = rtde_io.RTDEIOInterface(host)
-        return cls(
-            receive, io, tuple(j.name for j in ctx.robot.joints), ctx.watchdog_s, time.time_ns
-        )
+        return cls(receive, io, tuple(j.name for j in ctx.robot.joints), ctx.watchdog_s)
 
     # --- commands -----------------------------------------------------------------------
     def send_move(self, move: DriverMove) -> None:
@@ -173,10 +165,10 @@ class UrRtdeDriver(RobotDriver):
     def poll(self, now_ns: int) -> None:
         r = self.receive
         ts_ns = int(r.getTimestamp() * 1e9)
-        wall = self._clock_ns()
-        # the controller's clock on the cell's: the smallest offset seen is the sample's
-        if self._offset_ns is None or wall - ts_ns < self._offset_ns:
-            self._offset_ns = wall - ts_ns
+        # the controller's clock on the cell's (the caller's now_ns): the smallest
+        # offset seen is the one with the least transport delay in it
+        if self._offset_ns is None or now_ns - ts_ns < self._offset_ns:
+            self._offset_ns = now_ns - ts_ns
         q, qd = tuple(r.getActualQ()), tuple(r.getActualQd())
         done_seq = r.getOutputIntRegister(REGISTERS.done)
         running = r.getOutputIntRegister(REGISTERS.running)
@@ -206,34 +198,7 @@ class UrRtdeDriver(RobotDriver):
         return self._fb
 
     def state_messages(self, now_ns: int) -> list[tuple[str, Message]]:
-        fb = self._fb
-        if fb is None:
-            return []
-        return [
-            (
-                "robot/joint_state",
-                JointState(
-                    stamp_ns=fb.stamp_ns,
-                    names=self.names,
-                    position_rad=fb.position_rad,
-                    velocity_rad_s=fb.velocity_rad_s,
-                ),
-            ),
-            (
-                "robot/status",
-                RobotStatus(
-                    stamp_ns=fb.stamp_ns,
-                    speed_scale=fb.speed_scale,
-                    moving=fb.moving,
-                    protective_stop=fb.protective_stop,
-                    request_id=fb.current_id,
-                    done_id=fb.done_id,
-                    paused=fb.paused,
-                    queued=fb.queued,
-                    safety=self._safety,
-                ),
-            ),
-        ]
+        return [] if self._fb is None else self._fb.state_messages(self.names, self._safety)
 
     def close(self) -> None:
         for iface in (self.io, self.receive):

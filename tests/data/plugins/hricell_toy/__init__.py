@@ -10,7 +10,7 @@ from collections import deque
 import msgspec
 import numpy as np
 
-from bus.messages import JointState, Message, RobotStatus
+from bus.messages import Message
 from services.registry import Kind
 from services.robot.driver import DriverContext, DriverFeedback, DriverMove, RobotDriver
 from services.runtime.node import Node
@@ -115,15 +115,8 @@ class ToyDriver(RobotDriver):
         )
 
     def state_messages(self, now_ns: int) -> list[tuple[str, Message]]:
-        js = JointState(
-            stamp_ns=self.now_ns, names=self.names, position_rad=_floats(self.q),
-            velocity_rad_s=_floats(self.qd),
-        )  # fmt: skip
-        st = RobotStatus(
-            stamp_ns=self.now_ns, speed_scale=min(max(self.scale, 0.0), 1.0),
-            moving=bool(np.any(self.qd)), protective_stop=self.stopped, done_id=self.done_id,
-        )  # fmt: skip
-        return [("robot/joint_state", js), ("robot/status", st)]
+        fb = self.feedback()
+        return [] if fb is None else fb.state_messages(self.names)
 
 
 class EchoSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
