@@ -93,6 +93,10 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(demo_ru
             compiled[hb.service] = max(compiled.get(hb.service, 0), hb.kernels_compiled)
     assert report["assembly"]["virtual_parts_placed"] == placed >= 1
     assert report["assembly"]["real_parts_placed"] >= 1
+    # the cycle time with the person, and the same moves alone (both printed)
+    cycle = report["assembly"]["cycle_time"]
+    assert cycle["moves"] >= 6 and cycle["with_person_s"] > 0 and cycle["alone_s"] > 0, cycle
+    assert "assembly cycle:" in proc.stdout
     # The warm-up compiled every kernel the services call: none was compiled while they
     # ran (each process counts numba's cache misses in its heartbeat) ...
     assert expected <= set(compiled), compiled
@@ -104,6 +108,7 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(demo_ru
     for stream in (
         "human/skeletons", "tracking/arm", "safety/speed_override", "robot/status",
         "ar/real_parts", "camera/front/overlay_jpeg", "sim/truth/skeletons",
+        "robot/motion_bound",
     ):  # fmt: skip
         assert counts[stream] > 0, stream
     # The person came close: the robot slowed or stopped for them; the robot worked.

@@ -111,3 +111,21 @@ def test_safety_check_counts_the_glitches_apart(
         assert r.to_json()["implausible_frames"] == r.implausible_frames
     clean = run_check(load_skeleton_stream(stream.path), config, DEFAULT_ROBOT)
     assert clean.implausible_frames < r.implausible_frames
+
+
+def test_a_person_appearing_from_nowhere_is_not_judged_as_motion(shared_data: Path) -> None:
+    """P1_1_1_p21 starts with empty frames; its person appears at 0.69 s with the hands
+    0.6 m from the arm. With 30 ms latency and a fast resume the robot is moving then,
+    before the supervisor has the frame: cycles the check cannot judge, counted apart."""
+    config = load_safety_config(DEFAULT_CONFIG)
+    fast = msgspec.structs.replace(
+        config,
+        hysteresis=msgspec.structs.replace(
+            config.hysteresis, resume_hold_s=0.2, max_rise_per_s=4.0
+        ),
+    )
+    stream = load_skeleton_stream(shared_data / "msrc12_kinectv1/P1_1_1_p21.csv")
+    r = run_check(stream, fast, DEFAULT_ROBOT, CheckSettings(latency_s=0.03, max_seconds=1.5))
+    assert r.violations == 0 and r.implausible_frames == 0
+    assert r.violations_at_implausible >= 1
+    assert r.min_margin_m is not None and r.min_margin_m >= 0.0  # judged cycles only
