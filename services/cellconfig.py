@@ -358,6 +358,18 @@ def _check_security(layout: _FileLayout, services: dict[str, ServiceInstance], f
             f"{group!r}: with security.users, the group (a name or gid >= 0) the processes "
             "run as their own users share the cell's kernel cache through",
         )
+    # Identities a service brings in for others (a ROS 2 bridge's ROS nodes): a name
+    # that is also a service's would give those others the service's rights.
+    for name, svc in services.items():
+        for identity in getattr(svc.settings, "extra_identities", lambda: ())():
+            if identity in services or identity == OPERATOR_IDENTITY:
+                raise ConfigError(
+                    file,
+                    f"services.{name}",
+                    f"identity {identity!r} for its peers is also the name of "
+                    f"{'the command-line tools' if identity == OPERATOR_IDENTITY else 'a service'}"
+                    "; a certificate of that name would carry both's rights: choose another",
+                )
     for i, host in enumerate(layout.hosts):
         if host.router is not None:
             tls_only(f"hosts[{i}].router.listen", host.router.listen)

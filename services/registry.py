@@ -178,6 +178,12 @@ BUILTIN_KINDS: tuple[Kind, ...] = (
         "services.skeleton.node:SkeletonNode",
         "tracks people's skeletons from depth; publishes human/skeletons and human/gestures",
     ),
+    Kind(
+        "ros2_bridge",
+        "services.ros2_bridge.settings:Ros2BridgeSettings",
+        "services.ros2_bridge.node:Ros2BridgeNode",
+        "ROS 2 topics (rmw_zenoh's wire format) to and from the cell's streams",
+    ),
 )
 
 #: The built-in kinds by name (every kind, plug-ins too: :func:`all_kinds`).

@@ -24,15 +24,24 @@ supervisor" cannot be written as a deny next to an allow. So:
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 
 from bus.config import AccessControl, AclMessage, AclPolicy, AclRule, AclSubject
 from bus.keys import STREAMS, cell_prefix
 from services.cellconfig import OPERATOR_IDENTITY, CellConfig, router_instance_name
 
-__all__ = ["CAMERA_KINDS", "OWN_NAME", "PROTECTED", "cell_access_control", "publishers_of"]
+__all__ = [
+    "CAMERA_KINDS",
+    "OWN_NAME",
+    "PROTECTED",
+    "cell_access_control",
+    "publishers_of",
+    "ros2_identities",
+]
 
-#: Kinds that produce camera images: real cameras, the simulator, a replay standing in.
-CAMERA_KINDS = ("camera", "sim", "replay")
+#: Kinds that produce camera images: real cameras, the simulator, a replay standing in,
+#: the ROS 2 bridge (a ROS camera driver's images, when its config maps them in).
+CAMERA_KINDS = ("camera", "sim", "replay", "ros2_bridge")
 
 #: Streams (``bus.keys`` patterns) only instances of these kinds may publish. The
 #: actuation path: the supervisor's override, the event handler's validated robot
@@ -50,7 +59,8 @@ PROTECTED: dict[str, tuple[str, ...]] = {
     "safety/speed_override": ("safety_supervisor",),
     "human/skeletons": ("skeleton", "skeleton_player", "replay"),
     "sim/truth/skeletons": ("sim", "replay"),
-    "robot/joint_state": ("sim", "robot", "replay"),
+    # the ROS 2 bridge: a ROS-driven arm's joint states, when its config maps them in
+    "robot/joint_state": ("sim", "robot", "replay", "ros2_bridge"),
     "robot/status": ("sim", "robot", "replay"),
     # the supervisor's input: a forged bound of zero would grant full speed
     "robot/motion_bound": ("robot", "replay"),
@@ -102,6 +112,65 @@ def publishers_of(pattern: str) -> tuple[str, ...] | None:
 
 def _key_expr(prefix: str, pattern: str) -> str:
     return f"{prefix}/" + re.sub(r"\{[a-z_]+\}", "*", pattern)
+
+
+#: What ROS 2 nodes and the bridge do in a ROS domain: rmw_zenoh's data, discovery
+#: tokens, and the queries zenoh-ext's advanced publishers answer (``/tf_static``).
+_ROS_MESSAGES: tuple[AclMessage, ...] = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
+
+
+def ros2_identities(cell: CellConfig) -> dict[str, int]:
+    """The identities ROS 2 nodes use in the cell (each ``ros2_bridge``'s
+    ``ros_identity``), with their ROS domain."""
+    out: dict[str, int] = {}
+    for svc in cell.services.values():
+        if svc.kind == "ros2_bridge" and svc.settings is not None:
+            out[svc.settings.ros_identity] = svc.settings.domain_id
+    return out
+
+
+def _ros2_domains(
+    cell: CellConfig,
+    cn: Callable[[str], str],
+    rules: list[AclRule],
+    subjects: list[AclSubject],
+    policies: list[AclPolicy],
+) -> tuple[list[AclRule], list[AclSubject], list[AclPolicy]]:
+    """Each ROS domain a bridge serves: the bridge and the ROS nodes' identity may do
+    anything in the domain's keys (``<domain>/**``, its discovery tokens). Neither
+    rule reaches the cell's keys: a ROS node writes a cell stream only through a
+    bridge, and the bridge only the streams its kind may (:data:`PROTECTED`)."""
+    bridges = {
+        n: s for n, s in sorted(cell.services.items()) if s.kind == "ros2_bridge" and s.settings
+    }
+    for name, svc in bridges.items():
+        d = svc.settings.domain_id
+        rid = f"ros2_{name}"
+        rules.append(
+            AclRule(
+                id=rid,
+                permission="allow",
+                messages=_ROS_MESSAGES,
+                flows=("ingress", "egress"),
+                # `**` does not match a chunk starting with `@` (zenoh's verbatim chunks)
+                key_exprs=(f"{d}/**", f"{d}/**/@adv/**", f"@ros2_lv/{d}/**"),
+            )
+        )
+        subjects.append(
+            AclSubject(id=rid, cert_common_names=(cn(name), cn(svc.settings.ros_identity)))
+        )
+        policies.append(AclPolicy(id=rid, rules=(rid,), subjects=(rid,)))
+    return rules, subjects, policies
 
 
 def cell_access_control(cell: CellConfig, host: str | None = None) -> AccessControl:
@@ -193,6 +262,7 @@ def cell_access_control(cell: CellConfig, host: str | None = None) -> AccessCont
         policies.append(
             AclPolicy(id=f"kind_{kind}", rules=(f"publish_as_{kind}",), subjects=(f"kind_{kind}",))
         )
+    rules, subjects, policies = _ros2_domains(cell, cn, rules, subjects, policies)
     for pattern in OWN_NAME:
         for name in sorted(cell.services):
             key = _key_expr(prefix, re.sub(r"\{[a-z_]+\}", name, pattern))

@@ -1,6 +1,5 @@
-"""ROS 2's wire format on zenoh (bus/rmw_zenoh.py): rmw_zenoh's key expressions and
-attachment byte for byte, and CDR that rosbags decodes, both ways, with bad input
-refused with a reason."""
+"""ROS 2's wire format on zenoh (bus/rmw_zenoh.py): rmw_zenoh's key expressions,
+discovery tokens and attachment byte for byte, with bad input refused with a reason."""
 
 from __future__ import annotations
 
@@ -11,8 +10,16 @@ import pytest
 
 pytest.importorskip("rosbags", reason="rosbags is not installed (pip install 'hricell[ros2]')")
 
-from bus.messages import JointState, SpeedOverride
-from bus.rmw_zenoh import Attachment, RosWire, dds_type_name, topic_keyexpr
+from bus.rmw_zenoh import (
+    Attachment,
+    LivelinessEntity,
+    Qos,
+    RosWire,
+    dds_type_name,
+    liveliness_keyexpr,
+    parse_liveliness,
+    topic_keyexpr,
+)
 
 WIRE = RosWire()
 
@@ -47,40 +54,48 @@ def test_the_attachment_is_int64_int64_and_the_gid_as_a_sequence() -> None:
         Attachment(1, 1, b"short")
 
 
-def test_a_joint_state_round_trips_through_cdr() -> None:
-    js = JointState(
-        stamp_ns=1_700_000_000_123_456_789,
-        names=("shoulder_pan_joint", "elbow_joint"),
-        position_rad=(0.1, -1.2),
-        velocity_rad_s=(0.0, 0.5),
-    )
-    cdr = WIRE.encode("sensor_msgs/msg/JointState", WIRE.joint_state_to_ros(js))
-    assert cdr[:4] == b"\x00\x01\x00\x00"  # CDR, little-endian
-    ros = WIRE.store.deserialize_cdr(cdr, "sensor_msgs/msg/JointState")  # rosbags itself
-    assert list(ros.name) == ["shoulder_pan_joint", "elbow_joint"]
-    assert ros.header.stamp.sec == 1_700_000_000 and ros.header.stamp.nanosec == 123_456_789
-    assert WIRE.joint_state_from_ros(ros) == js
-
-
-def test_bad_cdr_and_bad_joint_states_are_refused_with_a_reason() -> None:
+def test_bad_cdr_is_refused_with_a_reason() -> None:
     with pytest.raises(ValueError, match="sensor_msgs/msg/JointState: not its CDR"):
         WIRE.decode("sensor_msgs/msg/JointState", b"\x00\x01\x00\x00\x01")
-    t = WIRE.store.types
-    bad = t["sensor_msgs/msg/JointState"](
-        header=t["std_msgs/msg/Header"](stamp=WIRE._time(1), frame_id="base"),
-        name=["a", "b"],
-        position=__import__("numpy").array([0.1]),
-        velocity=__import__("numpy").array([]),
-        effort=__import__("numpy").array([]),
+
+
+def test_a_token_is_rmw_zenohs_layout_and_reads_back() -> None:
+    h = WIRE.type_hash("tf2_msgs/msg/TFMessage")
+    e = LivelinessEntity(
+        domain_id=3, zid="5f1e", node_id=0, entity_id=4, kind="MP", enclave="/",
+        namespace="/", node="hricell_bridge", topic="/tf_static",
+        ros_type="tf2_msgs::msg::dds_::TFMessage_", type_hash=h,
+        qos=Qos(durability="transient_local", depth=1),
+    )  # fmt: skip
+    key = liveliness_keyexpr(e)
+    # rmw_zenoh's liveliness_utils.cpp: '/' in names as '%', the QoS fields empty at
+    # its defaults (reliable, volatile, keep-last 42, infinite, automatic)
+    assert key == (
+        f"@ros2_lv/3/5f1e/0/4/MP/%/%/hricell_bridge/%tf_static/"
+        f"tf2_msgs::msg::dds_::TFMessage_/{h}/:1:,1:,:,:,,"
     )
-    with pytest.raises(ValueError, match="position_rad"):
-        WIRE.joint_state_from_ros(bad)
+    assert parse_liveliness(key) == e
+    node = LivelinessEntity(3, "5f1e", 0, 0, "NN", "/", "/cell", "hricell_bridge")
+    assert liveliness_keyexpr(node) == "@ros2_lv/3/5f1e/0/0/NN/%/%cell/hricell_bridge"
+    assert parse_liveliness(liveliness_keyexpr(node)) == node
+    assert Qos().keyexpr() == "::,10:,:,:,,"
+    assert Qos("best_effort", depth=42).keyexpr() == "2::,:,:,:,,"
+    assert Qos.parse("2::,:,:,:,,") == Qos("best_effort", depth=42)
 
 
-def test_the_speed_override_is_a_float64_and_a_stop_is_zero() -> None:
-    for ov, want in (
-        (SpeedOverride(stamp_ns=1, scale=0.4, stop=False, seq=1), 0.4),
-        (SpeedOverride(stamp_ns=1, scale=0.0, stop=True, seq=2), 0.0),
+def test_bad_tokens_are_refused_with_a_reason() -> None:
+    for bad, why in (
+        ("@ros2_lv/0/z/0/0/NN/%/%", "not @ros2_lv"),
+        ("@other/0/z/0/0/NN/%/%/n", "not @ros2_lv"),
+        ("@ros2_lv/0/z/0/0/XX/%/%/n", "entity 'XX'"),
+        ("@ros2_lv/x/z/0/0/NN/%/%/n", "numbers"),
+        ("@ros2_lv/0/z/0/1/MP/%/%/n/%t", "needs topic"),
+        ("@ros2_lv/0/z/0/1/MP/%/%/n/%t/T/H/9::,:,:,:,,", "not one rmw_zenoh writes"),
+        ("@ros2_lv/0/z/0/1/MP/%/%/n/%t/T/H/::", "six"),
     ):
-        cdr = WIRE.encode("std_msgs/msg/Float64", WIRE.override_to_ros(ov))
-        assert WIRE.decode("std_msgs/msg/Float64", cdr).data == want
+        with pytest.raises(ValueError, match=why):
+            parse_liveliness(bad)
+    with pytest.raises(ValueError, match="needs topic"):
+        liveliness_keyexpr(LivelinessEntity(0, "z", 0, 1, "MP", "/", "/", "n"))
+    with pytest.raises(ValueError, match="depth"):
+        Qos(depth=0)

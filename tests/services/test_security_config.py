@@ -377,7 +377,7 @@ def test_the_docs_table_of_what_each_identity_may_publish_is_the_access_controls
     rows: dict[str, set[str]] = {}
     for line in section.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) != 3 or not re.fullmatch(r"`[a-z_]+`", cells[0]):
+        if len(cells) != 3 or not re.fullmatch(r"`[a-z0-9_]+`", cells[0]):
             continue
         named = set(re.findall(r"`([^`]+)`", cells[1]))
         but = cells[1].startswith("every protected stream but")

@@ -20,6 +20,7 @@ from cryptography.exceptions import InvalidSignature
 
 from bus import ConfigError
 from services.cellconfig import OPERATOR_IDENTITY, CellConfig, SecurityConfig
+from services.runtime.access_control import ros2_identities
 from tools.certs.core import (
     CertificateAuthority,
     ca_cell_id,
@@ -104,6 +105,9 @@ def cell_identities(cell: CellConfig) -> tuple[Identity, ...]:
             continue  # a service no host runs needs no key: one less secret lying about
         out.append(Identity(name, sec.common_name(cid, name), host))
     out.append(Identity(OPERATOR_IDENTITY, sec.common_name(cid, OPERATOR_IDENTITY), ""))
+    # ROS 2 nodes joining through a bridge (their zenoh config takes this key)
+    for ros in sorted(ros2_identities(cell)):
+        out.append(Identity(ros, sec.common_name(cid, ros), ""))
     return tuple(out)
 
 
