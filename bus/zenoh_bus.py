@@ -69,9 +69,11 @@ class ZenohBus(BaseBus):
     """A :class:`BaseBus` over one zenoh session.
 
     Publishers are declared once per key (cheaper than ``session.put``), with
-    the priority of the key's stream: safety traffic is ``REAL_TIME`` and
-    ``express`` (sent at once, not batched), images are ``DATA`` and dropped
-    rather than queued under congestion.
+    the priority of the key's stream: safety traffic is ``REAL_TIME``, and it and
+    the interactive streams (joint states, skeletons, commands: small messages that
+    someone acts on) are ``express``, sent at once rather than held for zenoh's
+    batching (up to its 1 ms time limit); images are ``DATA`` and dropped rather than
+    queued under congestion.
 
     Args:
         config: How to join the network.
@@ -105,7 +107,7 @@ class ZenohBus(BaseBus):
                     key,
                     encoding=zenoh.Encoding(encoding),
                     priority=_PRIORITY[priority],
-                    express=priority == "real_time",
+                    express=priority in ("real_time", "interactive"),
                     congestion_control=zenoh.CongestionControl.DROP,
                 )
                 entry = self._publishers[key] = (pub, encoding)

@@ -83,6 +83,7 @@ class BridgeCore:
         self._diag_level: int | None = None
         self._next_diag_ns = 0
         self._static_sent = False
+        self._sent_ns: dict[int, int] = {}  # a rate-limited topic's last message stamp
         self.counts: dict[str, int] = {"ros_in": 0, "ros_out": 0, "stale_override_zeros": 0}
         # the publish topics each cell stream feeds
         self._feeds: dict[str, list[tuple[int, Ros2Topic]]] = {}
@@ -126,6 +127,8 @@ class BridgeCore:
         return types
 
     # --- ROS -> cell ------------------------------------------------------------------
+    # Reads only what the constructor set (and counts ``ros_in``): the node calls it on
+    # zenoh's delivery thread while the loop thread runs the rest.
     def on_ros(self, index: int, key: str, payload: bytes, received_ns: int) -> tuple[str, Message]:
         """A sample on the ``index``-th ``subscribe`` topic, as ``(cell key, message)``.
 
@@ -168,6 +171,11 @@ class BridgeCore:
         if isinstance(msg, SpeedOverride):
             self._override, self._override_at_ns = msg, now_ns
         for i, t in self._feeds.get(key, ()):
+            if t.max_rate_hz is not None:
+                last = self._sent_ns.get(i)
+                if last is not None and 0 <= msg.stamp_ns - last < 1e9 / t.max_rate_hz:
+                    continue
+                self._sent_ns[i] = msg.stamp_ns
             ros = self._convert(t, msg)
             if ros is not None:
                 out.append(RosOut(i, self.wire.encode(t.type, ros)))

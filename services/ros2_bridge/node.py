@@ -108,9 +108,14 @@ class Ros2BridgeNode(Node):
         for j, t in enumerate(s.subscribe):
             e = self._entity(node, 1 + len(s.publish) + j, "MS", t)
             self._tokens.append(session.liveliness().declare_token(liveliness_keyexpr(e)))
-        self._sub_exprs = self.core.subscribe_keyexprs()
         d = s.domain_id
         self._sub_index = {f"{d}/{t.topic[1:]}": j for j, t in enumerate(s.subscribe)}
+        # ROS samples are converted and republished on zenoh's delivery thread, not
+        # queued for the loop: the pass-through path skips a thread hand-off and never
+        # waits behind the loop's markers (docs/bench.md, ros2_bridge).
+        self._ros_subs = [
+            bus.subscribe_raw(e, self._on_ros) for e in self.core.subscribe_keyexprs()
+        ]
 
     def _entity(
         self, node: LivelinessEntity, eid: int, kind: str, t: Ros2Topic
@@ -133,19 +138,20 @@ class Ros2BridgeNode(Node):
     def inputs(self) -> dict[str, type[Message]]:
         return self.core.cell_inputs()
 
-    def raw_inputs(self) -> tuple[str, ...]:
-        return tuple(self._sub_exprs)
-
-    def on_raw(self, sample: RawSample) -> Outputs:
+    def _on_ros(self, sample: RawSample) -> None:
         index = self._sub_index.get(sample.key.rsplit("/", 2)[0])
         if index is None:  # a deeper topic under a subscribed one (/a/b under /a)
             self.bus.rejects.reject(sample.key, "not a subscribed topic's key")
-            return ()
+            return
         try:
-            return [self.core.on_ros(index, sample.key, sample.payload, sample.received_ns)]
+            key, msg = self.core.on_ros(index, sample.key, sample.payload, sample.received_ns)
         except BridgeInputError as exc:
             self.bus.rejects.reject(sample.key, exc.problem)
-            return ()
+            return
+        try:
+            self.bus.publish(key, msg)
+        except BusError:
+            pass  # the bus is closing: the node is stopping
 
     def on_message(self, key: str, msg: Message) -> Outputs:
         self._send(self.core.on_cell(key, msg, time.time_ns()))
@@ -163,6 +169,8 @@ class Ros2BridgeNode(Node):
         return dict(self.core.counts)
 
     def close(self) -> None:
+        for sub in self._ros_subs:
+            sub.close()
         for p in self._pubs:
             p.close()
         for tok in self._tokens:

@@ -26,6 +26,10 @@ class Ros2Topic(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         reliability: ``reliable`` or ``best_effort``.
         durability: ``volatile`` or ``transient_local`` (``/tf_static``).
         depth: Keep-last depth (the publisher's cache for ``transient_local``).
+        max_rate_hz: Outbound only: send at most this often (by the cell messages'
+            stamps), for markers and ``/tf`` that ROS viewers need at a few tens of Hz,
+            not at the joint state's 125 (each costs the bridge a fraction of a ms);
+            ``None``: every message. Not for the speed override: a stop is never held.
         stamp: Inbound only: ``header`` (the ROS header's stamp, the default: latency
             and staleness are then measured from the sensor) or ``received`` (the
             bridge's clock on arrival, for a ROS driver that stamps zero or runs on
@@ -38,6 +42,7 @@ class Ros2Topic(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     reliability: Literal["reliable", "best_effort"] = "reliable"
     durability: Literal["volatile", "transient_local"] = "volatile"
     depth: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 10
+    max_rate_hz: Annotated[float, msgspec.Meta(gt=0.0)] | None = None
     stamp: Literal["header", "received"] = "header"
 
     def __post_init__(self) -> None:
@@ -136,6 +141,13 @@ class Ros2BridgeSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
                     raise ValueError(
                         f"{where}: {t.stream} <-> {t.type} is not a mapping the bridge "
                         f"has; {direction} offers: {options}"
+                    )
+                if t.max_rate_hz is not None and (
+                    direction == "subscribe" or t.stream == "safety/speed_override"
+                ):
+                    raise ValueError(
+                        f"{where}: max_rate_hz applies to published topics other than the "
+                        "speed override's (a stop must never wait)"
                     )
                 if direction == "publish" and t.stamp != "header":
                     raise ValueError(f"{where}: stamp applies to subscribed topics only")

@@ -37,6 +37,7 @@ PARTS: dict[str, str] = {
     "skeleton": "tools.bench.skeleton_bench:run",
     "diagnosis": "tools.bench.diagnosis_bench:run",
     "pipeline": "tools.bench.pipeline_bench:run",
+    "ros2_bridge": "tools.bench.ros2_bridge_bench:run",
 }
 
 
