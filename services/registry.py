@@ -16,7 +16,7 @@ import functools
 import importlib
 from collections.abc import Sequence
 from dataclasses import dataclass
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
 from bus.errors import HricellError
@@ -27,11 +27,14 @@ __all__ = [
     "KINDS",
     "Kind",
     "PluginError",
+    "UnknownPluginError",
     "all_kinds",
     "config_type_for",
     "kind",
     "known_kinds",
+    "load_plugin",
     "node_class_for",
+    "plugin_names",
 ]
 
 #: The entry-point group service kinds are registered under.
@@ -50,6 +53,53 @@ class PluginError(HricellError):
     def __init__(self, group: str, name: str, problem: str) -> None:
         self.group, self.name, self.problem = group, name, problem
         super().__init__(f"entry point {group}:{name}: {problem}")
+
+
+class UnknownPluginError(ValueError):
+    """A config names no registered plug-in of a group.
+
+    Attributes:
+        what: What is asked for (``driver``, ``source``).
+        name: The name asked for.
+        known: The registered names.
+    """
+
+    def __init__(self, what: str, name: str, known: tuple[str, ...]) -> None:
+        self.what, self.name, self.known = what, name, known
+        super().__init__(f"{what} = {name!r} is not a registered {what}; known: {', '.join(known)}")
+
+
+def _plugin_entry_points(group: str, builtin: dict[str, str]) -> dict[str, EntryPoint]:
+    found = {ep.name: ep for ep in entry_points(group=group)}
+    if not found:  # a source tree that is not installed: the built-ins
+        found = {n: EntryPoint(n, v, group) for n, v in builtin.items()}
+    return found
+
+
+def plugin_names(group: str, builtin: dict[str, str]) -> tuple[str, ...]:
+    """The names registered under the entry-point ``group``, sorted (nothing is
+    imported); ``builtin`` (name -> ``module:attr``) when none is (an uninstalled tree)."""
+    return tuple(sorted(_plugin_entry_points(group, builtin)))
+
+
+def load_plugin(group: str, builtin: dict[str, str], what: str, name: str, base: type) -> Any:
+    """The subclass of ``base`` registered as ``name`` in ``group`` (imported now; typed
+    ``Any`` since ``base`` is abstract: the caller names the type).
+
+    Raises:
+        UnknownPluginError: None is registered under that name.
+        PluginError: Its entry point does not load or is not a ``base``.
+    """
+    eps = _plugin_entry_points(group, builtin)
+    if name not in eps:
+        raise UnknownPluginError(what, name, plugin_names(group, builtin))
+    try:
+        cls = eps[name].load()
+    except Exception as exc:  # a broken plug-in must say which one it is
+        raise PluginError(group, name, f"{eps[name].value} does not load: {exc}") from exc
+    if not (isinstance(cls, type) and issubclass(cls, base)):
+        raise PluginError(group, name, f"{eps[name].value} is {cls!r}, not a {base.__name__}")
+    return cls
 
 
 @dataclass(frozen=True)

@@ -106,7 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_args(p)
 
     p = sub.add_parser("camera", help="publish a camera: RealSense, Kinect v1 or a recording")
-    p.add_argument("--source", required=True, choices=("replay", "realsense", "freenect"))
+    p.add_argument(
+        "--source",
+        required=True,
+        help="replay, or a registered camera source (realsense, freenect, plug-ins')",
+    )
     p.add_argument("--name", default="camera", help="camera name in the keys")
     p.add_argument("--file", default="", help="MCAP recording (replay) or .bag file (realsense)")
     p.add_argument("--from-camera", default="", help="replay: camera name in the recording")
@@ -249,15 +253,19 @@ def _cmd_camera(args: argparse.Namespace) -> int:
     from services.camera import CameraSettings
 
     file = str(Path(args.file).resolve()) if args.file else ""
-    settings = CameraSettings(
-        source=args.source,
-        name=args.name,
-        file=file,
-        from_camera=args.from_camera,
-        rate=args.rate,
-        loop=args.loop,
-        serial=args.serial,
-    )
+    try:
+        settings = CameraSettings(
+            source=args.source,
+            name=args.name,
+            file=file,
+            from_camera=args.from_camera,
+            rate=args.rate,
+            loop=args.loop,
+            serial=args.serial,
+        )
+    except ValueError as exc:  # an unknown source names the registered ones
+        print(f"hricell camera: {exc}", file=sys.stderr)
+        return 2
     return run_standalone("camera", settings, args, None)
 
 

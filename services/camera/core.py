@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any
 
 import msgspec
 
 from sensors.camera_frames import frame_messages
+from services.camera.sources import UnknownSourceError, known_sources
 
 __all__ = ["CameraSettings", "frame_messages"]  # frame_messages: re-exported for drivers
 
@@ -15,10 +16,13 @@ class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     """``[services.<camera>]`` with ``kind = "camera"``.
 
     Attributes:
-        source: ``replay`` (an MCAP recording), ``realsense`` (pyrealsense2: a device or
-            a recording of one, ``.bag`` or ``.db3``) or ``freenect`` (Kinect v1 through
-            libfreenect). Simulated cameras are published by the ``sim`` service
-            (``[[services.sim.cameras]]``).
+        source: ``replay`` (an MCAP recording), or a registered camera source
+            (``hricell.cameras`` entry points, ``services/camera/sources.py``): built
+            in, ``realsense`` (pyrealsense2: a device or a recording of one, ``.bag``
+            or ``.db3``) and ``freenect`` (Kinect v1 through libfreenect). Simulated
+            cameras are published by the ``sim`` service (``[[services.sim.cameras]]``).
+        source_settings: A plug-in source's own settings (what they are is the
+            source's).
         name: Camera name in the keys (``camera/<name>/...``).
         file: Recording (replay) or ``.bag``/``.db3`` file (realsense), relative to the
             config.
@@ -31,7 +35,7 @@ class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         fps: Frame rate.
     """
 
-    source: Literal["replay", "realsense", "freenect"]
+    source: str
     name: str
     file: str = ""
     from_camera: str = ""
@@ -41,7 +45,10 @@ class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     width: Annotated[int, msgspec.Meta(gt=0)] = 640
     height: Annotated[int, msgspec.Meta(gt=0)] = 480
     fps: Annotated[int, msgspec.Meta(gt=0, le=90)] = 30
+    source_settings: dict[str, Any] = msgspec.field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.source != "replay" and self.source not in known_sources():
+            raise UnknownSourceError(self.source, ("replay", *known_sources()))
         if self.source == "replay" and not self.file:
             raise ValueError("source = 'replay' needs file = the MCAP recording")

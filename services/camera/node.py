@@ -9,7 +9,7 @@ import zenoh
 from bus import BaseBus
 from bus.mcap_reader import RecordingReader
 from services.camera.core import CameraSettings, frame_messages
-from services.camera.devices import freenect_frames, probe, realsense_frames
+from services.camera.sources import CameraSource, SourceContext, source_class
 from services.runtime.node import HeartbeatSource, Node, Pacer, ServiceContext
 
 __all__ = ["CameraNode"]
@@ -23,10 +23,22 @@ class CameraNode(Node):
         self.settings: CameraSettings = ctx.settings
         self.published = 0
         s = self.settings
+        self.source: CameraSource | None = None
         if s.source == "replay":
             RecordingReader(ctx.resolve(s.file))  # fail now if the file is missing
-        else:
-            probe(s.source, s.serial, str(ctx.resolve(s.file)) if s.file else "")
+        else:  # opened now: a missing library or device fails the start, in one line
+            self.source = source_class(s.source).open(
+                SourceContext(
+                    name=s.name,
+                    file=str(ctx.resolve(s.file)) if s.file else "",
+                    serial=s.serial,
+                    width=s.width,
+                    height=s.height,
+                    fps=s.fps,
+                    loop=s.loop,
+                    settings=s.source_settings,
+                )
+            )
 
     def _replay(self, stop: threading.Event, heart: HeartbeatSource) -> None:
         s = self.settings
@@ -58,26 +70,13 @@ class CameraNode(Node):
         self.bus.wait_connected(timeout_s=5.0)
         s = self.settings
         try:
-            if s.source == "replay":
+            if self.source is None:
                 self._replay(stop, heart)
                 return
-            frames = (
-                realsense_frames(
-                    s.serial,
-                    str(self.ctx.resolve(s.file)) if s.file else "",
-                    s.width,
-                    s.height,
-                    s.fps,
-                    s.loop,
-                )
-                if s.source == "realsense"
-                else freenect_frames()
-            )
+            frames = self.source.frames()
             # a file plays with its sensor timing scaled by ``rate``, from the start again
             # when a stream's stamps go back (``loop``)
-            pacer = (
-                Pacer(s.rate, idle=heart.maybe_beat) if s.source == "realsense" and s.file else None
-            )
+            pacer = Pacer(s.rate, idle=heart.maybe_beat) if self.source.paced else None
             first = 0
             last: dict[bool, int] = {}
             for stamp, depth, k_depth, rgb, k_rgb in frames:
@@ -96,4 +95,6 @@ class CameraNode(Node):
                 if stop.is_set():
                     break
         finally:
+            if self.source is not None:
+                self.source.close()
             heart.beat("stopping", "")

@@ -10,9 +10,7 @@ A source tree that is not installed falls back to the built-ins.
 
 from __future__ import annotations
 
-from importlib.metadata import EntryPoint, entry_points
-
-from services.registry import PluginError
+from services.registry import UnknownPluginError, load_plugin, plugin_names
 from services.robot.driver import RobotDriver
 
 __all__ = ["DRIVER_GROUP", "UnknownDriverError", "driver_class", "known_drivers"]
@@ -26,30 +24,17 @@ _BUILTIN = {
 }
 
 
-class UnknownDriverError(ValueError):
-    """``driver`` names no registered driver.
-
-    Attributes:
-        driver: The name asked for.
-        known: The registered names.
-    """
+class UnknownDriverError(UnknownPluginError):
+    """``driver`` names no registered driver (``known``: the registered names)."""
 
     def __init__(self, driver: str, known: tuple[str, ...]) -> None:
-        self.driver, self.known = driver, known
-        names = ", ".join(known)
-        super().__init__(f"driver = {driver!r} is not a registered driver; known: {names}")
-
-
-def _entry_points() -> dict[str, EntryPoint]:
-    found = {ep.name: ep for ep in entry_points(group=DRIVER_GROUP)}
-    if not found:
-        found = {n: EntryPoint(n, v, DRIVER_GROUP) for n, v in _BUILTIN.items()}
-    return found
+        super().__init__("driver", driver, known)
+        self.driver = driver
 
 
 def known_drivers() -> tuple[str, ...]:
     """The registered driver names, sorted (nothing is imported)."""
-    return tuple(sorted(_entry_points()))
+    return plugin_names(DRIVER_GROUP, _BUILTIN)
 
 
 def driver_class(name: str) -> type[RobotDriver]:
@@ -59,13 +44,7 @@ def driver_class(name: str) -> type[RobotDriver]:
         UnknownDriverError: None is registered under that name.
         PluginError: Its entry point does not load or is not a driver.
     """
-    eps = _entry_points()
-    if name not in eps:
+    if name not in known_drivers():
         raise UnknownDriverError(name, known_drivers())
-    try:
-        cls = eps[name].load()
-    except Exception as exc:  # a broken plug-in must say which one it is
-        raise PluginError(DRIVER_GROUP, name, f"{eps[name].value} does not load: {exc}") from exc
-    if not (isinstance(cls, type) and issubclass(cls, RobotDriver)):
-        raise PluginError(DRIVER_GROUP, name, f"{eps[name].value} is {cls!r}, not a RobotDriver")
+    cls: type[RobotDriver] = load_plugin(DRIVER_GROUP, _BUILTIN, "driver", name, RobotDriver)
     return cls

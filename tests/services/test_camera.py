@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import threading
@@ -17,6 +18,7 @@ from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
 from services.camera import CameraSettings, frame_messages
 from services.camera.devices import DeviceError, probe
 from services.camera.node import CameraNode
+from services.camera.sources import known_sources
 from services.runtime import ServiceContext
 
 from ..conftest import REPO_ROOT
@@ -114,3 +116,35 @@ def test_no_realsense_device_says_so() -> None:
     if "no RealSense device found; is it plugged in?" not in r.stderr:
         pytest.skip("a RealSense device is connected to this machine")
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_a_camera_source_from_another_package_publishes_through_the_camera_node(
+    plugin: Path, tmp_path: Path
+) -> None:
+    assert "toy_camera" in known_sources()
+    settings = CameraSettings(
+        source="toy_camera", name="wall", width=8, height=6, source_settings={"depth_mm": 1234}
+    )
+    bus = InMemoryBus("c")
+    got: list[tuple[str, object]] = []
+    for stream in ("depth", "camera_info"):
+        bus.subscribe(
+            f"hricell/c/camera/wall/{stream}",
+            RawImage if stream == "depth" else CameraInfo,
+            lambda k, m: got.append((k, m)),
+        )
+    ctx = ServiceContext(
+        cell_id="c", instance="wall", kind="camera", host="h", settings=settings,
+        config_dir=tmp_path,
+    )  # fmt: skip
+    CameraNode(ctx, bus).run(threading.Event())
+    depth = [m for k, m in got if k.endswith("/depth")]
+    assert len(depth) == 3 and isinstance(depth[0], RawImage)
+    assert set(np.frombuffer(depth[0].data, "<u2")) == {1234}
+    assert [m.stamp_ns for m in depth] == [1_000_000_000, 1_033_000_000, 1_066_000_000]
+    # its own settings are checked when it opens, and an unknown source names the known
+    with pytest.raises(DeviceError, match="depth_mm = 0"):
+        bad = CameraSettings(source="toy_camera", name="w", source_settings={"depth_mm": 0})
+        CameraNode(dataclasses.replace(ctx, settings=bad), bus)
+    with pytest.raises(ValueError, match=r"source = 'nope'.*known: replay, .*toy_camera"):
+        CameraSettings(source="nope", name="w")

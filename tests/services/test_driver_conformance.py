@@ -4,10 +4,9 @@ entry point, as an integrator's own driver would be."""
 
 from __future__ import annotations
 
-import shutil
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
@@ -33,7 +32,6 @@ from .driver_conformance import CHECKS, Rig
 
 ROBOT = load_robot_config(CONFIGS_DIR / "robots/lrmate200ib_opw.toml")
 NAMES = tuple(j.name for j in ROBOT.joints)
-PLUGIN_SRC = Path(__file__).resolve().parents[1] / "data" / "plugins" / "hricell_toy"
 
 
 class SimRig:
@@ -84,25 +82,6 @@ class PluginRig:
 
     def advance(self, t_ns: int) -> None:
         pass  # the controller runs in the driver's poll
-
-
-@pytest.fixture
-def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    """The plug-in package installed: its module and a dist-info with entry points on
-    ``sys.path``, as ``pip install`` leaves them."""
-    site = tmp_path / "site"
-    shutil.copytree(PLUGIN_SRC, site / "hricell_toy")
-    info = site / "hricell_toy-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: hricell-toy\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text(
-        "[hricell.drivers]\ntoy = hricell_toy:ToyDriver\n\n"
-        "[hricell.services]\ntoy = hricell_toy:KIND\n"
-    )
-    monkeypatch.syspath_prepend(str(site))
-    registry.all_kinds.cache_clear()
-    yield site
-    registry.all_kinds.cache_clear()
 
 
 RIGS: dict[str, Callable[[], Rig]] = {"sim_bus": SimRig}

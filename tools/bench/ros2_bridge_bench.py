@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +72,7 @@ def _cdr(wire: RosWire, stamp_ns: int) -> bytes:
     return wire.encode("sensor_msgs/msg/JointState", msg)
 
 
-def _measure(send: callable, got: threading.Event, n: int) -> list[float]:  # type: ignore[valid-type]
+def _measure(send: Callable[[int], None], got: threading.Event, n: int) -> list[float]:
     out: list[float] = []
     next_t = time.perf_counter()
     for i in range(n):

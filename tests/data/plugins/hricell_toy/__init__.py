@@ -1,16 +1,20 @@
 """A throwaway out-of-tree plug-in for the tests: a robot driver whose controller is a
-joint-space integrator of its own (with its own override watchdog), and a service
-kind. The tests install it (a dist-info with entry points on ``sys.path``) to show a
+joint-space integrator of its own (with its own override watchdog), a camera
+source and a service kind. The tests install it (a dist-info with entry points on ``sys.path``) to show a
 separate package plugs into hricell without touching it."""
 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Iterator
 
 import msgspec
 import numpy as np
 
 from bus.messages import Message
+from sensors.pinhole import Intrinsics
+from services.camera.devices import DeviceError, Frame
+from services.camera.sources import CameraSource, SourceContext
 from services.registry import Kind
 from services.robot.driver import DriverContext, DriverFeedback, DriverMove, RobotDriver
 from services.runtime.node import Node
@@ -133,3 +137,28 @@ class EchoNode(Node):
 
 
 KIND = Kind("toy_echo", "hricell_toy:EchoSettings", "hricell_toy:EchoNode", "a plug-in kind")
+
+
+class ToyCamera(CameraSource):
+    """A camera source of the plug-in: a flat wall at ``source_settings.depth_mm``,
+    ``frames`` frames 33 ms apart, stamped from 1 s."""
+
+    name = "toy_camera"
+
+    def __init__(self, depth_mm: int, frames: int, width: int, height: int) -> None:
+        self.depth_mm, self.n, self.width, self.height = depth_mm, frames, width, height
+        self.closed = False
+
+    @classmethod
+    def open(cls, ctx: SourceContext) -> ToyCamera:
+        depth = int(ctx.settings.get("depth_mm", 1500))
+        if not 0 < depth < 65535:
+            raise DeviceError(f"source_settings.depth_mm = {depth}: must be in (0, 65535) mm")
+        return cls(depth, int(ctx.settings.get("frames", 3)), ctx.width, ctx.height)
+
+    def frames(self) -> Iterator[Frame]:
+        k = Intrinsics(width=self.width, height=self.height, fx=500.0, fy=500.0,
+                       cx=self.width / 2, cy=self.height / 2)  # fmt: skip
+        for i in range(self.n):
+            depth = np.full((self.height, self.width), self.depth_mm, dtype=np.uint16)
+            yield 1_000_000_000 + i * 33_000_000, depth, k, None, None
