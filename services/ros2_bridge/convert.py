@@ -51,6 +51,8 @@ class RosConverter:
     def __init__(self, store: Any, frame_prefix: str = "") -> None:
         self.t = store.types
         self.prefix = frame_prefix
+        self._caps: Any = None  # the capsule markers, built once (capsules_to_markers)
+        self._caps_key: tuple[str, tuple[str, ...]] | None = None
 
     # --- small builders ---------------------------------------------------------------
     def header(self, stamp_ns: int, frame_id: str) -> Any:
@@ -304,41 +306,42 @@ class RosConverter:
         return self.t["visualization_msgs/msg/MarkerArray"](markers=markers)
 
     def capsules_to_markers(self, stamp_ns: int, frame: str, caps: CapsuleSet) -> Any:
-        """The robot's link capsules: a cylinder and two end spheres each."""
-        t = self.t
-        M = t["visualization_msgs/msg/Marker"]
-        markers = []
-        for i, name in enumerate(caps.names):
+        """The robot's link capsules: two end spheres and a cylinder each.
+
+        The markers are built once and then only moved: building two dozen rosbags
+        markers costs more than serializing them, and the arm's capsules keep their
+        names and sizes.
+        """
+        M = self.t["visualization_msgs/msg/Marker"]
+        key = (frame, caps.names)
+        if self._caps_key != key:
+            rgba = (0.94, 0.78, 0.0, 0.6)
+            markers = []
+            for name in caps.names:
+                ns = f"robot_capsules/{name}"
+                for k, kind in ((1, M.SPHERE), (2, M.SPHERE), (0, M.CYLINDER)):
+                    markers.append(
+                        self._marker(stamp_ns, frame, ns, k, kind, rgba=rgba, scale=(1.0, 1.0, 1.0))
+                    )
+            self._caps = self.t["visualization_msgs/msg/MarkerArray"](markers=markers)
+            self._caps_key = key
+        sec, nsec = stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000
+        for i in range(len(caps.names)):
             p0, p1, r = caps.p0[i], caps.p1[i], float(caps.radius[i])
             axis = p1 - p0
             length = float(np.linalg.norm(axis))
-            markers += [
-                self._marker(
-                    stamp_ns,
-                    frame,
-                    f"robot_capsules/{name}",
-                    k,
-                    M.SPHERE,
-                    pose=self._pose(p, (0.0, 0.0, 0.0, 1.0)),
-                    rgba=(0.94, 0.78, 0.0, 0.6),
-                    scale=(2 * r, 2 * r, 2 * r),
-                )
-                for k, p in ((1, p0), (2, p1))
-            ]
-            if length > 1e-9:
-                markers.append(
-                    self._marker(
-                        stamp_ns,
-                        frame,
-                        f"robot_capsules/{name}",
-                        0,
-                        M.CYLINDER,
-                        pose=self._pose((p0 + p1) / 2, _z_to(axis / length)),
-                        rgba=(0.94, 0.78, 0.0, 0.6),
-                        scale=(2 * r, 2 * r, length),
-                    )
-                )
-        return t["visualization_msgs/msg/MarkerArray"](markers=markers)
+            q = _z_to(axis / length) if length > 1e-9 else (0.0, 0.0, 0.0, 1.0)
+            for m, p, rot, sz in (
+                (self._caps.markers[3 * i], p0, (0.0, 0.0, 0.0, 1.0), 2 * r),
+                (self._caps.markers[3 * i + 1], p1, (0.0, 0.0, 0.0, 1.0), 2 * r),
+                (self._caps.markers[3 * i + 2], (p0 + p1) / 2, q, length),
+            ):
+                m.header.stamp.sec, m.header.stamp.nanosec = sec, nsec
+                pos, o, sc = m.pose.position, m.pose.orientation, m.scale
+                pos.x, pos.y, pos.z = float(p[0]), float(p[1]), float(p[2])
+                o.x, o.y, o.z, o.w = rot
+                sc.x, sc.y, sc.z = 2 * r, 2 * r, sz
+        return self._caps
 
     def _pose(self, p: Any, q_xyzw: Any) -> Any:
         return self.t["geometry_msgs/msg/Pose"](
@@ -348,6 +351,14 @@ class RosConverter:
             ),
         )
 
+    @staticmethod
+    def safety_level(ov: SpeedOverride | None, stale: bool) -> int:
+        """The safety status's ``DiagnosticStatus`` level: 0 OK (full speed), 1 WARN
+        (slowed), 2 ERROR (stopped, or no fresh override)."""
+        if ov is None or stale or ov.stop:
+            return 2
+        return 1 if ov.scale < 1.0 else 0
+
     def diagnostics(
         self, stamp_ns: int, ov: SpeedOverride | None, stale: bool, health: HealthSummary | None
     ) -> Any:
@@ -355,14 +366,15 @@ class RosConverter:
         speed, WARN slowed, ERROR stopped or stale) and each service's health."""
         t = self.t
         S, KV = t["diagnostic_msgs/msg/DiagnosticStatus"], t["diagnostic_msgs/msg/KeyValue"]
+        level = self.safety_level(ov, stale)
         if ov is None or stale:
-            level, text = S.ERROR, "no speed override within the deadline: robot told to stop"
+            text = "no speed override within the deadline: robot told to stop"
         elif ov.stop:
-            level, text = S.ERROR, f"protective stop: {ov.reason}"
+            text = f"protective stop: {ov.reason}"
         elif ov.scale < 1.0:
-            level, text = S.WARN, f"slowed to {ov.scale:.2f}: {ov.reason}"
+            text = f"slowed to {ov.scale:.2f}: {ov.reason}"
         else:
-            level, text = S.OK, "full speed"
+            text = "full speed"
         values = []
         if ov is not None:
             values = [

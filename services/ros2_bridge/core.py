@@ -212,10 +212,12 @@ class BridgeCore:
         if not self._diag_index:
             return []
         stale = self._stale(now_ns)
-        array = self.conv.diagnostics(now_ns, self._override, stale, self._health)
-        level = int(array.status[0].level)
+        # the level first: the array is built only when it goes out (it runs at every
+        # override, and building it costs the loop a tenth of a millisecond)
+        level = self.conv.safety_level(self._override, stale)
         if now_ns < self._next_diag_ns and level == self._diag_level:
             return []
+        array = self.conv.diagnostics(now_ns, self._override, stale, self._health)
         self._diag_level = level
         self._next_diag_ns = now_ns + int(self.settings.diagnostics_period_s * 1e9)
         t = "diagnostic_msgs/msg/DiagnosticArray"

@@ -1,7 +1,7 @@
 """A throwaway out-of-tree plug-in for the tests: a robot driver whose controller is a
-joint-space integrator of its own (with its own override watchdog), a camera
-source and a service kind. The tests install it (a dist-info with entry points on ``sys.path``) to show a
-separate package plugs into hricell without touching it."""
+joint-space integrator of its own (with its own override watchdog), a camera source
+and a service kind. The tests install it (a dist-info with entry points on
+``sys.path``) to show a separate package plugs into hricell without touching it."""
 
 from __future__ import annotations
 
