@@ -360,11 +360,18 @@ def _check(h: Harness, targets: list[tuple[str, type[Message], bool]]) -> Report
     return report
 
 
-SUBSCRIBERS = sorted(set(KINDS) - set(PUBLISH_ONLY) - {"safety_supervisor"})
+#: Kinds fuzzed by a test of their own: the ROS 2 bridge speaks zenoh's own session (its
+#: discovery tokens, attachments, a publisher cache), which the in-memory bus here has
+#: not; tests/services/test_ros2_bridge.py fuzzes its ROS side (any bytes on every
+#: mapped topic) and its cell side (any valid message of each stream it takes), and
+#: its launched cell counts a wrong type refused on a real session.
+FUZZED_ELSEWHERE = ("ros2_bridge",)
+SUBSCRIBERS = sorted(set(KINDS) - set(PUBLISH_ONLY) - {"safety_supervisor"} - set(FUZZED_ELSEWHERE))
 
 
 def test_every_kind_is_fuzzed_or_publishes_only() -> None:
-    assert set(SUBSCRIBERS) | set(PUBLISH_ONLY) | {"safety_supervisor"} == set(KINDS)
+    fuzzed = set(SUBSCRIBERS) | set(PUBLISH_ONLY) | {"safety_supervisor"}
+    assert fuzzed | set(FUZZED_ELSEWHERE) == set(KINDS)
 
 
 @pytest.mark.parametrize("kind", PUBLISH_ONLY)

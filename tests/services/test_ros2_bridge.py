@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 pytest.importorskip("rosbags", reason="rosbags is not installed (pip install 'hricell[ros2]')")
 
-from bus import ConfigError
+from bus import Codec, ConfigError
 from bus.messages import (
     HealthSummary,
     JointState,
@@ -41,6 +41,8 @@ from services.runtime.router_session import router_bus_config
 from tools.certs.cell import cell_identities, make_cell_certs
 
 from ..conftest import free_port
+from ..faults.fuzz_payloads import Payload, bad_payloads
+from ..faults.fuzz_seeds import seed as fuzz_seed
 from .test_security_config import may_publish
 
 WIRE = RosWire()
@@ -339,3 +341,31 @@ def test_a_secured_cells_bridge_writes_only_its_streams_and_ros_nodes_only_the_d
     clash = cfg.read_text().replace("domain_id = 7", 'domain_id = 7\nros_identity = "safety"')
     with pytest.raises(ConfigError, match=r"services\.ros2: identity 'safety'"):
         load_cell_config(write_config(clash, "clash.toml"))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_any_message_the_cell_side_decodes_makes_ros_samples_that_decode(
+    data: st.DataObject,
+) -> None:
+    """The cell side's fuzz (the generic one, tests/faults/test_fuzz.py, runs on an
+    in-memory bus the bridge cannot use): bad payloads made from a valid message of each
+    stream the bridge takes; whatever the bus's codec accepts of them, the core turns
+    into ROS samples that rosbags decodes as their topics' types, and nothing raises."""
+    arm = ArmModel.from_config(load_robot_config(CONFIGS_DIR / "robots/lrmate200ib_opw.toml"))
+    core = BridgeCore(_shipped(), CELL, WIRE, arm)  # the seeds' joints are this arm's
+    codec = Codec()
+    now = time.time_ns()
+    for key, msg_type in core.cell_inputs().items():
+        valid = fuzz_seed(msg_type, now, data.draw(st.floats(0.0, 6.28)))
+        for payload in (
+            Payload("valid", "", codec.encode(valid), ""),
+            *(data.draw(bad_payloads(valid)) for _ in range(5)),
+        ):
+            try:
+                msg = codec.decode(payload.data, msg_type)
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError):
+                continue  # the bus refuses it before the bridge sees it
+            for out in [*core.on_cell(key, msg, now), *core.tick(now)]:
+                t = core.settings.publish[out.index].type
+                WIRE.decode(t, out.payload)
