@@ -100,6 +100,7 @@ class McapRecorder:
         if metadata:
             self._writer.add_metadata("hricell", metadata)
         self._known_schemas = all_json_schemas()
+        self._protobuf: dict[str, bytes] = {}  # add_protobuf_schema's
         self._schema_ids: dict[tuple[str, str], int] = {}
         self._channels: dict[tuple[str, str], int] = {}
         self._sequence: dict[int, int] = {}
@@ -108,6 +109,15 @@ class McapRecorder:
         self.messages_written = 0
         self._closed = False
 
+    def add_protobuf_schema(self, name: str, file_descriptor_set: bytes) -> None:
+        """Record samples of the protobuf schema ``name`` as protobuf, with this binary
+        FileDescriptorSet (a schema the bus's codec does not carry: Foxglove's scene
+        messages, whose descriptors come from their own library)."""
+        self._protobuf[name] = file_descriptor_set
+
+    def _protobuf_schema(self, name: str) -> bytes | None:
+        return self._protobuf.get(name) or protobuf_schema(name)
+
     def _schema_id(self, schema: str, message_encoding: str) -> int:
         if not schema:
             return 0  # schemaless JSON
@@ -115,7 +125,7 @@ class McapRecorder:
         if sid is None:
             if message_encoding == "protobuf":
                 # _channel_id makes a channel protobuf only when its schema has one.
-                data, kind = protobuf_schema(schema) or b"", "protobuf"
+                data, kind = self._protobuf_schema(schema) or b"", "protobuf"
             else:
                 data, kind = self._known_schemas.get(schema, b""), "jsonschema"
             encoding = kind if data else ""
@@ -134,7 +144,7 @@ class McapRecorder:
                 )
             message_encoding = message_encoding_of(encoding)
             schema = schema_of_encoding(encoding)
-            if message_encoding == "protobuf" and protobuf_schema(schema) is None:
+            if message_encoding == "protobuf" and self._protobuf_schema(schema) is None:
                 message_encoding = "json"  # no schema to read it by: keep it as it was
             cid = self._writer.register_channel(
                 topic=key,

@@ -139,8 +139,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_calibrate(sub)
 
     from tools.safety_check.command import add_parser as add_safety_check
+    from tools.scene.command import add_parser as add_scene
 
     add_safety_check(sub)
+    add_scene(sub)
 
     from tools.diagnose.command import add_parser as add_diagnose
 
@@ -331,6 +333,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return run(args)
 
 
+def _cmd_scene(args: argparse.Namespace) -> int:
+    from tools.scene.command import run
+
+    return run(args)
+
+
 def _cmd_safety_check(args: argparse.Namespace) -> int:
     from tools.safety_check.command import run
 
@@ -403,6 +411,7 @@ _COMMANDS = {
     "demo": _cmd_demo,
     "calibrate": _cmd_calibrate,
     "safety-check": _cmd_safety_check,
+    "scene": _cmd_scene,
     "diagnose": _cmd_diagnose,
     "diagnose-bench": _cmd_diagnose_bench,
     "certs": _cmd_certs,

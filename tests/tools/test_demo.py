@@ -163,3 +163,26 @@ def test_the_cells_latency_and_each_services_cost_come_from_the_recording(demo_r
             share = (hb[-1].cpu_s - hb[0].cpu_s) / (hb[-1].uptime_s - hb[0].uptime_s)
             assert cost[name]["cpu_s_per_s"] == pytest.approx(share, abs=6e-4), name
     assert "<table>" in (out / "report.html").read_text()  # the cost table
+
+
+def test_the_demo_recording_gets_its_3d_scene(demo_run) -> None:
+    """``hricell scene`` on the demo's recording (its cell.toml beside it): every
+    Foxglove message decodes with Foxglove's classes, every frame reaches ``base``, the
+    people are their skeletons (tests/scene/scene_checks.py); the growth is printed."""
+    pytest.importorskip("foxglove_schemas_protobuf")
+    from ..scene.scene_checks import check_scene
+
+    _proc, out = demo_run
+    src, dst = out / "recording.mcap", out.parent / "scene.mcap"
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "scene", str(src), "--out", str(dst)],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    count = check_scene(dst)
+    assert count["foxglove.FrameTransforms"] > 0 and count["foxglove.SceneUpdate"] > 0
+    growth = dst.stat().st_size / src.stat().st_size - 1
+    print(f"scene: {dict(count)}; the recording grows by {100 * growth:.1f} %")

@@ -1,0 +1,136 @@
+"""The 3D scene of a recording (``hricell scene``, scene/): a recording made of each
+stream the scene draws gets Foxglove's transforms and scene updates, which Foxglove's own
+classes decode, whose frames reach ``base``, whose people are their skeletons; parts
+that go are deleted; the copy leaves every recorded message as it was."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+
+from bus import Codec, RawSample, encoding_for
+from bus.mcap_reader import RecordingReader
+from bus.mcap_writer import McapRecorder
+from bus.messages import (
+    ArPart,
+    ArParts,
+    CameraInfo,
+    FoxgloveTime,
+    JointState,
+    Message,
+    SpeedOverride,
+)
+
+from ..conftest import REPO_ROOT
+from ..faults.fuzz_seeds import JOINTS, person
+from .scene_checks import check_scene
+
+CELL = """
+[cell]
+id = "sc"
+
+[[hosts]]
+name = "a"
+services = ["skeleton"]
+
+[services.skeleton]
+robot = "{robot}"
+
+[services.skeleton.camera]
+name = "front"
+look_from_m = [-0.8, 0.0, 1.6]
+look_at_m = [2.0, 0.0, 0.9]
+"""
+
+
+def _recording(path: Path) -> list[RawSample]:
+    codec = Codec()
+    samples: list[RawSample] = []
+
+    def add(stream: str, msg: Message, t: int) -> None:
+        samples.append(
+            RawSample(f"hricell/sc/{stream}", codec.encode(msg), encoding_for(type(msg)), t)
+        )
+
+    t0 = 1_700_000_000_000_000_000
+    for i in range(20):
+        t = t0 + i * 33_000_000
+        q = (0.1 * i / 20, 0.2, -0.1, 0.0, -1.2, 0.0)
+        add(
+            "robot/joint_state",
+            JointState(stamp_ns=t, frame_id="base", names=JOINTS, position_rad=q),
+            t,
+        )
+        add("human/skeletons", person(t, 1.5 - 0.02 * i), t)
+        add("sim/truth/skeletons", person(t, 1.5 - 0.02 * i), t)
+        add(
+            "safety/speed_override",
+            SpeedOverride(stamp_ns=t, scale=0.5, stop=False, seq=i, protective_distance_m=0.3),
+            t,
+        )
+        add(
+            "camera/front/camera_info",
+            CameraInfo(stamp_ns=t, frame_id="front_depth", timestamp=FoxgloveTime.from_ns(t),
+                       width=640, height=480, K=(500.0, 0, 320, 0, 500.0, 240, 0, 0, 1)),
+            t,
+        )  # fmt: skip
+        parts = tuple(
+            ArPart(part_id=k, part="bracket", state="placed", position_m=(0.4, 0.1 * k, 0.1),
+                   quaternion_xyzw=(0.0, 0.0, 0.0, 1.0), size_m=(0.06, 0.06, 0.04))
+            for k in range(2 if i < 10 else 1)
+        )  # fmt: skip
+        add("ar/parts", ArParts(stamp_ns=t, frame_id="base", parts=parts), t)
+    rec = McapRecorder(path)
+    for s in samples:
+        rec.write(s)
+    rec.close()
+    return samples
+
+
+def test_a_recording_gets_its_scene_and_keeps_its_messages(tmp_path: Path) -> None:
+    src, dst = tmp_path / "run.mcap", tmp_path / "scene.mcap"
+    samples = _recording(src)
+    robot = REPO_ROOT / "configs/robots/lrmate200ib_opw.toml"
+    (tmp_path / "cell.toml").write_text(CELL.format(robot=robot))
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "scene", str(src), "--out", str(dst)],
+        cwd=REPO_ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "scene/transforms" in r.stdout
+    count = check_scene(dst)
+    # the arm at most 30 Hz (joint states 33 ms apart: every other), the cameras once
+    assert count["foxglove.FrameTransforms"] == 11 and count["foxglove.SceneUpdate"] >= 50
+    kept = [m for m in RecordingReader(dst).messages() if "/scene/" not in m.key]
+    assert [(m.key, m.data, m.log_time_ns) for m in kept] == [
+        (s.key, s.payload, s.received_ns) for s in samples
+    ]
+    # the second part goes after ten frames: it is deleted, once; the envelope is drawn
+    deleted, envelopes = [], 0
+    for m in RecordingReader(dst).messages():
+        if m.key.endswith("/scene/entities"):
+            u = SceneUpdate.FromString(m.data)
+            deleted += [d.id for d in u.deletions]
+            for e in u.entities:
+                if e.id == "envelope":
+                    envelopes += 1
+                    assert e.spheres[0].color.r == 0.5  # half speed: half way to red
+    assert deleted == ["parts/virtual/1"]
+    assert envelopes == 9  # with the arm (every other instant), once an override is in
+
+
+def test_the_copy_is_refused_onto_its_own_recording(tmp_path: Path) -> None:
+    src = tmp_path / "run.mcap"
+    _recording(src)
+    before = src.read_bytes()
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "scene", str(src), "--out", str(src)],
+        cwd=REPO_ROOT, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 2 and "is the recording itself" in r.stderr
+    assert src.read_bytes() == before
+    assert np.frombuffer(before[:8], np.uint8).tolist() == list(b"\x89MCAP0\r\n")

@@ -1,0 +1,43 @@
+"""``hricell scene RECORDING --out FILE [--config CELL]``: a copy of a recording with the
+cell's 3D scene added as Foxglove channels (``scene/transforms``, ``scene/entities``,
+``scene/truth``; ``scene.core``), for recordings made before the scene was recorded.
+
+The cell config gives the robot and the cameras' mounts: ``--config``, else the
+``cell.toml`` beside the recording (``hricell demo`` leaves one), else the recording's
+robot alone (no camera frames). Every recorded message is copied untouched; the scene's
+messages get the log time of the message they came from.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``scene`` to the CLI."""
+    p = sub.add_parser(
+        "scene", help="copy a recording with the cell's 3D scene added (Foxglove channels)"
+    )
+    p.add_argument("recording", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="the copy (not the recording)")
+    p.add_argument(
+        "--config", type=Path, help="the cell config (default: cell.toml beside the recording)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``hricell scene``; 0 done, 2 unreadable input (main prints the error)."""
+    config = args.config
+    if config is None and (args.recording.parent / "cell.toml").is_file():
+        config = args.recording.parent / "cell.toml"
+    from tools.scene.copy import add_scene
+
+    stats = add_scene(args.recording, args.out, config)
+    added = ", ".join(f"{k} {v}" for k, v in (stats.added or {}).items())
+    print(f"{args.out}: {stats.copied} messages copied, scene added: {added}")
+    if stats.undecodable:
+        print(f"  {stats.undecodable} recorded messages did not decode (copied, not drawn)")
+    return 0
