@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import TYPE_CHECKING
 
 from bus import BaseBus, RawSample, cell_prefix
 from bus.mcap_writer import ChannelLimitError, McapRecorder, describe_metadata
 from services.recorder.core import RecorderSettings, free_path
 from services.runtime.node import Node, Outputs, ServiceContext
+
+if TYPE_CHECKING:
+    from scene import SceneSamples
 
 __all__ = ["RecorderNode"]
 
@@ -40,7 +44,32 @@ class RecorderNode(Node):
                 }
             ),
         )
+        self.scene = self._scene(settings)
         self.log.info("recording", extra={"out": str(self.out_path), "keys": list(self.keys)})
+
+    def _scene(self, settings: RecorderSettings) -> SceneSamples | None:
+        """The scene maker, if the settings ask for the scene (imported only then)."""
+        if settings.scene is None:
+            return None
+        from kinematics import ArmModel, load_robot_config
+        from scene import (
+            FixedBox,
+            SceneCore,
+            SceneSamples,
+            SceneSettings,
+            camera_frames,
+            scene_schemas,
+        )
+
+        sc = settings.scene
+        arm = ArmModel.from_config(load_robot_config(self.ctx.resolve(sc.robot)))
+        boxes = tuple(FixedBox(b.name, b.center_m, b.size_m) for b in sc.boxes)
+        core = SceneCore(
+            arm, camera_frames(sc.cameras), SceneSettings(sc.transforms_hz, boxes=boxes)
+        )
+        for name, data in scene_schemas().items():
+            self.recorder.add_protobuf_schema(name, data)
+        return SceneSamples(core)
 
     def raw_inputs(self) -> tuple[str, ...]:
         return self.keys
@@ -48,10 +77,21 @@ class RecorderNode(Node):
     def on_raw(self, sample: RawSample) -> Outputs:
         try:
             self.recorder.write(sample)
+            if self.scene is not None:
+                for s in self.scene.after(sample):
+                    self.recorder.write(s)
         except ChannelLimitError as exc:
             self.bus.rejects.reject(sample.key, exc.problem)
         self.recorder.maybe_flush(time.time_ns())
         return ()
+
+    def counts(self) -> dict[str, int]:
+        if self.scene is None:
+            return {}
+        return {
+            **{f"{k.replace('/', '_')}_written": v for k, v in self.scene.added.items()},
+            "scene_undecodable": self.scene.undecodable,
+        }
 
     def on_tick(self, now_ns: int) -> Outputs:
         self.recorder.maybe_flush(now_ns)

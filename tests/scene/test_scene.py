@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgspec
 import numpy as np
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
@@ -25,7 +26,7 @@ from bus.messages import (
     SpeedOverride,
 )
 
-from ..conftest import REPO_ROOT
+from ..conftest import REPO_ROOT, wait_until
 from ..faults.fuzz_seeds import JOINTS, person
 from .scene_checks import check_scene
 
@@ -134,3 +135,43 @@ def test_the_copy_is_refused_onto_its_own_recording(tmp_path: Path) -> None:
     assert r.returncode == 2 and "is the recording itself" in r.stderr
     assert src.read_bytes() == before
     assert np.frombuffer(before[:8], np.uint8).tolist() == list(b"\x89MCAP0\r\n")
+
+
+def test_the_recorder_writes_the_scene_as_it_records(tmp_path: Path) -> None:
+    import threading
+
+    from bus import InMemoryBus
+    from sensors.camera import CameraMount
+    from services.recorder.core import RecorderSettings
+    from services.recorder.node import RecorderNode
+    from services.runtime import ServiceContext
+
+    samples = _recording(tmp_path / "source.mcap")
+    settings = RecorderSettings(
+        out="rec.mcap",
+        scene={  # type: ignore[arg-type]
+            "robot": str(REPO_ROOT / "configs/robots/lrmate200ib_opw.toml"),
+            "cameras": [
+                CameraMount(name="front", look_from_m=(-0.8, 0.0, 1.6), look_at_m=(2.0, 0.0, 0.9))
+            ],
+        },
+    )
+    settings = msgspec.convert(msgspec.to_builtins(settings), RecorderSettings)
+    bus = InMemoryBus("sc")
+    ctx = ServiceContext(cell_id="sc", instance="rec", kind="recorder", host="h",
+                         settings=settings, config_dir=tmp_path)  # fmt: skip
+    node = RecorderNode(ctx, bus)
+    stop = threading.Event()
+    t = threading.Thread(target=node.run, args=(stop,))
+    t.start()
+    try:
+        wait_until(lambda: bool(bus._subs), 10, "the recorder subscribed")
+        for s in samples:
+            bus.publish_raw(s.key, s.payload, s.encoding)
+        wait_until(lambda: node.recorder.messages_written >= len(samples), 10, "all recorded")
+    finally:
+        stop.set()
+        t.join(10)
+    count = check_scene(tmp_path / "rec.mcap")
+    assert count["foxglove.SceneUpdate"] >= 50
+    assert node.counts()["scene_entities_written"] > 0

@@ -165,15 +165,27 @@ def test_the_cells_latency_and_each_services_cost_come_from_the_recording(demo_r
     assert "<table>" in (out / "report.html").read_text()  # the cost table
 
 
-def test_the_demo_recording_gets_its_3d_scene(demo_run) -> None:
-    """``hricell scene`` on the demo's recording (its cell.toml beside it): every
-    Foxglove message decodes with Foxglove's classes, every frame reaches ``base``, the
-    people are their skeletons (tests/scene/scene_checks.py); the growth is printed."""
+def test_the_demo_recording_holds_its_3d_scene(demo_run) -> None:
+    """The recorder writes the scene (configs/demo.toml's ``[services.recorder.scene]``):
+    every Foxglove message decodes with Foxglove's classes, every frame reaches ``base``,
+    the people are their skeletons (tests/scene/scene_checks.py), and the scene is at
+    most 30 % of the rest; ``hricell scene`` makes it again from the recording alone."""
     pytest.importorskip("foxglove_schemas_protobuf")
     from ..scene.scene_checks import check_scene
 
     _proc, out = demo_run
-    src, dst = out / "recording.mcap", out.parent / "scene.mcap"
+    src = out / "recording.mcap"
+    count = check_scene(src)
+    assert count["foxglove.FrameTransforms"] > 0 and count["foxglove.SceneUpdate"] > 0
+    scene_b = other_b = 0
+    for m in RecordingReader(src).messages():
+        if "/scene/" in m.key:
+            scene_b += len(m.data)
+        else:
+            other_b += len(m.data)
+    print(f"scene: {dict(count)}; {scene_b} B of scene to {other_b} B of the rest")
+    assert scene_b <= 0.3 * other_b
+    dst = out.parent / "scene.mcap"
     r = subprocess.run(
         [sys.executable, "-m", "tools.cli", "scene", str(src), "--out", str(dst)],
         cwd=REPO_ROOT,
@@ -182,7 +194,4 @@ def test_the_demo_recording_gets_its_3d_scene(demo_run) -> None:
         timeout=300,
     )
     assert r.returncode == 0, r.stderr
-    count = check_scene(dst)
-    assert count["foxglove.FrameTransforms"] > 0 and count["foxglove.SceneUpdate"] > 0
-    growth = dst.stat().st_size / src.stat().st_size - 1
-    print(f"scene: {dict(count)}; the recording grows by {100 * growth:.1f} %")
+    assert check_scene(dst) == count  # the same scene, made again from the recording

@@ -7,26 +7,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bus import Codec, RawSample
-from bus.errors import DecodeError, RecordingError
-from bus.keys import stream_of
+from bus import RawSample
+from bus.errors import RecordingError
 from bus.mcap_reader import RecordingReader
 from bus.mcap_writer import McapRecorder
 from configs import CONFIGS_DIR
 from kinematics import ArmModel, load_robot_config
 from scene import FixedBox, SceneCore, SceneSettings
 from scene.cameras import camera_frames
+from scene.recording import SCENE_SCHEMAS, SceneSamples, scene_schemas
 from sensors.camera import CameraMount
 from services.cellconfig import load_cell_config
 
-__all__ = ["SCENE_SCHEMAS", "SceneStats", "add_scene"]
-
-#: What a scene stream's samples are.
-SCENE_SCHEMAS = {
-    "scene/transforms": "foxglove.FrameTransforms",
-    "scene/entities": "foxglove.SceneUpdate",
-    "scene/truth": "foxglove.SceneUpdate",
-}
+__all__ = ["SceneStats", "add_scene"]
 DEFAULT_ROBOT = CONFIGS_DIR / "robots" / "lrmate200ib_opw.toml"
 
 
@@ -68,49 +61,39 @@ def _cell_scene(config: Path | None) -> tuple[Path, list[CameraMount], list[Fixe
 
 
 def add_scene(src: Path, dst: Path, config: Path | None = None) -> SceneStats:
-    """Copy the recording ``src`` to ``dst`` with the scene channels added.
+    """Copy the recording ``src`` to ``dst`` with the scene channels added (a scene
+    ``src`` already has is made again, not copied).
 
     Raises:
         RecordingError: ``src`` cannot be read, ``dst`` is ``src``, or cannot be written.
         ConfigError: The cell config is bad.
     """
-    from foxglove.messages import FrameTransforms, SceneUpdate
-
     if dst.resolve() == src.resolve():
         raise RecordingError(str(dst), "is the recording itself: write the copy elsewhere")
     robot, mounts, boxes = _cell_scene(config)
-    core = SceneCore(
-        ArmModel.from_config(load_robot_config(robot)),
-        camera_frames(mounts),
-        SceneSettings(boxes=tuple(boxes)),
+    scene = SceneSamples(
+        SceneCore(
+            ArmModel.from_config(load_robot_config(robot)),
+            camera_frames(mounts),
+            SceneSettings(boxes=tuple(boxes)),
+        )
     )
     reader = RecordingReader(src)
     meta = reader.summarize().metadata.get("hricell", {})
     out = McapRecorder(dst, metadata=meta or None)
-    for cls in (FrameTransforms, SceneUpdate):
-        schema = cls.get_schema()
-        out.add_protobuf_schema(schema.name, bytes(schema.data))
-    codec = Codec()
-    stats = SceneStats(added={k: 0 for k in SCENE_SCHEMAS})
-    assert stats.added is not None
+    for name, data in scene_schemas().items():
+        out.add_protobuf_schema(name, data)
+    stats = SceneStats()
     try:
         for m in reader.messages():
-            out.write(RawSample(m.key, m.data, m.encoding, m.log_time_ns))
+            if m.key.split("/", 2)[-1] in SCENE_SCHEMAS:
+                continue  # an earlier scene: made again below
+            sample = RawSample(m.key, m.data, m.encoding, m.log_time_ns)
+            out.write(sample)
             stats.copied += 1
-            spec = stream_of(m.key)
-            if spec is None:
-                continue
-            try:
-                msg = codec.decode(m.data, spec.msg_type, m.encoding)
-            except (DecodeError, ValueError):
-                stats.undecodable += 1
-                continue
-            head, cell, stream = m.key.split("/", 2)  # stream_of took it: hricell/<cell>/...
-            prefix = f"{head}/{cell}/"
-            for s in core.step(stream, msg):
-                enc = f"application/protobuf;{SCENE_SCHEMAS[s.stream]}"
-                out.write(RawSample(prefix + s.stream, bytes(s.msg.encode()), enc, m.log_time_ns))
-                stats.added[s.stream] += 1
+            for s in scene.after(sample):
+                out.write(s)
     finally:
         out.close()
+    stats.added, stats.undecodable = dict(scene.added), scene.undecodable
     return stats
