@@ -10,17 +10,9 @@ import msgspec
 
 from bus.errors import RecordingError
 from bus.mcap_writer import COMPRESSIONS
-from sensors.camera import CameraMount
+from scene.config import SceneConfig
 
-__all__ = ["RecorderSettings", "SceneRecording", "free_path"]
-
-
-class FixedBoxConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """A fixed box of the scene, base frame, metres."""
-
-    name: str
-    center_m: tuple[float, float, float]
-    size_m: tuple[float, float, float]
+__all__ = ["RecorderSettings", "free_path"]
 
 
 class RecorderSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -35,7 +27,7 @@ class RecorderSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
         overwrite: Replace an existing file. Off by default: a restarted
             recorder writes ``NAME.1.mcap`` (and so on) beside the old file,
             so a crash never loses the recording made before it.
-        scene: Also record the 3D scene (:class:`SceneRecording`); ``None``: not.
+        scene: Also record the 3D scene (``scene.config.SceneConfig``); ``None``: not.
     """
 
     out: str
@@ -44,7 +36,7 @@ class RecorderSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     queue_depth: Annotated[int, msgspec.Meta(ge=1)] = 512
     compression: str = "zstd"
     overwrite: bool = False
-    scene: SceneRecording | None = None
+    scene: SceneConfig | None = None
 
     def __post_init__(self) -> None:
         if self.compression not in COMPRESSIONS:
@@ -74,21 +66,3 @@ def free_path(path: Path, overwrite: bool) -> Path:
         except OSError as exc:
             raise RecordingError(str(candidate), f"cannot create: {exc.strerror}") from None
         return candidate
-
-
-class SceneRecording(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """``[services.<recorder>.scene]``: record the cell's 3D scene too (``scene.core``:
-    ``scene/transforms``, ``scene/entities``, ``scene/truth`` in Foxglove's schemas),
-    made from the recorded joint states, skeletons, overrides and parts.
-
-    Attributes:
-        robot: Robot description (relative to the config file).
-        cameras: The cameras' mounts, for their frames (``<name>_depth``, ``_rgb``).
-        boxes: Fixed boxes to draw (the table), ``{name, center_m, size_m}``.
-        transforms_hz: The arm's transforms at most this often.
-    """
-
-    robot: str
-    cameras: tuple[CameraMount, ...] = ()
-    boxes: tuple[FixedBoxConfig, ...] = ()
-    transforms_hz: Annotated[float, msgspec.Meta(gt=0.0, le=200.0)] = 30.0

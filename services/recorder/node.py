@@ -48,28 +48,15 @@ class RecorderNode(Node):
         self.log.info("recording", extra={"out": str(self.out_path), "keys": list(self.keys)})
 
     def _scene(self, settings: RecorderSettings) -> SceneSamples | None:
-        """The scene maker, if the settings ask for the scene (imported only then)."""
+        """The scene maker, if the settings ask for the scene (its libraries are
+        imported only then)."""
         if settings.scene is None:
             return None
-        from kinematics import ArmModel, load_robot_config
-        from scene import (
-            FixedBox,
-            SceneCore,
-            SceneSamples,
-            SceneSettings,
-            camera_frames,
-            scene_schemas,
-        )
+        from scene import scene_schemas
 
-        sc = settings.scene
-        arm = ArmModel.from_config(load_robot_config(self.ctx.resolve(sc.robot)))
-        boxes = tuple(FixedBox(b.name, b.center_m, b.size_m) for b in sc.boxes)
-        core = SceneCore(
-            arm, camera_frames(sc.cameras), SceneSettings(sc.transforms_hz, boxes=boxes)
-        )
         for name, data in scene_schemas().items():
             self.recorder.add_protobuf_schema(name, data)
-        return SceneSamples(core)
+        return settings.scene.samples(self.ctx.resolve)
 
     def raw_inputs(self) -> tuple[str, ...]:
         return self.keys
