@@ -229,6 +229,12 @@ BUILTIN_KINDS: tuple[Kind, ...] = (
         "tracks people's skeletons from depth; publishes human/skeletons and human/gestures",
     ),
     Kind(
+        "foxglove",
+        "services.foxglove.settings:FoxgloveSettings",
+        "services.foxglove.node:FoxgloveNode",
+        "the cell and its 3D scene live in Foxglove (WebSocket server, loopback by default)",
+    ),
+    Kind(
         "ros2_bridge",
         "services.ros2_bridge.settings:Ros2BridgeSettings",
         "services.ros2_bridge.node:Ros2BridgeNode",

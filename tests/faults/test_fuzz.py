@@ -84,6 +84,7 @@ def _settings(kind: str, tmp: Path) -> Any:
     from services.calibration.node import CalibrationSettings
     from services.camera.core import CameraSettings
     from services.event_handler.settings import EventHandlerSettings
+    from services.foxglove.settings import FoxgloveSettings
     from services.health_monitor.core import HealthMonitorSettings
     from services.recorder.core import RecorderSettings
     from services.replay.core import ReplaySettings
@@ -134,6 +135,7 @@ def _settings(kind: str, tmp: Path) -> Any:
         ),
         "skeleton": lambda: SkeletonServiceSettings(camera=CAMERA),
         "router": lambda: RouterSettings(),
+        "foxglove": lambda: FoxgloveSettings(port=0),
     }
     return table[kind]()
 

@@ -12,8 +12,11 @@ from pathlib import Path
 import msgspec
 import numpy as np
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bus import Codec, RawSample, encoding_for
+from bus.keys import stream_of
 from bus.mcap_reader import RecordingReader
 from bus.mcap_writer import McapRecorder
 from bus.messages import (
@@ -175,3 +178,36 @@ def test_the_recorder_writes_the_scene_as_it_records(tmp_path: Path) -> None:
     count = check_scene(tmp_path / "rec.mcap")
     assert count["foxglove.SceneUpdate"] >= 50
     assert node.counts()["scene_entities_written"] > 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.data())
+def test_any_decodable_message_makes_a_scene_that_decodes(data: st.DataObject) -> None:
+    """The scene's fuzz: bad payloads made from a valid message of each stream the scene
+    is drawn from; whatever the codec accepts, the scene samples it makes decode with
+    Foxglove's classes, and nothing raises (what does not decode is counted)."""
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    from scene import SceneConfig
+    from scene.recording import DRAWN_FROM
+    from sensors.camera import CameraMount
+
+    from ..faults.fuzz_payloads import bad_payloads
+    from ..faults.fuzz_seeds import seed
+
+    config = SceneConfig(
+        robot=str(REPO_ROOT / "configs/robots/lrmate200ib_opw.toml"),
+        cameras=(CameraMount(name="front"),),
+    )
+    samples = config.samples(Path)
+    classes = {"foxglove.FrameTransforms": FrameTransforms, "foxglove.SceneUpdate": SceneUpdate}
+    t = 1_700_000_000_000_000_000
+    for stream in sorted(DRAWN_FROM):
+        spec = stream_of(f"hricell/c/{stream}")
+        assert spec is not None
+        mt = spec.msg_type
+        valid = seed(mt, t, data.draw(st.floats(0.0, 6.28)))
+        payloads = [Codec().encode(valid)] + [data.draw(bad_payloads(valid)).data for _ in range(5)]
+        for p in payloads:
+            for out in samples.after(RawSample(f"hricell/c/{stream}", p, encoding_for(mt), t)):
+                classes[out.encoding.split(";")[1]].FromString(out.payload)

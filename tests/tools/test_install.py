@@ -38,6 +38,8 @@ MODULES = {
     "protobuf": "google.protobuf",
     "ur-rtde": "rtde_receive,rtde_io,rtde_control",
     "rosbags": "rosbags",
+    "foxglove-schemas-protobuf": "foxglove_schemas_protobuf",
+    "websockets": "websockets",
 }
 
 BLOCK_AND_IMPORT = r"""
