@@ -43,9 +43,9 @@ from scene.entities import (
     box_entity,
     capsule_entity,
     envelope_rgba,
+    link_capsules,
     parts_entities,
     people_entities,
-    robot_capsules,
     timestamp,
 )
 
@@ -120,7 +120,9 @@ class SceneCore:
     settings: SceneSettings = field(default_factory=SceneSettings)
 
     def __post_init__(self) -> None:
-        self._caps = ArmCapsules(self.arm)
+        self._links = link_capsules(ArmCapsules(self.arm))
+        self._robot_ns: int | None = None
+        self._envelope_look: tuple[float, float] | None = None
         self._names = tuple(j.name for j in self.arm.config.joints)
         self._override: SpeedOverride | None = None
         self._last_tf_ns: int | None = None
@@ -194,19 +196,43 @@ class SceneCore:
             for name, t in frames.items()
             if name != "base"
         ]
-        caps = robot_capsules(self._caps.at(q))
-        ents = [capsule_entity("robot", msg.stamp_ns, "base", caps, ROBOT_RGBA)]
+        out = [SceneOut("scene/transforms", FrameTransforms(transforms=tfs), msg.stamp_ns)]
+        ents = self._robot_entities(msg.stamp_ns)
+        if ents:
+            out.append(SceneOut("scene/entities", SceneUpdate(entities=ents), msg.stamp_ns))
+        return out
+
+    def _robot_entities(self, stamp_ns: int) -> list[Any]:
+        """The robot's capsules and its envelope, each link's in its own frame and
+        locked to it (they move with the transforms): drawn again only when the
+        envelope's size or colour changes (1 cm, a tenth of the override) or every
+        ``static_period_s`` (a viewer that joins late)."""
         ov = self._override
-        if ov is not None and ov.protective_distance_m is not None:
-            sp = float(ov.protective_distance_m)
-            grown = [(a, b, r + sp) for a, b, r in caps]
-            ents.append(
-                capsule_entity("envelope", msg.stamp_ns, "base", grown, envelope_rgba(ov.scale))
-            )
-        return [
-            SceneOut("scene/transforms", FrameTransforms(transforms=tfs), msg.stamp_ns),
-            SceneOut("scene/entities", SceneUpdate(entities=ents), msg.stamp_ns),
-        ]
+        sp = None if ov is None else ov.protective_distance_m
+        look = None if sp is None or ov is None else (round(sp, 2), round(ov.scale, 1))
+        resend = (
+            self._robot_ns is None
+            or stamp_ns - self._robot_ns >= self.settings.static_period_s * 1e9
+        )
+        if not resend and look == self._envelope_look:
+            return []
+        ents = []
+        if resend:
+            self._robot_ns = stamp_ns
+            ents += [
+                capsule_entity(f"robot/{f}", stamp_ns, f, caps, ROBOT_RGBA, frame_locked=True)
+                for f, caps in self._links.items()
+            ]
+        if look is not None and ov is not None and sp is not None:
+            ents += [
+                capsule_entity(
+                    f"envelope/{f}", stamp_ns, f, [(a, b, r + sp) for a, b, r in caps],
+                    envelope_rgba(ov.scale), frame_locked=True,
+                )
+                for f, caps in self._links.items()
+            ]  # fmt: skip
+        self._envelope_look = look
+        return ents
 
     def _parts_update(self, msg: ArParts | RealParts) -> SceneOut:
         source = "virtual" if isinstance(msg, ArParts) else f"real/{msg.camera}"

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from bus.messages import ArParts, RealParts, Skeletons
 from kinematics.body import body_capsules
-from kinematics.capsules import CapsuleSet
+from kinematics.capsules import ArmCapsules
 
 __all__ = [
     "PERSON_RGBA",
@@ -33,6 +33,7 @@ __all__ = [
     "box_entity",
     "capsule_entity",
     "envelope_rgba",
+    "link_capsules",
     "parts_entities",
     "people_entities",
     "timestamp",
@@ -77,12 +78,15 @@ def capsule_entity(
     capsules: Iterable[tuple[Array, Array, float]],
     rgba: tuple[float, float, float, float],
     lifetime_s: float = 0.0,
+    frame_locked: bool = False,
 ) -> SceneEntity:
     """One entity of capsules: a cylinder and two end spheres per ``(p0, p1, radius_m)``.
 
     Args:
         lifetime_s: Foxglove removes the entity this long after ``stamp_ns`` unless it
             is replaced (0: until replaced or deleted).
+        frame_locked: It moves with its frame as new transforms come (a link's capsules,
+            drawn once in the link's frame) rather than staying where it was drawn.
     """
     spheres, cylinders = [], []
     color = _color(rgba)
@@ -107,6 +111,7 @@ def capsule_entity(
         frame_id=frame_id,
         id=entity_id,
         lifetime=Duration(sec=int(lifetime_s), nsec=int((lifetime_s % 1) * 1e9)),
+        frame_locked=frame_locked,
         spheres=spheres,
         cylinders=cylinders,
     )
@@ -127,9 +132,14 @@ def people_entities(msg: Skeletons, ns: str, lifetime_s: float) -> list[SceneEnt
     return out
 
 
-def robot_capsules(caps: CapsuleSet) -> list[tuple[Array, Array, float]]:
-    """``(p0, p1, radius_m)`` of each of the arm's capsules."""
-    return [(caps.p0[i], caps.p1[i], float(caps.radius[i])) for i in range(len(caps))]
+def link_capsules(caps: ArmCapsules) -> dict[str, list[tuple[Array, Array, float]]]:
+    """The arm's capsules in their own frames: ``{frame: [(p0, p1, radius_m)]}``."""
+    out: dict[str, list[tuple[Array, Array, float]]] = {}
+    for k, frame in enumerate(caps.frames):
+        out.setdefault(frame, []).append(
+            (caps.local_p0[k], caps.local_p1[k], float(caps.radius[k]))
+        )
+    return out
 
 
 def envelope_rgba(scale: float) -> tuple[float, float, float, float]:

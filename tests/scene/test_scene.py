@@ -11,6 +11,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+import pytest
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -113,18 +114,27 @@ def test_a_recording_gets_its_scene_and_keeps_its_messages(tmp_path: Path) -> No
     assert [(m.key, m.data, m.log_time_ns) for m in kept] == [
         (s.key, s.payload, s.received_ns) for s in samples
     ]
-    # the second part goes after ten frames: it is deleted, once; the envelope is drawn
-    deleted, envelopes = [], 0
+    # the second part goes after ten frames: it is deleted, once; the robot and its
+    # envelope are drawn once, each link's in its frame and locked to it (the envelope
+    # does not change: the same S_p and override throughout)
+    deleted, robot, envelope = [], [], []
     for m in RecordingReader(dst).messages():
         if m.key.endswith("/scene/entities"):
             u = SceneUpdate.FromString(m.data)
             deleted += [d.id for d in u.deletions]
             for e in u.entities:
-                if e.id == "envelope":
-                    envelopes += 1
-                    assert e.spheres[0].color.r == 0.5  # half speed: half way to red
+                if e.id.startswith(("robot/", "envelope/")):
+                    assert e.frame_locked and e.frame_id == e.id.split("/", 1)[1]
+                    (robot if e.id.startswith("robot/") else envelope).append(e)
     assert deleted == ["parts/virtual/1"]
-    assert envelopes == 9  # with the arm (every other instant), once an override is in
+    links = {e.frame_id for e in robot}
+    assert len(robot) == len(links) >= 4
+    assert {e.frame_id for e in envelope} == links and len(envelope) == len(links)
+    assert all(e.spheres[0].color.r == 0.5 for e in envelope)  # half speed: half way to red
+    # grown by S_p (0.3 m) around the robot's own capsules
+    by_frame = {e.frame_id: e for e in robot}
+    for e in envelope:
+        assert e.spheres[0].size.x == pytest.approx(by_frame[e.frame_id].spheres[0].size.x + 0.6)
 
 
 def test_the_copy_is_refused_onto_its_own_recording(tmp_path: Path) -> None:

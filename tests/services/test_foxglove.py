@@ -116,7 +116,7 @@ def test_a_foxglove_client_sees_the_running_cell_and_its_scene(
     truth = pb.SceneUpdate.FromString(first[topics[1]][1])
     assert truth.entities and truth.entities[0].id.startswith("truth/")
     scene = pb.SceneUpdate.FromString(first[topics[2]][1])
-    assert scene.entities and scene.entities[0].frame_id == "base"
+    assert scene.entities and all(e.frame_id and e.id for e in scene.entities)
     print(
         {
             t.rsplit("/", 2)[-2] + "/" + t.rsplit("/", 1)[-1]: f"{s:.3f} s"

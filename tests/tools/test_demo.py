@@ -15,8 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from bus import Codec
+from bus import Codec, RawSample
 from bus.mcap_reader import RecordingReader
+from bus.mcap_writer import McapRecorder
 from bus.messages import ArEvent, Heartbeat, Skeletons, SpeedOverride
 
 from ..conftest import REPO_ROOT, SHARED_DATA
@@ -177,14 +178,17 @@ def test_the_demo_recording_holds_its_3d_scene(demo_run) -> None:
     src = out / "recording.mcap"
     count = check_scene(src)
     assert count["foxglove.FrameTransforms"] > 0 and count["foxglove.SceneUpdate"] > 0
-    scene_b = other_b = 0
+    # the same recording without its scene, written as the recorder writes (zstd chunks
+    # closed every 0.5 s of log time)
+    bare = McapRecorder(out.parent / "bare.mcap")
     for m in RecordingReader(src).messages():
-        if "/scene/" in m.key:
-            scene_b += len(m.data)
-        else:
-            other_b += len(m.data)
-    print(f"scene: {dict(count)}; {scene_b} B of scene to {other_b} B of the rest")
-    assert scene_b <= 0.3 * other_b
+        if "/scene/" not in m.key:
+            bare.write(RawSample(m.key, m.data, m.encoding, m.log_time_ns))
+            bare.maybe_flush(m.log_time_ns)
+    bare.close()
+    growth = src.stat().st_size / (out.parent / "bare.mcap").stat().st_size - 1
+    print(f"scene: {dict(count)}; the recording is {100 * growth:.1f} % larger with it")
+    assert growth <= 0.3
     dst = out.parent / "scene.mcap"
     r = subprocess.run(
         [sys.executable, "-m", "tools.cli", "scene", str(src), "--out", str(dst)],
