@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable
+from typing import get_args
 
 from bus.config import AccessControl, AclMessage, AclPolicy, AclRule, AclSubject
 from bus.keys import STREAMS, cell_prefix
@@ -116,17 +117,7 @@ def _key_expr(prefix: str, pattern: str) -> str:
 
 #: What ROS 2 nodes and the bridge do in a ROS domain: rmw_zenoh's data, discovery
 #: tokens, and the queries zenoh-ext's advanced publishers answer (``/tf_static``).
-_ROS_MESSAGES: tuple[AclMessage, ...] = (
-    "put",
-    "delete",
-    "declare_subscriber",
-    "query",
-    "reply",
-    "declare_queryable",
-    "liveliness_token",
-    "liveliness_query",
-    "declare_liveliness_subscriber",
-)
+_ROS_MESSAGES: tuple[AclMessage, ...] = get_args(AclMessage)  # every kind zenoh filters
 
 
 def ros2_identities(cell: CellConfig) -> dict[str, int]:

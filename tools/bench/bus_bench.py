@@ -17,7 +17,7 @@ from bus.messages import BenchPing
 from tools.bench.echo import BENCH_CELL
 from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric, percentile
 
-__all__ = ["free_tcp_port", "run"]
+__all__ = ["free_tcp_port", "measure", "run"]
 
 MESSAGE_BYTES = 1024
 
@@ -38,15 +38,23 @@ def _ping_payload(codec: Codec) -> bytes:
     return os.urandom((MESSAGE_BYTES - overhead) * 3 // 4)
 
 
-def _measure(send: Callable[[int], None], got: threading.Event, n: int) -> list[float]:
+def measure(
+    send: Callable[[int], None], got: threading.Event, n: int, period_s: float = 0.0
+) -> list[float]:
+    """``n`` times: ``send(i)``, then wait for ``got``; the times between, µs. With
+    ``period_s``, one send per period (a sensor's rate) instead of back to back."""
     rtts: list[float] = []
+    next_t = time.perf_counter()
     for i in range(n):
         got.clear()
         t0 = time.perf_counter_ns()
         send(i)
         if not got.wait(2.0):
-            raise RuntimeError(f"no echo for ping {i} within 2 s")
+            raise RuntimeError(f"no answer to message {i} within 2 s")
         rtts.append((time.perf_counter_ns() - t0) / 1e3)
+        if period_s:
+            next_t += period_s
+            time.sleep(max(0.0, next_t - time.perf_counter()))
     return rtts
 
 
@@ -90,13 +98,13 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
 
             # Warm up both paths (routes, publishers, decoders).
             time.sleep(0.5)
-            _measure(send_typed, got_typed, 200)
-            _measure(send_raw, got_raw, 200)
+            measure(send_typed, got_typed, 200)
+            measure(send_raw, got_raw, 200)
             typed: list[float] = []
             raw: list[float] = []
             for _ in range(blocks):  # interleave so drift in machine load hits both alike
-                typed += _measure(send_typed, got_typed, n_total // blocks)
-                raw += _measure(send_raw, got_raw, n_total // blocks)
+                typed += measure(send_typed, got_typed, n_total // blocks)
+                raw += measure(send_raw, got_raw, n_total // blocks)
             raw_sub.undeclare()
             raw_pub.undeclare()
         finally:

@@ -23,7 +23,6 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +30,7 @@ import numpy as np
 from bus import BusConfig, ZenohBus
 from bus.rmw_zenoh import RosWire
 from configs import CONFIGS_DIR
-from tools.bench.bus_bench import free_tcp_port
+from tools.bench.bus_bench import free_tcp_port, measure
 from tools.bench.echo import BENCH_CELL
 from tools.bench.framework import BenchOptions, BenchReport, Goal, Metric, percentile
 
@@ -70,21 +69,6 @@ def _cdr(wire: RosWire, stamp_ns: int) -> bytes:
         effort=np.zeros(7),
     )
     return wire.encode("sensor_msgs/msg/JointState", msg)
-
-
-def _measure(send: Callable[[int], None], got: threading.Event, n: int) -> list[float]:
-    out: list[float] = []
-    next_t = time.perf_counter()
-    for i in range(n):
-        got.clear()
-        t0 = time.perf_counter_ns()
-        send(i)
-        if not got.wait(2.0):
-            raise RuntimeError(f"sample {i} did not come through within 2 s")
-        out.append((time.perf_counter_ns() - t0) / 1e3)
-        next_t += PERIOD_S
-        time.sleep(max(0.0, next_t - time.perf_counter()))
-    return out
 
 
 def run(report: BenchReport, opts: BenchOptions) -> None:
@@ -146,13 +130,13 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
                     break
                 if time.monotonic() > deadline or launcher.poll() is not None:
                     raise RuntimeError("the bridge did not come up within 180 s")
-            _measure(send_bridge, got_bridge, 100)
-            _measure(send_raw, got_raw, 100)
+            measure(send_bridge, got_bridge, 100, PERIOD_S)
+            measure(send_raw, got_raw, 100, PERIOD_S)
             bridge: list[float] = []
             raw: list[float] = []
             for _ in range(blocks):
-                bridge += _measure(send_bridge, got_bridge, n_total // blocks)
-                raw += _measure(send_raw, got_raw, n_total // blocks)
+                bridge += measure(send_bridge, got_bridge, n_total // blocks, PERIOD_S)
+                raw += measure(send_raw, got_raw, n_total // blocks, PERIOD_S)
             raw_sub.undeclare()
             raw_pub.undeclare()
             js_pub.undeclare()
