@@ -15,6 +15,7 @@ if TYPE_CHECKING:
     from scene.cameras import camera_frames
     from scene.config import FixedBoxConfig, SceneConfig
     from scene.core import FixedBox, SceneCore, SceneOut, SceneSettings
+    from scene.layout import cell_layout
     from scene.recording import SCENE_SCHEMAS, SceneSamples, scene_schemas
 
 _WHERE = {
@@ -28,6 +29,7 @@ _WHERE = {
     "SCENE_SCHEMAS": "scene.recording",
     "SceneSamples": "scene.recording",
     "scene_schemas": "scene.recording",
+    "cell_layout": "scene.layout",
 }
 
 __all__ = [
@@ -40,6 +42,7 @@ __all__ = [
     "SceneSamples",
     "SceneSettings",
     "camera_frames",
+    "cell_layout",
     "scene_schemas",
 ]
 

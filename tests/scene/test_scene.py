@@ -221,3 +221,30 @@ def test_any_decodable_message_makes_a_scene_that_decodes(data: st.DataObject) -
         for p in payloads:
             for out in samples.after(RawSample(f"hricell/c/{stream}", p, encoding_for(mt), t)):
                 classes[out.encoding.split(";")[1]].FromString(out.payload)
+
+
+def test_the_docs_layout_is_the_generated_one_and_names_the_scene() -> None:
+    """docs/foxglove_layout.json is what ``hricell layout --cell demo --camera front``
+    writes (regenerate it with that command), made with foxglove-sdk's layout classes."""
+    import json
+
+    from scene import cell_layout
+
+    text = (REPO_ROOT / "docs/foxglove_layout.json").read_text()
+    assert text == cell_layout("demo", ["front"])
+    doc = json.loads(text)
+    panels = []
+
+    def walk(node: dict) -> None:  # type: ignore[type-arg]
+        if node.get("type") == "panel":
+            panels.append(node)
+        for item in node.get("items", []):
+            walk(item["content"])
+
+    walk(doc["content"])
+    assert {p["panelType"] for p in panels} == {"ThreeDee", "Image", "Plot"}
+    three_d = next(p for p in panels if p["panelType"] == "ThreeDee")
+    assert set(three_d["config"]["topics"]) == {
+        "hricell/demo/scene/entities",
+        "hricell/demo/scene/truth",
+    }

@@ -198,6 +198,13 @@ def test_the_demo_recording_holds_its_3d_scene(demo_run) -> None:
         timeout=300,
     )
     assert r.returncode == 0, r.stderr
+    # the layout beside it names channels the recording has
+    import json
+
+    layout = (out / "foxglove_layout.json").read_text()
+    channels = {m.key for m in RecordingReader(src).messages()}
+    for topic in json.loads(layout)["content"]["items"][0]["content"]["config"]["topics"]:
+        assert topic in channels, topic
     again = check_scene(dst)  # the same scene, made again from the recording alone
     assert again["foxglove.SceneUpdate"] == count["foxglove.SceneUpdate"]
     # the cameras' transforms go out by whichever stream's stamp passes the second

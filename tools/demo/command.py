@@ -133,6 +133,7 @@ RUN_OUTPUTS = (
     "report.json",
     "report.html",
     "demo.png",
+    "foxglove_layout.json",
     "cell.toml",
     "logs",
 )
@@ -329,6 +330,13 @@ def _run_cell(
     # The health over the run and at its end, before the services were told to stop.
     fig.report["services"] = watch.health_rows()
     html_path = write_report(fig, out_dir, picture)
+    # Foxglove's layout for the recording (Layout -> Import from file): its scene, the AR
+    # overlay, the override's plots
+    from scene import cell_layout
+
+    (out_dir / "foxglove_layout.json").write_text(
+        cell_layout(cell.cell.id, [raw["ar"]["camera"]["name"]])
+    )
     r = fig.report
     console.print(
         f"safety: {r['safety']['violations']} violations, {r['safety']['slowdowns']} slow-downs, "

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_layout_parser", "add_parser", "run", "run_layout"]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -26,6 +26,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         "--config", type=Path, help="the cell config (default: cell.toml beside the recording)"
     )
+
+
+def add_layout_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``layout`` to the CLI."""
+    p = sub.add_parser(
+        "layout", help="write a Foxglove layout for a cell: its 3D scene, an overlay, plots"
+    )
+    p.add_argument("--cell", required=True, help="the cell id (its keys are the topics)")
+    p.add_argument("--camera", action="append", default=[], help="a camera's AR overlay")
+    p.add_argument("--out", type=Path, required=True, help="the layout file (JSON)")
+
+
+def run_layout(args: argparse.Namespace) -> int:
+    """Run ``hricell layout``."""
+    from scene import cell_layout
+
+    args.out.write_text(cell_layout(args.cell, args.camera))
+    print(f"{args.out}: Foxglove -> Layout -> Import from file")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
