@@ -135,7 +135,8 @@ def _settings(kind: str, tmp: Path) -> Any:
         ),
         "skeleton": lambda: SkeletonServiceSettings(camera=CAMERA),
         "router": lambda: RouterSettings(),
-        "foxglove": lambda: FoxgloveSettings(port=0),
+        # its inbox bounded (drops counted) by design; here every payload must arrive
+        "foxglove": lambda: FoxgloveSettings(port=0, queue_depth=10_000),
     }
     return table[kind]()
 
