@@ -181,12 +181,20 @@ def test_the_recorder_writes_the_scene_as_it_records(tmp_path: Path) -> None:
         wait_until(lambda: bool(bus._subs), 10, "the recorder subscribed")
         for s in samples:
             bus.publish_raw(s.key, s.payload, s.encoding)
-        wait_until(lambda: node.recorder.messages_written >= len(samples), 10, "all recorded")
+        # every instant drawn: its truth people (20), its people and parts (20 each), the
+        # robot once (its frames)
+        assert node.scene is not None
+        added = node.scene.added
+
+        def done() -> bool:
+            return added["scene/truth"] == 20 and added["scene/entities"] >= 41
+
+        wait_until(done, 10, "every instant drawn")
     finally:
         stop.set()
         t.join(10)
     count = check_scene(tmp_path / "rec.mcap")
-    assert count["foxglove.SceneUpdate"] >= 50
+    assert count["foxglove.SceneUpdate"] == added["scene/truth"] + added["scene/entities"] >= 61
     assert node.counts()["scene_entities_written"] > 0
 
 
