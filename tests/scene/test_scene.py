@@ -5,9 +5,11 @@ that go are deleted; the copy leaves every recorded message as it was."""
 
 from __future__ import annotations
 
+import functools
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -198,6 +200,19 @@ def test_the_recorder_writes_the_scene_as_it_records(tmp_path: Path) -> None:
     assert node.counts()["scene_entities_written"] > 0
 
 
+@functools.cache
+def _fuzzed_scene() -> Any:
+    """One scene maker for every example (building the arm's model is the slow part)."""
+    from scene import SceneConfig
+    from sensors.camera import CameraMount
+
+    config = SceneConfig(
+        robot=str(REPO_ROOT / "configs/robots/lrmate200ib_opw.toml"),
+        cameras=(CameraMount(name="front"),),
+    )
+    return config.samples(Path)
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.data())
 def test_any_decodable_message_makes_a_scene_that_decodes(data: st.DataObject) -> None:
@@ -206,18 +221,12 @@ def test_any_decodable_message_makes_a_scene_that_decodes(data: st.DataObject) -
     Foxglove's classes, and nothing raises (what does not decode is counted)."""
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
-    from scene import SceneConfig
     from scene.recording import DRAWN_FROM
-    from sensors.camera import CameraMount
 
     from ..faults.fuzz_payloads import bad_payloads
     from ..faults.fuzz_seeds import seed
 
-    config = SceneConfig(
-        robot=str(REPO_ROOT / "configs/robots/lrmate200ib_opw.toml"),
-        cameras=(CameraMount(name="front"),),
-    )
-    samples = config.samples(Path)
+    samples = _fuzzed_scene()
     classes = {"foxglove.FrameTransforms": FrameTransforms, "foxglove.SceneUpdate": SceneUpdate}
     t = 1_700_000_000_000_000_000
     for stream in sorted(DRAWN_FROM):
