@@ -12,6 +12,7 @@ __all__ = [
     "matrix_to_quaternion_xyzw",
     "quaternion_xyzw_to_matrix",
     "rpy_to_matrix",
+    "z_to_quaternion_xyzw",
 ]
 
 Array = NDArray[np.float64]
@@ -89,3 +90,15 @@ def matrix_to_quaternion_xyzw(rotation: Array) -> tuple[float, float, float, flo
     if v[3] < 0:
         v = -v
     return (float(v[0]), float(v[1]), float(v[2]), float(v[3]))
+
+
+def z_to_quaternion_xyzw(u: Array) -> tuple[float, float, float, float]:
+    """The shortest rotation ``(x, y, z, w)`` turning +z onto the unit vector ``u`` (a
+    cylinder's axis: Foxglove's and RViz's cylinders stand along their z)."""
+    c = float(u[2])
+    if c < -1 + 1e-9:
+        return (1.0, 0.0, 0.0, 0.0)  # +z onto -z: half a turn about x
+    v = np.cross([0.0, 0.0, 1.0], u)
+    q = np.array([v[0], v[1], v[2], 1.0 + c])
+    q /= np.linalg.norm(q)
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))

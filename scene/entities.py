@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from bus.messages import ArParts, RealParts, Skeletons
 from kinematics.body import body_capsules
 from kinematics.capsules import ArmCapsules
+from kinematics.transforms import z_to_quaternion_xyzw
 
 __all__ = [
     "PERSON_RGBA",
@@ -60,17 +61,6 @@ def _pose(p: Array, q_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 
     )
 
 
-def _z_to(u: Array) -> tuple[float, float, float, float]:
-    """The rotation (xyzw) turning +z onto the unit vector ``u`` (a cylinder's axis)."""
-    c = float(u[2])
-    if c < -1 + 1e-9:
-        return (1.0, 0.0, 0.0, 0.0)
-    v = np.cross([0.0, 0.0, 1.0], u)
-    q = np.array([v[0], v[1], v[2], 1.0 + c])
-    q /= np.linalg.norm(q)
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-
-
 def capsule_entity(
     entity_id: str,
     stamp_ns: int,
@@ -99,7 +89,9 @@ def capsule_entity(
         if length > 1e-9:
             cylinders.append(
                 CylinderPrimitive(
-                    pose=_pose((np.asarray(p0) + np.asarray(p1)) / 2, _z_to(axis / length)),
+                    pose=_pose(
+                        (np.asarray(p0) + np.asarray(p1)) / 2, z_to_quaternion_xyzw(axis / length)
+                    ),
                     size=Vector3(x=d, y=d, z=length),
                     bottom_scale=1.0,
                     top_scale=1.0,

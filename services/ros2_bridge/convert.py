@@ -24,7 +24,7 @@ from bus.messages import (
 )
 from kinematics.body import BONES
 from kinematics.capsules import CapsuleSet
-from kinematics.transforms import matrix_to_quaternion_xyzw
+from kinematics.transforms import matrix_to_quaternion_xyzw, z_to_quaternion_xyzw
 
 __all__ = ["RosConverter"]
 
@@ -330,7 +330,7 @@ class RosConverter:
             p0, p1, r = caps.p0[i], caps.p1[i], float(caps.radius[i])
             axis = p1 - p0
             length = float(np.linalg.norm(axis))
-            q = _z_to(axis / length) if length > 1e-9 else (0.0, 0.0, 0.0, 1.0)
+            q = z_to_quaternion_xyzw(axis / length) if length > 1e-9 else (0.0, 0.0, 0.0, 1.0)
             for m, p, rot, sz in (
                 (self._caps.markers[3 * i], p0, (0.0, 0.0, 0.0, 1.0), 2 * r),
                 (self._caps.markers[3 * i + 1], p1, (0.0, 0.0, 0.0, 1.0), 2 * r),
@@ -412,15 +412,3 @@ class RosConverter:
         return t["diagnostic_msgs/msg/DiagnosticArray"](
             header=self.header(stamp_ns, ""), status=status
         )
-
-
-def _z_to(u: Any) -> tuple[float, float, float, float]:
-    """The quaternion (xyzw) turning +z onto the unit vector ``u``."""
-    z = np.array([0.0, 0.0, 1.0])
-    c = float(np.dot(z, u))
-    if c < -1 + 1e-9:
-        return (1.0, 0.0, 0.0, 0.0)
-    v = np.cross(z, u)
-    q = np.array([v[0], v[1], v[2], 1.0 + c])
-    q /= np.linalg.norm(q)
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -31,3 +32,15 @@ def test_rpy_convention_matches_ros() -> None:
     pts = np.array([[1.0, 2.0, 3.0]])
     t = make_transform(np.eye(3), np.array([1.0, 0, 0]))
     np.testing.assert_allclose(apply_transform(t, pts), [[2.0, 2.0, 3.0]])
+
+
+@pytest.mark.parametrize(
+    "u", [(0, 0, 1), (1, 0, 0), (0, 0, -1), (0, 1e-12, -1), (0.3, -0.4, 0.866), (-1, -1, 0.2)]
+)
+def test_z_to_quaternion_turns_z_onto_the_axis(u: tuple[float, float, float]) -> None:
+    from kinematics.transforms import quaternion_xyzw_to_matrix, z_to_quaternion_xyzw
+
+    axis = np.asarray(u, dtype=float) / np.linalg.norm(u)
+    q = z_to_quaternion_xyzw(axis)
+    assert np.isclose(np.linalg.norm(q), 1.0)
+    assert np.allclose(quaternion_xyzw_to_matrix(np.array(q)) @ [0.0, 0.0, 1.0], axis, atol=1e-9)
