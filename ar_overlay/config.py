@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 import msgspec
 
 from bus.configfile import StrictConfig
+from bus.messages.base import Rgb
 
 __all__ = ["ArSettings", "FixedBox", "PartSpec", "TargetPose"]
 
@@ -41,7 +42,7 @@ class PartSpec(StrictConfig, frozen=True, kw_only=True):
     name: str
     shape: Literal["box", "cylinder"] = "box"
     size_m: tuple[Positive, Positive, Positive] = (0.06, 0.06, 0.04)
-    colour_rgb: tuple[int, int, int] = (255, 140, 0)
+    colour_rgb: Rgb = (255, 140, 0)
     target: TargetPose | None = None
 
 

@@ -170,8 +170,7 @@ def parts_entities(msg: ArParts | RealParts, stamp_ns: int) -> list[tuple[str, S
     out = []
     if isinstance(msg, ArParts):
         for p in msg.parts:
-            # the message does not bound its colour: a huge channel value would overflow
-            r, g, b = (min(max(c, 0), 255) / 255.0 for c in p.colour_rgb)
+            r, g, b = (c / 255.0 for c in p.colour_rgb)
             a = 0.6 if p.state == "held" else 1.0
             q = tuple(float(v) for v in p.quaternion_xyzw)
             eid = f"parts/virtual/{p.part_id}"

@@ -6,7 +6,7 @@ from typing import ClassVar, Literal
 
 import msgspec
 
-from bus.messages.base import Message, NonNegInt, Vec3, check_finite, check_within
+from bus.messages.base import Message, NonNegInt, Rgb, Vec3, check_finite, check_within
 
 __all__ = ["ArCommand", "ArEvent", "ArPart", "ArParts", "RealPartPose", "RealParts"]
 
@@ -21,7 +21,7 @@ class ArPart(msgspec.Struct, frozen=True, kw_only=True):
         position_m: Centre, in the message's frame.
         quaternion_xyzw: Orientation.
         size_m: Its box's sides.
-        colour_rgb: Drawing colour.
+        colour_rgb: Drawing colour, 0-255.
         track_id: Who holds it (held parts).
         hand: Which hand.
     """
@@ -32,7 +32,7 @@ class ArPart(msgspec.Struct, frozen=True, kw_only=True):
     position_m: Vec3
     quaternion_xyzw: tuple[float, float, float, float]
     size_m: Vec3
-    colour_rgb: tuple[int, int, int] = (255, 140, 0)
+    colour_rgb: Rgb = (255, 140, 0)
     track_id: NonNegInt | None = None
     hand: Literal["left", "right"] | None = None
 

@@ -13,6 +13,7 @@ __all__ = [
     "FoxgloveTime",
     "Message",
     "NonNegInt",
+    "Rgb",
     "Unit",
     "Vec3",
     "check_finite",
@@ -26,6 +27,13 @@ __all__ = [
 NonNegInt = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 #: A float in [0, 1] (scales, confidences).
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
+#: A colour, red, green and blue each 0-255 (bounded, as JSON integers are not, so a
+#: viewer's conversion to floats cannot overflow).
+Rgb = tuple[
+    Annotated[int, msgspec.Meta(ge=0, le=255)],
+    Annotated[int, msgspec.Meta(ge=0, le=255)],
+    Annotated[int, msgspec.Meta(ge=0, le=255)],
+]
 #: A 3-vector in metres (or m/s); exactly three numbers.
 Vec3 = tuple[float, float, float]
 
