@@ -77,6 +77,18 @@ class BridgeCore:
         self._hash = {
             t.type: wire.type_hash(t.type) for t in (*settings.subscribe, *settings.publish)
         }
+        # per subscribed topic, what its samples are checked and sent by, worked out once
+        # (the pass-through path runs it at every sample): the DDS type, the type hash,
+        # the stream pattern, the cell key
+        self._inbound = [
+            (
+                dds_type_name(t.type),
+                self._hash[t.type],
+                pair_of("subscribe", t.type, t.stream)[0],
+                stream_key(cell_id, t.stream),
+            )
+            for t in settings.subscribe
+        ]
         self._override: SpeedOverride | None = None
         self._override_at_ns: int | None = None
         self._health: HealthSummary | None = None
@@ -136,8 +148,8 @@ class BridgeCore:
             BridgeInputError: Wrong type or hash, not its CDR, a bad message.
         """
         t = self.settings.subscribe[index]
+        want_type, want_hash, pattern, out_key = self._inbound[index]
         parts = key.rsplit("/", 2)
-        want_type, want_hash = dds_type_name(t.type), self._hash[t.type]
         if len(parts) != 3 or parts[1] != want_type:
             got = parts[1] if len(parts) == 3 else "?"
             raise BridgeInputError(key, f"type {got}, expected {want_type} ({t.topic})")
@@ -148,7 +160,6 @@ class BridgeCore:
         try:
             ros = self.wire.decode(t.type, payload)
             stamp = received_ns if t.stamp == "received" else None
-            pattern = pair_of("subscribe", t.type, t.stream)[0]
             msg: Message
             if pattern == "robot/joint_state":
                 msg = self.conv.joint_state_from_ros(ros, stamp, self._joint_names)
@@ -159,7 +170,7 @@ class BridgeCore:
         except (ValueError, TypeError, AttributeError) as exc:
             raise BridgeInputError(key, str(exc)) from None
         self.counts["ros_in"] += 1
-        return stream_key(self.cell_id, t.stream), msg
+        return out_key, msg
 
     # --- cell -> ROS ------------------------------------------------------------------
     def on_cell(self, key: str, msg: Message, now_ns: int) -> list[RosOut]:
@@ -212,8 +223,8 @@ class BridgeCore:
         if not self._diag_index:
             return []
         stale = self._stale(now_ns)
-        # the level first: the array is built only when it goes out (it runs at every
-        # override, and building it costs the loop a tenth of a millisecond)
+        # the level first: the array is built only when it goes out (this runs at every
+        # override, and building the array is most of the cost)
         level = self.conv.safety_level(self._override, stale)
         if now_ns < self._next_diag_ns and level == self._diag_level:
             return []
