@@ -7,15 +7,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from bus import RawSample
 from bus.errors import RecordingError
 from bus.mcap_reader import RecordingReader
 from bus.mcap_writer import McapRecorder
 from configs import CONFIGS_DIR
-from kinematics import ArmModel, load_robot_config
-from scene import FixedBox, SceneCore, SceneSettings
-from scene.cameras import camera_frames
-from scene.recording import SCENE_SCHEMAS, SceneSamples, scene_schemas
+from scene.config import FixedBoxConfig, SceneConfig
+from scene.recording import SCENE_SCHEMAS, scene_schemas
 from sensors.camera import CameraMount
 from services.cellconfig import load_cell_config
 
@@ -44,20 +44,30 @@ def _mounts(settings: Any) -> Iterator[CameraMount]:
                 yield item
 
 
-def _cell_scene(config: Path | None) -> tuple[Path, list[CameraMount], list[FixedBox]]:
-    """The robot file, the camera mounts and the fixed boxes a cell config names."""
+def _cell_scene(config: Path | None) -> SceneConfig:
+    """The scene a cell config describes: a service's own ``scene`` table (the
+    recorder's) if one has it, else the first robot, every camera mount and the AR
+    session's fixed boxes its services name."""
     if config is None:
-        return DEFAULT_ROBOT, [], []
+        return SceneConfig(robot=str(DEFAULT_ROBOT))
     cell = load_cell_config(config)
+    base = Path(config).parent
     robot, mounts, boxes = None, [], []
     for svc in cell.services.values():
         s = svc.settings
+        own = getattr(s, "scene", None)
+        if isinstance(own, SceneConfig):
+            return msgspec.structs.replace(own, robot=str(base / own.robot))
         mounts += list(_mounts(s))
         if robot is None and isinstance(getattr(s, "robot", None), str) and s.robot:
-            robot = Path(config).parent / s.robot
+            robot = str(base / s.robot)
         for fixed in getattr(getattr(s, "session", None), "fixed", ()):
-            boxes.append(FixedBox(fixed.name, tuple(fixed.center_m), tuple(fixed.size_m)))
-    return (robot or DEFAULT_ROBOT), mounts, boxes
+            boxes.append(
+                FixedBoxConfig(
+                    name=fixed.name, center_m=tuple(fixed.center_m), size_m=tuple(fixed.size_m)
+                )
+            )
+    return SceneConfig(robot=robot or str(DEFAULT_ROBOT), cameras=tuple(mounts), boxes=tuple(boxes))
 
 
 def add_scene(src: Path, dst: Path, config: Path | None = None) -> SceneStats:
@@ -70,14 +80,7 @@ def add_scene(src: Path, dst: Path, config: Path | None = None) -> SceneStats:
     """
     if dst.resolve() == src.resolve():
         raise RecordingError(str(dst), "is the recording itself: write the copy elsewhere")
-    robot, mounts, boxes = _cell_scene(config)
-    scene = SceneSamples(
-        SceneCore(
-            ArmModel.from_config(load_robot_config(robot)),
-            camera_frames(mounts),
-            SceneSettings(boxes=tuple(boxes)),
-        )
-    )
+    scene = _cell_scene(config).samples(Path)
     reader = RecordingReader(src)
     meta = reader.summarize().metadata.get("hricell", {})
     out = McapRecorder(dst, metadata=meta or None)
