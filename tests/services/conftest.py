@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
+from configs import CONFIGS_DIR
 from services import registry
 
 PLUGIN_SRC = Path(__file__).resolve().parents[1] / "data" / "plugins" / "hricell_toy"
@@ -31,3 +33,22 @@ def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
     registry.all_kinds.cache_clear()
     yield site
     registry.all_kinds.cache_clear()
+
+
+def shipped_cell(
+    name: str, folder: Path, port: int, default_port: int, shared_data: Path, **replace: str
+) -> Path:
+    """The shipped ``configs/<name>`` in ``folder``, its router on ``port`` instead of
+    ``default_port``, its recordings read from ``shared_data``, each ``replace`` key's
+    text by its value; with the UR5e and its safety config beside it. Its path."""
+    text = (CONFIGS_DIR / name).read_text()
+    text = text.replace(f"tcp/127.0.0.1:{default_port}", f"tcp/127.0.0.1:{port}")
+    text = re.sub(r'file = "[^"]*/shared/data/', f'file = "{shared_data}/', text)
+    for old, new in replace.items():
+        text = text.replace(old, new)
+    (folder / "robots").mkdir(exist_ok=True)
+    shutil.copy(CONFIGS_DIR / "robots/ur5e.toml", folder / "robots/ur5e.toml")
+    shutil.copy(CONFIGS_DIR / "ur_safety.toml", folder / "ur_safety.toml")
+    cfg = folder / name
+    cfg.write_text(text)
+    return cfg

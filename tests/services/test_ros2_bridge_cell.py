@@ -10,7 +10,6 @@ a publisher of the wrong type is refused and counted."""
 from __future__ import annotations
 
 import re
-import shutil
 import struct
 import threading
 import time
@@ -29,9 +28,9 @@ from rosbags.typesys import Stores, get_typestore
 
 from bus import ZenohBus
 from bus.messages import CameraInfo, Heartbeat, RawImage, SpeedOverride
-from configs import CONFIGS_DIR
 
 from ..conftest import launched_cell, wait_until
+from .conftest import shipped_cell
 
 STORE = get_typestore(Stores.ROS2_KILTED)  # the client's distro; the types agree with Jazzy's
 JOINTS = (
@@ -68,14 +67,7 @@ def _joint_state(stamp_ns: int) -> Any:
 def test_a_ros2_client_joins_the_cell_through_the_bridge(
     tmp_path: Path, port: int, shared_data: Path, client_bus: object
 ) -> None:
-    text = (CONFIGS_DIR / "ros2_cell.toml").read_text()
-    text = text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}")
-    text = re.sub(r'file = "[^"]*/shared/data/', f'file = "{shared_data}/', text)
-    (tmp_path / "robots").mkdir()
-    shutil.copy(CONFIGS_DIR / "robots/ur5e.toml", tmp_path / "robots/ur5e.toml")
-    shutil.copy(CONFIGS_DIR / "ur_safety.toml", tmp_path / "ur_safety.toml")
-    cfg = tmp_path / "ros2_cell.toml"
-    cfg.write_text(text)
+    cfg = shipped_cell("ros2_cell.toml", tmp_path, port, 7447, shared_data)
 
     lock = threading.Lock()
     received: dict[str, list[tuple[float, Any, bytes]]] = defaultdict(list)

@@ -6,8 +6,6 @@ supervisor stops the arm (slider 0, the program's hold)."""
 from __future__ import annotations
 
 import os
-import re
-import shutil
 import signal
 import threading
 import time
@@ -19,10 +17,10 @@ pytest.importorskip("rtde_receive", reason="ur-rtde is not installed (pip instal
 
 from bus import ZenohBus
 from bus.messages import Heartbeat, JointState, SpeedOverride
-from configs import CONFIGS_DIR
 from services.robot.ur_protocol import ProgramCommand
 
 from ..conftest import launched_cell, wait_until
+from .conftest import shipped_cell
 from .test_ur_driver import UrRig
 
 
@@ -33,15 +31,10 @@ def test_the_ur_cell_guards_the_emulated_arm(
     rig = UrRig()  # the emulator; its driver is not used (the cell's robot has its own)
     rig.driver.close()
     try:
-        text = (CONFIGS_DIR / "ur_cell.toml").read_text()
-        text = text.replace("tcp/127.0.0.1:7457", f"tcp/127.0.0.1:{port}")
-        text = text.replace('host = "127.0.0.1"', f'host = "{rig.host}"')
-        text = re.sub(r'file = "[^"]*/shared/data/', f'file = "{shared_data}/', text)
-        (tmp_path / "robots").mkdir()
-        shutil.copy(CONFIGS_DIR / "robots/ur5e.toml", tmp_path / "robots/ur5e.toml")
-        shutil.copy(CONFIGS_DIR / "ur_safety.toml", tmp_path / "ur_safety.toml")
-        cfg = tmp_path / "ur_cell.toml"
-        cfg.write_text(text)
+        cfg = shipped_cell(
+            "ur_cell.toml", tmp_path, port, 7457, shared_data,
+            **{'host = "127.0.0.1"': f'host = "{rig.host}"'},
+        )  # fmt: skip
         lock = threading.Lock()
         pids: dict[str, int] = {}
         joints: list[tuple[float, JointState]] = []
