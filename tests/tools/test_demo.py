@@ -71,8 +71,27 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(demo_ru
     proc, out = demo_run
     cache = out.parent / "numba"
     report = json.loads((out / "report.json").read_text())
-    failed = [line for line in proc.stdout.splitlines() if line.startswith("demo failed")]
-    assert proc.returncode == 0, (failed, report["assembly"], report["safety"], proc.stderr[-1500:])
+    if proc.returncode != 0:
+        # Whole, not as an assertion's shortened repr: a failure on another machine
+        # must say which link of the chain was late (the violation episodes) and what
+        # the health monitor did.
+        said = [
+            line
+            for line in proc.stdout.splitlines()
+            if line.startswith(("demo failed", "safety:", "  violation"))
+        ]
+        pytest.fail(
+            "\n".join(
+                [
+                    *said,
+                    "safety: " + json.dumps(report["safety"], indent=1),
+                    "services: " + json.dumps(report.get("services"), indent=1),
+                    "assembly: " + json.dumps(report["assembly"]),
+                    "stderr (end): " + proc.stderr[-3000:],
+                ]
+            ),
+            pytrace=False,
+        )
     # Every service of the cell was its own process and healthy at the end.
     services = report["services"]
     expected = {"sim", "skeleton", "arm_tracker", "safety", "robot", "events", "assembly", "ar"}

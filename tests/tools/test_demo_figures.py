@@ -5,13 +5,15 @@ in tests/tools/test_demo.py."""
 from __future__ import annotations
 
 import tomllib
+from types import SimpleNamespace
 
 import pytest
 
-from bus.messages import Heartbeat
+from bus.messages import Heartbeat, JointState, Skeletons, SpeedOverride
 from configs import CONFIGS_DIR
 from tools.demo.cost import COST_COLUMNS, ServiceCost, cost_rows, cost_total_row
 from tools.demo.latency import FrameLatency, summary_ms, tracker_cameras
+from tools.demo.report import _note_violation
 
 MS = 1_000_000
 
@@ -129,3 +131,23 @@ def test_a_lone_heartbeat_without_memory_gives_no_figures() -> None:
     assert cost_rows({"router_cellpc": got}) == [("router_cellpc", "-", "-", "-", "-", "-")]
     # A sum over services where one figure is unknown is unknown, not a smaller sum.
     assert cost_total_row({"router_cellpc": got, "x": {"cpu_s_per_s": 0.5}})[1] == "-"
+
+
+def test_violating_joint_states_half_a_second_apart_are_one_episode_with_its_ages() -> None:
+    override = SpeedOverride(stamp_ns=0, frame_id="base", scale=0.5, stop=False, seq=1, reason="r")
+    truth = Skeletons(stamp_ns=10 * MS, frame_id="base", source="sim", people=())
+
+    def joints(stamp_ns: int) -> JointState:
+        return JointState(stamp_ns=stamp_ns, frame_id="base", names=("j1",), position_rad=(0.0,))
+
+    episodes: list[dict] = []
+    for t, stamp, sep in ((1.0, 40 * MS, 0.3), (1.2, 240 * MS, 0.2), (2.0, 1040 * MS, 0.4)):
+        _note_violation(
+            episodes, t, joints(stamp), override, truth, SimpleNamespace(limiting_separation_m=sep)
+        )
+    assert len(episodes) == 2
+    first = episodes[0]
+    assert (first["start_s"], first["end_s"], first["samples"]) == (1.0, 1.2, 2)
+    assert first["min_separation_m"] == 0.2 and first["override_scale"] == 0.5
+    assert first["max_override_age_s"] == 0.24 and first["max_truth_age_s"] == 0.23
+    assert episodes[1]["samples"] == 1 and episodes[1]["max_override_age_s"] == 1.04

@@ -340,8 +340,16 @@ def _run_cell(
     r = fig.report
     console.print(
         f"safety: {r['safety']['violations']} violations, {r['safety']['slowdowns']} slow-downs, "
-        f"{r['safety']['stops']} stops, min separation {r['safety']['min_separation_m']} m"
+        f"{r['safety']['stops']} stops, min separation {r['safety']['min_separation_m']} m, "
+        f"min margin S - S_p {r['safety']['min_margin_m']} m"
     )
+    for ep in r["safety"]["violation_episodes"]:
+        console.print(
+            f"  violation {ep['start_s']}-{ep['end_s']} s ({ep['samples']} joint states): "
+            f"separation {ep['min_separation_m']} m under override {ep['override_scale']} "
+            f"({ep['override_reason']}), override up to {ep['max_override_age_s']} s and "
+            f"truth up to {ep['max_truth_age_s']} s old"
+        )
     console.print(
         f"assembly: {r['assembly']['virtual_parts_placed']} virtual parts placed by gesture, "
         f"{r['assembly']['real_parts_placed']} real parts placed in the fixture "

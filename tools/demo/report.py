@@ -6,7 +6,10 @@ link angles and their velocities (differences of ``sim/truth/joint_state``), the
 people (``sim/truth/skeletons``, velocities from their frame differences) and the
 override then in force. A violation is a moment when the robot moves, no stop is in
 force, and some body/robot capsule pair is closer than the protective separation
-distance at the robot's actual motion. A slow-down is the override falling from 0.9
+distance at the robot's actual motion; violations less than 0.5 s apart are one
+episode, reported with the ages of the override in force and of the truth (which link
+of the chain was late), and the smallest margin ``S - S_p`` at such moments is the
+run's distance from one. A slow-down is the override falling from 0.9
 or more to below 0.9 (not to 0), a stop its falling to 0 for a person (not for a stale
 input), each while someone was tracked in the last second; a stop episode counts
 once, as the person's, if any decision holding it was for the person. Parts: virtual ones from
@@ -82,6 +85,46 @@ def _nearest(by_stamp: dict[int, Any], stamp_ns: int, tol_ns: int = 2_000_000) -
         return None
     best = min(by_stamp, key=lambda k: abs(k - stamp_ns))
     return by_stamp[best] if abs(best - stamp_ns) <= tol_ns else None
+
+
+#: Violations this close together (s) are one episode.
+_EPISODE_GAP_S = 0.5
+
+
+def _note_violation(
+    episodes: list[dict[str, Any]],
+    t: float,
+    joints: JointState,
+    override: SpeedOverride,
+    truth: Skeletons | None,
+    res: Any,
+) -> None:
+    """Add a violating joint state to its episode: when, how close, and how old the
+    override in force and the true people were at that joint state (s), so that a
+    report says which link of the chain was late."""
+    last = episodes[-1] if episodes else None
+    if last is None or t - last["end_s"] > _EPISODE_GAP_S:
+        last = {
+            "start_s": round(t, 3),
+            "end_s": t,
+            "samples": 0,
+            "min_separation_m": float("inf"),
+            "override_scale": override.scale,
+            "override_reason": override.reason[:80],
+            "max_override_age_s": 0.0,
+            "max_truth_age_s": 0.0,
+        }
+        episodes.append(last)
+    last["end_s"] = round(t, 3)
+    last["samples"] += 1
+    last["min_separation_m"] = round(min(last["min_separation_m"], res.limiting_separation_m), 4)
+    last["max_override_age_s"] = round(
+        max(last["max_override_age_s"], (joints.stamp_ns - override.stamp_ns) / 1e9), 4
+    )
+    if truth is not None:
+        last["max_truth_age_s"] = round(
+            max(last["max_truth_age_s"], (joints.stamp_ns - truth.stamp_ns) / 1e9), 4
+        )
 
 
 def _rms(values: list[float], mean: bool = False) -> float | None:
@@ -169,7 +212,9 @@ def analyse(
     people_seen_t: float | None = None
     stop_counted = False
     violations = slowdowns = stops = 0
+    episodes: list[dict[str, Any]] = []
     min_sep = float("inf")
+    min_margin, min_margin_t = 1.0, None
     first_parts: dict[str, np.ndarray] = {}
     last_parts: dict[str, np.ndarray] = {}
     placed_virtual = 0
@@ -296,8 +341,14 @@ def analyse(
                     res = checker.pairs(body, q, qd)
                     min_sep = min(min_sep, res.min_separation_m)
                     in_stop = override.stop or override.scale == 0.0
+                    if moving and not in_stop:
+                        # Only a new smallest margin costs a bisection.
+                        margin = checker.margin(body, q, qd, below=min_margin)
+                        if margin is not None:
+                            min_margin, min_margin_t = margin, t
                     if moving and not in_stop and res.override < 0.0:
                         violations += 1
+                        _note_violation(episodes, t, msg, override, truth, res)
             q_prev = (msg.stamp_ns, q)
         elif isinstance(msg, TruthPoints) and stream == "sim/truth/parts":
             for n, p in zip(msg.names, msg.positions_m, strict=True):
@@ -350,6 +401,11 @@ def analyse(
                 "slowdowns": slowdowns,
                 "stops": stops,
                 "min_separation_m": None if not np.isfinite(min_sep) else round(float(min_sep), 4),
+                # smallest S - S_p at the robot's actual motion while it moved with no
+                # stop in force (below 0: a violation; None: never below 1 m)
+                "min_margin_m": round(min_margin, 4) if min_margin_t is not None else None,
+                "min_margin_at_s": None if min_margin_t is None else round(min_margin_t, 2),
+                "violation_episodes": episodes,
                 # decisions for a person that bounded the robot by its planned motion
                 "person_decisions": person_decisions,
                 "planned_motion_share": round(planned_decisions / person_decisions, 3)
