@@ -3,11 +3,14 @@
 A depth frame is 614 KB of pixels. As JSON it is 819 KB of base64, whose encoding
 and decoding would be a large share of a tracker's work per frame (docs/bench.md,
 "Raw images as protobuf"). Protobuf carries the pixels as they are, and Foxglove reads
-protobuf MCAP channels natively: the schema is Foxglove's own ``foxglove.RawImage``
-(``package foxglove``, the same field numbers) plus two hricell fields,
-``stamp_ns`` (16) and ``schema_version`` (17), which Foxglove ignores.
+protobuf MCAP channels natively. The message is exactly Foxglove's ``foxglove.RawImage``
+(its schema comes from foxglove-sdk, :func:`file_descriptor_set`): hricell's
+``stamp_ns`` is the message's ``timestamp`` (the two are equal by construction), and
+its ``schema_version`` is the one this code reads. Frames written before (by hricell
+0.x, with ``stamp_ns`` as field 16 and ``schema_version`` as field 17) still decode:
+those two fields are read when present and checked as before.
 
-The encoder and decoder are written by hand (ten fields, no protobuf runtime in
+The encoder and decoder are written by hand (seven fields, no protobuf runtime in
 the services); the tests check them against Google's protobuf library, built
 from :func:`file_descriptor_set`. Decoding follows protobuf's rules (fields in any
 order, the last of a repeated scalar wins, unknown fields skipped, absent fields
@@ -24,12 +27,12 @@ import msgspec
 
 from bus.messages import RawImage
 
-__all__ = ["FIELDS", "decode_raw_image", "encode_raw_image", "file_descriptor_set"]
+__all__ = ["FIELDS", "LEGACY_FIELDS", "decode_raw_image", "encode_raw_image", "file_descriptor_set"]
 
 # Wire types.
 _VARINT, _I64, _LEN, _I32 = 0, 1, 2, 5
 
-#: Field number -> (name, protobuf type) of the message; 16 and 17 are hricell's.
+#: Field number -> (name, protobuf type) of Foxglove's message.
 FIELDS: dict[int, tuple[str, str]] = {
     1: ("timestamp", "google.protobuf.Timestamp"),
     2: ("width", "fixed32"),
@@ -38,6 +41,9 @@ FIELDS: dict[int, tuple[str, str]] = {
     5: ("step", "fixed32"),
     6: ("data", "bytes"),
     7: ("frame_id", "string"),
+}
+#: Fields that frames written by hricell 0.x carry beside Foxglove's (read, never written).
+LEGACY_FIELDS: dict[int, tuple[str, str]] = {
     16: ("stamp_ns", "int64"),
     17: ("schema_version", "uint32"),
 }
@@ -77,9 +83,13 @@ def _timestamp(sec: int, nsec: int) -> bytes:
 
 
 def encode_raw_image(msg: RawImage) -> bytes:
-    """Serialise ``msg`` (every field written, the pixels copied once)."""
+    """Serialise ``msg`` as Foxglove's message (every field written, the pixels copied
+    once). The pixels go last, so that a frame cut anywhere is refused (protobuf allows
+    any order): a cut before them leaves too few pixels, one within them a field
+    running past the end."""
     head = b"".join(
         (
+            _len_field(7, msg.frame_id.encode()),
             _len_field(1, _timestamp(msg.timestamp.sec, msg.timestamp.nsec)),
             _tag(2, _I32) + _FIXED32.pack(msg.width),
             _tag(3, _I32) + _FIXED32.pack(msg.height),
@@ -88,14 +98,7 @@ def encode_raw_image(msg: RawImage) -> bytes:
             _tag(6, _LEN) + _varint(len(msg.data)),
         )
     )
-    tail = b"".join(
-        (
-            _len_field(7, msg.frame_id.encode()),
-            _tag(16, _VARINT) + _varint(msg.stamp_ns),
-            _tag(17, _VARINT) + _varint(msg.schema_version),
-        )
-    )
-    return b"".join((head, msg.data, tail))
+    return b"".join((head, msg.data))
 
 
 def _fail(what: str) -> msgspec.DecodeError:
@@ -175,10 +178,10 @@ def decode_raw_image(payload: bytes | memoryview) -> RawImage:
     buf = bytes(payload)
     sec = nsec = 0
     values: dict[str, Any] = {"width": 0, "height": 0, "encoding": "", "step": 0}
-    values.update(frame_id="", stamp_ns=0, schema_version=0)
+    values["frame_id"] = ""
     data = (0, 0)
     for number, wire_type, value in _fields(buf, 0, len(buf)):
-        field = FIELDS.get(number)
+        field = FIELDS.get(number) or LEGACY_FIELDS.get(number)
         if field is None:
             continue  # unknown field: skipped, as protobuf does
         name, kind = field
@@ -207,60 +210,19 @@ def decode_raw_image(payload: bytes | memoryview) -> RawImage:
         else:
             values[name] = value
     values["timestamp"] = {"sec": sec, "nsec": nsec}
+    # Foxglove's message has no stamp of its own: it is the timestamp (a legacy frame's
+    # field 16 is checked against it by the message's own validation).
+    values.setdefault("stamp_ns", sec * 1_000_000_000 + nsec)
     values["data"] = buf[data[0] : data[1]]
     # convert checks types and ranges and runs __post_init__ (sizes, stamps), whose
     # ValueErrors it raises as ValidationError, as the JSON decoder does.
     return msgspec.convert(values, RawImage)
 
 
-# --- the schema, as a binary FileDescriptorSet (what MCAP's protobuf channels carry) ---
-
-_TYPE_CODES = {"int64": 3, "int32": 5, "fixed32": 7, "string": 9, "bytes": 12, "uint32": 13}
-_MESSAGE_TYPE, _LABEL_OPTIONAL = 11, 1
-
-
-def _field_descriptor(name: str, number: int, kind: str) -> bytes:
-    out = _len_field(1, name.encode()) + _tag(3, _VARINT) + _varint(number)
-    out += _tag(4, _VARINT) + _varint(_LABEL_OPTIONAL)
-    if kind in _TYPE_CODES:
-        out += _tag(5, _VARINT) + _varint(_TYPE_CODES[kind])
-    else:
-        out += _tag(5, _VARINT) + _varint(_MESSAGE_TYPE) + _len_field(6, f".{kind}".encode())
-    return out + _len_field(10, _json_name(name).encode())
-
-
-def _json_name(name: str) -> str:
-    head, *rest = name.split("_")
-    return head + "".join(part.capitalize() for part in rest)
-
-
-def _file_descriptor(
-    path: str, package: str, message: str, fields: list[tuple[str, int, str]], deps: list[str]
-) -> bytes:
-    body = _len_field(1, message.encode()) + b"".join(
-        _len_field(2, _field_descriptor(*f)) for f in fields
-    )
-    out = _len_field(1, path.encode()) + _len_field(2, package.encode())
-    out += b"".join(_len_field(3, d.encode()) for d in deps)
-    return out + _len_field(4, body) + _len_field(12, b"proto3")
-
-
 @functools.cache
 def file_descriptor_set() -> bytes:
-    """The binary ``FileDescriptorSet`` of ``foxglove.RawImage`` and its one import,
-    as ``protoc --include_imports --descriptor_set_out`` would write it."""
-    timestamp = _file_descriptor(
-        "google/protobuf/timestamp.proto",
-        "google.protobuf",
-        "Timestamp",
-        [("seconds", 1, "int64"), ("nanos", 2, "int32")],
-        [],
-    )
-    image = _file_descriptor(
-        "foxglove/RawImage.proto",
-        "foxglove",
-        "RawImage",
-        [(name, number, kind) for number, (name, kind) in FIELDS.items()],
-        ["google/protobuf/timestamp.proto"],
-    )
-    return _len_field(1, timestamp) + _len_field(1, image)
+    """The binary ``FileDescriptorSet`` of ``foxglove.RawImage`` and its imports, as
+    foxglove-sdk publishes it (what MCAP's protobuf channels carry)."""
+    from foxglove.messages import RawImage as FoxgloveRawImage  # only the recorder's need
+
+    return bytes(FoxgloveRawImage.get_schema().data)

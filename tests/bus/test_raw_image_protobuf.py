@@ -18,7 +18,12 @@ from bus import Codec, InMemoryBus, encoding_for, json_encoding_for
 from bus.mcap_reader import RecordingReader
 from bus.mcap_writer import McapRecorder
 from bus.messages import IMAGE_ENCODINGS, FoxgloveTime, Heartbeat, RawImage
-from bus.raw_image_protobuf import decode_raw_image, encode_raw_image, file_descriptor_set
+from bus.raw_image_protobuf import (
+    _varint,
+    decode_raw_image,
+    encode_raw_image,
+    file_descriptor_set,
+)
 
 codec = Codec()
 
@@ -76,19 +81,17 @@ def _as_proto(msg: RawImage) -> Any:
         step=msg.step,
         data=msg.data,
         frame_id=msg.frame_id,
-        stamp_ns=msg.stamp_ns,
-        schema_version=msg.schema_version,
     )
     p.timestamp.seconds, p.timestamp.nanos = msg.timestamp.sec, msg.timestamp.nsec
     return p
 
 
-def test_the_schema_is_foxgloves_raw_image_plus_two_hricell_fields() -> None:
+def test_the_schema_is_foxgloves_raw_image_field_for_field() -> None:
     fields = {f.number: (f.name, f.type) for f in PROTO.DESCRIPTOR.fields}
     t = descriptor_pb2.FieldDescriptorProto
     assert PROTO.DESCRIPTOR.full_name == "foxglove.RawImage"
     # Foxglove's schemas/proto/foxglove/RawImage.proto, field for field.
-    assert {k: v for k, v in fields.items() if k <= 7} == {
+    assert fields == {
         1: ("timestamp", t.TYPE_MESSAGE),
         2: ("width", t.TYPE_FIXED32),
         3: ("height", t.TYPE_FIXED32),
@@ -97,8 +100,15 @@ def test_the_schema_is_foxgloves_raw_image_plus_two_hricell_fields() -> None:
         6: ("data", t.TYPE_BYTES),
         7: ("frame_id", t.TYPE_STRING),
     }
-    assert fields[16] == ("stamp_ns", t.TYPE_INT64)
-    assert fields[17] == ("schema_version", t.TYPE_UINT32)
+    # What the recorder writes is Foxglove's published schema, byte for byte.
+    from foxglove.messages import RawImage as FoxgloveRawImage
+    from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as PublishedRawImage
+
+    assert file_descriptor_set() == bytes(FoxgloveRawImage.get_schema().data)
+    msg = image()
+    published = PublishedRawImage.FromString(encode_raw_image(msg))
+    assert (published.width, published.frame_id, published.data) == (4, "cam0_depth", msg.data)
+    assert published.timestamp.ToNanoseconds() == msg.stamp_ns
     assert PROTO.DESCRIPTOR.fields_by_name["timestamp"].message_type.full_name == (
         "google.protobuf.Timestamp"
     )
@@ -128,6 +138,18 @@ def test_repeated_fields_take_the_last_and_unknown_fields_are_skipped() -> None:
     assert theirs == _as_proto(msg)
 
 
+def test_frames_of_hricell_0x_with_its_two_extra_fields_still_decode() -> None:
+    msg = image()
+    legacy = encode_raw_image(msg) + b"\x80\x01" + _varint(msg.stamp_ns) + b"\x88\x01\x01"
+    assert decode_raw_image(legacy) == msg
+    # Their stamp was checked against the timestamp, and still is.
+    wrong = encode_raw_image(msg) + b"\x80\x01" + _varint(msg.stamp_ns + 1)
+    with pytest.raises(msgspec.ValidationError, match="differs from stamp_ns"):
+        decode_raw_image(wrong)
+    with pytest.raises(msgspec.ValidationError, match="schema_version"):
+        decode_raw_image(encode_raw_image(msg) + b"\x88\x01\x02")
+
+
 def test_every_cut_of_a_frame_is_refused_with_a_reason() -> None:
     payload = encode_raw_image(image())
     for n in range(len(payload)):
@@ -155,9 +177,6 @@ def test_random_and_spliced_bytes_raise_only_decode_errors(
         ({"step": 9}, "data has 24 B, expected step * height = 27 B"),
         ({"step": 2}, "step = 2 B < width * 2 B"),
         ({"encoding": "yuv9"}, "encoding"),
-        ({"schema_version": 2}, "schema_version"),
-        ({"stamp_ns": 5}, "differs from stamp_ns"),
-        ({"stamp_ns": -5}, "stamp_ns"),
     ],
 )
 def test_invalid_images_get_the_json_decoders_reasons(
@@ -167,6 +186,13 @@ def test_invalid_images_get_the_json_decoders_reasons(
     for name, value in proto_fields.items():
         setattr(p, name, value)
     with pytest.raises(msgspec.ValidationError, match=re.escape(expect)):
+        decode_raw_image(p.SerializeToString())
+
+
+def test_a_timestamp_before_the_epoch_is_refused() -> None:
+    p = _as_proto(image())
+    p.timestamp.seconds = -5
+    with pytest.raises(msgspec.ValidationError, match=re.escape("$.timestamp.sec")):
         decode_raw_image(p.SerializeToString())
 
 
