@@ -22,6 +22,7 @@ from typing import Any, TypeVar
 import msgspec
 
 from bus.messages import ALL_MESSAGES, Message
+from bus.point_cloud_protobuf import decode_point_cloud, encode_point_cloud, point_cloud_schema
 from bus.raw_image_protobuf import decode_raw_image, encode_raw_image, file_descriptor_set
 
 __all__ = [
@@ -44,7 +45,10 @@ PROTOBUF_ENCODING = "application/protobuf"
 _PROTOBUF: dict[
     str, tuple[Callable[[Any], bytes], Callable[[bytes | memoryview], Any], Callable[[], bytes]]
 ]
-_PROTOBUF = {"foxglove.RawImage": (encode_raw_image, decode_raw_image, file_descriptor_set)}
+_PROTOBUF = {
+    "foxglove.RawImage": (encode_raw_image, decode_raw_image, file_descriptor_set),
+    "foxglove.PointCloud": (encode_point_cloud, decode_point_cloud, point_cloud_schema),
+}
 
 M = TypeVar("M", bound=Message)
 

@@ -33,6 +33,7 @@ DEFAULT_PAYLOAD_LIMITS_B: dict[str, int] = {
     "*": 1 << 20,
     "foxglove.RawImage": 40 << 20,
     "foxglove.CompressedImage": 40 << 20,
+    "foxglove.PointCloud": 4 << 20,
     "hricell.Skeletons": 512 << 10,
 }
 

@@ -26,6 +26,7 @@ from bus.messages import (
     JointState,
     Message,
     MotionBound,
+    PointCloud,
     RawImage,
     RealParts,
     RobotCommand,
@@ -93,6 +94,9 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec("camera/{camera}/rgb", RawImage, "data", "colour image, rgb8"),
     StreamSpec("camera/{camera}/rgb_jpeg", CompressedImage, "data", "colour image, JPEG"),
     StreamSpec("camera/{camera}/camera_info", CameraInfo, "data", "intrinsics of a camera"),
+    StreamSpec(
+        "camera/{camera}/points", PointCloud, "data", "decimated depth points, float32 xyz, m"
+    ),
     StreamSpec("robot/joint_state", JointState, "interactive", "measured joint angles"),
     StreamSpec(
         "robot/motion_bound", MotionBound, "interactive", "planned joint speeds at override 1"

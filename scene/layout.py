@@ -13,24 +13,35 @@ from bus.keys import stream_key
 __all__ = ["cell_layout"]
 
 
-def cell_layout(cell_id: str, cameras: Sequence[str] = ()) -> str:
+def cell_layout(
+    cell_id: str, cameras: Sequence[str] = (), depth_cameras: Sequence[str] = ()
+) -> str:
     """The layout's JSON (Foxglove: Layout -> Import from file).
 
     Args:
         cell_id: The cell (the topics are its keys).
         cameras: Cameras whose AR overlay (``camera/<name>/overlay_jpeg``) it shows, the
             first beside the scene.
+        depth_cameras: Cameras whose point clouds (``camera/<name>/points``) the 3D
+            panel shows, coloured by height.
     """
 
     def key(stream: str) -> str:
         return stream_key(cell_id, stream)
 
     visible = fl.BaseRendererSceneUpdateTopicSettings(visible=True)
+    cloud = fl.BaseRendererPointCloudTopicSettings(
+        visible=True, point_size=3.0, color_mode="colormap", color_field="z", color_map="turbo"
+    )
     three_d = fl.ThreeDeePanel(
         title="cell (base frame)",
         config=fl.ThreeDeeConfig(
             follow_tf="base",
-            topics={key("scene/entities"): visible, key("scene/truth"): visible},
+            topics={
+                key("scene/entities"): visible,
+                key("scene/truth"): visible,
+                **{key(f"camera/{name}/points"): cloud for name in depth_cameras},
+            },
         ),
     )
     override = key("safety/speed_override")

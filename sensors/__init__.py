@@ -11,6 +11,7 @@ from sensors.camera_frames import (
     depth_m,
     depth_mm,
     frame_messages,
+    point_cloud_message,
     rgb_pixels,
 )
 from sensors.depth_error import PIXEL_SIGMA_PX, depth_sigma_m, point_covariance
@@ -54,6 +55,7 @@ __all__ = [
     "load_skeleton_recording",
     "pixel_rays",
     "placement_of",
+    "point_cloud_message",
     "point_covariance",
     "project",
     "rgb_pixels",

@@ -1,4 +1,5 @@
-"""Camera frames as bus messages: depth (16UC1 mm), colour (rgb8) and their camera_info.
+"""Camera frames as bus messages: depth (16UC1 mm), colour (rgb8), their camera_info
+and the depth's decimated point cloud.
 
 One place builds them, for the simulator's cameras and for the real-camera drivers,
 and one place turns them back into arrays (:func:`depth_m`, :func:`rgb_pixels`).
@@ -9,10 +10,17 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from bus.messages import CameraInfo, FoxgloveTime, Message, RawImage
-from sensors.pinhole import Intrinsics
+from bus.messages import CameraInfo, FoxgloveTime, Message, PointCloud, RawImage
+from sensors.pinhole import Intrinsics, undistort
 
-__all__ = ["camera_info_message", "depth_m", "depth_mm", "frame_messages", "rgb_pixels"]
+__all__ = [
+    "camera_info_message",
+    "depth_m",
+    "depth_mm",
+    "frame_messages",
+    "point_cloud_message",
+    "rgb_pixels",
+]
 
 
 def camera_info_message(k: Intrinsics, stamp_ns: int, frame_id: str) -> CameraInfo:
@@ -44,6 +52,36 @@ def _image(stamp_ns: int, frame_id: str, pixels: NDArray[np.generic], encoding: 
     )
 
 
+def point_cloud_message(
+    k: Intrinsics, stamp_ns: int, frame_id: str, depth_mm: NDArray[np.uint16], stride_px: int
+) -> PointCloud:
+    """The points of every ``stride_px``-th pixel of every ``stride_px``-th row of a
+    depth image (0 = no data: no point), in the camera's frame, metres (float32).
+
+    Args:
+        k: The depth camera's intrinsics (distortion undone, as
+            :func:`sensors.pinhole.backproject_depth` does).
+        stamp_ns: The frame's stamp.
+        frame_id: The depth camera's frame (``<camera>_depth``).
+        depth_mm: The depth image, (H, W), millimetres.
+        stride_px: Keep one pixel in ``stride_px`` along each axis (640 x 480 at 16:
+            at most 1200 points, 14 KB).
+    """
+    v, u = np.mgrid[0 : depth_mm.shape[0] : stride_px, 0 : depth_mm.shape[1] : stride_px]
+    z = depth_mm[v, u].astype(np.float64) / 1000.0
+    seen = z > 0
+    xd, yd = (u[seen] - k.cx) / k.fx, (v[seen] - k.cy) / k.fy
+    xn, yn = undistort(xd, yd, k.dist) if k.distorted else (xd, yd)
+    zs = z[seen]
+    xyz = np.stack([xn * zs, yn * zs, zs], axis=-1).astype("<f4")
+    return PointCloud(
+        stamp_ns=stamp_ns,
+        timestamp=FoxgloveTime.from_ns(stamp_ns),
+        frame_id=frame_id,
+        data=xyz.tobytes(),
+    )
+
+
 def frame_messages(
     name: str,
     stamp_ns: int,
@@ -51,14 +89,20 @@ def frame_messages(
     k_depth: Intrinsics | None,
     rgb: NDArray[np.uint8] | None,
     k_rgb: Intrinsics | None,
+    points_stride_px: int | None = None,
 ) -> list[tuple[str, Message]]:
-    """``(stream, message)`` pairs of one frame (depth and/or colour) of camera ``name``."""
+    """``(stream, message)`` pairs of one frame (depth and/or colour) of camera ``name``;
+    with ``points_stride_px``, also the depth's decimated point cloud
+    (:func:`point_cloud_message`, on ``camera/<name>/points``)."""
     out: list[tuple[str, Message]] = []
     if depth_mm is not None and k_depth is not None:
         fid = f"{name}_depth"
         d = np.ascontiguousarray(depth_mm, dtype="<u2")
         out.append((f"camera/{name}/depth", _image(stamp_ns, fid, d, "16UC1")))
         out.append((f"camera/{name}/camera_info", camera_info_message(k_depth, stamp_ns, fid)))
+        if points_stride_px is not None:
+            cloud = point_cloud_message(k_depth, stamp_ns, fid, d, points_stride_px)
+            out.append((f"camera/{name}/points", cloud))
     if rgb is not None and k_rgb is not None:
         fid = f"{name}_rgb"
         c = np.ascontiguousarray(rgb, dtype=np.uint8)

@@ -335,8 +335,10 @@ class CellSim:
         dropped = timing.drop_prob > 0 and self.rng.random() < timing.drop_prob
         dropped = dropped or timing.blackout_at(t_s)
         colour = spec.render_rgb and cam.frame % spec.rgb_every == 0
+        every = max(1, round(spec.fps * spec.points_period_s))
+        points = spec.points_period_s > 0 and cam.frame % every == 0
         base_T_plate = None if self._base_T_plate is None else self._base_T_plate.copy()
-        frame = (cam, t_s, stamp, publish, dropped, colour, solids, base_T_plate)
+        frame = (cam, t_s, stamp, publish, dropped, colour, points, solids, base_T_plate)
         if self._renderer is None:
             self._draw_frame(*frame)
         else:
@@ -362,6 +364,7 @@ class CellSim:
         publish: int,
         dropped: bool,
         colour: bool,
+        points: bool,
         solids: Array,
         base_T_plate: Array | None,
     ) -> None:
@@ -380,7 +383,15 @@ class CellSim:
             return
         cam.last_depth_mm = depth
         rgb = cam.draw_rgb(solids, self.plate, base_T_plate) if colour else None
-        for stream, msg in frame_messages(spec.name, stamp, depth, spec.depth, rgb, spec.rgb):
+        for stream, msg in frame_messages(
+            spec.name,
+            stamp,
+            depth,
+            spec.depth,
+            rgb,
+            spec.rgb,
+            points_stride_px=spec.points_stride_px if points else None,
+        ):
             self._emit(publish, stream, msg)
 
     def _drawn(self, done: Future[None]) -> None:

@@ -112,6 +112,10 @@ class CameraSpec(CameraMount, frozen=True, kw_only=True):
         render_rgb: Also render the colour image.
         rgb_every: Render the colour image every this many frames (1 = all; a camera
             whose colour only feeds a few-per-second overlay need not pay for all).
+        points_period_s: Also publish the depth's decimated point cloud
+            (``camera/<name>/points``, for the 3D scene) on the frame that starts each
+            such period (0 = never).
+        points_stride_px: Its decimation: one pixel in this many along each axis.
         occluded_s: Intervals ``(start_s, end_s)`` of cell time during which a hand
             covers the lens (0.3 m in front: too near for depth, so no data, and the
             RGB image sees only the hand).
@@ -126,6 +130,8 @@ class CameraSpec(CameraMount, frozen=True, kw_only=True):
     timing: CameraTiming = CameraTiming()
     render_rgb: bool = True
     rgb_every: Annotated[int, msgspec.Meta(ge=1)] = 1
+    points_period_s: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0
+    points_stride_px: Annotated[int, msgspec.Meta(ge=1, le=64)] = 16
     occluded_s: tuple[tuple[float, float], ...] = ()
     extrinsic_offset: Placement | None = None
 

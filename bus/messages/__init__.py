@@ -5,7 +5,14 @@ from __future__ import annotations
 from bus.messages.ar import ArCommand, ArEvent, ArPart, ArParts, RealPartPose, RealParts
 from bus.messages.base import FoxgloveTime, Message, Vec3, check_finite, check_len
 from bus.messages.bench import BenchPing
-from bus.messages.camera import IMAGE_ENCODINGS, CameraInfo, CompressedImage, RawImage
+from bus.messages.camera import (
+    IMAGE_ENCODINGS,
+    POINT_STRIDE_B,
+    CameraInfo,
+    CompressedImage,
+    PointCloud,
+    RawImage,
+)
 from bus.messages.command import (
     COMMAND_KINDS,
     CommandResult,
@@ -30,6 +37,7 @@ __all__ = [
     "COMMAND_KINDS",
     "IMAGE_ENCODINGS",
     "JOINT_NAMES",
+    "POINT_STRIDE_B",
     "ArCommand",
     "ArEvent",
     "ArPart",
@@ -50,6 +58,7 @@ __all__ = [
     "Message",
     "MotionBound",
     "Person",
+    "PointCloud",
     "ProtectiveTerms",
     "RawImage",
     "RealPartPose",
@@ -79,6 +88,7 @@ ALL_MESSAGES: dict[str, type[Message]] = {
         RawImage,
         CompressedImage,
         CameraInfo,
+        PointCloud,
         Skeletons,
         GestureEvent,
         BenchPing,

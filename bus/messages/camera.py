@@ -1,8 +1,8 @@
 """Camera messages, laid out as Foxglove's schemas so recordings open in Foxglove.
 
-Field names follow ``foxglove.RawImage``, ``foxglove.CompressedImage`` and
-``foxglove.CameraCalibration``; hricell adds ``stamp_ns`` (the canonical stamp,
-equal to ``timestamp``) and ``schema_version``.
+Field names follow ``foxglove.RawImage``, ``foxglove.CompressedImage``,
+``foxglove.CameraCalibration`` and ``foxglove.PointCloud``; hricell adds ``stamp_ns``
+(the canonical stamp, equal to ``timestamp``) and ``schema_version``.
 """
 
 from __future__ import annotations
@@ -11,7 +11,14 @@ from typing import ClassVar, Literal
 
 from bus.messages.base import FoxgloveTime, Message, NonNegInt, check_finite, check_len
 
-__all__ = ["IMAGE_ENCODINGS", "CameraInfo", "CompressedImage", "RawImage"]
+__all__ = [
+    "IMAGE_ENCODINGS",
+    "POINT_STRIDE_B",
+    "CameraInfo",
+    "CompressedImage",
+    "PointCloud",
+    "RawImage",
+]
 
 #: Bytes per pixel of each supported raw encoding.
 IMAGE_ENCODINGS: dict[str, int] = {
@@ -112,3 +119,35 @@ class CameraInfo(_Stamped, frozen=True, kw_only=True):
             check_finite(name, getattr(self, name))
         if self.K[0] <= 0 or self.K[4] <= 0:
             raise ValueError(f"focal lengths K[0] = {self.K[0]}, K[4] = {self.K[4]} must be > 0")
+
+
+#: Bytes per point of a :class:`PointCloud`: x, y, z as little-endian float32.
+POINT_STRIDE_B = 12
+
+
+class PointCloud(_Stamped, frozen=True, kw_only=True):
+    """Points seen by a depth camera, in its frame (``foxglove.PointCloud``, with the
+    pose at the frame's origin and the fields ``x``, ``y``, ``z`` as float32 at offsets
+    0, 4, 8: the one layout hricell writes and reads).
+
+    Attributes:
+        data: ``POINT_STRIDE_B`` bytes per point, x, y, z in metres, little-endian
+            float32.
+    """
+
+    SCHEMA: ClassVar[str] = "foxglove.PointCloud"
+
+    data: bytes
+
+    def __post_init__(self) -> None:
+        self._check_stamp()
+        if len(self.data) % POINT_STRIDE_B:
+            raise ValueError(
+                f"data has {len(self.data)} B, not a whole number of "
+                f"{POINT_STRIDE_B} B points (x, y, z float32)"
+            )
+
+    @property
+    def points(self) -> int:
+        """How many points the cloud holds."""
+        return len(self.data) // POINT_STRIDE_B

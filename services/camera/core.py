@@ -33,6 +33,11 @@ class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         width: Stream width, pixels.
         height: Stream height, pixels.
         fps: Frame rate.
+        points_period_s: Also publish the depth's decimated point cloud
+            (``camera/<name>/points``, for the 3D scene) with the first depth frame of
+            each such period of sensor time (0 = never). Not for ``replay``, which
+            republishes what was recorded.
+        points_stride_px: Its decimation: one pixel in this many along each axis.
     """
 
     source: str
@@ -45,6 +50,8 @@ class CameraSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     width: Annotated[int, msgspec.Meta(gt=0)] = 640
     height: Annotated[int, msgspec.Meta(gt=0)] = 480
     fps: Annotated[int, msgspec.Meta(gt=0, le=90)] = 30
+    points_period_s: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0
+    points_stride_px: Annotated[int, msgspec.Meta(ge=1, le=64)] = 16
     source_settings: dict[str, Any] = msgspec.field(default_factory=dict)
 
     def __post_init__(self) -> None:

@@ -77,7 +77,9 @@ class CameraNode(Node):
             # a file plays with its sensor timing scaled by ``rate``, from the start again
             # when a stream's stamps go back (``loop``)
             pacer = Pacer(s.rate, idle=heart.maybe_beat) if self.source.paced else None
+            period = int(s.points_period_s * 1e9)
             first = 0
+            points_due: int | None = None
             last: dict[bool, int] = {}
             for stamp, depth, k_depth, rgb, k_rgb in frames:
                 if pacer is not None:
@@ -88,7 +90,15 @@ class CameraNode(Node):
                     last[is_depth] = stamp
                     if not pacer.wait(stamp - first, stop):
                         break
-                for stream, msg in frame_messages(s.name, stamp, depth, k_depth, rgb, k_rgb):
+                points = None
+                # by sensor time; a stream starting again (a file's loop) starts it again
+                due = points_due is None or not points_due - period <= stamp < points_due
+                if depth is not None and period > 0 and due:
+                    points = s.points_stride_px
+                    points_due = stamp + period
+                for stream, msg in frame_messages(
+                    s.name, stamp, depth, k_depth, rgb, k_rgb, points_stride_px=points
+                ):
                     self.bus.publish(self.bus.key(stream), msg)
                     self.published += 1
                 heart.maybe_beat()

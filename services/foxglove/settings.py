@@ -26,6 +26,7 @@ DEFAULT_STREAMS = (
     "monitor/health",
     "sim/truth/skeletons",
     "camera/*/camera_info",
+    "camera/*/points",
     "camera/*/overlay_jpeg",
 )
 

@@ -83,6 +83,7 @@ PROTECTED: dict[str, tuple[str, ...]] = {
     "camera/{camera}/rgb": CAMERA_KINDS,
     "camera/{camera}/rgb_jpeg": CAMERA_KINDS,
     "camera/{camera}/camera_info": CAMERA_KINDS,
+    "camera/{camera}/points": CAMERA_KINDS,
     # The overlay is drawn by the AR node into the camera's namespace.
     "camera/{camera}/overlay_jpeg": ("ar_overlay",),
     # Each instance its own (OWN_NAME); a replay any recorded one.

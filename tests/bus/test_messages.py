@@ -36,6 +36,7 @@ from bus.messages import (
     JointState,
     MotionBound,
     Person,
+    PointCloud,
     RawImage,
     RealPartPose,
     RealParts,
@@ -87,6 +88,7 @@ def _examples() -> list[msgspec.Struct]:
             data=bytes(8),
         ),
         CompressedImage(stamp_ns=stamp, timestamp=t, format="jpeg", data=b"\xff\xd8"),
+        PointCloud(stamp_ns=stamp, timestamp=t, frame_id="front_depth", data=bytes(24)),
         CameraInfo(
             stamp_ns=stamp,
             timestamp=t,

@@ -1,7 +1,8 @@
 """Checks of a recording's scene channels, with Foxglove's own protobuf classes
-(foxglove-schemas-protobuf): every ``foxglove.*`` message decodes, every frame a scene
-entity or a camera stream names reaches ``base`` through the recorded transforms, and
-a person's capsules are the bones of the skeleton message they came from."""
+(foxglove-schemas-protobuf): every ``foxglove.*`` protobuf message decodes, every frame
+a scene entity, a point cloud or a camera stream names reaches ``base`` through the
+recorded transforms, and a person's capsules are the bones of the skeleton message
+they came from."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from typing import Any
 
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as FoxgloveRawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from bus import Codec
@@ -22,6 +25,8 @@ from kinematics.body import body_capsules
 CLASSES: dict[str, Any] = {
     "foxglove.FrameTransforms": FrameTransforms,
     "foxglove.SceneUpdate": SceneUpdate,
+    "foxglove.PointCloud": PointCloud,
+    "foxglove.RawImage": FoxgloveRawImage,
 }
 
 
@@ -41,6 +46,9 @@ def check_scene(path: Path) -> Counter[str]:
                 for t in msg.transforms:
                     assert t.parent_frame_id and t.child_frame_id != t.parent_frame_id
                     edges[t.child_frame_id] = t.parent_frame_id
+            elif m.schema in ("foxglove.PointCloud", "foxglove.RawImage"):
+                assert msg.frame_id
+                used.add(msg.frame_id)
             else:
                 for e in msg.entities:
                     assert e.frame_id and e.id

@@ -241,14 +241,15 @@ def test_any_decodable_message_makes_a_scene_that_decodes(data: st.DataObject) -
 
 
 def test_the_docs_layout_is_the_generated_one_and_names_the_scene() -> None:
-    """docs/foxglove_layout.json is what ``hricell layout --cell demo --camera front``
-    writes (regenerate it with that command), made with foxglove-sdk's layout classes."""
+    """docs/foxglove_layout.json is what ``hricell layout --cell demo --camera front
+    --depth-camera front --depth-camera table`` writes (regenerate it with that
+    command), made with foxglove-sdk's layout classes."""
     import json
 
     from scene import cell_layout
 
     text = (REPO_ROOT / "docs/foxglove_layout.json").read_text()
-    assert text == cell_layout("demo", ["front"])
+    assert text == cell_layout("demo", ["front"], ["front", "table"])
     doc = json.loads(text)
     panels = []
 
@@ -264,4 +265,6 @@ def test_the_docs_layout_is_the_generated_one_and_names_the_scene() -> None:
     assert set(three_d["config"]["topics"]) == {
         "hricell/demo/scene/entities",
         "hricell/demo/scene/truth",
+        "hricell/demo/camera/front/points",
+        "hricell/demo/camera/table/points",
     }

@@ -13,7 +13,7 @@ import pytest
 
 from bus import Codec, InMemoryBus, RawSample, encoding_for
 from bus.mcap_writer import McapRecorder
-from bus.messages import CameraInfo, RawImage
+from bus.messages import CameraInfo, PointCloud, RawImage
 from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
 from services.camera import CameraSettings, frame_messages
 from services.camera.devices import DeviceError, probe
@@ -123,16 +123,19 @@ def test_a_camera_source_from_another_package_publishes_through_the_camera_node(
 ) -> None:
     assert "toy_camera" in known_sources()
     settings = CameraSettings(
-        source="toy_camera", name="wall", width=8, height=6, source_settings={"depth_mm": 1234}
+        source="toy_camera",
+        name="wall",
+        width=8,
+        height=6,
+        source_settings={"depth_mm": 1234},
+        points_period_s=0.05,
+        points_stride_px=2,
     )
     bus = InMemoryBus("c")
     got: list[tuple[str, object]] = []
-    for stream in ("depth", "camera_info"):
-        bus.subscribe(
-            f"hricell/c/camera/wall/{stream}",
-            RawImage if stream == "depth" else CameraInfo,
-            lambda k, m: got.append((k, m)),
-        )
+    types = {"depth": RawImage, "camera_info": CameraInfo, "points": PointCloud}
+    for stream, msg_type in types.items():
+        bus.subscribe(f"hricell/c/camera/wall/{stream}", msg_type, lambda k, m: got.append((k, m)))
     ctx = ServiceContext(
         cell_id="c", instance="wall", kind="camera", host="h", settings=settings,
         config_dir=tmp_path,
@@ -142,6 +145,12 @@ def test_a_camera_source_from_another_package_publishes_through_the_camera_node(
     assert len(depth) == 3 and isinstance(depth[0], RawImage)
     assert set(np.frombuffer(depth[0].data, "<u2")) == {1234}
     assert [m.stamp_ns for m in depth] == [1_000_000_000, 1_033_000_000, 1_066_000_000]
+    # a cloud with the first frame of each 50 ms of sensor time: one pixel in 2 each way
+    clouds = [m for k, m in got if k.endswith("/points")]
+    assert [m.stamp_ns for m in clouds] == [1_000_000_000, 1_066_000_000]
+    xyz = np.frombuffer(clouds[0].data, "<f4").reshape(-1, 3)
+    assert len(xyz) == 3 * 4 and np.allclose(xyz[:, 2], 1.234)
+    assert clouds[0].frame_id == "wall_depth"
     # its own settings are checked when it opens, and an unknown source names the known
     with pytest.raises(DeviceError, match="depth_mm = 0"):
         bad = CameraSettings(source="toy_camera", name="w", source_settings={"depth_mm": 0})

@@ -197,16 +197,23 @@ def test_the_demo_recording_holds_its_3d_scene(demo_run) -> None:
     src = out / "recording.mcap"
     count = check_scene(src)
     assert count["foxglove.FrameTransforms"] > 0 and count["foxglove.SceneUpdate"] > 0
-    # the same recording without its scene, written as the recorder writes (zstd chunks
-    # closed every 0.5 s of log time)
+    clouds = Counter(
+        m.key.split("/")[-2] for m in RecordingReader(src).messages() if m.key.endswith("/points")
+    )
+    assert set(clouds) == {"front", "table"} and min(clouds.values()) >= DURATION_S // 2, clouds
+    # the same recording without its scene and the cameras' point clouds, written as
+    # the recorder writes (zstd chunks closed every 0.5 s of log time)
     bare = McapRecorder(out.parent / "bare.mcap")
     for m in RecordingReader(src).messages():
-        if "/scene/" not in m.key:
+        if "/scene/" not in m.key and not m.key.endswith("/points"):
             bare.write(RawSample(m.key, m.data, m.encoding, m.log_time_ns))
             bare.maybe_flush(m.log_time_ns)
     bare.close()
     growth = src.stat().st_size / (out.parent / "bare.mcap").stat().st_size - 1
-    print(f"scene: {dict(count)}; the recording is {100 * growth:.1f} % larger with it")
+    print(
+        f"scene: {dict(count)}, point clouds {dict(clouds)}; the recording is "
+        f"{100 * growth:.1f} % larger with them"
+    )
     assert growth <= 0.3
     dst = out.parent / "scene.mcap"
     r = subprocess.run(

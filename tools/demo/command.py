@@ -334,8 +334,9 @@ def _run_cell(
     # overlay, the override's plots
     from scene import cell_layout
 
+    depth_cameras = [c["name"] for c in raw["sim"].get("cameras", ())]
     (out_dir / "foxglove_layout.json").write_text(
-        cell_layout(cell.cell.id, [raw["ar"]["camera"]["name"]])
+        cell_layout(cell.cell.id, [raw["ar"]["camera"]["name"]], depth_cameras)
     )
     r = fig.report
     console.print(

@@ -35,6 +35,12 @@ def add_layout_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[
     )
     p.add_argument("--cell", required=True, help="the cell id (its keys are the topics)")
     p.add_argument("--camera", action="append", default=[], help="a camera's AR overlay")
+    p.add_argument(
+        "--depth-camera",
+        action="append",
+        default=[],
+        help="a camera whose point cloud the 3D panel shows",
+    )
     p.add_argument("--out", type=Path, required=True, help="the layout file (JSON)")
 
 
@@ -42,7 +48,7 @@ def run_layout(args: argparse.Namespace) -> int:
     """Run ``hricell layout``."""
     from scene import cell_layout
 
-    args.out.write_text(cell_layout(args.cell, args.camera))
+    args.out.write_text(cell_layout(args.cell, args.camera, args.depth_camera))
     print(f"{args.out}: Foxglove -> Layout -> Import from file")
     return 0
 
