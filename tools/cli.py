@@ -139,11 +139,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_calibrate(sub)
 
     from tools.safety_check.command import add_parser as add_safety_check
-    from tools.scene.command import add_layout_parser
+    from tools.scene.command import add_layout_parser, add_picture_parser
     from tools.scene.command import add_parser as add_scene
 
     add_safety_check(sub)
     add_scene(sub)
+    add_picture_parser(sub)
     add_layout_parser(sub)
 
     from tools.diagnose.command import add_parser as add_diagnose
@@ -341,6 +342,12 @@ def _cmd_layout(args: argparse.Namespace) -> int:
     return run_layout(args)
 
 
+def _cmd_scene_picture(args: argparse.Namespace) -> int:
+    from tools.scene.command import run_picture
+
+    return run_picture(args)
+
+
 def _cmd_scene(args: argparse.Namespace) -> int:
     from tools.scene.command import run
 
@@ -420,6 +427,7 @@ _COMMANDS = {
     "calibrate": _cmd_calibrate,
     "safety-check": _cmd_safety_check,
     "scene": _cmd_scene,
+    "scene-picture": _cmd_scene_picture,
     "layout": _cmd_layout,
     "diagnose": _cmd_diagnose,
     "diagnose-bench": _cmd_diagnose_bench,

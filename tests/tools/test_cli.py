@@ -163,10 +163,13 @@ def test_schemas_command_writes_every_message_schema(tmp_path: Path) -> None:
         json.loads((tmp_path / "hricell.Heartbeat.json").read_text())["title"]
         == "hricell.Heartbeat"
     )
+    from bus.point_cloud_protobuf import point_cloud_schema
     from bus.raw_image_protobuf import file_descriptor_set
 
-    assert [p.name for p in tmp_path.glob("*.fds")] == ["foxglove.RawImage.fds"]
+    fds = sorted(p.name for p in tmp_path.glob("*.fds"))
+    assert fds == ["foxglove.PointCloud.fds", "foxglove.RawImage.fds"]
     assert (tmp_path / "foxglove.RawImage.fds").read_bytes() == file_descriptor_set()
+    assert (tmp_path / "foxglove.PointCloud.fds").read_bytes() == point_cloud_schema()
 
 
 def test_python_dash_m_service_runs_and_stops_cleanly(

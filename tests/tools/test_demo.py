@@ -228,6 +228,8 @@ def test_the_demo_recording_holds_its_3d_scene(demo_run) -> None:
     import json
 
     layout = (out / "foxglove_layout.json").read_text()
+    # ... and the picture of the scene, from the scene channels alone
+    assert (out / "scene.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     channels = {m.key for m in RecordingReader(src).messages()}
     for topic in json.loads(layout)["content"]["items"][0]["content"]["config"]["topics"]:
         assert topic in channels, topic

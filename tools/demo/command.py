@@ -133,6 +133,7 @@ RUN_OUTPUTS = (
     "report.json",
     "report.html",
     "demo.png",
+    "scene.png",
     "foxglove_layout.json",
     "cell.toml",
     "logs",
@@ -338,6 +339,11 @@ def _run_cell(
     (out_dir / "foxglove_layout.json").write_text(
         cell_layout(cell.cell.id, [raw["ar"]["camera"]["name"]], depth_cameras)
     )
+    # ... and what its 3D panel shows, drawn from the recorded scene alone
+    from tools.scene.picture import scene_picture
+
+    scene = scene_picture(out_dir / "recording.mcap", out_dir / "scene.png")
+    console.print(f"3D scene at {scene.at_s} s (its slowest moment): {out_dir / 'scene.png'}")
     r = fig.report
     console.print(
         f"safety: {r['safety']['violations']} violations, {r['safety']['slowdowns']} slow-downs, "

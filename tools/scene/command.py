@@ -13,7 +13,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_layout_parser", "add_parser", "run", "run_layout"]
+__all__ = [
+    "add_layout_parser",
+    "add_parser",
+    "add_picture_parser",
+    "run",
+    "run_layout",
+    "run_picture",
+]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -42,6 +49,34 @@ def add_layout_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[
         help="a camera whose point cloud the 3D panel shows",
     )
     p.add_argument("--out", type=Path, required=True, help="the layout file (JSON)")
+
+
+def add_picture_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``scene-picture`` to the CLI."""
+    p = sub.add_parser(
+        "scene-picture",
+        help="draw a recording's 3D scene at one moment, from its scene channels alone (PNG)",
+    )
+    p.add_argument("recording", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="the picture (PNG)")
+    p.add_argument(
+        "--at",
+        type=float,
+        help="seconds from the recording's start (default: when the S_p envelope was reddest)",
+    )
+
+
+def run_picture(args: argparse.Namespace) -> int:
+    """Run ``hricell scene-picture``; 0 done, 2 no scene or unreadable (main prints it)."""
+    from tools.scene.picture import scene_picture
+
+    st = scene_picture(args.recording, args.out, args.at)
+    print(
+        f"{args.out}: the scene at {st.at_s} s: {st.entities} entities ({st.primitives} "
+        f"primitives), {st.points} points"
+        + (f"; {st.unplaced} not drawn (their frame does not reach base)" if st.unplaced else "")
+    )
+    return 0
 
 
 def run_layout(args: argparse.Namespace) -> int:
