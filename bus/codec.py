@@ -1,4 +1,5 @@
-"""Encoding of messages on the wire and in recordings: JSON, or protobuf for raw images.
+"""Encoding of messages on the wire and in recordings: JSON, or protobuf for Foxglove's
+image, calibration and point cloud messages.
 
 Messages are JSON so that any tool can publish or read the bus; an MCAP recording
 holds exactly the bytes that crossed it. The zenoh encoding is
@@ -8,7 +9,10 @@ Raw images (``foxglove.RawImage``, the depth frames) are protobuf,
 ``application/protobuf;foxglove.RawImage``: as JSON their pixels are base64, a
 third larger and far slower to encode and to decode (see
 :mod:`bus.raw_image_protobuf`). A receiver still takes a JSON raw image (older
-recordings, other tools): the encoding's MIME type says which decoder runs.
+recordings, other tools): the encoding's MIME type says which decoder runs. So are
+Foxglove's other messages hricell carries, ``foxglove.CameraCalibration``,
+``foxglove.CompressedImage`` and ``foxglove.PointCloud``, exactly as Foxglove defines
+them (:mod:`bus.foxglove_protobuf`); they too are still read as JSON.
 """
 
 from __future__ import annotations
@@ -21,8 +25,8 @@ from typing import Any, TypeVar
 
 import msgspec
 
+from bus.foxglove_protobuf import FOXGLOVE_PROTOBUF, decode_with, encode_with, schema_of
 from bus.messages import ALL_MESSAGES, Message
-from bus.point_cloud_protobuf import decode_point_cloud, encode_point_cloud, point_cloud_schema
 from bus.raw_image_protobuf import decode_raw_image, encode_raw_image, file_descriptor_set
 
 __all__ = [
@@ -47,7 +51,7 @@ _PROTOBUF: dict[
 ]
 _PROTOBUF = {
     "foxglove.RawImage": (encode_raw_image, decode_raw_image, file_descriptor_set),
-    "foxglove.PointCloud": (encode_point_cloud, decode_point_cloud, point_cloud_schema),
+    **{s: (encode_with(s), decode_with(s), schema_of(s)) for s in FOXGLOVE_PROTOBUF},
 }
 
 M = TypeVar("M", bound=Message)

@@ -183,7 +183,7 @@ def read_recording(path: str | Path, max_frames: int = 24) -> RecordedStreams:
     """
     reader = RecordingReader(path)
     decoders = {k: msgspec.json.Decoder(t) for k, t in _TYPES.items()}
-    info_dec = msgspec.json.Decoder(CameraInfo)
+    codec = Codec()
     out = RecordedStreams(str(path), "")
     raw: dict[str, list[tuple[int, object]]] = {k: [] for k in _TYPES}
     thin: dict[str, _Thinned] = {}
@@ -205,7 +205,7 @@ def read_recording(path: str | Path, max_frames: int = 24) -> RecordedStreams:
         if stream.startswith("camera/") and stream.endswith("/camera_info"):
             cam = stream.split("/")[1]
             try:
-                info = info_dec.decode(m.data)
+                info = codec.decode(m.data, CameraInfo, m.encoding)
             except (msgspec.DecodeError, msgspec.ValidationError, ValueError) as exc:
                 _bad(out, m.key, n, exc)
                 continue

@@ -27,7 +27,8 @@ import msgspec.inspect as mi
 from hypothesis import strategies as st
 
 from bus.codec import Codec, encoding_for, json_encoding_for
-from bus.messages import ALL_MESSAGES, Message
+from bus.messages import ALL_MESSAGES, Message, RawImage
+from bus.raw_image_protobuf import _varint
 
 __all__ = ["KINDS", "MUST_REJECT", "STRUCTURAL", "Payload", "Site", "bad_payloads", "sites"]
 
@@ -312,9 +313,11 @@ def _protobuf_payload(draw: st.DrawFn, msg: Message, kind: str) -> Payload:
         return Payload(kind, f"protobuf byte {cut}", valid[:cut], enc)
     if kind == "random_bytes":
         return Payload(kind, "protobuf", draw(st.binary(max_size=64)), enc)
+    # Foxglove's messages carry no version; a raw image of hricell 0.x carried it as
+    # field 17, which is still read and checked.
     version = draw(st.sampled_from([0, 2, 3, 99, 2**32]))
-    bad = _CODEC.encode(msgspec.structs.replace(msg, schema_version=version))  # type: ignore[arg-type]
-    return Payload(kind, "protobuf $.schema_version", bad, enc)
+    bad = valid + b"\x88\x01" + _varint(version)
+    return Payload(kind, "protobuf field 17 (schema_version)", bad, enc)
 
 
 @st.composite
@@ -332,7 +335,8 @@ def bad_payloads(
     valid = _encode(tree)
     everything = sites(mi.type_info(msg_type), tree)
     kind = draw(st.sampled_from(kinds))
-    if encoding_for(msg_type) != enc and kind in _PROTOBUF_KINDS and draw(st.booleans()):
+    protobuf_kinds = _PROTOBUF_KINDS if msg_type is RawImage else _PROTOBUF_KINDS[:2]
+    if encoding_for(msg_type) != enc and kind in protobuf_kinds and draw(st.booleans()):
         return _protobuf_payload(draw, msg, kind)
 
     def pick(pred: Callable[[Site], bool]) -> Site | None:

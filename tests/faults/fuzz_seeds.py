@@ -27,6 +27,7 @@ from bus.messages import (
     Message,
     MotionBound,
     Person,
+    PointCloud,
     RawImage,
     RealPartPose,
     RealParts,
@@ -134,6 +135,9 @@ def seed(msg_type: type[Message], t: int, phase: float = 0.0) -> Message:
         return CameraInfo(
             stamp_ns=t, timestamp=ts, frame_id="c_depth", width=32, height=24, K=_k(_SMALL)
         )
+    if msg_type is PointCloud:
+        xyz = np.array([[0.1 * s, 0.0, 1.5], [0.0, 0.2, 2.0 + s]], dtype="<f4")
+        return PointCloud(stamp_ns=t, timestamp=ts, frame_id="c_depth", data=xyz.tobytes())
     if msg_type is CompressedImage:
         return CompressedImage(stamp_ns=t, timestamp=ts, format="jpeg", data=b"\xff\xd8\xff\xd9")
     if msg_type is SpeedOverride:

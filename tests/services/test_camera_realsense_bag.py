@@ -197,7 +197,9 @@ def test_camera_node_publishes_the_recording_as_camera_messages(
     node = CameraNode(ctx, bus)
     node.run(threading.Event())
     _check_messages(got, "c")
-    assert node.published == 4 * N
+    # depth, rgb and their camera_info per frame, and the first frame's point cloud
+    # (the recording is shorter than the cloud period)
+    assert node.published == 4 * N + 1
 
 
 def _check_messages(got: list[RawSample], cell: str) -> None:

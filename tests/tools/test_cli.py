@@ -163,13 +163,15 @@ def test_schemas_command_writes_every_message_schema(tmp_path: Path) -> None:
         json.loads((tmp_path / "hricell.Heartbeat.json").read_text())["title"]
         == "hricell.Heartbeat"
     )
-    from bus.point_cloud_protobuf import point_cloud_schema
+    from bus.foxglove_protobuf import schema_of
     from bus.raw_image_protobuf import file_descriptor_set
 
-    fds = sorted(p.name for p in tmp_path.glob("*.fds"))
-    assert fds == ["foxglove.PointCloud.fds", "foxglove.RawImage.fds"]
+    fds = sorted(p.stem for p in tmp_path.glob("*.fds"))
+    foxglove = ["foxglove.CameraCalibration", "foxglove.CompressedImage", "foxglove.PointCloud"]
+    assert fds == [*foxglove, "foxglove.RawImage"]
     assert (tmp_path / "foxglove.RawImage.fds").read_bytes() == file_descriptor_set()
-    assert (tmp_path / "foxglove.PointCloud.fds").read_bytes() == point_cloud_schema()
+    for name in foxglove:
+        assert (tmp_path / f"{name}.fds").read_bytes() == schema_of(name)()
 
 
 def test_python_dash_m_service_runs_and_stops_cleanly(

@@ -330,15 +330,17 @@ def _read(recording: Path, trackers: dict[str, str], t0: int, t1: int) -> DemoCe
     for m in RecordingReader(recording).messages():
         stream = m.key.split("/", 2)[2] if m.key.count("/") >= 2 else m.key
         if stream == "safety/speed_override":
-            lat.on_override(codec.decode(m.data, SpeedOverride).skeletons_stamp_ns, m.log_time_ns)
+            lat.on_override(
+                codec.decode(m.data, SpeedOverride, m.encoding).skeletons_stamp_ns, m.log_time_ns
+            )
         elif stream == "human/skeletons":
-            sk = codec.decode(m.data, Skeletons)
+            sk = codec.decode(m.data, Skeletons, m.encoding)
             lat.on_skeletons(sk.source, sk.stamp_ns, m.log_time_ns)
         elif stream.startswith("camera/") and stream.endswith("/camera_info"):
-            info = codec.decode(m.data, CameraInfo)
+            info = codec.decode(m.data, CameraInfo, m.encoding)
             lat.on_camera_info(stream.split("/")[1], info.stamp_ns, m.log_time_ns)
         elif stream.startswith("health/") and t0 <= m.log_time_ns < t1:
-            cost.on_heartbeat(codec.decode(m.data, Heartbeat))
+            cost.on_heartbeat(codec.decode(m.data, Heartbeat, m.encoding))
     out = DemoCellResult(window_s=(t1 - t0) / 1e9, cost=cost.report())
     for cam, got in lat.per_camera_ms(t0, t1).items():
         out.published_ms[cam] = got["published"]

@@ -234,31 +234,31 @@ def analyse(
         msg: Any
         try:
             if stream == "safety/speed_override":
-                msg = codec.decode(m.data, SpeedOverride)
+                msg = codec.decode(m.data, SpeedOverride, m.encoding)
             elif stream == "sim/truth/skeletons":
-                msg = codec.decode(m.data, Skeletons)
+                msg = codec.decode(m.data, Skeletons, m.encoding)
             elif stream == "sim/truth/joint_state":
-                msg = codec.decode(m.data, JointState)
+                msg = codec.decode(m.data, JointState, m.encoding)
             elif stream == "human/skeletons":
-                msg = codec.decode(m.data, Skeletons)
+                msg = codec.decode(m.data, Skeletons, m.encoding)
             elif stream in ("sim/truth/parts", "sim/truth/markers"):
-                msg = codec.decode(m.data, TruthPoints)
+                msg = codec.decode(m.data, TruthPoints, m.encoding)
             elif stream == "ar/events":
-                msg = codec.decode(m.data, ArEvent)
+                msg = codec.decode(m.data, ArEvent, m.encoding)
             elif stream == "monitor/health":
-                msg = codec.decode(m.data, HealthSummary)
+                msg = codec.decode(m.data, HealthSummary, m.encoding)
             elif stream.startswith("health/"):
-                msg = codec.decode(m.data, Heartbeat)
+                msg = codec.decode(m.data, Heartbeat, m.encoding)
             elif stream.startswith("camera/") and stream.endswith("/camera_info"):
-                msg = codec.decode(m.data, CameraInfo)
+                msg = codec.decode(m.data, CameraInfo, m.encoding)
             elif stream == f"camera/{overlay_camera}/overlay_jpeg":
-                msg = codec.decode(m.data, CompressedImage)
+                msg = codec.decode(m.data, CompressedImage, m.encoding)
             elif stream == "tracking/arm":
-                msg = codec.decode(m.data, ArmEstimate)
+                msg = codec.decode(m.data, ArmEstimate, m.encoding)
             elif stream == "robot/command":
-                msg = codec.decode(m.data, RobotCommand)
+                msg = codec.decode(m.data, RobotCommand, m.encoding)
             elif stream.startswith("commands/") and stream.endswith("/result"):
-                msg = codec.decode(m.data, CommandResult)
+                msg = codec.decode(m.data, CommandResult, m.encoding)
             else:
                 continue
         except (ValueError, TypeError):  # a damaged message: skipped, counted

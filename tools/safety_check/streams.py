@@ -272,7 +272,7 @@ def _load_mcap(path: Path, placement: Placement, frame_id: str) -> SkeletonStrea
             continue
         n += 1
         try:
-            msg = codec.decode(m.data, Skeletons)
+            msg = codec.decode(m.data, Skeletons, m.encoding)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             skipped.append(f"{path}:{m.key}[{n - 1}]: {exc}")
             continue

@@ -1,5 +1,6 @@
-"""Depth cameras' point clouds: Foxglove's own message through its published classes,
-in the one layout hricell writes, built from depth images as backproject_depth does."""
+"""Foxglove's own protobuf messages on the bus through Foxglove's published classes:
+point clouds (in the one layout hricell writes, built from depth images as
+backproject_depth does), camera calibrations and compressed images."""
 
 from __future__ import annotations
 
@@ -91,3 +92,55 @@ def test_a_depth_image_gives_the_points_backproject_depth_gives_at_its_kept_pixe
     kept = full[v, u][depth[v, u] > 0]
     np.testing.assert_allclose(xyz, kept, atol=1e-6)
     assert msg.frame_id == "front_depth" and msg.stamp_ns == STAMP
+
+
+def test_calibrations_and_compressed_images_are_foxgloves_messages_too() -> None:
+    from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage as ProtoJpeg
+
+    from bus.messages import CameraInfo, CompressedImage
+    from sensors import camera_info_message
+
+    info = camera_info_message(KINECT_V1_DEPTH, STAMP, "front_depth")
+    assert encoding_for(CameraInfo) == "application/protobuf;foxglove.CameraCalibration"
+    p = CameraCalibration.FromString(codec.encode(info))
+    assert (p.width, p.height, p.frame_id, p.distortion_model) == (
+        640,
+        480,
+        "front_depth",
+        "plumb_bob",
+    )
+    assert tuple(p.K) == info.K and tuple(p.P) == info.P and p.timestamp.ToNanoseconds() == STAMP
+    assert codec.decode(codec.encode(info), CameraInfo) == info
+    # validated as the JSON decoder validates, with its messages
+    p.K[0] = 0.0
+    with pytest.raises(msgspec.ValidationError, match="focal lengths"):
+        codec.decode(p.SerializeToString(), CameraInfo)
+    jpeg = CompressedImage(
+        stamp_ns=STAMP, timestamp=FoxgloveTime.from_ns(STAMP), frame_id="front_rgb",
+        format="jpeg", data=b"\xff\xd8\xff",
+    )  # fmt: skip
+    q = ProtoJpeg.FromString(codec.encode(jpeg))
+    assert (q.format, q.data, q.frame_id) == ("jpeg", b"\xff\xd8\xff", "front_rgb")
+    assert codec.decode(codec.encode(jpeg), CompressedImage) == jpeg
+    q.format = "gif"
+    with pytest.raises(msgspec.ValidationError, match="format"):
+        codec.decode(q.SerializeToString(), CompressedImage)
+    # what was JSON before (older recordings, other tools) is still read
+    old = codec.encode_json(info)
+    assert codec.decode(old, CameraInfo, "application/json;foxglove.CameraCalibration") == info
+
+
+def test_every_cut_of_these_messages_is_refused() -> None:
+    from bus.messages import CompressedImage
+    from sensors import camera_info_message
+
+    jpeg = CompressedImage(
+        stamp_ns=STAMP, timestamp=FoxgloveTime.from_ns(STAMP), frame_id="f",
+        format="png", data=b"\x89PNG",
+    )  # fmt: skip
+    for msg in (cloud(), camera_info_message(KINECT_V1_DEPTH, STAMP, "front_depth"), jpeg):
+        payload = codec.encode(msg)
+        for n in range(len(payload)):
+            with pytest.raises((msgspec.DecodeError, msgspec.ValidationError)):
+                codec.decode(payload[:n], type(msg))
