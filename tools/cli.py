@@ -147,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_picture_parser(sub)
     add_layout_parser(sub)
 
+    from tools.robot_command.command import add_parser as add_command
+
+    add_command(sub)
+
     from tools.diagnose.command import add_parser as add_diagnose
 
     add_diagnose(sub)
@@ -342,6 +346,12 @@ def _cmd_layout(args: argparse.Namespace) -> int:
     return run_layout(args)
 
 
+def _cmd_command(args: argparse.Namespace) -> int:
+    from tools.robot_command.command import run
+
+    return run(args)
+
+
 def _cmd_scene_picture(args: argparse.Namespace) -> int:
     from tools.scene.command import run_picture
 
@@ -428,6 +438,7 @@ _COMMANDS = {
     "safety-check": _cmd_safety_check,
     "scene": _cmd_scene,
     "scene-picture": _cmd_scene_picture,
+    "command": _cmd_command,
     "layout": _cmd_layout,
     "diagnose": _cmd_diagnose,
     "diagnose-bench": _cmd_diagnose_bench,
