@@ -147,9 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_picture_parser(sub)
     add_layout_parser(sub)
 
+    from tools.gestures.command import add_parser as add_gestures
     from tools.robot_command.command import add_parser as add_command
 
     add_command(sub)
+    add_gestures(sub)
 
     from tools.diagnose.command import add_parser as add_diagnose
 
@@ -346,6 +348,12 @@ def _cmd_layout(args: argparse.Namespace) -> int:
     return run_layout(args)
 
 
+def _cmd_gestures(args: argparse.Namespace) -> int:
+    from tools.gestures.command import run
+
+    return run(args)
+
+
 def _cmd_command(args: argparse.Namespace) -> int:
     from tools.robot_command.command import run
 
@@ -439,6 +447,7 @@ _COMMANDS = {
     "scene": _cmd_scene,
     "scene-picture": _cmd_scene_picture,
     "command": _cmd_command,
+    "gestures": _cmd_gestures,
     "layout": _cmd_layout,
     "diagnose": _cmd_diagnose,
     "diagnose-bench": _cmd_diagnose_bench,

@@ -8,5 +8,16 @@ from perception.skeleton.core import (
     SkeletonFrame,
     TrackerSettings,
 )
+from perception.skeleton.gestures import GestureSettings
+from perception.skeleton.skeleton_gestures import SkeletonGestures, gesture_message
 
-__all__ = ["OUTPUT_JOINTS", "PersonEstimate", "SkeletonCore", "SkeletonFrame", "TrackerSettings"]
+__all__ = [
+    "OUTPUT_JOINTS",
+    "GestureSettings",
+    "PersonEstimate",
+    "SkeletonCore",
+    "SkeletonFrame",
+    "SkeletonGestures",
+    "TrackerSettings",
+    "gesture_message",
+]

@@ -66,7 +66,7 @@ PROTECTED: dict[str, tuple[str, ...]] = {
     # the supervisor's input: a forged bound of zero would grant full speed
     "robot/motion_bound": ("robot", "replay"),
     "tracking/arm": ("arm_tracker", "replay"),
-    "human/gestures": ("skeleton", "replay"),
+    "human/gestures": ("skeleton", "skeleton_player", "replay"),
     "ar/parts": ("ar_overlay", "replay"),
     "ar/events": ("ar_overlay", "replay"),
     "ar/real_parts": ("ar_overlay", "replay"),

@@ -23,7 +23,6 @@ import numpy as np
 from bus import BaseBus
 from bus.messages import (
     CameraInfo,
-    GestureEvent,
     JointState,
     Message,
     Person,
@@ -35,6 +34,7 @@ from kinematics import load_robot_config
 from kinematics.arm_geometry import ArmGeometry
 from perception.skeleton.core import OUTPUT_JOINTS, SkeletonCore, SkeletonFrame, TrackerSettings
 from perception.skeleton.gestures import GestureEventData
+from perception.skeleton.skeleton_gestures import gesture_message
 from sensors.camera import CameraMount
 from sensors.camera_frames import depth_mm
 from services.runtime.frame_guard import FrameGuard, FrameGuardSettings
@@ -200,21 +200,7 @@ class SkeletonNode(Node):
 
     def _gesture_outputs(self, events: list[GestureEventData]) -> list[tuple[str, Message]]:
         self.events += len(events)
-        return [
-            (
-                self._gestures,
-                GestureEvent(
-                    stamp_ns=e.stamp_ns,
-                    frame_id="base",
-                    track_id=e.track_id,
-                    gesture=e.gesture,  # type: ignore[arg-type]
-                    hand=e.hand,  # type: ignore[arg-type]
-                    position_m=e.position_m,
-                    elbow_angle_deg=e.elbow_angle_deg,
-                ),
-            )
-            for e in events
-        ]
+        return [(self._gestures, gesture_message(e, "base")) for e in events]
 
     def after_outputs(self) -> Outputs:
         # The skeletons are out: the frame's gestures and background update, then its

@@ -28,7 +28,8 @@ class SkeletonPlayerNode(Node):
             load_skeleton_recording(ctx.resolve(self.settings.file)), self.settings
         )
         self.key = bus.key("human/skeletons")
-        self.published = 0
+        self.gestures_key = bus.key("human/gestures")
+        self.published = self.gestures = 0
 
     def run(self, stop: threading.Event) -> None:
         heart = HeartbeatSource(self.ctx, self.bus, None)
@@ -38,17 +39,24 @@ class SkeletonPlayerNode(Node):
             while not stop.is_set():
                 pacer.restart()
                 start_ns = time.time_ns()
-                for i in range(len(self.core)):
+                for i in self.core.frames:
                     offset = self.core.offset_ns(i)
                     if not pacer.wait(offset, stop):
                         break
                     stamp_ns = start_ns + (
                         int(offset / self.settings.rate) if self.settings.rate else offset
                     )
-                    self.bus.publish(self.key, self.core.message(i, stamp_ns))
+                    msg = self.core.message(i, stamp_ns)
+                    self.bus.publish(self.key, msg)
                     self.published += 1
+                    for event in self.core.gesture_events(msg):
+                        self.bus.publish(self.gestures_key, event)
+                        self.gestures += 1
                 if not self.settings.loop:
                     break
-            self.log.info("playback finished", extra={"published": self.published})
+            self.log.info(
+                "playback finished",
+                extra={"published": self.published, "gestures": self.gestures},
+            )
         finally:
             heart.beat("stopping", "")

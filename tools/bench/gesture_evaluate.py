@@ -15,12 +15,13 @@ from perception.skeleton.gestures import (
     GestureSettings,
     elbow_angles,
 )
-from sensors.kinect_recordings import load_skeleton_recording
+from sensors.kinect_recordings import SkeletonRecording, load_skeleton_recording
 
 __all__ = [
     "GestureScore",
     "gestures_on_recording",
     "gestures_on_scripted",
+    "lift_labels",
     "score_events",
     "scripted_gestures",
 ]
@@ -137,12 +138,11 @@ def gestures_on_scripted(settings: GestureSettings | None = None, seed: int = 0)
     return score_events(events, labels)
 
 
-def gestures_on_recording(
-    path: Path,
-    settings: GestureSettings | None = None,
-    stretched_max_bend_deg: float | None = 35.0,
-) -> GestureScore:
-    """The detector on an MSRC-12 G1 stream ("lift outstretched arms", Start system).
+def lift_labels(
+    rec: SkeletonRecording, stretched_max_bend_deg: float | None = 35.0
+) -> list[tuple[str, float, float]]:
+    """Labelled *place* intervals of an MSRC-12 G1 stream ("lift outstretched arms",
+    Start system), seconds from its first frame.
 
     The MSRC-12 label files (.tagstream) are not in ../shared/data, so the labels are
     made here from the recorded joints: a *lift* is both hands above the head for 0.3 s
@@ -152,7 +152,6 @@ def gestures_on_recording(
     it is wrong. ``None``: every lift is a *place* whatever the arms do. *Take* is
     never labelled. Kinect skeleton space: +y is up.
     """
-    rec = load_skeleton_recording(path)
     names = rec.joint_names
     present = rec.person_present()
     pos = rec.positions_m
@@ -182,12 +181,23 @@ def gestures_on_recording(
             i = j + 1
         else:
             i += 1
-    det = GestureDetector(settings or GestureSettings(), up=up)
+    return labels
+
+
+def gestures_on_recording(
+    path: Path,
+    settings: GestureSettings | None = None,
+    stretched_max_bend_deg: float | None = 35.0,
+) -> GestureScore:
+    """The detector on an MSRC-12 G1 stream, scored against :func:`lift_labels`."""
+    rec = load_skeleton_recording(path)
+    names, pos = rec.joint_names, rec.positions_m
+    det = GestureDetector(settings or GestureSettings(), up=np.array([0.0, 1.0, 0.0]))
     events = []
-    for f in np.nonzero(present)[0]:
+    for f in np.nonzero(rec.person_present())[0]:
         joints = {n: pos[f, k] for k, n in enumerate(names) if rec.confidence[f, k] > 0}
         events += det.step(int(rec.t_ns[f]), 1, joints)
-    return score_events(events, labels)
+    return score_events(events, lift_labels(rec, stretched_max_bend_deg))
 
 
 # --- real depth -------------------------------------------------------------------
