@@ -125,13 +125,23 @@ def depth_mm(msg: RawImage) -> NDArray[np.uint16]:
     return mm
 
 
-def depth_m(msg: RawImage) -> NDArray[np.float64]:
+def depth_m(msg: RawImage, shift_m: float = 0.0) -> NDArray[np.float64]:
     """A ``16UC1`` depth message as metres (H, W), 0 = no data (row padding honoured).
+
+    Args:
+        msg: The depth image.
+        shift_m: A calibrated constant added to every valid reading (a Kinect v2's
+            ``depthShift``, :mod:`sensors.calibration.iai_kinect2`); pixels without
+            data stay 0, and a reading the shift would take to 0 or below is no data.
 
     Raises:
         ValueError: Not a 16UC1 image.
     """
-    out: NDArray[np.float64] = depth_mm(msg) / 1000.0
+    mm = depth_mm(msg)
+    out: NDArray[np.float64] = mm / 1000.0
+    if shift_m:
+        out = np.where(mm > 0, out + shift_m, 0.0)
+        out[out <= 0.0] = 0.0
     return out
 
 

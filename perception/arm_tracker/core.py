@@ -95,6 +95,8 @@ class TrackerCamera:
         k_rgb: RGB camera intrinsics.
         rgb_T_depth: RGB <-> depth registration.
         base_T_depth: Depth camera pose in the base frame.
+        depth_shift_m: Added to every valid depth reading (a calibrated constant
+            offset, e.g. a Kinect v2's iai_kinect2 ``depthShift``), metres.
     """
 
     name: str
@@ -102,6 +104,7 @@ class TrackerCamera:
     k_rgb: Intrinsics
     rgb_T_depth: Array
     base_T_depth: Array
+    depth_shift_m: float = 0.0
 
 
 @dataclass(frozen=True)

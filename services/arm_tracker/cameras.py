@@ -90,6 +90,16 @@ def _matrix(path: Path, r: dict[str, Any], field: str) -> Array:
     return m
 
 
+def _depth_shift(path: Path, r: dict[str, Any]) -> float:
+    """The registration's ``depth_shift_m`` (0 when it has none)."""
+    value = r.get("depth_shift_m", 0.0)
+    if not isinstance(value, (int, float)) or not np.isfinite(value) or abs(value) > 0.2:
+        raise CalibrationError(
+            f"{path}:result.depth_shift_m: {value!r}, expected metres within +-0.2"
+        )
+    return float(value)
+
+
 def tracker_camera_from_files(
     cam: CameraMount, files: CameraCalibration | None, resolve: Callable[[str], Path]
 ) -> TrackerCamera:
@@ -104,10 +114,12 @@ def tracker_camera_from_files(
         return base
     k_depth, k_rgb, rgb_T_depth = base.k_depth, base.k_rgb, base.rgb_T_depth
     base_T_depth = base.base_T_depth
+    shift_m = 0.0
     if files.registration:
         path = resolve(files.registration)
         r = read_calibration(path, "registration")
         rgb_T_depth = _matrix(path, r, "rgb_T_depth")
+        shift_m = _depth_shift(path, r)
         if "depth_intrinsics" in r:
             k_depth = _intrinsics(path, r["depth_intrinsics"], "result.depth_intrinsics")
         if "rgb_intrinsics" in r:
@@ -143,4 +155,4 @@ def tracker_camera_from_files(
         frame = str(doc.get("camera_frame", f"{cam.name}_depth"))
         # A colour camera's pose becomes the depth camera's through the registration.
         base_T_depth = base_T_camera @ rgb_T_depth if frame.endswith("_rgb") else base_T_camera
-    return TrackerCamera(cam.name, k_depth, k_rgb, rgb_T_depth, base_T_depth)
+    return TrackerCamera(cam.name, k_depth, k_rgb, rgb_T_depth, base_T_depth, shift_m)

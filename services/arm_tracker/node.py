@@ -127,14 +127,13 @@ class ArmTrackerNode(Node):
         unknown = set(files) - {c.name for c in self.settings.cameras}
         if unknown:
             raise CalibrationError(f"calibration: no camera called {', '.join(sorted(unknown))}")
+        cameras = [
+            tracker_camera_from_files(c, files.get(c.name), ctx.resolve)
+            for c in self.settings.cameras
+        ]
+        self._depth_shift_m = {c.name: c.depth_shift_m for c in cameras}
         self.core = ArmTrackerCore(
-            arm,
-            [
-                tracker_camera_from_files(c, files.get(c.name), ctx.resolve)
-                for c in self.settings.cameras
-            ],
-            np.asarray(self.settings.q_start_rad, dtype=float),
-            self.settings.tracker,
+            arm, cameras, np.asarray(self.settings.q_start_rad, dtype=float), self.settings.tracker
         )
         self._out = bus.key("tracking/arm")
         self._joint_key = bus.key("robot/joint_state")
@@ -190,7 +189,7 @@ class ArmTrackerNode(Node):
         rgb_msg, depth_msg = pending.pop("rgb"), pending.pop("depth")
         self._last_frame_ns[camera] = time.monotonic_ns()
         rgb = rgb_pixels(rgb_msg)
-        depth = depth_m(depth_msg)
+        depth = depth_m(depth_msg, self._depth_shift_m[camera])
         est = self.core.step(camera, depth_msg.stamp_ns, rgb, depth)
         if est is None:
             self._reject(key, "frame too far out of order")

@@ -64,6 +64,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     q.add_argument("--out", type=Path, help="write a versioned calibration file here")
 
     q = procs.add_parser(
+        "import",
+        help="a calibration made by another tool, as hricell's registration file "
+        "(iai_kinect2: intrinsics, rgb_T_depth, depth shift)",
+    )
+    q.add_argument("source", type=Path, help="iai_kinect2: the sensor's calib_*.yaml folder")
+    q.add_argument("--format", required=True, choices=("iai_kinect2",), help="the source's format")
+    q.add_argument("--json", type=Path, help="write the result here")
+    q.add_argument("--out", type=Path, help="write the registration file here")
+
+    q = procs.add_parser(
         "registration", help="RGB <-> depth registration from board views seen by both"
     )
     src = q.add_mutually_exclusive_group(required=True)
@@ -236,6 +246,33 @@ def _registration(args: argparse.Namespace) -> dict[str, object]:
     return _report(proc.solve())
 
 
+def _import(args: argparse.Namespace) -> dict[str, object]:
+    """``calibrate import``: another tool's calibration as a registration result."""
+    import msgspec
+
+    from sensors.calibration.iai_kinect2 import read_iai_kinect2
+
+    cal = read_iai_kinect2(args.source)
+    t_mm = cal.rgb_T_depth[:3, 3] * 1000
+    print(
+        f"iai_kinect2 {cal.serial}: depth camera at ({t_mm[0]:.1f}, {t_mm[1]:.1f}, "
+        f"{t_mm[2]:.1f}) mm in the colour camera frame; depth fx {cal.k_depth.fx:.1f} px, "
+        f"colour fx {cal.k_rgb.fx:.1f} px; depth shift {cal.depth_shift_m * 1000:+.1f} mm"
+    )
+    for note in cal.notes:
+        print(f"  {note}")
+    # The shape `hricell calibrate registration` writes, and the depth shift, read by
+    # every service that takes a registration file.
+    args.procedure = "registration"
+    return {
+        "rgb_T_depth": cal.rgb_T_depth.tolist(),
+        "rgb_intrinsics": msgspec.to_builtins(cal.k_rgb),
+        "depth_intrinsics": msgspec.to_builtins(cal.k_depth),
+        "depth_shift_m": cal.depth_shift_m,
+        "imported_from": {"format": args.format, "serial": cal.serial},
+    }
+
+
 def _handeye(args: argparse.Namespace) -> dict[str, object]:
     if args.mcap:
         _need(args, "camera", "board")
@@ -319,6 +356,7 @@ def run(args: argparse.Namespace) -> int:
         return run_online(args)
     procedure = {
         "intrinsics": _intrinsics,
+        "import": _import,
         "registration": _registration,
         "handeye": _handeye,
         "camera-robot": _camera_robot,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import msgspec
 import numpy as np
 from numpy.typing import NDArray
 
@@ -132,19 +133,7 @@ class RegistrationProcedure(Procedure):
             "mean_gap_before_px": gaps.mean_before_px,
             "mean_gap_after_px": gaps.mean_after_px,
             "per_view_gap_after_px": gaps.after_px,
-            "rgb_intrinsics": _k_json(k_rgb),
-            "depth_intrinsics": _k_json(k_ir),
+            "rgb_intrinsics": msgspec.to_builtins(k_rgb),
+            "depth_intrinsics": msgspec.to_builtins(k_ir),
         }
         return Solution(self.kind, result, report)
-
-
-def _k_json(k: Intrinsics) -> dict[str, object]:
-    return {
-        "width": k.width,
-        "height": k.height,
-        "fx": k.fx,
-        "fy": k.fy,
-        "cx": k.cx,
-        "cy": k.cy,
-        "dist": list(k.dist),
-    }
