@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bus.errors import HricellError
-from sensors.disparity import depth_from_disparity_linear
+from sensors.disparity_model import DisparityModel
 from sensors.kinect import KINECT_V1_DEPTH, KINECT_V1_RGB
 from sensors.pinhole import Intrinsics
 
@@ -272,9 +272,21 @@ def _rs_file_pass(rs: Any, bag: str) -> Iterator[Frame]:
                 pass  # not started, or stopped by the end of the file
 
 
-def freenect_frames() -> Iterator[Frame]:
-    """Frames from a Kinect v1 through libfreenect (raw disparity -> mm by the
-    inverse-linear model; nominal Kinect v1 intrinsics until calibrated).
+def disparity_to_mm(
+    raw: NDArray[np.float64], model: DisparityModel | None = None
+) -> NDArray[np.uint16]:
+    """A raw 11-bit disparity image as a ``16UC1`` depth image (mm, 0 = no data)."""
+    z = (model or DisparityModel()).depth_m(raw)
+    mm: NDArray[np.uint16] = np.where(
+        np.isfinite(z), np.clip(np.rint(z * 1000), 0, 65535), 0
+    ).astype(np.uint16)
+    return mm
+
+
+def freenect_frames(model: DisparityModel | None = None) -> Iterator[Frame]:
+    """Frames from a Kinect v1 through libfreenect (raw disparity -> mm by ``model``,
+    by default the inverse-linear form's published constants; nominal Kinect v1
+    intrinsics until calibrated).
 
     Raises:
         DeviceError: the freenect module missing or no Kinect answering.
@@ -285,7 +297,5 @@ def freenect_frames() -> Iterator[Frame]:
         video = fn.sync_get_video()
         if depth is None or video is None:
             raise DeviceError("no Kinect found; is it plugged in and powered?")
-        raw = np.asarray(depth[0], dtype=float)
-        z = depth_from_disparity_linear(raw)
-        d_mm = np.where(np.isfinite(z), np.clip(np.rint(z * 1000), 0, 65535), 0).astype(np.uint16)
+        d_mm = disparity_to_mm(np.asarray(depth[0], dtype=float), model)
         yield time.time_ns(), d_mm, KINECT_V1_DEPTH, np.asarray(video[0], np.uint8), KINECT_V1_RGB

@@ -17,7 +17,10 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from services.camera.devices import Frame, freenect_frames, probe, realsense_frames
+import msgspec
+
+from sensors.disparity_model import DisparityModel
+from services.camera.devices import DeviceError, Frame, freenect_frames, probe, realsense_frames
 from services.registry import UnknownPluginError, load_plugin, plugin_names
 
 __all__ = [
@@ -126,18 +129,37 @@ class RealSenseSource(CameraSource):
         return realsense_frames(c.serial, c.file, c.width, c.height, c.fps, c.loop)
 
 
+class FreenectSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """``source_settings`` of ``source = "freenect"``.
+
+    Attributes:
+        disparity: The raw disparity -> depth model: the form ([HRI-3D] eq. 8's
+            ``tan`` or ``inverse_linear``, the default) and its constants, as
+            ``hricell calibrate disparity`` fits and prints them for the cell's Kinect.
+    """
+
+    disparity: DisparityModel = DisparityModel()
+
+
 class FreenectSource(CameraSource):
     """A Kinect v1 through libfreenect."""
 
     name = "freenect"
 
+    def __init__(self, settings: FreenectSettings) -> None:
+        self.settings = settings
+
     @classmethod
     def open(cls, ctx: SourceContext) -> FreenectSource:
+        try:
+            settings = msgspec.convert(dict(ctx.settings), FreenectSettings)
+        except msgspec.ValidationError as exc:
+            raise DeviceError(f"source_settings: {exc}") from None
         probe("freenect")
-        return cls()
+        return cls(settings)
 
     def frames(self) -> Iterator[Frame]:
-        return freenect_frames()
+        return freenect_frames(self.settings.disparity)
 
 
 def known_sources() -> tuple[str, ...]:

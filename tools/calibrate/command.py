@@ -64,6 +64,24 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     q.add_argument("--out", type=Path, help="write a versioned calibration file here")
 
     q = procs.add_parser(
+        "disparity",
+        help="fit a Kinect v1's raw disparity -> depth constants ([HRI-3D] eq. 8's tan form "
+        "and the inverse-linear one) from a plane at known distances",
+    )
+    src = q.add_mutually_exclusive_group(required=True)
+    src.add_argument(
+        "--pairs", type=Path, help="CSV of raw disparity, distance_m (one measurement a row)"
+    )
+    src.add_argument(
+        "--planes",
+        type=Path,
+        help="folder of raw disparity images (16-bit PNG) of a plane, each named by its "
+        "distance in metres (1.250.png); the trimmed mean of the image's central fifth is used",
+    )
+    q.add_argument("--json", type=Path, help="write the result here")
+    q.add_argument("--out", type=Path, help="write a versioned calibration file here")
+
+    q = procs.add_parser(
         "import",
         help="a calibration made by another tool, as hricell's registration file "
         "(iai_kinect2: intrinsics, rgb_T_depth, depth shift)",
@@ -246,6 +264,52 @@ def _registration(args: argparse.Namespace) -> dict[str, object]:
     return _report(proc.solve())
 
 
+def _disparity(args: argparse.Namespace) -> dict[str, object]:
+    """``calibrate disparity``: both forms' constants fitted, the better one named."""
+    import msgspec
+
+    from sensors.disparity_model import fit_disparity_models
+    from tools.calibrate.inputs import disparity_pairs_from_csv, disparity_pairs_from_planes
+
+    d, z = (
+        disparity_pairs_from_csv(args.pairs)
+        if args.pairs
+        else disparity_pairs_from_planes(args.planes)
+    )
+    fits = fit_disparity_models(d, z)
+    print(f"{len(d)} measurements, {z.min():.3f} .. {z.max():.3f} m")
+    for form, f in fits.items():
+        m = f.model
+        consts = (
+            f"a = {m.a_m:.6f} m, b = {m.b:.3f}, c = {m.c:.6f}"
+            if form == "tan"
+            else f"c1 = {m.c1:.9f}, c0 = {m.c0:.9f}"
+        )
+        print(f"  {form:14s} {consts}: RMS {f.rms_m * 1000:.2f} mm, max {f.max_m * 1000:.2f} mm")
+    best = min(fits.values(), key=lambda f: f.rms_m)
+    other = max(fits.values(), key=lambda f: f.rms_m)
+    if other.rms_m - best.rms_m < 0.5e-3:
+        print(
+            f"both forms explain the data within 0.5 mm RMS; {best.model.form} is "
+            f"{(other.rms_m - best.rms_m) * 1000:.2f} mm better"
+        )
+    else:
+        print(f"the {best.model.form} form explains the data better by "
+              f"{(other.rms_m - best.rms_m) * 1000:.2f} mm RMS")  # fmt: skip
+    keep = ("form", "a_m", "b", "c") if best.model.form == "tan" else ("form", "c1", "c0")
+    model = msgspec.to_builtins(best.model)
+    fields = ", ".join(f"{k} = {model[k]!r}" for k in keep)
+    print(f"freenect camera: source_settings = {{ disparity = {{ {fields} }} }}")
+    return {
+        "best": best.model.form,
+        "measurements": len(d),
+        **{
+            form: {"model": msgspec.to_builtins(f.model), "rms_m": f.rms_m, "max_m": f.max_m}
+            for form, f in fits.items()
+        },
+    }
+
+
 def _import(args: argparse.Namespace) -> dict[str, object]:
     """``calibrate import``: another tool's calibration as a registration result."""
     import msgspec
@@ -356,6 +420,7 @@ def run(args: argparse.Namespace) -> int:
         return run_online(args)
     procedure = {
         "intrinsics": _intrinsics,
+        "disparity": _disparity,
         "import": _import,
         "registration": _registration,
         "handeye": _handeye,

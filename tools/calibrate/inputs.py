@@ -131,3 +131,62 @@ def read_points(path: Path) -> tuple[np.ndarray, np.ndarray]:
         raise CalibrationError(f"{path}: no such file") from None
     a = np.array(rows).reshape(-1, 6)
     return a[:, :3], a[:, 3:]
+
+
+def disparity_pairs_from_csv(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(raw disparities, distances m) of a CSV of ``disparity, distance_m`` rows (a
+    header row of names is skipped).
+
+    Raises:
+        CalibrationError: A row that is not two numbers (``file:line: problem``).
+    """
+    if not path.is_file():
+        raise CalibrationError(f"{path}: no such file")
+    d, z = [], []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        cells = [c.strip() for c in line.split(",")]
+        if not line.strip() or (n == 1 and not cells[0].replace(".", "").isdigit()):
+            continue
+        try:
+            a, b = (float(c) for c in cells)
+        except ValueError:
+            raise CalibrationError(f"{path}:{n}: {line!r} is not 'disparity, distance_m'") from None
+        d.append(a)
+        z.append(b)
+    return np.asarray(d), np.asarray(z)
+
+
+def disparity_pairs_from_planes(folder: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(raw disparities, distances m) of a folder of 16-bit raw disparity images of a
+    plane, each named by its distance (``1.250.png``): the 10 %-trimmed mean of the valid
+    values (below 2047) of each image's central fifth (a mean, not a median: the
+    sensor's noise dithers its integer steps, so the mean recovers the disparity below
+    one step, about 4 cm at 4 m).
+
+    Raises:
+        CalibrationError: No such folder, an image not 16-bit, a name that is not a
+            distance, or an image with no valid value in its centre.
+    """
+    from scipy.stats import trim_mean
+
+    if not folder.is_dir():
+        raise CalibrationError(f"{folder}: no such folder")
+    d, z = [], []
+    for path in sorted(folder.glob("*.png")):
+        try:
+            dist = float(path.stem)
+        except ValueError:
+            raise CalibrationError(f"{path}: the name is not a distance in metres") from None
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None or img.dtype != np.uint16 or img.ndim != 2:
+            raise CalibrationError(f"{path}: not a 16-bit single-channel PNG")
+        h, w = img.shape
+        centre = img[2 * h // 5 : 3 * h // 5, 2 * w // 5 : 3 * w // 5].astype(float)
+        valid = centre[centre < 2047]
+        if not len(valid):
+            raise CalibrationError(f"{path}: no valid disparity in the image's centre")
+        d.append(float(trim_mean(valid, 0.1)))
+        z.append(dist)
+    if not d:
+        raise CalibrationError(f"{folder}: no .png images")
+    return np.asarray(d), np.asarray(z)
