@@ -149,9 +149,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     from tools.gestures.command import add_parser as add_gestures
     from tools.robot_command.command import add_parser as add_command
+    from tools.track.command import add_parser as add_track
 
     add_command(sub)
     add_gestures(sub)
+    add_track(sub)
 
     from tools.diagnose.command import add_parser as add_diagnose
 
@@ -348,6 +350,12 @@ def _cmd_layout(args: argparse.Namespace) -> int:
     return run_layout(args)
 
 
+def _cmd_track(args: argparse.Namespace) -> int:
+    from tools.track.command import run
+
+    return run(args)
+
+
 def _cmd_gestures(args: argparse.Namespace) -> int:
     from tools.gestures.command import run
 
@@ -448,6 +456,7 @@ _COMMANDS = {
     "scene-picture": _cmd_scene_picture,
     "command": _cmd_command,
     "gestures": _cmd_gestures,
+    "track": _cmd_track,
     "layout": _cmd_layout,
     "diagnose": _cmd_diagnose,
     "diagnose-bench": _cmd_diagnose_bench,

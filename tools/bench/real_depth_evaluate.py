@@ -85,13 +85,10 @@ def run_on_real(folder: Path, settings: TrackerSettings | None = None) -> RealDe
     covers any pixel only a short part of the time); the floor gives the frame."""
     import time
 
-    frames = load_urfd(folder)
-    stack = np.where(np.array(frames) > 0, np.array(frames), np.nan)
-    import warnings
+    from tools.track.run import median_background
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        bg = np.nan_to_num(np.nanmedian(stack, axis=0), nan=0.0)
+    frames = load_urfd(folder)
+    bg = median_background([(0, d) for d in frames])
     base_T_depth = floor_frame(bg, URFD_K)
     core = SkeletonCore(URFD_K, base_T_depth, settings)
     core.background.load(bg)

@@ -1,0 +1,94 @@
+"""``hricell track --depth DIR | --mcap FILE --camera NAME --out FILE.mcap|.csv``: the
+skeleton tracker on recorded depth, with a per-frame summary and the gestures found."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``track`` to the CLI."""
+    p = sub.add_parser("track", help="track people (skeletons, gestures) in recorded depth frames")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--depth", type=Path, help="a folder of 16-bit depth PNGs (name order)")
+    src.add_argument("--mcap", type=Path, help="a recording with camera/NAME/depth")
+    p.add_argument("--camera", help="with --mcap: the camera's name")
+    p.add_argument(
+        "--depth-scale",
+        type=float,
+        default=1.0,
+        help="with --depth: millimetres per image unit (1 for 16UC1 mm; URFD: 0.091554)",
+    )
+    p.add_argument("--fps", type=float, default=30.0, help="with --depth: frames per second")
+    p.add_argument(
+        "--intrinsics",
+        type=Path,
+        help="with --depth: an intrinsics file (hricell calibrate intrinsics --out); "
+        "default: the nominal Kinect v1 depth camera (fx = fy = 580 px, 640x480)",
+    )
+    p.add_argument(
+        "--pose",
+        type=Path,
+        help="a camera-robot or handeye file (base_T_camera); default: the floor's frame",
+    )
+    p.add_argument(
+        "--learn-background",
+        action="store_true",
+        help="learn the background as the cell does, not from the frames' median",
+    )
+    p.add_argument("--cell", default="track", help="the cell id of the written keys")
+    p.add_argument("--out", type=Path, required=True, help="FILE.mcap or FILE.csv")
+    p.add_argument("--quiet", action="store_true", help="no per-frame lines")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``hricell track``; 0 done, 2 bad input (main prints it)."""
+    import numpy as np
+
+    from bus.calibration_file import read_calibration
+    from bus.errors import CalibrationError, HricellError
+    from sensors import KINECT_V1_DEPTH
+    from tools.bench.real_depth_evaluate import floor_frame
+    from tools.calibrate.inputs import load_intrinsics
+    from tools.track.run import depth_from_folder, depth_from_mcap, median_background, track
+
+    if args.mcap:
+        if not args.camera:
+            raise HricellError("--mcap needs --camera NAME (whose depth to track)")
+        depth = depth_from_mcap(args.mcap, args.camera)
+    else:
+        k = load_intrinsics(args.intrinsics)
+        if k is None:
+            print("no --intrinsics: the nominal Kinect v1 depth camera (fx = fy = 580 px)")
+            k = KINECT_V1_DEPTH
+        depth = depth_from_folder(args.depth, k, args.depth_scale, args.fps)
+    if args.pose:
+        for kind in ("camera-robot", "handeye"):
+            try:
+                r = read_calibration(args.pose, kind)
+                break
+            except CalibrationError:
+                continue
+        else:
+            raise CalibrationError(f"{args.pose}: not a camera-robot or handeye file")
+        base_T_depth = np.asarray(r.get("base_T_camera"), dtype=float)
+        if base_T_depth.shape != (4, 4):
+            raise CalibrationError(f"{args.pose}:result.base_T_camera: not a 4x4 matrix")
+    else:
+        base_T_depth = floor_frame(median_background(depth.frames), depth.k)
+        print(f"the floor's frame: the camera {base_T_depth[2, 3]:.2f} m above it")
+    stats = track(
+        depth, base_T_depth, args.out, args.cell, from_median=not args.learn_background
+    )
+    if not args.quiet:
+        print("\n".join(stats.lines))
+    print(
+        f"{args.out}: {stats.frames} frames, people in {stats.with_people}, "
+        f"{len(stats.tracks)} tracks, {len(stats.gestures)} gestures"
+    )
+    for g in stats.gestures:
+        print(f"  {g.gesture} {g.hand} by track {g.track_id} at {g.stamp_ns / 1e9:.2f} s")
+    return 0
