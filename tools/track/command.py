@@ -80,9 +80,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         base_T_depth = floor_frame(median_background(depth.frames), depth.k)
         print(f"the floor's frame: the camera {base_T_depth[2, 3]:.2f} m above it")
-    stats = track(
-        depth, base_T_depth, args.out, args.cell, from_median=not args.learn_background
-    )
+    stats = track(depth, base_T_depth, args.out, args.cell, from_median=not args.learn_background)
     if not args.quiet:
         print("\n".join(stats.lines))
     print(
