@@ -42,7 +42,10 @@ class ControllerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
         brake_decel_factor: Braking deceleration as a multiple of each joint's
             acceleration limit.
         require_override: Without a fresh override the robot does not move
-            (fail closed). Off only for standalone simulations without a supervisor.
+            (fail closed): when the last one is older than ``override_timeout_s`` the
+            controller makes a protective stop (``reaction_s``, then braking), and
+            resumes under fresh ones. Off only for standalone simulations without a
+            supervisor.
         override_timeout_s: An override older than this counts as missing. The
             controller applies the most restrictive of the overrides of this window,
             never simply the newest stamp: a forged faster one cannot lift a stop or
@@ -180,6 +183,10 @@ class RobotController:
         self.refused_ahead = 0
         self.stop_requested = False
         self._stop_since_ns: int | None = None
+        #: Since when no fresh override has been there (the watchdog's stop), and how
+        #: many such stops there were.
+        self._lost_since_ns: int | None = None
+        self.watchdog_stops = 0
         self._brake_rate = 0.0
         self.last_ns: int | None = None
         self.brake_decel = self.amax * self.settings.brake_decel_factor
@@ -276,18 +283,23 @@ class RobotController:
         self._stop_since_ns = stamp_ns
 
     # --- dynamics ---------------------------------------------------------------------
-    def _target_scale(self, now_ns: int) -> float:
-        """The most restrictive fresh override's scale (0 without one, if required)."""
-        if self.paused or self._cancelling:
-            return 0.0
+    def _fresh(self, now_ns: int) -> float | None:
+        """The most restrictive fresh override's scale, None without one."""
         st = self.settings
         cutoff, ahead = (
             now_ns - int(st.override_timeout_s * 1e9),
             now_ns + int(st.override_max_future_s * 1e9),
         )
         fresh = [w[1] for w in list(self._window) if cutoff <= w[0] <= ahead]
-        if fresh:
-            return min(fresh)
+        return min(fresh) if fresh else None
+
+    def _target_scale(self, now_ns: int) -> float:
+        """The most restrictive fresh override's scale (0 without one, if required)."""
+        if self.paused or self._cancelling:
+            return 0.0
+        fresh = self._fresh(now_ns)
+        if fresh is not None:
+            return fresh
         return 0.0 if self.settings.require_override else self.override
 
     def braking_distance(self, qd: Array) -> Array:
@@ -314,9 +326,25 @@ class RobotController:
             )
             self.profile.request_id = mv.request_id
             self.tau = 0.0
-        stopping = self.stop_requested
-        if stopping and self._stop_since_ns is not None:
-            if (now_ns - self._stop_since_ns) / 1e9 >= self.settings.reaction_s:
+        # The watchdog: with overrides required and none fresh, the controller makes a
+        # protective stop of its own (reaction, then braking), not a ramp of the speed
+        # scale: the supervisor's S_p counts on the robot braking once its override
+        # expires (docs/safety.md, T_r). Fresh overrides lift it.
+        lost = (
+            self.settings.require_override
+            and not self.paused
+            and not self._cancelling
+            and self._fresh(now_ns) is None
+        )
+        if lost and self._lost_since_ns is None:
+            self._lost_since_ns = now_ns
+            self.watchdog_stops += self.s > 0.0
+        elif not lost:
+            self._lost_since_ns = None
+        stopping = self.stop_requested or lost
+        since_ns = self._stop_since_ns if self.stop_requested else self._lost_since_ns
+        if stopping and since_ns is not None:
+            if (now_ns - since_ns) / 1e9 >= self.settings.reaction_s:
                 if self._brake_rate == 0.0:
                     self._brake_rate = self._braking_rate()
                 self.s = max(0.0, self.s - self._brake_rate * dt)

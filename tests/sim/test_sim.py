@@ -154,12 +154,12 @@ def test_culling_gives_the_same_image_as_casting_every_pixel(caster: Raycaster) 
     assert np.array_equal(culled.depth_m, full.depth_m)
 
 
-def _controller() -> RobotController:
+def _controller(require_override: bool = False) -> RobotController:
     return RobotController(
         q0=np.zeros(6),
         vmax=np.array([4.7, 4.7, 4.7, 7.8, 7.8, 12.5]),
         amax=np.array([18.0, 18.0, 18.0, 30.0, 30.0, 50.0]),
-        settings=ControllerSettings(require_override=False),
+        settings=ControllerSettings(require_override=require_override),
     )
 
 
@@ -220,6 +220,38 @@ def test_no_fresh_override_means_no_motion() -> None:
         c.step(t)
         t += 2_000_000  # the override goes stale: it slows to a halt
     assert c.s == 0.0
+
+
+@pytest.mark.parametrize("fraction", [0.35, 1.0])
+def test_an_override_that_goes_stale_brakes_as_a_protective_stop_does(fraction: float) -> None:
+    """The watchdog: the supervisor's S_p counts on the robot braking once its override
+    expires; the controller once ramped its speed scale down at 4/s instead, which
+    took longer than its own braking (a CI run had 45 violations that fit that ramp)."""
+
+    def run(lose: bool) -> tuple[float, float]:
+        c = _controller(require_override=True)
+        c.command(Move(goal_rad=np.array([2.5, 0, 0, 0, 0, 0]), speed_fraction=fraction))
+        t, dt = 0, 1_000_000
+        for _ in range(400):
+            c.set_override(1.0, False, t)
+            st = c.step(t)
+            t += dt
+        q0, t0 = st.q_cmd[0], t
+        if not lose:
+            c.protective_stop(t)
+        while c.step(t).moving:
+            if not lose:
+                c.set_override(0.0, True, t)
+            t += dt
+        return (t - t0) / 1e9, abs(c.q_cmd[0] - q0)
+
+    stop_s, stop_rad = run(lose=False)
+    lost_s, lost_rad = run(lose=True)
+    timeout_s = ControllerSettings().override_timeout_s
+    # the same braking, the override's timeout later
+    assert lost_s == pytest.approx(stop_s + timeout_s, abs=2e-3)
+    v = fraction * _controller().vmax[0]
+    assert lost_rad <= stop_rad + v * (timeout_s + 2e-3)
 
 
 def test_an_override_stamped_ahead_of_the_controller_does_not_feed_its_watchdog() -> None:
