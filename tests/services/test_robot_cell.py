@@ -104,7 +104,15 @@ def test_a_cell_runs_prioritised_commands_and_stops_without_its_robot_service(
                 return np.array(joints[-1].position_rad)
 
         def q_when_done(move: str) -> np.ndarray:
-            """The joints at the first status that reports ``move`` done."""
+            """The joints at the first status that reports ``move`` done (the status
+            comes straight from the controller, the result through the software robot
+            and the event handler: on a busy machine either may arrive first)."""
+
+            def reported() -> bool:
+                with lock:
+                    return any(m.done_id.endswith(move) for _, m in status)
+
+            wait_until(reported, 5, f"a status reporting {move} done")
             with lock:
                 stamp = next(m.stamp_ns for _, m in status if m.done_id.endswith(move))
                 return np.array(next(j.position_rad for j in joints if j.stamp_ns == stamp))
