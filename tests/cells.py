@@ -6,7 +6,7 @@ import json
 import textwrap
 from collections.abc import Mapping
 
-__all__ = ["cell_toml"]
+__all__ = ["cell_toml", "robot_cell_services"]
 
 
 def cell_toml(
@@ -56,3 +56,31 @@ def cell_toml(
         table = textwrap.dedent(body).strip()
         parts.append(f"[services.{name}]\n" + (table + "\n" if table else ""))
     return "\n".join(parts)
+
+
+def robot_cell_services(robot_lines: str = "") -> dict[str, str]:
+    """A robot cell without a supervisor: the simulator taking moves from the bus, the
+    software robot (overrides not required; ``robot_lines`` added to its table) and
+    the event handler with the senders ``operator`` (operator) and ``assembly``
+    (program), all on ``robots/arm.toml`` (``conftest.copy_robot``)."""
+    return {
+        "sim": """
+            robot = "robots/arm.toml"
+            command_source = "bus"
+            override_stream = "robot/driver/override"
+            cameras = []
+        """,
+        "robot": """
+            kind = "robot"
+            robot = "robots/arm.toml"
+            require_override = false   # no supervisor in this cell
+        """
+        + textwrap.dedent(robot_lines),
+        "events": """
+            kind = "event_handler"
+            robot = "robots/arm.toml"
+            [services.events.senders]
+            operator = "operator"
+            assembly = "program"
+        """,
+    }

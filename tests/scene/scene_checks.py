@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage as FoxgloveJpeg
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage as FoxgloveRawImage
@@ -27,7 +29,18 @@ CLASSES: dict[str, Any] = {
     "foxglove.SceneUpdate": SceneUpdate,
     "foxglove.PointCloud": PointCloud,
     "foxglove.RawImage": FoxgloveRawImage,
+    "foxglove.CameraCalibration": CameraCalibration,
+    "foxglove.CompressedImage": FoxgloveJpeg,
 }
+
+
+#: Foxglove messages with a frame of their own (not scene entities).
+_FRAMED = (
+    "foxglove.PointCloud",
+    "foxglove.RawImage",
+    "foxglove.CameraCalibration",
+    "foxglove.CompressedImage",
+)
 
 
 def check_scene(path: Path) -> Counter[str]:
@@ -39,14 +52,14 @@ def check_scene(path: Path) -> Counter[str]:
     people: dict[tuple[int, int], list[tuple[Any, Any, float]]] = {}
     drawn: dict[tuple[int, int], Any] = defaultdict(list)
     for m in RecordingReader(path).messages():
-        if m.schema in CLASSES:
+        if m.schema in CLASSES and m.encoding.startswith("application/protobuf"):
             msg = CLASSES[m.schema].FromString(m.data)  # raises if not the schema's bytes
             count[m.schema] += 1
             if m.schema == "foxglove.FrameTransforms":
                 for t in msg.transforms:
                     assert t.parent_frame_id and t.child_frame_id != t.parent_frame_id
                     edges[t.child_frame_id] = t.parent_frame_id
-            elif m.schema in ("foxglove.PointCloud", "foxglove.RawImage"):
+            elif m.schema in _FRAMED:
                 assert msg.frame_id
                 used.add(msg.frame_id)
             else:

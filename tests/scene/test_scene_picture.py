@@ -22,7 +22,7 @@ from foxglove.messages import (
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms as PbTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate as PbUpdate
 
-from tools.scene.picture import SceneState
+from tools.scene.picture import SceneState, scene_picture
 
 from ..conftest import REPO_ROOT
 from .test_scene import CELL, _recording
@@ -100,22 +100,9 @@ def test_the_picture_is_drawn_from_a_recordings_scene_and_follows_its_deletions(
     # robot links, the envelope, the tracked and true person, the parts: one part less
     assert entities(r.stdout) - entities(r2.stdout) == 1, (r.stdout, r2.stdout)
     assert "not drawn" not in r.stdout
+    # a moment before the recording: nothing but the axes
+    st = scene_picture(scene, tmp_path / "p.png", -1.0)
+    assert (st.entities, st.points) == (0, 0)
     # a recording without a scene says how to add one
     bare = cli("scene-picture", str(src), "--out", str(tmp_path / "x.png"))
     assert bare.returncode == 2 and "hricell scene" in bare.stderr
-
-
-def test_a_moment_before_the_recording_draws_nothing_but_the_axes(tmp_path: Path) -> None:
-    from tools.scene.picture import scene_picture
-
-    src, scene = tmp_path / "run.mcap", tmp_path / "scene.mcap"
-    _recording(src)
-    (tmp_path / "cell.toml").write_text(
-        CELL.format(robot=REPO_ROOT / "configs/robots/lrmate200ib_opw.toml")
-    )
-    subprocess.run(
-        [sys.executable, "-m", "tools.cli", "scene", str(src), "--out", str(scene)],
-        cwd=REPO_ROOT, capture_output=True, check=True, timeout=120,
-    )  # fmt: skip
-    st = scene_picture(scene, tmp_path / "p.png", -1.0)
-    assert (st.entities, st.points) == (0, 0)

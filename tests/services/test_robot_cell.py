@@ -19,7 +19,7 @@ import pytest
 from bus import ZenohBus
 from bus.messages import CommandResult, Heartbeat, JointState, RobotCommand, RobotStatus
 
-from ..cells import cell_toml
+from ..cells import cell_toml, robot_cell_services
 from ..conftest import copy_robot, launched_cell, wait_until
 
 A = (0.6, 0.2, -0.2, 0.0, -1.2, 0.0)
@@ -36,27 +36,7 @@ def test_a_cell_runs_prioritised_commands_and_stops_without_its_robot_service(
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
     copy_robot(tmp_path)
-    services = {
-        "sim": """
-            robot = "robots/arm.toml"
-            command_source = "bus"
-            override_stream = "robot/driver/override"
-            cameras = []
-        """,
-        "robot": """
-            kind = "robot"
-            robot = "robots/arm.toml"
-            require_override = false   # no supervisor in this cell
-            restart = { policy = "never" }
-        """,
-        "events": """
-            kind = "event_handler"
-            robot = "robots/arm.toml"
-            [services.events.senders]
-            operator = "operator"
-            assembly = "program"
-        """,
-    }
+    services = robot_cell_services('restart = { policy = "never" }')
     cfg = write_config(cell_toml("rc", endpoint, services, heartbeat_period_s=0.1))
     lock = threading.Lock()
     results: list[CommandResult] = []

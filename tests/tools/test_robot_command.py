@@ -18,7 +18,7 @@ from bus import ZenohBus
 from bus.messages import CommandResult, Heartbeat, JointState
 from tools.robot_command.core import EXIT, CommandArgsError, ResultWatch, build_command
 
-from ..cells import cell_toml
+from ..cells import cell_toml, robot_cell_services
 from ..conftest import REPO_ROOT, copy_robot, launched_cell, wait_until
 
 
@@ -66,26 +66,7 @@ def test_the_cli_moves_pauses_and_is_refused_by_a_running_cell(
 ) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
     copy_robot(tmp_path)
-    services = {
-        "sim": """
-            robot = "robots/arm.toml"
-            command_source = "bus"
-            override_stream = "robot/driver/override"
-            cameras = []
-        """,
-        "robot": """
-            kind = "robot"
-            robot = "robots/arm.toml"
-            require_override = false   # no supervisor in this cell
-        """,
-        "events": """
-            kind = "event_handler"
-            robot = "robots/arm.toml"
-            [services.events.senders]
-            operator = "operator"
-            assembly = "program"
-        """,
-    }
+    services = robot_cell_services()
     cfg = write_config(cell_toml("cmd", endpoint, services, heartbeat_period_s=0.1))
 
     def command(*args: str) -> subprocess.CompletedProcess[str]:

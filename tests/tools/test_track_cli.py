@@ -1,6 +1,6 @@
 """``hricell track`` on real depth (URFD fall-01, ../shared/data): the person found in
-every frame in the floor's frame, written as skeletons to an MCAP recording and as CSV
-rows; a recording's depth stream tracked the same way; bad input named."""
+every frame in the floor's frame, written as skeletons to an MCAP recording; a
+recording's depth stream tracked the same way, to CSV rows; bad input named."""
 
 from __future__ import annotations
 
@@ -37,7 +37,7 @@ def urfd() -> Path:
     return URFD
 
 
-def test_a_depth_folder_is_tracked_to_a_recording_and_to_csv(urfd: Path, tmp_path: Path) -> None:
+def test_a_depth_folder_is_tracked_to_a_recording(urfd: Path, tmp_path: Path) -> None:
     out = tmp_path / "people.mcap"
     r = _track("--depth", str(urfd), "--depth-scale", SCALE, "--out", str(out))
     assert r.returncode == 0, r.stderr
@@ -61,22 +61,15 @@ def test_a_depth_folder_is_tracked_to_a_recording_and_to_csv(urfd: Path, tmp_pat
 
     with_people = [m for m in msgs if m.people]
     assert x(with_people[0]) - x(with_people[-1]) > 0.5
-    rows = tmp_path / "people.csv"
-    r = _track("--depth", str(urfd), "--depth-scale", SCALE, "--out", str(rows), "--quiet")
-    assert r.returncode == 0, r.stderr
-    with rows.open() as f:
-        table = list(csv.DictReader(f))
-    assert table[0].keys() == {"t_s", "track_id", "joint", "x_m", "y_m", "z_m", "confidence"}
-    assert len({row["t_s"] for row in table}) == found
 
 
-def test_a_recordings_depth_stream_and_bad_input(urfd: Path, tmp_path: Path) -> None:
+def test_a_recordings_depth_stream_to_csv_and_bad_input(urfd: Path, tmp_path: Path) -> None:
     import cv2
 
     codec = Codec()
     rec = tmp_path / "cam.mcap"
     w = McapRecorder(rec)
-    for i, path in enumerate(sorted(urfd.glob("*.png"))[:40]):
+    for i, path in enumerate(sorted(urfd.glob("*.png"))[50:90]):  # the person well in view
         mm = (cv2.imread(str(path), cv2.IMREAD_UNCHANGED) * (6000 / 65535)).astype("uint16")
         stamp = 1_700_000_000_000_000_000 + i * 33_333_333
         for stream, msg in frame_messages("front", stamp, mm, KINECT_V1_DEPTH, None, None):
@@ -84,9 +77,15 @@ def test_a_recordings_depth_stream_and_bad_input(urfd: Path, tmp_path: Path) -> 
                 RawSample(f"hricell/c/{stream}", codec.encode(msg), encoding_for(type(msg)), stamp)
             )
     w.close()
-    r = _track("--mcap", str(rec), "--camera", "front", "--out", str(tmp_path / "o.mcap"))
+    rows = tmp_path / "people.csv"
+    r = _track("--mcap", str(rec), "--camera", "front", "--out", str(rows), "--quiet")
     assert r.returncode == 0, r.stderr
     assert "40 frames" in r.stdout
+    with rows.open() as f:
+        table = list(csv.DictReader(f))
+    assert table[0].keys() == {"t_s", "track_id", "joint", "x_m", "y_m", "z_m", "confidence"}
+    found = int(r.stdout.split("people in ")[1].split(",")[0])
+    assert found >= 30 and len({row["t_s"] for row in table}) == found
     r = _track("--mcap", str(rec), "--camera", "side", "--out", str(tmp_path / "o.mcap"))
     assert r.returncode == 2 and "no camera/side/depth frames" in r.stderr
     r = _track("--depth", str(urfd), "--out", str(tmp_path / "o.txt"))
