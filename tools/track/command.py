@@ -65,6 +65,9 @@ def run(args: argparse.Namespace) -> int:
             print("no --intrinsics: the nominal Kinect v1 depth camera (fx = fy = 580 px)")
             k = KINECT_V1_DEPTH
         depth = depth_from_folder(args.depth, k, args.depth_scale, args.fps)
+    # One median serves the floor and the background (neither needs it with a pose
+    # and a learnt background).
+    bg = None if args.pose and args.learn_background else median_background(depth.frames)
     if args.pose:
         for kind in ("camera-robot", "handeye"):
             try:
@@ -78,9 +81,12 @@ def run(args: argparse.Namespace) -> int:
         if base_T_depth.shape != (4, 4):
             raise CalibrationError(f"{args.pose}:result.base_T_camera: not a 4x4 matrix")
     else:
-        base_T_depth = floor_frame(median_background(depth.frames), depth.k)
+        assert bg is not None  # computed whenever there is no pose
+        base_T_depth = floor_frame(bg, depth.k)
         print(f"the floor's frame: the camera {base_T_depth[2, 3]:.2f} m above it")
-    stats = track(depth, base_T_depth, args.out, args.cell, from_median=not args.learn_background)
+    stats = track(
+        depth, base_T_depth, args.out, args.cell, background_m=None if args.learn_background else bg
+    )
     if not args.quiet:
         print("\n".join(stats.lines))
     print(

@@ -26,6 +26,7 @@ from bus.mcap_reader import RecordingReader
 from bus.mcap_writer import McapRecorder
 from bus.messages import CameraInfo, GestureEvent, RawImage, Skeletons
 from perception.skeleton import SkeletonCore, TrackerSettings, gesture_message
+from sensors.calibration.frames import intrinsics_of
 from sensors.camera_frames import depth_m
 from sensors.pinhole import Intrinsics
 
@@ -101,12 +102,7 @@ def depth_from_mcap(path: Path, camera: str) -> DepthInput:
             frames.append((msg.stamp_ns, depth_m(msg)))
         elif m.key.endswith(f"/camera/{camera}/camera_info") and k is None:
             info = codec.decode(m.data, CameraInfo, m.encoding)
-            kk = info.K
-            d = (tuple(info.D) + (0.0,) * 5)[:5]
-            k = Intrinsics(
-                width=info.width, height=info.height, fx=kk[0], fy=kk[4], cx=kk[2], cy=kk[5],
-                dist=(d[0], d[1], d[2], d[3], d[4]),
-            )  # fmt: skip
+            k = intrinsics_of(info, f"{path}:{m.key}")
     if not frames or k is None:
         raise RecordingError(str(path), f"no camera/{camera}/depth frames with camera_info")
     return DepthInput(frames, k, camera)
@@ -144,14 +140,14 @@ def messages(
     depth: DepthInput,
     base_T_depth: Array,
     settings: TrackerSettings | None = None,
-    from_median: bool = True,
+    background_m: Array | None = None,
 ) -> Iterator[tuple[Skeletons, list[GestureEvent]]]:
     """Each frame's skeletons message and gesture events."""
     from services.skeleton.node import skeletons_message
 
     core = SkeletonCore(depth.k, base_T_depth, settings)
-    if from_median:
-        core.background.load(median_background(depth.frames))
+    if background_m is not None:
+        core.background.load(background_m)
     for stamp, d in depth.frames:
         frame = core.step(stamp, d)
         yield (
@@ -166,10 +162,12 @@ def track(
     out: Path,
     cell: str = "track",
     settings: TrackerSettings | None = None,
-    from_median: bool = True,
+    background_m: Array | None = None,
 ) -> TrackStats:
     """Track ``depth`` and write what was found to ``out`` (``.mcap``: the cell's
-    ``human/skeletons`` and ``human/gestures``; ``.csv``: one row per joint).
+    ``human/skeletons`` and ``human/gestures``; ``.csv``: one row per joint), with
+    ``background_m`` as the tracker's background (:func:`median_background`; ``None``:
+    the tracker learns its own).
 
     Raises:
         HricellError: ``out`` is neither ``.mcap`` nor ``.csv``.
@@ -185,7 +183,7 @@ def track(
         writer.writerow(["t_s", "track_id", "joint", "x_m", "y_m", "z_m", "confidence"])
     t0 = depth.frames[0][0]
     try:
-        for sk, events in messages(depth, base_T_depth, settings, from_median):
+        for sk, events in messages(depth, base_T_depth, settings, background_m):
             stats.frames += 1
             stats.with_people += bool(sk.people)
             stats.tracks |= {p.track_id for p in sk.people}
