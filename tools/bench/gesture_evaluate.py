@@ -3,15 +3,16 @@ and on real recorded Kinect skeleton streams (tests and ``bench``)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from perception.skeleton.gestures import (
     GestureDetector,
-    GestureEventData,
     GestureSettings,
     elbow_angles,
 )
@@ -37,7 +38,7 @@ class GestureScore:
     false_positive: int = 0
     labelled: int = 0
     found: int = 0
-    events: list[GestureEventData] = field(default_factory=list)
+    events: list[_Event] = field(default_factory=list)
 
     @property
     def precision(self) -> float:
@@ -56,8 +57,18 @@ class GestureScore:
         self.events += other.events
 
 
+class _Event(Protocol):
+    """A gesture event as scoring reads it (a detector's, or a ``GestureEvent``)."""
+
+    @property
+    def stamp_ns(self) -> int: ...
+
+    @property
+    def gesture(self) -> str: ...
+
+
 def score_events(
-    events: list[GestureEventData], labels: list[tuple[str, float, float]], slack_s: float = 0.5
+    events: Sequence[_Event], labels: list[tuple[str, float, float]], slack_s: float = 0.5
 ) -> GestureScore:
     """An event is right if a label of its gesture covers its time (with ``slack_s``);
     a label is found if at least one right event falls in it."""

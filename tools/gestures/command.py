@@ -82,10 +82,10 @@ def run(args: argparse.Namespace) -> int:
                 f"  {t:7.2f} s{where} track {e.track_id}: {e.gesture:5s} {e.hand:5s} "
                 f"(elbow {e.elbow_angle_deg:.0f} deg)"
             )
-        if r.labels is not None:
+        if r.labels is not None and r.score is not None:
             print(
                 f"  labels ({r.label_source}): {len(r.labels)}; precision "
-                f"{r.precision:.2f}, recall {r.recall:.2f} ({r.found}/{len(r.labels)} found, "
-                f"{r.false_positive} events outside them)"
+                f"{r.score.precision:.2f}, recall {r.score.recall:.2f} ({r.score.found}/"
+                f"{len(r.labels)} found, {r.score.false_positive} events outside them)"
             )
     return 0

@@ -22,7 +22,7 @@ from bus.messages import GestureEvent, Skeletons
 from perception.skeleton import GestureSettings, SkeletonGestures
 from sensors.kinect_recordings import load_skeleton_recording
 from services.skeleton_player.core import SkeletonPlayerCore, SkeletonPlayerSettings
-from tools.bench.gesture_evaluate import lift_labels
+from tools.bench.gesture_evaluate import GestureScore, lift_labels, score_events
 
 __all__ = ["FileGestures", "find_gestures"]
 
@@ -38,7 +38,7 @@ class FileGestures:
         events: (seconds from the first frame, stream, the event), in order.
         labels: Labelled (gesture, start s, end s) intervals, if the file has labels.
         label_source: Where the labels came from ("" without).
-        true_positive, false_positive, found: The events against the labels.
+        score: The events against the labels (None without labels).
     """
 
     path: str
@@ -47,36 +47,18 @@ class FileGestures:
     events: list[tuple[float, str, GestureEvent]] = field(default_factory=list)
     labels: list[tuple[str, float, float]] | None = None
     label_source: str = ""
-    true_positive: int = 0
-    false_positive: int = 0
-    found: int = 0
+    score: GestureScore | None = None
 
     @property
     def precision(self) -> float | None:
-        n = self.true_positive + self.false_positive
-        return None if self.labels is None else (self.true_positive / n if n else 1.0)
+        return None if self.score is None else self.score.precision
 
     @property
     def recall(self) -> float | None:
-        if self.labels is None:
-            return None
-        return self.found / len(self.labels) if self.labels else 1.0
+        return None if self.score is None else self.score.recall
 
     def count(self, gesture: str) -> int:
         return sum(e.gesture == gesture for _t, _s, e in self.events)
-
-
-def _score(out: FileGestures, slack_s: float = 0.5) -> None:
-    assert out.labels is not None
-    hit = [False] * len(out.labels)
-    for t, _stream, e in out.events:
-        ok = False
-        for i, (g, a, b) in enumerate(out.labels):
-            if g == e.gesture and a - slack_s <= t <= b + slack_s:
-                ok = hit[i] = True
-        out.true_positive += ok
-        out.false_positive += not ok
-    out.found = sum(hit)
 
 
 def _kinect(path: Path, settings: GestureSettings) -> FileGestures:
@@ -90,7 +72,8 @@ def _kinect(path: Path, settings: GestureSettings) -> FileGestures:
     if rec.name.startswith("P1_1_1"):
         out.labels = lift_labels(rec)
         out.label_source = "MSRC-12 G1: lifts with stretched arms, from the joints"
-        _score(out)
+        # The events' stamps are the file's, from its first frame: the labels' times.
+        out.score = score_events([e for _t, _s, e in out.events], out.labels)
     return out
 
 
