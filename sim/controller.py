@@ -293,11 +293,11 @@ class RobotController:
         fresh = [w[1] for w in list(self._window) if cutoff <= w[0] <= ahead]
         return min(fresh) if fresh else None
 
-    def _target_scale(self, now_ns: int) -> float:
-        """The most restrictive fresh override's scale (0 without one, if required)."""
+    def _target_scale(self, fresh: float | None) -> float:
+        """The scale to ramp to, from the most restrictive fresh override's scale
+        ``fresh`` (:meth:`_fresh`; 0 without one, if required)."""
         if self.paused or self._cancelling:
             return 0.0
-        fresh = self._fresh(now_ns)
         if fresh is not None:
             return fresh
         return 0.0 if self.settings.require_override else self.override
@@ -330,11 +330,12 @@ class RobotController:
         # protective stop of its own (reaction, then braking), not a ramp of the speed
         # scale: the supervisor's S_p counts on the robot braking once its override
         # expires (docs/safety.md, T_r). Fresh overrides lift it.
+        fresh = self._fresh(now_ns)
         lost = (
             self.settings.require_override
             and not self.paused
             and not self._cancelling
-            and self._fresh(now_ns) is None
+            and fresh is None
         )
         if lost and self._lost_since_ns is None:
             self._lost_since_ns = now_ns
@@ -351,7 +352,7 @@ class RobotController:
             # within the reaction time the scale is held
         else:
             self._brake_rate = 0.0
-            target = self._target_scale(now_ns)
+            target = self._target_scale(fresh)
             up, down = self._scale_rates()
             self.s += min(max(target - self.s, -down * dt), up * dt)
         if self.profile is not None:
