@@ -234,27 +234,32 @@ def scene_picture(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    messages = [m for m in RecordingReader(recording).messages() if m.schema in _CLASSES]
-    if not messages:
+    # Each scene message decoded once: (topic, message, log time), in log order.
+    decoded = [
+        (m.key, _CLASSES[m.schema].FromString(m.data), m.log_time_ns)
+        for m in RecordingReader(recording).messages()
+        if m.schema in _CLASSES
+    ]
+    if not decoded:
         raise RecordingError(
             str(recording),
             "no scene channel (foxglove.FrameTransforms, SceneUpdate, PointCloud); add "
             "them with `hricell scene`",
         )
-    t0 = min(m.log_time_ns for m in messages)
+    t0 = min(log_ns for _k, _m, log_ns in decoded)
     if at_s is None:
         probe = SceneState()
-        for m in messages:
-            probe.apply(m.key, _CLASSES[m.schema].FromString(m.data), m.log_time_ns)
-        end = max(m.log_time_ns for m in messages)
+        for key, msg, log_ns in decoded:
+            probe.apply(key, msg, log_ns)
+        end = max(log_ns for _k, _m, log_ns in decoded)
         at_ns = probe.reddest[1] if probe.reddest[0] >= 0 else (t0 + end) // 2
     else:
         at_ns = t0 + int(at_s * 1e9)
     state = SceneState()
-    for m in messages:
-        if m.log_time_ns > at_ns:
+    for key, msg, log_ns in decoded:
+        if log_ns > at_ns:
             break
-        state.apply(m.key, _CLASSES[m.schema].FromString(m.data), m.log_time_ns)
+        state.apply(key, msg, log_ns)
     fig = plt.figure(figsize=(8, 6), dpi=110)
     ax = fig.add_subplot(projection="3d")
     entities, primitives, points, unplaced = _draw(ax, state, at_ns)
