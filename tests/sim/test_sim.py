@@ -225,8 +225,8 @@ def test_no_fresh_override_means_no_motion() -> None:
 @pytest.mark.parametrize("fraction", [0.35, 1.0])
 def test_an_override_that_goes_stale_brakes_as_a_protective_stop_does(fraction: float) -> None:
     """The watchdog: the supervisor's S_p counts on the robot braking once its override
-    expires; the controller once ramped its speed scale down at 4/s instead, which
-    took longer than its own braking (a CI run had 45 violations that fit that ramp)."""
+    expires, so the controller brakes as for a requested stop, the timeout later,
+    rather than ramping its speed scale down (which takes longer than braking)."""
 
     def run(lose: bool) -> tuple[float, float]:
         c = _controller(require_override=True)

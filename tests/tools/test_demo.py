@@ -92,6 +92,9 @@ def test_a_short_demo_runs_the_whole_cell_and_reports_from_its_recording(demo_ru
             ),
             pytrace=False,
         )
+    # The low-confidence joints' error near the robot is measured (docs/safety.md).
+    low = report["tracking"]["low_confidence_near_robot_m"]
+    assert low is None or (low["n"] > 0 and low["max_m"] >= low["p99_m"] >= low["p50_m"])
     # Every service of the cell was its own process and healthy at the end.
     services = report["services"]
     expected = {"sim", "skeleton", "arm_tracker", "safety", "robot", "events", "assembly", "ar"}
@@ -235,8 +238,8 @@ def test_the_demo_recording_holds_its_3d_scene(demo_run) -> None:
         assert topic in channels, topic
     again = check_scene(dst)  # the same scene, made again from the recording alone
     # The scene is made in the order messages arrive; the recorder's arrival order and
-    # the recording's time order may differ for messages a few ms apart (a loaded run
-    # had 2184 scene updates live and 2183 made again; the cameras' transforms go out
-    # by whichever stream's stamp passes the second first).
+    # the recording's time order may differ for messages a few ms apart (an envelope
+    # redrawn or not; the cameras' transforms go out by whichever stream's stamp passes
+    # the second first).
     for schema in ("foxglove.SceneUpdate", "foxglove.FrameTransforms"):
         assert abs(again[schema] - count[schema]) <= max(2, count[schema] // 500), schema
