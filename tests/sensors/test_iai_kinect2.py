@@ -40,7 +40,7 @@ def test_every_unit_maps_depth_pixels_into_colour_as_opencv_does(units: list[Pat
     iteration; compared at the same 20 iterations (OpenCV's default is 5), at every
     pixel of a grid where the inverse converges (one unit's IR distortion has none at
     its far corner: both return points far off there, counted and left out)."""
-    worst, diverged, total = 0.0, 0, 0
+    worst, default_gap, diverged, total = 0.0, 0.0, 0, 0
     shifts = []
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.0)
     for folder in units:
@@ -62,11 +62,17 @@ def test_every_unit_maps_depth_pixels_into_colour_as_opencv_does(units: list[Pat
         rvec, _ = cv2.Rodrigues(T[:3, :3])
         theirs, _ = cv2.projectPoints(pts, rvec, T[:3, 3], kc.matrix(), np.array(kc.dist))
         worst = max(worst, float(np.abs(ours - theirs.reshape(-1, 2))[ok].max()))
+        # OpenCV's default undistortPoints (5 iterations), for the docs' comparison
+        norm5 = cv2.undistortPoints(pix, kd.matrix(), np.array(kd.dist)).reshape(-1, 2)
+        pts5 = np.column_stack([norm5 * z[:, None], z])
+        theirs5, _ = cv2.projectPoints(pts5, rvec, T[:3, 3], kc.matrix(), np.array(kc.dist))
+        default_gap = max(default_gap, float(np.abs(ours - theirs5.reshape(-1, 2))[ok].max()))
         diverged += int((~ok).sum())
         total += len(ok)
         shifts.append(cal.depth_shift_m)
     print(f"{len(units)} units: largest gap to OpenCV {worst:.2e} px over {total - diverged} "
-          f"pixels; {diverged} where the distortion has no inverse; depth shifts "
+          f"pixels ({default_gap:.2f} px at OpenCV's default 5 iterations); {diverged} "
+          f"where the distortion has no inverse; depth shifts "
           f"{min(shifts) * 1000:.1f} .. {max(shifts) * 1000:.1f} mm")  # fmt: skip
     assert worst < 1e-3
     assert diverged / total < 0.01  # the far corners (307004735147's most)

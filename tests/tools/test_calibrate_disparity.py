@@ -58,13 +58,16 @@ def test_the_cli_fits_a_cells_constants_from_plane_images(tmp_path: Path) -> Non
         cwd=REPO_ROOT, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
+    print(r.stdout)  # the fit's figures (docs/calibration.md)
     assert "source_settings = { disparity = { form = " in r.stdout
     fit = json.loads(out.read_text())
     assert fit["measurements"] == 12
     tan = msgspec.convert(fit["tan"]["model"], DisparityModel)
     z = np.linspace(0.6, 3.8, 50)
     # the fitted tan form gives the planes' depths back within a few millimetres
-    assert np.abs(tan.depth_m(TAN.disparity(z)) - z).max() < 0.005
+    gap = np.abs(tan.depth_m(TAN.disparity(z)) - z).max()
+    print(f"the refitted tan form's depths: within {gap * 1000:.2f} mm of eq. 8's")
+    assert gap < 0.005
     assert fit["tan"]["rms_m"] < 0.003 and fit["inverse_linear"]["rms_m"] < 0.01
 
 

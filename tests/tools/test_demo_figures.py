@@ -9,11 +9,11 @@ from types import SimpleNamespace
 
 import pytest
 
-from bus.messages import Heartbeat, JointState, Skeletons, SpeedOverride
+from bus.messages import Heartbeat, JointState, Person, SkeletonJoint, Skeletons, SpeedOverride
 from configs import CONFIGS_DIR
 from tools.demo.cost import COST_COLUMNS, ServiceCost, cost_rows, cost_total_row
 from tools.demo.latency import FrameLatency, summary_ms, tracker_cameras
-from tools.demo.report import _note_violation
+from tools.demo.report import _low_confidence_errors, _note_violation, _spread
 
 MS = 1_000_000
 
@@ -151,3 +151,35 @@ def test_violating_joint_states_half_a_second_apart_are_one_episode_with_its_age
     assert first["min_separation_m"] == 0.2 and first["override_scale"] == 0.5
     assert first["max_override_age_s"] == 0.24 and first["max_truth_age_s"] == 0.23
     assert episodes[1]["samples"] == 1 and episodes[1]["max_override_age_s"] == 1.04
+
+
+def test_low_confidence_errors_are_of_people_near_the_robot_matched_by_spine_base() -> None:
+    from bus.messages import Person, SkeletonJoint
+
+    def person(track: int, x: float, hand_dx: float, hand_conf: float) -> Person:
+        def joint(name: str, pos: tuple[float, float, float], conf: float) -> SkeletonJoint:
+            return SkeletonJoint(name=name, position_m=pos, confidence=conf)  # type: ignore[arg-type]
+
+        return Person(
+            track_id=track,
+            joints=(
+                joint("spine_base", (x, 0.0, 1.0), 1.0),
+                joint("hand_left", (x + hand_dx, 0.3, 1.2), hand_conf),
+            ),
+        )
+
+    truth = Skeletons(
+        stamp_ns=1,
+        frame_id="base",
+        source="sim",
+        people=(person(1, 1.0, 0.0, 1.0), person(2, 3.0, 0.0, 1.0)),
+    )
+    tracked = Skeletons(
+        stamp_ns=1, frame_id="base", source="t",
+        people=(person(7, 1.0, 0.2, 0.1), person(8, 3.0, 0.5, 0.1), person(9, 1.0, 0.3, 0.9)),
+    )  # fmt: skip
+    # the far person (3 m) and the confident hand are left out; the near one's is 0.2 m off
+    errors = _low_confidence_errors(tracked, truth, below=0.5, near_m=1.5)
+    assert errors == pytest.approx([0.2])
+    assert _spread(errors) == {"n": 1, "p50_m": 0.2, "p99_m": 0.2, "max_m": 0.2}
+    assert _spread([]) is None

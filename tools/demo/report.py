@@ -151,6 +151,48 @@ def _mpjpe(tracked: Skeletons, truth: Skeletons) -> float | None:
     return float(np.mean(errors)) if errors else None
 
 
+#: Tracked people whose spine base is this close to the robot base (horizontally) are
+#: near it, for the low-confidence joints' error, m.
+NEAR_ROBOT_M = 1.5
+
+
+def _low_confidence_errors(
+    tracked: Skeletons, truth: Skeletons, below: float, near_m: float
+) -> list[float]:
+    """Distances (m) from the truth of the joints tracked with confidence ``below``, of
+    people near the robot, each tracked person matched to the true one of the nearest
+    spine base."""
+    out: list[float] = []
+    true = [{j.name: np.asarray(j.position_m) for j in p.joints} for p in truth.people]
+    for p in tracked.people:
+        pj = {j.name: (np.asarray(j.position_m), j.confidence) for j in p.joints}
+        if not true or "spine_base" not in pj:
+            continue
+        base = pj["spine_base"][0]
+        if float(np.linalg.norm(base[:2])) > near_m:
+            continue
+        tj = min(true, key=lambda q: float(np.linalg.norm(q.get("spine_base", base) - base)))
+        out += [
+            float(np.linalg.norm(pos - tj[name]))
+            for name, (pos, conf) in pj.items()
+            if conf < below and name in tj
+        ]
+    return out
+
+
+def _spread(values: list[float]) -> dict[str, float | int] | None:
+    """n, median, p99 and max of ``values`` (m), None without any."""
+    if not values:
+        return None
+    v = np.asarray(values)
+    return {
+        "n": len(v),
+        "p50_m": round(float(np.median(v)), 4),
+        "p99_m": round(float(np.percentile(v, 99)), 4),
+        "max_m": round(float(v.max()), 4),
+    }
+
+
 def _truth_with_velocity(prev: Skeletons | None, cur: Skeletons) -> Skeletons:
     """``cur`` with joint velocities from the frame before (the truth has none)."""
     if prev is None or cur.stamp_ns <= prev.stamp_ns:
@@ -225,6 +267,7 @@ def analyse(
     tool_from_markers = ThreePointPose(robot.markers)
     arm_err: list[float] = []
     skel_err: list[float] = []
+    low_conf_err: list[float] = []
     #: Frames each camera sent (its camera_info, one per depth frame), and skeleton
     #: messages each tracker published.
     sent: dict[str, int] = {}
@@ -324,6 +367,9 @@ def analyse(
                 if e is not None:
                     skel_err.append(e)
                     fig.tracking_error_m.append((t, e))
+                low_conf_err += _low_confidence_errors(
+                    msg, true, safety.ssm.min_joint_confidence, NEAR_ROBOT_M
+                )
         elif isinstance(msg, Skeletons):
             truth_people[msg.stamp_ns] = msg
             if len(truth_people) > 100:
@@ -423,6 +469,8 @@ def analyse(
                 "arm_estimates": len(arm_err),
                 "skeleton_mpjpe_m": _rms(skel_err, mean=True),
                 "skeleton_frames": len(skel_err),
+                # what the safety config's unknown_position_uncertainty_m must cover
+                "low_confidence_near_robot_m": _spread(low_conf_err),
                 "frames": {
                     camera: {
                         "sent": sent.get(camera, 0),
