@@ -32,6 +32,11 @@ def _window(path: Path, start_s: float, end_s: float) -> list[list[str]]:
     return [r for r in rows if start_s <= (int(r[0]) - t0) / 1e6 <= end_s]
 
 
+def _in_order(seq: list[str], first: str, then: str) -> bool:
+    """Whether ``then`` occurs somewhere after an occurrence of ``first``."""
+    return first in seq and then in seq[seq.index(first) + 1 :]
+
+
 def _take_then_place(out: Path) -> None:
     take = _window(MSRC / "P1_1_1_p21.csv", 14.0, 17.5)  # its take fires near 15.3 s
     first_lift = lift_labels(load_skeleton_recording(MSRC / "P1_1_1_p06.csv"))[0]
@@ -65,6 +70,7 @@ def test_a_played_stream_takes_and_places_a_virtual_part(
             frame_id = "base"
             sensor_xyz_m = [-2.0, 0.0, 1.0]
             sensor_rpy_rad = [{math.pi / 2}, 0.0, {math.pi / 2}]
+            loop = true
         """,
         "ar": """
             kind = "ar_overlay"
@@ -83,11 +89,18 @@ def test_a_played_stream_takes_and_places_a_virtual_part(
     bus = client_bus("rg", endpoint)
     bus.subscribe(bus.key("human/gestures"), GestureEvent, lambda _k, m: keep(gestures, m))
     bus.subscribe(bus.key("ar/events"), ArEvent, lambda _k, m: keep(events, m))
+
+    def seen() -> bool:
+        with lock:
+            return _in_order([g.gesture for g in gestures], "take", "place") and _in_order(
+                [e.kind for e in events], "created", "placed"
+            )
+
+    # The stream loops, so a test client that joins the router after the first take
+    # (the launcher starts the router and the player together) still sees one whole pass.
     with launched_cell(cfg, tmp_path / "logs"):
-        wait_until(lambda: any(e.kind == "placed" for e in events), 120, "a part placed")
+        wait_until(seen, 120, "a take then a place, and a part created then placed")
     with lock:
-        kinds = [e.kind for e in events]
         said = [(g.gesture, g.hand) for g in gestures]
-    assert said[0][0] == "take" and "place" in [g for g, _ in said], said
-    assert kinds.index("created") < kinds.index("placed"), kinds
+    assert {g for g, _ in said} <= {"take", "place"}, said
     assert all(g.frame_id == "base" for g in gestures)
