@@ -6,250 +6,52 @@ acceleration ``Q = sigma_a^2 [[dt^4/4, dt^3/2], [dt^3/2, dt^2]] (x) I``.
 These are [HRI-3D]'s eqs. 13-17 (one filter per end-effector point), with the
 covariance update in Joseph form (as filterpy does) so it stays symmetric and
 positive semi-definite. Measurements whose normalised innovation squared
-exceeds a chi-square gate are rejected (counted, the filter only predicts);
-points without a valid measurement for ``lost_after_s`` are reported lost.
+exceeds a chi-square gate are rejected (counted, the filter only predicts) and
+gather in a candidate that replaces the filter only on evidence; points without
+an accepted measurement for ``lost_after_s`` are reported lost.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numpy.typing import NDArray
 
-from kinematics.jit import njit
-from kinematics.sym3 import inverse3
+from kinematics.kalman_kernels import Book, Candidates, Prior, kernels
 
 __all__ = ["CHI2_99", "KalmanBank"]
 
 Array = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-#: A bank's bookkeeping as the compiled update takes it: initialised, last_update_ns,
-#: rejected, rejected_in_row, reacquired, last_nis (all per point, updated in place),
-#: then lost_after_ns, reacquire_after and the gate.
-_Book = tuple[NDArray[np.bool_], IntArray, IntArray, IntArray, IntArray, Array, int, int, float]
-
-#: Fast-math flags that reorder arithmetic but keep NaN and infinity semantics.
-_FAST = False
 
 #: 99 % chi-square quantiles by degrees of freedom (the innovation gate).
 CHI2_99 = {1: 6.635, 2: 9.210, 3: 11.345}
 
-
-# The kernels below are written for any ``d`` and inlined into one compiled entry per
-# dimension (``_KERNELS``): with ``d`` a constant the loops unroll, which makes the
-# update faster with bit-identical results (docs/bench.md, "Our Kalman bank, not
-# filterpy").
-
-
-@njit(inline="always", fastmath=_FAST)
-def _predict(x: Array, p: Array, dt: float, q_acc: Array, d: int) -> None:  # pragma: no cover
-    n = x.shape[0]
-    for k in range(n):
-        # x = F x
-        for i in range(d):
-            x[k, i] += dt * x[k, d + i]
-        # P = F P F^T + Q, with F = [[I, dt I], [0, I]] written out by blocks.
-        for i in range(2 * d):
-            for j in range(d):
-                p[k, i, j] += dt * p[k, i, d + j]
-        for i in range(d):
-            for j in range(2 * d):
-                p[k, i, j] += dt * p[k, d + i, j]
-        q = q_acc[k]
-        for i in range(d):
-            p[k, i, i] += q * dt**4 / 4.0
-            p[k, i, d + i] += q * dt**3 / 2.0
-            p[k, d + i, i] += q * dt**3 / 2.0
-            p[k, d + i, d + i] += q * dt * dt
-
-
-@njit(inline="always", fastmath=_FAST)
-def _inverse(s: Array, d: int, out: Array) -> None:  # pragma: no cover - compiled
-    """Inverse of a 1x1, 2x2 or 3x3 symmetric positive-definite matrix (no LAPACK)."""
-    if d == 1:
-        out[0, 0] = 1.0 / s[0, 0]
-    elif d == 2:
-        det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
-        out[0, 0], out[1, 1] = s[1, 1] / det, s[0, 0] / det
-        out[0, 1], out[1, 0] = -s[0, 1] / det, -s[1, 0] / det
-    elif inverse3(s, out) == 0.0:
-        raise ZeroDivisionError("the innovation covariance is singular")
-
-
-@njit(inline="always", fastmath=_FAST)
-def _update(
-    x: Array,
-    p: Array,
-    z: Array,
-    r: Array,
-    valid: NDArray[np.bool_],
-    gate: float,
-    d: int,
-    nis_out: Array,
-    accepted: NDArray[np.bool_],
-) -> None:  # pragma: no cover - compiled
-    n = x.shape[0]
-    m = 2 * d
-    s = np.empty((d, d))
-    si = np.empty((d, d))
-    kg = np.empty((m, d))
-    kr = np.empty((m, d))
-    y = np.empty(d)
-    tmp = np.empty((m, m))
-    for k in range(n):
-        accepted[k] = False
-        nis_out[k] = np.nan
-        if not valid[k]:
-            continue
-        for i in range(d):
-            y[i] = z[k, i] - x[k, i]
-            for j in range(d):
-                s[i, j] = p[k, i, j] + r[k, i, j]
-        _inverse(s, d, si)
-        nis = 0.0
-        for i in range(d):
-            for j in range(d):
-                nis += y[i] * si[i, j] * y[j]
-        nis_out[k] = nis
-        if nis > gate:
-            continue
-        accepted[k] = True
-        # K = P H^T S^-1 = P[:, :d] S^-1
-        for i in range(m):
-            for j in range(d):
-                acc = 0.0
-                for c in range(d):
-                    acc += p[k, i, c] * si[c, j]
-                kg[i, j] = acc
-        for i in range(m):
-            acc = 0.0
-            for j in range(d):
-                acc += kg[i, j] * y[j]
-            x[k, i] += acc
-        # Joseph form P = (I - K H) P (I - K H)^T + K R K^T, using H = [I 0]:
-        # T = P - K P[:d, :], then P = T - T[:, :d] K^T + (K R) K^T.
-        for i in range(m):
-            for j in range(m):
-                acc = p[k, i, j]
-                for c in range(d):
-                    acc -= kg[i, c] * p[k, c, j]
-                tmp[i, j] = acc
-        for i in range(m):
-            for j in range(d):
-                acc = 0.0
-                for c in range(d):
-                    acc += kg[i, c] * r[k, c, j]
-                kr[i, j] = acc
-        for i in range(m):
-            for j in range(m):
-                acc = tmp[i, j]
-                for c in range(d):
-                    acc += (kr[i, c] - tmp[i, c]) * kg[j, c]
-                p[k, i, j] = acc
-
-
-@njit(inline="always", fastmath=_FAST)
-def _fuse(
-    x: Array,
-    p: Array,
-    z: Array,
-    r: Array,
-    valid_in: NDArray[np.bool_],
-    stamp_ns: int,
-    book: _Book,
-    d: int,
-) -> NDArray[np.bool_]:  # pragma: no cover - compiled
-    """:meth:`KalmanBank.update` after the predict: which points start again, the
-    update of the others, and the counters; returns which measurements were accepted."""
-    n = x.shape[0]
-    initialised, last_update_ns, rejected, in_row, reacquired, nis = book[:6]
-    lost_after_ns, reacquire_after, gate = book[6:]
-    use = np.zeros(n, dtype=np.bool_)
-    fresh = np.zeros(n, dtype=np.bool_)
-    valid = np.zeros(n, dtype=np.bool_)
-    for k in range(n):
-        ok = valid_in[k]
-        for i in range(d):
-            ok = ok and np.isfinite(z[k, i])
-        valid[k] = ok
-        if not ok:
-            continue
-        # A lost point, or one whose filter keeps rejecting the sensor, starts again
-        # from its next measurement instead of gating it away for ever.
-        stuck = in_row[k] >= reacquire_after
-        lost = not initialised[k] or stamp_ns - last_update_ns[k] > lost_after_ns
-        if initialised[k] and stuck:
-            reacquired[k] += 1
-        if not initialised[k] or lost or stuck:
-            fresh[k] = True
-            for i in range(2 * d):
-                x[k, i] = 0.0
-                for j in range(2 * d):
-                    p[k, i, j] = 0.0
-            for i in range(d):
-                x[k, i] = z[k, i]
-                p[k, d + i, d + i] = 1.0  # the velocity's variance, at rest
-                for j in range(d):
-                    p[k, i, j] = r[k, i, j]
-            initialised[k] = True
-            last_update_ns[k] = stamp_ns
-        else:
-            use[k] = True
-    accepted = np.zeros(n, dtype=np.bool_)
-    _update(x, p, z, r, use, gate, d, nis, accepted)
-    for k in range(n):
-        if fresh[k]:
-            accepted[k] = True
-            in_row[k] = 0
-        elif valid[k] and not accepted[k]:
-            rejected[k] += 1
-            in_row[k] += 1
-        elif accepted[k]:
-            in_row[k] = 0
-        if accepted[k]:
-            last_update_ns[k] = stamp_ns
-    return accepted
-
-
-def _kernels(d: int) -> tuple[Any, Any]:
-    """The (predict, update) entries compiled for dimension ``d``."""
-
-    @njit(cache=True, fastmath=_FAST)
-    def predict(x: Array, p: Array, dt: float, q_acc: Array) -> None:  # pragma: no cover
-        _predict(x, p, dt, q_acc, d)
-
-    @njit(cache=True, fastmath=_FAST)
-    def update(
-        x: Array,
-        p: Array,
-        z: Array,
-        r: Array,
-        valid: NDArray[np.bool_],
-        stamp_ns: int,
-        book: _Book,
-    ) -> NDArray[np.bool_]:  # pragma: no cover - compiled
-        return _fuse(x, p, z, r, valid, stamp_ns, book, d)
-
-    return predict, update
-
-
-_KERNELS = {d: _kernels(d) for d in CHI2_99}
+_KERNELS = {d: kernels(d) for d in CHI2_99}
+#: Sources a candidate can tell apart (bits of its mask).
+MAX_SOURCES = 63
 
 
 class KalmanBank:
     """``n`` independent constant-velocity filters of dimension ``dim``.
+
+    A measurement outside a filter's gate is not thrown away: the gated-out
+    measurements that agree with each other gather in a *candidate* filter per point,
+    and the candidate replaces the filter only on evidence (the rules are in
+    :mod:`kinematics.kalman_kernels`): the prior (the encoders' prediction) backs it
+    and not the filter, or two sources (cameras) agree on it while none confirmed
+    the filter, or, with no referee at all, it has lasted ``adopt_after_s``. A burst
+    of wrong depths ([HRI-3D] Fig. 8) is ridden through however long it lasts when a
+    referee contradicts it; a track that lost its target recovers.
 
     Args:
         n: Number of points.
         dim: 1 (depth) or 3 (position).
         sigma_accel: Acceleration noise per point, m/s² (scalar or (n,)).
         gate: Chi-square gate on the innovation (default: 99 % for ``dim``).
-        lost_after_s: A point without an accepted measurement this long is lost.
-        reacquire_after: After this many gated-out measurements in a row the filter,
-            not the sensor, is taken to be wrong: the point restarts at the next
-            measurement (counted in ``reacquired``). A short burst of wrong depths
-            ([HRI-3D] Fig. 8) is rejected; a track that lost the target recovers.
+        lost_after_s: A point without an accepted measurement this long is lost; a
+            candidate without a measurement this long is dropped.
+        adopt_after_n: Measurements a candidate needs before it can replace its filter.
+        adopt_after_s: How long a candidate must last to replace its filter when
+            nothing else tells the two apart, s.
     """
 
     def __init__(
@@ -259,24 +61,64 @@ class KalmanBank:
         sigma_accel: float | Array = 2.0,
         gate: float | None = None,
         lost_after_s: float = 0.5,
-        reacquire_after: int = 5,
+        adopt_after_n: int = 3,
+        adopt_after_s: float = 0.15,
     ) -> None:
         if dim not in CHI2_99:
             raise ValueError(f"dim = {dim}; allowed: {sorted(CHI2_99)}")
+        if adopt_after_n < 1:
+            raise ValueError(f"adopt_after_n = {adopt_after_n}; it must be >= 1")
         self.n, self.dim = n, dim
         self.x = np.zeros((n, 2 * dim))
         self.p = np.zeros((n, 2 * dim, 2 * dim))
         self.q_acc = np.broadcast_to(np.square(np.asarray(sigma_accel, dtype=float)), (n,)).copy()
         self.gate = CHI2_99[dim] if gate is None else gate
         self.lost_after_ns = int(lost_after_s * 1e9)
+        self.adopt_after_n = adopt_after_n
+        self.adopt_after_ns = int(adopt_after_s * 1e9)
         self.initialised = np.zeros(n, dtype=bool)
         self.last_update_ns = np.full(n, -1, dtype=np.int64)
         self.stamp_ns: int | None = None
         self.rejected = np.zeros(n, dtype=np.int64)
-        self.reacquire_after = reacquire_after
         self.rejected_in_row = np.zeros(n, dtype=np.int64)
         self.reacquired = np.zeros(n, dtype=np.int64)
         self.last_nis = np.full(n, np.nan)
+        self.candidate_x = np.zeros((n, 2 * dim))
+        self.candidate_p = np.zeros((n, 2 * dim, 2 * dim))
+        self.candidate_n = np.zeros(n, dtype=np.int64)
+        self.candidate_first_ns = np.zeros(n, dtype=np.int64)
+        self.candidate_last_ns = np.zeros(n, dtype=np.int64)
+        self.candidate_state_ns = np.zeros(n, dtype=np.int64)
+        self.candidate_sources = np.zeros(n, dtype=np.int64)
+        self._no_prior: Prior = (
+            np.zeros((n, dim)),
+            np.zeros((n, dim, dim)),
+            np.zeros(n, dtype=bool),
+        )
+
+    #: The per-point arrays, in the order :meth:`permute` moves them.
+    PER_POINT = (
+        "x",
+        "p",
+        "initialised",
+        "last_update_ns",
+        "rejected",
+        "rejected_in_row",
+        "reacquired",
+        "last_nis",
+        "candidate_x",
+        "candidate_p",
+        "candidate_n",
+        "candidate_first_ns",
+        "candidate_last_ns",
+        "candidate_state_ns",
+        "candidate_sources",
+    )
+
+    def permute(self, perm: NDArray[np.int64]) -> None:
+        """Relabel the points: point ``i`` becomes what point ``perm[i]`` was."""
+        for a in self.PER_POINT:
+            setattr(self, a, getattr(self, a)[perm].copy())
 
     def initialise(
         self, i: int, z: Array, r: Array, stamp_ns: int, velocity_var: float = 1.0
@@ -290,6 +132,7 @@ class KalmanBank:
         self.p[i, d:, d:] = np.eye(d) * velocity_var
         self.initialised[i] = True
         self.last_update_ns[i] = stamp_ns
+        self.candidate_n[i] = 0
 
     def predict(self, stamp_ns: int) -> None:
         """Propagate every filter to ``stamp_ns`` (no-op for the first call)."""
@@ -302,24 +145,53 @@ class KalmanBank:
         self.stamp_ns = stamp_ns
 
     def update(
-        self, z: Array, r: Array, valid: NDArray[np.bool_], stamp_ns: int
+        self,
+        z: Array,
+        r: Array,
+        valid: NDArray[np.bool_],
+        stamp_ns: int,
+        source: int = 0,
+        prior: tuple[Array, Array, NDArray[np.bool_]] | None = None,
     ) -> NDArray[np.bool_]:
         """Predict to ``stamp_ns``, then fuse measurements ``z`` (n, dim) with covariances
-        ``r`` (n, dim, dim) where ``valid``; uninitialised and lost points start again at
-        their measurement.
+        ``r`` (n, dim, dim) where ``valid``, by the rules of
+        :mod:`kinematics.kalman_kernels`.
+
+        Args:
+            z: Measurements, (n, dim); non-finite rows count as invalid.
+            r: Their covariances, (n, dim, dim).
+            valid: Which were measured, (n,).
+            stamp_ns: Their time.
+            source: Which sensor measured them (0 to 63): two sources agreeing on a
+                candidate are evidence for it.
+            prior: ``(positions, covariances, which)``: an independent prediction of
+                the points (the encoders'), the referee between a filter and its
+                candidate, and required of a point's first measurement.
 
         Returns:
-            Which measurements were accepted (valid, and inside the gate).
+            Which measurements the filters took (a restart or an adopted candidate
+            included); the others were rejected.
         """
+        if not 0 <= source <= MAX_SOURCES:
+            raise ValueError(f"source = {source}; allowed: 0 to {MAX_SOURCES}")
         self.predict(stamp_ns)
-        z = np.ascontiguousarray(z, dtype=float).reshape(self.n, self.dim)
-        r = np.ascontiguousarray(r, dtype=float).reshape(self.n, self.dim, self.dim)
-        valid = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (self.n,)))
+        n, d = self.n, self.dim
+        z = np.ascontiguousarray(z, dtype=float).reshape(n, d)
+        r = np.ascontiguousarray(r, dtype=float).reshape(n, d, d)
+        valid = np.ascontiguousarray(np.broadcast_to(np.asarray(valid, dtype=bool), (n,)))
+        if prior is None:
+            use_prior = self._no_prior
+        else:
+            pz, pr, which = prior
+            use_prior = (
+                np.ascontiguousarray(pz, dtype=float).reshape(n, d),
+                np.ascontiguousarray(pr, dtype=float).reshape(n, d, d),
+                np.ascontiguousarray(np.broadcast_to(np.asarray(which, dtype=bool), (n,))),
+            )
         # One compiled call for the bookkeeping too: at the few points of a tracker the
         # numpy calls around the filters would cost more than the filters
         # (docs/bench.md, `filters.bank_us_per_point_3`).
-        self.last_nis = np.full(self.n, np.nan)
-        book: _Book = (
+        book: Book = (
             self.initialised,
             self.last_update_ns,
             self.rejected,
@@ -327,11 +199,21 @@ class KalmanBank:
             self.reacquired,
             self.last_nis,
             self.lost_after_ns,
-            self.reacquire_after,
+            self.adopt_after_n,
+            self.adopt_after_ns,
             float(self.gate),
         )
-        accepted: NDArray[np.bool_] = _KERNELS[self.dim][1](
-            self.x, self.p, z, r, valid, stamp_ns, book
+        cand: Candidates = (
+            self.candidate_x,
+            self.candidate_p,
+            self.candidate_n,
+            self.candidate_first_ns,
+            self.candidate_last_ns,
+            self.candidate_state_ns,
+            self.candidate_sources,
+        )
+        accepted: NDArray[np.bool_] = _KERNELS[d][1](
+            self.x, self.p, z, r, valid, stamp_ns, source, self.q_acc, use_prior, book, cand
         )
         return accepted
 

@@ -63,8 +63,20 @@ class ArmTrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
         sigma_accel_m_s2: Marker acceleration noise of the per-point filters (the
             tool reaches ~10 m/s² at the arm's joint acceleration limits).
         lost_after_s: Time without data before a point is lost.
-        reacquire_after: Measurements gated out in a row before a point's filter
-            restarts at the measurement (after a gap its prediction is the stale one).
+        adopt_after_n: Gated-out measurements that agree with each other (a candidate)
+            before they can replace a point's filter, and then only with a referee:
+            the encoders' prediction backs them and not the filter, or two cameras
+            agree on them while none confirmed the filter.
+        adopt_after_s: With no referee (no encoders, one camera), how long a candidate
+            must last before it replaces the filter: longer than ``lost_after_s``, so
+            the point is reported lost before a jump nothing confirms is taken.
+        encoder_referee: Whether the encoders referee the per-point filters (off: the
+            filters are vision only in their choices too, the cameras referee each
+            other).
+        encoder_referee_sigma_m: Std of the encoders' prediction of a marker as a
+            camera sees it, beyond the joint-space EKF's own uncertainty of that
+            camera's offset (calibration residual, servo lag, the marker's measured
+            centre).
         noise_coeff_per_m: Depth noise model (sigma_z = c z^2).
         encoder_max_gap_s: Joint states further than this from a frame are not used.
         max_disorder_s: A frame older than the newest one by more than this is dropped
@@ -77,7 +89,10 @@ class ArmTrackerSettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     marker_radius_m: float = 0.015
     sigma_accel_m_s2: float = 10.0
     lost_after_s: float = 0.5
-    reacquire_after: int = 2
+    adopt_after_n: int = 3
+    adopt_after_s: float = 0.6
+    encoder_referee: bool = True
+    encoder_referee_sigma_m: float = 0.01
     noise_coeff_per_m: float = 1.425e-3
     encoder_max_gap_s: float = 0.05
     max_disorder_s: float = 0.05
@@ -182,7 +197,8 @@ class ArmTrackerCore:
             3,
             sigma_accel=s.sigma_accel_m_s2,
             lost_after_s=s.lost_after_s,
-            reacquire_after=s.reacquire_after,
+            adopt_after_n=s.adopt_after_n,
+            adopt_after_s=s.adopt_after_s,
         )
         self.markers_tool = np.array([markers.p1_m, markers.p2_m, markers.p3_m])
         origins = np.array([c.base_T_depth[:3, 3] for c in cameras])
@@ -335,6 +351,20 @@ class ArmTrackerCore:
                 )
         return out
 
+    def _encoder_prior(
+        self, camera: int, q_encoder: Array
+    ) -> tuple[Array, Array, NDArray[np.bool_]]:
+        """Where ``camera`` should see the markers by the encoders (with the EKF's joint
+        residuals and that camera's offset), and the covariance of that prediction:
+        the referee between a point's filter and a run of gated-out measurements."""
+        ekf = self.ekf
+        tool = self.arm.fk(q_encoder + ekf.x[: ekf.n])
+        seen = ekf.seen_by(camera, self.markers_tool @ tool[:3, :3].T + tool[:3, 3])
+        block = slice(ekf.n + 6 * camera, ekf.n + 6 * camera + 3)  # its shift
+        offset_var = float(np.trace(ekf.P[block, block])) / 3.0
+        var = self.settings.encoder_referee_sigma_m**2 + offset_var
+        return seen, np.broadcast_to(np.eye(3) * var, (len(seen), 3, 3)), np.ones(len(seen), bool)
+
     def step_points(
         self,
         camera: str,
@@ -360,7 +390,13 @@ class ArmTrackerCore:
                 self.frames_out_of_order += 1
                 return None
             stamp_ns = newest  # another camera's frame of about the same time
-        accepted = self.bank.update(points_m, covs_m2, valid, stamp_ns)
+        if q_encoder is None:
+            q_encoder = self.encoders_at(stamp_ns)
+        index = self._index[camera]
+        prior = None
+        if q_encoder is not None and self.settings.encoder_referee:
+            prior = self._encoder_prior(index, q_encoder)
+        accepted = self.bank.update(points_m, covs_m2, valid, stamp_ns, index, prior)
         lost = self.bank.lost()
         raw_pose = None
         if valid.all():
@@ -378,14 +414,10 @@ class ArmTrackerCore:
                 self.q = q
             except KinematicsError:
                 q = None
-        if q_encoder is None:
-            q_encoder = self.encoders_at(stamp_ns)
         self._fused_recently = q_encoder is not None
         fused = None
         if q_encoder is not None:
-            fused = self.ekf.update(
-                self._index[camera], stamp_ns, q_encoder, points_m, covs_m2, valid
-            )
+            fused = self.ekf.update(index, stamp_ns, q_encoder, points_m, covs_m2, valid)
             tool = fused.tool_pose
             self._last_tool = tool
             self._last_points = self.markers_tool @ tool[:3, :3].T + tool[:3, 3]

@@ -181,9 +181,7 @@ class JointFilter:
 
     def swap(self, perm: NDArray[np.int64]) -> None:
         """Relabel the joints (a person found to face the other way)."""
-        b = self.bank
-        for a in ("x", "p", "initialised", "last_update_ns", "rejected", "rejected_in_row"):
-            setattr(b, a, getattr(b, a)[perm].copy())
+        self.bank.permute(perm)
         self.last_measured_ns = self.last_measured_ns[perm].copy()
 
     def confidence(self) -> Array:

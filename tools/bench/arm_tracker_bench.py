@@ -32,7 +32,29 @@ def run(report: BenchReport, opts: BenchOptions) -> None:
             result.rms("filtered"),
             "m",
             baseline=result.rms("raw"),
-            note="per-point constant-velocity filters (vision only)",
+            note="per-point constant-velocity filters (camera readings; the encoders referee)",
+        )
+    )
+    report.add(
+        Metric(
+            "arm_tracker.filtered_over_raw",
+            result.rms("filtered") / result.rms("raw"),
+            "ratio",
+            goal=Goal(0.8),
+            note="per-point filters / raw tool RMS: wrong depths ridden through, not adopted",
+        )
+    )
+    alone = run_tracker_on_sim(
+        CONFIGS,
+        TrackerScenario(views=VIEWS, seconds=seconds, occluded=cover, encoder_referee=False),
+    )
+    report.add(
+        Metric(
+            "arm_tracker.filtered_over_raw_cameras_only",
+            alone.rms("filtered") / alone.rms("raw"),
+            "ratio",
+            note="the same with the encoders not refereeing: the cameras judge each other "
+            "(one camera while cam1 is covered)",
         )
     )
     report.add(

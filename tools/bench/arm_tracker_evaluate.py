@@ -64,6 +64,7 @@ class TrackerScenario:
         mechanics: The arm's mechanical effects.
         seed: Simulator and perturbation seed.
         targets: What the tool carries and the tracker tracks.
+        encoder_referee: Whether the encoders referee the per-point filters.
     """
 
     views: tuple[View, ...]
@@ -74,6 +75,7 @@ class TrackerScenario:
     mechanics: RobotEffects = REALISTIC_MECHANICS
     seed: int = 0
     targets: Literal["colour_markers", "aruco_plate"] = "colour_markers"
+    encoder_referee: bool = True
 
 
 @dataclass
@@ -193,7 +195,7 @@ def run_tracker_on_sim(config_dir: Path, scenario: TrackerScenario) -> TrackerRu
         sim.arm,
         [tracker_camera(c, t) for c, t in zip(cams, calibrated, strict=True)],
         np.asarray(sim.settings.q_home_rad),
-        ArmTrackerSettings(targets=scenario.targets),
+        ArmTrackerSettings(targets=scenario.targets, encoder_referee=scenario.encoder_referee),
     )
     # The truth is the coloured markers' positions (published whatever the tool carries).
     assert sim.arm.config.markers is not None

@@ -158,13 +158,15 @@ def _tracker_step_ms(quick: bool) -> tuple[float, float]:
     out = []
     for with_encoders in (True, False):
         core = tracker_for(sim, cams)
-        core.step("cam0", *decoded[0])  # compile
         k = 0
         t_total = 0.0
-        for stamp, rgb, depth in decoded[1:]:
+        for i, (stamp, rgb, depth) in enumerate(decoded):
             while with_encoders and k < len(encoders) and encoders[k][0] <= stamp + 8_000_000:
                 core.joint_state(*encoders[k])  # as they would have arrived by then
                 k += 1
+            if i == 0:
+                core.step("cam0", stamp, rgb, depth)  # compile (or load) every kernel it uses
+                continue
             t0 = time.perf_counter()
             core.step("cam0", stamp, rgb, depth)
             t_total += time.perf_counter() - t0
