@@ -1,12 +1,14 @@
 """``hricell track`` on real depth (URFD fall-01, ../shared/data): the person found in
 every frame in the floor's frame, written as skeletons to an MCAP recording; a
-recording's depth stream tracked the same way, to CSV rows; bad input named."""
+recording's depth stream tracked the same way, to CSV rows; a running cell's camera
+(a camera service replaying the frames) tracked live; bad input named."""
 
 from __future__ import annotations
 
 import csv
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -17,7 +19,8 @@ from bus.mcap_writer import McapRecorder
 from bus.messages import Skeletons
 from sensors import KINECT_V1_DEPTH, frame_messages
 
-from ..conftest import REPO_ROOT, SHARED_DATA
+from ..cells import cell_toml
+from ..conftest import REPO_ROOT, SHARED_DATA, launched_cell
 
 URFD = SHARED_DATA / "urfd_fall01_cam0_depth" / "depth"
 SCALE = str(6000 / 65535)  # URFD: depth_mm = 6000 P / 65535
@@ -63,13 +66,13 @@ def test_a_depth_folder_is_tracked_to_a_recording(urfd: Path, tmp_path: Path) ->
     assert x(with_people[0]) - x(with_people[-1]) > 0.5
 
 
-def test_a_recordings_depth_stream_to_csv_and_bad_input(urfd: Path, tmp_path: Path) -> None:
+def _recording(urfd: Path, out: Path) -> Path:
+    """URFD frames 50-89 (the person well in view) as a recording's camera/front."""
     import cv2
 
     codec = Codec()
-    rec = tmp_path / "cam.mcap"
-    w = McapRecorder(rec)
-    for i, path in enumerate(sorted(urfd.glob("*.png"))[50:90]):  # the person well in view
+    w = McapRecorder(out)
+    for i, path in enumerate(sorted(urfd.glob("*.png"))[50:90]):
         mm = (cv2.imread(str(path), cv2.IMREAD_UNCHANGED) * (6000 / 65535)).astype("uint16")
         stamp = 1_700_000_000_000_000_000 + i * 33_333_333
         for stream, msg in frame_messages("front", stamp, mm, KINECT_V1_DEPTH, None, None):
@@ -77,6 +80,11 @@ def test_a_recordings_depth_stream_to_csv_and_bad_input(urfd: Path, tmp_path: Pa
                 RawSample(f"hricell/c/{stream}", codec.encode(msg), encoding_for(type(msg)), stamp)
             )
     w.close()
+    return out
+
+
+def test_a_recordings_depth_stream_to_csv_and_bad_input(urfd: Path, tmp_path: Path) -> None:
+    rec = _recording(urfd, tmp_path / "cam.mcap")
     rows = tmp_path / "people.csv"
     r = _track("--mcap", str(rec), "--camera", "front", "--out", str(rows), "--quiet")
     assert r.returncode == 0, r.stderr
@@ -92,3 +100,53 @@ def test_a_recordings_depth_stream_to_csv_and_bad_input(urfd: Path, tmp_path: Pa
     assert r.returncode == 2 and "must be .mcap or .csv" in r.stderr
     r = _track("--mcap", str(rec), "--out", str(tmp_path / "o.mcap"))
     assert r.returncode == 2 and "--camera" in r.stderr
+
+
+@pytest.mark.timeout(240)
+def test_a_running_cells_camera_is_tracked_live(
+    urfd: Path, tmp_path: Path, port: int, write_config: Callable[..., Path]
+) -> None:
+    """A camera service replays the frames into a cell (its own process, a real zenoh
+    router); ``hricell track --live`` joins the cell's bus and tracks what arrives."""
+    _recording(urfd, tmp_path / "cam.mcap")
+    endpoint = f"tcp/127.0.0.1:{port}"
+    services = {
+        "front": """
+            kind = "camera"
+            source = "replay"
+            name = "front"
+            file = "cam.mcap"
+            loop = true
+        """
+    }
+    cfg = write_config(cell_toml("lv", endpoint, services))
+    out = tmp_path / "live.mcap"
+    with launched_cell(cfg, tmp_path / "logs"):
+        r = _track(
+            "--live", "front", "--connect", endpoint, "--cell", "lv", "--seconds", "3",
+            "--out", str(out), "--quiet",
+        )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "taking 3 s of camera/front/depth from cell 'lv'" in r.stdout
+    frames = int(r.stdout.split(f"{out}: ")[1].split(" frames")[0])
+    found = int(r.stdout.split("people in ")[1].split(",")[0])
+    print(f"live: {frames} frames taken in 3 s, a person in {found}")
+    # From where it joined to the recording's end: a loop's repeats are older, left out.
+    assert 10 <= frames <= 40 and found >= 0.75 * frames
+    codec = Codec()
+    keys = {m.key for m in RecordingReader(out).messages()}
+    assert "hricell/lv/human/skeletons" in keys
+    skeletons = [
+        codec.decode(m.data, Skeletons, m.encoding)
+        for m in RecordingReader(out).messages()
+        if m.key == "hricell/lv/human/skeletons"
+    ]
+    assert len(skeletons) == frames
+
+
+def test_live_without_a_cell_says_so(tmp_path: Path, port: int) -> None:
+    r = _track(
+        "--live", "front", "--connect", f"tcp/127.0.0.1:{port}", "--seconds", "0.5",
+        "--out", str(tmp_path / "x.mcap"),
+    )  # fmt: skip
+    assert r.returncode == 2 and "camera/front/depth: no frames with camera_info" in r.stderr

@@ -1,20 +1,32 @@
-"""``hricell track --depth DIR | --mcap FILE --camera NAME --out FILE.mcap|.csv``: the
-skeleton tracker on recorded depth, with a per-frame summary and the gestures found."""
+"""``hricell track --depth DIR | --mcap FILE --camera NAME | --live NAME --out
+FILE.mcap|.csv``: the skeleton tracker on recorded depth or a window of a running
+cell's camera, with a per-frame summary and the gestures found."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from tools.track.run import DepthInput
 
 __all__ = ["add_parser", "run"]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``track`` to the CLI."""
-    p = sub.add_parser("track", help="track people (skeletons, gestures) in recorded depth frames")
+    p = sub.add_parser(
+        "track", help="track people (skeletons, gestures) in recorded or live depth frames"
+    )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--depth", type=Path, help="a folder of 16-bit depth PNGs (name order)")
     src.add_argument("--mcap", type=Path, help="a recording with camera/NAME/depth")
+    src.add_argument(
+        "--live",
+        metavar="NAME",
+        help="a running cell's camera/NAME/depth (with --config or --connect, --seconds)",
+    )
     p.add_argument("--camera", help="with --mcap: the camera's name")
     p.add_argument(
         "--depth-scale",
@@ -39,7 +51,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         action="store_true",
         help="learn the background as the cell does, not from the frames' median",
     )
-    p.add_argument("--cell", default="track", help="the cell id of the written keys")
+    p.add_argument(
+        "--seconds", type=float, default=10.0, help="with --live: how long to take frames"
+    )
+    p.add_argument(
+        "--cell",
+        help="the cell id of the written keys (default: track); with --live and no "
+        "--config, the running cell's id (default: cell1)",
+    )
+    p.add_argument("--config", type=Path, help="with --live: the cell config whose bus to join")
+    p.add_argument("--host", help="with --live --config: the host whose bus to join")
+    p.add_argument(
+        "--connect",
+        nargs="*",
+        help="with --live and no --config: router endpoints (default: the local router)",
+    )
     p.add_argument("--out", type=Path, required=True, help="FILE.mcap or FILE.csv")
     p.add_argument("--quiet", action="store_true", help="no per-frame lines")
 
@@ -55,7 +81,10 @@ def run(args: argparse.Namespace) -> int:
     from tools.calibrate.inputs import load_intrinsics
     from tools.track.run import depth_from_folder, depth_from_mcap, median_background, track
 
-    if args.mcap:
+    cell = args.cell or "track"
+    if args.live:
+        depth, cell = _live(args)
+    elif args.mcap:
         if not args.camera:
             raise HricellError("--mcap needs --camera NAME (whose depth to track)")
         depth = depth_from_mcap(args.mcap, args.camera)
@@ -85,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
         base_T_depth = floor_frame(bg, depth.k)
         print(f"the floor's frame: the camera {base_T_depth[2, 3]:.2f} m above it")
     stats = track(
-        depth, base_T_depth, args.out, args.cell, background_m=None if args.learn_background else bg
+        depth, base_T_depth, args.out, cell, background_m=None if args.learn_background else bg
     )
     if not args.quiet:
         print("\n".join(stats.lines))
@@ -96,3 +125,20 @@ def run(args: argparse.Namespace) -> int:
     for g in stats.gestures:
         print(f"  {g.gesture} {g.hand} by track {g.track_id} at {g.stamp_ns / 1e9:.2f} s")
     return 0
+
+
+def _live(args: argparse.Namespace) -> tuple[DepthInput, str]:
+    """``--seconds`` of the running cell's camera ``--live``, and the cell's id."""
+    from bus import DEFAULT_ROUTER_ENDPOINT, ZenohBus
+    from tools.standalone import bus_from_args
+    from tools.track.run import depth_from_bus
+
+    args.cell = args.cell or "cell1"
+    args.connect = args.connect or [DEFAULT_ROUTER_ENDPOINT]
+    bus_config, cell_id, _host = bus_from_args(args)
+    bus = ZenohBus(bus_config, cell_id)
+    try:
+        print(f"taking {args.seconds:g} s of camera/{args.live}/depth from cell {cell_id!r}")
+        return depth_from_bus(bus, args.live, args.seconds), cell_id
+    finally:
+        bus.close()

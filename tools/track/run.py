@@ -1,7 +1,7 @@
 """The skeleton tracker ([HRI-3D] section 4's people, :mod:`perception.skeleton`) run on
-recorded depth frames, outside a cell: a folder of 16-bit depth images or a recording's
-``camera/<name>/depth`` stream, to ``human/skeletons`` and ``human/gestures`` messages
-(an MCAP recording, or CSV rows).
+recorded depth frames, outside a cell: a folder of 16-bit depth images, a recording's
+``camera/<name>/depth`` stream, or a window of a running cell's, to ``human/skeletons``
+and ``human/gestures`` messages (an MCAP recording, or CSV rows).
 
 Without a robot in view and without a calibration of the camera, the frame is the
 floor's (``--floor``: RANSAC plane in the frames' median, z up, origin under the
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from bus import Codec, RawSample, encoding_for
+from bus import BaseBus, Codec, RawSample, encoding_for
 from bus.errors import HricellError, RecordingError
 from bus.mcap_reader import RecordingReader
 from bus.mcap_writer import McapRecorder
@@ -33,6 +33,7 @@ from sensors.pinhole import Intrinsics
 __all__ = [
     "DepthInput",
     "TrackStats",
+    "depth_from_bus",
     "depth_from_folder",
     "depth_from_mcap",
     "median_background",
@@ -106,6 +107,61 @@ def depth_from_mcap(path: Path, camera: str) -> DepthInput:
     if not frames or k is None:
         raise RecordingError(str(path), f"no camera/{camera}/depth frames with camera_info")
     return DepthInput(frames, k, camera)
+
+
+def depth_from_bus(bus: BaseBus, camera: str, seconds: float) -> DepthInput:
+    """``seconds`` of a running cell's ``camera/<camera>/depth`` (wall time from the
+    first frame), its intrinsics from ``camera_info``; frames that do not decode, or
+    not newer than the last (late, or a replayed recording starting again), are left
+    out.
+
+    Raises:
+        HricellError: No depth frame with camera_info arrived in ``seconds`` plus 5 s.
+    """
+    import threading
+    import time
+
+    frames: list[tuple[int, Array]] = []
+    infos: list[CameraInfo] = []
+    lock = threading.Lock()
+    bad, late = [0], [0]
+
+    def on_depth(_key: str, msg: RawImage) -> None:
+        try:
+            d = depth_m(msg)
+        except HricellError:
+            bad[0] += 1
+            return
+        with lock:
+            if not frames or msg.stamp_ns > frames[-1][0]:
+                frames.append((msg.stamp_ns, d))
+            else:
+                late[0] += 1
+
+    def on_info(_key: str, msg: CameraInfo) -> None:
+        with lock:
+            infos[:] = [msg]
+
+    bus.subscribe(bus.key(f"camera/{camera}/depth"), RawImage, on_depth)
+    bus.subscribe(bus.key(f"camera/{camera}/camera_info"), CameraInfo, on_info)
+    deadline = time.monotonic() + seconds + 5.0
+    first: float | None = None
+    while time.monotonic() < deadline:
+        with lock:
+            if first is None and frames:
+                first = time.monotonic()
+        if first is not None and time.monotonic() - first >= seconds:
+            break
+        time.sleep(0.05)
+    with lock:
+        got, info = list(frames), (infos[0] if infos else None)
+    if not got or info is None:
+        raise HricellError(
+            f"camera/{camera}/depth: no frames with camera_info in {seconds + 5.0:.0f} s "
+            f"({len(got)} frames, {bad[0]} undecodable); is the cell running, the camera "
+            "named right?"
+        )
+    return DepthInput(got, intrinsics_of(info, f"camera/{camera}/camera_info"), camera)
 
 
 @dataclass
