@@ -18,11 +18,16 @@ from services.runtime import Node, ServiceContext, install_stop_handlers, setup_
 __all__ = ["add_bus_args", "bus_from_args", "run_standalone", "standalone_node"]
 
 
-def add_bus_args(p: argparse.ArgumentParser) -> None:
-    """``--config``, ``--host``, ``--cell``, ``--connect``: which bus to join."""
+def add_bus_args(
+    p: argparse.ArgumentParser,
+    cell_default: str | None = "cell1",
+    cell_help: str = "cell id when no --config is given",
+) -> None:
+    """``--config``, ``--host``, ``--cell``, ``--connect``: which bus to join (a command
+    whose ``--cell`` means more gives its own default and help)."""
     p.add_argument("--config", type=resolve, help="cell config; the bus and cell id come from it")
     p.add_argument("--host", help="host of the config whose bus to join (default: the first)")
-    p.add_argument("--cell", default="cell1", help="cell id when no --config is given")
+    p.add_argument("--cell", default=cell_default, help=cell_help)
     p.add_argument(
         "--connect",
         nargs="*",

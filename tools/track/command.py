@@ -8,6 +8,8 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tools.standalone import add_bus_args
+
 if TYPE_CHECKING:
     from tools.track.run import DepthInput
 
@@ -54,17 +56,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         "--seconds", type=float, default=10.0, help="with --live: how long to take frames"
     )
-    p.add_argument(
-        "--cell",
-        help="the cell id of the written keys (default: track); with --live and no "
+    add_bus_args(
+        p,
+        cell_default=None,
+        cell_help="the cell id of the written keys (default: track); with --live and no "
         "--config, the running cell's id (default: cell1)",
-    )
-    p.add_argument("--config", type=Path, help="with --live: the cell config whose bus to join")
-    p.add_argument("--host", help="with --live --config: the host whose bus to join")
-    p.add_argument(
-        "--connect",
-        nargs="*",
-        help="with --live and no --config: router endpoints (default: the local router)",
     )
     p.add_argument("--out", type=Path, required=True, help="FILE.mcap or FILE.csv")
     p.add_argument("--quiet", action="store_true", help="no per-frame lines")
@@ -129,12 +125,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _live(args: argparse.Namespace) -> tuple[DepthInput, str]:
     """``--seconds`` of the running cell's camera ``--live``, and the cell's id."""
-    from bus import DEFAULT_ROUTER_ENDPOINT, ZenohBus
+    from bus import ZenohBus
     from tools.standalone import bus_from_args
     from tools.track.run import depth_from_bus
 
     args.cell = args.cell or "cell1"
-    args.connect = args.connect or [DEFAULT_ROUTER_ENDPOINT]
     bus_config, cell_id, _host = bus_from_args(args)
     bus = ZenohBus(bus_config, cell_id)
     try:
