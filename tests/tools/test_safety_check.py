@@ -239,3 +239,40 @@ def test_truth_interpolates_between_frames() -> None:
     assert x == pytest.approx(0.5 * (a.position_m[0] + b.position_m[0]), abs=1e-6)
     assert stream.truth_at(-1) is None
     assert math.isclose(stream.duration_s, msgs[-1].stamp_ns / 1e9)
+
+
+def test_the_simulators_exact_people_carry_no_tracker_uncertainty() -> None:
+    """The demo judges the simulator's people (exact, no covariance) without the
+    configured Z_d of a joint without a covariance; safety-check's recorded streams
+    (measurements) keep it."""
+    import numpy as np
+
+    from bus.messages import Person, SkeletonJoint, Skeletons
+    from configs import CONFIGS_DIR
+    from kinematics import load_robot_config
+    from kinematics.body import standing_pose
+    from safety import load_safety_config
+    from tools.safety_check.checker import Checker
+
+    robot = load_robot_config(CONFIGS_DIR / "robots/lrmate200ib_opw.toml")
+    config = load_safety_config(CONFIGS_DIR / "demo_safety.toml")
+    truth = Skeletons(
+        stamp_ns=1,
+        frame_id="base",
+        people=(
+            Person(
+                track_id=1,
+                joints=tuple(
+                    SkeletonJoint(name=n, position_m=(float(p[0]) + 0.9, float(p[1]), float(p[2])))  # type: ignore[arg-type]
+                    for n, p in standing_pose().items()
+                ),
+            ),
+        ),
+    )
+    q, qd = np.array([0.0, 0.2, -0.1, 0.0, -0.5, 0.0]), np.full(6, 0.3)
+    measured = Checker(config, robot).pairs(Checker(config, robot).body(truth), q, qd)
+    exact = Checker(config, robot, exact_truth=True)
+    res = exact.pairs(exact.body(truth), q, qd)
+    assert measured.human_uncertainty_m == config.ssm.unknown_position_uncertainty_m == 0.25
+    assert res.human_uncertainty_m == 0.0
+    assert res.override >= measured.override  # the same motion judged less strictly

@@ -6,7 +6,8 @@ link angles and their velocities (differences of ``sim/truth/joint_state``), the
 people (``sim/truth/skeletons``, velocities from their frame differences) and the
 override then in force. A violation is a moment when the robot moves, no stop is in
 force, and some body/robot capsule pair is closer than the protective separation
-distance at the robot's actual motion; violations less than 0.5 s apart are one
+distance at the robot's actual motion (the people's positions exact: no ``Z_d`` for
+them, which is the tracker's uncertainty); violations less than 0.5 s apart are one
 episode, reported with the ages of the override in force and of the truth (which link
 of the chain was late), and the smallest margin ``S - S_p`` at such moments is the
 run's distance from one. A slow-down is the override falling from 0.9
@@ -240,7 +241,7 @@ def analyse(
     codec = Codec()
     frame_latency = FrameLatency(dict(tracker_cameras or {}))
     cost = ServiceCost()
-    checker = Checker(safety, robot)
+    checker = Checker(safety, robot, exact_truth=True)  # the simulator's people
     cycle = CycleTime()
     person_decisions = planned_decisions = 0
     fig = DemoFigures()

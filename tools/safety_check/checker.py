@@ -35,13 +35,20 @@ class Checker:
     Args:
         config: The safety configuration (the same S_p parameters as the supervisor).
         robot: The robot description.
+        exact_truth: The truth is the simulator's, exact: its joints' ``Z_d`` is 0.
+            The configured ``Z_d`` of a joint without a covariance is a tracker's
+            uncertainty; a recorded skeleton stream (``hricell safety-check``) has
+            it, the simulator's people do not, and charging it to them would call
+            the supervisor's correct decisions violations.
     """
 
-    def __init__(self, config: SafetyConfig, robot: RobotConfig) -> None:
+    def __init__(self, config: SafetyConfig, robot: RobotConfig, exact_truth: bool = False) -> None:
         self.config = config
         self.arm = ArmGeometry(robot)
         self.braking = BrakingTable.from_points(config.braking)
         self.params = PairParams.from_config(config)
+        if exact_truth:
+            self.params = msgspec.structs.replace(self.params, unknown_position_uncertainty_m=0.0)
 
     def pairs(
         self,
