@@ -3,6 +3,9 @@
 Written for any dimension ``d`` and inlined into one compiled entry per dimension
 (:func:`kernels`): with ``d`` a constant the loops unroll, which makes the update
 faster with bit-identical results (docs/bench.md, "Our Kalman bank, not filterpy").
+The distance, the update and the start of a filter are compiled once as functions of
+their own instead: called from several places in the rules, inlined copies at each
+multiplied a cold process's compile time.
 
 The rules of :func:`_fuse`, per point with a valid measurement ``z`` (the *main*
 filter M is what the bank reports; the *candidate* C is the run of measurements M

@@ -96,7 +96,7 @@ def _track(
 def cell(request: pytest.FixtureRequest) -> _Cell:
     """The pick-and-place cycle seen by two cameras with exact depth (``ideal``: the
     5 mm is the burst's trace alone) or Kinect v1's noise, dropouts and flying pixels
-    (``realistic``: one camera alone is 5-8 mm off the truth with no burst at all)."""
+    (``realistic``: one camera alone is several mm off the truth with no burst at all)."""
     sim, cams = sim_with_cameras(CONFIGS_DIR, VIEWS, effects=request.param)
     frames, encoders = collect_streams(sim, 5.0)
     stamps = [s for s in sorted(frames) if "sim/truth/markers" in frames[s]]
@@ -111,15 +111,11 @@ def cell(request: pytest.FixtureRequest) -> _Cell:
         for s in stamps
     }
     truth = {s: np.array(frames[s]["sim/truth/markers"].positions_m) for s in stamps}  # type: ignore[attr-defined]
-    seen = {
-        cam.name: [
-            ArmTrackerCore(sim.arm, [tracker_camera(cam)], np.asarray(sim.settings.q_home_rad))
-            .measure(cam.name, *images[stamp][cam.name])
-            .valid
-            for stamp in stamps
-        ]
-        for cam in cams
-    }
+    seen = {}
+    for cam in cams:
+        # Never stepped, so every frame is searched whole: what the camera sees in it.
+        looker = ArmTrackerCore(sim.arm, [tracker_camera(cam)], np.asarray(sim.settings.q_home_rad))
+        seen[cam.name] = [looker.measure(cam.name, *images[s][cam.name]).valid for s in stamps]
     # The burst starts where cam0 sees every marker for its whole length and the
     # settling after it, while the arm moves; cam1 sees what it sees there (a marker
     # hidden from it by the arm has only cam0 and the encoders).
@@ -229,8 +225,8 @@ def test_a_burst_of_wrong_depth_is_ridden_through(
 
 def _assert_back(cell: _Cell, error_mm: float, control_mm: float) -> None:
     """The tool back within 5 mm of the truth: exactly with exact depth; with Kinect
-    noise, or where the tracker is without the burst (one camera alone is up to 6 mm
-    off there, with no burst at all)."""
+    noise, or where the tracker is without the burst (one camera alone can be further
+    off than that with no burst at all)."""
     if cell.effects == "ideal":
         assert error_mm <= 5.0
     else:
