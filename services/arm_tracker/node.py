@@ -131,7 +131,6 @@ class ArmTrackerNode(Node):
             tracker_camera_from_files(c, files.get(c.name), ctx.resolve)
             for c in self.settings.cameras
         ]
-        self._depth_shift_m = {c.name: c.depth_shift_m for c in cameras}
         self.core = ArmTrackerCore(
             arm, cameras, np.asarray(self.settings.q_start_rad, dtype=float), self.settings.tracker
         )
@@ -189,7 +188,7 @@ class ArmTrackerNode(Node):
         rgb_msg, depth_msg = pending.pop("rgb"), pending.pop("depth")
         self._last_frame_ns[camera] = time.monotonic_ns()
         rgb = rgb_pixels(rgb_msg)
-        depth = depth_m(depth_msg, self._depth_shift_m[camera])
+        depth = depth_m(depth_msg, self.core.cameras[camera].depth_shift_m)
         est = self.core.step(camera, depth_msg.stamp_ns, rgb, depth)
         if est is None:
             self._reject(key, "frame too far out of order")
