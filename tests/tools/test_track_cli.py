@@ -6,6 +6,7 @@ recording's depth stream tracked the same way, to CSV rows; a running cell's cam
 from __future__ import annotations
 
 import csv
+import re
 import subprocess
 import sys
 from collections.abc import Callable
@@ -131,8 +132,10 @@ def test_a_running_cells_camera_is_tracked_live(
     frames = int(r.stdout.split(f"{out}: ")[1].split(" frames")[0])
     found = int(r.stdout.split("people in ")[1].split(",")[0])
     print(f"live: {frames} frames taken in 3 s, a person in {found}")
-    # From where it joined to the recording's end: a loop's repeats are older, left out.
+    # From where it joined to the recording's end: a loop's repeats are older, left out
+    # (3 s is more than two passes of the 1.3 s recording) and said so.
     assert 10 <= frames <= 40 and found >= 0.75 * frames
+    assert re.search(r"frames left out: \d+ late", r.stdout), r.stdout
     codec = Codec()
     keys = {m.key for m in RecordingReader(out).messages()}
     assert "hricell/lv/human/skeletons" in keys

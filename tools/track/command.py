@@ -114,6 +114,9 @@ def run(args: argparse.Namespace) -> int:
     )
     if not args.quiet:
         print("\n".join(stats.lines))
+    if depth.left_out:
+        said = ", ".join(f"{n} {why}" for why, n in depth.left_out.items())
+        print(f"frames left out: {said}")
     print(
         f"{args.out}: {stats.frames} frames, people in {stats.with_people}, "
         f"{len(stats.tracks)} tracks, {len(stats.gestures)} gestures"

@@ -51,11 +51,13 @@ class DepthInput:
         frames: (stamp ns, depth metres (H, W), 0 = no data), in order.
         k: The depth camera's intrinsics.
         source: What they came from (the messages' ``source``).
+        left_out: Frames received and not used, by reason (a live camera's).
     """
 
     frames: list[tuple[int, Array]]
     k: Intrinsics
     source: str
+    left_out: dict[str, int] = field(default_factory=dict)
 
 
 def depth_from_folder(
@@ -161,7 +163,9 @@ def depth_from_bus(bus: BaseBus, camera: str, seconds: float) -> DepthInput:
             f"({len(got)} frames, {bad[0]} undecodable); is the cell running, the camera "
             "named right?"
         )
-    return DepthInput(got, intrinsics_of(info, f"camera/{camera}/camera_info"), camera)
+    left_out = {name: n for name, n in (("undecodable", bad[0]), ("late", late[0])) if n}
+    k = intrinsics_of(info, f"camera/{camera}/camera_info")
+    return DepthInput(got, k, camera, left_out)
 
 
 @dataclass
