@@ -55,6 +55,10 @@ class RealPartDetector:
         max_height_m: Highest (a hand or the gripper above the table is no part).
         min_points: Smallest group taken for a part.
         top_band_m: Depth of the top face's band.
+        min_footprint_m: Narrowest top face taken for a part: a sliver (a part's side
+            seen past the gripper holding it, a marker ball on the tool, what the arm
+            leaves of the fixture) is none, and a program sent to it would pick at
+            nothing.
     """
 
     def __init__(
@@ -66,6 +70,7 @@ class RealPartDetector:
         max_height_m: float = 0.15,
         min_points: int = 30,
         top_band_m: float = 0.008,
+        min_footprint_m: float = 0.03,
     ) -> None:
         rays = pixel_rays(k_depth)
         self.rays_z1 = rays / rays[..., 2:3]
@@ -75,6 +80,7 @@ class RealPartDetector:
         self.min_h, self.max_h = min_height_m, max_height_m
         self.min_points = min_points
         self.top_band = top_band_m
+        self.min_footprint = min_footprint_m
         c, s = np.cos(table.yaw_rad), np.sin(table.yaw_rad)
         self._table_R = np.array([[c, -s], [s, c]])
         # A pixel at depth z lies at z * ray + t in the base frame, and at
@@ -129,6 +135,8 @@ class RealPartDetector:
             if len(face) < max(8, self.min_points // 4):
                 continue
             _, (side_a, side_b), angle = cv2.minAreaRect(face[:, :2].astype(np.float32))
+            if min(side_a, side_b) < self.min_footprint:
+                continue
             yaw = np.radians(angle) % (np.pi / 2)
             height = float(np.median(face[:, 2])) - self.top_z
             centre = np.array([float(np.mean(face[:, 0])), float(np.mean(face[:, 1]))])

@@ -32,6 +32,7 @@ if TYPE_CHECKING:  # the real imports, for type checkers
     from kinematics.ik_closed_form import ClosedFormIK, IKSolution
     from kinematics.ik_numeric import NumericIK, NumericIKResult
     from kinematics.jit import KernelModeError, interpret_kernels, kernels_interpreted, njit
+    from kinematics.joint_history import JointHistory
     from kinematics.kalman_bank import CHI2_99, KalmanBank
     from kinematics.model import ArmModel
     from kinematics.robot_config import (
@@ -66,6 +67,7 @@ _WHERE = {
     "DHJoint": "kinematics.robot_config",
     "DegeneratePointsError": "kinematics.errors",
     "IKSolution": "kinematics.ik_closed_form",
+    "JointHistory": "kinematics.joint_history",
     "JointLimitError": "kinematics.errors",
     "KinematicsError": "kinematics.errors",
     "KalmanBank": "kinematics.kalman_bank",
@@ -111,6 +113,7 @@ __all__ = [
     "DHJoint",
     "DegeneratePointsError",
     "IKSolution",
+    "JointHistory",
     "JointLimitError",
     "KalmanBank",
     "KernelModeError",

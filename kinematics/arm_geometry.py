@@ -95,6 +95,7 @@ class PlacedArm(msgspec.Struct, frozen=True):
         moved_by: Number of joints (1..k) that move each capsule (K,).
         axis_origin: Point on each joint axis, ``o_{i-1}`` (n, 3), metres.
         axis: Unit axis of each joint, ``z_{i-1}`` (n, 3).
+        base_T_tool: The tool frame (4, 4).
     """
 
     p0: Array
@@ -103,6 +104,7 @@ class PlacedArm(msgspec.Struct, frozen=True):
     moved_by: IntArray
     axis_origin: Array
     axis: Array
+    base_T_tool: Array
 
     def point_velocity_m_s(self, capsule: int, point_m: Array, qd_rad_s: Array) -> Array:
         """Velocity of a point carried by capsule ``capsule`` (Jacobian times ``qd``).
@@ -153,6 +155,18 @@ class ArmGeometry:
         self.local_p1 = np.array([c.p1_m for c in robot.capsules], dtype=float)
         self.radius = np.array([c.radius_m for c in robot.capsules], dtype=float)
         self._frames = np.empty((self.dof + 3, 4, 4))
+        centres: list[tuple[float, float, float]] = []
+        radii: list[float] = []
+        if robot.markers is not None:
+            m = robot.markers
+            centres += [m.p1_m, m.p2_m, m.p3_m]
+            radii += [m.radius_m] * 3
+        if robot.aruco_plate is not None:
+            plate = robot.aruco_plate
+            centres.append(tuple(plate.tool_T_plate.matrix()[:3, 3].tolist()))  # type: ignore[arg-type]
+            radii.append(plate.bounding_radius_m())
+        self._target_centres_tool = np.array(centres, dtype=float).reshape(-1, 3)
+        self._target_radii = np.array(radii, dtype=float)
 
     def place(self, q_rad: Array) -> PlacedArm:
         """The capsules and joint axes at joint angles ``q_rad`` (n,), radians."""
@@ -181,4 +195,13 @@ class ArmGeometry:
             moved_by=self.moved_by,
             axis_origin=frames[: self.dof, :3, 3].copy(),
             axis=frames[: self.dof, :3, 2].copy(),
+            base_T_tool=frames[self.dof + 2].copy(),
         )
+
+    def target_spheres(self, placed: PlacedArm) -> tuple[Array, Array]:
+        """What the tool carries for the cameras (the config's ``markers``, its
+        ``aruco_plate``) as spheres at ``placed``: centres (M, 3) and radii (M,), base
+        frame, metres. They are not in the capsules (the safety geometry): a depth
+        consumer that leaves the robot out of its points leaves these out too."""
+        t = placed.base_T_tool
+        return self._target_centres_tool @ t[:3, :3].T + t[:3, 3], self._target_radii

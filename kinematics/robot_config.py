@@ -125,11 +125,17 @@ class CapsuleSpec(StrictConfig, frozen=True, kw_only=True):
 
 
 class MarkerSpec(StrictConfig, frozen=True, kw_only=True):
-    """The three end-effector markers, in the tool frame ([HRI-3D] tracks three points)."""
+    """The three end-effector markers, in the tool frame ([HRI-3D] tracks three points).
+
+    Attributes:
+        p1_m: First marker's centre, tool frame, metres (also ``p2_m``, ``p3_m``).
+        radius_m: The markers' radius (balls), metres.
+    """
 
     p1_m: tuple[float, float, float]
     p2_m: tuple[float, float, float]
     p3_m: tuple[float, float, float]
+    radius_m: Positive = 0.015
 
 
 class ArucoPlateSpec(StrictConfig, frozen=True, kw_only=True):
@@ -161,6 +167,10 @@ class ArucoPlateSpec(StrictConfig, frozen=True, kw_only=True):
         t = self.tool_T_plate.matrix()
         corners: NDArray[np.float64] = plate @ t[:3, :3].T + t[:3, 3]
         return corners
+
+    def bounding_radius_m(self) -> float:
+        """Radius of the sphere about the plate's centre that holds the plate, metres."""
+        return float(np.sqrt(2.0) * (self.marker_m / 2 + self.border_m))
 
     def as_markers(self) -> MarkerSpec:
         """Three of the corners (top-left, top-right, bottom-left) as tracked points."""

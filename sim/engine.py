@@ -50,7 +50,6 @@ from sim.sim_camera import SimCamera
 __all__ = ["CellSim"]
 
 Array = NDArray[np.float64]
-MARKER_RADIUS_M = 0.015
 
 
 class CellSim:
@@ -255,7 +254,7 @@ class CellSim:
         self.table.carry(tool)
         if "colour_markers" in self.settings.tool_targets:
             for i, p in enumerate(self.marker_positions(tool)):
-                rows.append(sphere_solid(MARKER_ID_BASE + i, 6 + i, p, MARKER_RADIUS_M))
+                rows.append(sphere_solid(MARKER_ID_BASE + i, 6 + i, p, self.marker_radius_m))
         if self.plate is not None:
             row, self._base_T_plate = self.plate.solid(tool)
             rows.append(row)
@@ -296,6 +295,12 @@ class CellSim:
         as the world is at :attr:`now_ns`, and each person's skeleton (track id ->
         joint names, positions); :attr:`static` holds the rest of the room."""
         return self._dynamic_solids(self.scenario_s(self.now_ns))
+
+    @property
+    def marker_radius_m(self) -> float:
+        """The markers' radius (the robot config's), metres."""
+        m = self.arm.config.markers
+        return m.radius_m if m is not None else 0.0
 
     def marker_positions(self, base_T_tool: Array) -> Array:
         """The three markers' true positions in the base frame, (3, 3)."""

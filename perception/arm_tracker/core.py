@@ -19,7 +19,6 @@ markers correct, and it estimates the joints' residuals and each camera's offset
 
 from __future__ import annotations
 
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -32,6 +31,7 @@ from kinematics import (
     ArmModel,
     ClosedFormIK,
     DegeneratePointsError,
+    JointHistory,
     KalmanBank,
     KinematicsError,
     ThreePointPose,
@@ -203,7 +203,7 @@ class ArmTrackerCore:
         self.markers_tool = np.array([markers.p1_m, markers.p2_m, markers.p3_m])
         origins = np.array([c.base_T_depth[:3, 3] for c in cameras])
         self.ekf = JointSpaceEKF(arm, self.markers_tool, origins, s.ekf)
-        self._encoders: deque[tuple[int, Array]] = deque(maxlen=512)
+        self._encoders = JointHistory(s.encoder_max_gap_s)
         self._last_points: Array | None = None
         self._last_tool = np.eye(4)
         self._misses = {c.name: np.zeros(3, dtype=np.int64) for c in cameras}
@@ -227,39 +227,12 @@ class ArmTrackerCore:
                 f"joint state: joint {j + 1} at {q[j]:.6g} rad, outside its limits "
                 f"[{lo[j]:.4g}, {hi[j]:.4g}] rad (with {JOINT_LIMIT_TOLERANCE_RAD} rad tolerance)"
             )
-        if self._encoders and stamp_ns < self._encoders[-1][0]:
-            return  # late and superseded: the buffer stays sorted
-        self._encoders.append((stamp_ns, q))
+        self._encoders.add(stamp_ns, q)  # a late, superseded one is not kept
 
     def encoders_at(self, stamp_ns: int) -> Array | None:
-        """The encoders at ``stamp_ns``, interpolated (extrapolated past the newest by at
-        most the allowed gap); None if none within that gap."""
-        if not self._encoders:
-            return None
-        gap = int(self.settings.encoder_max_gap_s * 1e9)
-        last_t, last_q = self._encoders[-1]
-        if stamp_ns >= last_t:
-            if stamp_ns - last_t > gap:
-                return None
-            if len(self._encoders) < 2:
-                return last_q
-            # A frame newer than the last joint state (it arrived first): extrapolate
-            # from the last two; holding the last would lag by up to a period.
-            prev_t, prev_q = self._encoders[-2]
-            rate = (last_q - prev_q) / max(last_t - prev_t, 1)
-            ahead: Array = last_q + rate * (stamp_ns - last_t)
-            return ahead
-        for k in range(len(self._encoders) - 1, 0, -1):
-            t1, q1 = self._encoders[k]
-            t0, q0 = self._encoders[k - 1]
-            if t0 <= stamp_ns <= t1:
-                if t1 - t0 > 2 * gap:
-                    return None
-                w = (stamp_ns - t0) / max(t1 - t0, 1)
-                q: Array = q0 * (1 - w) + q1 * w
-                return q
-        first_t, first_q = self._encoders[0]
-        return first_q if first_t - stamp_ns <= gap else None
+        """The encoders at ``stamp_ns`` (:meth:`kinematics.JointHistory.at`, within
+        ``encoder_max_gap_s``); None if none within that gap."""
+        return self._encoders.at(stamp_ns)
 
     # --- per frame --------------------------------------------------------------------
     def measure(self, camera: str, rgb: NDArray[np.uint8], depth_m: Array) -> MarkerMeasurement:

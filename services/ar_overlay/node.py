@@ -35,6 +35,7 @@ from bus.messages import (
     SpeedOverride,
 )
 from kinematics.arm_geometry import ArmGeometry
+from kinematics.joint_history import JointHistory
 from kinematics.robot_config import load_robot_config
 from kinematics.transforms import invert_transform, matrix_to_quaternion_xyzw
 from sensors.camera_frames import depth_m, rgb_pixels
@@ -132,6 +133,11 @@ class ArOverlayNode(Node):
         # second.
         self._q: np.ndarray | None = None
         self._robot_q: np.ndarray | None = None
+        # The joints over the last seconds: a table frame's robot is where the arm was at
+        # its exposure, not where it is when the frame is handled (a moving arm's links,
+        # left out where they are now, were found as parts where they were).
+        self._joints = JointHistory(s.real_parts_joint_gap_s)
+        self.real_parts_without_joints = 0
         self._depth: RawImage | None = None
         self._depth_sample: RawSample | None = None
         self._last_overlay_ns = 0
@@ -142,6 +148,9 @@ class ArOverlayNode(Node):
 
     def inputs(self) -> dict[str, type[Message]]:
         return dict(self._keys)
+
+    def counts(self) -> dict[str, int]:
+        return {"real_parts_without_joints": self.real_parts_without_joints}
 
     def raw_inputs(self) -> tuple[str, ...]:
         return tuple(self._raw_keys)
@@ -225,6 +234,7 @@ class ArOverlayNode(Node):
             return self._changed(msg.stamp_ns, self.session.expire(msg.stamp_ns), force=False)
         if isinstance(msg, JointState):
             self._q = np.asarray(msg.position_rad, dtype=float)
+            self._joints.add(msg.stamp_ns, self._q)
             return ()
         if isinstance(msg, SpeedOverride):
             self._override = msg
@@ -328,10 +338,23 @@ class ArOverlayNode(Node):
         if not force and depth_msg.stamp_ns - self._last_real_ns < every:
             return ()
         self._last_real_ns = depth_msg.stamp_ns
-        depth = depth_m(depth_msg)
-        self._place_robot()
-        robot = self._robot or (None, None, None)
-        found = self.detector.detect(depth, *robot)
+        robot: tuple[np.ndarray | None, ...] = (None, None, None)  # a cell with no arm
+        if self._joints.newest() is not None:
+            q = self._joints.at(depth_msg.stamp_ns)
+            if q is None:
+                # No joints near the frame: where the arm was is unknown, and a link
+                # left in would be a part the program goes for. No detection this time.
+                self.real_parts_without_joints += 1
+                return ()
+            caps = self.arm.place(q)
+            # the tool's markers too: the capsules (the safety geometry) leave them out
+            centres, radii = self.arm.target_spheres(caps)
+            robot = (
+                np.vstack([caps.p0, centres]),
+                np.vstack([caps.p1, centres]),
+                np.concatenate([caps.radius, radii]),
+            )
+        found = self.detector.detect(depth_m(depth_msg), *robot)
         assert self.parts_cam is not None
         msg = RealParts(
             stamp_ns=depth_msg.stamp_ns,

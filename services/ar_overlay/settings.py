@@ -50,6 +50,10 @@ class ArOverlaySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
         joint_state_stream: The robot's joints.
         overlay_rate_hz: Overlay images per second.
         real_parts_period_s: Time between real-part detections.
+        real_parts_joint_gap_s: A table frame is searched for parts with the robot's
+            links left out where they were at its stamp; with no joint state within
+            this of it (s), it is not searched (counted as
+            ``real_parts_without_joints``).
         mjpeg_port: Serve the overlay live on ``http://127.0.0.1:<port>/`` (0 = off).
     """
 
@@ -63,4 +67,5 @@ class ArOverlaySettings(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     joint_state_stream: str = "robot/joint_state"
     overlay_rate_hz: Annotated[float, msgspec.Meta(gt=0.0, le=30.0)] = 10.0
     real_parts_period_s: Annotated[float, msgspec.Meta(gt=0.0)] = 1.0
+    real_parts_joint_gap_s: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.1
     mjpeg_port: Annotated[int, msgspec.Meta(ge=0, le=65535)] = 0

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from ar_overlay.real_parts import RealPartDetector
 from bus import InMemoryBus
 from bus.messages import (
     ArCommand,
@@ -21,8 +22,10 @@ from bus.messages import (
     RealParts,
     SkeletonJoint,
     Skeletons,
+    TruthPoints,
 )
 from configs import CONFIGS_DIR
+from sensors.camera_frames import depth_m
 from services.ar_overlay import ArOverlaySettings
 from services.ar_overlay.node import ArOverlayNode
 from services.runtime import ServiceContext
@@ -42,13 +45,15 @@ def frames() -> list[tuple[str, object]]:
     return [(o.stream, o.msg) for o in run(CellSim(settings, CONFIGS_DIR), 0.4) or []]
 
 
-def _node(tmp_path: Path, bus: InMemoryBus) -> ArOverlayNode:
+def _node(
+    tmp_path: Path, bus: InMemoryBus, settings: ArOverlaySettings | None = None
+) -> ArOverlayNode:
     ctx = ServiceContext(
         cell_id="t",
         instance="ar",
         kind="ar_overlay",
         host="h",
-        settings=ArOverlaySettings(camera=CAM, session_file="session.json"),
+        settings=settings or ArOverlaySettings(camera=CAM, session_file="session.json"),
         config_dir=tmp_path,
     )
     (tmp_path / "robots").mkdir(exist_ok=True)
@@ -83,7 +88,8 @@ def _feed(node: ArOverlayNode, bus: InMemoryBus, stream: str, msg: object) -> li
 
 def test_take_carry_place_through_the_node(tmp_path: Path, frames) -> None:  # type: ignore[no-untyped-def]
     bus = InMemoryBus("t")
-    node = _node(tmp_path, bus)
+    settings = ArOverlaySettings(camera=CAM, session_file="session.json", real_parts_period_s=0.1)
+    node = _node(tmp_path, bus, settings)
     js = next(m for s, m in frames if s == "robot/joint_state")
     _feed(node, bus, "robot/joint_state", js)
     hand = (0.75, 0.45, 0.5)
@@ -102,19 +108,25 @@ def test_take_carry_place_through_the_node(tmp_path: Path, frames) -> None:  # t
     parts = [m for _, m in out if isinstance(m, ArParts)]
     assert len(parts[-1].parts) == 1 and parts[-1].parts[0].state == "placed"
     # The overlay image: published, JPEG, with the part drawn (its orange in the picture).
+    seen_real = 0
     for stream, msg in frames:
+        if stream == "robot/joint_state":
+            _feed(node, bus, stream, msg)
         if stream in ("camera/c/depth", "camera/c/rgb"):
             out = _feed(node, bus, stream, msg)
             jpegs = [m for _, m in out if isinstance(m, CompressedImage)]
             real = [m for _, m in out if isinstance(m, RealParts)]
             if real:
-                assert len(real[0].parts) == 2  # the cell's two real parts on the table
+                seen_real += 1
+                # the cell's two real parts, and its fixture (not one of the session's
+                # fixed boxes here: an object on the table)
+                assert len(real[0].parts) == 3, real[0].parts
             if jpegs:
                 image = cv2.imdecode(np.frombuffer(jpegs[0].data, np.uint8), cv2.IMREAD_COLOR)
                 orange = (image[..., 2] > 200) & (image[..., 1] > 90) & (image[..., 1] < 170)
                 orange &= image[..., 0] < 80
                 assert orange.sum() > 50
-    assert node.overlays >= 1
+    assert node.overlays >= 1 and seen_real >= 1
     # Kept across a restart.
     again = _node(tmp_path, InMemoryBus("t"))
     assert [p.part_id for p in again.session.placed()] == [1]
@@ -139,3 +151,58 @@ def test_commands_and_bad_input(tmp_path: Path) -> None:
     (tmp_path / "session.json").write_text("{")
     with pytest.raises(ValueError, match=r"session\.json: not JSON"):
         _node(tmp_path, InMemoryBus("t"))
+
+
+TABLE_CAM = CameraSpec(
+    name="table", look_from_m=(-0.35, 0.9, 1.35), look_at_m=(0.45, -0.05, 0.1), fps=15.0
+)
+
+
+def _near_a_true_part(p: object, truth: TruthPoints) -> bool:
+    pos = np.asarray(p.position_m)  # type: ignore[attr-defined]
+    if abs(pos[0] - 0.45) < 0.07 and abs(pos[1] + 0.25) < 0.07:
+        return True  # over the fixture: the fixture and the stack on it
+    return min(float(np.linalg.norm(pos - np.asarray(t))) for t in truth.positions_m) < 0.03
+
+
+def test_the_moving_arm_is_no_part(tmp_path: Path) -> None:
+    """While the arm picks and places over the table, the table camera's frames, each
+    handled after 60 ms of newer joint states (a frame's latency), yield only the
+    real parts: the arm is left out where it was at the frame's stamp, its markers
+    too, and slivers are no parts. The same frames searched with the newest joints and
+    no footprint bound do find phantoms (what the demo's program once went for)."""
+    settings = SimSettings(
+        cameras=(TABLE_CAM,), controller=ControllerSettings(require_override=False)
+    )
+    outs = [(o.stream, o.msg) for o in run(CellSim(settings, CONFIGS_DIR), 3.0) or []]
+    node = _node(
+        tmp_path,
+        bus := InMemoryBus("t"),
+        ArOverlaySettings(camera=TABLE_CAM, real_parts_period_s=0.01),
+    )
+    joints = [m for s, m in outs if s == "robot/joint_state"]
+    truths = [m for s, m in outs if s == "sim/truth/parts"]
+    arm, detector = node.arm, node.detector
+    assert detector is not None
+    naive = RealPartDetector(
+        TABLE_CAM.depth, TABLE_CAM.base_T_depth(), detector.table, min_footprint_m=0.0
+    )
+    fed, searched, phantoms, naive_phantoms = 0, 0, [], 0
+    for stream, msg in outs:
+        if stream != "camera/table/depth":
+            continue
+        while fed < len(joints) and joints[fed].stamp_ns <= msg.stamp_ns + 60_000_000:
+            _feed(node, bus, "robot/joint_state", joints[fed])
+            fed += 1
+        truth = min(truths, key=lambda t: abs(t.stamp_ns - msg.stamp_ns))
+        real = [m for _, m in _feed(node, bus, stream, msg) if isinstance(m, RealParts)]
+        if not real:
+            continue  # within a period of the clock's start
+        searched += 1
+        phantoms += [p.position_m for p in real[0].parts if not _near_a_true_part(p, truth)]
+        caps = arm.place(np.asarray(joints[fed - 1].position_rad))
+        found = naive.detect(depth_m(msg), caps.p0, caps.p1, caps.radius)
+        naive_phantoms += any(not _near_a_true_part(p, truth) for p in found)
+    assert searched >= 40 and node.real_parts_without_joints == 0
+    assert naive_phantoms >= 5, naive_phantoms  # the scene does put the arm among the parts
+    assert phantoms == [], phantoms
