@@ -78,8 +78,10 @@ class TwoVisits:
 
 
 def sim_two_visits(pause_s: float = 2.0, wait_s: float = 1.0) -> TwoVisits:
-    """The demo's person (configs/demo.toml: the built-in standing body, 4.2 m to
-    1.85 m from :data:`CAMERA` at 0.9 m/s) coming in twice: standing at the far end
+    """A person like the demo's (configs/demo.toml: the built-in standing body at
+    0.9 m/s), walking from 4.2 m to 1.85 m from :data:`CAMERA` (0.35 m from the table,
+    nearer than the demo's gesture station: the arm is in the picture) and coming in
+    twice: standing at the far end
     for ``wait_s`` (a background learned from the first frames takes them in, and the
     wall behind them is beyond the camera's range, so it keeps them), in, back out to
     where they stood (where that model hides them: the track is dropped), and in

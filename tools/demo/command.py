@@ -345,10 +345,15 @@ def _run_cell(
     scene = scene_picture(out_dir / "recording.mcap", out_dir / "scene.png")
     console.print(f"3D scene at {scene.at_s} s (its slowest moment): {out_dir / 'scene.png'}")
     r = fig.report
+    margin = r["safety"]["min_margin_m"]
     console.print(
         f"safety: {r['safety']['violations']} violations, {r['safety']['slowdowns']} slow-downs, "
         f"{r['safety']['stops']} stops, min separation {r['safety']['min_separation_m']} m, "
-        f"min margin S - S_p {r['safety']['min_margin_m']} m"
+        + (
+            f"min margin S - S_p {margin} m"
+            if margin is not None
+            else "min margin S - S_p over 1 m (never less while the robot moved)"
+        )
     )
     for ep in r["safety"]["violation_episodes"]:
         console.print(
