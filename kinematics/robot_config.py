@@ -234,6 +234,26 @@ class RobotConfig(StrictConfig, frozen=True, kw_only=True):
         """Joint velocity limits, rad/s."""
         return np.array([j.velocity_rad_s for j in self.joints])
 
+    def joints_problem(self, q_rad: NDArray[np.float64]) -> str | None:
+        """What makes ``q_rad`` no configuration of this arm (a count other than
+        :attr:`dof`, a value not finite, a joint beyond its limits by more than
+        :data:`JOINT_LIMIT_TOLERANCE_RAD`), or None: it is one."""
+        q = np.asarray(q_rad, dtype=float)
+        if q.shape != (self.dof,):
+            return f"{q.size} joint values, the robot {self.name} has {self.dof}"
+        if not np.isfinite(q).all():
+            return f"joint values not finite: {q.tolist()}"
+        lo = self.lower() - JOINT_LIMIT_TOLERANCE_RAD
+        hi = self.upper() + JOINT_LIMIT_TOLERANCE_RAD
+        out = np.flatnonzero((q < lo) | (q > hi))
+        if len(out):
+            j = int(out[0])
+            return (
+                f"joint {j + 1} at {q[j]:.6g} rad, outside its limits "
+                f"[{lo[j]:.4g}, {hi[j]:.4g}] rad (with {JOINT_LIMIT_TOLERANCE_RAD} rad tolerance)"
+            )
+        return None
+
 
 def load_robot_config(path: str | Path) -> RobotConfig:
     """Load ``configs/robots/<name>.toml``.

@@ -36,7 +36,6 @@ from kinematics import (
     KinematicsError,
     ThreePointPose,
 )
-from kinematics.robot_config import JOINT_LIMIT_TOLERANCE_RAD
 from kinematics.transforms import apply_transform, invert_transform
 from perception.arm_tracker.aruco_target import ArucoPlateFinder, measure_plate
 from perception.arm_tracker.joint_ekf import EkfSettings, FusedEstimate, JointSpaceEKF
@@ -215,18 +214,10 @@ class ArmTrackerCore:
     def joint_state(self, stamp_ns: int, q_rad: Array) -> None:
         """Record the controller's measured joints at ``stamp_ns`` (any order is fine)."""
         q = np.asarray(q_rad, dtype=float)
-        if len(q) != self.arm.dof or not np.isfinite(q).all():
-            raise KinematicsError(f"joint state with {len(q)} values or non-finite: {q}")
         # Beyond the limits it is not the arm: extrapolating from it would overflow.
-        lo = self.arm.lower() - JOINT_LIMIT_TOLERANCE_RAD
-        hi = self.arm.upper() + JOINT_LIMIT_TOLERANCE_RAD
-        out = np.flatnonzero((q < lo) | (q > hi))
-        if len(out):
-            j = int(out[0])
-            raise KinematicsError(
-                f"joint state: joint {j + 1} at {q[j]:.6g} rad, outside its limits "
-                f"[{lo[j]:.4g}, {hi[j]:.4g}] rad (with {JOINT_LIMIT_TOLERANCE_RAD} rad tolerance)"
-            )
+        problem = self.arm.config.joints_problem(q)
+        if problem is not None:
+            raise KinematicsError(f"joint state: {problem}")
         self._encoders.add(stamp_ns, q)  # a late, superseded one is not kept
 
     def encoders_at(self, stamp_ns: int) -> Array | None:

@@ -233,8 +233,13 @@ class ArOverlayNode(Node):
                         )
             return self._changed(msg.stamp_ns, self.session.expire(msg.stamp_ns), force=False)
         if isinstance(msg, JointState):
-            self._q = np.asarray(msg.position_rad, dtype=float)
-            self._joints.add(msg.stamp_ns, self._q)
+            q = np.asarray(msg.position_rad, dtype=float)
+            problem = self.arm.robot.joints_problem(q)
+            if problem is not None:  # not the arm: its links there would be anywhere
+                self.bus.rejects.reject(key, f"{JointState.SCHEMA}: {problem}")
+                return ()
+            self._q = q
+            self._joints.add(msg.stamp_ns, q)
             return ()
         if isinstance(msg, SpeedOverride):
             self._override = msg

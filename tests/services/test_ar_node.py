@@ -18,6 +18,7 @@ from bus.messages import (
     ArParts,
     CompressedImage,
     GestureEvent,
+    JointState,
     Person,
     RealParts,
     SkeletonJoint,
@@ -34,6 +35,7 @@ from sim.engine import CellSim
 from sim.run import run
 from sim.scene import CameraSpec, SimSettings
 
+NAMES = tuple(f"j{i}" for i in range(1, 7))
 CAM = CameraSpec(name="c", look_from_m=(1.6, 0.9, 1.4), look_at_m=(0.45, 0.0, 0.2))
 
 
@@ -147,6 +149,14 @@ def test_commands_and_bad_input(tmp_path: Path) -> None:
     assert len(out[0][1].parts) == 1
     out = _feed(node, bus, "ar/command", ArCommand(stamp_ns=5, action="reset"))
     assert [m.kind for _, m in out if isinstance(m, ArEvent)] == ["reset"]
+    # A joint state that is no configuration of the arm is refused and counted; the
+    # arm stays where it was last seen.
+    good = JointState(stamp_ns=6, frame_id="base", names=NAMES, position_rad=(0.0,) * 6)
+    _feed(node, bus, "robot/joint_state", good)
+    huge = JointState(stamp_ns=7, frame_id="base", names=NAMES, position_rad=(1e300,) * 6)
+    assert _feed(node, bus, "robot/joint_state", huge) == []
+    assert bus.rejects.counts() == {bus.key("robot/joint_state"): 1}
+    assert node._joints.at(7) is not None and node._joints.newest()[0] == 6  # type: ignore[index]
     # A broken session file stops the service at start, naming the file.
     (tmp_path / "session.json").write_text("{")
     with pytest.raises(ValueError, match=r"session\.json: not JSON"):
