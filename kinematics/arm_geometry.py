@@ -169,12 +169,19 @@ class ArmGeometry:
         self._target_radii = np.array(radii, dtype=float)
 
     def place(self, q_rad: Array) -> PlacedArm:
-        """The capsules and joint axes at joint angles ``q_rad`` (n,), radians."""
+        """The capsules and joint axes at joint angles ``q_rad`` (n,), radians.
+
+        Raises:
+            ValueError: ``q_rad`` is not n joint angles (the kernel would read past it).
+        """
+        q = np.ascontiguousarray(q_rad, dtype=np.float64)
+        if q.shape != (self.dof,):
+            raise ValueError(f"q_rad of shape {q.shape}, expected ({self.dof},) joint angles")
         k = len(self.radius)
         p0, p1 = np.empty((k, 3)), np.empty((k, 3))
         frames = self._frames
         _place_kernel(
-            np.ascontiguousarray(q_rad, dtype=np.float64),
+            q,
             self.offset,
             self.d,
             self.a,
