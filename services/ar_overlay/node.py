@@ -128,15 +128,13 @@ class ArOverlayNode(Node):
         self._people: dict[int, dict[str, np.ndarray]] = {}
         self._override: SpeedOverride | None = None
         self._robot: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        # The newest joint angles; their capsules are placed when something uses them
-        # (an overlay, a detection, a placement), not at each of the 125 joint states a
-        # second.
-        self._q: np.ndarray | None = None
-        self._robot_q: np.ndarray | None = None
         # The joints over the last seconds: a table frame's robot is where the arm was at
         # its exposure, not where it is when the frame is handled (a moving arm's links,
-        # left out where they are now, were found as parts where they were).
+        # left out where they are now, were found as parts where they were). The newest
+        # angles' capsules are placed when something uses them (an overlay, a
+        # placement), not at each of the 125 joint states a second.
         self._joints = JointHistory(s.real_parts_joint_gap_s)
+        self._robot_q: np.ndarray | None = None
         self.real_parts_without_joints = 0
         self._depth: RawImage | None = None
         self._depth_sample: RawSample | None = None
@@ -238,7 +236,6 @@ class ArOverlayNode(Node):
             if problem is not None:  # not the arm: its links there would be anywhere
                 self.bus.rejects.reject(key, f"{JointState.SCHEMA}: {problem}")
                 return ()
-            self._q = q
             self._joints.add(msg.stamp_ns, q)
             return ()
         if isinstance(msg, SpeedOverride):
@@ -292,9 +289,10 @@ class ArOverlayNode(Node):
 
     def _place_robot(self) -> None:
         """The robot's capsules at the newest joint angles, for the session and drawing."""
-        q = self._q
-        if q is None or q is self._robot_q:
+        newest = self._joints.newest()
+        if newest is None or newest[1] is self._robot_q:
             return
+        q = newest[1]
         caps = self.arm.place(q)
         self._robot = (caps.p0, caps.p1, caps.radius)
         self.session.set_robot(caps.p0, caps.p1, caps.radius, self.arm.names)

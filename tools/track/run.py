@@ -12,6 +12,8 @@ through covers each pixel a short part of the time), as for URFD in the bench.
 from __future__ import annotations
 
 import csv
+import threading
+import time
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -120,9 +122,6 @@ def depth_from_bus(bus: BaseBus, camera: str, seconds: float) -> DepthInput:
     Raises:
         HricellError: No depth frame with camera_info arrived in ``seconds`` plus 5 s.
     """
-    import threading
-    import time
-
     frames: list[tuple[int, Array]] = []
     infos: list[CameraInfo] = []
     lock = threading.Lock()
